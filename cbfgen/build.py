@@ -1,0 +1,272 @@
+"""Compiling objectives: atomic output folders, the on-disk cache, the C build and loading.
+
+``compile_objective`` derives, generates and caches by the objective's digest (which includes
+cbfgen's version and its templates), so a second call, in this process or a later one, only
+loads the cached files. The C backend builds a shared library with the system compiler
+(``$CC``, default ``cc``) and calls it through :mod:`ctypes`.
+"""
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from .codegen import generate, generator_salt
+from .derive import derive
+from .errors import ObjectiveError
+from .objective import Objective
+
+__all__ = [
+    "compile_objective", "CompiledObjective", "StateError", "BuildError", "write_atomically",
+    "build_shared_library", "cache_root", "C_FLAGS",
+]
+
+Backend = Literal["python", "c"]
+
+#: Flags every generated C file must build cleanly with (DESIGN §5).
+C_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+
+
+class StateError(ValueError):
+    """The generated code cannot be evaluated at this state; ``code`` is its negative status."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+class BuildError(RuntimeError):
+    """The system C compiler failed on generated code (a bug in cbfgen, never the user's)."""
+
+
+_MESSAGES = {-1: "x or theta has a NaN or infinite entry", -2: "a human's bumper gap is <= 0",
+             -3: "the outputs overflowed at this state", -4: "a required pointer is NULL"}
+
+
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
+    """``cache_dir``, else ``$CBFGEN_CACHE``, else ``~/.cache/cbfgen``."""
+    if cache_dir is not None:
+        return Path(cache_dir)
+    if os.environ.get("CBFGEN_CACHE"):
+        return Path(os.environ["CBFGEN_CACHE"])
+    return Path.home() / ".cache" / "cbfgen"
+
+
+def write_atomically(target: Path, files: dict[str, str]) -> None:
+    """Write ``files`` into the folder ``target`` so that it is never seen half-written.
+
+    The files go to a temporary folder beside ``target`` which then replaces it; an existing
+    ``target`` is moved aside first and removed only once the new one is in place.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    try:
+        for name, text in files.items():
+            (staging / name).write_text(text)
+        old = None
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+            os.replace(target, old / target.name)
+        os.replace(staging, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def build_shared_library(folder: Path, name: str, opt: str = "-O2") -> Path:
+    """Compile ``folder/<name>.c`` into ``folder/lib<name>.so`` (atomically) and return its path."""
+    folder = Path(folder)
+    lib = folder / f"lib{name}.so"
+    if lib.exists():
+        return lib
+    cc = os.environ.get("CC", "cc")
+    fd, tmp = tempfile.mkstemp(prefix=f".lib{name}.", suffix=".so", dir=folder)
+    os.close(fd)
+    cmd = [cc, *C_FLAGS, opt, "-fPIC", "-shared", str(folder / f"{name}.c"), "-o", tmp, "-lm"]
+    try:
+        result = subprocess.run(cmd, capture_output=True, text=True)
+    except FileNotFoundError:
+        os.unlink(tmp)
+        raise BuildError(f"no C compiler: {cc!r} not found (install gcc or set $CC)") from None
+    if result.returncode != 0:
+        os.unlink(tmp)
+        raise BuildError(f"{' '.join(cmd)} failed:\n{result.stderr}")
+    os.replace(tmp, lib)
+    return lib
+
+
+def _import_module(path: Path, unique: str):
+    spec = importlib.util.spec_from_file_location(unique, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class CompiledObjective:
+    """Generated code for one objective, callable from Python.
+
+    Attributes
+    ----------
+    manifest : dict
+        The contents of ``manifest.json``.
+    folder : Path
+        The folder holding the generated files.
+    backend : {"python", "c"}
+    nx, np, nu, nc : int
+        Sizes of x, θ, u and the constraints.
+    theta_default : ndarray
+        θ with the objective's defaults.
+    """
+
+    def __init__(self, folder: Path, backend: Backend):
+        self.folder = Path(folder)
+        self.backend = backend
+        self.manifest = json.loads((self.folder / "manifest.json").read_text())
+        self.name = self.manifest["name"]
+        self.nx = len(self.manifest["state"])
+        self.np = len(self.manifest["params"])
+        self.nu = len(self.manifest["controls"])
+        self.nc = len(self.manifest["constraints"])
+        self.theta_default = np.array([p["default"] for p in self.manifest["params"]], dtype=float)
+        digest = self.manifest["hash"]["objective"][:16]
+        self._py = _import_module(self.folder / f"{self.name}.py", f"cbfgen_gen_{self.name}_{digest}")
+        if backend == "c":
+            self._lib = ctypes.CDLL(str(build_shared_library(self.folder, self.name)))
+            dbl = ctypes.POINTER(ctypes.c_double)
+            for fn, n_out in (("qp_setup", 2), ("psi", 1)):
+                f = getattr(self._lib, f"{self.name}_{fn}")
+                f.argtypes = [dbl] * (2 + n_out)
+                f.restype = ctypes.c_int
+            batch = getattr(self._lib, f"{self.name}_qp_setup_batch")
+            batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, ctypes.POINTER(ctypes.c_int)]
+            batch.restype = ctypes.c_int
+        elif backend != "python":
+            raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _theta(self, theta) -> np.ndarray:
+        if theta is None:
+            return self.theta_default
+        theta = np.ascontiguousarray(theta, dtype=float)
+        if theta.shape != (self.np,):
+            raise ValueError(f"theta must have shape ({self.np},), got {theta.shape}")
+        return theta
+
+    @staticmethod
+    def _ptr(array: np.ndarray):
+        return array.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+    def _state(self, x) -> np.ndarray:
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.shape != (self.nx,):
+            raise ValueError(f"x must have shape ({self.nx},), got {x.shape}")
+        return x
+
+    # -- the generated functions -----------------------------------------------------------
+    def qp_setup(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
+        """A (NC, NU) and b (NC) at state x; raises :class:`StateError` where it cannot."""
+        if self.backend == "python":
+            try:
+                return self._py.qp_setup(x, theta)
+            except self._py.StateError as exc:
+                raise StateError(exc.code, str(exc)) from None
+        x, theta = self._state(x), self._theta(theta)
+        A, b = np.empty((self.nc, self.nu)), np.empty(self.nc)
+        code = getattr(self._lib, f"{self.name}_qp_setup")(self._ptr(x), self._ptr(theta), self._ptr(A), self._ptr(b))
+        if code:
+            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
+        return A, b
+
+    def psi(self, x, theta=None) -> np.ndarray:
+        """The value of every ψ_i at state x."""
+        if self.backend == "python":
+            try:
+                return self._py.psi(x, theta)
+            except self._py.StateError as exc:
+                raise StateError(exc.code, str(exc)) from None
+        x, theta = self._state(x), self._theta(theta)
+        out = np.empty(self.nc)
+        code = getattr(self._lib, f"{self.name}_psi")(self._ptr(x), self._ptr(theta), self._ptr(out))
+        if code:
+            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
+        return out
+
+    def qp_setup_batch(self, X, theta=None, return_status: bool = False):
+        """A (N, NC, NU) and b (N, NC) for states X (N, NX); failed rows are NaN."""
+        if self.backend == "python":
+            return self._py.qp_setup_batch(X, theta, return_status=return_status)
+        X = np.ascontiguousarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.nx:
+            raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
+        n = X.shape[0]
+        theta = self._theta(theta)
+        A, b = np.empty((n, self.nc, self.nu)), np.empty((n, self.nc))
+        status = np.zeros(n, dtype=np.intc)
+        getattr(self._lib, f"{self.name}_qp_setup_batch")(
+            n, self._ptr(X), self._ptr(theta), self._ptr(A), self._ptr(b),
+            status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        bad = status != 0
+        A[bad], b[bad] = np.nan, np.nan
+        return (A, b, status.astype(int)) if return_status else (A, b)
+
+    def psi_batch(self, X, theta=None, return_status: bool = False):
+        """ψ (N, NC) for states X (N, NX) (computed by the Python module for both backends)."""
+        return self._py.psi_batch(X, theta, return_status=return_status)
+
+    def __repr__(self) -> str:
+        return f"<CompiledObjective {self.name} ({self.backend}) nx={self.nx} nu={self.nu} nc={self.nc}>"
+
+
+_loaded: dict[tuple[str, str], CompiledObjective] = {}
+
+
+def compile_objective(objective, backend: Backend = "python",
+                      cache_dir: str | os.PathLike | None = None) -> CompiledObjective:
+    """Derive, generate and load an objective, through the on-disk cache.
+
+    Parameters
+    ----------
+    objective : Scenario or Objective
+        What to compile; a :class:`~cbfgen.dsl.Scenario` is built first.
+    backend : {"python", "c"}
+        Call the generated Python module, or the generated C built as a shared library.
+    cache_dir : path, optional
+        Where compiled objectives are kept (see :func:`cache_root`).
+
+    Raises
+    ------
+    ObjectiveError
+        For anything wrong with the objective (with its source line).
+    """
+    if backend not in ("python", "c"):
+        raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
+    if not isinstance(objective, Objective):
+        build = getattr(objective, "build", None)
+        if build is None:
+            raise ObjectiveError(f"cannot compile {objective!r}: expected a cbfgen.Scenario")
+        objective = build()
+    key = objective.digest(generator_salt())
+    folder = cache_root(cache_dir) / f"{objective.name}-{key[:20]}"
+    memo = (str(folder), backend)
+    if memo in _loaded:
+        return _loaded[memo]
+    if not (folder / "manifest.json").exists():
+        files = generate(derive(objective))
+        try:
+            write_atomically(folder, files)
+        except OSError:
+            if not (folder / "manifest.json").exists():  # lost a race only if the other won
+                raise
+    _loaded[memo] = CompiledObjective(folder, backend)
+    return _loaded[memo]

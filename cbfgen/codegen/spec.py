@@ -1,0 +1,92 @@
+"""What to generate, independent of the language: the spec the backends print.
+
+A :class:`CodeSpec` holds the ABI (names and order of x, θ, u, constraints) and, per generated
+function, one :class:`Block`: the inputs it reads, one deterministic CSE pass over all of its
+outputs (temporaries ``_tmp0``, ``_tmp1``, …) and the gaps it must check first.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy
+
+from ..derive import Derivation
+
+__all__ = ["Block", "CodeSpec", "build_spec"]
+
+
+@dataclass(frozen=True)
+class Block:
+    """One function body: inputs → guards → temporaries → outputs."""
+
+    inputs: tuple[tuple[str, str, int], ...]  # (name, "x" | "theta", index), only those read
+    guards: tuple[tuple[str, sympy.Expr], ...]  # (human, bumper gap) that must be > 0
+    temporaries: tuple[tuple[sympy.Symbol, sympy.Expr], ...]
+    outputs: tuple[tuple[str, int, sympy.Expr], ...]  # (array, flat index, expression)
+    total_ops: int
+
+
+@dataclass(frozen=True)
+class CodeSpec:
+    """The generated objective's interface and bodies."""
+
+    name: str
+    prefix: str  # upper-case name for macros
+    dt: float
+    states: tuple[str, ...]
+    params: tuple[tuple[str, float], ...]
+    controls: tuple[str, ...]
+    constraints: tuple[str, ...]
+    qp_setup: Block
+    psi: Block
+
+    nx = property(lambda self: len(self.states))
+    np_ = property(lambda self: len(self.params))
+    nu = property(lambda self: len(self.controls))
+    nc = property(lambda self: len(self.constraints))
+
+
+def _block(outputs: list[tuple[str, int, sympy.Expr]], guards, index: dict[str, tuple[str, int]]) -> Block:
+    exprs = [e for _, _, e in outputs]
+    temporaries, reduced = sympy.cse(
+        exprs, symbols=sympy.numbered_symbols("_tmp"), optimizations="basic", order="canonical"
+    )
+    reduced_outputs = tuple((arr, i, e) for (arr, i, _), e in zip(outputs, reduced))
+    used: set[str] = set()
+    for e in [*(t for _, t in temporaries), *reduced, *(g for _, g in guards)]:
+        used |= {s.name for s in e.free_symbols}
+    inputs = tuple(
+        (name, *index[name]) for name in sorted(used & index.keys(), key=lambda n: (index[n][0] == "theta", index[n][1]))
+    )
+    ops = sum(sympy.count_ops(t) for _, t in temporaries) + sum(sympy.count_ops(e) for e in reduced)
+    return Block(inputs, tuple(guards), tuple(temporaries), reduced_outputs, int(ops))
+
+
+def build_spec(derivation: Derivation) -> CodeSpec:
+    """The spec of ``<name>_qp_setup`` (A row-major, then b) and ``<name>_psi``."""
+    obj = derivation.objective
+    states = tuple(s.name for s in obj.state_symbols())
+    params = tuple((p.name, p.default) for p in obj.params)
+    controls = tuple(u.name for u in obj.control_symbols())
+    index = {n: ("x", i) for i, n in enumerate(states)}
+    index.update({n: ("theta", i) for i, (n, _) in enumerate(params)})
+    nu = len(controls)
+    A = derivation.A_matrix()
+    outputs = [("A", r * nu + c, A[r][c]) for r in range(len(A)) for c in range(nu)]
+    outputs += [("b", r, e) for r, e in enumerate(derivation.b_vector())]
+    guards = derivation.guarded_gaps()
+    psi_outputs = [("psi", r, e) for r, e in enumerate(derivation.psi_values())]
+    psi_guards = [(h, g) for h, g in guards if any(
+        s.name.startswith(("f_", "j_")) for c in obj.constraints for s in c.psi.free_symbols
+        if s.name[2:] == h)]
+    return CodeSpec(
+        name=obj.name,
+        prefix=obj.name.upper(),
+        dt=obj.dt,
+        states=states,
+        params=params,
+        controls=controls,
+        constraints=tuple(c.name for c in obj.constraints),
+        qp_setup=_block(outputs, guards, index),
+        psi=_block(psi_outputs, psi_guards, index),
+    )

@@ -1,0 +1,434 @@
+"""What an objective file calls: :class:`Scenario` and its ``robot``, ``human``, ``background``,
+``param`` and ``require``.
+
+An objective file is a Python module that builds one or more :class:`Scenario` objects. ψ is
+written over the cars' handles (``R1.p``, ``H1.v``, ``H1.f``, ``H1.jerk``) and parameters, in
+SymPy (the default) or CasADi (``Scenario(..., symbols="casadi")``); both spellings meet in SymPy
+here, so they produce identical code. Every declaration remembers its file and line, so that
+errors point at what the user wrote.
+"""
+from __future__ import annotations
+
+import keyword
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Literal, Sequence
+
+import sympy
+
+from .casadi_bridge import UnsupportedCasadiOp, is_casadi, sx_to_sympy
+from .errors import ObjectiveError, SourceLocation, caller_location
+from .model import CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, Limits, UserModel, leaders_of, real_symbol
+from .objective import Constraint, Cost, HumanModel, Objective, Param
+
+__all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits"]
+
+_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if "
+    "inline int long register restrict return short signed sizeof static struct switch typedef "
+    "union unsigned void volatile while _Bool _Complex _Imaginary".split()
+)
+# Names the generated functions use for their own arguments and locals.
+_RESERVED = frozenset({"x", "theta", "A", "b", "psi", "u", "n", "i", "k", "status", "np", "math"})
+
+
+def check_identifier(name: Any, what: str, where: SourceLocation | None) -> str:
+    """A name that is a valid identifier in C99 and Python and not one cbfgen uses itself."""
+    if not isinstance(name, str) or not _IDENT.match(name):
+        raise ObjectiveError(
+            f"{what} name {name!r} is not a valid C identifier: use letters, digits and _ "
+            "(starting with a letter)",
+            where,
+        )
+    if name in _C_KEYWORDS or keyword.iskeyword(name) or name in _RESERVED:
+        raise ObjectiveError(f"{what} name {name!r} is reserved: choose another name", where)
+    return name
+
+
+def _finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ObjectiveError(f"{what} must be a finite number, got {value!r}", where)
+    return float(value)
+
+
+@dataclass
+class _Requirement:
+    name: str
+    psi: Any
+    poles: Sequence[float] | None
+    alpha: Sequence[float] | None
+    order: int | None
+    where: SourceLocation | None
+
+
+class CarHandle:
+    """A car as an objective file sees it: symbols ``p``, ``v`` and, for humans, ``f`` and ``jerk``.
+
+    The symbols are SymPy or CasADi SX, as the scenario's spelling.
+    """
+
+    def __init__(self, scenario: "Scenario", car: Car):
+        self._scenario = scenario
+        self._car = car
+
+    name = property(lambda self: self._car.name)
+    kind = property(lambda self: self._car.kind)
+    lane = property(lambda self: self._car.lane)
+
+    @property
+    def p(self):
+        """Position along the lane (m)."""
+        return self._scenario._symbol(f"p_{self.name}")
+
+    @property
+    def v(self):
+        """Speed (m/s)."""
+        return self._scenario._symbol(f"v_{self.name}")
+
+    @property
+    def f(self):
+        """A human's model acceleration f(x) (m/s²); level 2 in the order of ψ."""
+        self._only_human("f")
+        return self._scenario._symbol(f"f_{self.name}")
+
+    @property
+    def jerk(self):
+        """A human's jerk ḟ (m/s³); a ψ containing it is its own constraint (b = 0)."""
+        self._only_human("jerk")
+        return self._scenario._symbol(f"j_{self.name}")
+
+    j = jerk
+
+    @property
+    def a(self):
+        raise ObjectiveError(
+            f"{self.name}.a is the measured acceleration, which only the derivation rules use: "
+            f"write a human's acceleration as {self.name}.f",
+            caller_location(),
+        )
+
+    @property
+    def leader(self) -> "CarHandle | None":
+        """The nearest car ahead in the same lane, from the lanes and positions declared."""
+        name = self._scenario._leaders()[self.name]
+        return None if name is None else self._scenario._handles[name]
+
+    def _only_human(self, attr: str) -> None:
+        if self.kind is not Kind.HUMAN:
+            raise ObjectiveError(
+                f"{self.name} is a {self.kind.value} car: only humans have .{attr}",
+                caller_location(),
+            )
+
+    def __repr__(self) -> str:
+        return f"<{self.kind.value} {self.name} lane {self.lane}>"
+
+
+class _ParamView:
+    """``P.k`` inside a user model: the parameter ``k_<car>`` in the scenario's spelling."""
+
+    def __init__(self, scenario: "Scenario", car: str, names: Sequence[str]):
+        self._scenario, self._car, self._names = scenario, car, tuple(names)
+
+    def __getattr__(self, base: str):
+        if base.startswith("_") or base not in self._names:
+            raise ObjectiveError(
+                f"the model of {self._car} has no parameter {base!r} (it has {list(self._names)})",
+                caller_location(),
+            )
+        return self._scenario._symbol(f"{base}_{self._car}")
+
+
+class Scenario:
+    """A situation of cars on a highway and the influence objectives on it.
+
+    Parameters
+    ----------
+    name : str
+        The objective's name: a C identifier, used for the output folder and every C symbol.
+    lanes : int
+        Number of lanes; lane 1 is the leftmost.
+    dt : float
+        Time step Δt (s) of the discrete rules.
+    ell : float
+        Car length ℓ (m).
+    limits : Limits
+        Robot acceleration and speed limits.
+    cost : {"effort", "nominal"}
+        ``effort``: J = ‖u‖²; ``nominal``: J = ‖u − u_nom‖².
+    symbols : {"sympy", "casadi"}
+        Which library the car and parameter symbols belong to.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        lanes: int = 1,
+        dt: float = 0.01,
+        ell: float = CAR_LENGTH_M,
+        limits: Limits | None = None,
+        cost: Cost = "effort",
+        symbols: Literal["sympy", "casadi"] = "sympy",
+    ):
+        self.where = caller_location()
+        self.name = check_identifier(name, "scenario", self.where)
+        if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
+            raise ObjectiveError(f"lanes must be a positive integer, got {lanes!r}", self.where)
+        self.lanes = lanes
+        self.dt = _finite_number(dt, "dt", self.where)
+        self.ell = _finite_number(ell, "ell", self.where)
+        if self.dt <= 0 or self.ell <= 0:
+            raise ObjectiveError("dt and ell must be positive", self.where)
+        self.limits = limits if limits is not None else Limits()
+        self.limits.validate(self.where)
+        if cost not in ("effort", "nominal"):
+            raise ObjectiveError(f"cost must be 'effort' or 'nominal', got {cost!r}", self.where)
+        self.cost = cost
+        if symbols not in ("sympy", "casadi"):
+            raise ObjectiveError(f"symbols must be 'sympy' or 'casadi', got {symbols!r}", self.where)
+        self.spelling = symbols
+        self._cars: list[Car] = []
+        self._handles: dict[str, CarHandle] = {}
+        self._params: list[Param] = []
+        self._requirements: list[_Requirement] = []
+        self._sx_cache: dict[str, Any] = {}
+
+    # -- declarations ----------------------------------------------------------------------
+    def robot(self, name: str, lane: int, p: float | None = None, v: float | None = None,
+              order: int | None = None) -> CarHandle:
+        """Declare a robot car (controlled by the objective's QP)."""
+        return self._add_car(name, Kind.ROBOT, lane, p, v, order, None)
+
+    def human(self, name: str, lane: int, p: float | None = None, v: float | None = None,
+              order: int | None = None, model: BehaviourModel | None = None) -> CarHandle:
+        """Declare a human-driven car; ``model`` defaults to :meth:`IDM.normal`."""
+        return self._add_car(name, Kind.HUMAN, lane, p, v, order, model or IDM.normal())
+
+    def background(self, name: str, lane: int, p: float | None = None, v: float | None = None,
+                   order: int | None = None) -> CarHandle:
+        """Declare a background car (constant speed, reacts to no one)."""
+        return self._add_car(name, Kind.BACKGROUND, lane, p, v, order, None)
+
+    def param(self, name: str, default: float):
+        """Declare a parameter of θ with its default value; returns its symbol."""
+        where = caller_location()
+        check_identifier(name, "parameter", where)
+        if any(p.name == name for p in self._params):
+            raise ObjectiveError(f"parameter {name!r} is declared twice", where)
+        if re.match(r"^[pvafuj]_", name) and name[2:] in self._handles:
+            raise ObjectiveError(f"parameter {name!r} clashes with a state or control name", where)
+        self._params.append(Param(name, _finite_number(default, f"default of {name}", where), where))
+        return self._symbol(name)
+
+    def require(self, name: str, psi: Any, poles: Sequence[float] | None = None,
+                alpha: Sequence[float] | None = None, order: int | None = None) -> None:
+        """Require ψ ≥ 0.
+
+        Parameters
+        ----------
+        name : str
+            The constraint's name (a C identifier).
+        psi : expression, relational or str
+            ψ in SymPy or CasADi, ``lhs >= rhs`` (meaning lhs − rhs ≥ 0), or a string over the
+            state and parameter names (``"p_R1 - p_H2 - s_min"``).
+        poles : sequence of float, optional
+            b positive poles p_i; α are the coefficients of (s + p_1)…(s + p_b).
+        alpha : sequence of float, optional
+            [α0 … α_{b−1}] directly, instead of poles.
+        order : int, optional
+            The number of derivatives b; default 3 − c (the jerk level).
+        """
+        where = caller_location()
+        check_identifier(name, "constraint", where)
+        if any(r.name == name for r in self._requirements):
+            raise ObjectiveError(f"constraint {name!r} is declared twice", where)
+        if poles is not None and alpha is not None:
+            raise ObjectiveError("give poles= or alpha=, not both", where)
+        if order is not None and (isinstance(order, bool) or not isinstance(order, int) or order < 0):
+            raise ObjectiveError(f"order must be a non-negative integer, got {order!r}", where)
+        for label, values in (("pole", poles), ("alpha", alpha)):
+            for value in values or ():
+                _finite_number(value, label, where)
+        if poles is not None and any(float(p) <= 0 for p in poles):
+            bad = next(p for p in poles if float(p) <= 0)
+            raise ObjectiveError(
+                f"pole {bad} of constraint {name!r} is not positive: CBF poles must be > 0", where
+            )
+        self._requirements.append(_Requirement(name, psi, poles, alpha, order, where))
+
+    # -- resolution ------------------------------------------------------------------------
+    def build(self) -> Objective:
+        """Validate everything declared and resolve it into an :class:`Objective`."""
+        if not self._cars:
+            raise ObjectiveError(f"scenario {self.name!r} declares no cars", self.where)
+        if not any(c.kind is Kind.ROBOT for c in self._cars):
+            raise ObjectiveError(f"scenario {self.name!r} has no robot to control", self.where)
+        if not self._requirements:
+            raise ObjectiveError(
+                f"scenario {self.name!r} has no constraint: add sc.require(name, psi, poles=...)",
+                self.where,
+            )
+        leaders = self._leaders()
+        params = list(self._params)
+        models: dict[str, HumanModel] = {}
+        for car in self._cars:
+            if car.kind is Kind.HUMAN:
+                model, model_params = self._resolve_model(car, leaders)
+                models[car.name] = model
+                params.extend(model_params)
+        known = self._known_symbols(params)
+        constraints = tuple(self._resolve_requirement(r, known) for r in self._requirements)
+        return Objective(
+            name=self.name, lanes=self.lanes, dt=self.dt, ell=self.ell, limits=self.limits,
+            cost=self.cost, cars=tuple(self._cars), leaders=leaders, params=tuple(params),
+            models=models, constraints=constraints, where=self.where,
+        )
+
+    # -- internals -------------------------------------------------------------------------
+    def _add_car(self, name, kind, lane, p, v, order, model) -> CarHandle:
+        where = caller_location()
+        check_identifier(name, "car", where)
+        if name in self._handles:
+            raise ObjectiveError(f"car {name!r} is declared twice", where)
+        if any(prm.name == name for prm in self._params):
+            raise ObjectiveError(f"car {name!r} has the name of a parameter", where)
+        if isinstance(lane, bool) or not isinstance(lane, int) or not 1 <= lane <= self.lanes:
+            raise ObjectiveError(
+                f"car {name}: lane {lane!r} does not exist (the scenario has lanes 1..{self.lanes})",
+                where,
+            )
+        if p is None and order is None:
+            raise ObjectiveError(f"car {name}: give its position p= or its order= in the lane", where)
+        p = None if p is None else _finite_number(p, f"p of {name}", where)
+        v = None if v is None else _finite_number(v, f"v of {name}", where)
+        if order is not None and (isinstance(order, bool) or not isinstance(order, int) or order < 1):
+            raise ObjectiveError(f"car {name}: order must be a positive integer (1 = front)", where)
+        if model is not None and not isinstance(model, BehaviourModel):
+            raise ObjectiveError(f"car {name}: model must be IDM(...) or UserModel(...)", where)
+        car = Car(name, kind, lane, p, v, order, model, where)
+        self._cars.append(car)
+        self._handles[name] = CarHandle(self, car)
+        return self._handles[name]
+
+    def _leaders(self) -> dict[str, str | None]:
+        return leaders_of(self._cars, self.ell)
+
+    def _symbol(self, name: str):
+        if self.spelling == "sympy":
+            return real_symbol(name)
+        if name not in self._sx_cache:
+            import casadi as ca
+
+            self._sx_cache[name] = ca.SX.sym(name)
+        return self._sx_cache[name]
+
+    def _known_symbols(self, params: list[Param]) -> dict[str, sympy.Symbol]:
+        names = [p.name for p in params]
+        for car in self._cars:
+            names += [f"p_{car.name}", f"v_{car.name}"]
+            if car.kind is Kind.HUMAN:
+                names += [f"f_{car.name}", f"j_{car.name}"]
+        return {n: real_symbol(n) for n in names}
+
+    def _to_sympy(self, value: Any, known: dict[str, sympy.Symbol], what: str,
+                  where: SourceLocation | None) -> sympy.Expr:
+        """Any spelling of an expression, into SymPy, with unknown names reported."""
+        if isinstance(value, str):
+            try:
+                expr = sympy.parse_expr(value, local_dict=dict(known), evaluate=True)
+            except Exception as exc:  # SymPy raises many types for unparsable text
+                raise ObjectiveError(f"{what}: cannot parse {value!r} ({exc})", where) from None
+        elif is_casadi(value):
+            table = _OnDemandSymbols()
+            try:
+                expr = sx_to_sympy(value, table)
+            except UnsupportedCasadiOp as exc:
+                raise ObjectiveError(f"{what}: {exc}", where) from None
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            expr = sympy.sympify(value)
+        elif isinstance(value, (sympy.Basic,)):
+            expr = value
+        else:
+            raise ObjectiveError(f"{what}: expected a SymPy or CasADi expression, got {value!r}", where)
+        if isinstance(expr, sympy.core.relational.Relational):
+            if isinstance(expr, (sympy.GreaterThan, sympy.StrictGreaterThan)):
+                expr = expr.lhs - expr.rhs
+            elif isinstance(expr, (sympy.LessThan, sympy.StrictLessThan)):
+                expr = expr.rhs - expr.lhs
+            else:
+                raise ObjectiveError(f"{what}: only >= and <= comparisons can express ψ ≥ 0", where)
+        if not isinstance(expr, sympy.Expr):
+            raise ObjectiveError(f"{what}: {expr!r} is not a scalar expression", where)
+        # Canonical symbols: a user's own sympy.Symbol("p_R1") is the same as R1.p.
+        expr = expr.xreplace({s: real_symbol(s.name) for s in expr.free_symbols})
+        self._check_names(expr, known, what, where)
+        return expr
+
+    def _check_names(self, expr, known, what, where) -> None:
+        for sym in sorted(expr.free_symbols, key=lambda s: s.name):
+            if sym.name in known:
+                continue
+            head, _, car = sym.name.partition("_")
+            if head == "a" and car in self._handles:
+                hint = f"measured accelerations cannot appear here: use {car}.f for a human's"
+            elif head == "u" and car in self._handles:
+                hint = "robot controls cannot appear in ψ: constrain the robot's state instead"
+            elif head in ("f", "j") and car in self._handles:
+                hint = f"{car} is not a human, so it has no {head}_{car}"
+            else:
+                cars = ", ".join(self._handles) or "none"
+                prm = ", ".join(p for p in known if not re.match(r"^[pvfj]_", p)) or "none"
+                hint = f"declare it first (cars: {cars}; parameters: {prm})"
+            raise ObjectiveError(f"{what}: unknown car or parameter {sym.name!r}; {hint}", where)
+
+    def _resolve_model(self, car: Car, leaders) -> tuple[HumanModel, list[Param]]:
+        model = car.model
+        defaults = model.parameter_defaults()
+        params = []
+        for base, default in defaults.items():
+            check_identifier(base, f"model parameter of {car.name}", car.where)
+            params.append(Param(f"{base}_{car.name}", float(default), car.where, car.name, base))
+        names = tuple(p.name for p in params)
+        leader = leaders[car.name]
+        leader_symbols = None if leader is None else self._handles[leader]._car.symbols
+        if isinstance(model, IDM):
+            psyms = {base: real_symbol(f"{base}_{car.name}") for base in defaults}
+            expr = model.acceleration(car.symbols, leader_symbols, psyms, self.ell)
+            gap = model.gap(car.symbols, leader_symbols, self.ell)
+        elif isinstance(model, UserModel):
+            view = _ParamView(self, car.name, list(defaults))
+            try:
+                raw = model.fn(self._handles[car.name], view)
+            except ObjectiveError:
+                raise
+            except Exception as exc:
+                raise ObjectiveError(f"the model of {car.name} failed: {exc}", car.where) from None
+            states = {f"{k}_{c.name}": real_symbol(f"{k}_{c.name}") for c in self._cars for k in "pv"}
+            allowed = {**states, **{n: real_symbol(n) for n in names},
+                       **{p.name: real_symbol(p.name) for p in self._params}}
+            expr = self._to_sympy(raw, allowed, f"model of {car.name}", car.where)
+            gap = None
+        else:  # pragma: no cover - BehaviourModel subclasses are ours
+            raise ObjectiveError(f"unsupported model for {car.name}", car.where)
+        return HumanModel(car.name, model.type_name, names, expr, gap), params
+
+    def _resolve_requirement(self, req: _Requirement, known) -> Constraint:
+        psi = self._to_sympy(req.psi, known, f"constraint {req.name!r}", req.where)
+        return Constraint(
+            name=req.name,
+            psi=psi,
+            alpha=None if req.alpha is None else tuple(float(a) for a in req.alpha),
+            poles=None if req.poles is None else tuple(float(p) for p in req.poles),
+            order=req.order,
+            where=req.where,
+        )
+
+
+class _OnDemandSymbols(dict):
+    """Symbol table for the CasADi bridge: every SX name maps to the same-named SymPy symbol;
+    names are checked afterwards against what the scenario declared."""
+
+    def __missing__(self, name: str) -> sympy.Symbol:
+        return real_symbol(name)

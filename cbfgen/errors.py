@@ -1,0 +1,72 @@
+"""Errors a user can cause, each pointing at the line of the objective file responsible.
+
+Everything the user can get wrong raises :class:`ObjectiveError`. The command line prints it as
+one line ``FILE:LINE: message`` and exits with status 2; the Python API lets it propagate.
+"""
+from __future__ import annotations
+
+import inspect
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["ObjectiveError", "DerivationError", "SourceLocation", "caller_location"]
+
+
+@dataclass(frozen=True)
+class SourceLocation:
+    """Where in an objective file a declaration was made."""
+
+    file: str
+    line: int
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}"
+
+
+class ObjectiveError(ValueError):
+    """A problem with an objective, attributed to a file and line when known.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong and what to do about it, in one sentence.
+    where : SourceLocation, optional
+        The declaration responsible.
+    """
+
+    def __init__(self, message: str, where: SourceLocation | None = None):
+        super().__init__(message)
+        self.message = message
+        self.where = where
+
+    def __str__(self) -> str:
+        return f"{self.where}: {self.message}" if self.where else self.message
+
+
+class DerivationError(ObjectiveError):
+    """The rules of DESIGN §3 cannot turn a constraint into an affine constraint on u."""
+
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def caller_location() -> SourceLocation | None:
+    """The first stack frame outside the cbfgen package: the user's declaration.
+
+    Objective files are plain Python, so the line a user wrote is found by walking up the stack
+    past our own frames, instead of asking every user to pass a line number.
+    """
+    frame = inspect.currentframe()
+    try:
+        while frame is not None:
+            filename = frame.f_code.co_filename
+            try:
+                inside = Path(filename).resolve().is_relative_to(_PACKAGE_DIR)
+            except (OSError, ValueError):
+                inside = False
+            if not inside and not filename.startswith("<frozen"):
+                return SourceLocation(filename, frame.f_lineno)
+            frame = frame.f_back
+        return None
+    finally:
+        del frame

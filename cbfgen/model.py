@@ -1,0 +1,251 @@
+"""The model of the situation (DESIGN §2): cars, kinds, lanes, leaders, behaviour models.
+
+Everything here is symbolic (SymPy). The state of car ``k`` is ``p_k`` (m), ``v_k`` (m/s) and
+``a_k`` (m/s², the *measured* acceleration applied in the last step). Robots have a control
+``u_k``; humans have a model acceleration ``f_k`` and its time derivative, the jerk ``j_k``.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import sympy
+
+from .errors import ObjectiveError, SourceLocation
+
+__all__ = [
+    "Kind",
+    "CarSymbols",
+    "Car",
+    "Limits",
+    "IDM",
+    "UserModel",
+    "BehaviourModel",
+    "leaders_of",
+    "real_symbol",
+    "CAR_LENGTH_M",
+]
+
+#: Car length ℓ (m), DESIGN §2.
+CAR_LENGTH_M = 5.0
+
+
+def real_symbol(name: str) -> sympy.Symbol:
+    """The one way cbfgen makes a symbol, so that equal names are equal symbols."""
+    return sympy.Symbol(name, real=True)
+
+
+class Kind(enum.Enum):
+    """What drives a car: a human (reacts to others), a robot (controlled), background (constant)."""
+
+    HUMAN = "human"
+    ROBOT = "robot"
+    BACKGROUND = "background"
+
+
+@dataclass(frozen=True)
+class CarSymbols:
+    """The SymPy symbols of one car's state, and its control or model acceleration."""
+
+    name: str
+    kind: Kind
+    p: sympy.Symbol
+    v: sympy.Symbol
+    a: sympy.Symbol
+    u: sympy.Symbol | None = None  # robots only
+    f: sympy.Symbol | None = None  # humans only: the model acceleration f_k(x)
+    j: sympy.Symbol | None = None  # humans only: its time derivative (jerk)
+
+    @classmethod
+    def of(cls, name: str, kind: Kind) -> "CarSymbols":
+        """Symbols ``p_<name>``, ``v_<name>``, ``a_<name>`` and ``u_``/``f_``/``j_`` as the kind has."""
+        robot, human = kind is Kind.ROBOT, kind is Kind.HUMAN
+        return cls(
+            name=name,
+            kind=kind,
+            p=real_symbol(f"p_{name}"),
+            v=real_symbol(f"v_{name}"),
+            a=real_symbol(f"a_{name}"),
+            u=real_symbol(f"u_{name}") if robot else None,
+            f=real_symbol(f"f_{name}") if human else None,
+            j=real_symbol(f"j_{name}") if human else None,
+        )
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Robot limits of DESIGN §4 (the defaults of every paper scenario)."""
+
+    a_min: float = -4.0  # m/s²
+    a_max: float = 2.0  # m/s²
+    v_min: float = 0.0  # m/s
+    v_max: float = 35.0  # m/s
+
+    def validate(self, where: SourceLocation | None) -> None:
+        values = (self.a_min, self.a_max, self.v_min, self.v_max)
+        if not all(isinstance(x, (int, float)) and abs(x) < float("inf") for x in values):
+            raise ObjectiveError("robot limits must be finite numbers", where)
+        if not (self.a_min < 0.0 < self.a_max):
+            raise ObjectiveError(
+                f"robot acceleration limits need a_min < 0 < a_max, got [{self.a_min}, {self.a_max}]",
+                where,
+            )
+        if not self.v_min < self.v_max:
+            raise ObjectiveError(
+                f"robot speed limits need v_min < v_max, got [{self.v_min}, {self.v_max}]", where
+            )
+
+
+class BehaviourModel:
+    """Base of the human longitudinal models: named parameters with defaults, and a type name."""
+
+    type_name: str = "model"
+
+    def parameter_defaults(self) -> dict[str, float]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class IDM(BehaviourModel):
+    """The Intelligent Driver Model, DESIGN §2.
+
+    ``f = a_max (1 - (v/v0)^δ - (s*/s)²)``, ``s* = s0 + v T + v Δv / (2 sqrt(a_max b_max))``,
+    ``s = p_leader - p - ℓ``, ``Δv = v - v_leader``. Without a leader only the free-road term is
+    left. δ is a structural constant (an integer exponent keeps the code cheap); the other five
+    values are parameters ``<name>_<car>`` of the compiled objective, these being their defaults.
+    """
+
+    v0: float = 35.0  # desired speed, m/s
+    T: float = 1.5  # time headway, s
+    s0: float = 2.0  # jam distance, m
+    a_max: float = 1.4  # maximum acceleration, m/s²
+    b_max: float = 2.0  # comfortable deceleration, m/s²
+    delta: int = 4  # acceleration exponent
+
+    type_name = "IDM"
+
+    @classmethod
+    def normal(cls, v0: float = 35.0) -> "IDM":
+        """The normal driver of DESIGN §6 (Sunberg, Ho & Kochenderfer 2017)."""
+        return cls(v0=v0, T=1.5, s0=2.0, a_max=1.4, b_max=2.0)
+
+    @classmethod
+    def aggressive(cls, v0: float = 38.9) -> "IDM":
+        """The aggressive driver of DESIGN §6."""
+        return cls(v0=v0, T=1.0, s0=1.0, a_max=2.0, b_max=3.0)
+
+    def parameter_defaults(self) -> dict[str, float]:
+        return {"v0": self.v0, "T": self.T, "s0": self.s0, "a_max": self.a_max, "b_max": self.b_max}
+
+    def acceleration(
+        self,
+        me: CarSymbols,
+        leader: CarSymbols | None,
+        params: Mapping[str, sympy.Symbol],
+        ell: float,
+    ) -> sympy.Expr:
+        """The model acceleration of ``me`` as a SymPy expression."""
+        P = params
+        free_road = P["a_max"] * (1 - (me.v / P["v0"]) ** self.delta)
+        if leader is None:
+            return free_road
+        gap = leader.p - me.p - sympy.Float(ell)
+        s_star = P["s0"] + me.v * P["T"] + me.v * (me.v - leader.v) / (
+            2 * sympy.sqrt(P["a_max"] * P["b_max"])
+        )
+        return free_road - P["a_max"] * (s_star / gap) ** 2
+
+    def gap(self, me: CarSymbols, leader: CarSymbols | None, ell: float) -> sympy.Expr | None:
+        """The bumper gap the model divides by (must stay positive), or None without a leader."""
+        return None if leader is None else leader.p - me.p - sympy.Float(ell)
+
+
+@dataclass(frozen=True)
+class UserModel(BehaviourModel):
+    """A user-written longitudinal model.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(me, P)`` returns the acceleration as a SymPy or CasADi expression (the scenario's
+        spelling). ``me`` is the car's handle (``me.p``, ``me.v``, ``me.leader``, which may be
+        None); ``P`` gives the model's parameters by attribute (``P.k``). Any other car's state
+        may be used through its handle, so models of several cars work.
+    params : mapping of str to float
+        Parameter names and defaults; they become ``<name>_<car>`` in the compiled objective.
+    name : str
+        The model type recorded in the manifest.
+    """
+
+    fn: Callable = field(compare=False)
+    params: Mapping[str, float] = field(default_factory=dict)
+    name: str = "user"
+
+    @property
+    def type_name(self) -> str:  # type: ignore[override]
+        return self.name
+
+    def parameter_defaults(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.params.items()}
+
+
+@dataclass
+class Car:
+    """A declared car: who drives it, where it is, and (for humans) its model."""
+
+    name: str
+    kind: Kind
+    lane: int
+    p: float | None  # initial position, m
+    v: float | None  # initial speed, m/s
+    order: int | None  # 1 = front of its lane, when no position is given
+    model: BehaviourModel | None
+    where: SourceLocation | None
+    symbols: CarSymbols = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.symbols = CarSymbols.of(self.name, self.kind)
+
+
+def leaders_of(cars: list[Car], ell: float = CAR_LENGTH_M) -> dict[str, str | None]:
+    """Who follows whom: the nearest car ahead in the same lane (DESIGN §2).
+
+    Cars are ordered in a lane by position, or by ``order`` (1 = front) in lanes declared without
+    positions. Two cars of one lane closer than a car length are an error.
+    """
+    by_lane: dict[int, list[Car]] = {}
+    for car in cars:
+        by_lane.setdefault(car.lane, []).append(car)
+    leaders: dict[str, str | None] = {}
+    for lane, members in sorted(by_lane.items()):
+        with_p = [c for c in members if c.p is not None]
+        if with_p and len(with_p) != len(members):
+            bad = next(c for c in members if c.p is None)
+            raise ObjectiveError(
+                f"lane {lane} mixes positions and order: give car {bad.name} a position p=",
+                bad.where,
+            )
+        if with_p:
+            ranked = sorted(members, key=lambda c: -float(c.p))  # front first
+            for ahead, behind in zip(ranked, ranked[1:]):
+                if float(ahead.p) - float(behind.p) < ell:
+                    raise ObjectiveError(
+                        f"cars {ahead.name} and {behind.name} overlap in lane {lane} "
+                        f"(positions {ahead.p} and {behind.p} are less than a car length "
+                        f"{ell} m apart)",
+                        behind.where,
+                    )
+        else:
+            ranked = sorted(members, key=lambda c: c.order)
+            for ahead, behind in zip(ranked, ranked[1:]):
+                if ahead.order == behind.order:
+                    raise ObjectiveError(
+                        f"cars {ahead.name} and {behind.name} are in the same place in lane "
+                        f"{lane} (both order={ahead.order})",
+                        behind.where,
+                    )
+        leaders[ranked[0].name] = None
+        for ahead, behind in zip(ranked, ranked[1:]):
+            leaders[behind.name] = ahead.name
+    return {car.name: leaders[car.name] for car in cars}
