@@ -47,6 +47,13 @@ def check_identifier(name: Any, what: str, where: SourceLocation | None) -> str:
     return name
 
 
+def canonical_numbers(expr: sympy.Expr) -> sympy.Expr:
+    """Integer-valued floats as integers: ``x - 5.0`` (SymPy) and ``x - 5`` (either, or a
+    CasADi constant) must be one expression, so that both spellings generate one code."""
+    floats = {f: sympy.Integer(int(f)) for f in expr.atoms(sympy.Float) if float(f).is_integer()}
+    return expr.xreplace(floats) if floats else expr
+
+
 def _finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ObjectiveError(f"{what} must be a finite number, got {value!r}", where)
@@ -362,7 +369,7 @@ class Scenario:
         if not isinstance(expr, sympy.Expr):
             raise ObjectiveError(f"{what}: {expr!r} is not a scalar expression", where)
         # Canonical symbols: a user's own sympy.Symbol("p_R1") is the same as R1.p.
-        expr = expr.xreplace({s: real_symbol(s.name) for s in expr.free_symbols})
+        expr = canonical_numbers(expr.xreplace({s: real_symbol(s.name) for s in expr.free_symbols}))
         self._check_names(expr, known, what, where)
         return expr
 
@@ -388,15 +395,16 @@ class Scenario:
         defaults = model.parameter_defaults()
         params = []
         for base, default in defaults.items():
-            check_identifier(base, f"model parameter of {car.name}", car.where)
+            check_identifier(f"{base}_{car.name}", f"model parameter of {car.name}", car.where)
             params.append(Param(f"{base}_{car.name}", float(default), car.where, car.name, base))
         names = tuple(p.name for p in params)
         leader = leaders[car.name]
         leader_symbols = None if leader is None else self._handles[leader]._car.symbols
         if isinstance(model, IDM):
             psyms = {base: real_symbol(f"{base}_{car.name}") for base in defaults}
-            expr = model.acceleration(car.symbols, leader_symbols, psyms, self.ell)
+            expr = canonical_numbers(model.acceleration(car.symbols, leader_symbols, psyms, self.ell))
             gap = model.gap(car.symbols, leader_symbols, self.ell)
+            gap = None if gap is None else canonical_numbers(gap)
         elif isinstance(model, UserModel):
             view = _ParamView(self, car.name, list(defaults))
             try:
