@@ -20,7 +20,7 @@ class UnsupportedCasadiOp(ValueError):
 
 def is_casadi(value: Any) -> bool:
     """True for a CasADi SX (or DM) value, without importing CasADi when it is not in use."""
-    return type(value).__module__.startswith("casadi")
+    return (getattr(type(value), "__module__", None) or "").startswith("casadi")
 
 
 def _number(value: float) -> sympy.Expr:

@@ -260,12 +260,26 @@ class _Deriver:
                     "linear in the robots' states at the level the controls enter",
                     c.where,
                 )
-        if all(sympy.simplify(a) == 0 for a in concrete):
+        if all(_is_zero(a) for a in concrete):
             raise DerivationError(
                 f"no robot can influence constraint {c.name!r}: its CBF row does not depend on "
                 "any robot control (ψ involves no robot and no human whose model depends on one)",
                 c.where,
             )
+
+
+def _is_zero(expr: sympy.Expr) -> bool:
+    """Identically zero? Structural zero first; otherwise evaluate at a few fixed generic points
+    (cheap), and only if it vanishes at all of them ask SymPy's simplify to be sure."""
+    if expr == 0:
+        return True
+    symbols = sorted(expr.free_symbols, key=lambda s: s.name)
+    for k in range(3):
+        point = {s: sympy.Float(1.3 + 0.37 * i + 0.91 * k) for i, s in enumerate(symbols)}
+        value = expr.xreplace(point).evalf()
+        if not value.is_number or abs(complex(value)) > 1e-12:
+            return False
+    return sympy.simplify(expr) == 0
 
 
 def _pretty(sym: sympy.Symbol) -> str:

@@ -54,6 +54,33 @@ def canonical_numbers(expr: sympy.Expr) -> sympy.Expr:
     return expr.xreplace(floats) if floats else expr
 
 
+#: Functions a ψ or a model may use: smooth, with derivatives among themselves, printable in
+#: C99 (libm) and numpy.
+SMOOTH_FUNCTIONS = (sympy.exp, sympy.log, sympy.sin, sympy.cos, sympy.tan, sympy.atan, sympy.tanh)
+
+
+def _check_smooth(expr: sympy.Expr, what: str, where: SourceLocation | None) -> None:
+    """Only real, finite constants and smooth functions: the derivation differentiates ψ
+    three times, and the printers must be able to emit every term."""
+    if expr.has(sympy.zoo, sympy.oo, -sympy.oo, sympy.nan):
+        raise ObjectiveError(f"{what}: the expression is infinite or undefined (a division by zero?)", where)
+    if expr.has(sympy.I):
+        raise ObjectiveError(f"{what}: the expression is complex (it contains I)", where)
+    for fn in sorted(expr.atoms(sympy.Function), key=str):
+        if isinstance(fn, SMOOTH_FUNCTIONS):
+            continue
+        name = type(fn).__name__
+        if isinstance(fn, sympy.core.function.AppliedUndef):
+            hint = f"{name} is an undefined function: write it out as an expression"
+        elif isinstance(fn, (sympy.Abs, sympy.Min, sympy.Max, sympy.sign, sympy.Heaviside, sympy.Piecewise)):
+            hint = (f"{name} is not differentiable everywhere, and CBFs need a smooth psi: split "
+                    "it into several constraints (|e| <= c is c - e >= 0 and c + e >= 0)")
+        else:
+            allowed = ", ".join(f.__name__ for f in SMOOTH_FUNCTIONS)
+            hint = f"{name} is not supported (use sqrt, powers, {allowed})"
+        raise ObjectiveError(f"{what}: {hint}", where)
+
+
 def _finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ObjectiveError(f"{what} must be a finite number, got {value!r}", where)
@@ -353,6 +380,8 @@ class Scenario:
                 expr = sx_to_sympy(value, table)
             except UnsupportedCasadiOp as exc:
                 raise ObjectiveError(f"{what}: {exc}", where) from None
+            except TypeError as exc:  # e.g. a comparison nested inside arithmetic
+                raise ObjectiveError(f"{what}: cannot use this CasADi expression ({exc})", where) from None
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             expr = sympy.sympify(value)
         elif isinstance(value, (sympy.Basic,)):
@@ -368,6 +397,7 @@ class Scenario:
                 raise ObjectiveError(f"{what}: only >= and <= comparisons can express ψ ≥ 0", where)
         if not isinstance(expr, sympy.Expr):
             raise ObjectiveError(f"{what}: {expr!r} is not a scalar expression", where)
+        _check_smooth(expr, what, where)
         # Canonical symbols: a user's own sympy.Symbol("p_R1") is the same as R1.p.
         expr = canonical_numbers(expr.xreplace({s: real_symbol(s.name) for s in expr.free_symbols}))
         self._check_names(expr, known, what, where)

@@ -17,10 +17,10 @@ class SourceLocation:
     """Where in an objective file a declaration was made."""
 
     file: str
-    line: int
+    line: int | None  # None: the problem is with the file itself
 
     def __str__(self) -> str:
-        return f"{self.file}:{self.line}"
+        return self.file if self.line is None else f"{self.file}:{self.line}"
 
 
 class ObjectiveError(ValueError):
@@ -40,7 +40,8 @@ class ObjectiveError(ValueError):
         self.where = where
 
     def __str__(self) -> str:
-        return f"{self.where}: {self.message}" if self.where else self.message
+        message = " ".join(self.message.split())  # always one line
+        return f"{self.where}: {message}" if self.where else message
 
 
 class DerivationError(ObjectiveError):

@@ -43,8 +43,10 @@ def load_objective_file(path: str) -> LoadedFile:
         runs, a file without a scenario, or any problem in the objectives themselves.
     """
     file = Path(path)
+    if file.is_dir():
+        raise ObjectiveError("is a folder, not an objective file", SourceLocation(path, None))
     if not file.is_file():
-        raise ObjectiveError("no such objective file", SourceLocation(path, 0))
+        raise ObjectiveError("no such objective file", SourceLocation(path, None))
     source = file.read_bytes()
     try:
         code = compile(source, path, "exec")
@@ -57,6 +59,9 @@ def load_objective_file(path: str) -> LoadedFile:
         exec(code, module.__dict__)
     except ObjectiveError:
         raise
+    except SystemExit as exc:
+        raise ObjectiveError(f"the file exits (sys.exit({exc.code!r})) instead of defining an objective",
+                             SourceLocation(path, _line_in(path, exc))) from None
     except Exception as exc:  # any error in user code is reported at its line, without traceback
         message = f"{type(exc).__name__}: {exc}"
         raise ObjectiveError(message, SourceLocation(path, _line_in(path, exc))) from None

@@ -188,21 +188,42 @@ CASES = [
         H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
         g = sympy.Function("g")
         sc.require("gap", g(R1.p - H1.p) - 10, poles=[1.0, 2.0, 3.0])  # <-- error
-        """, ""),
+        """, "undefined function"),
+    # the same function as the whole psi: its class has __module__ None
+    Case("psi_is_undefined_function", """
+        sc = Scenario("bad", lanes=1)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        g = sympy.Function("g")
+        sc.require("gap", g(R1.p - H1.p), poles=[1.0, 2.0, 3.0])  # <-- error
+        """, "undefined function"),
     # |gap|: its derivatives bring sign() and DiracDelta, which have no code
     Case("psi_abs", """
         sc = Scenario("bad", lanes=1)
         R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
         H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
         sc.require("gap", sympy.Abs(R1.p - H1.p) - 10, poles=[1.0, 2.0, 3.0])  # <-- error
-        """, ""),
+        """, "differentiable"),
     # a division by zero in SymPy gives zoo (complex infinity), not an exception
     Case("psi_divided_by_zero", """
         sc = Scenario("bad", lanes=1)
         R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
         H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
         sc.require("gap", (R1.p - H1.p) / 0, poles=[1.0, 2.0, 3.0])  # <-- error
-        """, ""),
+        """, "infinite"),
+    # a complex constant
+    Case("psi_complex", """
+        sc = Scenario("bad", lanes=1)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - sympy.I, poles=[1.0, 2.0, 3.0])  # <-- error
+        """, "complex"),
+    # sys.exit in the file is an error at its line, not a silent exit code
+    Case("sys_exit", """
+        import sys
+        sc = Scenario("bad", lanes=1)
+        sys.exit(3)  # <-- error
+        """, "exit"),
     # an exception whose message spans lines must still give one line
     Case("multiline_exception_message", """
         sc = Scenario("bad", lanes=1)
@@ -325,7 +346,7 @@ def test_missing_file(tmp_path):
     """(13) A file that does not exist: one line naming it (there is no statement to point at)."""
     proc = run_compile(["nowhere/missing.py"], "out", tmp_path)
     line = assert_one_line_error(proc, "nowhere/missing.py:", "no such")
-    assert re.match(r"^nowhere/missing\.py:\d+: \S", line), line
+    assert re.match(r"^nowhere/missing\.py: \S", line), line  # no line: it names the file only
     assert not (tmp_path / "out").exists()
 
 
