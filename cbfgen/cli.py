@@ -6,6 +6,7 @@ written unless every file compiles.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -48,6 +49,7 @@ def _compile_command(args: argparse.Namespace) -> int:
         raise ObjectiveError(f"cannot write to output folder {out}: {exc.strerror}") from None
     for name, (path, files, derivation) in results.items():
         write_atomically(out / name, files)
+    for name, (path, files, derivation) in results.items():  # only once everything is written
         print(_summary(name, derivation, out / name))
     return 0
 
@@ -125,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stdout = open(os.devnull, "w")
+        return 0
 
 
 if __name__ == "__main__":

@@ -54,6 +54,19 @@ def canonical_numbers(expr: sympy.Expr) -> sympy.Expr:
     return expr.xreplace(floats) if floats else expr
 
 
+def _unique_ignoring_case(what: str, names: list[tuple[str, SourceLocation | None]]) -> None:
+    """The C macros are upper case (M1_X_P_R1), so R1 and r1 would collide there."""
+    seen: dict[str, str] = {}
+    for name, where in names:
+        if name.upper() in seen and seen[name.upper()] != name:
+            raise ObjectiveError(
+                f"{what} names {seen[name.upper()]!r} and {name!r} differ only in case, which the "
+                "generated C macros cannot tell apart: rename one",
+                where,
+            )
+        seen.setdefault(name.upper(), name)
+
+
 #: Functions a ψ or a model may use: smooth, with derivatives among themselves, printable in
 #: C99 (libm) and numpy.
 SMOOTH_FUNCTIONS = (sympy.exp, sympy.log, sympy.sin, sympy.cos, sympy.tan, sympy.atan, sympy.tanh)
@@ -312,6 +325,9 @@ class Scenario:
                 model, model_params = self._resolve_model(car, leaders)
                 models[car.name] = model
                 params.extend(model_params)
+        _unique_ignoring_case("car", [(c.name, c.where) for c in self._cars])
+        _unique_ignoring_case("parameter", [(p.name, p.where) for p in params])
+        _unique_ignoring_case("constraint", [(r.name, r.where) for r in self._requirements])
         known = self._known_symbols(params)
         constraints = tuple(self._resolve_requirement(r, known) for r in self._requirements)
         return Objective(

@@ -218,6 +218,14 @@ CASES = [
         H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
         sc.require("gap", R1.p - H1.p - sympy.I, poles=[1.0, 2.0, 3.0])  # <-- error
         """, "complex"),
+    # names the upper-case C macros could not tell apart
+    Case("names_differ_in_case", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        r1 = sc.robot("r1", lane=2, p=0.0, v=15.0)  # <-- error
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        """, "case"),
     # sys.exit in the file is an error at its line, not a silent exit code
     Case("sys_exit", """
         import sys
