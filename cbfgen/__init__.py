@@ -6,10 +6,10 @@ An objective file declares a :class:`Scenario` of cars and its constraints Ïˆ â‰
 """
 __version__ = "0.1.0"
 
-from .dsl import IDM, Limits, Scenario, UserModel  # noqa: E402
+from .dsl import IDM, LaneChange, Limits, Scenario, UserModel  # noqa: E402
 from .errors import DerivationError, ObjectiveError  # noqa: E402
 
-__all__ = ["Scenario", "IDM", "UserModel", "Limits", "ObjectiveError", "DerivationError",
+__all__ = ["Scenario", "IDM", "UserModel", "Limits", "LaneChange", "ObjectiveError", "DerivationError",
            "compile", "__version__"]
 
 

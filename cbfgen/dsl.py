@@ -9,6 +9,7 @@ errors point at what the user wrote.
 """
 from __future__ import annotations
 
+import dataclasses
 import keyword
 import math
 import re
@@ -19,10 +20,11 @@ import sympy
 
 from .casadi_bridge import UnsupportedCasadiOp, is_casadi, sx_to_sympy
 from .errors import ObjectiveError, SourceLocation, caller_location
-from .model import CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, Limits, UserModel, leaders_of, real_symbol
+from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Limits, SimulationSpec,
+                    UserModel, leaders_of, real_symbol)
 from .objective import Constraint, Cost, HumanModel, Objective, Param
 
-__all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits"]
+__all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
 
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset(
@@ -241,6 +243,7 @@ class Scenario:
         self._params: list[Param] = []
         self._requirements: list[_Requirement] = []
         self._sx_cache: dict[str, Any] = {}
+        self.simulation: SimulationSpec | None = None
 
     # -- declarations ----------------------------------------------------------------------
     def robot(self, name: str, lane: int, p: float | None = None, v: float | None = None,
@@ -249,9 +252,13 @@ class Scenario:
         return self._add_car(name, Kind.ROBOT, lane, p, v, order, None)
 
     def human(self, name: str, lane: int, p: float | None = None, v: float | None = None,
-              order: int | None = None, model: BehaviourModel | None = None) -> CarHandle:
-        """Declare a human-driven car; ``model`` defaults to :meth:`IDM.normal`."""
-        return self._add_car(name, Kind.HUMAN, lane, p, v, order, model or IDM.normal())
+              order: int | None = None, model: BehaviourModel | None = None,
+              lane_change: LaneChange | None = None) -> CarHandle:
+        """Declare a human-driven car; ``model`` defaults to :meth:`IDM.normal` and
+        ``lane_change`` to ``LaneChange()`` (s_min = 10 m, Δv_th = 3 m/s)."""
+        handle = self._add_car(name, Kind.HUMAN, lane, p, v, order, model or IDM.normal())
+        handle._car.lane_change = lane_change if lane_change is not None else LaneChange()
+        return handle
 
     def background(self, name: str, lane: int, p: float | None = None, v: float | None = None,
                    order: int | None = None) -> CarHandle:
@@ -305,9 +312,46 @@ class Scenario:
             )
         self._requirements.append(_Requirement(name, psi, poles, alpha, order, where))
 
+    def simulate(self, horizon: float, targets: dict | None = None, incentive: bool = True,
+                 after: str = "hold") -> None:
+        """How ``cbfgen simulate`` runs this scenario; see :class:`SimulationSpec`.
+
+        ``targets`` maps humans (handles or names) to the lane the objective moves them to.
+        """
+        where = caller_location()
+        horizon = _finite_number(horizon, "horizon", where)
+        if horizon <= 0:
+            raise ObjectiveError(f"horizon must be positive, got {horizon}", where)
+        if after not in ("hold", "idm", "continue"):
+            raise ObjectiveError(f"after must be 'hold', 'idm' or 'continue', got {after!r}", where)
+        resolved = {}
+        for who, lane in (targets or {}).items():
+            name = who.name if isinstance(who, CarHandle) else who
+            if name not in self._handles or self._handles[name].kind is not Kind.HUMAN:
+                raise ObjectiveError(f"target {name!r} is not a declared human", where)
+            if isinstance(lane, bool) or not isinstance(lane, int) or not 1 <= lane <= self.lanes:
+                raise ObjectiveError(f"target lane {lane!r} of {name} does not exist", where)
+            resolved[name] = lane
+        self.simulation = SimulationSpec(horizon, resolved, bool(incentive), after, where=where)
+
     # -- resolution ------------------------------------------------------------------------
-    def build(self) -> Objective:
-        """Validate everything declared and resolve it into an :class:`Objective`."""
+    def build(self, lanes: dict[str, int] | None = None,
+              positions: dict[str, float] | None = None) -> Objective:
+        """Validate everything declared and resolve it into an :class:`Objective`.
+
+        ``lanes`` and ``positions`` override the declared ones (for the leader relations of a
+        topology met during a simulation); the constraints are unchanged.
+        """
+        if lanes or positions:
+            saved = self._cars
+            self._cars = [dataclasses.replace(c, lane=(lanes or {}).get(c.name, c.lane),
+                                              p=(positions or {}).get(c.name, c.p), order=None
+                                              if positions else c.order)
+                          for c in saved]
+            try:
+                return self.build()
+            finally:
+                self._cars = saved
         if not self._cars:
             raise ObjectiveError(f"scenario {self.name!r} declares no cars", self.where)
         if not any(c.kind is Kind.ROBOT for c in self._cars):

@@ -23,6 +23,8 @@ __all__ = [
     "UserModel",
     "BehaviourModel",
     "leaders_of",
+    "LaneChange",
+    "SimulationSpec",
     "real_symbol",
     "CAR_LENGTH_M",
 ]
@@ -190,6 +192,44 @@ class UserModel(BehaviourModel):
         return {k: float(v) for k, v in self.params.items()}
 
 
+@dataclass(frozen=True)
+class LaneChange:
+    """A human's lane-change rule of DESIGN §2 (centre-to-centre distances)."""
+
+    s_min: float = 10.0  # space needed to the nearest cars ahead and behind in the new lane, m
+    dv_th: float = 3.0  # speed gain the new lane must offer, m/s
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """How a scenario is run in closed loop (DESIGN §6).
+
+    Attributes
+    ----------
+    horizon_s : float
+        Simulated time (s).
+    targets : dict of str to int
+        Humans the scenario wants in another lane, and that lane. Objective met means every
+        constraint holds and every target human is in its target lane.
+    incentive : bool
+        Whether humans need the speed incentive z^I to change lanes. Without it (M1–M3), the
+        target humans move toward their target lane as soon as it is safe and the others keep
+        their lanes.
+    after : {"hold", "idm", "continue"}
+        What the robots do once the objective is met: hold their speed, follow IDM, or keep
+        enforcing the constraints (for objectives that must keep holding, such as a speed cap).
+    lane_change_interval_s : float
+        A human changes lanes at most once per this interval.
+    """
+
+    horizon_s: float
+    targets: dict[str, int] = field(default_factory=dict)
+    incentive: bool = True
+    after: str = "hold"
+    lane_change_interval_s: float = 2.0
+    where: SourceLocation | None = None
+
+
 @dataclass
 class Car:
     """A declared car: who drives it, where it is, and (for humans) its model."""
@@ -202,6 +242,7 @@ class Car:
     order: int | None  # 1 = front of its lane, when no position is given
     model: BehaviourModel | None
     where: SourceLocation | None
+    lane_change: LaneChange | None = None  # humans only
     symbols: CarSymbols = field(init=False)
 
     def __post_init__(self) -> None:

@@ -12,3 +12,4 @@ H1 = sc.human("H1", lane=1, p=-25.0, v=15.0, model=IDM.normal())
 d_min = sc.param("d_min", 30.0)  # following distance (bumper gap), m
 
 sc.require("follow_gap", R1.p - H1.p - sc.ell - d_min, poles=[1.0, 2.0, 3.0])
+sc.simulate(horizon=30.0)

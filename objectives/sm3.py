@@ -8,11 +8,11 @@ from cbfgen import IDM, Scenario
 
 sc = Scenario("sm3", lanes=3, dt=0.01)
 R1 = sc.robot("R1", lane=2, p=0.0, v=30.0)
-H1 = sc.human("H1", lane=2, p=-40.0, v=30.0, model=IDM.normal())
-B2 = sc.background("B2", lane=1, p=60.0, v=34.0)
-R2 = sc.robot("R2", lane=1, p=-20.0, v=30.0)
-B3 = sc.background("B3", lane=3, p=200.0, v=26.0)
-B1 = sc.background("B1", lane=3, p=-70.0, v=26.0)
+H1 = sc.human("H1", lane=2, p=-74.3, v=30.0, model=IDM.normal())  # IDM equilibrium gap
+B2 = sc.background("B2", lane=1, p=-10.0, v=34.0)
+R2 = sc.robot("R2", lane=1, p=-78.3, v=28.0)  # beside H1 but slower: left alone it falls back
+B3 = sc.background("B3", lane=3, p=250.0, v=26.0)
+B1 = sc.background("B1", lane=3, p=-100.0, v=22.0)
 
 s_min = sc.param("s_min", 10.0)  # m
 dv_th = sc.param("dv_th", 3.0)  # m/s
@@ -22,3 +22,4 @@ sc.require("block_ahead", block - (R2.p - H1.p), poles=[1.0, 2.0, 3.0])
 sc.require("block_behind", block + (R2.p - H1.p), poles=[1.0, 2.0, 3.0])
 sc.require("b1_behind", H1.p - B1.p - s_min, poles=[1.0, 2.0, 3.0])
 sc.require("incentive", B3.v - H1.v - dv_th, poles=[1.0, 2.0])
+sc.simulate(horizon=30.0, targets={H1: 3}, after="idm")

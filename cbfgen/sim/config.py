@@ -1,0 +1,48 @@
+"""Typed configuration of a run (never dicts)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["NoiseConfig", "RunOptions"]
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """The noise of DESIGN §7: standard deviations of normal draws.
+
+    Model parameters are drawn once per human at the start; the acceleration noise is added to
+    every applied human acceleration (and, with ``background=True``, to background cars').
+    """
+
+    s0: float = 0.2  # m
+    v0: float = 2.0  # m/s
+    a_max: float = 0.1  # m/s²
+    b_max: float = 0.1  # m/s²
+    T: float = 0.1  # s
+    accel: float = 0.2  # m/s², per step
+    background: bool = False
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options of one simulation run.
+
+    Attributes
+    ----------
+    seed : int
+        Seed of the one ``numpy.random.Generator`` every draw of the run comes from.
+    noise : NoiseConfig or None
+        None: a noise-free run.
+    influence : bool
+        False: the robots hold their initial speed (the counterfactual of DESIGN §6).
+    horizon_s : float or None
+        Overrides the scenario's horizon.
+    backend : {"c", "python"}
+        Which generated code evaluates A and b.
+    """
+
+    seed: int = 0
+    noise: NoiseConfig | None = None
+    influence: bool = True
+    horizon_s: float | None = None
+    backend: str = "c"

@@ -1,0 +1,263 @@
+"""One closed-loop run: the two-phase tick of DESIGN §2 with the controller of §4.
+
+Each tick, every car decides on the state at t (humans: IDM and the lane-change rule; robots:
+the CBF-QP, or their nominal behaviour; background: constant speed), then the world steps:
+accelerations are integrated, lane changes applied in car order, leaders recomputed and
+collisions counted. Every random draw comes from one ``numpy.random.Generator(seed)``.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dsl import Scenario
+from ..errors import ObjectiveError
+from ..model import IDM
+from .config import NoiseConfig, RunOptions
+from .controller import CbfController
+from .lanes import apply_lane_changes, decide_lane_changes
+from .world import BACKGROUND, HUMAN, ROBOT, LaneChangeEvent, World, idm_acceleration
+
+__all__ = ["simulate", "SimulationResult", "SimulationError", "MODE_CODES"]
+
+#: How the robots' controls of a step were obtained (the ``mode`` column of the log).
+MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4}
+
+
+class SimulationError(ObjectiveError):
+    """A run that cannot go on (a non-finite state), with the step and car named."""
+
+
+@dataclass
+class SimulationResult:
+    """Everything a run logged; ``summary`` is what ``summary.json`` holds."""
+
+    name: str
+    t: np.ndarray  # (steps+1,)
+    names: list[str]
+    kinds: list[str]
+    p: np.ndarray  # (steps+1, cars)
+    v: np.ndarray
+    a: np.ndarray
+    lane: np.ndarray
+    psi: np.ndarray  # (steps+1, constraints)
+    constraint_names: list[str]
+    mode: np.ndarray  # (steps,) MODE_CODES
+    lane_changes: list[LaneChangeEvent]
+    summary: dict = field(default_factory=dict)
+
+
+def _draw_human_params(world: World, noise: NoiseConfig, rng: np.random.Generator) -> None:
+    """Perturb each human's true IDM parameters once (the controller keeps the nominal ones)."""
+    H = world.humans
+    for i in np.flatnonzero(world.kind == HUMAN):
+        H.s0[i] += rng.normal(0.0, noise.s0)
+        H.v0[i] += rng.normal(0.0, noise.v0)
+        H.a_max[i] = max(H.a_max[i] + rng.normal(0.0, noise.a_max), 0.1)
+        H.b_max[i] = max(H.b_max[i] + rng.normal(0.0, noise.b_max), 0.1)
+        H.T[i] = max(H.T[i] + rng.normal(0.0, noise.T), 0.1)
+        H.s0[i] = max(H.s0[i], 0.0)
+
+
+def _check_initial_state(scenario: Scenario) -> None:
+    for car in scenario.build().cars:
+        if car.p is None or car.v is None:
+            raise ObjectiveError(f"car {car.name} has no initial position and speed: give p= and v=", car.where)
+        if car.v < 0:
+            raise ObjectiveError(f"car {car.name} starts with a negative speed", car.where)
+
+
+def _robot_nominal(world: World, robots: np.ndarray, leaders: np.ndarray, behaviour: str,
+                   v_initial: np.ndarray, limits) -> np.ndarray:
+    if behaviour == "hold":
+        return np.zeros(len(robots))
+    idm = IDM.normal()
+    lead = leaders[robots]
+    gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - world.ell, np.nan)
+    v_lead = np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)
+    u = idm_acceleration(world.v[robots], v_initial, idm.T, idm.s0, idm.a_max, idm.b_max,
+                         idm.delta, gap, v_lead)
+    return np.clip(u, limits.a_min, limits.a_max)  # a robot stays within its own limits
+
+
+def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=None,
+             progress: bool | None = None) -> SimulationResult:
+    """Run ``scenario`` (which must declare ``sc.simulate(...)``) in closed loop.
+
+    Raises
+    ------
+    ObjectiveError
+        For a scenario that cannot be simulated (no ``simulate`` spec, missing initial states,
+        a non-positive horizon).
+    SimulationError
+        When a car's state becomes NaN or infinite (the step and car are named).
+    """
+    spec = scenario.simulation
+    if spec is None:
+        raise ObjectiveError(f"scenario {scenario.name!r} does not say how to simulate it: add "
+                             "sc.simulate(horizon=..., targets=...)", scenario.where)
+    _check_initial_state(scenario)
+    horizon = spec.horizon_s if options.horizon_s is None else float(options.horizon_s)
+    if not np.isfinite(horizon) or horizon <= 0:
+        raise ObjectiveError(f"the horizon must be positive, got {horizon}")
+    objective = scenario.build()
+    world = World.from_objective(objective)
+    rng = np.random.default_rng(options.seed)
+    if options.noise is not None:
+        _draw_human_params(world, options.noise, rng)
+    dt = objective.dt
+    steps = int(round(horizon / dt))
+    n = world.n
+    robots = np.flatnonzero(world.kind == ROBOT)
+    humans = np.flatnonzero(world.kind == HUMAN)
+    backgrounds = np.flatnonzero(world.kind == BACKGROUND)
+    v_initial = world.v[robots].copy()
+    controller = CbfController(scenario, options.backend, cache_dir)
+    nc = controller.nc
+    log_p, log_v, log_a, log_lane = (np.empty((steps + 1, n)) for _ in range(4))
+    log_psi = np.empty((steps + 1, nc))
+    mode = np.empty(steps, dtype=int)
+    events: list[LaneChangeEvent] = []
+    leaders = world.leaders()
+    controller.update_topology(world, leaders)
+
+    def state() -> np.ndarray:
+        return np.column_stack([world.p, world.v, world.a]).ravel()
+
+    def record(k: int) -> None:
+        log_p[k], log_v[k], log_a[k], log_lane[k] = world.p, world.v, world.a, world.lane
+        log_psi[k] = controller.psi(state())
+
+    record(0)
+    met_at = None if not (log_psi[0] >= 0).all() else 0.0
+    handed_over_at = None
+    colliding: set[tuple[int, int]] = set()
+    collisions = infeasible = fallbacks = 0
+    collision_log: list[dict] = []
+    max_slack = 0.0
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = _progress(steps, show, scenario.name)
+    started = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        # Phase 1: every car decides on the state at t.
+        f = world.human_accelerations(leaders)
+        acc = np.zeros(n)
+        acc[humans] = f[humans]
+        if options.noise is not None:
+            acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
+            if options.noise.background and backgrounds.size:
+                acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
+        proposals = decide_lane_changes(world, t, spec)
+        if not options.influence:
+            u, mode[k] = np.zeros(robots.size), MODE_CODES["hold"]
+        elif handed_over_at is not None:
+            u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
+            mode[k] = MODE_CODES["nominal"]
+        else:
+            result = controller.control(state(), world.v[robots], None)
+            if result is None:  # no robot can act in this topology, or a collision
+                u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
+                fallbacks += 1
+            else:
+                u, mode[k] = result.u, MODE_CODES[result.mode]
+                infeasible += result.mode != "hard"
+                fallbacks += result.mode == "fallback"
+                if result.mode == "relaxed":
+                    max_slack = max(max_slack, result.max_slack)
+        acc[robots] = u
+        # Phase 2: the world steps.
+        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)  # cars stop, never reverse
+        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
+        world.v = world.v + acc * dt
+        world.a = acc
+        new_events = apply_lane_changes(world, proposals, t + dt)
+        events.extend(new_events)
+        leaders = world.leaders()
+        if new_events:
+            controller.update_topology(world, leaders)
+        _check_finite(world, k + 1, t + dt)
+        now = world.colliding_pairs(leaders)
+        for follower, leader in sorted(now - colliding):
+            collision_log.append({"t": round(t + dt, 6), "car": world.names[follower],
+                                  "into": world.names[leader], "lane": int(world.lane[follower])})
+        collisions += len(now - colliding)
+        colliding = now
+        record(k + 1)
+        if met_at is None and (log_psi[k + 1] >= 0).all():
+            met_at = t + dt
+        if (handed_over_at is None and spec.after != "continue" and met_at is not None
+                and _targets_reached(world, spec)):
+            handed_over_at = t + dt
+        bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - started
+    targets_ok = _targets_reached(world, spec) or any(
+        _target_event(e, spec) for e in events) and _all_targets_moved(events, spec)
+    result = SimulationResult(
+        name=scenario.name, t=np.arange(steps + 1) * dt, names=world.names,
+        kinds=[c.kind.value for c in objective.cars], p=log_p, v=log_v, a=log_a, lane=log_lane,
+        psi=log_psi, constraint_names=[c.name for c in objective.constraints], mode=mode,
+        lane_changes=events,
+    )
+    result.summary = {
+        "scenario": scenario.name,
+        "objective_met": bool(met_at is not None and targets_ok),
+        "met_at_s": None if met_at is None else round(met_at, 6),
+        "handed_over_at_s": None if handed_over_at is None else round(handed_over_at, 6),
+        "lane_changes": [{"car": e.car, "t": round(e.t, 6), "from": e.from_lane, "to": e.to_lane} for e in events],
+        "collisions": collisions,
+        "collision_events": collision_log,
+        "infeasible_steps": int(infeasible),
+        "fallback_steps": int(fallbacks),
+        "max_slack": max_slack,
+        "steps": steps,
+        "dt": dt,
+        "horizon_s": horizon,
+        "influence": options.influence,
+        "noise": options.noise is not None,
+        "seed": options.seed,
+        "backend": options.backend,
+        "compiled_topologies": controller.compiles,
+        "wall_s": round(wall, 3),
+    }
+    return result
+
+
+def _targets_reached(world: World, spec) -> bool:
+    return all(world.lane[world.names.index(h)] == lane for h, lane in spec.targets.items())
+
+
+def _target_event(event: LaneChangeEvent, spec) -> bool:
+    return spec.targets.get(event.car) == event.to_lane
+
+
+def _all_targets_moved(events: list[LaneChangeEvent], spec) -> bool:
+    return all(any(e.car == h and e.to_lane == lane for e in events) for h, lane in spec.targets.items())
+
+
+def _check_finite(world: World, step: int, t: float) -> None:
+    bad = ~(np.isfinite(world.p) & np.isfinite(world.v))
+    if bad.any():
+        car = world.names[int(np.flatnonzero(bad)[0])]
+        raise SimulationError(f"step {step} (t = {t:.2f} s): car {car} has a NaN or infinite state")
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(steps: int, show: bool, name: str):
+    if not show:
+        return _NoBar()
+    from tqdm import tqdm
+
+    # delay: only runs longer than a couple of seconds show a bar at all.
+    return tqdm(total=steps, desc=name, unit="step", delay=2.0, leave=False, file=sys.stderr)
