@@ -60,7 +60,7 @@ def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
     return Path.home() / ".cache" / "cbfgen"
 
 
-def write_atomically(target: Path, files: dict[str, str]) -> None:
+def write_atomically(target: Path, files: dict[str, str | bytes]) -> None:
     """Write ``files`` into the folder ``target`` so that it is never seen half-written.
 
     The files go to a temporary folder beside ``target`` which then replaces it; an existing
@@ -70,8 +70,13 @@ def write_atomically(target: Path, files: dict[str, str]) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
     try:
-        for name, text in files.items():
-            (staging / name).write_text(text)
+        for name, content in files.items():
+            path = staging / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if isinstance(content, bytes):
+                path.write_bytes(content)
+            else:
+                path.write_text(content)
         old = None
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))

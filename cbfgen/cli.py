@@ -6,6 +6,7 @@ written unless every file compiles.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -65,11 +66,9 @@ def _summary(name: str, derivation, folder: Path) -> str:
         kinds[car.kind.value] = kinds.get(car.kind.value, 0) + 1
     cars = ", ".join(_plural(n, k) for k, n in kinds.items())
     rows = ", ".join(f"{dc.name} (b={dc.b})" for dc in derivation.constraints)
-    from .codegen import build_spec
-
-    spec = build_spec(derivation)
+    ops = json.loads((folder / "manifest.json").read_text())["ops"]["qp_setup"]
     return (f"{name}: {cars}; {_plural(len(obj.control_symbols()), 'control')}; constraints {rows}; "
-            f"qp_setup {spec.qp_setup.total_ops} ops -> {folder}/")
+            f"qp_setup {ops} ops -> {folder}/")
 
 
 def _check(out: Path, results) -> int:

@@ -126,5 +126,8 @@ class Objective:
 
     def digest(self, salt: str = "") -> str:
         """SHA-256 of :meth:`describe` (and ``salt``: the generator's version and templates)."""
-        text = json.dumps(self.describe(), sort_keys=True) + salt
-        return hashlib.sha256(text.encode()).hexdigest()
+        cache = self.__dict__.setdefault("_digests", {})  # frozen, so memoised by hand
+        if salt not in cache:
+            text = json.dumps(self.describe(), sort_keys=True) + salt
+            cache[salt] = hashlib.sha256(text.encode()).hexdigest()
+        return cache[salt]

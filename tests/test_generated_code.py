@@ -55,6 +55,19 @@ def test_adversarial_states_give_status_codes(name, generated_copy, rng):
             with pytest.raises(StateError) as err:
                 backend.qp_setup(y)
             assert err.value.code == -1
+    y = x.copy()
+    y[0], y[1] = np.inf, -np.inf  # their sum is NaN, each is caught
+    for backend in (c, py):
+        with pytest.raises(StateError) as err:
+            backend.qp_setup(y)
+        assert err.value.code == -1
+    y = x.copy()
+    y[1], y[2] = 1.7e308, 1.7e308  # finite entries whose sum overflows: not "non-finite"
+    for backend in (c, py):
+        try:
+            backend.qp_setup(y)
+        except StateError as exc:
+            assert exc.code in (-2, -3)
     human = _first_follower(m)
     y = x.copy()
     i, j = m["state"].index(f"p_{human['name']}"), m["state"].index(f"p_{human['leader']}")

@@ -101,6 +101,15 @@ def _python_target(fn: _Function, arr: str, i: int, batch: bool) -> str:
     return f"{arr}[{lead}{i}]"
 
 
+def _pairwise_sum(terms: list[str]) -> str:
+    """((t0 + t1) + (t2 + t3)) + …: a balanced tree, so the adds do not wait on each other."""
+    if not terms:
+        return "0.0"
+    while len(terms) > 1:
+        terms = [f"({a} + {b})" if b else a for a, b in zip(terms[::2], terms[1::2] + [""])]
+    return terms[0]
+
+
 def _c_source(spec: CodeSpec, template: str) -> str:
     printer = CPrinter()
     functions = []
@@ -112,6 +121,9 @@ def _c_source(spec: CodeSpec, template: str) -> str:
             "guards": [(h, printer.doprint(g)) for h, g in b.guards],
             "temporaries": [(t.name, printer.doprint(e)) for t, e in b.temporaries],
             "assignments": [(arr, i, printer.doprint(e)) for arr, i, e in b.outputs],
+            "input_sum": _pairwise_sum([f"x[{i}]" for i in range(spec.nx)]
+                                       + [f"theta[{i}]" for i in range(spec.np_)]),
+            "output_sum": _pairwise_sum([f"{arr}[{i}]" for arr, i, _ in b.outputs]),
         })
     return _render(template, spec=spec, P=spec.prefix, dt=float_literal(spec.dt), functions=functions)
 

@@ -47,6 +47,9 @@ class SimulationResult:
     constraint_names: list[str]
     mode: np.ndarray  # (steps,) MODE_CODES
     lane_changes: list[LaneChangeEvent]
+    psi_exprs: list = field(default_factory=list)  # ψ_i with the parameters at their defaults
+    targets: dict = field(default_factory=dict)
+    ell: float = 5.0
     summary: dict = field(default_factory=dict)
 
 
@@ -201,7 +204,8 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         name=scenario.name, t=np.arange(steps + 1) * dt, names=world.names,
         kinds=[c.kind.value for c in objective.cars], p=log_p, v=log_v, a=log_a, lane=log_lane,
         psi=log_psi, constraint_names=[c.name for c in objective.constraints], mode=mode,
-        lane_changes=events,
+        lane_changes=events, psi_exprs=_psi_with_defaults(objective), targets=dict(spec.targets),
+        ell=objective.ell,
     )
     result.summary = {
         "scenario": scenario.name,
@@ -225,6 +229,13 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         "wall_s": round(wall, 3),
     }
     return result
+
+
+def _psi_with_defaults(objective) -> list:
+    from ..model import real_symbol
+
+    defaults = {real_symbol(p.name): p.default for p in objective.params}
+    return [c.psi.xreplace(defaults) for c in objective.constraints]
 
 
 def _targets_reached(world: World, spec) -> bool:

@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int aggressive_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int aggressive_all_finite(const double *v, int n) {
 
 int aggressive_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 106 */
-    const double theta_default[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[AGGRESSIVE_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < AGGRESSIVE_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return AGGRESSIVE_ERR_NULL;
     }
-    if (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP)) {
-        return AGGRESSIVE_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        if (!(sum - sum == 0.0) && (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP))) {
+            return AGGRESSIVE_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -100,26 +111,36 @@ int aggressive_qp_setup(const double *x, const double *theta, double *A, double 
     b[5] = -_tmp27 - j_max;
     b[6] = -_tmp12 + _tmp13 + _tmp14 + 6.0*gap_R1 - 6.0*p_B1 - 11.0*v_B1 + 30.0;
 
-    if (!aggressive_all_finite(A, AGGRESSIVE_NC * AGGRESSIVE_NU)) {
-        return AGGRESSIVE_ERR_RESULT;
-    }
-    if (!aggressive_all_finite(b, AGGRESSIVE_NC)) {
-        return AGGRESSIVE_ERR_RESULT;
+    {
+        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + b[0]))) + (((b[1] + b[2]) + (b[3] + b[4])) + (b[5] + b[6])));
+        if (!(sum - sum == 0.0) && (!aggressive_all_finite(A, AGGRESSIVE_NC * AGGRESSIVE_NU) || !aggressive_all_finite(b, AGGRESSIVE_NC))) {
+            return AGGRESSIVE_ERR_RESULT;
+        }
     }
     return AGGRESSIVE_OK;
 }
 
 int aggressive_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 40 */
-    const double theta_default[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[AGGRESSIVE_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < AGGRESSIVE_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return AGGRESSIVE_ERR_NULL;
     }
-    if (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP)) {
-        return AGGRESSIVE_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        if (!(sum - sum == 0.0) && (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP))) {
+            return AGGRESSIVE_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -162,8 +183,11 @@ int aggressive_psi(const double *x, const double *theta, double *psi) {
     psi[5] = _tmp4 + j_max;
     psi[6] = -gap_R1 + p_B1 - p_R1 - 5.0;
 
-    if (!aggressive_all_finite(psi, AGGRESSIVE_NC)) {
-        return AGGRESSIVE_ERR_RESULT;
+    {
+        const double sum = (((psi[0] + psi[1]) + (psi[2] + psi[3])) + ((psi[4] + psi[5]) + psi[6]));
+        if (!(sum - sum == 0.0) && (!aggressive_all_finite(psi, AGGRESSIVE_NC))) {
+            return AGGRESSIVE_ERR_RESULT;
+        }
     }
     return AGGRESSIVE_OK;
 }

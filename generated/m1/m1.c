@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int m1_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int m1_all_finite(const double *v, int n) {
 
 int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 136 */
-    const double theta_default[M1_NP] = M1_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[M1_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M1_NP] = M1_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M1_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return M1_ERR_NULL;
     }
-    if (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP)) {
-        return M1_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
+        if (!(sum - sum == 0.0) && (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP))) {
+            return M1_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -104,26 +115,36 @@ int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[0] = _tmp17 + _tmp18 + _tmp19 + _tmp21 - _tmp24 + _tmp27 - _tmp28 - _tmp29 + 100.0*a_R1 - 6.0*p_R1 - 11.0*v_R1;
     b[1] = -1.5*_tmp16*_tmp32 - _tmp17 + _tmp18 - _tmp19 - _tmp21 + _tmp24 - _tmp27 + _tmp28 + _tmp29 - _tmp33*a_H1*(_tmp15*_tmp31*(2.0*T_H1 + _tmp10*_tmp11 + _tmp12) + 8.0*_tmp30*(v_H1*v_H1*v_H1)) + _tmp34*v_H1 - _tmp34*v_R1 + 6.0*a_max_H1*(-_tmp30*(v_H1*v_H1*v_H1*v_H1) + 1.0) + 6.0*p_H1 + 11.0*v_H1;
 
-    if (!m1_all_finite(A, M1_NC * M1_NU)) {
-        return M1_ERR_RESULT;
-    }
-    if (!m1_all_finite(b, M1_NC)) {
-        return M1_ERR_RESULT;
+    {
+        const double sum = (((A[0] + A[1]) + (A[2] + A[3])) + (b[0] + b[1]));
+        if (!(sum - sum == 0.0) && (!m1_all_finite(A, M1_NC * M1_NU) || !m1_all_finite(b, M1_NC))) {
+            return M1_ERR_RESULT;
+        }
     }
     return M1_OK;
 }
 
 int m1_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 4 */
-    const double theta_default[M1_NP] = M1_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[M1_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M1_NP] = M1_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M1_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return M1_ERR_NULL;
     }
-    if (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP)) {
-        return M1_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
+        if (!(sum - sum == 0.0) && (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP))) {
+            return M1_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -136,8 +157,11 @@ int m1_psi(const double *x, const double *theta, double *psi) {
     psi[0] = -p_H2 + p_R1 - s_min;
     psi[1] = -p_H1 + p_H2 - s_min;
 
-    if (!m1_all_finite(psi, M1_NC)) {
-        return M1_ERR_RESULT;
+    {
+        const double sum = (psi[0] + psi[1]);
+        if (!(sum - sum == 0.0) && (!m1_all_finite(psi, M1_NC))) {
+            return M1_ERR_RESULT;
+        }
     }
     return M1_OK;
 }

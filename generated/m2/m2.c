@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int m2_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int m2_all_finite(const double *v, int n) {
 
 int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 153 */
-    const double theta_default[M2_NP] = M2_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[M2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M2_NP] = M2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return M2_ERR_NULL;
     }
-    if (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP)) {
-        return M2_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
+        if (!(sum - sum == 0.0) && (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP))) {
+            return M2_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -128,26 +139,36 @@ int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[1] = -_tmp18 + _tmp19 - _tmp20 - _tmp22 + _tmp25 - _tmp28 + _tmp29 + _tmp30 + _tmp31 + _tmp32 + _tmp34 - _tmp37 + _tmp40 - _tmp41 - _tmp44*(_tmp15*_tmp43 + _tmp42);
     b[2] = _tmp19 - _tmp31 - _tmp32 - _tmp34 + _tmp37 - _tmp40 + _tmp41 + _tmp44*(_tmp42 + _tmp43/(_tmp14*_tmp14)) - 100.0*a_R2 + 6.0*p_R2 + 11.0*v_R2;
 
-    if (!m2_all_finite(A, M2_NC * M2_NU)) {
-        return M2_ERR_RESULT;
-    }
-    if (!m2_all_finite(b, M2_NC)) {
-        return M2_ERR_RESULT;
+    {
+        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + (((A[8] + A[9]) + (A[10] + A[11])) + ((b[0] + b[1]) + b[2])));
+        if (!(sum - sum == 0.0) && (!m2_all_finite(A, M2_NC * M2_NU) || !m2_all_finite(b, M2_NC))) {
+            return M2_ERR_RESULT;
+        }
     }
     return M2_OK;
 }
 
 int m2_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 6 */
-    const double theta_default[M2_NP] = M2_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[M2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M2_NP] = M2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return M2_ERR_NULL;
     }
-    if (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP)) {
-        return M2_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
+        if (!(sum - sum == 0.0) && (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP))) {
+            return M2_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -162,8 +183,11 @@ int m2_psi(const double *x, const double *theta, double *psi) {
     psi[1] = p_H1 - p_H2 - s_min;
     psi[2] = p_H2 - p_R2 - s_min;
 
-    if (!m2_all_finite(psi, M2_NC)) {
-        return M2_ERR_RESULT;
+    {
+        const double sum = ((psi[0] + psi[1]) + psi[2]);
+        if (!(sum - sum == 0.0) && (!m2_all_finite(psi, M2_NC))) {
+            return M2_ERR_RESULT;
+        }
     }
     return M2_OK;
 }

@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int m3_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int m3_all_finite(const double *v, int n) {
 
 int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 122 */
-    const double theta_default[M3_NP] = M3_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[M3_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M3_NP] = M3_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M3_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return M3_ERR_NULL;
     }
-    if (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP)) {
-        return M3_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
+        if (!(sum - sum == 0.0) && (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP))) {
+            return M3_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -107,26 +118,36 @@ int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[1] = _tmp10 - _tmp11 - _tmp13 + _tmp16 - _tmp19 + _tmp20 + _tmp23*(_tmp21 + _tmp22/(_tmp5*_tmp5)) - _tmp24 + _tmp25 + _tmp26 + _tmp27 - _tmp28 - _tmp9;
     b[2] = _tmp10 + _tmp24 - _tmp25 - _tmp26 - _tmp27 + _tmp28 - 100.0*a_R3 + 6.0*p_R3 + 11.0*v_R3;
 
-    if (!m3_all_finite(A, M3_NC * M3_NU)) {
-        return M3_ERR_RESULT;
-    }
-    if (!m3_all_finite(b, M3_NC)) {
-        return M3_ERR_RESULT;
+    {
+        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((A[8] + b[0]) + (b[1] + b[2])));
+        if (!(sum - sum == 0.0) && (!m3_all_finite(A, M3_NC * M3_NU) || !m3_all_finite(b, M3_NC))) {
+            return M3_ERR_RESULT;
+        }
     }
     return M3_OK;
 }
 
 int m3_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 6 */
-    const double theta_default[M3_NP] = M3_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[M3_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M3_NP] = M3_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M3_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return M3_ERR_NULL;
     }
-    if (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP)) {
-        return M3_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
+        if (!(sum - sum == 0.0) && (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP))) {
+            return M3_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -141,8 +162,11 @@ int m3_psi(const double *x, const double *theta, double *psi) {
     psi[1] = p_H1 - p_H2 - s_min;
     psi[2] = p_H2 - p_R3 - s_min;
 
-    if (!m3_all_finite(psi, M3_NC)) {
-        return M3_ERR_RESULT;
+    {
+        const double sum = ((psi[0] + psi[1]) + psi[2]);
+        if (!(sum - sum == 0.0) && (!m3_all_finite(psi, M3_NC))) {
+            return M3_ERR_RESULT;
+        }
     }
     return M3_OK;
 }

@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int s1_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int s1_all_finite(const double *v, int n) {
 
 int s1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 66 */
-    const double theta_default[S1_NP] = S1_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[S1_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[S1_NP] = S1_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < S1_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return S1_ERR_NULL;
     }
-    if (!s1_all_finite(x, S1_NX) || !s1_all_finite(theta, S1_NP)) {
-        return S1_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (theta[0] + theta[1]))) + ((theta[2] + theta[3]) + (theta[4] + theta[5])));
+        if (!(sum - sum == 0.0) && (!s1_all_finite(x, S1_NX) || !s1_all_finite(theta, S1_NP))) {
+            return S1_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -63,26 +74,36 @@ int s1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     A[0] = -0.5*_tmp1*_tmp7*a_max_H1 + 106.0;
     b[0] = _tmp10*v_H1 - _tmp10*v_R1 - 1.5*_tmp3*_tmp9 - 0.5*a_H1*a_max_H1*(_tmp7*(_tmp0*_tmp5 + _tmp1 + _tmp4) + 8.0*_tmp8*(v_H1*v_H1*v_H1)) + 100.0*a_R1 + 6.0*a_max_H1*(-_tmp8*(v_H1*v_H1*v_H1*v_H1) + 1.0) + 6.0*d_min + 6.0*p_H1 - 6.0*p_R1 + 11.0*v_H1 - 11.0*v_R1 + 30.0;
 
-    if (!s1_all_finite(A, S1_NC * S1_NU)) {
-        return S1_ERR_RESULT;
-    }
-    if (!s1_all_finite(b, S1_NC)) {
-        return S1_ERR_RESULT;
+    {
+        const double sum = (A[0] + b[0]);
+        if (!(sum - sum == 0.0) && (!s1_all_finite(A, S1_NC * S1_NU) || !s1_all_finite(b, S1_NC))) {
+            return S1_ERR_RESULT;
+        }
     }
     return S1_OK;
 }
 
 int s1_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 3 */
-    const double theta_default[S1_NP] = S1_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[S1_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[S1_NP] = S1_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < S1_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return S1_ERR_NULL;
     }
-    if (!s1_all_finite(x, S1_NX) || !s1_all_finite(theta, S1_NP)) {
-        return S1_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (theta[0] + theta[1]))) + ((theta[2] + theta[3]) + (theta[4] + theta[5])));
+        if (!(sum - sum == 0.0) && (!s1_all_finite(x, S1_NX) || !s1_all_finite(theta, S1_NP))) {
+            return S1_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -93,8 +114,11 @@ int s1_psi(const double *x, const double *theta, double *psi) {
     /* Output terms */
     psi[0] = -d_min - p_H1 + p_R1 - 5.0;
 
-    if (!s1_all_finite(psi, S1_NC)) {
-        return S1_ERR_RESULT;
+    {
+        const double sum = psi[0];
+        if (!(sum - sum == 0.0) && (!s1_all_finite(psi, S1_NC))) {
+            return S1_ERR_RESULT;
+        }
     }
     return S1_OK;
 }

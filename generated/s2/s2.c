@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int s2_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int s2_all_finite(const double *v, int n) {
 
 int s2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 64 */
-    const double theta_default[S2_NP] = S2_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[S2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[S2_NP] = S2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < S2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return S2_ERR_NULL;
     }
-    if (!s2_all_finite(x, S2_NX) || !s2_all_finite(theta, S2_NP)) {
-        return S2_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (theta[0] + theta[1]))) + ((theta[2] + theta[3]) + (theta[4] + theta[5])));
+        if (!(sum - sum == 0.0) && (!s2_all_finite(x, S2_NX) || !s2_all_finite(theta, S2_NP))) {
+            return S2_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -63,26 +74,36 @@ int s2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     A[0] = -_tmp3*_tmp6*(_tmp0 + (0.5)*_tmp4 + s0_H1);
     b[0] = -_tmp10*_tmp11*_tmp9*v_R1 + (0.5)*_tmp10*_tmp9*a_max_H1*v_H1 - _tmp11*a_H1*(8.0*_tmp7*(v_H1*v_H1*v_H1) + _tmp8*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3)/(_tmp5*_tmp5)) - 0.75*_tmp6*_tmp9 + 3.0*a_max_H1*(-_tmp7*(v_H1*v_H1*v_H1*v_H1) + 1.0) + 2.0*v_H1 - 2.0*v_max;
 
-    if (!s2_all_finite(A, S2_NC * S2_NU)) {
-        return S2_ERR_RESULT;
-    }
-    if (!s2_all_finite(b, S2_NC)) {
-        return S2_ERR_RESULT;
+    {
+        const double sum = (A[0] + b[0]);
+        if (!(sum - sum == 0.0) && (!s2_all_finite(A, S2_NC * S2_NU) || !s2_all_finite(b, S2_NC))) {
+            return S2_ERR_RESULT;
+        }
     }
     return S2_OK;
 }
 
 int s2_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 1 */
-    const double theta_default[S2_NP] = S2_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[S2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[S2_NP] = S2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < S2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return S2_ERR_NULL;
     }
-    if (!s2_all_finite(x, S2_NX) || !s2_all_finite(theta, S2_NP)) {
-        return S2_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (theta[0] + theta[1]))) + ((theta[2] + theta[3]) + (theta[4] + theta[5])));
+        if (!(sum - sum == 0.0) && (!s2_all_finite(x, S2_NX) || !s2_all_finite(theta, S2_NP))) {
+            return S2_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -92,8 +113,11 @@ int s2_psi(const double *x, const double *theta, double *psi) {
     /* Output terms */
     psi[0] = -v_H1 + v_max;
 
-    if (!s2_all_finite(psi, S2_NC)) {
-        return S2_ERR_RESULT;
+    {
+        const double sum = psi[0];
+        if (!(sum - sum == 0.0) && (!s2_all_finite(psi, S2_NC))) {
+            return S2_ERR_RESULT;
+        }
     }
     return S2_OK;
 }

@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int sm1_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int sm1_all_finite(const double *v, int n) {
 
 int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 80 */
-    const double theta_default[SM1_NP] = SM1_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[SM1_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[SM1_NP] = SM1_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < SM1_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return SM1_ERR_NULL;
     }
-    if (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP)) {
-        return SM1_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        if (!(sum - sum == 0.0) && (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP))) {
+            return SM1_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -76,26 +87,36 @@ int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[0] = (1.5)*_tmp12 + _tmp15 - 6.0*_tmp9*a_max_H1 - 100.0*a_R2 - 6.0*p_H1 + 6.0*p_R2 + 6.0*s_min - 11.0*v_H1 + 11.0*v_R2;
     b[1] = -0.75*_tmp12 - _tmp15 + 3.0*_tmp9*a_max_H1 + 2.0*dv_th - 2.0*v_B1 + 2.0*v_H1;
 
-    if (!sm1_all_finite(A, SM1_NC * SM1_NU)) {
-        return SM1_ERR_RESULT;
-    }
-    if (!sm1_all_finite(b, SM1_NC)) {
-        return SM1_ERR_RESULT;
+    {
+        const double sum = (((A[0] + A[1]) + (A[2] + A[3])) + (b[0] + b[1]));
+        if (!(sum - sum == 0.0) && (!sm1_all_finite(A, SM1_NC * SM1_NU) || !sm1_all_finite(b, SM1_NC))) {
+            return SM1_ERR_RESULT;
+        }
     }
     return SM1_OK;
 }
 
 int sm1_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 4 */
-    const double theta_default[SM1_NP] = SM1_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[SM1_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[SM1_NP] = SM1_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < SM1_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return SM1_ERR_NULL;
     }
-    if (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP)) {
-        return SM1_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        if (!(sum - sum == 0.0) && (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP))) {
+            return SM1_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -110,8 +131,11 @@ int sm1_psi(const double *x, const double *theta, double *psi) {
     psi[0] = p_H1 - p_R2 - s_min;
     psi[1] = -dv_th + v_B1 - v_H1;
 
-    if (!sm1_all_finite(psi, SM1_NC)) {
-        return SM1_ERR_RESULT;
+    {
+        const double sum = (psi[0] + psi[1]);
+        if (!(sum - sum == 0.0) && (!sm1_all_finite(psi, SM1_NC))) {
+            return SM1_ERR_RESULT;
+        }
     }
     return SM1_OK;
 }

@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int sm2_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int sm2_all_finite(const double *v, int n) {
 
 int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 96 */
-    const double theta_default[SM2_NP] = SM2_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[SM2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[SM2_NP] = SM2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < SM2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return SM2_ERR_NULL;
     }
-    if (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP)) {
-        return SM2_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        if (!(sum - sum == 0.0) && (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP))) {
+            return SM2_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -96,26 +107,36 @@ int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[1] = -_tmp10 + _tmp11 - _tmp12 - _tmp15 + _tmp19 + _tmp23*(_tmp20 + _tmp21/(_tmp5*_tmp5)) - _tmp25 + _tmp26 - 100.0*a_R3 + 6.0*p_R3 + 11.0*v_R3;
     b[2] = 3.0*_tmp14 - 0.75*_tmp18 + _tmp27 + 2.0*dv_th + 2.0*v_H1 - 2.0*v_R2;
 
-    if (!sm2_all_finite(A, SM2_NC * SM2_NU)) {
-        return SM2_ERR_RESULT;
-    }
-    if (!sm2_all_finite(b, SM2_NC)) {
-        return SM2_ERR_RESULT;
+    {
+        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((A[8] + b[0]) + (b[1] + b[2])));
+        if (!(sum - sum == 0.0) && (!sm2_all_finite(A, SM2_NC * SM2_NU) || !sm2_all_finite(b, SM2_NC))) {
+            return SM2_ERR_RESULT;
+        }
     }
     return SM2_OK;
 }
 
 int sm2_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 6 */
-    const double theta_default[SM2_NP] = SM2_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[SM2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[SM2_NP] = SM2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < SM2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return SM2_ERR_NULL;
     }
-    if (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP)) {
-        return SM2_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        if (!(sum - sum == 0.0) && (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP))) {
+            return SM2_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -132,8 +153,11 @@ int sm2_psi(const double *x, const double *theta, double *psi) {
     psi[1] = p_H1 - p_R3 - s_min;
     psi[2] = -dv_th - v_H1 + v_R2;
 
-    if (!sm2_all_finite(psi, SM2_NC)) {
-        return SM2_ERR_RESULT;
+    {
+        const double sum = ((psi[0] + psi[1]) + psi[2]);
+        if (!(sum - sum == 0.0) && (!sm2_all_finite(psi, SM2_NC))) {
+            return SM2_ERR_RESULT;
+        }
     }
     return SM2_OK;
 }

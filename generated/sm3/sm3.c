@@ -4,6 +4,7 @@
 #include <math.h>
 #include <stddef.h>
 
+/* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int sm3_all_finite(const double *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
@@ -16,15 +17,25 @@ static int sm3_all_finite(const double *v, int n) {
 
 int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Total ops: 88 */
-    const double theta_default[SM3_NP] = SM3_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[SM3_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[SM3_NP] = SM3_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < SM3_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || A == NULL || b == NULL) {
         return SM3_ERR_NULL;
     }
-    if (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP)) {
-        return SM3_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
+        if (!(sum - sum == 0.0) && (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP))) {
+            return SM3_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -89,26 +100,36 @@ int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[2] = _tmp20 + 6.0*p_B1 + 11.0*v_B1;
     b[3] = 3.0*_tmp11*a_max_H1 - 0.75*_tmp14 - _tmp17 + 2.0*dv_th - 2.0*v_B3 + 2.0*v_H1;
 
-    if (!sm3_all_finite(A, SM3_NC * SM3_NU)) {
-        return SM3_ERR_RESULT;
-    }
-    if (!sm3_all_finite(b, SM3_NC)) {
-        return SM3_ERR_RESULT;
+    {
+        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((b[0] + b[1]) + (b[2] + b[3])));
+        if (!(sum - sum == 0.0) && (!sm3_all_finite(A, SM3_NC * SM3_NU) || !sm3_all_finite(b, SM3_NC))) {
+            return SM3_ERR_RESULT;
+        }
     }
     return SM3_OK;
 }
 
 int sm3_psi(const double *x, const double *theta, double *psi) {
     /* Total ops: 9 */
-    const double theta_default[SM3_NP] = SM3_THETA_DEFAULTS;
-    if (theta == NULL) {
+    double theta_default[SM3_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[SM3_NP] = SM3_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < SM3_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
         theta = theta_default;
     }
     if (x == NULL || psi == NULL) {
         return SM3_ERR_NULL;
     }
-    if (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP)) {
-        return SM3_ERR_NONFINITE;
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
+        if (!(sum - sum == 0.0) && (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP))) {
+            return SM3_ERR_NONFINITE;
+        }
     }
 
     /* Inputs */
@@ -129,8 +150,11 @@ int sm3_psi(const double *x, const double *theta, double *psi) {
     psi[2] = -p_B1 + p_H1 - s_min;
     psi[3] = -dv_th + v_B3 - v_H1;
 
-    if (!sm3_all_finite(psi, SM3_NC)) {
-        return SM3_ERR_RESULT;
+    {
+        const double sum = ((psi[0] + psi[1]) + (psi[2] + psi[3]));
+        if (!(sum - sum == 0.0) && (!sm3_all_finite(psi, SM3_NC))) {
+            return SM3_ERR_RESULT;
+        }
     }
     return SM3_OK;
 }
