@@ -41,13 +41,7 @@ def _compile_command(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if args.check:
         return _check(out, results)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".cbfgen-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise ObjectiveError(f"cannot write to output folder {out}: {exc.strerror}") from None
+    _writable_folder(out / "x")
     for name, (path, files, derivation) in results.items():
         write_atomically(out / name, files)
     for name, (path, files, derivation) in results.items():  # only once everything is written
@@ -90,6 +84,73 @@ def _check(out: Path, results) -> int:
     return 0
 
 
+def _writable_folder(folder: Path) -> None:
+    """Fail before a long run, not after it, when the output cannot be written."""
+    parent = folder.parent if not folder.exists() else folder
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        probe = parent / ".cbfgen-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ObjectiveError(f"cannot write to output folder {folder}: {exc.strerror}") from None
+
+
+def _run_options(args: argparse.Namespace, influence: bool = True):
+    from .sim import NoiseConfig, RunOptions
+
+    if args.horizon is not None and not args.horizon > 0:
+        raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
+    return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
+                      influence=influence, horizon_s=args.horizon, backend=args.backend)
+
+
+def _simulate_command(args: argparse.Namespace) -> int:
+    from .loader import load_objective_file
+    from .sim import simulate
+    from .sim.output import write_run
+
+    options = _run_options(args, influence=not args.no_influence)
+    loaded = load_objective_file(args.file)
+    several = len(loaded.scenarios) > 1
+    for scenario in loaded.scenarios:
+        if args.out is None:
+            folder = Path("out") / scenario.name
+        else:
+            folder = Path(args.out) / scenario.name if several else Path(args.out)
+        _writable_folder(folder)
+        result = simulate(scenario, options)
+        write_run(result, folder, plots=not args.no_plots)
+        s = result.summary
+        met = f"objective met at {s['met_at_s']:.2f} s" if s["objective_met"] else "objective NOT met"
+        changes = ", ".join(f"{e['car']} {e['from']}->{e['to']} at {e['t']:.2f} s" for e in s["lane_changes"]) or "none"
+        print(f"{scenario.name}: {met}; lane changes: {changes}; {s['collisions']} collisions; relaxed QP "
+              f"in {s['infeasible_steps']}/{s['steps']} steps; {s['wall_s']:.2f} s -> {folder}/")
+    return 0
+
+
+def _reproduce_command(args: argparse.Namespace) -> int:
+    from .scenarios import reproduce_scenarios
+
+    out = Path(args.out)
+    _writable_folder(out / "scenarios")
+    rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", _run_options(args),
+                               plots=not args.no_plots)
+    bad = [r["scenario"] for r in rows if not r["as_required"]]
+    print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
+    return 1 if bad else 0
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
+    parser.add_argument("--horizon", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--noise", action="store_true",
+                        help="noise of DESIGN §7 on the humans' IDM parameters and accelerations")
+    parser.add_argument("--no-plots", action="store_true", help="write no figures")
+    parser.add_argument("--backend", choices=("c", "python"), default="c",
+                        help="generated code that evaluates A and b (default c)")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cbfgen",
@@ -112,6 +173,39 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--check", action="store_true",
                           help="write nothing; exit 1 if OUT differs from what would be generated")
     compile_.set_defaults(handler=_compile_command)
+
+    simulate = sub.add_parser(
+        "simulate",
+        help="run a scenario in closed loop (robots driven by the compiled objective)",
+        description=(
+            "Run the scenario of FILE on the built-in highway simulator, the robots solving the "
+            "CBF QP with Clarabel every step, and write trajectory.csv, summary.json and figures "
+            "to DIR (default out/<name>/)."
+        ),
+    )
+    simulate.add_argument("file", metavar="FILE", help="objective file with sc.simulate(...)")
+    simulate.add_argument("--out", metavar="DIR", help="output folder (default out/<name>)")
+    simulate.add_argument("--no-influence", action="store_true",
+                          help="the robots hold their initial speed (the counterfactual)")
+    _add_run_arguments(simulate)
+    simulate.set_defaults(handler=_simulate_command)
+
+    reproduce = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper: the nine scenarios with and without influence",
+        description=(
+            "Run the paper's nine scenarios (objectives/s1.py … m3.py) with and without "
+            "influence and write DIR/scenarios/ with every run and a summary table. Exits 1 if "
+            "a scenario does not behave as DESIGN §6 requires."
+        ),
+    )
+    reproduce.add_argument("what", nargs="?", choices=("scenarios",), default="scenarios",
+                           help="what to reproduce (the case studies are not implemented yet)")
+    reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")
+    reproduce.add_argument("--objectives", metavar="DIR", default="objectives",
+                           help="folder of the scenario files (default objectives)")
+    _add_run_arguments(reproduce)
+    reproduce.set_defaults(handler=_reproduce_command)
     return parser
 
 

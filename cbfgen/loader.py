@@ -22,6 +22,7 @@ class LoadedFile:
     path: str
     sha256: str
     objectives: tuple[Objective, ...]
+    scenarios: tuple[Scenario, ...] = ()
 
 
 def _line_in(path: str, exc: BaseException) -> int:
@@ -81,4 +82,4 @@ def load_objective_file(path: str) -> LoadedFile:
     if duplicate:
         raise ObjectiveError(f"two scenarios are named {duplicate!r}", SourceLocation(path, 1))
     objectives = tuple(s.build() for s in scenarios)
-    return LoadedFile(path, hashlib.sha256(source).hexdigest(), objectives)
+    return LoadedFile(path, hashlib.sha256(source).hexdigest(), objectives, tuple(scenarios))

@@ -17,6 +17,19 @@ from matplotlib.patches import Rectangle  # noqa: E402
 __all__ = ["run_figures", "topview", "COLORS"]
 
 COLORS = {"robot": "tab:red", "human": "tab:blue", "background": "tab:green"}
+_SHADES = {"robot": "Reds", "human": "Blues", "background": "Greens"}
+
+
+def car_colors(result) -> list:
+    """One colour per car: the kind's hue (robots red, humans blue, background green), a
+    different shade for each car of a kind, so that lines can be told apart."""
+    colors = []
+    for j, kind in enumerate(result.kinds):
+        same = [i for i, k in enumerate(result.kinds) if k == kind]
+        rank = same.index(j)
+        shade = 0.85 if len(same) == 1 else 0.95 - 0.5 * rank / (len(same) - 1)
+        colors.append(plt.get_cmap(_SHADES[kind])(shade))
+    return colors
 LANE_WIDTH_M = 3.7
 
 
@@ -32,17 +45,16 @@ def topview(result, k: int, ax, window: tuple[float, float] | None = None) -> No
     p, v, lane = result.p[k], result.v[k], result.lane[k].astype(int)
     lanes = int(max(result.lane.max(), 1))
     lo, hi = window if window else (p.min() - 15.0, p.max() + 15.0)
-    for l in range(1, lanes + 2):
-        ax.axhline((l - 0.5) * LANE_WIDTH_M, color="0.6", lw=0.8, ls="--" if 1 < l <= lanes else "-")
+    for edge in range(lanes + 1):  # lane boundaries; lane 1 (the leftmost) is drawn on top
+        ax.axhline(edge * LANE_WIDTH_M, color="0.6", lw=0.8, ls="--" if 0 < edge < lanes else "-")
     for j, name in enumerate(result.names):
-        y = (lane[j] - 0.5) * LANE_WIDTH_M + LANE_WIDTH_M / 2
-        y = lanes * LANE_WIDTH_M - y + 0.5 * LANE_WIDTH_M  # lane 1 at the top
+        y = (lanes - lane[j] + 0.5) * LANE_WIDTH_M  # centre of the car's lane
         box = Rectangle((p[j] - result.ell / 2, y - 0.9), result.ell, 1.8,
                         color=COLORS[result.kinds[j]], alpha=0.85)
         ax.add_patch(box)
-        ax.text(p[j], y + 1.2, f"{name} {v[j]:.1f}", ha="center", va="bottom", fontsize=7)
+        ax.text(p[j], y + 1.0, f"{name} {v[j]:.1f}", ha="center", va="bottom", fontsize=7)
     ax.set_xlim(lo, hi)
-    ax.set_ylim(0.5 * LANE_WIDTH_M - 0.3, (lanes + 0.5) * LANE_WIDTH_M + 1.5)
+    ax.set_ylim(-0.2, lanes * LANE_WIDTH_M + 0.2)
     ax.set_yticks([])
     ax.set_xlabel("position (m)")
     ax.set_title(f"t = {result.t[k]:.0f} s", fontsize=9)
@@ -82,7 +94,7 @@ def _positions_figure(result) -> bytes:
         h = result.names.index(human)
         for j, name in enumerate(result.names):
             if j != h:
-                ax.plot(result.t, result.p[:, j] - result.p[:, h], color=COLORS[result.kinds[j]],
+                ax.plot(result.t, result.p[:, j] - result.p[:, h], color=car_colors(result)[j],
                         lw=1.2, label=name, alpha=0.9)
         for name, expr in zip(result.constraint_names, result.psi_exprs):
             terms = _linear_terms(expr, "p_")
@@ -105,7 +117,7 @@ def _positions_figure(result) -> bytes:
 def _velocity_figure(result) -> bytes:
     fig, ax = plt.subplots(figsize=(5.2, 3.4))
     for j, name in enumerate(result.names):
-        ax.plot(result.t, result.v[:, j], color=COLORS[result.kinds[j]], lw=1.2, label=name)
+        ax.plot(result.t, result.v[:, j], color=car_colors(result)[j], lw=1.2, label=name)
     for name, expr, k in zip(result.constraint_names, result.psi_exprs, range(len(result.psi_exprs))):
         terms = _linear_terms(expr, "v_")
         if not terms:
