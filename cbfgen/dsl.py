@@ -36,15 +36,16 @@ _C_KEYWORDS = frozenset(
 _RESERVED = frozenset({"x", "theta", "A", "b", "psi", "u", "n", "i", "k", "status", "np", "math"})
 
 
-def check_identifier(name: Any, what: str, where: SourceLocation | None) -> str:
-    """A name that is a valid identifier in C99 and Python and not one cbfgen uses itself."""
+def check_identifier(name: Any, what: str, where: SourceLocation | None, bare: bool = False) -> str:
+    """A name that is a valid identifier in C99 and Python; ``bare`` names (parameters, which
+    appear as they are in the generated code) must also not be one cbfgen uses itself."""
     if not isinstance(name, str) or not _IDENT.match(name):
         raise ObjectiveError(
             f"{what} name {name!r} is not a valid C identifier: use letters, digits and _ "
             "(starting with a letter)",
             where,
         )
-    if name in _C_KEYWORDS or keyword.iskeyword(name) or name in _RESERVED:
+    if name in _C_KEYWORDS or keyword.iskeyword(name) or (bare and name in _RESERVED):
         raise ObjectiveError(f"{what} name {name!r} is reserved: choose another name", where)
     return name
 
@@ -268,7 +269,7 @@ class Scenario:
     def param(self, name: str, default: float):
         """Declare a parameter of θ with its default value; returns its symbol."""
         where = caller_location()
-        check_identifier(name, "parameter", where)
+        check_identifier(name, "parameter", where, bare=True)
         if any(p.name == name for p in self._params):
             raise ObjectiveError(f"parameter {name!r} is declared twice", where)
         if re.match(r"^[pvafuj]_", name) and name[2:] in self._handles:
@@ -485,7 +486,7 @@ class Scenario:
         defaults = model.parameter_defaults()
         params = []
         for base, default in defaults.items():
-            check_identifier(f"{base}_{car.name}", f"model parameter of {car.name}", car.where)
+            check_identifier(f"{base}_{car.name}", f"model parameter of {car.name}", car.where, bare=True)
             params.append(Param(f"{base}_{car.name}", float(default), car.where, car.name, base))
         names = tuple(p.name for p in params)
         leader = leaders[car.name]

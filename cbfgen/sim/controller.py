@@ -10,7 +10,7 @@ import numpy as np
 
 from ..build import CompiledObjective, StateError, compile_objective
 from ..dsl import Scenario
-from ..errors import DerivationError
+from ..errors import DerivationError, ObjectiveError
 from ..qp import CbfQp, QpResult
 from .world import ROBOT, World
 
@@ -55,7 +55,7 @@ class CbfController:
             positions = {n: float(p) for n, p in zip(world.names, world.p)}
             try:
                 objective = self.scenario.build(lanes=lanes, positions=positions)
-            except DerivationError:
+            except ObjectiveError:  # cars overlapping: a collision, no derivation to use
                 objective = None
         compiled = None
         if objective is not None:

@@ -144,58 +144,60 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(steps, show, scenario.name)
     started = time.perf_counter()
-    for k in range(steps):
-        t = k * dt
-        # Phase 1: every car decides on the state at t.
-        f = world.human_accelerations(leaders)
-        acc = np.zeros(n)
-        acc[humans] = f[humans]
-        if options.noise is not None:
-            acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
-            if options.noise.background and backgrounds.size:
-                acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
-        proposals = decide_lane_changes(world, t, spec)
-        if not options.influence:
-            u, mode[k] = np.zeros(robots.size), MODE_CODES["hold"]
-        elif handed_over_at is not None:
-            u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
-            mode[k] = MODE_CODES["nominal"]
-        else:
-            result = controller.control(state(), world.v[robots], None)
-            if result is None:  # no robot can act in this topology, or a collision
-                u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
-                fallbacks += 1
+    # A state that overflows is reported by _check_finite with its step and car, not a warning.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for k in range(steps):
+            t = k * dt
+            # Phase 1: every car decides on the state at t.
+            f = world.human_accelerations(leaders)
+            acc = np.zeros(n)
+            acc[humans] = f[humans]
+            if options.noise is not None:
+                acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
+                if options.noise.background and backgrounds.size:
+                    acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
+            proposals = decide_lane_changes(world, t, spec)
+            if not options.influence:
+                u, mode[k] = np.zeros(robots.size), MODE_CODES["hold"]
+            elif handed_over_at is not None:
+                u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
+                mode[k] = MODE_CODES["nominal"]
             else:
-                u, mode[k] = result.u, MODE_CODES[result.mode]
-                infeasible += result.mode != "hard"
-                fallbacks += result.mode == "fallback"
-                if result.mode == "relaxed":
-                    max_slack = max(max_slack, result.max_slack)
-        acc[robots] = u
-        # Phase 2: the world steps.
-        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)  # cars stop, never reverse
-        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
-        world.v = world.v + acc * dt
-        world.a = acc
-        new_events = apply_lane_changes(world, proposals, t + dt)
-        events.extend(new_events)
-        leaders = world.leaders()
-        if new_events:
-            controller.update_topology(world, leaders)
-        _check_finite(world, k + 1, t + dt)
-        now = world.colliding_pairs(leaders)
-        for follower, leader in sorted(now - colliding):
-            collision_log.append({"t": round(t + dt, 6), "car": world.names[follower],
-                                  "into": world.names[leader], "lane": int(world.lane[follower])})
-        collisions += len(now - colliding)
-        colliding = now
-        record(k + 1)
-        if met_at is None and (log_psi[k + 1] >= 0).all():
-            met_at = t + dt
-        if (handed_over_at is None and spec.after != "continue" and met_at is not None
-                and _targets_reached(world, spec)):
-            handed_over_at = t + dt
-        bar.update(1)
+                result = controller.control(state(), world.v[robots], None)
+                if result is None:  # no robot can act in this topology, or a collision
+                    u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
+                    fallbacks += 1
+                else:
+                    u, mode[k] = result.u, MODE_CODES[result.mode]
+                    infeasible += result.mode != "hard"
+                    fallbacks += result.mode == "fallback"
+                    if result.mode == "relaxed":
+                        max_slack = max(max_slack, result.max_slack)
+            acc[robots] = u
+            # Phase 2: the world steps.
+            acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)  # cars stop, never reverse
+            world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
+            world.v = world.v + acc * dt
+            world.a = acc
+            new_events = apply_lane_changes(world, proposals, t + dt)
+            events.extend(new_events)
+            leaders = world.leaders()
+            if new_events:
+                controller.update_topology(world, leaders)
+            _check_finite(world, k + 1, t + dt)
+            now = world.colliding_pairs(leaders)
+            for follower, leader in sorted(now - colliding):
+                collision_log.append({"t": round(t + dt, 6), "car": world.names[follower],
+                                      "into": world.names[leader], "lane": int(world.lane[follower])})
+            collisions += len(now - colliding)
+            colliding = now
+            record(k + 1)
+            if met_at is None and (log_psi[k + 1] >= 0).all():
+                met_at = t + dt
+            if (handed_over_at is None and spec.after != "continue" and met_at is not None
+                    and _targets_reached(world, spec)):
+                handed_over_at = t + dt
+            bar.update(1)
     bar.close()
     wall = time.perf_counter() - started
     targets_ok = _targets_reached(world, spec) or any(

@@ -1,0 +1,111 @@
+"""`cbfgen simulate` and `cbfgen reproduce scenarios` as a user runs them."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from conftest import REPO
+
+
+def run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+def one_line_error(proc):
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr + proc.stdout
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+def test_simulate_writes_trajectory_summary_and_figures(tmp_path):
+    out = tmp_path / "s2"
+    proc = run("simulate", REPO / "objectives" / "m1.py", "--out", out, "--horizon", "2", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("m1: ")
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[:5] == ["t", "p_R1", "v_R1", "a_R1", "lane_R1"]
+    assert header[-2:] == ["psi_front", "psi_back"]
+    rows = (out / "trajectory.csv").read_text().splitlines()
+    assert len(rows) == 1 + 201
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("objective_met", "met_at_s", "lane_changes", "collisions", "infeasible_steps", "steps", "wall_s"):
+        assert key in summary
+    assert summary["steps"] == 200
+    for figure in ("topview.png", "positions.png", "velocities.png", "snapshots.png"):
+        assert (out / figure).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_simulate_no_influence_and_default_folder(tmp_path):
+    proc = run("simulate", REPO / "objectives" / "s2.py", "--no-influence", "--horizon", "1",
+               "--no-plots", "--seed", "5", "--noise", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "out" / "s2" / "summary.json").read_text())
+    assert summary["influence"] is False and summary["noise"] is True and summary["seed"] == 5
+    assert not (tmp_path / "out" / "s2" / "topview.png").exists()
+
+
+@pytest.mark.parametrize("horizon", ["0", "-3"])
+def test_non_positive_horizon(tmp_path, horizon):
+    line = one_line_error(run("simulate", REPO / "objectives" / "s1.py", "--horizon", horizon,
+                              "--out", tmp_path / "o", cwd=tmp_path))
+    assert "horizon" in line and not (tmp_path / "o").exists()
+
+
+def test_unwritable_output_folder(tmp_path):
+    (tmp_path / "file").write_text("x")
+    line = one_line_error(run("simulate", REPO / "objectives" / "s1.py", "--out", tmp_path / "file" / "o",
+                              "--horizon", "1", cwd=tmp_path))
+    assert "cannot write" in line
+
+
+BAD = {
+    "no_spec": ("""
+        from cbfgen import Scenario
+        sc = Scenario("bad")
+        R = sc.robot("R", lane=1, p=0.0, v=20.0)
+        H = sc.human("H", lane=1, p=-30.0, v=20.0)
+        sc.require("gap", R.p - H.p - 40.0, poles=[1, 2, 3])
+        """, "sc.simulate", 2),
+    "no_initial_position": ("""
+        from cbfgen import Scenario
+        sc = Scenario("bad")
+        R = sc.robot("R", lane=1, order=1)
+        H = sc.human("H", lane=1, order=2, v=20.0)
+        sc.require("gap", R.p - H.p - 40.0, poles=[1, 2, 3])
+        sc.simulate(horizon=5.0)
+        """, "no initial position", 3),
+    "target_not_a_lane": ("""
+        from cbfgen import Scenario
+        sc = Scenario("bad", lanes=2)
+        R = sc.robot("R", lane=1, p=0.0, v=20.0)
+        H = sc.human("H", lane=1, p=-30.0, v=20.0)
+        sc.require("gap", R.p - H.p - 40.0, poles=[1, 2, 3])
+        sc.simulate(horizon=5.0, targets={H: 3})
+        """, "does not exist", 6),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenarios_give_one_line(case, tmp_path):
+    source, keyword, line = BAD[case]
+    (tmp_path / "bad.py").write_text(textwrap.dedent(source).lstrip())
+    message = one_line_error(run("simulate", "bad.py", "--out", "o", cwd=tmp_path))
+    assert message.startswith(f"bad.py:{line}:") and keyword in message
+    assert not (tmp_path / "o").exists()
+
+
+def test_reproduce_scenarios_writes_the_table(tmp_path):
+    proc = run("reproduce", "scenarios", "--out", tmp_path / "out", "--horizon", "6", "--no-plots",
+               "--objectives", REPO / "objectives", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "9/9 scenarios as required" in proc.stdout
+    table = (tmp_path / "out" / "scenarios" / "scenarios.md").read_text()
+    assert table.count("| yes |") == 9
+    assert (tmp_path / "out" / "scenarios" / "sm3_no_influence" / "summary.json").exists()
