@@ -229,6 +229,41 @@ class CompiledObjective:
         """ψ (N, NC) for states X (N, NX) (computed by the Python module for both backends)."""
         return self._py.psi_batch(X, theta, return_status=return_status)
 
+    def bind(self, x: np.ndarray, theta: np.ndarray, A: np.ndarray, b: np.ndarray, psi: np.ndarray):
+        """Two zero-argument callables, ``setup()`` and ``values()``, that evaluate A, b and ψ
+        at the current contents of ``x`` and ``theta`` into the given arrays and return the
+        status code (0 or an ERR_* code) — the allocation-free path for a control loop.
+
+        The arrays must be C-contiguous float64 of the right sizes and stay alive (and in
+        place) as long as the callables are used.
+        """
+        for name, array, size in (("x", x, self.nx), ("theta", theta, self.np), ("A", A, self.nc * self.nu),
+                                  ("b", b, self.nc), ("psi", psi, self.nc)):
+            if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != size:
+                raise ValueError(f"{name} must be a C-contiguous float64 array of {size} entries")
+        if self.backend == "c":
+            setup_fn = getattr(self._lib, f"{self.name}_qp_setup")
+            psi_fn = getattr(self._lib, f"{self.name}_psi")
+            px, pt, pA, pb, pp = (self._ptr(a) for a in (x, theta, A, b, psi))
+            return (lambda: setup_fn(px, pt, pA, pb)), (lambda: psi_fn(px, pt, pp))
+        module, A2 = self._py, A.reshape(self.nc, self.nu)
+
+        def setup() -> int:
+            try:
+                A2[:], b[:] = module.qp_setup(x, theta)
+            except module.StateError as exc:
+                return exc.code
+            return 0
+
+        def values() -> int:
+            try:
+                psi[:] = module.psi(x, theta)
+            except module.StateError as exc:
+                return exc.code
+            return 0
+
+        return setup, values
+
     def __repr__(self) -> str:
         return f"<CompiledObjective {self.name} ({self.backend}) nx={self.nx} nu={self.nu} nc={self.nc}>"
 

@@ -102,7 +102,7 @@ def _run_options(args: argparse.Namespace, influence: bool = True):
     if args.horizon is not None and not args.horizon > 0:
         raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
     return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
-                      influence=influence, horizon_s=args.horizon, backend=args.backend)
+                      influence=influence, horizon_s=args.horizon, generated=args.generated)
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
@@ -147,8 +147,8 @@ def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise", action="store_true",
                         help="noise of DESIGN §7 on the humans' IDM parameters and accelerations")
     parser.add_argument("--no-plots", action="store_true", help="write no figures")
-    parser.add_argument("--backend", choices=("c", "python"), default="c",
-                        help="generated code that evaluates A and b (default c)")
+    parser.add_argument("--generated", choices=("c", "python"), default="c",
+                        help="which generated code evaluates A, b and psi (default c)")
 
 
 def _parser() -> argparse.ArgumentParser:

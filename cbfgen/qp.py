@@ -86,6 +86,7 @@ class _Problem:
                                    shape=(nu + ns, nu + ns))
         cones = [clarabel.NonnegativeConeT(rows)]
         self.solver = clarabel.DefaultSolver(self.P, self.q, self.G, self.h, cones, _settings())
+        self._q_set = False  # whether q holds a nominal control (else it is all zeros)
 
     def solve(self, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               u_nom: np.ndarray | None):
@@ -96,9 +97,13 @@ class _Problem:
         h[:nc] = -b
         h[base:base + nu] = hi
         h[base + nu:base + 2 * nu] = -lo
-        q = self.q
-        q[:nu] = 0.0 if u_nom is None else -2.0 * u_nom
-        self.solver.update(q=q, A=data, b=h)
+        if u_nom is None and not self._q_set:
+            self.solver.update(A=data, b=h)  # q stays 0: J = ‖u‖²
+        else:
+            q = self.q
+            q[:nu] = 0.0 if u_nom is None else -2.0 * u_nom
+            self._q_set = u_nom is not None
+            self.solver.update(q=q, A=data, b=h)
         return self.solver.solve()
 
 
@@ -123,18 +128,24 @@ class CbfQp:
     def box(self, v_robots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """lo ≤ u ≤ hi from the acceleration limits and v_min ≤ v + u Δt ≤ v_max."""
         L = self.limits
-        lo = np.maximum(L.a_min, (L.v_min - v_robots) / self.dt)
-        hi = np.minimum(L.a_max, (L.v_max - v_robots) / self.dt)
-        # A robot already outside its speed range: the acceleration limit that returns it wins.
-        lo = np.where(lo > hi, np.where(v_robots > L.v_max, L.a_min, L.a_max), lo)
-        hi = np.maximum(hi, lo)
+        step = v_robots / self.dt
+        lo = np.maximum(L.a_min, L.v_min / self.dt - step)
+        hi = np.minimum(L.a_max, L.v_max / self.dt - step)
+        if np.less(hi, lo).any():
+            # A robot already outside its speed range: the acceleration limit that returns it wins.
+            lo = np.where(lo > hi, np.where(v_robots > L.v_max, L.a_min, L.a_max), lo)
+            hi = np.maximum(hi, lo)
         return lo, hi
 
     def solve(self, A: np.ndarray, b: np.ndarray, v_robots: np.ndarray,
-              u_nom: np.ndarray | None = None) -> QpResult:
-        """Solve the hard QP, else the relaxed one, else fall back to the clipped nominal u."""
-        lo, hi = self.box(np.asarray(v_robots, dtype=float))
-        if np.isfinite(A).all() and np.isfinite(b).all():
+              u_nom: np.ndarray | None = None, finite: bool = False) -> QpResult:
+        """Solve the hard QP, else the relaxed one, else fall back to the clipped nominal u.
+
+        ``finite=True`` says A and b are known to be finite (the generated code checks them),
+        which skips the check here.
+        """
+        lo, hi = self.box(v_robots)
+        if finite or (np.isfinite(A).all() and np.isfinite(b).all()):
             sol = self._hard.solve(A, b, lo, hi, u_nom)
             if sol.status not in _FAILED:
                 return QpResult(np.clip(np.asarray(sol.x), lo, hi), "hard", 0.0, sol.iterations)

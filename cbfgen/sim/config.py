@@ -37,12 +37,13 @@ class RunOptions:
         False: the robots hold their initial speed (the counterfactual of DESIGN §6).
     horizon_s : float or None
         Overrides the scenario's horizon.
-    backend : {"c", "python"}
-        Which generated code evaluates A and b.
+    generated : {"c", "python"}
+        Which generated code evaluates A, b and ψ (the C built as a shared library, or the
+        Python module).
     """
 
     seed: int = 0
     noise: NoiseConfig | None = None
     influence: bool = True
     horizon_s: float | None = None
-    backend: str = "c"
+    generated: str = "c"

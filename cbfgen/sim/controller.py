@@ -2,17 +2,18 @@
 
 The derivation depends on who follows whom, so the controller keeps one compiled objective per
 leader relation (compiled on demand through cbfgen's cache) and always uses the one matching
-the world now — never a stale one (DESIGN §6, M3).
+the world now — never a stale one (DESIGN §6, M3). Each step writes the state into one
+preallocated x and the generated code fills preallocated A, b and ψ in place.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..build import CompiledObjective, StateError, compile_objective
+from ..build import CompiledObjective, compile_objective
 from ..dsl import Scenario
 from ..errors import DerivationError, ObjectiveError
 from ..qp import CbfQp, QpResult
-from .world import ROBOT, World
+from .world import World
 
 __all__ = ["CbfController"]
 
@@ -39,13 +40,20 @@ class CbfController:
         self.nu = len(base.control_symbols())
         self.nc = len(base.constraints)
         self.qp = CbfQp(self.nu, self.nc, base.limits, base.dt)
-        self._by_topology: dict[tuple, CompiledObjective | None] = {}
+        self.x = np.zeros(3 * len(base.cars))
+        self.theta = np.array([p.default for p in base.params], dtype=float)
+        self.A = np.zeros(self.nc * self.nu)
+        self.b = np.zeros(self.nc)
+        self.psi_values = np.zeros(self.nc)
+        self._A2 = self.A.reshape(self.nc, self.nu)
+        self._by_topology: dict[tuple | None, tuple | None] = {}
         self.compiles = 0
-        self.current: CompiledObjective | None = self.for_world_key(None, None)
+        self.current: CompiledObjective | None = None
+        self._setup = self._values = None
+        self._base = self._compiled_for(None, None)  # ψ of the declared topology, always there
+        self._use(self._base)
 
-    def for_world_key(self, world: World | None, leaders: np.ndarray | None) -> CompiledObjective | None:
-        """The compiled objective for the world's leader relations (None: no robot can act)."""
-        key = None if leaders is None else tuple(leaders.tolist())
+    def _compiled_for(self, world: World | None, key: tuple | None):
         if key in self._by_topology:
             return self._by_topology[key]
         if world is None:
@@ -57,37 +65,40 @@ class CbfController:
                 objective = self.scenario.build(lanes=lanes, positions=positions)
             except ObjectiveError:  # cars overlapping: a collision, no derivation to use
                 objective = None
-        compiled = None
+        entry = None
         if objective is not None:
             try:
                 compiled = compile_objective(objective, backend=self.backend, cache_dir=self.cache_dir)
                 self.compiles += 1
+                entry = (compiled, *compiled.bind(self.x, self.theta, self.A, self.b, self.psi_values))
             except DerivationError:  # e.g. the target human now follows a background car
-                compiled = None
-        self._by_topology[key] = compiled
-        return compiled
+                entry = None
+        self._by_topology[key] = entry
+        return entry
+
+    def _use(self, entry) -> None:
+        self.current, self._setup, self._values = entry if entry else (None, None, None)
 
     def update_topology(self, world: World, leaders: np.ndarray) -> None:
-        self.current = self.for_world_key(world, leaders)
+        """Switch to the derivation for the world's leader relations."""
+        self._use(self._compiled_for(world, tuple(leaders.tolist())))
 
-    def control(self, x: np.ndarray, v_robots: np.ndarray, u_nom: np.ndarray | None) -> QpResult | None:
-        """The QP's u for state x, or None when the current topology cannot be influenced or
-        the state cannot be evaluated (a collision)."""
-        if self.current is None:
-            return None
-        try:
-            A, b = self.current.qp_setup(x)
-        except StateError:
-            return None
-        return self.qp.solve(A, b, v_robots, u_nom)
+    def load_state(self, world: World) -> None:
+        """Copy the world's p, v, a into x (the manifest's order: p, v, a of every car)."""
+        x = self.x
+        x[0::3], x[1::3], x[2::3] = world.p, world.v, world.a
 
-    def psi(self, x: np.ndarray) -> np.ndarray:
-        compiled = self.current or self._by_topology.get(None)
-        try:
-            return compiled.psi(x)
-        except StateError:
+    def control(self, v_robots: np.ndarray, u_nom: np.ndarray | None) -> QpResult | None:
+        """The QP's u at the loaded state, or None when the current topology cannot be
+        influenced or the state cannot be evaluated (a collision)."""
+        if self._setup is None or self._setup() != 0:
+            return None
+        return self.qp.solve(self._A2, self.b, v_robots, u_nom, finite=True)  # checked in C
+
+    def psi(self) -> np.ndarray:
+        """ψ at the loaded state (with the current topology's models; NaN where it cannot be
+        evaluated). Without a usable topology, ψ of the declared one is used."""
+        values = self._values or self._base[2]
+        if values() != 0:
             return np.full(self.nc, np.nan)
-
-
-def robot_indices(world: World) -> np.ndarray:
-    return np.flatnonzero(world.kind == ROBOT)
+        return self.psi_values

@@ -111,6 +111,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     rng = np.random.default_rng(options.seed)
     if options.noise is not None:
         _draw_human_params(world, options.noise, rng)
+        world.prepare()
     dt = objective.dt
     steps = int(round(horizon / dt))
     n = world.n
@@ -118,7 +119,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     humans = np.flatnonzero(world.kind == HUMAN)
     backgrounds = np.flatnonzero(world.kind == BACKGROUND)
     v_initial = world.v[robots].copy()
-    controller = CbfController(scenario, options.backend, cache_dir)
+    controller = CbfController(scenario, options.generated, cache_dir)
     nc = controller.nc
     log_p, log_v, log_a, log_lane = (np.empty((steps + 1, n)) for _ in range(4))
     log_psi = np.empty((steps + 1, nc))
@@ -127,12 +128,10 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     leaders = world.leaders()
     controller.update_topology(world, leaders)
 
-    def state() -> np.ndarray:
-        return np.column_stack([world.p, world.v, world.a]).ravel()
-
     def record(k: int) -> None:
         log_p[k], log_v[k], log_a[k], log_lane[k] = world.p, world.v, world.a, world.lane
-        log_psi[k] = controller.psi(state())
+        controller.load_state(world)
+        log_psi[k] = controller.psi()
 
     record(0)
     met_at = None if not (log_psi[0] >= 0).all() else 0.0
@@ -149,9 +148,8 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         for k in range(steps):
             t = k * dt
             # Phase 1: every car decides on the state at t.
-            f = world.human_accelerations(leaders)
             acc = np.zeros(n)
-            acc[humans] = f[humans]
+            acc[humans] = world.human_accelerations(leaders)
             if options.noise is not None:
                 acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
                 if options.noise.background and backgrounds.size:
@@ -163,7 +161,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
                 u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
                 mode[k] = MODE_CODES["nominal"]
             else:
-                result = controller.control(state(), world.v[robots], None)
+                result = controller.control(world.v[robots], None)  # at the state loaded by record()
                 if result is None:  # no robot can act in this topology, or a collision
                     u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
                     fallbacks += 1
@@ -226,7 +224,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         "influence": options.influence,
         "noise": options.noise is not None,
         "seed": options.seed,
-        "backend": options.backend,
+        "generated": options.generated,
         "compiled_topologies": controller.compiles,
         "wall_s": round(wall, 3),
     }

@@ -18,15 +18,30 @@ ROBOT, HUMAN, BACKGROUND = 0, 1, 2
 _KIND_CODE = {Kind.ROBOT: ROBOT, Kind.HUMAN: HUMAN, Kind.BACKGROUND: BACKGROUND}
 
 
+def _power(x: np.ndarray, delta) -> np.ndarray:
+    """x**delta; δ = 4 (every IDM here) as two squarings, much cheaper than pow."""
+    if np.all(np.asarray(delta) == 4):
+        x = x * x
+        return x * x
+    return x ** delta
+
+
 def idm_acceleration(v, v0, T, s0, a_max, b_max, delta, gap=None, v_lead=None):
     """DESIGN §2's IDM, numerically; ``gap=None`` (or NaN entries) means no leader."""
-    free = a_max * (1.0 - (v / v0) ** delta)
+    v = np.asarray(v, dtype=float)
+    free = a_max * (1.0 - _power(v / v0, delta))
     if gap is None:
         return free
-    s_star = s0 + v * T + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b_max))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        interaction = a_max * (s_star / gap) ** 2
-    return np.where(np.isnan(gap), free, free - np.nan_to_num(interaction, nan=0.0))
+    gap, v_lead = np.asarray(gap, dtype=float), np.asarray(v_lead, dtype=float)
+    has = ~np.isnan(gap)
+    if not has.any():
+        return free
+    pick = (lambda q: q[has] if np.ndim(q) else q)
+    vh = v[has]
+    s_star = pick(s0) + vh * pick(T) + vh * (vh - v_lead[has]) / (2.0 * np.sqrt(pick(a_max) * pick(b_max)))
+    free = np.array(free, dtype=float, copy=True) * np.ones_like(v)
+    free[has] -= pick(a_max) * (s_star / gap[has]) ** 2
+    return free
 
 
 @dataclass
@@ -82,7 +97,7 @@ class World:
                 params.delta[i] = model.delta
                 lc = car.lane_change or LaneChange()
                 params.s_min[i], params.dv_th[i] = lc.s_min, lc.dv_th
-        return cls(
+        world = cls(
             names=[c.name for c in cars],
             kind=np.array([_KIND_CODE[c.kind] for c in cars]),
             lane=np.array([c.lane for c in cars]),
@@ -94,18 +109,30 @@ class World:
             humans=params,
             last_change=np.full(n, -np.inf),
         )
+        world.prepare()
+        return world
 
     @property
     def n(self) -> int:
         return len(self.names)
 
+    def prepare(self) -> None:
+        """Cache the humans' parameters as arrays over the humans (call after any change to
+        :attr:`humans`, e.g. the noise draws)."""
+        h = self.human_idx = np.flatnonzero(self.kind == HUMAN)
+        H = self.humans
+        self._v0, self._T, self._s0, self._a_max = H.v0[h], H.T[h], H.s0[h], H.a_max[h]
+        self._delta = H.delta[h]
+        self._root = 2.0 * np.sqrt(H.a_max[h] * H.b_max[h])
+        self._followers_key = None
+
     def leaders(self) -> np.ndarray:
         """Index of each car's leader (nearest car ahead in its lane), −1 for none."""
+        order = np.lexsort((-self.p, self.lane))  # by lane, then front to back
+        in_lane = self.lane[order]
+        same = in_lane[1:] == in_lane[:-1]
         leaders = np.full(self.n, -1)
-        for lane in np.unique(self.lane):
-            members = np.flatnonzero(self.lane == lane)
-            ordered = members[np.argsort(-self.p[members], kind="stable")]
-            leaders[ordered[1:]] = ordered[:-1]
+        leaders[order[1:][same]] = order[:-1][same]
         return leaders
 
     def gaps(self, leaders: np.ndarray) -> np.ndarray:
@@ -114,12 +141,24 @@ class World:
         return lead_p - self.p - self.ell
 
     def human_accelerations(self, leaders: np.ndarray) -> np.ndarray:
-        """Every human's IDM acceleration f (NaN for other cars)."""
-        H = self.humans
-        gap = self.gaps(leaders)
-        v_lead = np.where(leaders >= 0, self.v[np.maximum(leaders, 0)], np.nan)
-        f = idm_acceleration(self.v, H.v0, H.T, H.s0, H.a_max, H.b_max, H.delta, gap, v_lead)
-        return np.where(self.kind == HUMAN, f, np.nan)
+        """The IDM acceleration f of every human, in the order of :attr:`human_idx`."""
+        h = self.human_idx
+        v = self.v[h]
+        f = self._a_max * (1.0 - _power(v / self._v0, self._delta))
+        key = leaders.tobytes()
+        if key != self._followers_key:  # index arrays of who follows whom, per topology
+            lead = leaders[h]
+            has = np.flatnonzero(lead >= 0)
+            self._followers = (has, h[has], lead[has], self._s0[has], self._T[has], self._root[has],
+                               self._a_max[has])
+            self._followers_key = key
+        has, hh, li, s0, T, root, a_max = self._followers
+        if has.size:
+            vh = v[has]
+            gap = self.p[li] - self.p[hh] - self.ell
+            s_star = s0 + vh * T + vh * (vh - self.v[li]) / root
+            f[has] -= a_max * (s_star / gap) ** 2
+        return f
 
     def lane_neighbours(self, i: int, lane: int) -> tuple[int, int]:
         """The nearest cars ahead of and behind car i in ``lane`` (−1 where there is none)."""
@@ -146,5 +185,6 @@ class World:
 
     def colliding_pairs(self, leaders: np.ndarray) -> set[tuple[int, int]]:
         """(follower, leader) pairs whose bumper gap is ≤ 0."""
-        gaps = self.gaps(leaders)
-        return {(int(i), int(leaders[i])) for i in np.flatnonzero(gaps <= 0.0)}
+        followers = np.flatnonzero(leaders >= 0)
+        touching = followers[self.p[leaders[followers]] - self.p[followers] - self.ell <= 0.0]
+        return {(int(i), int(leaders[i])) for i in touching}
