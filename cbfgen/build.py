@@ -156,6 +156,19 @@ class CompiledObjective:
             batch = getattr(self._lib, f"{self.name}_qp_setup_batch")
             batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, ctypes.POINTER(ctypes.c_int)]
             batch.restype = ctypes.c_int
+
+            class Info(ctypes.Structure):  # <name>_info of the generated header
+                _fields_ = [("iterations", ctypes.c_int), ("n_active", ctypes.c_int),
+                            ("active", ctypes.c_int * (self.nc + 2 * self.nu)),
+                            ("max_slack", ctypes.c_double)]
+
+            self._Info = Info
+            control = getattr(self._lib, f"{self.name}_control")
+            control.argtypes = [dbl, dbl, dbl, dbl, ctypes.POINTER(Info)]
+            control.restype = ctypes.c_int
+            control_batch = getattr(self._lib, f"{self.name}_control_batch")
+            control_batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, ctypes.POINTER(ctypes.c_int)]
+            control_batch.restype = ctypes.c_int
         elif backend != "python":
             raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
 
@@ -228,6 +241,60 @@ class CompiledObjective:
     def psi_batch(self, X, theta=None, return_status: bool = False):
         """ψ (N, NC) for states X (N, NX) (computed by the Python module for both backends)."""
         return self._py.psi_batch(X, theta, return_status=return_status)
+
+    def control(self, x, theta=None, u_nom=None) -> tuple[np.ndarray, int, dict]:
+        """The generated C controller (C backend only): set-up and QP solve in one call.
+
+        Returns u, the status (0 solved, 1 relaxed, 2 fallback) and the solver's info
+        (``iterations``, ``active``, ``max_slack``); raises :class:`StateError` for a state the
+        set-up cannot evaluate.
+        """
+        self._need_c("control")
+        x, theta = self._state(x), self._theta(theta)
+        u = np.empty(self.nu)
+        keep = None if u_nom is None else np.ascontiguousarray(u_nom, dtype=float)  # alive for the call
+        if keep is not None and keep.shape != (self.nu,):
+            raise ValueError(f"u_nom must have shape ({self.nu},), got {keep.shape}")
+        nominal = None if keep is None else self._ptr(keep)
+        info = self._Info()
+        code = getattr(self._lib, f"{self.name}_control")(self._ptr(x), self._ptr(theta), nominal,
+                                                          self._ptr(u), ctypes.byref(info))
+        if code < 0:
+            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
+        return u, code, {"iterations": info.iterations, "active": list(info.active[:info.n_active]),
+                         "max_slack": info.max_slack}
+
+    def control_batch(self, X, theta=None, U_nom=None) -> tuple[np.ndarray, np.ndarray]:
+        """u (N, NU) and the status of each state (negative: not evaluated, u undefined)."""
+        self._need_c("control_batch")
+        X = np.ascontiguousarray(X, dtype=float)
+        n = X.shape[0]
+        U = np.empty((n, self.nu))
+        status = np.zeros(n, dtype=np.intc)
+        keep = None if U_nom is None else np.ascontiguousarray(U_nom, dtype=float).reshape(n, self.nu)
+        nominal = None if keep is None else self._ptr(keep)  # keep: alive for the call
+        theta = self._theta(theta)
+        getattr(self._lib, f"{self.name}_control_batch")(
+            n, self._ptr(X), self._ptr(theta), nominal, self._ptr(U),
+            status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        return U, status.astype(int)
+
+    def bind_control(self, x: np.ndarray, theta: np.ndarray, u: np.ndarray):
+        """A zero-argument callable running ``<name>_control`` at the current contents of x and
+        theta (J = ‖u‖²) into ``u``; it returns (status, max_slack). The allocation-free path."""
+        self._need_c("bind_control")
+        fn = getattr(self._lib, f"{self.name}_control")
+        info = self._Info()
+        px, pt, pu, pinfo = self._ptr(x), self._ptr(theta), self._ptr(u), ctypes.byref(info)
+
+        def control() -> tuple[int, float]:
+            return fn(px, pt, None, pu, pinfo), info.max_slack
+
+        return control
+
+    def _need_c(self, what: str) -> None:
+        if self.backend != "c":
+            raise ValueError(f"{what} is the generated C controller: compile with backend='c'")
 
     def bind(self, x: np.ndarray, theta: np.ndarray, A: np.ndarray, b: np.ndarray, psi: np.ndarray):
         """Two zero-argument callables, ``setup()`` and ``values()``, that evaluate A, b and ψ

@@ -102,7 +102,8 @@ def _run_options(args: argparse.Namespace, influence: bool = True):
     if args.horizon is not None and not args.horizon > 0:
         raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
     return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
-                      influence=influence, horizon_s=args.horizon, generated=args.generated)
+                      influence=influence, horizon_s=args.horizon, generated=args.generated,
+                      qp=args.backend)
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
@@ -149,6 +150,8 @@ def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="write no figures")
     parser.add_argument("--generated", choices=("c", "python"), default="c",
                         help="which generated code evaluates A, b and psi (default c)")
+    parser.add_argument("--backend", choices=("clarabel", "c"), default="clarabel",
+                        help="who solves the QP: Clarabel (default), or the generated C controller")
 
 
 def _parser() -> argparse.ArgumentParser:

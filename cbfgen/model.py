@@ -32,6 +32,10 @@ __all__ = [
 #: Car length ℓ (m), DESIGN §2.
 CAR_LENGTH_M = 5.0
 
+#: ρ of the relaxed QP (DESIGN §4), the same in Clarabel and in the generated C solver: a unit
+#: of CBF violation costs as much as 1000 m/s² of control.
+SLACK_WEIGHT = 1.0e6
+
 
 def real_symbol(name: str) -> sympy.Symbol:
     """The one way cbfgen makes a symbol, so that equal names are equal symbols."""

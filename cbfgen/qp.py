@@ -19,21 +19,17 @@ from typing import Literal
 
 import clarabel
 import numpy as np
+import scipy.linalg
 from scipy import sparse
 
-from .model import Limits
+from .model import SLACK_WEIGHT, Limits
 
 __all__ = ["CbfQp", "QpResult", "SLACK_WEIGHT"]
 
-#: ρ of the relaxed QP: a unit of CBF violation costs as much as 1000 m/s² of control.
-SLACK_WEIGHT = 1.0e6
 
-_FAILED = {
-    clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.DualInfeasible,
-    clarabel.SolverStatus.AlmostPrimalInfeasible, clarabel.SolverStatus.AlmostDualInfeasible,
-    clarabel.SolverStatus.MaxIterations, clarabel.SolverStatus.MaxTime,
-    clarabel.SolverStatus.NumericalError, clarabel.SolverStatus.InsufficientProgress,
-}
+#: Statuses whose x is used; every other one (infeasible, iteration or time limit, numerical
+#: trouble, unsolved) counts as a failed solve.
+_SOLVED = {clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved}
 
 
 @dataclass(frozen=True)
@@ -46,8 +42,19 @@ class QpResult:
     iterations: int
 
 
-def _settings() -> clarabel.DefaultSettings:
+def _settings(relaxed: bool = False) -> clarabel.DefaultSettings:
     settings = clarabel.DefaultSettings()
+    # Tighter than Clarabel's defaults (1e-8): u then agrees with an exact active-set solution
+    # to 1e-6 (tests/test_c_controller.py); the cost is a few more interior-point iterations.
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
+    if relaxed:
+        # The relaxed QP is feasible by construction; with large slacks Clarabel otherwise
+        # returns false infeasibility certificates, so its infeasibility test is switched off,
+        # and its objective (dominated by ρ‖s‖²) needs still tighter tolerances.
+        settings.tol_infeas_abs = settings.tol_infeas_rel = 1e-14
+        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-13
+        settings.tol_ktratio = 1e-10
+        settings.max_iter = 500
     settings.verbose = False
     settings.presolve_enable = False  # required for data updates
     settings.chordal_decomposition_enable = False
@@ -61,13 +68,17 @@ class _Problem:
     def __init__(self, nu: int, nc: int, relaxed: bool):
         self.nu, self.nc, self.relaxed = nu, nc, relaxed
         ns = nc if relaxed else 0
-        # Rows: [CBF (nc); −s ≤ 0 (relaxed only); u ≤ hi (nu); −u ≤ −lo (nu)]; columns [u, s].
+        # Rows: [CBF (nc); −σ ≤ 0 (relaxed only); u ≤ hi (nu); −u ≤ −lo (nu)]; columns [u, σ].
+        # The slack is s = σ / √ρ, so that the cost ‖u − u_nom‖² + ρ‖s‖² = ‖u − u_nom‖² + ‖σ‖²
+        # has a Hessian of 2I: with ρ itself in P the problem is badly scaled and Clarabel fails
+        # on states with large b.
         self.base = nc + ns
+        self.root = float(np.sqrt(SLACK_WEIGHT))
         rows = self.base + 2 * nu
         constant = np.zeros((rows, nu + ns))
         if relaxed:
-            constant[:nc, nu:] = -np.eye(ns)  # −A u − s ≤ −b
-            constant[nc:nc + ns, nu:] = -np.eye(ns)  # −s ≤ 0
+            constant[:nc, nu:] = -np.eye(ns) / self.root  # −A u − σ/√ρ ≤ −b
+            constant[nc:nc + ns, nu:] = -np.eye(ns)  # −σ ≤ 0
         constant[self.base:self.base + nu, :nu] = np.eye(nu)
         constant[self.base + nu:, :nu] = -np.eye(nu)
         mask = constant != 0
@@ -81,12 +92,21 @@ class _Problem:
                                 dtype=np.intp).reshape(nc, nu)
         self.h = np.zeros(rows)
         self.q = np.zeros(nu + ns)
-        P = np.r_[np.full(nu, 2.0), np.full(ns, 2.0 * SLACK_WEIGHT)]
+        P = np.full(nu + ns, 2.0)
         self.P = sparse.csc_matrix((P, np.arange(nu + ns), np.arange(nu + ns + 1)),
                                    shape=(nu + ns, nu + ns))
-        cones = [clarabel.NonnegativeConeT(rows)]
-        self.solver = clarabel.DefaultSolver(self.P, self.q, self.G, self.h, cones, _settings())
+        self._cones = [clarabel.NonnegativeConeT(rows)]
+        # Created on the first solve, from real data: Clarabel equilibrates the problem when
+        # it is created and keeps that scaling through updates, so a solver made from
+        # placeholder zeros scales every later problem badly (false infeasibility).
+        self.solver = None
         self._q_set = False  # whether q holds a nominal control (else it is all zeros)
+
+    def rebuild(self) -> None:
+        """A new solver from the current data (its scaling fitted to this problem)."""
+        self.G.data[:] = self.g_data
+        self.solver = clarabel.DefaultSolver(self.P, self.q, self.G, self.h, self._cones,
+                                             _settings(self.relaxed))
 
     def solve(self, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               u_nom: np.ndarray | None):
@@ -97,7 +117,11 @@ class _Problem:
         h[:nc] = -b
         h[base:base + nu] = hi
         h[base + nu:base + 2 * nu] = -lo
-        if u_nom is None and not self._q_set:
+        if self.solver is None:
+            self.q[:nu] = 0.0 if u_nom is None else -2.0 * u_nom
+            self._q_set = u_nom is not None
+            self.rebuild()
+        elif u_nom is None and not self._q_set:
             self.solver.update(A=data, b=h)  # q stays 0: J = ‖u‖²
         else:
             q = self.q
@@ -105,6 +129,85 @@ class _Problem:
             self._q_set = u_nom is not None
             self.solver.update(q=q, A=data, b=h)
         return self.solver.solve()
+
+
+    @staticmethod
+    def _snap(y: np.ndarray, G: np.ndarray, h: np.ndarray, rows) -> np.ndarray:
+        """y with every variable that an active one-variable row (a bound, σ ≥ 0) pins set
+        exactly to it: in y0 − Gaᵀλ the huge multipliers of the slack rows leave rounding of
+        order λ·ε, which would move u off its bound."""
+        snapped = y.copy()
+        for row in rows:
+            nonzero = np.flatnonzero(G[row])
+            if nonzero.size == 1:
+                snapped[nonzero[0]] = h[row] / G[row, nonzero[0]]
+        return snapped
+
+    def polish(self, y: np.ndarray, z: np.ndarray, u_nom: np.ndarray | None) -> np.ndarray:
+        """Find the exact active set of an interior-point solution and put the variables it
+        pins exactly on their bounds.
+
+        An interior point stops short of its bounds by a margin that its relative tolerance
+        allows, and the relaxed QP's objective, dominated by ρ‖s‖², allows a lot: u can sit
+        1e-6…1e-4 off a bound it should be on. With the Hessian 2I the solution for an active
+        set a is the projection y = y0 − G_aᵀλ onto G_a y = h_a; starting from the rows that
+        Clarabel's solution and duals mark, rows with λ < 0 are dropped and violated rows added
+        until the KKT conditions hold, and the projection is returned with the variables of
+        the active bounds snapped (see :meth:`_snap`); if no active set is found, Clarabel's
+        answer stands. The projection itself still carries rounding of order ρ·s·ε, about 1e-6
+        at a slack of 100.
+        """
+        G = self.G.copy()
+        G.data[:] = self.g_data
+        G = G.toarray()
+        h = self.h
+        residual = h - G @ y
+        scale = 1.0 + np.abs(h)
+        active = set(np.flatnonzero((residual <= 1e-7 * scale) | (z > 1e-7 * (1.0 + z.max(initial=0.0)))))
+        y0 = np.zeros(G.shape[1])
+        if u_nom is not None:
+            y0[:self.nu] = u_nom
+        for _ in range(2 * G.shape[0]):
+            rows = sorted(active)
+            Ga, ha = G[rows], h[rows]
+            refined, lam = _project(y0, Ga, ha)
+            size = 1.0 + np.abs(h) + np.abs(G) @ np.abs(refined)
+            violation = (G @ refined - h) / size
+            worst = int(np.argmax(violation))
+            if lam.size and lam.min() < -1e-9 * (1.0 + np.abs(lam).max()):
+                active.discard(rows[int(np.argmin(lam))])
+            elif violation[worst] > 1e-9 and worst not in active:
+                active.add(worst)
+            elif violation[worst] <= 1e-6:  # (a dependent active row is met to rounding only)
+                return self._snap(refined, G, h, rows)
+            else:
+                break
+        return y
+
+
+def _project(y0: np.ndarray, Ga: np.ndarray, ha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The projection of y0 onto {Ga y = ha}: y = y0 − Gaᵀλ with (Ga Gaᵀ)λ = Ga y0 − ha.
+
+    λ comes from a QR factorisation of Gaᵀ (Ga Gaᵀ = RᵀR, no squared condition number), with
+    two rounds of iterative refinement; y is then formed as y0 − Gaᵀλ, so that a variable no
+    active row involves keeps y0 exactly (a least-squares solve for y itself would smear the
+    rounding of the large slack entries over every variable).
+    """
+    if Ga.shape[0] == 0:
+        return y0.copy(), np.zeros(0)
+    R = np.linalg.qr(Ga.T, mode="r") if Ga.shape[0] <= Ga.shape[1] else None
+    diagonal = None if R is None else np.abs(np.diag(R))
+    if R is None or diagonal.min() <= 1e-12 * diagonal.max():  # dependent rows: least squares
+        lam = np.linalg.lstsq(Ga @ Ga.T, Ga @ y0 - ha, rcond=None)[0]
+        return y0 - Ga.T @ lam, lam
+
+    def solve(rhs: np.ndarray) -> np.ndarray:
+        return scipy.linalg.solve_triangular(R, scipy.linalg.solve_triangular(R.T, rhs, lower=True))
+
+    lam = solve(Ga @ y0 - ha)
+    for _ in range(2):
+        lam -= solve(ha - Ga @ (y0 - Ga.T @ lam))
+    return y0 - Ga.T @ lam, lam
 
 
 class CbfQp:
@@ -124,6 +227,16 @@ class CbfQp:
         self.nu, self.nc, self.limits, self.dt = nu, nc, limits, dt
         self._hard = _Problem(nu, nc, relaxed=False)
         self._relaxed = _Problem(nu, nc, relaxed=True)
+
+    @staticmethod
+    def _solve(problem: "_Problem", A, b, lo, hi, u_nom):
+        """Solve; before accepting a failure, try once more on a solver fitted to this data
+        (the kept scaling may suit the data of earlier steps badly)."""
+        sol = problem.solve(A, b, lo, hi, u_nom)
+        if sol.status not in _SOLVED:
+            problem.rebuild()
+            sol = problem.solver.solve()
+        return sol
 
     def box(self, v_robots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """lo ≤ u ≤ hi from the acceleration limits and v_min ≤ v + u Δt ≤ v_max."""
@@ -146,13 +259,14 @@ class CbfQp:
         """
         lo, hi = self.box(v_robots)
         if finite or (np.isfinite(A).all() and np.isfinite(b).all()):
-            sol = self._hard.solve(A, b, lo, hi, u_nom)
-            if sol.status not in _FAILED:
+            sol = self._solve(self._hard, A, b, lo, hi, u_nom)
+            if sol.status in _SOLVED:
                 return QpResult(np.clip(np.asarray(sol.x), lo, hi), "hard", 0.0, sol.iterations)
-            sol = self._relaxed.solve(A, b, lo, hi, u_nom)
-            if sol.status not in _FAILED:
-                x = np.asarray(sol.x)
+            sol = self._solve(self._relaxed, A, b, lo, hi, u_nom)
+            if sol.status in _SOLVED:
+                x = self._relaxed.polish(np.asarray(sol.x), np.asarray(sol.z), u_nom)
+                slack = x[self.nu:] / self._relaxed.root
                 return QpResult(np.clip(x[:self.nu], lo, hi), "relaxed",
-                                float(max(x[self.nu:].max(initial=0.0), 0.0)), sol.iterations)
+                                float(max(slack.max(initial=0.0), 0.0)), sol.iterations)
         nominal = np.zeros(self.nu) if u_nom is None else np.asarray(u_nom, dtype=float)
         return QpResult(np.clip(nominal, lo, hi), "fallback", float("nan"), 0)

@@ -248,6 +248,7 @@ def generate(derivation: Derivation, source: str | None = None,
         f"{name}.h": _c_source(spec, "c/header.h.j2"),
         f"{name}.c": _c_source(spec, "c/source.c.j2"),
         f"{name}.py": _python_module(spec),
+        "CMakeLists.txt": _render("cmake/CMakeLists.txt.j2", spec=spec, P=spec.prefix),
         "manifest.json": json.dumps(manifest(derivation, spec, source, source_sha256), indent=2) + "\n",
         "derivation.md": _derivation_markdown(derivation, spec, source),
     }

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import sympy
 
 from ..derive import Derivation
+from ..model import SLACK_WEIGHT
 
 __all__ = ["Block", "CodeSpec", "build_spec"]
 
@@ -39,6 +40,9 @@ class CodeSpec:
     constraints: tuple[str, ...]
     qp_setup: Block
     psi: Block
+    limits: tuple[float, float, float, float]  # a_min, a_max, v_min, v_max of the robots
+    speed_index: tuple[int, ...]  # where each robot's speed is in x
+    slack_weight: float
 
     nx = property(lambda self: len(self.states))
     np_ = property(lambda self: len(self.params))
@@ -89,4 +93,7 @@ def build_spec(derivation: Derivation) -> CodeSpec:
         constraints=tuple(c.name for c in obj.constraints),
         qp_setup=_block(outputs, guards, index),
         psi=_block(psi_outputs, psi_guards, index),
+        limits=(obj.limits.a_min, obj.limits.a_max, obj.limits.v_min, obj.limits.v_max),
+        speed_index=tuple(states.index(f"v_{c.name}") for c in obj.robots()),
+        slack_weight=SLACK_WEIGHT,
     )

@@ -40,6 +40,9 @@ class RunOptions:
     generated : {"c", "python"}
         Which generated code evaluates A, b and ψ (the C built as a shared library, or the
         Python module).
+    qp : {"clarabel", "c"}
+        Who solves the QP: Clarabel (DESIGN §4), or the generated C controller's dual
+        active-set solver (needs ``generated="c"``).
     """
 
     seed: int = 0
@@ -47,3 +50,4 @@ class RunOptions:
     influence: bool = True
     horizon_s: float | None = None
     generated: str = "c"
+    qp: str = "clarabel"

@@ -31,9 +31,13 @@ class CbfController:
         cbfgen's compile cache.
     """
 
-    def __init__(self, scenario: Scenario, backend: str = "c", cache_dir=None):
+    def __init__(self, scenario: Scenario, backend: str = "c", cache_dir=None, qp: str = "clarabel"):
+        if qp not in ("clarabel", "c") or (qp == "c" and backend != "c"):
+            raise ValueError("qp must be 'clarabel', or 'c' with the C backend")
         self.scenario = scenario
         self.backend = backend
+        self.qp_solver = qp
+        self.u = np.zeros(len(scenario.build().control_symbols()))
         self.cache_dir = cache_dir
         base = scenario.build()
         self.objective = base
@@ -50,6 +54,7 @@ class CbfController:
         self.compiles = 0
         self.current: CompiledObjective | None = None
         self._setup = self._values = None
+        self._control = None
         self._base = self._compiled_for(None, None)  # ψ of the declared topology, always there
         self._use(self._base)
 
@@ -70,14 +75,15 @@ class CbfController:
             try:
                 compiled = compile_objective(objective, backend=self.backend, cache_dir=self.cache_dir)
                 self.compiles += 1
-                entry = (compiled, *compiled.bind(self.x, self.theta, self.A, self.b, self.psi_values))
+                entry = (compiled, *compiled.bind(self.x, self.theta, self.A, self.b, self.psi_values),
+                         compiled.bind_control(self.x, self.theta, self.u) if self.qp_solver == "c" else None)
             except DerivationError:  # e.g. the target human now follows a background car
                 entry = None
         self._by_topology[key] = entry
         return entry
 
     def _use(self, entry) -> None:
-        self.current, self._setup, self._values = entry if entry else (None, None, None)
+        self.current, self._setup, self._values, self._control = entry if entry else (None,) * 4
 
     def update_topology(self, world: World, leaders: np.ndarray) -> None:
         """Switch to the derivation for the world's leader relations."""
@@ -91,7 +97,15 @@ class CbfController:
     def control(self, v_robots: np.ndarray, u_nom: np.ndarray | None) -> QpResult | None:
         """The QP's u at the loaded state, or None when the current topology cannot be
         influenced or the state cannot be evaluated (a collision)."""
-        if self._setup is None or self._setup() != 0:
+        if self._setup is None:
+            return None
+        if self._control is not None and u_nom is None:  # the generated C controller
+            status, slack = self._control()
+            if status < 0:
+                return None
+            mode = ("hard", "relaxed", "fallback")[status]
+            return QpResult(self.u.copy(), mode, slack if mode == "relaxed" else 0.0, 0)
+        if self._setup() != 0:
             return None
         return self.qp.solve(self._A2, self.b, v_robots, u_nom, finite=True)  # checked in C
 

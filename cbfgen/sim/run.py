@@ -119,7 +119,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     humans = np.flatnonzero(world.kind == HUMAN)
     backgrounds = np.flatnonzero(world.kind == BACKGROUND)
     v_initial = world.v[robots].copy()
-    controller = CbfController(scenario, options.generated, cache_dir)
+    controller = CbfController(scenario, options.generated, cache_dir, qp=options.qp)
     nc = controller.nc
     log_p, log_v, log_a, log_lane = (np.empty((steps + 1, n)) for _ in range(4))
     log_psi = np.empty((steps + 1, nc))
@@ -225,6 +225,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         "noise": options.noise is not None,
         "seed": options.seed,
         "generated": options.generated,
+        "qp": options.qp,
         "compiled_topologies": controller.compiles,
         "wall_s": round(wall, 3),
     }

@@ -18,8 +18,19 @@ extern "C" {
 #define SM1_NC 2 /* CBF constraints (rows of A) */
 #define SM1_DT 0.01 /* time step of the discrete rules (s) */
 
+/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+#define SM1_A_MIN -4.0 /* m/s^2 */
+#define SM1_A_MAX 2.0 /* m/s^2 */
+#define SM1_V_MIN 0.0 /* m/s */
+#define SM1_V_MAX 35.0 /* m/s */
+#define SM1_SLACK_WEIGHT 1000000.0
+#define SM1_ROBOT_SPEED_INDEX { 1, 10 } /* x index of each robot's speed */
+
 /* Return codes */
 #define SM1_OK 0
+#define SM1_SOLVED 0 /* <name>_control: the QP was solved */
+#define SM1_RELAXED 1 /* <name>_control: infeasible, the relaxed QP was solved */
+#define SM1_FALLBACK 2 /* <name>_control: neither solved; u is the nominal control, clipped */
 #define SM1_ERR_NONFINITE (-1) /* an entry of x or theta is NaN or infinite */
 #define SM1_ERR_GAP (-2) /* a human's bumper gap to its leader is <= 0 */
 #define SM1_ERR_RESULT (-3) /* the state is finite but A, b or psi are not (overflow) */
@@ -74,6 +85,30 @@ int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
 int sm1_psi(const double *x, const double *theta, double *psi);
+
+/* What <name>_control did. */
+typedef struct {
+    int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
+    int n_active; /* constraints active at the solution */
+    int active[SM1_NC + 2 * SM1_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
+    double max_slack; /* the largest CBF slack of the relaxed QP; 0 when the hard QP was solved */
+} sm1_info;
+
+/*
+ * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
+ *   V_MIN <= v_R + u DT <= V_MAX,
+ * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF
+ * row, weight SLACK_WEIGHT). u receives NU accelerations (m/s^2); info may be NULL.
+ * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
+ */
+int sm1_control(const double *x, const double *theta, const double *u_nom, double *u,
+    sm1_info *info);
+
+/* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
+ * NULL) receives each code. Returns the number of states with a negative code. */
+int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }
