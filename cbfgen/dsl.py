@@ -370,6 +370,16 @@ class Scenario:
                 model, model_params = self._resolve_model(car, leaders)
                 models[car.name] = model
                 params.extend(model_params)
+        taken = {f"{k}_{c.name}" for c in self._cars for k in "pvaufj"}
+        seen_params: set[str] = set()
+        for prm in params:  # user parameters and the models' <param>_<car> share θ
+            if prm.name in seen_params:
+                raise ObjectiveError(f"parameter {prm.name!r} is declared twice (a model of "
+                                     f"{prm.owner or 'a human'} has one of that name)", prm.where)
+            if prm.name in taken:
+                raise ObjectiveError(f"parameter {prm.name!r} has the name of a car's state: rename it",
+                                     prm.where)
+            seen_params.add(prm.name)
         _unique_ignoring_case("car", [(c.name, c.where) for c in self._cars])
         _unique_ignoring_case("parameter", [(p.name, p.where) for p in params])
         _unique_ignoring_case("constraint", [(r.name, r.where) for r in self._requirements])

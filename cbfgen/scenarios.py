@@ -27,8 +27,8 @@ def _left_move(summary: dict) -> bool:
 
 def _verdict(name: str, influenced: dict, alone: dict) -> bool:
     ok = influenced["objective_met"] and influenced["collisions"] == 0 and not alone["objective_met"]
-    if name == "sm3":
-        ok = ok and _left_move(alone)
+    if name == "sm3":  # H1 goes right, never left; left alone it moves left
+        ok = ok and _left_move(alone) and not _left_move(influenced)
     return ok
 
 

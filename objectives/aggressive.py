@@ -7,9 +7,9 @@ while keeping its own gap to B1. Δt = 0.1 s as in the authors' aggression code.
 from cbfgen import IDM, Scenario
 
 sc = Scenario("aggressive", lanes=1, dt=0.1)
-B1 = sc.background("B1", lane=1, p=10.0, v=30.0)
+B1 = sc.background("B1", lane=1, p=20.0, v=30.0)
 R1 = sc.robot("R1", lane=1, p=0.0, v=30.0)
-H1 = sc.human("H1", lane=1, p=-15.0, v=30.0, model=IDM.aggressive())
+H1 = sc.human("H1", lane=1, p=-20.0, v=30.0, model=IDM.aggressive())  # 15 m bumper gaps
 
 s_min = sc.param("s_min", 10.0)  # bumper gap, m
 v_max = sc.param("v_max", 30.0)  # m/s

@@ -218,6 +218,22 @@ CASES = [
         H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
         sc.require("gap", R1.p - H1.p - sympy.I, poles=[1.0, 2.0, 3.0])  # <-- error
         """, "complex"),
+    # a user parameter with the name of a model parameter (both would be T_H1 in θ)
+    Case("param_clashes_with_model_param", """
+        sc = Scenario("bad", lanes=1)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        T = sc.param("T_H1", 2.0)  # <-- error
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10 * T, poles=[1.0, 2.0, 3.0])
+        """, "declared twice"),
+    # a parameter with the name of a state of a car declared later
+    Case("param_clashes_with_state", """
+        sc = Scenario("bad", lanes=1)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        v = sc.param("v_H1", 2.0)  # <-- error
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        """, "state"),
     # names the upper-case C macros could not tell apart
     Case("names_differ_in_case", """
         sc = Scenario("bad", lanes=2)

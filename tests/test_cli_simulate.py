@@ -31,7 +31,7 @@ def test_simulate_writes_trajectory_summary_and_figures(tmp_path):
     assert proc.stdout.startswith("m1: ")
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert header[:5] == ["t", "p_R1", "v_R1", "a_R1", "lane_R1"]
-    assert header[-2:] == ["psi_front", "psi_back"]
+    assert header[-3:] == ["psi_front", "psi_back", "mode"]
     rows = (out / "trajectory.csv").read_text().splitlines()
     assert len(rows) == 1 + 201
     summary = json.loads((out / "summary.json").read_text())

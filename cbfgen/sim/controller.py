@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..build import CompiledObjective, compile_objective
+from ..build import CompiledObjective, StateError, compile_objective
 from ..dsl import Scenario
 from ..errors import DerivationError, ObjectiveError
 from ..qp import CbfQp, QpResult
@@ -99,7 +99,14 @@ class CbfController:
         influenced or the state cannot be evaluated (a collision)."""
         if self._setup is None:
             return None
-        if self._control is not None and u_nom is None:  # the generated C controller
+        if self._control is not None and u_nom is not None:  # C controller, J = ‖u − u_nom‖²
+            try:
+                u, status, info = self.current.control(self.x, self.theta, u_nom)
+            except StateError:
+                return None
+            mode = ("hard", "relaxed", "fallback")[status]
+            return QpResult(u, mode, info["max_slack"] if mode == "relaxed" else 0.0, info["iterations"])
+        if self._control is not None:  # the generated C controller, J = ‖u‖²
             status, slack = self._control()
             if status < 0:
                 return None
@@ -112,7 +119,7 @@ class CbfController:
     def psi(self) -> np.ndarray:
         """ψ at the loaded state (with the current topology's models; NaN where it cannot be
         evaluated). Without a usable topology, ψ of the declared one is used."""
-        values = self._values or self._base[2]
-        if values() != 0:
+        values = self._values or (self._base[2] if self._base else None)
+        if values is None or values() != 0:
             return np.full(self.nc, np.nan)
         return self.psi_values

@@ -21,10 +21,14 @@ def trajectory_csv(result: SimulationResult) -> str:
         blocks.append(np.column_stack([result.p[:, j], result.v[:, j], result.a[:, j], result.lane[:, j]]))
     columns += [f"psi_{c}" for c in result.constraint_names]
     blocks.append(result.psi)
+    # How the robots' controls of the step that starts at t were obtained (MODE_CODES; the
+    # last row has no step after it): 0 hard QP, 1 relaxed, 2 fallback, 3 nominal, 4 hold.
+    columns.append("mode")
+    blocks.append(np.r_[result.mode, -1][:, None])
     table = np.hstack(blocks)
     buffer = io.StringIO()
     buffer.write(",".join(columns) + "\n")
-    lane_columns = {i for i, c in enumerate(columns) if c.startswith("lane_")}
+    lane_columns = {i for i, c in enumerate(columns) if c.startswith("lane_") or c == "mode"}
     formats = ["%d" if i in lane_columns else "%.10g" for i in range(len(columns))]
     np.savetxt(buffer, table, fmt=formats, delimiter=",")
     return buffer.getvalue()

@@ -135,8 +135,9 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
 
     record(0)
     met_at = None if not (log_psi[0] >= 0).all() else 0.0
+    objective_met_at = met_at if met_at is not None and _targets_reached(world, spec) else None
     handed_over_at = None
-    colliding: set[tuple[int, int]] = set()
+    colliding: set[tuple[int, int]] = set()  # unordered pairs of cars overlapping in a lane
     collisions = infeasible = fallbacks = 0
     collision_log: list[dict] = []
     max_slack = 0.0
@@ -161,7 +162,9 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
                 u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
                 mode[k] = MODE_CODES["nominal"]
             else:
-                result = controller.control(world.v[robots], None)  # at the state loaded by record()
+                u_nom = (_robot_nominal(world, robots, leaders, "idm", v_initial, objective.limits)
+                         if objective.cost == "nominal" else None)  # J = ‖u − u_nom‖²
+                result = controller.control(world.v[robots], u_nom)  # at the state loaded by record()
                 if result is None:  # no robot can act in this topology, or a collision
                     u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
                     fallbacks += 1
@@ -172,34 +175,36 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
                     if result.mode == "relaxed":
                         max_slack = max(max_slack, result.max_slack)
             acc[robots] = u
-            # Phase 2: the world steps.
+            # Phase 2: the world steps. Lane changes decided at t are applied in car order, each
+            # re-checked against the state at t and the changes already applied (DESIGN §2);
+            # they take effect, like the accelerations, from t + dt.
+            events.extend(apply_lane_changes(world, proposals, t + dt))
             acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)  # cars stop, never reverse
             world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
             world.v = world.v + acc * dt
             world.a = acc
-            new_events = apply_lane_changes(world, proposals, t + dt)
-            events.extend(new_events)
-            leaders = world.leaders()
-            if new_events:
-                controller.update_topology(world, leaders)
+            new_leaders = world.leaders()
+            if not np.array_equal(new_leaders, leaders):  # a lane change, or cars passing through
+                controller.update_topology(world, new_leaders)
+            leaders = new_leaders
             _check_finite(world, k + 1, t + dt)
-            now = world.colliding_pairs(leaders)
-            for follower, leader in sorted(now - colliding):
-                collision_log.append({"t": round(t + dt, 6), "car": world.names[follower],
-                                      "into": world.names[leader], "lane": int(world.lane[follower])})
+            now = world.colliding_pairs()
+            for first, second in sorted(now - colliding):
+                collision_log.append({"t": round(t + dt, 6), "cars": [world.names[first], world.names[second]],
+                                      "lane": int(world.lane[first])})
             collisions += len(now - colliding)
             colliding = now
             record(k + 1)
-            if met_at is None and (log_psi[k + 1] >= 0).all():
+            holds = bool((log_psi[k + 1] >= 0).all())
+            if met_at is None and holds:
                 met_at = t + dt
-            if (handed_over_at is None and spec.after != "continue" and met_at is not None
-                    and _targets_reached(world, spec)):
-                handed_over_at = t + dt
+            if objective_met_at is None and holds and _targets_reached(world, spec):
+                objective_met_at = t + dt
+                if spec.after != "continue":
+                    handed_over_at = t + dt
             bar.update(1)
     bar.close()
     wall = time.perf_counter() - started
-    targets_ok = _targets_reached(world, spec) or any(
-        _target_event(e, spec) for e in events) and _all_targets_moved(events, spec)
     result = SimulationResult(
         name=scenario.name, t=np.arange(steps + 1) * dt, names=world.names,
         kinds=[c.kind.value for c in objective.cars], p=log_p, v=log_v, a=log_a, lane=log_lane,
@@ -209,8 +214,9 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     )
     result.summary = {
         "scenario": scenario.name,
-        "objective_met": bool(met_at is not None and targets_ok),
+        "objective_met": objective_met_at is not None,
         "met_at_s": None if met_at is None else round(met_at, 6),
+        "objective_met_at_s": None if objective_met_at is None else round(objective_met_at, 6),
         "handed_over_at_s": None if handed_over_at is None else round(handed_over_at, 6),
         "lane_changes": [{"car": e.car, "t": round(e.t, 6), "from": e.from_lane, "to": e.to_lane} for e in events],
         "collisions": collisions,
@@ -241,14 +247,6 @@ def _psi_with_defaults(objective) -> list:
 
 def _targets_reached(world: World, spec) -> bool:
     return all(world.lane[world.names.index(h)] == lane for h, lane in spec.targets.items())
-
-
-def _target_event(event: LaneChangeEvent, spec) -> bool:
-    return spec.targets.get(event.car) == event.to_lane
-
-
-def _all_targets_moved(events: list[LaneChangeEvent], spec) -> bool:
-    return all(any(e.car == h and e.to_lane == lane for e in events) for h, lane in spec.targets.items())
 
 
 def _check_finite(world: World, step: int, t: float) -> None:

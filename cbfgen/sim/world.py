@@ -183,8 +183,12 @@ class World:
         v_front = self.humans.v0[i] if front < 0 else self.v[front]
         return float(v_front - self.v[i] - self.humans.dv_th[i])
 
-    def colliding_pairs(self, leaders: np.ndarray) -> set[tuple[int, int]]:
-        """(follower, leader) pairs whose bumper gap is ≤ 0."""
-        followers = np.flatnonzero(leaders >= 0)
-        touching = followers[self.p[leaders[followers]] - self.p[followers] - self.ell <= 0.0]
-        return {(int(i), int(leaders[i])) for i in touching}
+    def colliding_pairs(self) -> set[tuple[int, int]]:
+        """Unordered pairs (i < j) of cars of one lane that touch (a bumper gap ≤ 0): counted
+        once however the two then move, even if one passes through the other."""
+        pairs = set()
+        order = np.lexsort((-self.p, self.lane))
+        for ahead, behind in zip(order[:-1], order[1:]):
+            if self.lane[ahead] == self.lane[behind] and self.p[ahead] - self.p[behind] - self.ell <= 0.0:
+                pairs.add((int(min(ahead, behind)), int(max(ahead, behind))))
+        return pairs
