@@ -371,15 +371,16 @@ class Scenario:
                 models[car.name] = model
                 params.extend(model_params)
         taken = {f"{k}_{c.name}" for c in self._cars for k in "pvaufj"}
-        seen_params: set[str] = set()
+        seen_params: dict[str, Param] = {}
         for prm in params:  # user parameters and the models' <param>_<car> share θ
             if prm.name in seen_params:
-                raise ObjectiveError(f"parameter {prm.name!r} is declared twice (a model of "
-                                     f"{prm.owner or 'a human'} has one of that name)", prm.where)
+                user = seen_params[prm.name] if seen_params[prm.name].owner is None else prm
+                raise ObjectiveError(f"parameter {prm.name!r} is declared twice: the model of "
+                                     f"{prm.owner} has one of that name; rename yours", user.where)
             if prm.name in taken:
                 raise ObjectiveError(f"parameter {prm.name!r} has the name of a car's state: rename it",
                                      prm.where)
-            seen_params.add(prm.name)
+            seen_params[prm.name] = prm
         _unique_ignoring_case("car", [(c.name, c.where) for c in self._cars])
         _unique_ignoring_case("parameter", [(p.name, p.where) for p in params])
         _unique_ignoring_case("constraint", [(r.name, r.where) for r in self._requirements])
