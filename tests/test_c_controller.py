@@ -104,3 +104,122 @@ def test_control_reports_status_and_info(generated_copy, rng):
     with pytest.raises(StateError) as err:
         c.control(x, u_nom=[np.inf, 0.0])
     assert err.value.code == -1
+
+
+# -- the C controller as a user embeds it ---------------------------------------------------
+import json  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+
+from cbfgen.build import C_FLAGS  # noqa: E402
+from conftest import GENERATED, REPO  # noqa: E402
+
+SANITIZED = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
+
+HARNESS = r"""
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "m1.h"
+/* Random and adversarial states through m1_control: every call must return a status code. */
+int main(void) {
+    double x[M1_NX], u[M1_NU], nominal[M1_NU] = {0.5, -1.0};
+    const double bad[] = {NAN, INFINITY, -INFINITY, 1e300, -1e300, 1e-300, 0.0};
+    m1_info info;
+    int k, i, code, counts[8] = {0};
+    srand(7);
+    for (k = 0; k < 20000; ++k) {
+        for (i = 0; i < M1_NX; ++i) {
+            x[i] = (rand() / (double)RAND_MAX - 0.5) * 200.0;
+        }
+        if (k % 3 == 0) {
+            x[rand() % M1_NX] = bad[rand() % 7];
+        }
+        code = m1_control(x, NULL, (k % 2) ? nominal : NULL, u, (k % 5) ? &info : NULL);
+        if (code < -4 || code > 2) {
+            printf("unexpected status %d\n", code);
+            return 1;
+        }
+        counts[code + 4] += 1;
+        if (code >= 0 && (!isfinite(u[0]) || !isfinite(u[1]))) {
+            printf("non-finite u with status %d\n", code);
+            return 1;
+        }
+    }
+    if (m1_control(NULL, NULL, NULL, u, &info) != M1_ERR_NULL || m1_control(x, NULL, NULL, NULL, &info) != M1_ERR_NULL) {
+        return 1;
+    }
+    for (i = 0; i < 8; ++i) {
+        printf("%d ", counts[i]);
+    }
+    printf("\n");
+    return 0;
+}
+"""
+
+
+def _run(cmd, **kw):
+    return subprocess.run(cmd, capture_output=True, text=True, check=True, **kw)
+
+
+def test_controller_under_sanitizers_with_adversarial_states(tmp_path):
+    folder = shutil.copytree(GENERATED / "m1", tmp_path / "m1")
+    (tmp_path / "harness.c").write_text(HARNESS)
+    exe = tmp_path / "harness"
+    _run(["gcc", *C_FLAGS, *SANITIZED, "-I", str(folder), str(tmp_path / "harness.c"),
+          str(folder / "m1.c"), "-lm", "-o", str(exe)])
+    out = _run([str(exe)], env=dict(os.environ, ASAN_OPTIONS="detect_leaks=1"))
+    counts = [int(c) for c in out.stdout.split()]
+    assert counts[4 - 1] > 0 and counts[4 - 2] > 0  # ERR_NONFINITE and ERR_GAP both seen
+    assert counts[4] + counts[5] > 0  # and solved or relaxed ones
+    assert "runtime error" not in out.stderr
+
+
+def test_example_builds_with_cmake_and_agrees_with_the_simulator(tmp_path):
+    from cbfgen.loader import load_objective_file
+    from cbfgen.sim import RunOptions, simulate
+
+    build = tmp_path / "build"
+    flags = "-Wall -Wextra -Werror -pedantic"
+    _run(["cmake", "-S", str(REPO / "examples" / "c_controller"), "-B", str(build),
+          f"-DCMAKE_C_FLAGS={flags}", f"-DCBFGEN_OBJECTIVE_DIR={shutil.copytree(GENERATED / 'm1', tmp_path / 'm1')}"])
+    _run(["cmake", "--build", str(build)])
+    line = _run([str(build / "m1_merge")]).stdout
+    t_c = float(line.split("t = ")[1].split()[0])
+    (scenario,) = load_objective_file(str(REPO / "objectives" / "m1.py")).scenarios
+    summary = simulate(scenario, RunOptions(horizon_s=6.0, qp="c")).summary
+    assert t_c == pytest.approx(summary["met_at_s"], abs=0.011)
+    assert f"relaxed QP in {summary['infeasible_steps']} of" in line
+
+
+def test_example_under_sanitizers_and_from_cpp(tmp_path):
+    folder = shutil.copytree(GENERATED / "m1", tmp_path / "m1")
+    exe = tmp_path / "m1_merge"
+    _run(["gcc", *C_FLAGS, *SANITIZED, "-I", str(folder), str(REPO / "examples" / "c_controller" / "main.c"),
+          str(folder / "m1.c"), "-lm", "-o", str(exe)])
+    assert "merge possible at t = " in _run([str(exe)]).stdout
+    # The header from C++: the controller compiled as C, called from a C++ program.
+    _run(["gcc", *C_FLAGS, "-O2", "-c", str(folder / "m1.c"), "-o", str(tmp_path / "m1.o")])
+    (tmp_path / "host.cpp").write_text(
+        '#include <cstdio>\n#include "m1.h"\n'
+        "int main() {\n"
+        "    double x[M1_NX] = {0.0, 30.0, 0.0, -74.3, 30.0, 0.0, -5.0, 30.0, 0.0, -79.3, 30.0, 0.0};\n"
+        "    double u[M1_NU];\n    m1_info info;\n"
+        "    const int status = m1_control(x, nullptr, nullptr, u, &info);\n"
+        '    std::printf("%d %.6f %.6f %d\\n", status, u[0], u[1], info.iterations);\n'
+        "    return status < 0;\n}\n")
+    _run(["g++", "-std=c++17", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I", str(folder),
+          str(tmp_path / "host.cpp"), str(tmp_path / "m1.o"), "-lm", "-o", str(tmp_path / "host")])
+    status, u0, u1, _ = _run([str(tmp_path / "host")]).stdout.split()
+    c = CompiledObjective(folder, "c")
+    x = np.array([0.0, 30.0, 0.0, -74.3, 30.0, 0.0, -5.0, 30.0, 0.0, -79.3, 30.0, 0.0])
+    u, code, _ = c.control(x)
+    assert int(status) == code and float(u0) == pytest.approx(u[0], abs=1e-6) and float(u1) == pytest.approx(u[1], abs=1e-6)
+
+
+def test_generated_folder_builds_with_plain_cc(tmp_path):
+    folder = shutil.copytree(GENERATED / "aggressive", tmp_path / "aggressive")
+    _run(["cc", *C_FLAGS, "-c", str(folder / "aggressive.c"), "-o", str(tmp_path / "a.o")])
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["name"] == "aggressive" and (folder / "CMakeLists.txt").exists()

@@ -59,3 +59,15 @@ def test_m3_switches_derivation_when_h1_leaves(cache_dir):
     assert "Direct-influence rule for H2 (its model depends on R1)" in text
     run = simulate(sc, RunOptions(horizon_s=HORIZON_S), cache_dir=cache_dir)
     assert run.summary["compiled_topologies"] >= 2
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_the_c_controller_reaches_the_same_outcomes(name, cache_dir):
+    """`simulate --backend c`: the generated C controller instead of Clarabel."""
+    sc = scenario(name)
+    runs = {qp: simulate(sc, RunOptions(horizon_s=HORIZON_S, qp=qp), cache_dir=cache_dir).summary
+            for qp in ("clarabel", "c")}
+    clarabel, c = runs["clarabel"], runs["c"]
+    assert c["objective_met"] and c["collisions"] == 0
+    assert [(e["car"], e["to"]) for e in c["lane_changes"]] == [(e["car"], e["to"]) for e in clarabel["lane_changes"]]
+    assert c["met_at_s"] == pytest.approx(clarabel["met_at_s"], abs=0.25)
