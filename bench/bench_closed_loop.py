@@ -11,7 +11,10 @@ Loops, all on scenario M1 from its initial state, the robots solving the CBF QP 
   Clarabel solver with fresh scipy matrices every step;
 * ``paper``: the paper's own loop design: hand-written IDM partials for A^{M1}, b^{M1} and a
   cvxopt QP set up every step;
-* ``bare Clarabel``: ``update`` + ``solve`` of the persistent solver on fixed data (the floor).
+* ``cbfgen core with the generated C controller``: the same loop with ``<name>_control``
+  (set-up and a dual active-set QP in C, issue 5) instead of Clarabel;
+* ``bare Clarabel``: only the Clarabel calls of the core loop on the same QPs (the floor for
+  any loop that solves them with Clarabel from Python).
 
 Usage: ``python bench/bench_closed_loop.py [--steps N] [--rounds R] [--quick]``.
 """
@@ -64,9 +67,9 @@ def loop_simulate(sc, steps):
     return time.perf_counter() - started, result.p[-1]
 
 
-def loop_core(sc, steps):
+def loop_core(sc, steps, qp="clarabel"):
     world = World.from_objective(sc.build())
-    controller = CbfController(sc)
+    controller = CbfController(sc, qp=qp)
     leaders = world.leaders()
     controller.update_topology(world, leaders)
     robots = np.flatnonzero(world.kind == 0)
@@ -217,7 +220,12 @@ def _prepared(qp, A, b, lo, hi):
     return out
 
 
+def loop_core_c(sc, steps):
+    return loop_core(sc, steps, qp="c")
+
+
 LOOPS = [("cbfgen simulate (whole simulator)", loop_simulate), ("cbfgen core (set-up + QP + dynamics)", loop_core),
+         ("cbfgen core with the generated C controller", loop_core_c),
          ("researcher (lambdify + new Clarabel per step)", loop_researcher),
          ("paper design (hand partials + cvxopt per step)", loop_paper),
          ("bare Clarabel update + solve", loop_bare_clarabel)]
