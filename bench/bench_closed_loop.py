@@ -24,7 +24,6 @@ import argparse
 import runpy
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import clarabel

@@ -10,8 +10,6 @@ errors point at what the user wrote.
 from __future__ import annotations
 
 import dataclasses
-import keyword
-import math
 import re
 from dataclasses import dataclass
 from typing import Any, Literal, Sequence
@@ -20,88 +18,13 @@ import sympy
 
 from .casadi_bridge import UnsupportedCasadiOp, is_casadi, sx_to_sympy
 from .errors import ObjectiveError, SourceLocation, caller_location
+from .expressions import (OnDemandSymbols, canonical_numbers, check_identifier, check_smooth,
+                          finite_number, unique_ignoring_case)
 from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Limits, SimulationSpec,
                     UserModel, leaders_of, real_symbol)
 from .objective import Constraint, Cost, HumanModel, Objective, Param
 
 __all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
-
-_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
-_C_KEYWORDS = frozenset(
-    "auto break case char const continue default do double else enum extern float for goto if "
-    "inline int long register restrict return short signed sizeof static struct switch typedef "
-    "union unsigned void volatile while _Bool _Complex _Imaginary".split()
-)
-# Names the generated functions use for their own arguments and locals.
-_RESERVED = frozenset({"x", "theta", "A", "b", "psi", "u", "n", "i", "k", "status", "np", "math"})
-
-
-def check_identifier(name: Any, what: str, where: SourceLocation | None, bare: bool = False) -> str:
-    """A name that is a valid identifier in C99 and Python; ``bare`` names (parameters, which
-    appear as they are in the generated code) must also not be one cbfgen uses itself."""
-    if not isinstance(name, str) or not _IDENT.match(name):
-        raise ObjectiveError(
-            f"{what} name {name!r} is not a valid C identifier: use letters, digits and _ "
-            "(starting with a letter)",
-            where,
-        )
-    if name in _C_KEYWORDS or keyword.iskeyword(name) or (bare and name in _RESERVED):
-        raise ObjectiveError(f"{what} name {name!r} is reserved: choose another name", where)
-    return name
-
-
-def canonical_numbers(expr: sympy.Expr) -> sympy.Expr:
-    """Integer-valued floats as integers: ``x - 5.0`` (SymPy) and ``x - 5`` (either, or a
-    CasADi constant) must be one expression, so that both spellings generate one code."""
-    floats = {f: sympy.Integer(int(f)) for f in expr.atoms(sympy.Float) if float(f).is_integer()}
-    return expr.xreplace(floats) if floats else expr
-
-
-def _unique_ignoring_case(what: str, names: list[tuple[str, SourceLocation | None]]) -> None:
-    """The C macros are upper case (M1_X_P_R1), so R1 and r1 would collide there."""
-    seen: dict[str, str] = {}
-    for name, where in names:
-        if name.upper() in seen and seen[name.upper()] != name:
-            raise ObjectiveError(
-                f"{what} names {seen[name.upper()]!r} and {name!r} differ only in case, which the "
-                "generated C macros cannot tell apart: rename one",
-                where,
-            )
-        seen.setdefault(name.upper(), name)
-
-
-#: Functions a ψ or a model may use: smooth, with derivatives among themselves, printable in
-#: C99 (libm) and numpy.
-SMOOTH_FUNCTIONS = (sympy.exp, sympy.log, sympy.sin, sympy.cos, sympy.tan, sympy.atan, sympy.tanh)
-
-
-def _check_smooth(expr: sympy.Expr, what: str, where: SourceLocation | None) -> None:
-    """Only real, finite constants and smooth functions: the derivation differentiates ψ
-    three times, and the printers must be able to emit every term."""
-    if expr.has(sympy.zoo, sympy.oo, -sympy.oo, sympy.nan):
-        raise ObjectiveError(f"{what}: the expression is infinite or undefined (a division by zero?)", where)
-    if expr.has(sympy.I):
-        raise ObjectiveError(f"{what}: the expression is complex (it contains I)", where)
-    for fn in sorted(expr.atoms(sympy.Function), key=str):
-        if isinstance(fn, SMOOTH_FUNCTIONS):
-            continue
-        name = type(fn).__name__
-        if isinstance(fn, sympy.core.function.AppliedUndef):
-            hint = f"{name} is an undefined function: write it out as an expression"
-        elif isinstance(fn, (sympy.Abs, sympy.Min, sympy.Max, sympy.sign, sympy.Heaviside, sympy.Piecewise)):
-            hint = (f"{name} is not differentiable everywhere, and CBFs need a smooth psi: split "
-                    "it into several constraints (|e| <= c is c - e >= 0 and c + e >= 0)")
-        else:
-            allowed = ", ".join(f.__name__ for f in SMOOTH_FUNCTIONS)
-            hint = f"{name} is not supported (use sqrt, powers, {allowed})"
-        raise ObjectiveError(f"{what}: {hint}", where)
-
-
-def _finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ObjectiveError(f"{what} must be a finite number, got {value!r}", where)
-    return float(value)
-
 
 @dataclass
 class _Requirement:
@@ -227,8 +150,8 @@ class Scenario:
         if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
             raise ObjectiveError(f"lanes must be a positive integer, got {lanes!r}", self.where)
         self.lanes = lanes
-        self.dt = _finite_number(dt, "dt", self.where)
-        self.ell = _finite_number(ell, "ell", self.where)
+        self.dt = finite_number(dt, "dt", self.where)
+        self.ell = finite_number(ell, "ell", self.where)
         if self.dt <= 0 or self.ell <= 0:
             raise ObjectiveError("dt and ell must be positive", self.where)
         self.limits = limits if limits is not None else Limits()
@@ -274,7 +197,7 @@ class Scenario:
             raise ObjectiveError(f"parameter {name!r} is declared twice", where)
         if re.match(r"^[pvafuj]_", name) and name[2:] in self._handles:
             raise ObjectiveError(f"parameter {name!r} clashes with a state or control name", where)
-        self._params.append(Param(name, _finite_number(default, f"default of {name}", where), where))
+        self._params.append(Param(name, finite_number(default, f"default of {name}", where), where))
         return self._symbol(name)
 
     def require(self, name: str, psi: Any, poles: Sequence[float] | None = None,
@@ -305,7 +228,7 @@ class Scenario:
             raise ObjectiveError(f"order must be a non-negative integer, got {order!r}", where)
         for label, values in (("pole", poles), ("alpha", alpha)):
             for value in values or ():
-                _finite_number(value, label, where)
+                finite_number(value, label, where)
         if poles is not None and any(float(p) <= 0 for p in poles):
             bad = next(p for p in poles if float(p) <= 0)
             raise ObjectiveError(
@@ -320,7 +243,7 @@ class Scenario:
         ``targets`` maps humans (handles or names) to the lane the objective moves them to.
         """
         where = caller_location()
-        horizon = _finite_number(horizon, "horizon", where)
+        horizon = finite_number(horizon, "horizon", where)
         if horizon <= 0:
             raise ObjectiveError(f"horizon must be positive, got {horizon}", where)
         if after not in ("hold", "idm", "continue"):
@@ -381,9 +304,9 @@ class Scenario:
                 raise ObjectiveError(f"parameter {prm.name!r} has the name of a car's state: rename it",
                                      prm.where)
             seen_params[prm.name] = prm
-        _unique_ignoring_case("car", [(c.name, c.where) for c in self._cars])
-        _unique_ignoring_case("parameter", [(p.name, p.where) for p in params])
-        _unique_ignoring_case("constraint", [(r.name, r.where) for r in self._requirements])
+        unique_ignoring_case("car", [(c.name, c.where) for c in self._cars])
+        unique_ignoring_case("parameter", [(p.name, p.where) for p in params])
+        unique_ignoring_case("constraint", [(r.name, r.where) for r in self._requirements])
         known = self._known_symbols(params)
         constraints = tuple(self._resolve_requirement(r, known) for r in self._requirements)
         return Objective(
@@ -407,8 +330,8 @@ class Scenario:
             )
         if p is None and order is None:
             raise ObjectiveError(f"car {name}: give its position p= or its order= in the lane", where)
-        p = None if p is None else _finite_number(p, f"p of {name}", where)
-        v = None if v is None else _finite_number(v, f"v of {name}", where)
+        p = None if p is None else finite_number(p, f"p of {name}", where)
+        v = None if v is None else finite_number(v, f"v of {name}", where)
         if order is not None and (isinstance(order, bool) or not isinstance(order, int) or order < 1):
             raise ObjectiveError(f"car {name}: order must be a positive integer (1 = front)", where)
         if model is not None and not isinstance(model, BehaviourModel):
@@ -447,7 +370,7 @@ class Scenario:
             except Exception as exc:  # SymPy raises many types for unparsable text
                 raise ObjectiveError(f"{what}: cannot parse {value!r} ({exc})", where) from None
         elif is_casadi(value):
-            table = _OnDemandSymbols()
+            table = OnDemandSymbols()
             try:
                 expr = sx_to_sympy(value, table)
             except UnsupportedCasadiOp as exc:
@@ -469,7 +392,7 @@ class Scenario:
                 raise ObjectiveError(f"{what}: only >= and <= comparisons can express ψ ≥ 0", where)
         if not isinstance(expr, sympy.Expr):
             raise ObjectiveError(f"{what}: {expr!r} is not a scalar expression", where)
-        _check_smooth(expr, what, where)
+        check_smooth(expr, what, where)
         # Canonical symbols: a user's own sympy.Symbol("p_R1") is the same as R1.p.
         expr = canonical_numbers(expr.xreplace({s: real_symbol(s.name) for s in expr.free_symbols}))
         self._check_names(expr, known, what, where)
@@ -534,11 +457,3 @@ class Scenario:
             order=req.order,
             where=req.where,
         )
-
-
-class _OnDemandSymbols(dict):
-    """Symbol table for the CasADi bridge: every SX name maps to the same-named SymPy symbol;
-    names are checked afterwards against what the scenario declared."""
-
-    def __missing__(self, name: str) -> sympy.Symbol:
-        return real_symbol(name)

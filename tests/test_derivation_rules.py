@@ -10,7 +10,7 @@ import pytest
 import sympy
 
 import cbfgen
-from cbfgen import IDM, Scenario, UserModel
+from cbfgen import Scenario, UserModel
 from cbfgen.derive import alpha_from_poles, derive
 from idm_closed_form import IDMParams, idm, idm_free
 
@@ -65,7 +65,7 @@ def test_leader_is_a_robot_direct_rule(cache_dir, rng):
 def test_leader_is_a_human_discrete_rule(cache_dir, rng):
     """R → H1 → H2: H2 is not directly influenced, so ḟ2 = (f2 − a2)/Δt."""
     sc = Scenario("lead_human")
-    R = sc.robot("R", lane=1, p=0.0, v=20.0)
+    sc.robot("R", lane=1, p=0.0, v=20.0)
     H1 = sc.human("H1", lane=1, p=-30.0, v=20.0)
     H2 = sc.human("H2", lane=1, p=-60.0, v=20.0)
     sc.require("gap", H1.p - H2.p - 10.0, poles=[1, 2, 3])

@@ -1,7 +1,6 @@
 """The committed generated code, compiled and run: strict C99, C++, and C against Python."""
 from __future__ import annotations
 
-import ctypes
 import json
 import subprocess
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbfgen import IDM, LaneChange, Scenario
+from cbfgen import IDM, Scenario
 from cbfgen.model import Limits, SimulationSpec
 from cbfgen.qp import CbfQp
 from cbfgen.sim import NoiseConfig, RunOptions, simulate
