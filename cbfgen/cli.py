@@ -131,15 +131,61 @@ def _simulate_command(args: argparse.Namespace) -> int:
 
 
 def _reproduce_command(args: argparse.Namespace) -> int:
-    from .scenarios import reproduce_scenarios
-
     out = Path(args.out)
-    _writable_folder(out / "scenarios")
-    rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", _run_options(args),
-                               plots=not args.no_plots)
-    bad = [r["scenario"] for r in rows if not r["as_required"]]
-    print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
-    return 1 if bad else 0
+    code = 0
+    if args.what in ("scenarios", "all"):
+        from .scenarios import reproduce_scenarios
+
+        _writable_folder(out / "scenarios")
+        rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", _run_options(args),
+                                   plots=not args.no_plots)
+        bad = [r["scenario"] for r in rows if not r["as_required"]]
+        print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
+        code = 1 if bad else 0
+    if args.what in ("aggressive", "all"):
+        protocols = ("safe", "paper") if args.what == "all" else (args.protocol,)
+        for protocol in protocols:
+            _reproduce_aggressive(args, out, protocol)
+    return code
+
+
+def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) -> None:
+    from .build import write_atomically
+    from .studies.aggressive import AggressiveConfig, figure, run_study, trials_csv
+
+    if args.trials < 2:
+        raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
+    folder = out / f"aggressive_{protocol}"
+    _writable_folder(folder)
+    jobs = args.jobs or os.cpu_count() or 1
+    files, results = {}, {}
+    for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (DESIGN §7)
+        config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend)
+        bar = _progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
+        trials, summary = run_study(config, jobs=jobs, progress=bar.update)
+        bar.close()
+        results[dt] = summary
+        suffix = "" if dt == 0.1 else "_dt0.01"
+        files[f"aggressive_trials{suffix}.csv"] = trials_csv(trials)
+        if not args.no_plots:
+            files[f"aggressive{suffix}.png"] = figure(trials, dt)
+    main = dict(results[0.1])
+    main["dt_0.01"] = results[0.01]
+    files["aggressive.json"] = json.dumps(main, indent=2) + "\n"
+    write_atomically(folder, files)
+    for dt, s in results.items():
+        j, ji = s["jerk"], s["jerk_intended"]
+        print(f"aggressive ({protocol}, dt={dt}): {s['trials']} pairs, {s['redrawn']} redrawn, collisions "
+              f"{s['collisions']['influence']}/{s['collisions']['control']} (influence/control); mean |jerk| "
+              f"{j['influence_mean']:.3f} vs {j['control_mean']:.3f} (t = {j['t']:.2f}, p = {j['p']:.2g}); "
+              f"intended {ji['influence_mean']:.3f} vs {ji['control_mean']:.3f} (t = {ji['t']:.2f}, p = {ji['p']:.2g}) "
+              f"-> {folder}/")
+
+
+def _progress_bar(total: int, label: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="trial", disable=not sys.stderr.isatty(), leave=False)
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -198,12 +244,17 @@ def _parser() -> argparse.ArgumentParser:
         help="reproduce the paper: the nine scenarios with and without influence",
         description=(
             "Run the paper's nine scenarios (objectives/s1.py … m3.py) with and without "
-            "influence and write DIR/scenarios/ with every run and a summary table. Exits 1 if "
-            "a scenario does not behave as DESIGN §6 requires."
+            "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
+            "and the aggressive-behaviour study (DESIGN §7) into DIR/aggressive_<protocol>/."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios",), default="scenarios",
-                           help="what to reproduce (the case studies are not implemented yet)")
+    reproduce.add_argument("what", nargs="?", choices=("scenarios", "aggressive", "all"), default="all",
+                           help="the nine scenarios, the aggressive-behaviour study, or both (default "
+                                "all; the traffic-flow study is not implemented yet)")
+    reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
+    reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
+    reproduce.add_argument("--protocol", choices=("safe", "paper"), default="safe",
+                           help="initial-state draws of the aggressive study (default safe; all runs both)")
     reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")
     reproduce.add_argument("--objectives", metavar="DIR", default="objectives",
                            help="folder of the scenario files (default objectives)")

@@ -9,6 +9,7 @@ errors point at what the user wrote.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import re
 from dataclasses import dataclass
@@ -257,6 +258,24 @@ class Scenario:
                 raise ObjectiveError(f"target lane {lane!r} of {name} does not exist", where)
             resolved[name] = lane
         self.simulation = SimulationSpec(horizon, resolved, bool(incentive), after, where=where)
+
+    def variant(self, dt: float | None = None, positions: dict[str, float] | None = None,
+                speeds: dict[str, float] | None = None) -> "Scenario":
+        """A copy with another Δt and/or other initial positions and speeds (by car name):
+        the case studies draw initial states for one objective."""
+        where = caller_location()
+        other = copy.deepcopy(self)
+        if dt is not None:
+            other.dt = finite_number(dt, "dt", where)
+            if other.dt <= 0:
+                raise ObjectiveError("dt must be positive", where)
+        for what, values in (("p", positions or {}), ("v", speeds or {})):
+            for name, value in values.items():
+                if name not in other._handles:
+                    raise ObjectiveError(f"no car named {name!r}", where)
+                setattr(other._handles[name]._car, what, finite_number(value, f"{what} of {name}", where))
+        other._cars = [h._car for h in other._handles.values()]
+        return other
 
     # -- resolution ------------------------------------------------------------------------
     def build(self, lanes: dict[str, int] | None = None,

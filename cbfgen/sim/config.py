@@ -34,7 +34,10 @@ class RunOptions:
     noise : NoiseConfig or None
         None: a noise-free run.
     influence : bool
-        False: the robots hold their initial speed (the counterfactual of DESIGN §6).
+        False: the robots do not influence; they follow ``baseline``.
+    baseline : {"hold", "idm"}
+        What robots that do not influence do: hold their initial speed (the counterfactual of
+        DESIGN §6), or drive IDM with the normal parameters (the control of DESIGN §7).
     horizon_s : float or None
         Overrides the scenario's horizon.
     generated : {"c", "python"}
@@ -48,6 +51,7 @@ class RunOptions:
     seed: int = 0
     noise: NoiseConfig | None = None
     influence: bool = True
+    baseline: str = "hold"
     horizon_s: float | None = None
     generated: str = "c"
     qp: str = "clarabel"

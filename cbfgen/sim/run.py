@@ -44,6 +44,7 @@ class SimulationResult:
     a: np.ndarray
     lane: np.ndarray
     psi: np.ndarray  # (steps+1, constraints)
+    f: np.ndarray  # (steps+1, cars): humans' intended accelerations at each step's start (NaN otherwise)
     constraint_names: list[str]
     mode: np.ndarray  # (steps,) MODE_CODES
     lane_changes: list[LaneChangeEvent]
@@ -119,9 +120,11 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     humans = np.flatnonzero(world.kind == HUMAN)
     backgrounds = np.flatnonzero(world.kind == BACKGROUND)
     v_initial = world.v[robots].copy()
+    normal_v0 = np.full(robots.size, IDM.normal().v0)
     controller = CbfController(scenario, options.generated, cache_dir, qp=options.qp)
     nc = controller.nc
     log_p, log_v, log_a, log_lane = (np.empty((steps + 1, n)) for _ in range(4))
+    log_f = np.full((steps + 1, n), np.nan)  # the humans' intended (model, noise-free) accelerations
     log_psi = np.empty((steps + 1, nc))
     mode = np.empty(steps, dtype=int)
     events: list[LaneChangeEvent] = []
@@ -150,13 +153,16 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
             t = k * dt
             # Phase 1: every car decides on the state at t.
             acc = np.zeros(n)
-            acc[humans] = world.human_accelerations(leaders)
+            acc[humans] = log_f[k, humans] = world.human_accelerations(leaders)
             if options.noise is not None:
                 acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
                 if options.noise.background and backgrounds.size:
                     acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
             proposals = decide_lane_changes(world, t, spec)
-            if not options.influence:
+            if not options.influence and options.baseline == "idm":
+                u = _robot_nominal(world, robots, leaders, "idm", normal_v0, objective.limits)
+                mode[k] = MODE_CODES["nominal"]
+            elif not options.influence:
                 u, mode[k] = np.zeros(robots.size), MODE_CODES["hold"]
             elif handed_over_at is not None:
                 u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
@@ -208,7 +214,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     result = SimulationResult(
         name=scenario.name, t=np.arange(steps + 1) * dt, names=world.names,
         kinds=[c.kind.value for c in objective.cars], p=log_p, v=log_v, a=log_a, lane=log_lane,
-        psi=log_psi, constraint_names=[c.name for c in objective.constraints], mode=mode,
+        psi=log_psi, constraint_names=[c.name for c in objective.constraints], mode=mode, f=log_f,
         lane_changes=events, psi_exprs=_psi_with_defaults(objective), targets=dict(spec.targets),
         ell=objective.ell,
     )
@@ -228,6 +234,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         "dt": dt,
         "horizon_s": horizon,
         "influence": options.influence,
+        "baseline": None if options.influence else options.baseline,
         "noise": options.noise is not None,
         "seed": options.seed,
         "generated": options.generated,

@@ -1,0 +1,221 @@
+"""Aggressive-behaviour mitigation (paper §V-B, DESIGN §7).
+
+One lane B1 → R1 → H1, H1 with the aggressive IDM set; R1 runs the CBF objective of
+``objectives/aggressive.py`` (gap, speed, acceleration and jerk bounds on H1, R1's own gap to
+B1). Each trial draws an initial state and noise and runs it twice — with influence, and the
+control in which R1 drives IDM with the normal parameters — from the same initial state and the
+same noise streams (common random numbers; the authors' pairs did not share them). The metric
+is H1's mean |jerk|, from its applied acceleration (the paper's) and from its intended, noise-free
+model acceleration; the two are compared with a paired t-test.
+
+Protocols: ``paper`` draws the paper's literal ranges (H1 0–10 m behind R1, bumper to bumper);
+``safe`` draws the same ranges as bumper gaps and redraws — and counts — any start in which a
+follower's IDM would need more than 1.5 b_max of braking.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..loader import load_objective_file
+from ..model import CAR_LENGTH_M, IDM
+from ..sim import NoiseConfig, RunOptions, simulate
+from ..sim.world import idm_acceleration
+from .stats import paired_test
+
+__all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_study", "PAPER"]
+
+#: What the paper reports: t(100) = 2.368, p < 0.01 (mean |jerk| lower with influence).
+PAPER = {"t": 2.368, "p": "< 0.01", "trials": 100}
+OBJECTIVE = Path(__file__).resolve().parents[2] / "objectives" / "aggressive.py"
+ELL = CAR_LENGTH_M
+MAX_REDRAWS = 1000
+
+
+@dataclass(frozen=True)
+class AggressiveConfig:
+    """Every setting of a study run, fixed before it starts."""
+
+    trials: int = 100
+    protocol: str = "safe"  # "safe" | "paper"
+    seed: int = 0
+    dt: float = 0.1  # s (the authors' aggression code)
+    horizon_s: float = 60.0
+    qp: str = "clarabel"
+    objective: str = str(OBJECTIVE)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    trial: int
+    seed: int
+    redrawn: int
+    jerk_influence: float
+    jerk_control: float
+    jerk_intended_influence: float
+    jerk_intended_control: float
+    collisions_influence: int
+    collisions_control: int
+    series: dict  # time series of H1 for the figures: gap, v, a per condition
+
+
+def _braking_needed(v_follower, v_leader, gap, idm: IDM) -> float:
+    """The deceleration the follower's IDM asks for at this start (m/s², positive)."""
+    f = idm_acceleration(np.array([v_follower]), idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta,
+                         np.array([gap]), np.array([v_leader]))[0]
+    return max(-f, 0.0)
+
+
+def draw_initial_state(protocol: str, rng: np.random.Generator) -> tuple[dict, dict, int]:
+    """Positions and speeds of B1, R1, H1, and how many draws were rejected (safe protocol)."""
+    if protocol not in ("safe", "paper"):
+        raise ValueError(f"protocol must be 'safe' or 'paper', got {protocol!r}")
+    for redrawn in range(MAX_REDRAWS):
+        if protocol == "paper":  # the literal draws: centre positions
+            p_h1, p_b1 = rng.uniform(-3 * ELL, -ELL), rng.uniform(ELL, 3 * ELL)
+        else:  # the same ranges as bumper gaps
+            p_h1, p_b1 = -ELL - rng.uniform(ELL, 3 * ELL), ELL + rng.uniform(ELL, 3 * ELL)
+        v_b1, v_r1, v_h1 = rng.uniform(25.0, 35.0, 3)
+        positions = {"B1": float(p_b1), "R1": 0.0, "H1": float(p_h1)}
+        speeds = {"B1": float(v_b1), "R1": float(v_r1), "H1": float(v_h1)}
+        if protocol == "paper":
+            return positions, speeds, 0
+        aggressive, normal = IDM.aggressive(), IDM.normal()
+        h1 = _braking_needed(v_h1, v_r1, -p_h1 - ELL, aggressive)
+        r1 = _braking_needed(v_r1, v_b1, p_b1 - ELL, normal)  # R1 as the control drives it
+        if h1 <= 1.5 * aggressive.b_max and r1 <= 1.5 * normal.b_max:
+            return positions, speeds, redrawn
+    raise RuntimeError("no safe initial state in 1000 draws")
+
+
+def _mean_abs_jerk(acc: np.ndarray, dt: float) -> float:
+    acc = acc[np.isfinite(acc)]
+    return float(np.mean(np.abs(np.diff(acc)) / dt)) if acc.size > 1 else float("nan")
+
+
+def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
+    """One pair of runs sharing the initial state and the noise streams."""
+    seeds = np.random.SeedSequence([config.seed, trial]).generate_state(2)
+    positions, speeds, redrawn = draw_initial_state(config.protocol, np.random.default_rng(seeds[0]))
+    (base,) = load_objective_file(config.objective).scenarios
+    scenario = base.variant(dt=config.dt, positions=positions, speeds=speeds)
+    noise = NoiseConfig(background=True)
+    runs, series = {}, {}
+    for condition, options in (
+        ("influence", RunOptions(seed=int(seeds[1]), noise=noise, horizon_s=config.horizon_s, qp=config.qp)),
+        ("control", RunOptions(seed=int(seeds[1]), noise=noise, horizon_s=config.horizon_s, influence=False,
+                               baseline="idm", qp=config.qp)),
+    ):
+        result = simulate(scenario, options, progress=False)
+        r1, h1 = result.names.index("R1"), result.names.index("H1")
+        runs[condition] = (result.a[1:, h1], result.f[:-1, h1], result.summary["collisions"])
+        series[condition] = {"gap": result.p[:, r1] - result.p[:, h1] - ELL, "v": result.v[:, h1],
+                             "a": result.a[:, h1], "f": result.f[:, h1]}
+    dt = config.dt
+    return TrialResult(
+        trial=trial, seed=int(seeds[1]), redrawn=redrawn,
+        jerk_influence=_mean_abs_jerk(runs["influence"][0], dt), jerk_control=_mean_abs_jerk(runs["control"][0], dt),
+        jerk_intended_influence=_mean_abs_jerk(runs["influence"][1], dt),
+        jerk_intended_control=_mean_abs_jerk(runs["control"][1], dt),
+        collisions_influence=runs["influence"][2], collisions_control=runs["control"][2], series=series,
+    )
+
+
+def _run_one(args) -> TrialResult:
+    return run_trial(*args)
+
+
+def run_study(config: AggressiveConfig, jobs: int = 1, progress=None) -> tuple[list[TrialResult], dict]:
+    """All trials (in parallel over ``jobs`` processes; the results do not depend on it) and
+    the statistics of ``aggressive.json``."""
+    tasks = [(config, k) for k in range(config.trials)]
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            trials = []
+            for result in pool.map(_run_one, tasks, chunksize=max(1, len(tasks) // (4 * jobs))):
+                trials.append(result)
+                if progress:
+                    progress(1)
+    else:
+        trials = []
+        for task in tasks:
+            trials.append(_run_one(task))
+            if progress:
+                progress(1)
+    return trials, summarise(config, trials)
+
+
+def summarise(config: AggressiveConfig, trials: list[TrialResult]) -> dict:
+    """The statistics, side by side with the paper's."""
+    def column(name):
+        return np.array([getattr(t, name) for t in trials], dtype=float)
+
+    jerk = paired_test(column("jerk_influence"), column("jerk_control"))
+    intended = paired_test(column("jerk_intended_influence"), column("jerk_intended_control"))
+    return {
+        "trials": len(trials),
+        "protocol": config.protocol,
+        "dt": config.dt,
+        "horizon_s": config.horizon_s,
+        "seed": config.seed,
+        "qp": config.qp,
+        "redrawn": int(sum(t.redrawn for t in trials)),
+        "collisions": {"influence": int(sum(t.collisions_influence for t in trials)),
+                       "control": int(sum(t.collisions_control for t in trials)),
+                       "trials_with_collision_influence": int(sum(t.collisions_influence > 0 for t in trials)),
+                       "trials_with_collision_control": int(sum(t.collisions_control > 0 for t in trials))},
+        "jerk": _stat(jerk),
+        "jerk_intended": _stat(intended),
+        "paper": PAPER,
+        "pairs": "each pair shares its initial state and its noise streams (the authors' pairs did not)",
+    }
+
+
+def _stat(test) -> dict:
+    return {"influence_mean": test.mean_a, "control_mean": test.mean_b, "mean_diff": test.mean_diff,
+            "ci95": list(test.ci95), "t": test.t, "p": test.p, "cohen_dz": test.cohen_dz, "n": test.n}
+
+
+CSV_COLUMNS = ["trial", "seed", "jerk_influence", "jerk_control", "jerk_intended_influence",
+               "jerk_intended_control", "collisions_influence", "collisions_control"]
+
+
+def trials_csv(trials: list[TrialResult]) -> str:
+    rows = [",".join(CSV_COLUMNS)]
+    for t in trials:
+        rows.append(",".join(repr(getattr(t, c)) if isinstance(getattr(t, c), float) else str(getattr(t, c))
+                             for c in CSV_COLUMNS))
+    return "\n".join(rows) + "\n"
+
+
+def figure(trials: list[TrialResult], dt: float) -> bytes:
+    """H1's following distance, velocity and acceleration vs time, both conditions: the mean
+    over trials with the 10–90 % band (the paper's three figures, in one)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    labels = {"gap": "H1 following distance (m)", "v": "H1 velocity (m/s)", "a": "H1 acceleration (m/s²)"}
+    for ax, key in zip(axes, labels):
+        for condition, color in (("influence", "tab:red"), ("control", "tab:gray")):
+            data = np.array([t.series[condition][key] for t in trials])
+            time_s = np.arange(data.shape[1]) * dt
+            ax.plot(time_s, np.nanmean(data, axis=0), color=color, lw=1.3, label=condition)
+            lo, hi = np.nanpercentile(data, [10, 90], axis=0)
+            ax.fill_between(time_s, lo, hi, color=color, alpha=0.15, lw=0)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(labels[key])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Aggressive H1, {len(trials)} trials: mean and 10–90 % band", fontsize=9)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)
+    return buffer.getvalue()

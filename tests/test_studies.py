@@ -1,0 +1,59 @@
+"""The case-study machinery: the statistics, and the aggressive-behaviour study's protocol."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cbfgen.model import IDM
+from cbfgen.studies import paired_test
+from cbfgen.studies.aggressive import ELL, AggressiveConfig, _braking_needed, draw_initial_state, run_study, run_trial
+
+
+def test_paired_test_against_a_hand_checked_example():
+    # d = a − b = (0.5, −0.5, 1, 1.5): mean 0.625, sd √(2.1875/3) = 0.853913, se = 0.426956,
+    # t = 1.463850 (df 3), t_.975,3 = 3.182446 so the CI is 0.625 ± 1.358765, d_z = 0.731925.
+    r = paired_test([1, 2, 3, 4.5], [0.5, 2.5, 2, 3])
+    assert r.n == 4 and r.mean_diff == pytest.approx(0.625)
+    assert r.t == pytest.approx(1.463850, rel=1e-6)
+    assert r.ci95 == pytest.approx((0.625 - 1.358765, 0.625 + 1.358765), rel=1e-6)
+    assert r.cohen_dz == pytest.approx(0.731925, rel=1e-6)
+    assert 0.2 < r.p < 0.3
+    assert paired_test([1.0], [2.0]).t != paired_test([1.0], [2.0]).t  # n < 2: NaN, not an error
+
+
+def test_safe_protocol_never_starts_in_a_collision_or_a_hard_brake():
+    rng = np.random.default_rng(3)
+    aggressive, normal = IDM.aggressive(), IDM.normal()
+    redrawn = 0
+    for _ in range(200):
+        p, v, k = draw_initial_state("safe", rng)
+        redrawn += k
+        gap_h1, gap_r1 = p["R1"] - p["H1"] - ELL, p["B1"] - p["R1"] - ELL
+        assert ELL <= gap_h1 <= 3 * ELL and ELL <= gap_r1 <= 3 * ELL
+        assert _braking_needed(v["H1"], v["R1"], gap_h1, aggressive) <= 1.5 * aggressive.b_max
+        assert _braking_needed(v["R1"], v["B1"], gap_r1, normal) <= 1.5 * normal.b_max
+    assert redrawn > 0  # the literal ranges do produce such starts: they are redrawn and counted
+    p, _, k = draw_initial_state("paper", rng)
+    assert k == 0 and -3 * ELL <= p["H1"] <= -ELL
+
+
+def test_a_trial_pair_shares_its_initial_state_and_noise():
+    config = AggressiveConfig(trials=1, horizon_s=5.0)
+    trial = run_trial(config, 0)
+    inf, ctl = trial.series["influence"], trial.series["control"]
+    assert inf["gap"][0] == ctl["gap"][0] and inf["v"][0] == ctl["v"][0]
+    assert not np.allclose(inf["v"], ctl["v"])  # the conditions do differ
+    # H1's applied acceleration minus its intended one is the noise: the same in both runs.
+    np.testing.assert_allclose(inf["a"][1:] - inf["f"][:-1], ctl["a"][1:] - ctl["f"][:-1], atol=1e-12)
+    assert np.std(inf["a"][1:] - inf["f"][:-1]) == pytest.approx(0.2, rel=0.3)
+    again = run_trial(config, 0)  # and the pair itself is reproducible
+    np.testing.assert_array_equal(again.series["control"]["a"], ctl["a"])
+    assert again.jerk_influence == trial.jerk_influence
+
+
+def test_results_do_not_depend_on_the_number_of_jobs():
+    config = AggressiveConfig(trials=4, horizon_s=4.0, seed=11)
+    serial, s1 = run_study(config, jobs=1)
+    parallel, s2 = run_study(config, jobs=2)
+    assert [t.jerk_intended_influence for t in serial] == [t.jerk_intended_influence for t in parallel]
+    assert s1["jerk"] == s2["jerk"] and s1["redrawn"] == s2["redrawn"]
