@@ -109,3 +109,22 @@ def test_reproduce_scenarios_writes_the_table(tmp_path):
     table = (tmp_path / "out" / "scenarios" / "scenarios.md").read_text()
     assert table.count("| yes |") == 9
     assert (tmp_path / "out" / "scenarios" / "sm3_no_influence" / "summary.json").exists()
+
+
+def test_reproduce_aggressive_writes_json_csv_and_figures(tmp_path):
+    proc = run("reproduce", "aggressive", "--trials", "2", "--jobs", "1", "--out", tmp_path / "out",
+               "--no-plots", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    folder = tmp_path / "out" / "aggressive_safe"
+    summary = json.loads((folder / "aggressive.json").read_text())
+    for key in ("trials", "protocol", "redrawn", "collisions", "jerk", "jerk_intended", "dt_0.01"):
+        assert key in summary
+    assert summary["trials"] == 2 and summary["protocol"] == "safe"
+    for key in ("influence_mean", "control_mean", "t", "p", "ci95"):
+        assert key in summary["jerk"]
+    header = (folder / "aggressive_trials.csv").read_text().splitlines()[0]
+    assert header == ("trial,seed,jerk_influence,jerk_control,jerk_intended_influence,"
+                      "jerk_intended_control,collisions_influence,collisions_control")
+    assert "aggressive (safe, dt=0.1): 2 pairs" in proc.stdout
+    bad = run("reproduce", "aggressive", "--trials", "1", "--out", tmp_path / "o2", cwd=tmp_path)
+    assert bad.returncode == 2 and "--trials" in bad.stderr and not (tmp_path / "o2").exists()
