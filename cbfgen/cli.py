@@ -160,7 +160,8 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
     jobs = args.jobs or os.cpu_count() or 1
     files, results = {}, {}
     for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (DESIGN §7)
-        config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend)
+        config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend,
+                                  horizon_s=args.horizon if args.horizon is not None else 60.0)
         bar = _progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
         trials, summary = run_study(config, jobs=jobs, progress=bar.update)
         bar.close()
@@ -190,7 +191,8 @@ def _progress_bar(total: int, label: str):
 
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
-    parser.add_argument("--horizon", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--horizon", type=float, metavar="S",
+                        help="simulated seconds (default: the scenario's; 60 s in the aggressive study)")
     parser.add_argument("--noise", action="store_true",
                         help="noise of DESIGN §7 on the humans' IDM parameters and accelerations")
     parser.add_argument("--no-plots", action="store_true", help="write no figures")
@@ -241,7 +243,7 @@ def _parser() -> argparse.ArgumentParser:
 
     reproduce = sub.add_parser(
         "reproduce",
-        help="reproduce the paper: the nine scenarios with and without influence",
+        help="reproduce the paper: the nine scenarios, the aggressive-behaviour study",
         description=(
             "Run the paper's nine scenarios (objectives/s1.py … m3.py) with and without "
             "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
