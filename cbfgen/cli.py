@@ -146,7 +146,27 @@ def _reproduce_command(args: argparse.Namespace) -> int:
         protocols = ("safe", "paper") if args.what == "all" else (args.protocol,)
         for protocol in protocols:
             _reproduce_aggressive(args, out, protocol)
+        if args.designs:
+            _reproduce_designs(args, out)
     return code
+
+
+def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
+    from .build import write_atomically
+    from .studies.aggressive import designs_markdown, run_designs
+
+    folder = out / "aggressive_designs"
+    _writable_folder(folder)
+    trials = min(args.trials, 30) if args.trials >= 2 else 2
+    rows = run_designs(trials, args.seed, args.jobs or os.cpu_count() or 1)
+    write_atomically(folder, {"designs.json": json.dumps(rows, indent=2) + "\n",
+                              "designs.md": designs_markdown(rows)})
+    for r in rows:
+        ji = r["jerk_intended"]
+        print(f"design {r['design']}: intended jerk {ji['influence_mean']:.4f} vs {ji['control_mean']:.4f} "
+              f"(t = {ji['t']:.2f}); R1's own jerk {r['robot_jerk']['influence_mean']:.3f} vs "
+              f"{r['robot_jerk']['control_mean']:.3f}")
+    print(f"-> {folder}/designs.md")
 
 
 def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) -> None:
@@ -255,6 +275,9 @@ def _parser() -> argparse.ArgumentParser:
                                 "all; the traffic-flow study is not implemented yet)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
+    reproduce.add_argument("--designs", action="store_true",
+                           help="also compare controller designs in the aggressive study (cost, poles, "
+                                "jerk bounds; at most 30 pairs each) -> DIR/aggressive_designs/")
     reproduce.add_argument("--protocol", choices=("safe", "paper"), default="safe",
                            help="initial-state draws of the aggressive study (default safe; all runs both)")
     reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")

@@ -57,3 +57,16 @@ def test_results_do_not_depend_on_the_number_of_jobs():
     parallel, s2 = run_study(config, jobs=2)
     assert [t.jerk_intended_influence for t in serial] == [t.jerk_intended_influence for t in parallel]
     assert s1["jerk"] == s2["jerk"] and s1["redrawn"] == s2["redrawn"]
+
+
+def test_the_paper_design_is_the_objective_file():
+    from cbfgen.codegen import generator_salt
+    from cbfgen.loader import load_objective_file
+    from cbfgen.studies.designs import DESIGNS, aggressive_scenario
+    from conftest import REPO
+
+    (from_file,) = load_objective_file(str(REPO / "objectives" / "aggressive.py")).objectives
+    salt = generator_salt()
+    assert aggressive_scenario(DESIGNS[0]).build().digest(salt) == from_file.digest(salt)
+    digests = {aggressive_scenario(d).build().digest(salt) for d in DESIGNS}
+    assert len(digests) == len(DESIGNS)  # each design is a different objective

@@ -168,8 +168,9 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
                 u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
                 mode[k] = MODE_CODES["nominal"]
             else:
-                u_nom = (_robot_nominal(world, robots, leaders, "idm", v_initial, objective.limits)
-                         if objective.cost == "nominal" else None)  # J = ‖u − u_nom‖²
+                # J = ‖u − u_nom‖² toward the robots' nominal driver: IDM, normal parameters
+                u_nom = (_robot_nominal(world, robots, leaders, "idm", normal_v0, objective.limits)
+                         if objective.cost == "nominal" else None)
                 result = controller.control(world.v[robots], u_nom)  # at the state loaded by record()
                 if result is None:  # no robot can act in this topology, or a collision
                     u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]

@@ -46,6 +46,7 @@ class AggressiveConfig:
     horizon_s: float = 60.0
     qp: str = "clarabel"
     objective: str = str(OBJECTIVE)
+    design: str = "paper"  # a name of cbfgen.studies.designs.DESIGNS; "paper" is the objective file
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class TrialResult:
     jerk_intended_control: float
     collisions_influence: int
     collisions_control: int
+    robot_jerk_influence: float  # R1's own mean |jerk| (its applied accelerations)
+    robot_jerk_control: float
+    relaxed_share: float  # share of steps in which the hard QP was infeasible (influence)
     series: dict  # time series of H1 for the figures: gap, v, a per condition
 
 
@@ -100,7 +104,12 @@ def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
     """One pair of runs sharing the initial state and the noise streams."""
     seeds = np.random.SeedSequence([config.seed, trial]).generate_state(2)
     positions, speeds, redrawn = draw_initial_state(config.protocol, np.random.default_rng(seeds[0]))
-    (base,) = load_objective_file(config.objective).scenarios
+    if config.design == "paper":
+        (base,) = load_objective_file(config.objective).scenarios
+    else:
+        from .designs import DESIGNS, aggressive_scenario
+
+        base = aggressive_scenario(next(d for d in DESIGNS if d.name == config.design))
     scenario = base.variant(dt=config.dt, positions=positions, speeds=speeds)
     noise = NoiseConfig(background=True)
     runs, series = {}, {}
@@ -111,7 +120,8 @@ def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
     ):
         result = simulate(scenario, options, progress=False)
         r1, h1 = result.names.index("R1"), result.names.index("H1")
-        runs[condition] = (result.a[1:, h1], result.f[:-1, h1], result.summary["collisions"])
+        runs[condition] = (result.a[1:, h1], result.f[:-1, h1], result.summary["collisions"], result.a[1:, r1],
+                           result.summary["infeasible_steps"] / result.summary["steps"])
         series[condition] = {"gap": result.p[:, r1] - result.p[:, h1] - ELL, "v": result.v[:, h1],
                              "a": result.a[:, h1], "f": result.f[:, h1]}
     dt = config.dt
@@ -120,7 +130,10 @@ def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
         jerk_influence=_mean_abs_jerk(runs["influence"][0], dt), jerk_control=_mean_abs_jerk(runs["control"][0], dt),
         jerk_intended_influence=_mean_abs_jerk(runs["influence"][1], dt),
         jerk_intended_control=_mean_abs_jerk(runs["control"][1], dt),
-        collisions_influence=runs["influence"][2], collisions_control=runs["control"][2], series=series,
+        collisions_influence=runs["influence"][2], collisions_control=runs["control"][2],
+        robot_jerk_influence=_mean_abs_jerk(runs["influence"][3], dt),
+        robot_jerk_control=_mean_abs_jerk(runs["control"][3], dt), relaxed_share=runs["influence"][4],
+        series=series,
     )
 
 
@@ -162,6 +175,7 @@ def summarise(config: AggressiveConfig, trials: list[TrialResult]) -> dict:
         "horizon_s": config.horizon_s,
         "seed": config.seed,
         "qp": config.qp,
+        "design": config.design,
         "redrawn": int(sum(t.redrawn for t in trials)),
         "collisions": {"influence": int(sum(t.collisions_influence for t in trials)),
                        "control": int(sum(t.collisions_control for t in trials)),
@@ -169,6 +183,8 @@ def summarise(config: AggressiveConfig, trials: list[TrialResult]) -> dict:
                        "trials_with_collision_control": int(sum(t.collisions_control > 0 for t in trials))},
         "jerk": _stat(jerk),
         "jerk_intended": _stat(intended),
+        "robot_jerk": _stat(paired_test(column("robot_jerk_influence"), column("robot_jerk_control"))),
+        "relaxed_share_mean": float(np.mean(column("relaxed_share"))),
         "paper": PAPER,
         "pairs": "each pair shares its initial state and its noise streams (the authors' pairs did not)",
     }
@@ -219,3 +235,39 @@ def figure(trials: list[TrialResult], dt: float) -> bytes:
     fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
     return buffer.getvalue()
+
+
+def run_designs(trials: int, seed: int, jobs: int, protocol: str = "safe", progress=None) -> list[dict]:
+    """Every design of :mod:`cbfgen.studies.designs` on the same trials (same initial states
+    and noise: the seeds depend only on ``seed`` and the trial index)."""
+    from .designs import DESIGNS
+
+    rows = []
+    for design in DESIGNS:
+        config = AggressiveConfig(trials=trials, protocol=protocol, seed=seed, design=design.name)
+        _, summary = run_study(config, jobs=jobs, progress=progress)
+        rows.append({"design": design.name, "description": design.description, **summary})
+    return rows
+
+
+def designs_markdown(rows: list[dict]) -> str:
+    lines = [
+        "# Controller designs in the aggressive-behaviour study",
+        "",
+        f"Safe protocol, Δt = 0.1 s, 60 s, {rows[0]['trials']} pairs per design (the same initial states and",
+        "noise for every design). Mean |jerk| of H1 (m/s³) with influence against the control in",
+        "which R1 drives IDM with the normal parameters; a negative difference means influence",
+        "reduced the jerk. Paired t-tests; 95 % confidence intervals of the mean difference.",
+        "",
+        "| design | intended jerk: influence / control | difference [95 % CI] | t | applied jerk: influence / control | t | R1's own jerk: influence / control | relaxed steps | collisions |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ji, ja = r["jerk_intended"], r["jerk"]
+        lines.append(
+            f"| {r['design']} ({r['description']}) | {ji['influence_mean']:.4f} / {ji['control_mean']:.4f} | "
+            f"{ji['mean_diff']:+.4f} [{ji['ci95'][0]:+.4f}, {ji['ci95'][1]:+.4f}] | {ji['t']:.2f} | "
+            f"{ja['influence_mean']:.4f} / {ja['control_mean']:.4f} | {ja['t']:.2f} | "
+            f"{r['robot_jerk']['influence_mean']:.3f} / {r['robot_jerk']['control_mean']:.3f} | "
+            f"{r['relaxed_share_mean']:.1%} | {r['collisions']['influence']} / {r['collisions']['control']} |")
+    return "\n".join(lines) + "\n"
