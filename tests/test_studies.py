@@ -70,3 +70,40 @@ def test_the_paper_design_is_the_objective_file():
     assert aggressive_scenario(DESIGNS[0]).build().digest(salt) == from_file.digest(salt)
     digests = {aggressive_scenario(d).build().digest(salt) for d in DESIGNS}
     assert len(digests) == len(DESIGNS)  # each design is a different objective
+
+
+def test_flow_trial_draws_follow_design_7():
+    from cbfgen.model import Kind
+    from cbfgen.studies.flow import ELL, LANES, draw_trial, equilibrium_gap
+
+    for seed in range(20):
+        trial = draw_trial(np.random.default_rng(seed))
+        for lane in range(1, LANES + 1):
+            cars = [c for c in trial.cars if c.lane == lane]
+            robots = sum(c.kind is Kind.ROBOT for c in cars)
+            assert 1 <= robots <= 3 and 1 <= len(cars) - robots <= 3
+            assert [c.p for c in cars] == sorted((c.p for c in cars), reverse=True)
+            for k, (ahead, car) in enumerate(zip(cars, cars[1:]), start=1):
+                # all drive at the lowest desired speed at or ahead of them, at equilibrium gaps
+                assert car.v == pytest.approx(min(c.desired for c in cars[:k + 1]))
+                assert ahead.p - car.p - ELL == pytest.approx(equilibrium_gap(car.v, car.idm))
+        humans = [c for c in trial.cars if c.kind is Kind.HUMAN]
+        for c in humans:
+            assert 25 <= c.desired <= 40 and 2 <= c.dv_th <= 5
+        # k-means lanes: a faster cluster never gets a lane to the right of a slower one
+        by_lane = {}
+        for c in humans:
+            by_lane.setdefault(trial.assigned[c.name], []).append(c.desired)
+        lanes = sorted(by_lane)
+        for left, right in zip(lanes, lanes[1:]):
+            assert min(by_lane[left]) >= max(by_lane[right]) - 1e-9
+
+
+def test_flow_counterfactual_is_deterministic_and_collision_free():
+    from cbfgen.studies.flow import draw_trial, run_counterfactual
+
+    trial = draw_trial(np.random.default_rng(4))
+    a = run_counterfactual(trial, seed=9, horizon_s=20.0)
+    b = run_counterfactual(trial, seed=9, horizon_s=20.0)
+    assert a == b and a["collisions"] == 0
+    assert a["mean_speed_t0"] == pytest.approx(np.mean([c.v for c in trial.cars]))
