@@ -107,3 +107,16 @@ def test_flow_counterfactual_is_deterministic_and_collision_free():
     b = run_counterfactual(trial, seed=9, horizon_s=20.0)
     assert a == b and a["collisions"] == 0
     assert a["mean_speed_t0"] == pytest.approx(np.mean([c.v for c in trial.cars]))
+
+
+def test_flow_influence_runs_and_moves_a_human(cache_dir):
+    """A first version of the planner (see the note in cbfgen/studies/flow.py): deterministic,
+    the same start as the counterfactual, and at least one human moved to its assigned lane."""
+    from cbfgen.studies.flow import draw_trial, run_counterfactual, run_influence
+
+    trial = draw_trial(np.random.default_rng(1))
+    a = run_influence(trial, seed=1, horizon_s=15.0, cache_dir=cache_dir)
+    b = run_influence(trial, seed=1, horizon_s=15.0, cache_dir=cache_dir)
+    assert a == b
+    assert a["mean_speed_t0"] == run_counterfactual(trial, seed=1, horizon_s=1.0)["mean_speed_t0"]
+    assert a["moved"] >= 1 and a["moved"] + a["skipped"] <= len(trial.assigned)

@@ -8,9 +8,14 @@ At the start, each lane's cars are spaced at their IDM equilibrium gaps and all 
 lowest desired speed among the cars at or ahead of them. One-dimensional k-means (k = 3) on the
 humans' desired speeds assigns lanes, the fastest cluster to lane 1 (the leftmost).
 
-Not here yet: the influence itself (humans moved one at a time by the robots around them). The
-counterfactual — robots driving IDM at their own desired speeds, humans changing lanes by their
-own rule — and the metrics are.
+The counterfactual (robots driving IDM at their own desired speeds, humans changing lanes by
+their own rule) and the metrics are here, and :func:`run_influence` is a first version of the
+influence: one human at a time, the robots around it only, no repositioning, the generated C
+controller. Known weaknesses, for the next step: a human with no robot around is skipped
+(robots should first move into place); every configuration is compiled anew per trial because
+the humans' nominal parameters and thresholds are baked into its code (they should be θ); and
+lane changes into a space of s0 + ℓ (DESIGN §7: the threshold is s0 as a bumper gap) cause rear
+collisions in both conditions, which are counted.
 """
 from __future__ import annotations
 
@@ -170,3 +175,164 @@ def run_counterfactual(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt
             "speed_gap_end": end[1], "collisions": collisions, "mean_speed_curve": mean_speed,
             "in_assigned_lane": float(np.mean([world.lane[world.names.index(h)] == lane
                                                for h, lane in trial.assigned.items()]))}
+
+
+# -- influence ----------------------------------------------------------------------------------
+#: How long the robots try to move one human before it is skipped (s).
+PER_HUMAN_BUDGET_S = 30.0
+#: Poles of the flow objectives: gaps (b = 3) and the incentive (b = 2).
+GAP_POLES = (1.0, 2.0, 3.0)
+SPEED_POLES = (1.0, 2.0)
+
+
+def _neighbours(world: World, i: int, lane: int) -> tuple[int, int]:
+    return world.lane_neighbours(i, lane)
+
+
+def configuration(world: World, trial: FlowTrial, h: int, target: int):
+    """The cars of the objective that moves human h one lane toward ``target``: h, its leader,
+    the nearest cars ahead (F) and behind (B) in the next lane and F's leader; the robots among
+    h's leader, F and B (up to three) are the ones that act."""
+    lane = int(world.lane[h])
+    next_lane = lane + (1 if target > lane else -1)
+    leaders = world.leaders()
+    front, back = _neighbours(world, h, next_lane)
+    members = [h]
+    for j in (int(leaders[h]), front, back, int(leaders[front]) if front >= 0 else -1):
+        if j >= 0 and j not in members:
+            members.append(j)
+    acting = [j for j in (int(leaders[h]), front, back) if j >= 0 and world.kind[j] == ROBOT]
+    return next_lane, front, back, sorted(members), sorted(set(acting))
+
+
+def objective_for(world: World, trial: FlowTrial, h: int, front: int, back: int, members, acting):
+    """A scenario for this configuration, built in code (its θ defaults are the humans' nominal,
+    noise-free IDM parameters; the true ones stay unknown to the controller)."""
+    from ..dsl import Scenario
+
+    sc = Scenario("flow", lanes=LANES, dt=0.01)
+    handles = {}
+    for j in members:
+        c = trial.cars[j]
+        place = dict(lane=int(world.lane[j]), p=float(world.p[j]), v=float(world.v[j]))
+        if c.kind is Kind.HUMAN:
+            handles[j] = sc.human(c.name, model=IDM.normal(v0=c.desired), **place)
+        elif j in acting:
+            handles[j] = sc.robot(c.name, **place)
+        else:  # a robot that does not act here: constant speed in the objective's model
+            handles[j] = sc.background(c.name, **place)
+    me = handles[h]
+    s_min = trial.cars[h].idm.s0 + ELL
+    if front >= 0:
+        sc.require("front", handles[front].p - me.p - s_min, poles=list(GAP_POLES))
+        sc.require("incentive", handles[front].v - me.v - trial.cars[h].dv_th, poles=list(SPEED_POLES))
+    else:
+        sc.require("incentive", trial.cars[h].desired - me.v - trial.cars[h].dv_th, poles=list(SPEED_POLES))
+    if back >= 0:
+        sc.require("back", me.p - handles[back].p - s_min, poles=list(GAP_POLES))
+    return sc
+
+
+def _robot_idm(world: World, robots: np.ndarray, leaders: np.ndarray, v0: np.ndarray) -> np.ndarray:
+    normal = IDM.normal()
+    lead = leaders[robots]
+    gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - ELL, np.nan)
+    v_lead = np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)
+    return np.clip(idm_acceleration(world.v[robots], v0, normal.T, normal.s0, normal.a_max, normal.b_max,
+                                    normal.delta, gap, v_lead), -4.0, 2.0)
+
+
+def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: float = 0.01,
+                  record_every: int = 100, cache_dir=None) -> dict:
+    """The trial with influence: humans are taken one at a time in index order; the robots
+    around the current one (its leader, and the nearest cars ahead and behind in the next lane
+    toward its assigned lane, when they are robots) run the CBF objective that opens the gap and
+    makes the lane faster, through the generated C controller; the human changes lanes by its
+    own rule. A human not moved within PER_HUMAN_BUDGET_S, or with no robot around, is skipped.
+    The other robots drive IDM at their desired speeds; once every human has been handled, each
+    robot drives IDM at the highest desired speed of the humans in its lane. The noise stream is
+    the counterfactual's (same seed, same draws per step)."""
+    from ..build import StateError, compile_objective
+    from ..errors import ObjectiveError
+
+    world = world_of(trial)
+    rng = np.random.default_rng(seed)
+    spec = SimulationSpec(horizon_s=horizon_s, incentive=True)
+    robots = np.flatnonzero(world.kind == ROBOT)
+    humans = world.human_idx
+    desired = np.array([c.desired for c in trial.cars])
+    queue = [i for i in humans]  # index order: H1, H2, … as drawn
+    current, started, config_key, compiled, acting = None, 0.0, None, None, []
+    moved = skipped = no_robot = relaxed_steps = 0
+    mean_speed = [world.v.mean()]
+    start = flow_metrics(world, trial)
+    leaders = world.leaders()
+    collisions, colliding = 0, set()
+    done_at = None
+    for k in range(int(round(horizon_s / dt))):
+        t = k * dt
+        while current is None and queue:
+            h = queue.pop(0)
+            if world.lane[h] != trial.assigned[world.names[h]]:
+                current, started, config_key = h, t, None
+        if current is not None:
+            if world.lane[current] == trial.assigned[world.names[current]]:
+                moved += 1
+                current = None
+            elif t - started > PER_HUMAN_BUDGET_S:
+                skipped += 1
+                current = None
+        if current is None and not queue and done_at is None:
+            done_at = t
+        # The robots' nominal driving: IDM at their desired speed, or, once done, at the highest
+        # desired speed of the humans in their lane.
+        v0 = desired[robots].copy()
+        if done_at is not None:
+            for n, r in enumerate(robots):
+                in_lane = [desired[i] for i in humans if world.lane[i] == world.lane[r]]
+                if in_lane:
+                    v0[n] = max(in_lane)
+        acc = np.zeros(world.n)
+        acc[robots] = _robot_idm(world, robots, leaders, v0)
+        if current is not None:
+            target = trial.assigned[world.names[current]]
+            _, front, back, members, acting_now = configuration(world, trial, current, target)
+            key = (current, tuple(members), tuple(acting_now), tuple(int(world.lane[j]) for j in members))
+            if key != config_key:
+                config_key, acting, compiled = key, acting_now, None
+                if acting:
+                    try:
+                        sc = objective_for(world, trial, current, front, back, members, acting)
+                        compiled = compile_objective(sc.build(), backend="c", cache_dir=cache_dir)
+                    except ObjectiveError:  # no robot can influence it here, or cars overlap
+                        compiled = None
+                if compiled is None:
+                    no_robot += 1
+                    skipped += 1
+                    current = None
+            if compiled is not None and current is not None:
+                x = np.column_stack([world.p[members], world.v[members], world.a[members]]).ravel()
+                try:
+                    u, status, _ = compiled.control(x)
+                    acc[acting] = u
+                    relaxed_steps += status != 0
+                except StateError:
+                    pass  # a state the objective cannot evaluate: the robots keep their IDM
+        acc[humans] = world.human_accelerations(leaders) + rng.normal(0.0, 0.2, humans.size)
+        apply_lane_changes(world, decide_lane_changes(world, t, spec), t + dt)
+        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)
+        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
+        world.v = world.v + acc * dt
+        world.a = acc
+        leaders = world.leaders()
+        now = world.colliding_pairs()
+        collisions += len(now - colliding)
+        colliding = now
+        if (k + 1) % record_every == 0:
+            mean_speed.append(world.v.mean())
+    end = flow_metrics(world, trial)
+    in_lane = [world.lane[world.names.index(h)] == lane for h, lane in trial.assigned.items()]
+    return {"mean_speed_t0": start[0], "speed_gap_t0": start[1], "mean_speed_end": end[0],
+            "speed_gap_end": end[1], "collisions": collisions, "mean_speed_curve": mean_speed,
+            "in_assigned_lane": float(np.mean(in_lane)), "moved": moved, "skipped": skipped,
+            "skipped_no_robot": no_robot, "relaxed_steps": relaxed_steps, "done_at_s": done_at}
