@@ -142,6 +142,8 @@ def _reproduce_command(args: argparse.Namespace) -> int:
         bad = [r["scenario"] for r in rows if not r["as_required"]]
         print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
         code = 1 if bad else 0
+    if args.what in ("flow", "all"):
+        _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
         protocols = ("safe", "paper") if args.what == "all" else (args.protocol,)
         for protocol in protocols:
@@ -149,6 +151,32 @@ def _reproduce_command(args: argparse.Namespace) -> int:
         if args.designs:
             _reproduce_designs(args, out)
     return code
+
+
+def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
+    from .build import write_atomically
+    from .studies.flow import flow_figure, flow_trials_csv, run_flow_study
+
+    if args.trials < 2:
+        raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
+    folder = out / "flow"
+    _writable_folder(folder)
+    bar = _progress_bar(args.trials, "flow")
+    rows, summary = run_flow_study(args.trials, args.seed, args.jobs or os.cpu_count() or 1,
+                                   horizon_s=args.horizon if args.horizon is not None else 120.0,
+                                   progress=bar.update)
+    bar.close()
+    files = {"flow.json": json.dumps(summary, indent=2) + "\n", "flow_trials.csv": flow_trials_csv(rows)}
+    if not args.no_plots:
+        files["flow.png"] = flow_figure(rows)
+    write_atomically(folder, files)
+    ms, sg = summary["mean_speed"], summary["speed_gap"]
+    print(f"flow: {summary['trials']} trials; {summary['in_assigned_lane']:.0%} of the humans in their assigned "
+          f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence), {summary['skipped']} skipped; mean "
+          f"speed {ms['t0']:.2f} -> {ms['t120']:.2f} m/s (t = {ms['t']:.2f}), vs no influence "
+          f"{ms['noinf']['t120_noinf']:.2f} (t = {ms['noinf']['t']:.2f}); speed gap {sg['t0']:.2f} -> "
+          f"{sg['t120']:.2f} (t = {sg['t']:.2f}), vs no influence {sg['noinf']['t120_noinf']:.2f} "
+          f"(t = {sg['noinf']['t']:.2f}); collisions {summary['collisions']}/{summary['collisions_noinf']} -> {folder}/")
 
 
 def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
@@ -270,9 +298,9 @@ def _parser() -> argparse.ArgumentParser:
             "and the aggressive-behaviour study (DESIGN §7) into DIR/aggressive_<protocol>/."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios", "aggressive", "all"), default="all",
-                           help="the nine scenarios, the aggressive-behaviour study, or both (default "
-                                "all; the traffic-flow study is not implemented yet)")
+    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all"), default="all",
+                           help="the nine scenarios, the traffic-flow study (a first version), the "
+                                "aggressive-behaviour study, or all of them (default)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
     reproduce.add_argument("--designs", action="store_true",

@@ -120,3 +120,16 @@ def test_flow_influence_runs_and_moves_a_human(cache_dir):
     assert a == b
     assert a["mean_speed_t0"] == run_counterfactual(trial, seed=1, horizon_s=1.0)["mean_speed_t0"]
     assert a["moved"] >= 1 and a["moved"] + a["skipped"] <= len(trial.assigned)
+
+
+def test_flow_study_is_independent_of_jobs_and_writes_the_trial_columns(cache_dir):
+    from cbfgen.studies.flow import CSV_COLUMNS, flow_trials_csv, run_flow_study
+
+    serial, s1 = run_flow_study(2, seed=3, jobs=1, horizon_s=8.0, cache_dir=cache_dir)
+    parallel, s2 = run_flow_study(2, seed=3, jobs=2, horizon_s=8.0, cache_dir=cache_dir)
+    assert [r["mean_speed_t120"] for r in serial] == [r["mean_speed_t120"] for r in parallel]
+    assert s1["mean_speed"] == s2["mean_speed"]
+    assert flow_trials_csv(serial).splitlines()[0].split(",") == CSV_COLUMNS
+    for key in ("trials", "skipped", "in_assigned_lane", "mean_speed", "speed_gap"):
+        assert key in s1
+    assert {"t0", "t120", "t", "p", "ci95", "noinf"} <= set(s1["mean_speed"])

@@ -11,10 +11,9 @@ humans' desired speeds assigns lanes, the fastest cluster to lane 1 (the leftmos
 The counterfactual (robots driving IDM at their own desired speeds, humans changing lanes by
 their own rule) and the metrics are here, and :func:`run_influence` is a first version of the
 influence: one human at a time, the robots around it only, no repositioning, the generated C
-controller. Known weaknesses, for the next step: a human with no robot around is skipped
-(robots should first move into place); every configuration is compiled anew per trial because
-the humans' nominal parameters and thresholds are baked into its code (they should be θ); and
-lane changes into a space of s0 + ℓ (DESIGN §7: the threshold is s0 as a bumper gap) cause rear
+controller (each configuration shape is compiled once and shared across trials, its values
+passed as θ). Known weaknesses, for the next step: a human with no robot around is skipped
+(robots should first move into place), and lane changes into a space of s0 + ℓ (DESIGN §7: the threshold is s0 as a bumper gap) cause rear
 collisions in both conditions, which are counted.
 """
 from __future__ import annotations
@@ -206,31 +205,59 @@ def configuration(world: World, trial: FlowTrial, h: int, target: int):
 
 
 def objective_for(world: World, trial: FlowTrial, h: int, front: int, back: int, members, acting):
-    """A scenario for this configuration, built in code (its θ defaults are the humans' nominal,
-    noise-free IDM parameters; the true ones stay unknown to the controller)."""
+    """A scenario for this configuration, built in code, and its θ.
+
+    Cars get roles for names (H the human, L its leader, F and B ahead and behind in the next
+    lane, FL F's leader) and lanes relative to the human (its lane is 1, the next is 2), and the
+    human's thresholds and every human's desired speed are parameters: the generated code then
+    depends only on the configuration's shape, so it is compiled once and shared by every trial.
+    θ holds the humans' nominal, noise-free values (the true ones stay unknown to the controller).
+    """
     from ..dsl import Scenario
 
-    sc = Scenario("flow", lanes=LANES, dt=0.01)
-    handles = {}
+    lane, next_lane = int(world.lane[h]), int(world.lane[front if front >= 0 else back])
+    leaders = world.leaders()
+    role = {h: "H"}
+    if leaders[h] >= 0:
+        role[int(leaders[h])] = "L"
+    if front >= 0:
+        role[front] = "F"
+        if leaders[front] >= 0:
+            role[int(leaders[front])] = "FL"
+    if back >= 0:
+        role[back] = "B"
+    sc = Scenario("flow", lanes=2, dt=0.01)
+    handles, theta = {}, {}
     for j in members:
         c = trial.cars[j]
-        place = dict(lane=int(world.lane[j]), p=float(world.p[j]), v=float(world.v[j]))
+        place = dict(lane=1 if int(world.lane[j]) == lane else 2, p=float(world.p[j]), v=float(world.v[j]))
         if c.kind is Kind.HUMAN:
-            handles[j] = sc.human(c.name, model=IDM.normal(v0=c.desired), **place)
+            handles[j] = sc.human(role[j], model=IDM.normal(), **place)
+            theta[f"v0_{role[j]}"] = c.desired
         elif j in acting:
-            handles[j] = sc.robot(c.name, **place)
+            handles[j] = sc.robot(role[j], **place)
         else:  # a robot that does not act here: constant speed in the objective's model
-            handles[j] = sc.background(c.name, **place)
+            handles[j] = sc.background(role[j], **place)
     me = handles[h]
-    s_min = trial.cars[h].idm.s0 + ELL
+    s_min = sc.param("s_min", 10.0)
+    dv_th = sc.param("dv_th", 3.0)
+    theta.update(s_min=trial.cars[h].idm.s0 + ELL, dv_th=trial.cars[h].dv_th)
     if front >= 0:
         sc.require("front", handles[front].p - me.p - s_min, poles=list(GAP_POLES))
-        sc.require("incentive", handles[front].v - me.v - trial.cars[h].dv_th, poles=list(SPEED_POLES))
+        sc.require("incentive", handles[front].v - me.v - dv_th, poles=list(SPEED_POLES))
     else:
-        sc.require("incentive", trial.cars[h].desired - me.v - trial.cars[h].dv_th, poles=list(SPEED_POLES))
+        v_free = sc.param("v_free", 35.0)  # no car ahead there: the human's own desired speed
+        theta["v_free"] = trial.cars[h].desired
+        sc.require("incentive", v_free - me.v - dv_th, poles=list(SPEED_POLES))
     if back >= 0:
         sc.require("back", me.p - handles[back].p - s_min, poles=list(GAP_POLES))
-    return sc
+    del next_lane
+    return sc, theta
+
+
+def theta_vector(compiled, values: dict) -> np.ndarray:
+    """θ in the compiled objective's order: the given values, else the defaults."""
+    return np.array([values.get(p["name"], p["default"]) for p in compiled.manifest["params"]], dtype=float)
 
 
 def _robot_idm(world: World, robots: np.ndarray, leaders: np.ndarray, v0: np.ndarray) -> np.ndarray:
@@ -302,8 +329,9 @@ def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: flo
                 config_key, acting, compiled = key, acting_now, None
                 if acting:
                     try:
-                        sc = objective_for(world, trial, current, front, back, members, acting)
+                        sc, values = objective_for(world, trial, current, front, back, members, acting)
                         compiled = compile_objective(sc.build(), backend="c", cache_dir=cache_dir)
+                        theta = theta_vector(compiled, values)
                     except ObjectiveError:  # no robot can influence it here, or cars overlap
                         compiled = None
                 if compiled is None:
@@ -313,7 +341,7 @@ def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: flo
             if compiled is not None and current is not None:
                 x = np.column_stack([world.p[members], world.v[members], world.a[members]]).ravel()
                 try:
-                    u, status, _ = compiled.control(x)
+                    u, status, _ = compiled.control(x, theta)
                     acc[acting] = u
                     relaxed_steps += status != 0
                 except StateError:
@@ -336,3 +364,108 @@ def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: flo
             "speed_gap_end": end[1], "collisions": collisions, "mean_speed_curve": mean_speed,
             "in_assigned_lane": float(np.mean(in_lane)), "moved": moved, "skipped": skipped,
             "skipped_no_robot": no_robot, "relaxed_steps": relaxed_steps, "done_at_s": done_at}
+
+
+# -- the study ----------------------------------------------------------------------------------
+CSV_COLUMNS = ["trial", "seed", "mean_speed_t0", "mean_speed_t120", "mean_speed_t120_noinf", "speed_gap_t0",
+               "speed_gap_t120", "speed_gap_t120_noinf", "skipped"]
+PAPER = {"mean_speed": {"t": 3.829, "p": "< 0.001"}, "speed_gap": {"t": 7.146, "p": "< 0.0001"}, "trials": 100}
+
+
+def run_flow_trial(args) -> dict:
+    """One trial: its draws from SeedSequence([seed, trial]), then the influenced run and the
+    counterfactual on the same noise stream."""
+    seed, trial_index, horizon_s, cache_dir = args
+    draw_seed, noise_seed = np.random.SeedSequence([seed, trial_index]).generate_state(2)
+    trial = draw_trial(np.random.default_rng(draw_seed))
+    influenced = run_influence(trial, int(noise_seed), horizon_s=horizon_s, cache_dir=cache_dir)
+    alone = run_counterfactual(trial, int(noise_seed), horizon_s=horizon_s)
+    return {"trial": trial_index, "seed": int(noise_seed), "humans": len(trial.assigned),
+            "mean_speed_t0": influenced["mean_speed_t0"], "mean_speed_t120": influenced["mean_speed_end"],
+            "mean_speed_t120_noinf": alone["mean_speed_end"], "speed_gap_t0": influenced["speed_gap_t0"],
+            "speed_gap_t120": influenced["speed_gap_end"], "speed_gap_t120_noinf": alone["speed_gap_end"],
+            "skipped": influenced["skipped"], "skipped_no_robot": influenced["skipped_no_robot"],
+            "moved": influenced["moved"], "in_assigned_lane": influenced["in_assigned_lane"],
+            "in_assigned_lane_noinf": alone["in_assigned_lane"], "collisions": influenced["collisions"],
+            "collisions_noinf": alone["collisions"], "curve": influenced["mean_speed_curve"],
+            "curve_noinf": alone["mean_speed_curve"]}
+
+
+def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, cache_dir=None,
+                   progress=None) -> tuple[list[dict], dict]:
+    """All trials (in parallel; results independent of ``jobs``) and the statistics of flow.json."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .stats import paired_test
+
+    tasks = [(seed, k, horizon_s, cache_dir) for k in range(trials)]
+    rows = []
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for row in pool.map(run_flow_trial, tasks):
+                rows.append(row)
+                if progress:
+                    progress(1)
+    else:
+        for task in tasks:
+            rows.append(run_flow_trial(task))
+            if progress:
+                progress(1)
+
+    def col(name):
+        return np.array([r[name] for r in rows], dtype=float)
+
+    def block(metric):
+        before = paired_test(col(f"{metric}_t120"), col(f"{metric}_t0"))
+        against = paired_test(col(f"{metric}_t120"), col(f"{metric}_t120_noinf"))
+        return {"t0": before.mean_b, "t120": before.mean_a, "mean_diff": before.mean_diff, "t": before.t,
+                "p": before.p, "ci95": list(before.ci95), "cohen_dz": before.cohen_dz,
+                "noinf": {"t120_noinf": against.mean_b, "mean_diff": against.mean_diff, "t": against.t,
+                          "p": against.p, "ci95": list(against.ci95), "cohen_dz": against.cohen_dz}}
+
+    humans = col("humans").sum()
+    summary = {
+        "trials": len(rows), "horizon_s": horizon_s, "seed": seed,
+        "skipped": int(col("skipped").sum()), "skipped_no_robot": int(col("skipped_no_robot").sum()),
+        "humans": int(humans),
+        "in_assigned_lane": float(np.sum(col("in_assigned_lane") * col("humans")) / humans),
+        "in_assigned_lane_noinf": float(np.sum(col("in_assigned_lane_noinf") * col("humans")) / humans),
+        "collisions": int(col("collisions").sum()), "collisions_noinf": int(col("collisions_noinf").sum()),
+        "mean_speed": block("mean_speed"), "speed_gap": block("speed_gap"), "paper": PAPER,
+        "pairs": "each trial's influenced run and counterfactual share the draws and the noise stream",
+    }
+    return rows, summary
+
+
+def flow_trials_csv(rows: list[dict]) -> str:
+    lines = [",".join(CSV_COLUMNS)]
+    for r in rows:
+        lines.append(",".join(repr(float(r[c])) if isinstance(r[c], float) else str(r[c]) for c in CSV_COLUMNS))
+    return "\n".join(lines) + "\n"
+
+
+def flow_figure(rows: list[dict], record_dt: float = 1.0) -> bytes:
+    """Mean speed of all cars vs time, with influence and without (mean over trials)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for key, label, color in (("curve", "influence", "tab:red"), ("curve_noinf", "no influence", "tab:gray")):
+        data = np.array([r[key] for r in rows])
+        time_s = np.arange(data.shape[1]) * record_dt
+        ax.plot(time_s, data.mean(axis=0), color=color, label=label)
+        lo, hi = np.percentile(data, [10, 90], axis=0)
+        ax.fill_between(time_s, lo, hi, color=color, alpha=0.15, lw=0)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("mean speed of all cars (m/s)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"Traffic flow, {len(rows)} trials: mean and 10–90 % band", fontsize=9)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)
+    return buffer.getvalue()
