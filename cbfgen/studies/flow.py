@@ -134,6 +134,25 @@ def flow_metrics(world: World, trial: FlowTrial) -> tuple[float, float]:
     return float(world.v.mean()), float(np.mean(desired[humans] - world.v[humans]))
 
 
+class _Stepper:
+    """Phase 2 of a flow tick: the lane changes decided on the state at t (applied in car order),
+    the motion, the new leaders, and the collisions counted once per touching pair."""
+
+    def __init__(self, spec: SimulationSpec):
+        self.spec, self.collisions, self.colliding = spec, 0, set()
+
+    def step(self, world: World, acc: np.ndarray, t: float, dt: float) -> np.ndarray:
+        apply_lane_changes(world, decide_lane_changes(world, t, self.spec), t + dt)
+        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)  # cars stop, never reverse
+        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
+        world.v = world.v + acc * dt
+        world.a = acc
+        now = world.colliding_pairs()
+        self.collisions += len(now - self.colliding)
+        self.colliding = now
+        return world.leaders()
+
+
 def run_counterfactual(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: float = 0.01,
                        record_every: int = 100) -> dict:
     """The trial without influence: robots drive IDM at their own desired speeds, humans change
@@ -144,34 +163,20 @@ def run_counterfactual(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt
     robots = np.flatnonzero(world.kind == ROBOT)
     humans = world.human_idx
     robot_v0 = np.array([trial.cars[i].desired for i in robots])
-    normal = IDM.normal()
     mean_speed = [world.v.mean()]
     start = flow_metrics(world, trial)
     leaders = world.leaders()
-    collisions, colliding = 0, set()
+    stepper = _Stepper(spec)
     for k in range(int(round(horizon_s / dt))):
         acc = np.zeros(world.n)
         acc[humans] = world.human_accelerations(leaders) + rng.normal(0.0, 0.2, humans.size)
-        lead = leaders[robots]
-        gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - ELL, np.nan)
-        v_lead = np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)
-        acc[robots] = np.clip(idm_acceleration(world.v[robots], robot_v0, normal.T, normal.s0, normal.a_max,
-                                               normal.b_max, normal.delta, gap, v_lead), -4.0, 2.0)
-        proposals = decide_lane_changes(world, k * dt, spec)
-        apply_lane_changes(world, proposals, (k + 1) * dt)
-        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)
-        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
-        world.v = world.v + acc * dt
-        world.a = acc
-        leaders = world.leaders()
-        now = world.colliding_pairs()
-        collisions += len(now - colliding)
-        colliding = now
+        acc[robots] = _robot_idm(world, robots, leaders, robot_v0)
+        leaders = stepper.step(world, acc, k * dt, dt)
         if (k + 1) % record_every == 0:
             mean_speed.append(world.v.mean())
     end = flow_metrics(world, trial)
     return {"mean_speed_t0": start[0], "speed_gap_t0": start[1], "mean_speed_end": end[0],
-            "speed_gap_end": end[1], "collisions": collisions, "mean_speed_curve": mean_speed,
+            "speed_gap_end": end[1], "collisions": stepper.collisions, "mean_speed_curve": mean_speed,
             "in_assigned_lane": float(np.mean([world.lane[world.names.index(h)] == lane
                                                for h, lane in trial.assigned.items()]))}
 
@@ -294,7 +299,7 @@ def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: flo
     mean_speed = [world.v.mean()]
     start = flow_metrics(world, trial)
     leaders = world.leaders()
-    collisions, colliding = 0, set()
+    stepper = _Stepper(spec)
     done_at = None
     for k in range(int(round(horizon_s / dt))):
         t = k * dt
@@ -347,21 +352,13 @@ def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: flo
                 except StateError:
                     pass  # a state the objective cannot evaluate: the robots keep their IDM
         acc[humans] = world.human_accelerations(leaders) + rng.normal(0.0, 0.2, humans.size)
-        apply_lane_changes(world, decide_lane_changes(world, t, spec), t + dt)
-        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)
-        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
-        world.v = world.v + acc * dt
-        world.a = acc
-        leaders = world.leaders()
-        now = world.colliding_pairs()
-        collisions += len(now - colliding)
-        colliding = now
+        leaders = stepper.step(world, acc, t, dt)
         if (k + 1) % record_every == 0:
             mean_speed.append(world.v.mean())
     end = flow_metrics(world, trial)
     in_lane = [world.lane[world.names.index(h)] == lane for h, lane in trial.assigned.items()]
     return {"mean_speed_t0": start[0], "speed_gap_t0": start[1], "mean_speed_end": end[0],
-            "speed_gap_end": end[1], "collisions": collisions, "mean_speed_curve": mean_speed,
+            "speed_gap_end": end[1], "collisions": stepper.collisions, "mean_speed_curve": mean_speed,
             "in_assigned_lane": float(np.mean(in_lane)), "moved": moved, "skipped": skipped,
             "skipped_no_robot": no_robot, "relaxed_steps": relaxed_steps, "done_at_s": done_at}
 
