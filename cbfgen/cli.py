@@ -150,6 +150,9 @@ def _reproduce_command(args: argparse.Namespace) -> int:
             _reproduce_aggressive(args, out, protocol)
         if args.designs:
             _reproduce_designs(args, out)
+    from .studies.report import write_report
+
+    print(f"report -> {write_report(out)}")
     return code
 
 

@@ -126,5 +126,8 @@ def test_reproduce_aggressive_writes_json_csv_and_figures(tmp_path):
     assert header == ("trial,seed,jerk_influence,jerk_control,jerk_intended_influence,"
                       "jerk_intended_control,collisions_influence,collisions_control")
     assert "aggressive (safe, dt=0.1): 2 pairs" in proc.stdout
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "Aggressive-behaviour mitigation (paper §V-B), `safe` protocol" in report
+    assert "t(100) = 2.368" in report and "2 pairs" in report
     bad = run("reproduce", "aggressive", "--trials", "1", "--out", tmp_path / "o2", cwd=tmp_path)
     assert bad.returncode == 2 and "--trials" in bad.stderr and not (tmp_path / "o2").exists()
