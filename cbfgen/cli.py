@@ -167,7 +167,7 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     bar = _progress_bar(args.trials, "flow")
     rows, summary = run_flow_study(args.trials, args.seed, args.jobs or os.cpu_count() or 1,
                                    horizon_s=args.horizon if args.horizon is not None else 120.0,
-                                   progress=bar.update)
+                                   progress=bar.update, **_executor(args))
     bar.close()
     files = {"flow.json": json.dumps(summary, indent=2) + "\n", "flow_trials.csv": flow_trials_csv(rows)}
     if not args.no_plots:
@@ -214,7 +214,7 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
         config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend,
                                   horizon_s=args.horizon if args.horizon is not None else 60.0)
         bar = _progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
-        trials, summary = run_study(config, jobs=jobs, progress=bar.update)
+        trials, summary = run_study(config, jobs=jobs, progress=bar.update, **_executor(args))
         bar.close()
         results[dt] = summary
         suffix = "" if dt == 0.1 else "_dt0.01"
@@ -232,6 +232,12 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
               f"{j['influence_mean']:.3f} vs {j['control_mean']:.3f} (t = {j['t']:.2f}, p = {j['p']:.2g}); "
               f"intended {ji['influence_mean']:.3f} vs {ji['control_mean']:.3f} (t = {ji['t']:.2f}, p = {ji['p']:.2g}) "
               f"-> {folder}/")
+
+
+def _executor(args: argparse.Namespace) -> dict:
+    if args.executor == "dask" and not args.scheduler:
+        raise ObjectiveError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    return {"executor": args.executor, "scheduler": args.scheduler}
 
 
 def _progress_bar(total: int, label: str):
@@ -306,6 +312,10 @@ def _parser() -> argparse.ArgumentParser:
                                 "aggressive-behaviour study, or all of them (default)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
+    reproduce.add_argument("--executor", choices=("local", "dask"), default="local",
+                           help="run the trials on local processes (default) or a Dask cluster")
+    reproduce.add_argument("--scheduler", metavar="ADDRESS",
+                           help="the Dask scheduler's address, with --executor dask")
     reproduce.add_argument("--designs", action="store_true",
                            help="also compare controller designs in the aggressive study (cost, poles, "
                                 "jerk bounds; at most 30 pairs each) -> DIR/aggressive_designs/")

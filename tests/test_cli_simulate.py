@@ -131,3 +131,5 @@ def test_reproduce_aggressive_writes_json_csv_and_figures(tmp_path):
     assert "t(100) = 2.368" in report and "2 pairs" in report
     bad = run("reproduce", "aggressive", "--trials", "1", "--out", tmp_path / "o2", cwd=tmp_path)
     assert bad.returncode == 2 and "--trials" in bad.stderr and not (tmp_path / "o2").exists()
+    bad = run("reproduce", "aggressive", "--executor", "dask", "--out", tmp_path / "o3", cwd=tmp_path)
+    assert bad.returncode == 2 and "--scheduler" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

@@ -133,3 +133,16 @@ def test_flow_study_is_independent_of_jobs_and_writes_the_trial_columns(cache_di
     for key in ("trials", "skipped", "in_assigned_lane", "mean_speed", "speed_gap"):
         assert key in s1
     assert {"t0", "t120", "t", "p", "ci95", "noinf"} <= set(s1["mean_speed"])
+
+
+def test_dask_executor_gives_the_local_results():
+    """--executor dask on a LocalCluster: the same numbers as local processes."""
+    import distributed
+
+    config = AggressiveConfig(trials=3, horizon_s=3.0, seed=5)
+    local, summary_local = run_study(config, jobs=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=40) as cluster:
+        remote, summary_remote = run_study(config, executor="dask", scheduler=cluster.scheduler_address)
+    assert [t.jerk_intended_influence for t in remote] == [t.jerk_intended_influence for t in local]
+    assert summary_remote["jerk"] == summary_local["jerk"]

@@ -14,7 +14,6 @@ follower's IDM would need more than 1.5 b_max of braking.
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from ..loader import load_objective_file
 from ..model import CAR_LENGTH_M, IDM
 from ..sim import NoiseConfig, RunOptions, simulate
 from ..sim.world import idm_acceleration
+from .executor import map_trials
 from .stats import paired_test
 
 __all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_study", "PAPER"]
@@ -141,23 +141,12 @@ def _run_one(args) -> TrialResult:
     return run_trial(*args)
 
 
-def run_study(config: AggressiveConfig, jobs: int = 1, progress=None) -> tuple[list[TrialResult], dict]:
-    """All trials (in parallel over ``jobs`` processes; the results do not depend on it) and
-    the statistics of ``aggressive.json``."""
+def run_study(config: AggressiveConfig, jobs: int = 1, progress=None, executor: str = "local",
+              scheduler: str | None = None) -> tuple[list[TrialResult], dict]:
+    """All trials (in parallel; the results depend neither on ``jobs`` nor on the executor)
+    and the statistics of ``aggressive.json``."""
     tasks = [(config, k) for k in range(config.trials)]
-    if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            trials = []
-            for result in pool.map(_run_one, tasks, chunksize=max(1, len(tasks) // (4 * jobs))):
-                trials.append(result)
-                if progress:
-                    progress(1)
-    else:
-        trials = []
-        for task in tasks:
-            trials.append(_run_one(task))
-            if progress:
-                progress(1)
+    trials = map_trials(_run_one, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
     return trials, summarise(config, trials)
 
 

@@ -389,25 +389,14 @@ def run_flow_trial(args) -> dict:
 
 
 def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, cache_dir=None,
-                   progress=None) -> tuple[list[dict], dict]:
-    """All trials (in parallel; results independent of ``jobs``) and the statistics of flow.json."""
-    from concurrent.futures import ProcessPoolExecutor
-
+                   progress=None, executor: str = "local", scheduler: str | None = None) -> tuple[list[dict], dict]:
+    """All trials (in parallel; results independent of ``jobs`` and of the executor) and the
+    statistics of flow.json."""
+    from .executor import map_trials
     from .stats import paired_test
 
     tasks = [(seed, k, horizon_s, cache_dir) for k in range(trials)]
-    rows = []
-    if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for row in pool.map(run_flow_trial, tasks):
-                rows.append(row)
-                if progress:
-                    progress(1)
-    else:
-        for task in tasks:
-            rows.append(run_flow_trial(task))
-            if progress:
-                progress(1)
+    rows = map_trials(run_flow_trial, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
 
     def col(name):
         return np.array([r[name] for r in rows], dtype=float)

@@ -1,0 +1,53 @@
+"""Where the trials of a study run: local processes, or a Dask distributed cluster.
+
+Each trial is a pure function of its task (its seeds come from the study seed and the trial
+index), so the results are the same whatever runs them and in whatever order they finish;
+both executors return them in task order.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from typing import Callable, Sequence
+
+__all__ = ["map_trials", "EXECUTORS"]
+
+EXECUTORS = ("local", "dask")
+
+
+def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "local",
+               scheduler: str | None = None, progress: Callable[[int], None] | None = None) -> list:
+    """``[fn(t) for t in tasks]``, in parallel.
+
+    Parameters
+    ----------
+    executor : {"local", "dask"}
+        ``local``: ``jobs`` processes on this machine (in-process when ``jobs`` is 1).
+        ``dask``: the Dask distributed scheduler at ``scheduler`` (e.g. ``tcp://host:8786``);
+        its workers need cbfgen installed.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    results = []
+    if executor == "dask":
+        from distributed import Client, as_completed
+
+        if not scheduler:
+            raise ValueError("the dask executor needs the scheduler's address (--scheduler)")
+        with Client(scheduler) as client:
+            futures = client.map(fn, list(tasks), pure=False)
+            for _ in as_completed(futures):
+                if progress:
+                    progress(1)
+            return client.gather(futures)
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for result in pool.map(fn, tasks):
+                results.append(result)
+                if progress:
+                    progress(1)
+        return results
+    for task in tasks:
+        results.append(fn(task))
+        if progress:
+            progress(1)
+    return results
