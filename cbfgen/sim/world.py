@@ -59,6 +59,18 @@ class HumanParams:
 
 
 @dataclass(frozen=True)
+class _CarRecord:
+    name: str
+    kind: Kind
+    lane: int
+    p: float
+    v: float
+    idm: IDM | None
+    s_min: float
+    dv_th: float
+
+
+@dataclass(frozen=True)
 class LaneChangeEvent:
     car: str
     t: float
@@ -82,21 +94,18 @@ class World:
     last_change: np.ndarray = field(default=None)
 
     @classmethod
-    def from_objective(cls, objective: Objective) -> "World":
-        cars = objective.cars
+    def of_cars(cls, cars, lanes: int, ell: float) -> "World":
+        """A world from cars with ``name``, ``kind``, ``lane``, ``p``, ``v`` and, for humans,
+        ``idm`` (an :class:`IDM`), ``s_min`` and ``dv_th`` (their lane-change rule)."""
         n = len(cars)
         nan = np.full(n, np.nan)
         params = HumanParams(*(nan.copy() for _ in range(8)))
         for i, car in enumerate(cars):
             if car.kind is Kind.HUMAN:
-                model = car.model
-                if not isinstance(model, IDM):
-                    raise ValueError(f"the simulator drives humans with IDM; {car.name} has {model.type_name}")
-                for name, value in model.parameter_defaults().items():
+                for name, value in car.idm.parameter_defaults().items():
                     getattr(params, name)[i] = value
-                params.delta[i] = model.delta
-                lc = car.lane_change or LaneChange()
-                params.s_min[i], params.dv_th[i] = lc.s_min, lc.dv_th
+                params.delta[i] = car.idm.delta
+                params.s_min[i], params.dv_th[i] = car.s_min, car.dv_th
         world = cls(
             names=[c.name for c in cars],
             kind=np.array([_KIND_CODE[c.kind] for c in cars]),
@@ -104,13 +113,23 @@ class World:
             p=np.array([c.p for c in cars], dtype=float),
             v=np.array([c.v for c in cars], dtype=float),
             a=np.zeros(n),
-            lanes=objective.lanes,
-            ell=objective.ell,
+            lanes=lanes,
+            ell=ell,
             humans=params,
             last_change=np.full(n, -np.inf),
         )
         world.prepare()
         return world
+
+    @classmethod
+    def from_objective(cls, objective: Objective) -> "World":
+        cars = []
+        for car in objective.cars:
+            if car.kind is Kind.HUMAN and not isinstance(car.model, IDM):
+                raise ValueError(f"the simulator drives humans with IDM; {car.name} has {car.model.type_name}")
+            rule = car.lane_change or LaneChange()
+            cars.append(_CarRecord(car.name, car.kind, car.lane, car.p, car.v, car.model, rule.s_min, rule.dv_th))
+        return cls.of_cars(cars, objective.lanes, objective.ell)
 
     @property
     def n(self) -> int:

@@ -25,7 +25,7 @@ from scipy.cluster.vq import kmeans2
 
 from ..model import CAR_LENGTH_M, IDM, Kind, SimulationSpec
 from ..sim.lanes import apply_lane_changes, decide_lane_changes
-from ..sim.world import HUMAN, ROBOT, HumanParams, World, idm_acceleration
+from ..sim.world import HUMAN, ROBOT, World, idm_acceleration
 
 __all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_gap", "world_of",
            "run_counterfactual", "flow_metrics"]
@@ -44,6 +44,11 @@ class FlowCar:
     desired: float  # the desired speed drawn for the car (m/s)
     dv_th: float = float("nan")  # humans: lane-change speed threshold (m/s)
     idm: IDM = field(default_factory=IDM.normal)  # humans: the true, noisy parameters
+
+    @property
+    def s_min(self) -> float:
+        """The lane-change space threshold: s0 as a bumper gap, in centre distance (DESIGN §7)."""
+        return self.idm.s0 + ELL
 
 
 @dataclass(frozen=True)
@@ -108,23 +113,7 @@ def assign_lanes(cars, rng: np.random.Generator) -> dict:
 
 def world_of(trial: FlowTrial) -> World:
     """The simulator's world for a trial (humans with their true parameters)."""
-    cars = trial.cars
-    n = len(cars)
-    nan = np.full(n, np.nan)
-    params = HumanParams(*(nan.copy() for _ in range(8)))
-    for i, c in enumerate(cars):
-        if c.kind is Kind.HUMAN:
-            for key, value in c.idm.parameter_defaults().items():
-                getattr(params, key)[i] = value
-            params.delta[i] = c.idm.delta
-            params.s_min[i] = c.idm.s0 + ELL  # the lane-change space threshold s0, as a bumper gap
-            params.dv_th[i] = c.dv_th
-    world = World(names=[c.name for c in cars], kind=np.array([HUMAN if c.kind is Kind.HUMAN else ROBOT for c in cars]),
-                  lane=np.array([c.lane for c in cars]), p=np.array([c.p for c in cars]),
-                  v=np.array([c.v for c in cars]), a=np.zeros(n), lanes=LANES, ell=ELL, humans=params,
-                  last_change=np.full(n, -np.inf))
-    world.prepare()
-    return world
+    return World.of_cars(trial.cars, LANES, ELL)
 
 
 def flow_metrics(world: World, trial: FlowTrial) -> tuple[float, float]:
