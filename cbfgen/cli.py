@@ -103,7 +103,8 @@ def _run_options(args: argparse.Namespace, influence: bool = True):
         raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
     return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
                       influence=influence, horizon_s=args.horizon, generated=args.generated,
-                      qp=args.backend)
+                      qp=args.backend, engine=args.engine, lane_change=args.lane_change,
+                      sumo_api=args.sumo_api)
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
@@ -123,9 +124,12 @@ def _simulate_command(args: argparse.Namespace) -> int:
         result = simulate(scenario, options)
         write_run(result, folder, plots=not args.no_plots)
         s = result.summary
-        met = f"objective met at {s['met_at_s']:.2f} s" if s["objective_met"] else "objective NOT met"
+        met = f"objective met at {s['objective_met_at_s']:.2f} s" if s["objective_met"] else "objective NOT met"
+        if s["met_at_s"] is not None and s["met_at_s"] != s["objective_met_at_s"]:
+            met += f" (constraints hold from {s['met_at_s']:.2f} s)"
         changes = ", ".join(f"{e['car']} {e['from']}->{e['to']} at {e['t']:.2f} s" for e in s["lane_changes"]) or "none"
-        print(f"{scenario.name}: {met}; lane changes: {changes}; {s['collisions']} collisions; relaxed QP "
+        engine = f" [SUMO {s['sumo_version']}]" if s["engine"] == "sumo" else ""
+        print(f"{scenario.name}{engine}: {met}; lane changes: {changes}; {s['collisions']} collisions; relaxed QP "
               f"in {s['infeasible_steps']}/{s['steps']} steps; {s['wall_s']:.2f} s -> {folder}/")
     return 0
 
@@ -257,6 +261,15 @@ def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which generated code evaluates A, b and psi (default c)")
     parser.add_argument("--backend", choices=("clarabel", "c"), default="clarabel",
                         help="who solves the QP: Clarabel (default), or the generated C controller")
+    parser.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
+                        help="who steps the world: the built-in simulator (default) or SUMO, its "
+                             "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo)")
+    parser.add_argument("--lane-change", choices=("rule", "sumo"), default="rule",
+                        help="with --engine sumo: humans change lanes by DESIGN's rule through TraCI "
+                             "(default, comparable with the built-in engine) or by SUMO's own model")
+    parser.add_argument("--sumo-api", choices=("auto", "libsumo", "traci"), default="auto",
+                        help="with --engine sumo: in-process libsumo, or TraCI over a socket "
+                             "(default auto: libsumo when installed)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -286,9 +299,10 @@ def _parser() -> argparse.ArgumentParser:
         "simulate",
         help="run a scenario in closed loop (robots driven by the compiled objective)",
         description=(
-            "Run the scenario of FILE on the built-in highway simulator, the robots solving the "
-            "CBF QP with Clarabel every step, and write trajectory.csv, summary.json and figures "
-            "to DIR (default out/<name>/)."
+            "Run the scenario of FILE on the built-in highway simulator (or in SUMO with "
+            "--engine sumo), the robots solving the CBF QP with Clarabel every step, and write "
+            "trajectory.csv, summary.json and figures to DIR (default out/<name>/); with SUMO also "
+            "the road, cars and configuration SUMO ran (DIR/sumo/)."
         ),
     )
     simulate.add_argument("file", metavar="FILE", help="objective file with sc.simulate(...)")

@@ -38,7 +38,7 @@ def generator_salt() -> str:
     digest = hashlib.sha256(__version__.encode())
     root = templates_root()
     for path in sorted(root.rglob("*.j2")):
-        if path.relative_to(root).parts[0] == "report":  # documents, not generated code
+        if path.relative_to(root).parts[0] in ("report", "sumo"):  # documents and SUMO inputs, not generated code
             continue
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
@@ -64,7 +64,8 @@ def _environment() -> jinja2.Environment:
     return env
 
 
-def _render(template: str, **context) -> str:
+def render_template(template: str, **context) -> str:
+    """Render one of cbfgen's templates (its banner names it)."""
     return _environment().get_template(template).render(template=template, **context)
 
 
@@ -127,7 +128,7 @@ def _c_source(spec: CodeSpec, template: str) -> str:
                                        + [f"theta[{i}]" for i in range(spec.np_)]),
             "output_sum": _pairwise_sum([f"{arr}[{i}]" for arr, i, _ in b.outputs]),
         })
-    return _render(template, spec=spec, P=spec.prefix, dt=float_literal(spec.dt), functions=functions)
+    return render_template(template, spec=spec, P=spec.prefix, dt=float_literal(spec.dt), functions=functions)
 
 
 def _python_module(spec: CodeSpec) -> str:
@@ -145,7 +146,7 @@ def _python_module(spec: CodeSpec) -> str:
             "scalar_assignments": [(_python_target(fn, a, i, False), scalar.doprint(e)) for a, i, e in b.outputs],
             "batch_assignments": [(_python_target(fn, a, i, True), batch.doprint(e)) for a, i, e in b.outputs],
         })
-    return _render("python/module.py.j2", spec=spec, dt=float_literal(spec.dt), functions=functions)
+    return render_template("python/module.py.j2", spec=spec, dt=float_literal(spec.dt), functions=functions)
 
 
 def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_sha256: str | None) -> dict:
@@ -224,7 +225,7 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
     models = [{"car": h, "latex": tex(m.expr)} for h, m in obj.models.items()]
     used = {s for dc in derivation.constraints for e in (*dc.A, dc.b_entry) for s in e.free_symbols}
     partials = [(names[s], tex(v)) for s, v in derivation.partials.items() if s in used]
-    return _render("markdown/derivation.md.j2", spec=spec, version=__version__,
+    return render_template("markdown/derivation.md.j2", spec=spec, version=__version__,
                    source=f"`{source}`" if source else "an objective built in code",
                    dt=float_literal(obj.dt), ell=float_literal(obj.ell), cars=cars, models=models,
                    constraints=constraints, controls=[f"${sympy.latex(u)}$" for u in obj.control_symbols()],
@@ -250,7 +251,7 @@ def generate(derivation: Derivation, source: str | None = None,
         f"{name}.h": _c_source(spec, "c/header.h.j2"),
         f"{name}.c": _c_source(spec, "c/source.c.j2"),
         f"{name}.py": _python_module(spec),
-        "CMakeLists.txt": _render("cmake/CMakeLists.txt.j2", spec=spec, P=spec.prefix),
+        "CMakeLists.txt": render_template("cmake/CMakeLists.txt.j2", spec=spec, P=spec.prefix),
         "manifest.json": json.dumps(manifest(derivation, spec, source, source_sha256), indent=2) + "\n",
         "derivation.md": _derivation_markdown(derivation, spec, source),
     }

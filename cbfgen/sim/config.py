@@ -46,6 +46,13 @@ class RunOptions:
     qp : {"clarabel", "c"}
         Who solves the QP: Clarabel (DESIGN §4), or the generated C controller's dual
         active-set solver (needs ``generated="c"``).
+    engine : {"builtin", "sumo"}
+        Who steps the world: cbfgen's integrator, or SUMO (:mod:`cbfgen.sim.sumo`).
+    lane_change : {"rule", "sumo"}
+        With SUMO: the humans change lanes by DESIGN §2's rule (applied through TraCI) or by
+        SUMO's own lane-change model. The built-in engine always uses the rule.
+    sumo_api : {"auto", "libsumo", "traci"}
+        How to talk to SUMO; "auto" prefers the in-process libsumo.
     """
 
     seed: int = 0
@@ -55,3 +62,6 @@ class RunOptions:
     horizon_s: float | None = None
     generated: str = "c"
     qp: str = "clarabel"
+    engine: str = "builtin"
+    lane_change: str = "rule"
+    sumo_api: str = "auto"

@@ -39,6 +39,7 @@ def write_run(result: SimulationResult, folder: Path, plots: bool = True) -> Non
     files: dict[str, str | bytes] = {
         "trajectory.csv": trajectory_csv(result),
         "summary.json": json.dumps(result.summary, indent=2) + "\n",
+        **result.files,  # with SUMO: the road, the cars and the configuration it ran
     }
     if plots:
         from ..plots import run_figures

@@ -18,7 +18,8 @@ from ..errors import ObjectiveError
 from ..model import IDM
 from .config import NoiseConfig, RunOptions
 from .controller import CbfController
-from .lanes import apply_lane_changes, decide_lane_changes
+from .engine import BuiltinEngine, Engine
+from .lanes import decide_lane_changes
 from .world import BACKGROUND, HUMAN, ROBOT, LaneChangeEvent, World, idm_acceleration
 
 __all__ = ["simulate", "SimulationResult", "SimulationError", "MODE_CODES"]
@@ -48,10 +49,12 @@ class SimulationResult:
     constraint_names: list[str]
     mode: np.ndarray  # (steps,) MODE_CODES
     lane_changes: list[LaneChangeEvent]
+    u: np.ndarray = None  # (steps, robots): the robots' commanded accelerations of each step
     psi_exprs: list = field(default_factory=list)  # ψ_i with the parameters at their defaults
     targets: dict = field(default_factory=dict)
     ell: float = 5.0
     summary: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)  # the engine's input files worth keeping (name -> text)
 
 
 def _draw_human_params(world: World, noise: NoiseConfig, rng: np.random.Generator) -> None:
@@ -113,6 +116,31 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     if options.noise is not None:
         _draw_human_params(world, options.noise, rng)
         world.prepare()
+    engine = _engine(options, objective, scenario.name, horizon)
+    engine.start(world)
+    try:
+        return _run(scenario, options, objective, world, rng, engine, spec, horizon, progress, cache_dir)
+    finally:
+        engine.close()
+
+
+def _engine(options: RunOptions, objective, name: str, horizon: float) -> Engine:
+    if options.engine == "builtin":
+        if options.lane_change != "rule":
+            raise ObjectiveError("--lane-change sumo needs --engine sumo: the built-in engine "
+                                 "changes lanes by DESIGN §2's rule")
+        return BuiltinEngine()
+    if options.engine == "sumo":
+        from .sumo import SumoEngine
+
+        return SumoEngine(name, objective.dt, horizon, seed=options.seed, lane_change=options.lane_change,
+                          api=options.sumo_api, robot_accel=objective.limits.a_max,
+                          robot_decel=-objective.limits.a_min)
+    raise ObjectiveError(f"unknown engine {options.engine!r}: use builtin or sumo")
+
+
+def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, engine: Engine, spec,
+         horizon: float, progress, cache_dir) -> SimulationResult:
     dt = objective.dt
     steps = int(round(horizon / dt))
     n = world.n
@@ -126,6 +154,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     log_p, log_v, log_a, log_lane = (np.empty((steps + 1, n)) for _ in range(4))
     log_f = np.full((steps + 1, n), np.nan)  # the humans' intended (model, noise-free) accelerations
     log_psi = np.empty((steps + 1, nc))
+    log_u = np.empty((steps, robots.size))
     mode = np.empty(steps, dtype=int)
     events: list[LaneChangeEvent] = []
     leaders = world.leaders()
@@ -158,7 +187,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
                 acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
                 if options.noise.background and backgrounds.size:
                     acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
-            proposals = decide_lane_changes(world, t, spec)
+            proposals = decide_lane_changes(world, t, spec) if engine.rule_lane_changes else []
             if not options.influence and options.baseline == "idm":
                 u = _robot_nominal(world, robots, leaders, "idm", normal_v0, objective.limits)
                 mode[k] = MODE_CODES["nominal"]
@@ -181,15 +210,10 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
                     fallbacks += result.mode == "fallback"
                     if result.mode == "relaxed":
                         max_slack = max(max_slack, result.max_slack)
-            acc[robots] = u
-            # Phase 2: the world steps. Lane changes decided at t are applied in car order, each
-            # re-checked against the state at t and the changes already applied (DESIGN §2);
-            # they take effect, like the accelerations, from t + dt.
-            events.extend(apply_lane_changes(world, proposals, t + dt))
-            acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)  # cars stop, never reverse
-            world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
-            world.v = world.v + acc * dt
-            world.a = acc
+            acc[robots] = log_u[k] = u
+            # Phase 2: the world steps (the engine applies the lane changes decided at t in car
+            # order, each re-checked, DESIGN §2; with SUMO, SUMO drives the humans).
+            events.extend(engine.step(world, acc, proposals, t, dt))
             new_leaders = world.leaders()
             if not np.array_equal(new_leaders, leaders):  # a lane change, or cars passing through
                 controller.update_topology(world, new_leaders)
@@ -217,7 +241,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         kinds=[c.kind.value for c in objective.cars], p=log_p, v=log_v, a=log_a, lane=log_lane,
         psi=log_psi, constraint_names=[c.name for c in objective.constraints], mode=mode, f=log_f,
         lane_changes=events, psi_exprs=_psi_with_defaults(objective), targets=dict(spec.targets),
-        ell=objective.ell,
+        ell=objective.ell, u=log_u, files=engine.files(),
     )
     result.summary = {
         "scenario": scenario.name,
@@ -242,6 +266,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         "qp": options.qp,
         "compiled_topologies": controller.compiles,
         "wall_s": round(wall, 3),
+        **engine.info(),
     }
     return result
 

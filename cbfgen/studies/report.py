@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from .. import __version__
-from ..codegen.render import _render
+from ..codegen.render import render_template
 
 __all__ = ["write_report"]
 
@@ -36,7 +36,7 @@ def write_report(out: Path) -> Path:
     table = scenarios.read_text().split("\n", 2)[2] if scenarios.exists() else ""
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
     designs = out / "aggressive_designs" / "designs.md"
-    text = _render("report/report.md.j2", version=__version__, scenarios=scenarios.exists(),
+    text = render_template("report/report.md.j2", version=__version__, scenarios=scenarios.exists(),
                    scenarios_table=table, flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
                    designs=designs.read_text().split("\n", 2)[2] if designs.exists() else "",
                    f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
