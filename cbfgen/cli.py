@@ -146,6 +146,8 @@ def _reproduce_command(args: argparse.Namespace) -> int:
         bad = [r["scenario"] for r in rows if not r["as_required"]]
         print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
         code = 1 if bad else 0
+    if args.what == "sumo":
+        _reproduce_sumo(args, out)
     if args.what in ("flow", "all"):
         _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
@@ -158,6 +160,36 @@ def _reproduce_command(args: argparse.Namespace) -> int:
 
     print(f"report -> {write_report(out)}")
     return code
+
+
+def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
+    from .build import write_atomically
+    from .sim.sumo import SumoEngine
+    from .studies.engines import compare_engines, mismatch_study, sumo_report
+
+    if args.seeds < 1:
+        raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
+    folder = out / "sumo"
+    _writable_folder(folder)
+    api = SumoEngine("probe", dt=0.1, horizon_s=1.0).api  # fails now, with the install hint, if SUMO is missing
+    jobs = args.jobs or os.cpu_count() or 1
+    objectives = Path(args.objectives)
+    bar = _progress_bar(9 * 3, "engines")
+    rows = compare_engines(objectives, jobs=jobs, progress=bar.update)
+    bar.close()
+    bar = _progress_bar(9 * 3 * args.seeds, "mismatch")
+    mismatch = mismatch_study(objectives, seeds=args.seeds, jobs=jobs, progress=bar.update)
+    bar.close()
+    from .sim.sumo import sumo_version
+
+    version = sumo_version()
+    files = {"engines.json": json.dumps(rows, indent=2) + "\n", "mismatch.json": json.dumps(mismatch, indent=2) + "\n",
+             "sumo.md": sumo_report(rows, mismatch, version, api)}
+    write_atomically(folder, files)
+    same = sum(r["same_outcome"] for r in rows)
+    print(f"sumo: {same}/{len(rows)} scenarios with the same outcome on both engines (rule-based lane changes); "
+          f"model mismatch success in SUMO {sum(r['sumo']['success'] for r in mismatch)}/"
+          f"{sum(r['seeds'] for r in mismatch)} runs -> {folder}/sumo.md")
 
 
 def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
@@ -321,9 +353,13 @@ def _parser() -> argparse.ArgumentParser:
             "and the aggressive-behaviour study (DESIGN §7) into DIR/aggressive_<protocol>/."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all"), default="all",
-                           help="the nine scenarios, the traffic-flow study (a first version), the "
-                                "aggressive-behaviour study, or all of them (default)")
+    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo"),
+                           default="all",
+                           help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
+                                "study, or all of them (default); sumo: the nine scenarios on both "
+                                "engines and the model-mismatch study in SUMO (not part of all)")
+    reproduce.add_argument("--seeds", type=int, default=20,
+                           help="seeds per scenario of the SUMO model-mismatch study (default 20)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
     reproduce.add_argument("--executor", choices=("local", "dask"), default="local",

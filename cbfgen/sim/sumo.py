@@ -55,6 +55,9 @@ SUMO_OPTIONS = (
     ("collision.action", "warn"),
     ("collision.mingap-factor", "0"),
     ("time-to-teleport", "-1"),
+    # SUMO's warnings (emergency braking, mostly) would flood the console; cbfgen reports the
+    # hardest braking itself, and SUMO's errors still reach its error log.
+    ("no-warnings", "true"),
     ("no-step-log", "true"),
     ("duration-log.disable", "true"),
 )

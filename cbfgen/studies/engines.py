@@ -1,0 +1,176 @@
+"""The nine scenarios on both engines, and the model-mismatch study in SUMO.
+
+``cbfgen reproduce sumo`` runs every scenario on the built-in engine, in SUMO with DESIGN §2's
+lane-change rule, and in SUMO with SUMO's own lane-change model; it puts the times at which the
+objectives were met, the lane changes and the collisions side by side and says where and why
+they differ. The model-mismatch study then keeps the controller's nominal IDM while the SUMO
+drivers get the perturbed parameters of DESIGN §7, over 20 seeds per scenario.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..loader import load_objective_file
+from ..scenarios import SCENARIOS
+from ..sim import NoiseConfig, RunOptions, simulate
+from ..sim.sumo import HUMAN_EMERGENCY_DECEL_M_S2
+
+__all__ = ["ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome", "sumo_report"]
+
+#: The three ways a scenario is run: (label, options).
+ENGINES = (
+    ("builtin", RunOptions()),
+    ("sumo_rule", RunOptions(engine="sumo", lane_change="rule")),
+    ("sumo_lc", RunOptions(engine="sumo", lane_change="sumo")),
+)
+#: Met times closer than this count as the same (s): one step at Δt = 0.01 s, and a margin.
+SAME_TIME_S = 0.05
+
+
+@dataclass(frozen=True)
+class _Task:
+    objectives: str
+    name: str
+    label: str
+    options: RunOptions
+
+
+def _scenario(objectives: str, name: str):
+    (scenario,) = load_objective_file(str(Path(objectives) / f"{name}.py")).scenarios
+    return scenario
+
+
+def _run(task: _Task) -> dict:
+    result = simulate(_scenario(task.objectives, task.name), task.options)
+    humans = [j for j, k in enumerate(result.kinds) if k == "human"]
+    s = result.summary
+    return {
+        "scenario": task.name, "engine": task.label, "seed": task.options.seed,
+        "objective_met": s["objective_met"], "objective_met_at_s": s["objective_met_at_s"],
+        "lane_changes": s["lane_changes"], "collisions": s["collisions"],
+        "hardest_human_braking": float(-np.nanmin(result.a[1:, humans])) if humans else 0.0,
+        "min_gap": _min_gap(result),
+        "p_final": result.p[-1].tolist(),
+        "wall_s": s["wall_s"], "steps": s["steps"],
+        "success": bool(s["objective_met"] and s["collisions"] == 0),
+    }
+
+
+def _min_gap(result) -> float:
+    """The smallest bumper gap between consecutive cars of a lane over the run (m)."""
+    smallest = np.inf
+    for k in range(0, len(result.t), 10):
+        order = np.lexsort((-result.p[k], result.lane[k]))
+        same = result.lane[k][order][1:] == result.lane[k][order][:-1]
+        gaps = result.p[k][order][:-1] - result.p[k][order][1:] - result.ell
+        if same.any():
+            smallest = min(smallest, float(gaps[same].min()))
+    return smallest
+
+
+def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENARIOS) -> list[dict]:
+    """One row per scenario: its run on each of :data:`ENGINES` and the differences found."""
+    from .executor import map_trials
+
+    tasks = [_Task(str(objectives), name, label, options) for name in names for label, options in ENGINES]
+    runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
+    rows = []
+    for name in names:
+        by_engine = {r["engine"]: r for r in runs if r["scenario"] == name}
+        rows.append({"scenario": name, "runs": by_engine, "same_outcome": same_outcome(by_engine["builtin"],
+                                                                                     by_engine["sumo_rule"]),
+                     "differences": engine_differences(by_engine)})
+    return rows
+
+
+def _changes(run: dict) -> list[tuple]:
+    return [(e["car"], e["from"], e["to"]) for e in run["lane_changes"]]
+
+
+def engine_differences(runs: dict) -> list[str]:
+    """Where SUMO's runs differ from the built-in one, and why (the known causes, each checked
+    on the runs' own numbers)."""
+    base, rule, lc = runs["builtin"], runs["sumo_rule"], runs["sumo_lc"]
+    notes = []
+    drift = max(abs(a - b) for a, b in zip(base["p_final"], rule["p_final"]))
+    if same_outcome(base, rule):
+        notes.append(f"SUMO with the rule: the same outcome (largest difference of a final position "
+                     f"{drift:.3g} m)")
+    else:
+        notes.append(f"SUMO with the rule: a different outcome (final positions up to {drift:.3g} m apart)")
+    if base["hardest_human_braking"] > HUMAN_EMERGENCY_DECEL_M_S2 + 1e-6:
+        notes.append(f"the built-in IDM brakes a human at {base['hardest_human_braking']:.1f} m/s² (a lane "
+                     f"change into a short gap); SUMO clamps braking at the emergency deceleration "
+                     f"{HUMAN_EMERGENCY_DECEL_M_S2:g} m/s² ({rule['hardest_human_braking']:.1f} m/s² here), so "
+                     f"the cars behind move differently from then on")
+    if _changes(lc) != _changes(rule) or not _same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
+        when = ", ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in lc["lane_changes"]) or "none"
+        notes.append(f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when}. It "
+                     f"weighs speed gain over a horizon, keeps right and will not pass on the right, "
+                     f"where DESIGN's rule moves as soon as the gaps and Δv_th allow")
+    return notes
+
+
+def same_outcome(a: dict, b: dict) -> bool:
+    """The same lane changes (car, from, to), collisions and objective time (±SAME_TIME_S)."""
+    return (_changes(a) == _changes(b) and a["collisions"] == b["collisions"]
+            and _same_time(a["objective_met_at_s"], b["objective_met_at_s"]))
+
+
+def _same_time(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return abs(a - b) <= SAME_TIME_S
+
+
+def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=None,
+                   names=SCENARIOS) -> list[dict]:
+    """Success rate (objective met, no collision) per scenario when the drivers' IDM
+    parameters are perturbed as in DESIGN §7 and the controller keeps the nominal ones.
+
+    Each seed is run in SUMO (the perturbed parameters go into the humans' vTypes; SUMO drives
+    the humans, so the per-step acceleration noise cannot be added there) and on the built-in
+    engine twice: with the same parameter noise only (the like-for-like comparison) and with the
+    full noise of DESIGN §7 (parameters and N(0, 0.2) on every acceleration).
+    """
+    from .executor import map_trials
+
+    params_only = NoiseConfig(accel=0.0)
+    variants = (("sumo", RunOptions(engine="sumo", noise=params_only)),
+                ("builtin_params", RunOptions(noise=params_only)),
+                ("builtin_full", RunOptions(noise=NoiseConfig())))
+    tasks = [_Task(str(objectives), name, label, replace(options, seed=seed))
+             for name in names for label, options in variants for seed in range(seeds)]
+    runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
+    rows = []
+    for name in names:
+        row = {"scenario": name, "seeds": seeds}
+        for label, _ in variants:
+            mine = [r for r in runs if r["scenario"] == name and r["engine"] == label]
+            met_at = [r["objective_met_at_s"] for r in mine if r["success"]]
+            row[label] = {"success": sum(r["success"] for r in mine), "met": sum(r["objective_met"] for r in mine),
+                          "collisions": sum(r["collisions"] for r in mine),
+                          "met_at_median_s": float(np.median(met_at)) if met_at else None,
+                          "failed_seeds": [r["seed"] for r in mine if not r["success"]]}
+        rows.append(row)
+    return rows
+
+
+_ENGINE_NAMES = {"builtin": "built-in", "sumo_rule": "SUMO, rule", "sumo_lc": "SUMO, LC2013"}
+
+
+def sumo_report(rows: list[dict], mismatch: list[dict], sumo_version: str, api: str) -> str:
+    """``sumo.md``: the engine comparison and the mismatch study, from their rows."""
+    from ..codegen.render import render_template
+
+    def changes(run):
+        return "; ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in run["lane_changes"]) or "none"
+
+    def median(block):
+        return "–" if block["met_at_median_s"] is None else f"{block['met_at_median_s']:.2f}"
+
+    return render_template("report/sumo.md.j2", rows=rows, mismatch=mismatch, sumo_version=sumo_version, api=api,
+                           engine_names=_ENGINE_NAMES, changes=changes, median=median)

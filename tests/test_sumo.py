@@ -1,0 +1,147 @@
+"""The SUMO engine: the compiled controllers run against SUMO's own IDM drivers.
+
+Every test runs the real SUMO 1.28 (libsumo, or a SUMO process over TraCI) on a road built by
+SUMO's netconvert; nothing is mocked.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from cbfgen.loader import load_objective_file
+from cbfgen.model import IDM
+from cbfgen.sim import RunOptions, simulate
+from cbfgen.sim.sumo import SumoEngine, SumoError
+from cbfgen.sim.world import idm_acceleration
+
+SUMO = RunOptions(engine="sumo")
+
+
+def scenario(name: str):
+    return load_objective_file(str(REPO / "objectives" / f"{name}.py")).scenarios[0]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    return {name: simulate(scenario(name), SUMO, cache_dir=cache) for name in ("s1", "s2", "m1")}
+
+
+@pytest.mark.parametrize("name", ["s1", "s2", "m1"])
+def test_objectives_are_reached_in_sumo_with_the_rule_based_lane_changes(runs, name):
+    s = runs[name].summary
+    assert s["engine"] == "sumo" and s["sumo_version"] == "1.28.0" and s["lane_change"] == "rule"
+    assert s["objective_met"] and s["collisions"] == 0 and s["sumo_collisions"] == 0
+    assert s["objective_met_at_s"] < 10.0
+    if name == "m1":  # H2 merges between R1 and H1 (DESIGN §6)
+        assert [(e["car"], e["from"], e["to"]) for e in s["lane_changes"]] == [("H2", 2, 1)]
+        lane = runs[name].lane[:, runs[name].names.index("H2")]
+        assert lane[0] == 2 and lane[-1] == 1
+
+
+def test_inserted_cars_start_exactly_at_the_scenario_states(runs):
+    for name, result in runs.items():
+        cars = scenario(name).build().cars
+        assert result.names == [c.name for c in cars]
+        np.testing.assert_allclose(result.p[0], [c.p for c in cars], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(result.v[0], [c.v for c in cars], rtol=0, atol=1e-12)
+        assert list(result.lane[0]) == [c.lane for c in cars]
+        # and SUMO was asked for exactly that: departPos = p + the road's offset
+        routes = ET.fromstring(result.files["sumo/cars.rou.xml"])
+        offset = result.summary["sumo_offset_m"]
+        for vehicle, car in zip(routes.iter("vehicle"), cars):
+            assert vehicle.get("id") == car.name
+            assert float(vehicle.get("departPos")) == pytest.approx(car.p + offset, abs=1e-9)
+            assert float(vehicle.get("departSpeed")) == car.v
+
+
+def test_robot_accelerations_in_sumo_equal_the_controller_output(runs):
+    for result in runs.values():
+        robots = [j for j, kind in enumerate(result.kinds) if kind == "robot"]
+        # a[k + 1] is the acceleration SUMO measured over step k; u[k] what the QP commanded
+        np.testing.assert_allclose(result.a[1:, robots], result.u, rtol=0, atol=1e-9)
+        assert np.ptp(result.u) > 0.5  # the robots really acted
+
+
+def test_sumo_drives_the_humans_with_the_scenario_idm(runs):
+    """SUMO's human accelerations equal DESIGN §2's IDM with the declared parameters, evaluated
+    on SUMO's own states (SUMO's car-following code, not ours, produced them)."""
+    result = runs["s1"]
+    vtype = {t.get("id"): t for t in ET.fromstring(result.files["sumo/cars.rou.xml"]).iter("vType")}["human_H1"]
+    idm = IDM.normal()
+    expected = {"accel": idm.a_max, "decel": idm.b_max, "tau": idm.T, "minGap": idm.s0, "delta": idm.delta,
+                "maxSpeed": idm.v0}
+    assert {k: float(vtype.get(k)) for k in expected} == pytest.approx(expected)
+    assert vtype.get("carFollowModel") == "IDM"
+    r, h = result.names.index("R1"), result.names.index("H1")
+    gap = result.p[:-1, r] - result.p[:-1, h] - result.ell
+    f = idm_acceleration(result.v[:-1, h], idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta,
+                         gap, result.v[:-1, r])
+    np.testing.assert_allclose(result.a[1:, h], f, rtol=0, atol=1e-9)
+    assert f.min() < -0.5 and f.max() > 0.1  # braking and accelerating phases both checked
+
+
+def test_traci_gives_the_same_run_as_libsumo(runs, tmp_path):
+    over_socket = simulate(scenario("s1"), RunOptions(engine="sumo", sumo_api="traci"), cache_dir=tmp_path)
+    assert over_socket.summary["sumo_api"] == "traci" and runs["s1"].summary["sumo_api"] == "libsumo"
+    np.testing.assert_allclose(over_socket.p, runs["s1"].p, rtol=0, atol=1e-9)
+
+
+def test_sumo_lane_change_model_drives_the_humans(tmp_path):
+    """With --lane-change sumo, SUMO's LC2013 decides: in S3 it changes lanes for speed gain
+    later than DESIGN's rule does (a different model), and never unsafely."""
+    result = simulate(scenario("s3"), RunOptions(engine="sumo", lane_change="sumo"), cache_dir=tmp_path)
+    rule = simulate(scenario("s3"), SUMO, cache_dir=tmp_path)
+    assert result.summary["lane_change"] == "sumo" and result.summary["collisions"] == 0
+    (change,), (rule_change,) = result.summary["lane_changes"], rule.summary["lane_changes"]
+    assert (change["from"], change["to"]) == (rule_change["from"], rule_change["to"])
+    assert change["t"] > rule_change["t"] + 1.0
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("api", ["libsumo", "traci"])
+def test_a_car_sumo_cannot_insert_is_one_line_and_writes_nothing(tmp_path, api):
+    source = (REPO / "objectives" / "s1.py").read_text()
+    faster = source.replace("model=IDM.normal())", "model=IDM.normal(v0=12.0))")  # v = 15 > v0
+    assert faster != source
+    path = tmp_path / "fast.py"
+    path.write_text(faster)
+    proc = run_cli("simulate", path, "--engine", "sumo", "--sumo-api", api, "--out", tmp_path / "o", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr + proc.stdout
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith("SUMO could not insert the cars of scenario s1:") and "'H1'" in line
+    assert not (tmp_path / "o").exists() and proc.stdout == ""
+
+
+def test_a_network_that_fails_to_build_is_one_line(tmp_path):
+    engine = SumoEngine("broken", dt=0.1, horizon_s=1.0)
+    (tmp_path / "road.nod.xml").write_text('<nodes><node id="start" x="0" y="0"/></nodes>')
+    (tmp_path / "road.edg.xml").write_text('<edges><edge id="road" from="start" to="nowhere"/></edges>')
+    with pytest.raises(SumoError) as caught:
+        engine._build_network(tmp_path)
+    message = str(caught.value)
+    assert message.startswith("netconvert could not build the road of scenario broken:")
+    assert "\n" not in message and "nowhere" in message
+    assert not (tmp_path / "road.net.xml").exists()
+
+
+def test_missing_sumo_says_how_to_install_it(monkeypatch):
+    for module in ("libsumo", "traci"):
+        monkeypatch.setitem(sys.modules, module, None)  # as if not installed
+    with pytest.raises(SumoError, match=r"pip install 'eclipse-sumo==1\.28\.0' 'libsumo==1\.28\.0'"):
+        SumoEngine("s1", dt=0.01, horizon_s=1.0)
+
+
+def test_lane_change_sumo_needs_the_sumo_engine(tmp_path):
+    proc = run_cli("simulate", REPO / "objectives" / "s1.py", "--lane-change", "sumo", "--out", tmp_path / "o",
+                   cwd=tmp_path)
+    assert proc.returncode == 2 and "--engine sumo" in proc.stderr and not (tmp_path / "o").exists()
