@@ -108,17 +108,38 @@ def run_cli(*args, cwd):
                           capture_output=True, text=True)
 
 
+def s1_variant(tmp_path, old: str, new: str):
+    source = (REPO / "objectives" / "s1.py").read_text()
+    assert old in source
+    path = tmp_path / "variant.py"
+    path.write_text(source.replace(old, new))
+    return path
+
+
+def test_a_human_faster_than_its_v0_starts_exactly_at_its_state(tmp_path):
+    """SUMO inserts no car above its desired speed; cbfgen sets the speed through TraCI, and
+    SUMO's IDM then brakes it exactly as DESIGN's IDM does (v = 15 > v0 = 12)."""
+    path = s1_variant(tmp_path, "model=IDM.normal())", "model=IDM.normal(v0=12.0))")
+    (variant,) = load_objective_file(str(path)).scenarios
+    result = simulate(variant, RunOptions(engine="sumo", horizon_s=0.05), cache_dir=tmp_path)
+    h = result.names.index("H1")
+    assert result.v[0, h] == 15.0 and result.p[0, h] == pytest.approx(-25.0, abs=1e-9)
+    idm = IDM.normal(v0=12.0)
+    gap = result.p[0, 0] - result.p[0, h] - result.ell
+    f = idm_acceleration([15.0], idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta, [gap], [result.v[0, 0]])
+    assert f[0] < -4.0  # the free-road term (15/12)^4 > 1 brakes it
+    assert result.a[1, h] == pytest.approx(f[0], abs=1e-9)
+
+
 @pytest.mark.parametrize("api", ["libsumo", "traci"])
 def test_a_car_sumo_cannot_insert_is_one_line_and_writes_nothing(tmp_path, api):
-    source = (REPO / "objectives" / "s1.py").read_text()
-    faster = source.replace("model=IDM.normal())", "model=IDM.normal(v0=12.0))")  # v = 15 > v0
-    assert faster != source
-    path = tmp_path / "fast.py"
-    path.write_text(faster)
+    # SUMO's road is limited to 100 m/s (cbfgen.sim.sumo.SPEED_LIMIT_M_S): a car faster than
+    # that is refused.
+    path = s1_variant(tmp_path, 'sc.robot("R1", lane=1, p=0.0, v=15.0)', 'sc.robot("R1", lane=1, p=0.0, v=150.0)')
     proc = run_cli("simulate", path, "--engine", "sumo", "--sumo-api", api, "--out", tmp_path / "o", cwd=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr + proc.stdout
     (line,) = proc.stderr.strip().splitlines()
-    assert line.startswith("SUMO could not insert the cars of scenario s1:") and "'H1'" in line
+    assert line.startswith("SUMO could not insert the cars of scenario s1:") and "'R1'" in line
     assert not (tmp_path / "o").exists() and proc.stdout == ""
 
 

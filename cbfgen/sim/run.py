@@ -176,6 +176,7 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(steps, show, scenario.name)
     started = time.perf_counter()
+    controller_s = engine_s = 0.0  # where the wall time goes (summary.json)
     # A state that overflows is reported by _check_finite with its step and car, not a warning.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for k in range(steps):
@@ -200,7 +201,9 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
                 # J = ‖u − u_nom‖² toward the robots' nominal driver: IDM, normal parameters
                 u_nom = (_robot_nominal(world, robots, leaders, "idm", normal_v0, objective.limits)
                          if objective.cost == "nominal" else None)
+                tic = time.perf_counter()
                 result = controller.control(world.v[robots], u_nom)  # at the state loaded by record()
+                controller_s += time.perf_counter() - tic
                 if result is None:  # no robot can act in this topology, or a collision
                     u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
                     fallbacks += 1
@@ -213,7 +216,9 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
             acc[robots] = log_u[k] = u
             # Phase 2: the world steps (the engine applies the lane changes decided at t in car
             # order, each re-checked, DESIGN §2; with SUMO, SUMO drives the humans).
+            tic = time.perf_counter()
             events.extend(engine.step(world, acc, proposals, t, dt))
+            engine_s += time.perf_counter() - tic
             new_leaders = world.leaders()
             if not np.array_equal(new_leaders, leaders):  # a lane change, or cars passing through
                 controller.update_topology(world, new_leaders)
@@ -266,6 +271,8 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
         "qp": options.qp,
         "compiled_topologies": controller.compiles,
         "wall_s": round(wall, 3),
+        "controller_s": round(controller_s, 4),  # A, b and the QP, every step
+        "engine_s": round(engine_s, 4),  # phase 2: the built-in integrator, or SUMO through its API
         **engine.info(),
     }
     return result

@@ -80,6 +80,7 @@ class _VehicleType:
     tau: float = 1.0
     delta: float = 4.0
     overtake_right: bool = False
+    speed_factor: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,7 @@ class _Vehicle:
     lane_index: int
     pos: float
     speed: float
+    enter_speed: float  # SUMO refuses a car faster than its desired speed: it enters slower, then is set
 
 
 def _api(prefer: str):
@@ -172,6 +174,7 @@ class SumoEngine:
         self.traci, self.api = _api(api)
         self._files: dict[str, str] = {}
         self._open = False
+        self._process = None  # the SUMO process, with TraCI
         self.sumo_collisions = 0
 
     # -- building the road and the cars -------------------------------------------------------
@@ -189,17 +192,25 @@ class SumoEngine:
         cars = []
         H = world.humans
         for i, name in enumerate(world.names):
+            speed = enter = float(world.v[i])
             if world.kind[i] == HUMAN:
-                # One type per human: each has its own (possibly perturbed) parameters.
-                kind = f"human_{name}"
+                # One type per human: each has its own (possibly perturbed) parameters. A human
+                # faster than its v0 (a perturbed v0, say) cannot have maxSpeed = v0 (SUMO would
+                # brake it to v0 at once); its desired speed is then set as speedFactor × the
+                # road's limit, which SUMO's IDM uses as v0 the same way.
+                kind, v0 = f"human_{name}", float(H.v0[i])
+                faster = speed > v0
                 types.append(_VehicleType(kind, ell, float(H.s0[i]), float(H.a_max[i]), float(H.b_max[i]),
-                                          HUMAN_EMERGENCY_DECEL_M_S2, float(H.v0[i]), idm=True,
-                                          tau=float(H.T[i]), delta=float(H.delta[i]),
-                                          overtake_right=self.rule_lane_changes))
+                                          HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S if faster else v0,
+                                          idm=True, tau=float(H.T[i]), delta=float(H.delta[i]),
+                                          overtake_right=self.rule_lane_changes,
+                                          speed_factor=v0 / SPEED_LIMIT_M_S if faster else 1.0))
+                enter = 0.0 if faster else speed
             else:
                 kind = "robot" if world.kind[i] == 0 else "background"
             cars.append(_Vehicle(name, kind, self.sumo_lane(int(world.lane[i])),
-                                 float(world.p[i]) + self.offset, float(world.v[i])))
+                                 float(world.p[i]) + self.offset, speed, enter))
+        self._cars = cars
         context = dict(scenario=self.scenario, lanes=world.lanes, length_m=length, speed_limit=SPEED_LIMIT_M_S,
                        types=types, cars=cars, offset=self.offset, dt=self.dt, end_s=self.horizon_s + 10 * self.dt,
                        processing=SUMO_OPTIONS, seed=self.seed, rule=self.rule_lane_changes)
@@ -260,6 +271,7 @@ class SumoEngine:
                 port = getFreeSocketPort()
                 process = subprocess.Popen(command + ["--remote-port", str(port)],
                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                self._process = process
                 with contextlib.redirect_stdout(io.StringIO()):  # TraCI's "Retrying in 1 seconds"
                     self.traci.init(port, proc=process)
         except Exception:
@@ -271,6 +283,11 @@ class SumoEngine:
             self.traci.simulationStep()
         except Exception as exc:  # libsumo's message is SUMO's; TraCI's is in the error log
             message = str(exc).strip()
+            if self._process is not None:  # let the SUMO process finish writing its error log
+                try:
+                    self._process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    self._process.kill()
             if not message or "connection" in message.lower() or message == "Process Error":
                 message = _first_error(self._log())
             self._open = False
@@ -283,6 +300,9 @@ class SumoEngine:
     def _prepare_vehicles(self, world: World) -> None:
         v = self.traci.vehicle
         self._driven = np.flatnonzero(world.kind != HUMAN)  # robots and background cars
+        for car in self._cars:
+            if car.enter_speed != car.speed:
+                v.setPreviousSpeed(car.id, car.speed, 0.0)  # as if it had been driving at that speed
         for i, name in enumerate(world.names):
             v.subscribe(name, self._vars)
             if world.kind[i] != HUMAN:
