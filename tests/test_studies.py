@@ -109,17 +109,98 @@ def test_flow_counterfactual_is_deterministic_and_collision_free():
     assert a["mean_speed_t0"] == pytest.approx(np.mean([c.v for c in trial.cars]))
 
 
-def test_flow_influence_runs_and_moves_a_human(cache_dir):
-    """A first version of the planner (see the note in cbfgen/studies/flow.py): deterministic,
-    the same start as the counterfactual, and at least one human moved to its assigned lane."""
-    from cbfgen.studies.flow import draw_trial, run_counterfactual, run_influence
+def test_flow_stepper_follows_the_simulators_rules():
+    """The flow study's list-based stepper against cbfgen.sim's World and lane-change rule
+    (numpy, the simulator's own code): the same lane changes at the same times, the same states."""
+    from cbfgen.model import SimulationSpec
+    from cbfgen.sim.lanes import apply_lane_changes, decide_lane_changes
+    from cbfgen.sim.world import ROBOT, World, idm_acceleration
+    from cbfgen.studies.flow import ELL, LANES, draw_trial
+    from cbfgen.studies.flow_sim import FlowSim, robot_idm
 
-    trial = draw_trial(np.random.default_rng(1))
-    a = run_influence(trial, seed=1, horizon_s=15.0, cache_dir=cache_dir)
-    b = run_influence(trial, seed=1, horizon_s=15.0, cache_dir=cache_dir)
-    assert a == b
-    assert a["mean_speed_t0"] == run_counterfactual(trial, seed=1, horizon_s=1.0)["mean_speed_t0"]
-    assert a["moved"] >= 1 and a["moved"] + a["skipped"] <= len(trial.assigned)
+    trial = draw_trial(np.random.default_rng(0))  # six humans, many lane changes in 30 s
+    dt, steps = 0.01, 3000
+    fast = FlowSim(trial, noise_seed=11, horizon_s=steps * dt, dt=dt)
+    world = World.of_cars(trial.cars, LANES, ELL)
+    spec = SimulationSpec(horizon_s=steps * dt, incentive=True)
+    rng = np.random.default_rng(11)
+    robots, humans = np.flatnonzero(world.kind == ROBOT), world.human_idx
+    v0 = np.array([trial.cars[i].desired for i in robots])
+    events, u = [], [0.0] * fast.n
+    for k in range(steps):
+        leaders = world.leaders()
+        acc = np.zeros(world.n)
+        acc[humans] = world.human_accelerations(leaders) + rng.normal(0.0, 0.2, humans.size)
+        lead = leaders[robots]
+        gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - ELL, np.nan)
+        acc[robots] = np.clip(idm_acceleration(world.v[robots], v0, 1.5, 2.0, 1.4, 2.0, 4, gap,
+                                               np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)), -4, 2)
+        events += [(e.t, e.car, e.to_lane) for e in
+                   apply_lane_changes(world, decide_lane_changes(world, k * dt, spec), (k + 1) * dt)]
+        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)
+        world.p, world.v = world.p + world.v * dt + 0.5 * acc * dt * dt, world.v + acc * dt
+        for r in fast.robots:
+            u[r] = robot_idm(fast, r, fast.desired[r])
+        fast.step(u)
+    assert len(events) >= 5
+    assert [(t, fast.names[i], new) for t, i, _, new in fast.changes] == events
+    assert fast.lane == list(world.lane)
+    assert np.allclose(fast.p, world.p, rtol=0, atol=1e-9) and np.allclose(fast.v, world.v, rtol=0, atol=1e-9)
+    assert list(fast.leader) == list(world.leaders())
+
+
+def _car(name, lane, p, v, desired, dv_th=3.0):
+    """A car of a constructed flow trial (noise-free IDM for humans)."""
+    from cbfgen.model import Kind
+    from cbfgen.studies.flow import FlowCar
+
+    kind = Kind.HUMAN if name.startswith("H") else Kind.ROBOT
+    return FlowCar(name, kind, lane, p, v, desired, dv_th if kind is Kind.HUMAN else float("nan"),
+                   IDM.normal(v0=desired))
+
+
+def _two_movers():
+    """Lane 1: R1 ahead, R2 behind; lane 2: R3 → H1; lane 3: R4 → H2; every car at 28 m/s, so
+    neither human has a reason of its own to change lanes. Both are assigned lane 1: H1 one lane
+    over, H2 two."""
+    from cbfgen.studies.flow import FlowTrial
+
+    cars = (_car("R1", 1, 60.0, 28.0, 28.0), _car("R2", 1, -40.0, 28.0, 28.0), _car("R3", 2, 50.0, 28.0, 28.0),
+            _car("H1", 2, 0.0, 28.0, 30.0), _car("R4", 3, 45.0, 28.0, 28.0), _car("H2", 3, 0.0, 28.0, 30.0))
+    return FlowTrial(cars, {"H1": 1, "H2": 1})
+
+
+def test_flow_planner_brings_every_human_to_its_assigned_lane(cache_dir):
+    from cbfgen.studies.flow import run_counterfactual, run_influence
+
+    trial = _two_movers()
+    a = run_influence(trial, seed=3, horizon_s=40.0, cache_dir=cache_dir)
+    assert a["moved"] == 2 and a["skipped"] == 0 and a["collisions"] == 0
+    assert a["in_assigned_lane"] == 1.0  # H2's two-lane move included
+    assert a["done_at_s"] is not None and a["done_at_s"] < 30.0
+    assert a["qp_steps"] > 0  # the generated C controller did it
+    assert a == run_influence(trial, seed=3, horizon_s=40.0, cache_dir=cache_dir)  # deterministic
+    alone = run_counterfactual(trial, seed=3, horizon_s=40.0)
+    assert alone["in_assigned_lane"] == 0.0 and alone["lane_changes"] == 0  # influence did it
+    assert alone["mean_speed_t0"] == a["mean_speed_t0"]
+
+
+def test_flow_planner_skips_and_counts_a_human_it_cannot_move(cache_dir, monkeypatch):
+    from cbfgen.studies import flow_planner
+    from cbfgen.studies.flow import FlowTrial, run_influence
+
+    # H1 drives free at the front of lane 2 at 38 m/s: no robot is allowed above 35 m/s, so none
+    # can give it a faster lane to move to, and no car ahead of it can slow it. H2 (lane 3, far
+    # ahead of H1, which does not catch up within the run) can be moved.
+    cars = (_car("R1", 1, -60.0, 28.0, 28.0), _car("H1", 2, 0.0, 38.0, 38.0), _car("R2", 2, -120.0, 28.0, 28.0),
+            _car("R3", 3, 345.0, 28.0, 28.0), _car("H2", 3, 300.0, 28.0, 28.0))
+    a = run_influence(FlowTrial(cars, {"H1": 1, "H2": 2}), seed=1, horizon_s=25.0, cache_dir=cache_dir)
+    assert a["skipped"] == a["skipped_no_robot"] == 1 and a["moved"] == 1
+    assert a["done_at_s"] is not None and a["done_at_s"] < 20.0
+    # A move that takes longer than the budget is skipped as a timeout, and the next human goes on.
+    monkeypatch.setattr(flow_planner, "STEP_BUDGET_S", 0.5)
+    b = run_influence(_two_movers(), seed=3, horizon_s=10.0, cache_dir=cache_dir)
+    assert b["skipped_timeout"] == 2 and b["moved"] == 0 and b["done_at_s"] < 2.0
 
 
 def test_flow_study_is_independent_of_jobs_and_writes_the_trial_columns(cache_dir):
