@@ -166,3 +166,34 @@ def test_lane_change_sumo_needs_the_sumo_engine(tmp_path):
     proc = run_cli("simulate", REPO / "objectives" / "s1.py", "--lane-change", "sumo", "--out", tmp_path / "o",
                    cwd=tmp_path)
     assert proc.returncode == 2 and "--engine sumo" in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_engine_comparison_finds_the_same_m1_and_names_the_braking_clamp():
+    from cbfgen.studies.engines import compare_engines, sumo_report
+
+    (row,) = compare_engines(REPO / "objectives", names=("m1",))
+    runs = row["runs"]
+    assert row["same_outcome"]  # same merge, same time, no collision
+    # DESIGN's IDM brakes the merged-behind human far beyond what SUMO allows (9 m/s²)
+    assert runs["builtin"]["hardest_human_braking"] > 15.0
+    assert runs["sumo_rule"]["hardest_human_braking"] == pytest.approx(9.0, abs=1e-6)
+    assert any("clamps braking" in note for note in row["differences"])
+    # with SUMO's own lane-change model H2 does not merge into the 10 m slot
+    assert not runs["sumo_lc"]["objective_met"] and runs["sumo_lc"]["lane_changes"] == []
+    assert any("LC2013" in note for note in row["differences"])
+    mismatch = [{"scenario": "m1", "seeds": 1, **{k: {"success": 1, "met": 1, "collisions": 0, "met_at_median_s": 4.2,
+                                                      "failed_seeds": []}
+                                                  for k in ("sumo", "sumo_lc", "builtin_params", "builtin_full")}}]
+    text = sumo_report([row], mismatch, "1.28.0", "libsumo")
+    assert "| m1 | SUMO, rule | 4.27 | H2 2→1 at 4.27 s | 0 |" in text
+
+
+def test_mismatch_study_perturbs_the_drivers_not_the_controller():
+    from cbfgen.studies.engines import mismatch_study
+
+    (row,) = mismatch_study(REPO / "objectives", seeds=2, names=("s1",))
+    for variant in ("sumo", "sumo_lc", "builtin_params", "builtin_full"):
+        assert row[variant]["success"] == 2 and row[variant]["collisions"] == 0
+    # same parameter draws, same IDM: SUMO and the built-in engine meet S1 at the same time
+    assert row["sumo"]["met_at_median_s"] == pytest.approx(row["builtin_params"]["met_at_median_s"], abs=0.011)
+    assert row["sumo"]["met_at_median_s"] != pytest.approx(4.59, abs=0.011)  # but not the nominal run's

@@ -109,8 +109,10 @@ def engine_differences(runs: dict) -> list[str]:
     if _changes(lc) != _changes(rule) or not _same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
         when = ", ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in lc["lane_changes"]) or "none"
         notes.append(f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when}. It "
-                     f"weighs speed gain over a horizon, keeps right and will not pass on the right, "
-                     f"where DESIGN's rule moves as soon as the gaps and Δv_th allow")
+                     f"changes for a speed gain it accumulates over time, keeps right, and enters a gap only "
+                     f"when its own secure-gap test passes (for the merges, SUMO reports the change as "
+                     f"blocked by the new leader and follower), where DESIGN's rule moves as soon as the "
+                     f"centre distances exceed s_min and the incentive Δv_th holds")
     return notes
 
 
@@ -134,12 +136,15 @@ def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=No
     Each seed is run in SUMO (the perturbed parameters go into the humans' vTypes; SUMO drives
     the humans, so the per-step acceleration noise cannot be added there) and on the built-in
     engine twice: with the same parameter noise only (the like-for-like comparison) and with the
-    full noise of DESIGN §7 (parameters and N(0, 0.2) on every acceleration).
+    full noise of DESIGN §7 (parameters and N(0, 0.2) on every acceleration). A fourth run per
+    seed lets SUMO's own lane-change model decide too (``sumo_lc``): the drivers then differ
+    from the controller's model in their lane changes as well as in their parameters.
     """
     from .executor import map_trials
 
     params_only = NoiseConfig(accel=0.0)
     variants = (("sumo", RunOptions(engine="sumo", noise=params_only)),
+                ("sumo_lc", RunOptions(engine="sumo", lane_change="sumo", noise=params_only)),
                 ("builtin_params", RunOptions(noise=params_only)),
                 ("builtin_full", RunOptions(noise=NoiseConfig())))
     tasks = [_Task(str(objectives), name, label, replace(options, seed=seed))
@@ -172,5 +177,12 @@ def sumo_report(rows: list[dict], mismatch: list[dict], sumo_version: str, api: 
     def median(block):
         return "–" if block["met_at_median_s"] is None else f"{block['met_at_median_s']:.2f}"
 
+    def failed(block):
+        seeds = block["failed_seeds"]
+        return "none" if not seeds else ", ".join(map(str, seeds[:10])) + (" …" if len(seeds) > 10 else "")
+
+    def total(variant, key):
+        return sum(row[variant][key] for row in mismatch)
+
     return render_template("report/sumo.md.j2", rows=rows, mismatch=mismatch, sumo_version=sumo_version, api=api,
-                           engine_names=_ENGINE_NAMES, changes=changes, median=median)
+                           engine_names=_ENGINE_NAMES, changes=changes, median=median, failed=failed, total=total)
