@@ -31,9 +31,15 @@ picks one mode from them:
 A human for which none of these exists is skipped at once (reason ``no_robot``), one whose
 single-lane move takes longer than :data:`STEP_BUDGET_S` is skipped (``timeout``); both are
 counted, and neither can hang a trial. Robots not involved drive IDM at their own desired speed;
-once every human has had its turn, each robot drives IDM at the highest desired speed of the
-humans in its lane. Every acting robot's acceleration is also capped by a guard IDM toward its
-own leader, whatever the QP returns (a relaxed QP may trade a robot's own gap for the others).
+once every human has had its turn (the first pass), each robot not involved drives IDM at the
+highest desired speed of the humans in its lane. Humans leave their assigned lanes again by their
+own rule, so with :data:`FURTHER_PASSES` the planner then makes further passes, in index order,
+over the humans not in their assigned lane (their moves and skips are counted apart). Every
+acting robot's acceleration is also capped by a guard IDM toward its own leader, whatever the QP
+returns (a relaxed QP may trade a robot's own gap for the others).
+
+The controller is given the robots' applied accelerations and, for the humans, their model
+acceleration with the nominal parameters rather than the noisy measured one (see ``_acc``).
 """
 from __future__ import annotations
 
@@ -41,6 +47,7 @@ import math
 
 import numpy as np
 
+from ..build import StateError
 from .flow_draws import ELL, FlowTrial
 from .flow_objectives import Shape, build_objective, theta_values
 from .flow_sim import ROBOT_A_MAX, FlowSim, robot_idm, run_flow
@@ -287,12 +294,8 @@ class InfluencePlanner:
         u_nom = np.array([u[j] for j in controls])
         try:
             out, status, _ = compiled.control(x, theta, u_nom)
-        except Exception as exc:  # a state the set-up cannot evaluate (cars touching): IDM
-            from ..build import StateError
-
-            if isinstance(exc, StateError):
-                return
-            raise
+        except StateError:  # a state the set-up cannot evaluate (cars touching): their IDM
+            return
         self.qp_steps += 1
         self.relaxed_steps += status != 0
         for j, value in zip(controls, out):
