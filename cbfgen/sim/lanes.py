@@ -17,6 +17,8 @@ def decide_lane_changes(world: World, t: float, spec: SimulationSpec) -> list[tu
     lane, as soon as z^S holds — and the others keep their lanes.
     """
     proposals = []
+    if world.lanes < 2:  # one lane: nowhere to go
+        return proposals
     for i in np.flatnonzero(world.kind == HUMAN):
         if t - world.last_change[i] < spec.lane_change_interval_s - 1e-9:
             continue

@@ -33,15 +33,11 @@ def idm_acceleration(v, v0, T, s0, a_max, b_max, delta, gap=None, v_lead=None):
     if gap is None:
         return free
     gap, v_lead = np.asarray(gap, dtype=float), np.asarray(v_lead, dtype=float)
-    has = ~np.isnan(gap)
-    if not has.any():
-        return free
-    pick = (lambda q: q[has] if np.ndim(q) else q)
-    vh = v[has]
-    s_star = pick(s0) + vh * pick(T) + vh * (vh - v_lead[has]) / (2.0 * np.sqrt(pick(a_max) * pick(b_max)))
-    free = np.array(free, dtype=float, copy=True) * np.ones_like(v)
-    free[has] -= pick(a_max) * (s_star / gap[has]) ** 2
-    return free
+    # No leader: an infinite gap, so the interaction term is exactly 0 (no masks, no copies).
+    none = np.isnan(gap)
+    gap, v_lead = np.where(none, np.inf, gap), np.where(none, v, v_lead)
+    s_star = s0 + v * T + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b_max))
+    return free - a_max * (s_star / gap) ** 2
 
 
 @dataclass
@@ -205,9 +201,9 @@ class World:
     def colliding_pairs(self) -> set[tuple[int, int]]:
         """Unordered pairs (i < j) of cars of one lane that touch (a bumper gap ≤ 0): counted
         once however the two then move, even if one passes through the other."""
-        pairs = set()
         order = np.lexsort((-self.p, self.lane))
-        for ahead, behind in zip(order[:-1], order[1:]):
-            if self.lane[ahead] == self.lane[behind] and self.p[ahead] - self.p[behind] - self.ell <= 0.0:
-                pairs.add((int(min(ahead, behind)), int(max(ahead, behind))))
-        return pairs
+        ahead, behind = order[:-1], order[1:]
+        touching = (self.lane[ahead] == self.lane[behind]) & (self.p[ahead] - self.p[behind] - self.ell <= 0.0)
+        if not touching.any():  # the usual case, without a Python loop
+            return set()
+        return {(int(min(a, b)), int(max(a, b))) for a, b in zip(ahead[touching], behind[touching])}
