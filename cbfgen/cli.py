@@ -211,7 +211,9 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     write_atomically(folder, files)
     ms, sg = summary["mean_speed"], summary["speed_gap"]
     print(f"flow: {summary['trials']} trials; {summary['in_assigned_lane']:.0%} of the humans in their assigned "
-          f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence), {summary['skipped']} skipped; mean "
+          f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence); first pass: {summary['moved']} of "
+          f"{summary['needed_a_move']} moved, {summary['skipped']} skipped ({summary['skipped_no_robot']} with no robot "
+          f"able to act, {summary['skipped_timeout']} out of time), {summary['not_reached']} not reached; mean "
           f"speed {ms['t0']:.2f} -> {ms['t120']:.2f} m/s (t = {ms['t']:.2f}), vs no influence "
           f"{ms['noinf']['t120_noinf']:.2f} (t = {ms['noinf']['t']:.2f}); speed gap {sg['t0']:.2f} -> "
           f"{sg['t120']:.2f} (t = {sg['t']:.2f}), vs no influence {sg['noinf']['t120_noinf']:.2f} "
@@ -348,9 +350,11 @@ def _parser() -> argparse.ArgumentParser:
         "reproduce",
         help="reproduce the paper: the nine scenarios, the aggressive-behaviour study",
         description=(
-            "Run the paper's nine scenarios (objectives/s1.py … m3.py) with and without "
+            "Reproduce the paper: its nine scenarios (objectives/s1.py … m3.py) with and without "
             "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
-            "and the aggressive-behaviour study (DESIGN §7) into DIR/aggressive_<protocol>/."
+            "the traffic-flow study into DIR/flow/ and the aggressive-behaviour study (DESIGN §7) "
+            "into DIR/aggressive_<protocol>/, with DIR/report.md next to the paper's numbers. "
+            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/."
         ),
     )
     reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo"),

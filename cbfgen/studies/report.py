@@ -30,7 +30,8 @@ def _ci(block: dict, digits: int = 3) -> str:
 
 
 def write_report(out: Path) -> Path:
-    """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/`` and ``out/aggressive_*/``."""
+    """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
+    when ``cbfgen reproduce sumo`` has run, ``out/sumo/``."""
     out = Path(out)
     scenarios = (out / "scenarios" / "scenarios.md")
     table = scenarios.read_text().split("\n", 2)[2] if scenarios.exists() else ""
@@ -39,6 +40,7 @@ def write_report(out: Path) -> Path:
     text = render_template("report/report.md.j2", version=__version__, scenarios=scenarios.exists(),
                    scenarios_table=table, flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
                    designs=designs.read_text().split("\n", 2)[2] if designs.exists() else "",
+                   sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
                    f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
     path.write_text(text)
