@@ -211,9 +211,10 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     write_atomically(folder, files)
     ms, sg = summary["mean_speed"], summary["speed_gap"]
     print(f"flow: {summary['trials']} trials; {summary['in_assigned_lane']:.0%} of the humans in their assigned "
-          f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence); first pass: {summary['moved']} of "
-          f"{summary['needed_a_move']} moved, {summary['skipped']} skipped ({summary['skipped_no_robot']} with no robot "
-          f"able to act, {summary['skipped_timeout']} out of time), {summary['not_reached']} not reached; mean "
+          f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence); first pass: {summary['turns']} turns, "
+          f"{summary['moved']} moved, {summary['skipped']} skipped ({summary['skipped_no_robot']} with no robot "
+          f"able to act, {summary['skipped_timeout']} out of time), {summary['unfinished']} unfinished, "
+          f"{summary['not_reached']} humans never reached; mean "
           f"speed {ms['t0']:.2f} -> {ms['t120']:.2f} m/s (t = {ms['t']:.2f}), vs no influence "
           f"{ms['noinf']['t120_noinf']:.2f} (t = {ms['noinf']['t']:.2f}); speed gap {sg['t0']:.2f} -> "
           f"{sg['t120']:.2f} (t = {sg['t']:.2f}), vs no influence {sg['noinf']['t120_noinf']:.2f} "

@@ -203,6 +203,23 @@ def test_flow_planner_skips_and_counts_a_human_it_cannot_move(cache_dir, monkeyp
     assert b["skipped_timeout"] == 2 and b["moved"] == 0 and b["done_at_s"] < 2.0
 
 
+def test_a_human_changing_lanes_back_and_forth_cannot_hold_the_planner(cache_dir):
+    """Trial 12 of seed 0: H1 (lane 1, assigned lane 3) moves between lanes 1 and 2 by its own
+    rule every few seconds. Its turn must end within one budget per lane it had to go (it used
+    to last the whole run, so H2–H6 never had theirs), and the first-pass counts add up."""
+    from cbfgen.studies import flow_planner
+    from cbfgen.studies.flow import draw_trial, run_influence
+
+    draw_seed, noise_seed = np.random.SeedSequence([0, 12]).generate_state(2)
+    trial = draw_trial(np.random.default_rng(draw_seed))
+    assert trial.assigned["H1"] == 3 and trial.cars[[c.name for c in trial.cars].index("H1")].lane == 1
+    a = run_influence(trial, int(noise_seed), horizon_s=60.0, cache_dir=cache_dir)
+    assert a["skipped_timeout"] >= 1
+    assert a["done_at_s"] is not None and a["done_at_s"] <= 2 * flow_planner.STEP_BUDGET_S * len(trial.assigned)
+    assert a["turns"] == a["moved"] + a["skipped"] + a["unfinished"]
+    assert a["unfinished"] == a["not_reached"] == 0
+
+
 def test_flow_study_is_independent_of_jobs_and_writes_the_trial_columns(cache_dir):
     from cbfgen.studies.flow import CSV_COLUMNS, flow_trials_csv, run_flow_study
 

@@ -62,7 +62,8 @@ def run_flow_trial(args) -> dict:
            "in_assigned_lane_mean_noinf": alone["in_assigned_lane_mean"], "collisions_noinf": alone["collisions"],
            "lane_changes_noinf": alone["lane_changes"], "curve": influenced["mean_speed_curve"],
            "curve_noinf": alone["mean_speed_curve"]}
-    for key in ("skipped", "skipped_no_robot", "skipped_timeout", "not_reached", "moved", "moved_later",
+    for key in ("skipped", "skipped_no_robot", "skipped_timeout", "not_reached", "turns", "unfinished", "moved",
+                "moved_later",
                 "skipped_later", "passes", "in_assigned_lane", "in_assigned_lane_mean", "collisions", "lane_changes",
                 "relaxed_steps", "qp_steps", "done_at_s"):
         row[key] = influenced[key]
@@ -104,6 +105,7 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
         "humans": int(humans), "needed_a_move": total("needed"),
         "skipped": total("skipped"), "skipped_no_robot": total("skipped_no_robot"),
         "skipped_timeout": total("skipped_timeout"), "not_reached": total("not_reached"),
+        "turns": total("turns"), "unfinished": total("unfinished"),
         "moved": total("moved"), "moved_later": total("moved_later"), "skipped_later": total("skipped_later"),
         "first_pass_done": len(done), "first_pass_done_at_s_mean": float(np.mean(done)) if done else None,
         "in_assigned_lane": share("in_assigned_lane"), "in_assigned_lane_noinf": share("in_assigned_lane_noinf"),

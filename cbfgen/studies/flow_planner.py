@@ -124,6 +124,7 @@ class InfluencePlanner:
         self.passes, self.moved_later, self.skips_later = 0, 0, 0
         self.current, self.turn_start, self.step_start, self.step_lane = None, 0.0, 0.0, 0
         self.moved, self.skips = 0, dict.fromkeys(SKIP_REASONS, 0)
+        self.turns, self.turn_lanes = 0, 0  # first-pass turns begun (the human outside its lane)
         self.done_at, self.relaxed_steps, self.qp_steps = None, 0, 0
         self.modes: dict[str, int] = {}
         self._compiled: dict[Shape, object] = {}
@@ -150,6 +151,8 @@ class InfluencePlanner:
                 if sim.lane[h] == self.target[h]:
                     continue
                 self.current, self.turn_start, self.step_start, self.step_lane = h, t, t, sim.lane[h]
+                self.turn_lanes = abs(sim.lane[h] - self.target[h])  # lanes to go when the turn began
+                self.turns += not self.passes
             h = self.current
             if sim.lane[h] == self.target[h]:
                 if self.passes:
@@ -158,9 +161,14 @@ class InfluencePlanner:
                     self.moved += 1
                 self.current = None
                 continue
-            if sim.lane[h] != self.step_lane:  # one lane done (or a move of its own): a new step
+            to_go = abs(sim.lane[h] - self.target[h])
+            if to_go < abs(self.step_lane - self.target[h]):  # one lane closer: a new step
                 self.step_lane, self.step_start = sim.lane[h], t
-            if t - self.step_start > STEP_BUDGET_S:
+            # A step that makes no progress in STEP_BUDGET_S ends the turn, and so does the whole
+            # turn outlasting one budget per lane it had to go: a human that moves back and
+            # forth between lanes by its own rule cannot hold the planner (and the humans
+            # behind it in the order) for the rest of the run.
+            if t - self.step_start > STEP_BUDGET_S or t - self.turn_start > STEP_BUDGET_S * self.turn_lanes:
                 self._skip("timeout")
                 continue
             return
@@ -351,8 +359,13 @@ def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: flo
 
     sim, result = run_flow(trial, seed, drive, horizon_s, dt)
     planner = holder["planner"]
-    not_reached = 0 if planner.passes else len(planner.queue) + (planner.current is not None)
-    result.update(moved=planner.moved, skipped=sum(planner.skips.values()),
+    first_pass = planner.passes == 0 and planner.done_at is None  # still running at the end
+    # turns = moved + skipped + unfinished; not_reached: humans outside their lane whose first-
+    # pass turn never came.
+    unfinished = int(first_pass and planner.current is not None)
+    not_reached = sum(sim.lane[i] != planner.target[i] for i in planner.queue) if first_pass else 0
+    result.update(moved=planner.moved, skipped=sum(planner.skips.values()), turns=planner.turns,
+                  unfinished=unfinished,
                   **{f"skipped_{r}": n for r, n in planner.skips.items()}, not_reached=not_reached,
                   relaxed_steps=planner.relaxed_steps, qp_steps=planner.qp_steps, done_at_s=planner.done_at,
                   modes=dict(planner.modes), lane_changes=len(sim.changes), passes=planner.passes,
