@@ -28,8 +28,9 @@ picks one mode from them:
     B is faster than H and a robot follows somewhere behind it in N: the cars of N pass H until
     a robot is B.
 
-A human for which none of these exists is skipped at once (reason ``no_robot``), one whose
-single-lane move takes longer than :data:`STEP_BUDGET_S` is skipped (``timeout``); both are
+A human for which none of these exists for :data:`NO_LEVER_GRACE_S` is skipped (reason
+``no_robot``); a turn in which a single-lane step makes no progress for :data:`STEP_BUDGET_S`,
+or which outlasts STEP_BUDGET_S per lane the human had to go, is skipped (``timeout``); both are
 counted, and neither can hang a trial. Robots not involved drive IDM at their own desired speed;
 once every human has had its turn (the first pass), each robot not involved drives IDM at the
 highest desired speed of the humans in its lane. Humans leave their assigned lanes again by their
