@@ -137,6 +137,13 @@ def _simulate_command(args: argparse.Namespace) -> int:
 def _reproduce_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     code = 0
+    if args.what in ("scenarios", "all", "sumo"):  # before anything is written
+        from .scenarios import SCENARIOS
+
+        missing = [n for n in SCENARIOS if not (Path(args.objectives) / f"{n}.py").is_file()]
+        if missing:
+            raise ObjectiveError(f"{Path(args.objectives) / (missing[0] + '.py')}: no such scenario file "
+                                 f"(give the folder of the nine scenario files with --objectives)")
     if args.what in ("scenarios", "all"):
         from .scenarios import reproduce_scenarios
 
@@ -178,7 +185,7 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
     rows = compare_engines(objectives, jobs=jobs, progress=bar.update)
     bar.close()
     bar = _progress_bar(9 * 3 * args.seeds, "mismatch")
-    mismatch = mismatch_study(objectives, seeds=args.seeds, jobs=jobs, progress=bar.update)
+    mismatch = mismatch_study(objectives, seeds=args.seeds, jobs=jobs, progress=bar.update, first_seed=args.seed)
     bar.close()
     from .sim.sumo import sumo_version
 
@@ -364,7 +371,8 @@ def _parser() -> argparse.ArgumentParser:
                                 "study, or all of them (default); sumo: the nine scenarios on both "
                                 "engines and the model-mismatch study in SUMO (not part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
-                           help="seeds per scenario of the SUMO model-mismatch study (default 20)")
+                           help="seeds per scenario of the SUMO model-mismatch study, from --seed on "
+                                "(default 20)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
     reproduce.add_argument("--executor", choices=("local", "dask"), default="local",
@@ -384,9 +392,17 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)  # unwinds, so SUMO is closed and temporary folders removed
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cbfgen`` console script."""
+    import signal
+
     args = _parser().parse_args(argv)
+    if argv is None:  # the console script, not a library call
+        signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         return args.handler(args)
     except ObjectiveError as exc:

@@ -117,18 +117,27 @@ def s1_variant(tmp_path, old: str, new: str):
 
 
 def test_a_human_faster_than_its_v0_starts_exactly_at_its_state(tmp_path):
-    """SUMO inserts no car above its desired speed; cbfgen sets the speed through TraCI, and
-    SUMO's IDM then brakes it exactly as DESIGN's IDM does (v = 15 > v0 = 12)."""
+    """SUMO inserts no car above its desired speed; cbfgen sets the speed through TraCI. SUMO's
+    IDM then brakes it as DESIGN's IDM does while that is harder than b_max, and otherwise at
+    exactly b_max down to v0: SUMO caps a driver's speed at its desired speed (documented in
+    the README as a difference between the engines). Here v = 15 > v0 = 12."""
     path = s1_variant(tmp_path, "model=IDM.normal())", "model=IDM.normal(v0=12.0))")
     (variant,) = load_objective_file(str(path)).scenarios
-    result = simulate(variant, RunOptions(engine="sumo", horizon_s=0.05), cache_dir=tmp_path)
-    h = result.names.index("H1")
+    result = simulate(variant, RunOptions(engine="sumo", horizon_s=3.0), cache_dir=tmp_path)
+    r, h = result.names.index("R1"), result.names.index("H1")
     assert result.v[0, h] == 15.0 and result.p[0, h] == pytest.approx(-25.0, abs=1e-9)
     idm = IDM.normal(v0=12.0)
-    gap = result.p[0, 0] - result.p[0, h] - result.ell
-    f = idm_acceleration([15.0], idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta, [gap], [result.v[0, 0]])
-    assert f[0] < -4.0  # the free-road term (15/12)^4 > 1 brakes it
-    assert result.a[1, h] == pytest.approx(f[0], abs=1e-9)
+    gap = result.p[:-1, r] - result.p[:-1, h] - result.ell
+    f = idm_acceleration(result.v[:-1, h], idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta, gap,
+                         result.v[:-1, r])
+    v, dt = result.v[:-1, h], result.t[1]
+    above = v > idm.v0 + 1e-9
+    # SUMO's cap: the next speed is at most max(v0, v - b_max dt), i.e. above v0 it brakes at
+    # least at b_max, never to below v0 on that account.
+    expected = (np.minimum(v + f * dt, np.maximum(idm.v0, v - idm.b_max * dt)) - v) / dt
+    np.testing.assert_allclose(result.a[1:, h], expected, rtol=0, atol=1e-6)
+    assert (f[above] < -idm.b_max).any() and (f[above] > -idm.b_max).any()  # both regimes are exercised
+    assert not above[-1]  # it has reached v0
 
 
 @pytest.mark.parametrize("api", ["libsumo", "traci"])

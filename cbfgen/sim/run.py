@@ -116,7 +116,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     if options.noise is not None:
         _draw_human_params(world, options.noise, rng)
         world.prepare()
-    engine = _engine(options, objective, scenario.name, horizon)
+    engine = _engine(options, objective, scenario.name, horizon, dict(spec.targets))
     engine.start(world)
     try:
         return _run(scenario, options, objective, world, rng, engine, spec, horizon, progress, cache_dir)
@@ -124,7 +124,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
         engine.close()
 
 
-def _engine(options: RunOptions, objective, name: str, horizon: float) -> Engine:
+def _engine(options: RunOptions, objective, name: str, horizon: float, objective_targets: dict) -> Engine:
     if options.engine == "builtin":
         if options.lane_change != "rule":
             raise ObjectiveError("--lane-change sumo needs --engine sumo: the built-in engine "
@@ -135,7 +135,7 @@ def _engine(options: RunOptions, objective, name: str, horizon: float) -> Engine
 
         return SumoEngine(name, objective.dt, horizon, seed=options.seed, lane_change=options.lane_change,
                           api=options.sumo_api, robot_accel=objective.limits.a_max,
-                          robot_decel=-objective.limits.a_min)
+                          robot_decel=-objective.limits.a_min, targets=objective_targets)
     raise ObjectiveError(f"unknown engine {options.engine!r}: use builtin or sumo")
 
 

@@ -157,6 +157,10 @@ class SumoEngine:
         How to talk to SUMO; "auto" prefers libsumo.
     robot_accel, robot_decel : float
         The robots' limits (m/s², both positive), SUMO's vType bounds for them.
+    targets : dict, optional
+        Target lanes of humans (name -> lane): with ``lane_change="sumo"`` the run records how
+        often SUMO reports the move toward it blocked (``summary.json``'s
+        ``sumo_lane_change_blocked``).
     """
 
     name = "sumo"
@@ -164,7 +168,7 @@ class SumoEngine:
 
     def __init__(self, scenario: str, dt: float, horizon_s: float, seed: int = 0,
                  lane_change: str = "rule", api: str = "auto", robot_accel: float = 2.0,
-                 robot_decel: float = 4.0):
+                 robot_decel: float = 4.0, targets: dict | None = None):
         if lane_change not in ("rule", "sumo"):
             raise ValueError(f"lane_change must be 'rule' or 'sumo', got {lane_change!r}")
         self.scenario, self.dt, self.horizon_s, self.seed = scenario, float(dt), float(horizon_s), int(seed)
@@ -175,6 +179,9 @@ class SumoEngine:
         self._files: dict[str, str] = {}
         self._open = False
         self._process = None  # the SUMO process, with TraCI
+        self.targets = dict(targets or {})
+        self.lane_change_blocked: dict[str, dict] = {}
+        self._colliding: set = set()
         self.sumo_collisions = 0
 
     # -- building the road and the cars -------------------------------------------------------
@@ -338,6 +345,7 @@ class SumoEngine:
              dt: float) -> list[LaneChangeEvent]:
         v = self.traci.vehicle
         lanes_before = world.lane.copy()
+        self._last_change_before = world.last_change.copy()
         requested = apply_lane_changes(world, proposals, t + dt) if self.rule_lane_changes else []
         for event in requested:
             v.changeLane(event.car, self.sumo_lane(event.to_lane), dt)
@@ -345,20 +353,52 @@ class SumoEngine:
         for i in self._driven:
             v.setAcceleration(world.names[i], float(acc[i]), dt)
         self._advance("step")
-        self.sumo_collisions += len(self.traci.simulation.getCollisions())
+        # SUMO lists a colliding pair in every step the two overlap: count each pair once.
+        now = {frozenset((c.collider, c.victim)) for c in self.traci.simulation.getCollisions()}
+        self.sumo_collisions += len(now - self._colliding)
+        self._colliding = now
         self._read(world)
         if self.rule_lane_changes:
-            # SUMO carries out every request in mode 0; one it did not is not reported.
-            return [e for e in requested if world.lane[world.names.index(e.car)] == e.to_lane]
+            # SUMO carries out every request in mode 0; one it did not is not reported, and the
+            # human may try again at once.
+            done = []
+            for e in requested:
+                i = world.names.index(e.car)
+                if world.lane[i] == e.to_lane:
+                    done.append(e)
+                else:
+                    world.last_change[i] = self._last_change_before[i]
+            return done
+        self._diagnose_lane_changes(world)
         events = []
         for i in np.flatnonzero(world.lane != lanes_before):
             events.append(LaneChangeEvent(world.names[i], t + dt, int(lanes_before[i]), int(world.lane[i])))
             world.last_change[i] = t + dt
         return events
 
+    def _diagnose_lane_changes(self, world: World) -> None:
+        """With SUMO's lane-change model: for each human with a target lane, count the steps in
+        which it is not there and those in which SUMO reports the move toward it blocked by the
+        leader or the follower in the next lane (``getLaneChangeState``)."""
+        tc = self.traci.constants
+        for name, target in self.targets.items():
+            i = world.names.index(name)
+            if world.lane[i] == target:
+                continue
+            left = target < world.lane[i]  # cbfgen's lane 1 is the leftmost
+            state = self.traci.vehicle.getLaneChangeState(name, 1 if left else -1)[0]
+            counts = self.lane_change_blocked.setdefault(name, {"steps": 0, "blocked_by_leader": 0,
+                                                               "blocked_by_follower": 0})
+            counts["steps"] += 1
+            leader = tc.LCA_BLOCKED_BY_LEFT_LEADER if left else tc.LCA_BLOCKED_BY_RIGHT_LEADER
+            follower = tc.LCA_BLOCKED_BY_LEFT_FOLLOWER if left else tc.LCA_BLOCKED_BY_RIGHT_FOLLOWER
+            counts["blocked_by_leader"] += bool(state & leader)
+            counts["blocked_by_follower"] += bool(state & follower)
+
     def info(self) -> dict:
         return {"engine": self.name, "sumo_version": getattr(self, "version", None), "sumo_api": self.api,
                 "lane_change": self.lane_change, "sumo_collisions": self.sumo_collisions,
+                "sumo_lane_change_blocked": self.lane_change_blocked,
                 "sumo_offset_m": self.offset,
                 "acceleration_noise": "not applied to humans: SUMO drives them"}
 

@@ -53,8 +53,9 @@ def _run(task: _Task) -> dict:
         "lane_changes": s["lane_changes"], "collisions": s["collisions"],
         "hardest_human_braking": float(-np.nanmin(result.a[1:, humans])) if humans else 0.0,
         "min_gap": _min_gap(result),
-        "p_final": result.p[-1].tolist(),
-        "wall_s": s["wall_s"], "steps": s["steps"],
+        "p": result.p,  # for the drift between engines; dropped from engines.json
+        "lane_change_blocked": s.get("sumo_lane_change_blocked", {}),
+        "wall_s": s["wall_s"], "steps": s["steps"], "dt": s["dt"],
         "success": bool(s["objective_met"] and s["collisions"] == 0),
     }
 
@@ -80,9 +81,14 @@ def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENAR
     rows = []
     for name in names:
         by_engine = {r["engine"]: r for r in runs if r["scenario"] == name}
-        rows.append({"scenario": name, "runs": by_engine, "same_outcome": same_outcome(by_engine["builtin"],
-                                                                                     by_engine["sumo_rule"]),
-                     "differences": engine_differences(by_engine)})
+        base, rule = by_engine["builtin"]["p"], by_engine["sumo_rule"]["p"]
+        at = int(np.argmax(np.abs(base - rule).max(axis=1)))
+        drift = {"max_m": float(np.abs(base - rule).max()), "at_s": at * by_engine["builtin"]["dt"]}
+        for run in by_engine.values():
+            del run["p"]
+        rows.append({"scenario": name, "runs": by_engine, "drift": drift,
+                     "same_outcome": same_outcome(by_engine["builtin"], by_engine["sumo_rule"]),
+                     "differences": engine_differences(by_engine, drift)})
     return rows
 
 
@@ -90,17 +96,19 @@ def _changes(run: dict) -> list[tuple]:
     return [(e["car"], e["from"], e["to"]) for e in run["lane_changes"]]
 
 
-def engine_differences(runs: dict) -> list[str]:
+def engine_differences(runs: dict, drift: dict) -> list[str]:
     """Where SUMO's runs differ from the built-in one, and why (the known causes, each checked
-    on the runs' own numbers)."""
+    on the runs' own numbers).
+
+    ``drift``: the largest difference of a car's position between the built-in run and SUMO's
+    with the rule, over the whole run (``max_m``), and when (``at_s``)."""
     base, rule, lc = runs["builtin"], runs["sumo_rule"], runs["sumo_lc"]
     notes = []
-    drift = max(abs(a - b) for a, b in zip(base["p_final"], rule["p_final"]))
+    apart = f"positions at most {drift['max_m']:.3g} m apart (at t = {drift['at_s']:.2f} s)"
     if same_outcome(base, rule):
-        notes.append(f"SUMO with the rule: the same outcome (largest difference of a final position "
-                     f"{drift:.3g} m)")
+        notes.append(f"SUMO with the rule: the same outcome, {apart}")
     else:
-        notes.append(f"SUMO with the rule: a different outcome (final positions up to {drift:.3g} m apart)")
+        notes.append(f"SUMO with the rule: a different outcome, {apart}")
     if base["hardest_human_braking"] > HUMAN_EMERGENCY_DECEL_M_S2 + 1e-6:
         notes.append(f"the built-in IDM brakes a human at {base['hardest_human_braking']:.1f} m/s² (a lane "
                      f"change into a short gap); SUMO clamps braking at the emergency deceleration "
@@ -108,12 +116,27 @@ def engine_differences(runs: dict) -> list[str]:
                      f"the cars behind move differently from then on")
     if _changes(lc) != _changes(rule) or not _same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
         when = ", ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in lc["lane_changes"]) or "none"
-        notes.append(f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when}. It "
-                     f"changes for a speed gain it accumulates over time, keeps right, and enters a gap only "
-                     f"when its own secure-gap test passes (for the merges, SUMO reports the change as "
-                     f"blocked by the new leader and follower), where DESIGN's rule moves as soon as the "
-                     f"centre distances exceed s_min and the incentive Δv_th holds")
+        note = (f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when} (with the "
+                f"rule: {', '.join(f'{e[0]} at {e[1]:.2f} s' for e in _change_times(rule)) or 'none'})")
+        counts = {name: c for name, c in lc["lane_change_blocked"].items() if c["steps"]}
+        blocked = [f"{name} {100 * c['blocked_by_leader'] / c['steps']:.0f} % of its {c['steps']} steps by the "
+                   f"leader and {100 * c['blocked_by_follower'] / c['steps']:.0f} % by the follower there"
+                   for name, c in counts.items()]
+        mostly = any(max(c["blocked_by_leader"], c["blocked_by_follower"]) >= 0.5 * c["steps"] for c in counts.values())
+        if blocked:
+            note += "; while outside its target lane, SUMO reported the move toward it blocked for " + "; ".join(blocked)
+        if mostly:
+            note += (": LC2013's own safety test (secure gaps to the new leader and follower) asks for more room "
+                     "than the s_min that DESIGN's rule and the objective use")
+        else:
+            note += (": mostly not blocked, LC2013 changes by its own incentives (a speed gain it accumulates over "
+                     "time, keeping right), not as soon as DESIGN's Δv_th holds")
+        notes.append(note)
     return notes
+
+
+def _change_times(run: dict) -> list[tuple]:
+    return [(e["car"], e["t"]) for e in run["lane_changes"]]
 
 
 def same_outcome(a: dict, b: dict) -> bool:
@@ -129,7 +152,7 @@ def _same_time(a, b) -> bool:
 
 
 def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=None,
-                   names=SCENARIOS) -> list[dict]:
+                   names=SCENARIOS, first_seed: int = 0) -> list[dict]:
     """Success rate (objective met, no collision) per scenario when the drivers' IDM
     parameters are perturbed as in DESIGN §7 and the controller keeps the nominal ones.
 
@@ -148,11 +171,11 @@ def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=No
                 ("builtin_params", RunOptions(noise=params_only)),
                 ("builtin_full", RunOptions(noise=NoiseConfig())))
     tasks = [_Task(str(objectives), name, label, replace(options, seed=seed))
-             for name in names for label, options in variants for seed in range(seeds)]
+             for name in names for label, options in variants for seed in range(first_seed, first_seed + seeds)]
     runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
     rows = []
     for name in names:
-        row = {"scenario": name, "seeds": seeds}
+        row = {"scenario": name, "seeds": seeds, "first_seed": first_seed}
         for label, _ in variants:
             mine = [r for r in runs if r["scenario"] == name and r["engine"] == label]
             met_at = [r["objective_met_at_s"] for r in mine if r["success"]]

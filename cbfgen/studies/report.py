@@ -43,5 +43,7 @@ def write_report(out: Path) -> Path:
                    sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
                    f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
-    path.write_text(text)
+    staging = path.with_name(".report.md.tmp")
+    staging.write_text(text)
+    staging.replace(path)  # never seen half-written
     return path
