@@ -92,6 +92,9 @@ def _writable_folder(folder: Path) -> None:
         probe = parent / ".cbfgen-write-test"
         probe.write_text("")
         probe.unlink()
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in [parent, *parent.parents] if p.exists() and not p.is_dir()), parent)
+        raise ObjectiveError(f"cannot write to output folder {folder}: {blocker} is a file, not a folder") from None
     except OSError as exc:
         raise ObjectiveError(f"cannot write to output folder {folder}: {exc.strerror}") from None
 

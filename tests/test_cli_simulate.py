@@ -133,3 +133,20 @@ def test_reproduce_aggressive_writes_json_csv_and_figures(tmp_path):
     assert bad.returncode == 2 and "--trials" in bad.stderr and not (tmp_path / "o2").exists()
     bad = run("reproduce", "aggressive", "--executor", "dask", "--out", tmp_path / "o3", cwd=tmp_path)
     assert bad.returncode == 2 and "--scheduler" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--horizon", "0.001"], "shorter than one step"),
+    (["--sumo-api", "traci"], "--sumo-api traci needs --engine sumo"),
+])
+def test_options_that_cannot_work_are_one_line(tmp_path, args, expected):
+    line = one_line_error(run("simulate", REPO / "objectives" / "s1.py", *args, "--out", tmp_path / "o",
+                              cwd=tmp_path))
+    assert expected in line and not (tmp_path / "o").exists()
+
+
+def test_an_output_folder_under_a_file_is_one_line(tmp_path):
+    (tmp_path / "afile").write_text("")
+    line = one_line_error(run("simulate", REPO / "objectives" / "s1.py", "--out", tmp_path / "afile" / "x",
+                              cwd=tmp_path))
+    assert line.endswith(f"{tmp_path / 'afile'} is a file, not a folder")

@@ -110,6 +110,9 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     horizon = spec.horizon_s if options.horizon_s is None else float(options.horizon_s)
     if not np.isfinite(horizon) or horizon <= 0:
         raise ObjectiveError(f"the horizon must be positive, got {horizon}")
+    if int(round(horizon / scenario.build().dt)) < 1:
+        raise ObjectiveError(f"the horizon {horizon:g} s is shorter than one step of the scenario "
+                             f"(dt = {scenario.build().dt:g} s)")
     objective = scenario.build()
     world = World.from_objective(objective)
     rng = np.random.default_rng(options.seed)
@@ -129,6 +132,8 @@ def _engine(options: RunOptions, objective, name: str, horizon: float, objective
         if options.lane_change != "rule":
             raise ObjectiveError("--lane-change sumo needs --engine sumo: the built-in engine "
                                  "changes lanes by DESIGN §2's rule")
+        if options.sumo_api != "auto":
+            raise ObjectiveError(f"--sumo-api {options.sumo_api} needs --engine sumo")
         return BuiltinEngine()
     if options.engine == "sumo":
         from .sumo import SumoEngine
