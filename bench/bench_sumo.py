@@ -37,6 +37,7 @@ def main() -> None:
     for name in args.scenarios:
         (scenario,) = load_objective_file(str(REPO / "objectives" / f"{name}.py")).scenarios
         samples = {label: [] for label, _ in ENGINES}
+        simulate(scenario, RunOptions(qp=args.backend), cache_dir=cache)  # warm: every topology compiled
         for _ in range(args.rounds):
             for label, extra in ENGINES:
                 s = simulate(scenario, RunOptions(qp=args.backend, **extra), cache_dir=cache).summary
