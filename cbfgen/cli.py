@@ -137,9 +137,21 @@ def _simulate_command(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Options of a single run that only the nine scenarios use (the studies fix their own settings).
+_SCENARIO_RUN_OPTIONS = {"noise": False, "generated": "c", "backend": "clarabel", "engine": "builtin",
+                         "lane_change": "rule", "sumo_api": "auto"}
+
+
 def _reproduce_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     code = 0
+    if args.what in ("flow", "aggressive", "sumo"):  # never ignore an option silently
+        for name, default in _SCENARIO_RUN_OPTIONS.items():
+            if getattr(args, name) != default:
+                raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
+                                     f"scenarios of `all`) only; the {args.what} study fixes its own settings")
+        if args.what == "sumo" and args.horizon is not None:
+            raise ObjectiveError("--horizon does not apply to `cbfgen reproduce sumo`: each scenario runs its own horizon")
     if args.what in ("scenarios", "all", "sumo"):  # before anything is written
         from .scenarios import SCENARIOS
 

@@ -150,3 +150,11 @@ def test_an_output_folder_under_a_file_is_one_line(tmp_path):
     line = one_line_error(run("simulate", REPO / "objectives" / "s1.py", "--out", tmp_path / "afile" / "x",
                               cwd=tmp_path))
     assert line.endswith(f"{tmp_path / 'afile'} is a file, not a folder")
+
+
+@pytest.mark.parametrize("what, args", [("flow", ["--noise"]), ("aggressive", ["--engine", "sumo"]),
+                                        ("sumo", ["--horizon", "3"])])
+def test_reproduce_never_ignores_an_option_silently(tmp_path, what, args):
+    line = one_line_error(run("reproduce", what, *args, "--trials", "2", "--out", tmp_path / "o",
+                              "--objectives", REPO / "objectives", cwd=tmp_path))
+    assert args[0] in line and not (tmp_path / "o").exists()
