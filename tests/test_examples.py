@@ -45,3 +45,17 @@ def test_custom_model_example_compiles(tmp_path, capsys):
     assert "wary: 2 robots, 1 human" in capsys.readouterr().out
     text = (tmp_path / "wary" / "derivation.md").read_text()
     assert "Direct-influence rule for H1 (its model depends on R1, R2)" in text
+
+
+def test_sumo_drop_in_example_drives_the_robot_in_a_users_sumo_loop(tmp_path):
+    """The README's drop-in loop: SUMO's own configuration written by `cbfgen simulate --engine
+    sumo`, then only TraCI and the generated C controller. It meets S1 when cbfgen's own SUMO run
+    does (Clarabel there, the C controller's QP here: the same QP solved two ways)."""
+    assert main(["simulate", str(REPO / "objectives" / "s1.py"), "--engine", "sumo", "--no-plots",
+                 "--out", str(tmp_path / "s1")]) == 0
+    summary = __import__("json").loads((tmp_path / "s1" / "summary.json").read_text())
+    out = subprocess.run([sys.executable, str(EXAMPLES / "sumo_drop_in.py"), str(REPO / "objectives" / "s1.py"),
+                          str(tmp_path / "s1" / "sumo" / "run.sumocfg")], capture_output=True, text=True,
+                         check=True, cwd=tmp_path).stdout
+    met = float(out.split("objective met at ")[1].split(" s")[0])
+    assert abs(met - summary["met_at_s"]) <= 0.02
