@@ -199,7 +199,7 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
     bar = _progress_bar(9 * 3, "engines")
     rows = compare_engines(objectives, jobs=jobs, progress=bar.update)
     bar.close()
-    bar = _progress_bar(9 * 3 * args.seeds, "mismatch")
+    bar = _progress_bar(9 * 5 * args.seeds, "mismatch")
     mismatch = mismatch_study(objectives, seeds=args.seeds, jobs=jobs, progress=bar.update, first_seed=args.seed)
     bar.close()
     from .sim.sumo import sumo_version

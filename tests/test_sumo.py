@@ -192,7 +192,8 @@ def test_engine_comparison_finds_the_same_m1_and_names_the_braking_clamp():
     assert any("LC2013" in note for note in row["differences"])
     mismatch = [{"scenario": "m1", "seeds": 1, **{k: {"success": 1, "met": 1, "collisions": 0, "met_at_median_s": 4.2,
                                                       "failed_seeds": []}
-                                                  for k in ("sumo", "sumo_lc", "builtin_params", "builtin_full")}}]
+                                                  for k in ("sumo", "sumo_full", "sumo_lc", "builtin_params",
+                                                            "builtin_full")}}]
     text = sumo_report([row], mismatch, "1.28.0", "libsumo")
     assert "| m1 | SUMO, rule | 4.27 | H2 2→1 at 4.27 s | 0 |" in text
 
@@ -201,8 +202,24 @@ def test_mismatch_study_perturbs_the_drivers_not_the_controller():
     from cbfgen.studies.engines import mismatch_study
 
     (row,) = mismatch_study(REPO / "objectives", seeds=2, names=("s1",))
-    for variant in ("sumo", "sumo_lc", "builtin_params", "builtin_full"):
+    for variant in ("sumo", "sumo_full", "sumo_lc", "builtin_params", "builtin_full"):
         assert row[variant]["success"] == 2 and row[variant]["collisions"] == 0
     # same parameter draws, same IDM: SUMO and the built-in engine meet S1 at the same time
     assert row["sumo"]["met_at_median_s"] == pytest.approx(row["builtin_params"]["met_at_median_s"], abs=0.011)
     assert row["sumo"]["met_at_median_s"] != pytest.approx(4.59, abs=0.011)  # but not the nominal run's
+    assert row["sumo_full"]["met_at_median_s"] == pytest.approx(row["builtin_full"]["met_at_median_s"], abs=0.011)
+
+
+def test_sumo_humans_get_the_same_acceleration_noise_as_on_the_built_in_engine(tmp_path):
+    """--noise in SUMO: SUMO's IDM plus the run's N(0, 0.2) draw of each step. The measured
+    acceleration minus the model's f at the step's start is exactly the draw, on both engines."""
+    from cbfgen.sim import NoiseConfig
+
+    noise = NoiseConfig(s0=0.0, v0=0.0, a_max=0.0, b_max=0.0, T=0.0, accel=0.2)  # acceleration noise only
+    runs = {engine: simulate(scenario("s1"), RunOptions(engine=engine, noise=noise, seed=4, horizon_s=10.0),
+                             cache_dir=tmp_path) for engine in ("builtin", "sumo")}
+    h = runs["sumo"].names.index("H1")
+    draws = {engine: r.a[1:, h] - r.f[:-1, h] for engine, r in runs.items()}
+    np.testing.assert_allclose(draws["sumo"], draws["builtin"], rtol=0, atol=1e-9)
+    assert 0.18 < draws["sumo"].std() < 0.22 and abs(draws["sumo"].mean()) < 0.02
+    assert runs["sumo"].summary["objective_met"]

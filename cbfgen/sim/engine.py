@@ -34,8 +34,13 @@ class Engine(Protocol):
         """Put the cars into the engine at the world's state (and read back what it made of it)."""
 
     def step(self, world: World, acc: np.ndarray, proposals: list[tuple[int, int]], t: float,
-             dt: float) -> list[LaneChangeEvent]:
-        """Move from t to t + dt; return the lane changes that took place."""
+             dt: float, human_noise: np.ndarray | None = None) -> list[LaneChangeEvent]:
+        """Move from t to t + dt; return the lane changes that took place.
+
+        ``acc`` holds every car's acceleration of phase 1 (the humans' with their noise);
+        ``human_noise`` the noise part of the humans' (in ``world.human_idx`` order), for an
+        engine that computes the humans' accelerations itself and adds the noise to them.
+        """
 
     def info(self) -> dict:
         """What ``summary.json`` records about the engine."""
@@ -64,8 +69,8 @@ class BuiltinEngine:
         pass
 
     def step(self, world: World, acc: np.ndarray, proposals: list[tuple[int, int]], t: float,
-             dt: float) -> list[LaneChangeEvent]:
-        # Lane changes decided at t take effect, like the accelerations, from t + dt.
+             dt: float, human_noise: np.ndarray | None = None) -> list[LaneChangeEvent]:
+        # acc already holds the humans' noise. Lane changes decided at t take effect, like the accelerations, from t + dt.
         events = apply_lane_changes(world, proposals, t + dt)
         acc = stop_not_reverse(world.v, acc, dt)
         world.p = world.p + world.v * dt + 0.5 * acc * dt * dt

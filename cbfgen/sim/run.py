@@ -189,8 +189,10 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
             # Phase 1: every car decides on the state at t.
             acc = np.zeros(n)
             acc[humans] = log_f[k, humans] = world.human_accelerations(leaders)
+            human_noise = None
             if options.noise is not None:
-                acc[humans] += rng.normal(0.0, options.noise.accel, humans.size)
+                human_noise = rng.normal(0.0, options.noise.accel, humans.size)
+                acc[humans] += human_noise
                 if options.noise.background and backgrounds.size:
                     acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
             proposals = decide_lane_changes(world, t, spec) if engine.rule_lane_changes else []
@@ -222,7 +224,7 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
             # Phase 2: the world steps (the engine applies the lane changes decided at t in car
             # order, each re-checked, DESIGN §2; with SUMO, SUMO drives the humans).
             tic = time.perf_counter()
-            events.extend(engine.step(world, acc, proposals, t, dt))
+            events.extend(engine.step(world, acc, proposals, t, dt, human_noise))
             engine_s += time.perf_counter() - tic
             new_leaders = world.leaders()
             if not np.array_equal(new_leaders, leaders):  # a lane change, or cars passing through

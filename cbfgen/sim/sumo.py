@@ -342,7 +342,7 @@ class SumoEngine:
 
     # -- stepping -------------------------------------------------------------------------------
     def step(self, world: World, acc: np.ndarray, proposals: list[tuple[int, int]], t: float,
-             dt: float) -> list[LaneChangeEvent]:
+             dt: float, human_noise: np.ndarray | None = None) -> list[LaneChangeEvent]:
         v = self.traci.vehicle
         lanes_before = world.lane.copy()
         self._last_change_before = world.last_change.copy()
@@ -358,6 +358,8 @@ class SumoEngine:
         self.sumo_collisions += len(now - self._colliding)
         self._colliding = now
         self._read(world)
+        if human_noise is not None:
+            self._add_noise(world, human_noise, dt)
         if self.rule_lane_changes:
             # SUMO carries out every request in mode 0; one it did not is not reported, and the
             # human may try again at once.
@@ -375,6 +377,17 @@ class SumoEngine:
             events.append(LaneChangeEvent(world.names[i], t + dt, int(lanes_before[i]), int(world.lane[i])))
             world.last_change[i] = t + dt
         return events
+
+    def _add_noise(self, world: World, noise: np.ndarray, dt: float) -> None:
+        """Add each human's acceleration noise of this step to what SUMO's IDM did: its speed
+        becomes v + n Δt (never below 0), set with ``setPreviousSpeed`` so that SUMO's next step
+        starts from it. The noise's share of the position, n Δt²/2 (1e-5 m at Δt = 0.01 s), is
+        left out: moving a car along the lane would disturb SUMO's lane-change state."""
+        for n, i in zip(noise, world.human_idx):
+            v = max(world.v[i] + n * dt, 0.0)
+            world.a[i] += (v - world.v[i]) / dt
+            world.v[i] = v
+            self.traci.vehicle.setPreviousSpeed(world.names[i], v, world.a[i])
 
     def _diagnose_lane_changes(self, world: World) -> None:
         """With SUMO's lane-change model: for each human with a target lane, count the steps in
@@ -399,8 +412,7 @@ class SumoEngine:
         return {"engine": self.name, "sumo_version": getattr(self, "version", None), "sumo_api": self.api,
                 "lane_change": self.lane_change, "sumo_collisions": self.sumo_collisions,
                 "sumo_lane_change_blocked": self.lane_change_blocked,
-                "sumo_offset_m": self.offset,
-                "acceleration_noise": "not applied to humans: SUMO drives them"}
+                "sumo_offset_m": self.offset}
 
     def files(self) -> dict[str, str]:
         return {f"sumo/{name}": text for name, text in self._files.items()}

@@ -153,23 +153,24 @@ def _same_time(a, b) -> bool:
 
 def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=None,
                    names=SCENARIOS, first_seed: int = 0) -> list[dict]:
-    """Success rate (objective met, no collision) per scenario when the drivers' IDM
-    parameters are perturbed as in DESIGN §7 and the controller keeps the nominal ones.
+    """Success rate (objective met, no collision) per scenario when the drivers differ from
+    the controller's model by DESIGN §7's noise — their IDM parameters perturbed once and
+    N(0, 0.2) added to every acceleration — while the controller keeps the nominal parameters.
 
-    Each seed is run in SUMO (the perturbed parameters go into the humans' vTypes; SUMO drives
-    the humans, so the per-step acceleration noise cannot be added there) and on the built-in
-    engine twice: with the same parameter noise only (the like-for-like comparison) and with the
-    full noise of DESIGN §7 (parameters and N(0, 0.2) on every acceleration). A fourth run per
-    seed lets SUMO's own lane-change model decide too (``sumo_lc``): the drivers then differ
-    from the controller's model in their lane changes as well as in their parameters.
+    Each seed is run five ways: in SUMO and on the built-in engine with the parameter noise only
+    (``sumo``, ``builtin_params``) and with the full noise (``sumo_full``, ``builtin_full``), the
+    same draws on both engines; and in SUMO with the full noise and SUMO's own lane-change model
+    deciding too (``sumo_lc``): the drivers then differ from the controller's model in their lane
+    changes as well.
     """
     from .executor import map_trials
 
-    params_only = NoiseConfig(accel=0.0)
+    params_only, full = NoiseConfig(accel=0.0), NoiseConfig()
     variants = (("sumo", RunOptions(engine="sumo", noise=params_only)),
-                ("sumo_lc", RunOptions(engine="sumo", lane_change="sumo", noise=params_only)),
                 ("builtin_params", RunOptions(noise=params_only)),
-                ("builtin_full", RunOptions(noise=NoiseConfig())))
+                ("sumo_full", RunOptions(engine="sumo", noise=full)),
+                ("builtin_full", RunOptions(noise=full)),
+                ("sumo_lc", RunOptions(engine="sumo", lane_change="sumo", noise=full)))
     tasks = [_Task(str(objectives), name, label, replace(options, seed=seed))
              for name in names for label, options in variants for seed in range(first_seed, first_seed + seeds)]
     runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
@@ -207,5 +208,10 @@ def sumo_report(rows: list[dict], mismatch: list[dict], sumo_version: str, api: 
     def total(variant, key):
         return sum(row[variant][key] for row in mismatch)
 
+    def failed_all(variant):
+        seeds = [f"{row['scenario']} {seed}" for row in mismatch for seed in row[variant]["failed_seeds"]]
+        return ", ".join(seeds) if seeds else "none"
+
     return render_template("report/sumo.md.j2", rows=rows, mismatch=mismatch, sumo_version=sumo_version, api=api,
-                           engine_names=_ENGINE_NAMES, changes=changes, median=median, failed=failed, total=total)
+                           engine_names=_ENGINE_NAMES, changes=changes, median=median, failed=failed, total=total,
+                           failed_all=failed_all)
