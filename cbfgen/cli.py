@@ -210,8 +210,9 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
     write_atomically(folder, files)
     same = sum(r["same_outcome"] for r in rows)
     print(f"sumo: {same}/{len(rows)} scenarios with the same outcome on both engines (rule-based lane changes); "
-          f"model mismatch success in SUMO {sum(r['sumo']['success'] for r in mismatch)}/"
-          f"{sum(r['seeds'] for r in mismatch)} runs -> {folder}/sumo.md")
+          f"model mismatch (full noise) success in SUMO {sum(r['sumo_full']['success'] for r in mismatch)}/"
+          f"{sum(r['seeds'] for r in mismatch)} runs, with SUMO's lane-change model "
+          f"{sum(r['sumo_lc']['success'] for r in mismatch)}/{sum(r['seeds'] for r in mismatch)} -> {folder}/sumo.md")
 
 
 def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
