@@ -77,11 +77,15 @@ def _check_initial_state(scenario: Scenario) -> None:
             raise ObjectiveError(f"car {car.name} starts with a negative speed", car.where)
 
 
+#: The robots' nominal driver (DESIGN §7: IDM with the normal parameters), built once.
+_NORMAL_IDM = IDM.normal()
+
+
 def _robot_nominal(world: World, robots: np.ndarray, leaders: np.ndarray, behaviour: str,
                    v_initial: np.ndarray, limits) -> np.ndarray:
     if behaviour == "hold":
         return np.zeros(len(robots))
-    idm = IDM.normal()
+    idm = _NORMAL_IDM
     lead = leaders[robots]
     gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - world.ell, np.nan)
     v_lead = np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)

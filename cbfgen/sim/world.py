@@ -19,8 +19,9 @@ _KIND_CODE = {Kind.ROBOT: ROBOT, Kind.HUMAN: HUMAN, Kind.BACKGROUND: BACKGROUND}
 
 
 def _power(x: np.ndarray, delta) -> np.ndarray:
-    """x**delta; δ = 4 (every IDM here) as two squarings, much cheaper than pow."""
-    if np.all(np.asarray(delta) == 4):
+    """x**delta; δ = 4 (every IDM here) as two squarings, much cheaper than pow. A plain number
+    is checked directly: the array check costs more than the squarings."""
+    if (delta == 4) if isinstance(delta, (int, float)) else np.all(np.asarray(delta) == 4):
         x = x * x
         return x * x
     return x ** delta
@@ -137,7 +138,8 @@ class World:
         h = self.human_idx = np.flatnonzero(self.kind == HUMAN)
         H = self.humans
         self._v0, self._T, self._s0, self._a_max = H.v0[h], H.T[h], H.s0[h], H.a_max[h]
-        self._delta = H.delta[h]
+        # One δ for all (4 in every IDM here): a number, so _power skips its array check.
+        self._delta = float(H.delta[h][0]) if h.size and np.all(H.delta[h] == H.delta[h][0]) else H.delta[h]
         self._root = 2.0 * np.sqrt(H.a_max[h] * H.b_max[h])
         self._followers_key = None
 
