@@ -230,12 +230,13 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
             tic = time.perf_counter()
             events.extend(engine.step(world, acc, proposals, t, dt, human_noise))
             engine_s += time.perf_counter() - tic
-            new_leaders = world.leaders()
+            order = world.lane_order()  # one sort for the leaders and the collision check
+            new_leaders = world.leaders(order)
             if not np.array_equal(new_leaders, leaders):  # a lane change, or cars passing through
                 controller.update_topology(world, new_leaders)
             leaders = new_leaders
             _check_finite(world, k + 1, t + dt)
-            now = world.colliding_pairs()
+            now = world.colliding_pairs(order)
             for first, second in sorted(now - colliding):
                 collision_log.append({"t": round(t + dt, 6), "cars": [world.names[first], world.names[second]],
                                       "lane": int(world.lane[first])})

@@ -143,9 +143,14 @@ class World:
         self._root = 2.0 * np.sqrt(H.a_max[h] * H.b_max[h])
         self._followers_key = None
 
-    def leaders(self) -> np.ndarray:
+    def lane_order(self) -> np.ndarray:
+        """The cars by lane, then front to back (what :meth:`leaders` and
+        :meth:`colliding_pairs` read; pass it to both when the state has not changed)."""
+        return np.lexsort((-self.p, self.lane))
+
+    def leaders(self, order: np.ndarray | None = None) -> np.ndarray:
         """Index of each car's leader (nearest car ahead in its lane), −1 for none."""
-        order = np.lexsort((-self.p, self.lane))  # by lane, then front to back
+        order = self.lane_order() if order is None else order
         in_lane = self.lane[order]
         same = in_lane[1:] == in_lane[:-1]
         leaders = np.full(self.n, -1)
@@ -200,10 +205,10 @@ class World:
         v_front = self.humans.v0[i] if front < 0 else self.v[front]
         return float(v_front - self.v[i] - self.humans.dv_th[i])
 
-    def colliding_pairs(self) -> set[tuple[int, int]]:
+    def colliding_pairs(self, order: np.ndarray | None = None) -> set[tuple[int, int]]:
         """Unordered pairs (i < j) of cars of one lane that touch (a bumper gap ≤ 0): counted
         once however the two then move, even if one passes through the other."""
-        order = np.lexsort((-self.p, self.lane))
+        order = self.lane_order() if order is None else order
         ahead, behind = order[:-1], order[1:]
         touching = (self.lane[ahead] == self.lane[behind]) & (self.p[ahead] - self.p[behind] - self.ell <= 0.0)
         if not touching.any():  # the usual case, without a Python loop
