@@ -113,19 +113,17 @@ def _worker_cached(args) -> dict:
     if args.lazy_imports:
         first_counts["cache_folder_changed"] = int(bool(before) and _snapshot(Path(args.cache_dir)) != before)
     A, b = compiled.qp_setup(compiled_state(compiled))  # the result is usable
-    again = []
-    for _ in range(args.repeat):
-        t0 = time.perf_counter()
-        same = cbfgen.compile(sc, backend=args.backend, cache_dir=args.cache_dir)
-        again.append(time.perf_counter() - t0)
-        assert same is compiled
-    objective = sc.build()  # a prebuilt Objective skips Scenario.build() (but is still hashed)
-    again_obj = []
-    for _ in range(args.repeat):
-        t0 = time.perf_counter()
-        same = cbfgen.compile(objective, backend=args.backend, cache_dir=args.cache_dir)
-        again_obj.append(time.perf_counter() - t0)
-        assert same is compiled
+    def cached_compiles(what) -> list[float]:
+        times = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            same = cbfgen.compile(what, backend=args.backend, cache_dir=args.cache_dir)
+            times.append(time.perf_counter() - t0)
+            assert same is compiled
+        return times
+
+    again = cached_compiles(sc)
+    again_obj = cached_compiles(sc.build())  # a prebuilt Objective skips Scenario.build() (but is still hashed)
     return {"first": first, "first_counts": first_counts, "again": again, "again_obj": again_obj,
             "again_counts": {k: counts[k] - first_counts[k] for k in counts},
             "A00": float(A[0, 0])}

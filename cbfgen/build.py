@@ -89,6 +89,20 @@ def write_atomically(target: Path, files: dict[str, str | bytes]) -> None:
         raise
 
 
+def write_file_atomically(path: Path, content: str) -> None:
+    """Write one file so that it is never seen half-written (a temporary beside it, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, staging = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w") as file:
+            file.write(content)
+        os.replace(staging, path)
+    except BaseException:
+        Path(staging).unlink(missing_ok=True)
+        raise
+
+
 def build_shared_library(folder: Path, name: str, opt: str = "-O2") -> Path:
     """Compile ``folder/<name>.c`` into ``folder/lib<name>.so`` (atomically) and return its path."""
     folder = Path(folder)

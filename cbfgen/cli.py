@@ -112,6 +112,7 @@ def _run_options(args: argparse.Namespace, influence: bool = True):
 
 def _simulate_command(args: argparse.Namespace) -> int:
     from .loader import load_objective_file
+    from .scenarios import lane_change_text
     from .sim import simulate
     from .sim.output import write_run
 
@@ -130,182 +131,17 @@ def _simulate_command(args: argparse.Namespace) -> int:
         met = f"objective met at {s['objective_met_at_s']:.2f} s" if s["objective_met"] else "objective NOT met"
         if s["met_at_s"] is not None and s["met_at_s"] != s["objective_met_at_s"]:
             met += f" (constraints hold from {s['met_at_s']:.2f} s)"
-        changes = ", ".join(f"{e['car']} {e['from']}->{e['to']} at {e['t']:.2f} s" for e in s["lane_changes"]) or "none"
+        changes = lane_change_text(s["lane_changes"])
         engine = f" [SUMO {s['sumo_version']}]" if s["engine"] == "sumo" else ""
         print(f"{scenario.name}{engine}: {met}; lane changes: {changes}; {s['collisions']} collisions; relaxed QP "
               f"in {s['infeasible_steps']}/{s['steps']} steps; {s['wall_s']:.2f} s -> {folder}/")
     return 0
 
 
-#: Options of a single run that only the nine scenarios use (the studies fix their own settings).
-_SCENARIO_RUN_OPTIONS = {"noise": False, "generated": "c", "backend": "clarabel", "engine": "builtin",
-                         "lane_change": "rule", "sumo_api": "auto"}
-
-
 def _reproduce_command(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    code = 0
-    if args.what in ("flow", "aggressive", "sumo"):  # never ignore an option silently
-        for name, default in _SCENARIO_RUN_OPTIONS.items():
-            if getattr(args, name) != default:
-                raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
-                                     f"scenarios of `all`) only; the {args.what} study fixes its own settings")
-        if args.what == "sumo" and args.horizon is not None:
-            raise ObjectiveError("--horizon does not apply to `cbfgen reproduce sumo`: each scenario runs its own horizon")
-    if args.what in ("scenarios", "all", "sumo"):  # before anything is written
-        from .scenarios import SCENARIOS
+    from .cli_reproduce import reproduce_command  # the studies' imports only when they run
 
-        missing = [n for n in SCENARIOS if not (Path(args.objectives) / f"{n}.py").is_file()]
-        if missing:
-            raise ObjectiveError(f"{Path(args.objectives) / (missing[0] + '.py')}: no such scenario file "
-                                 f"(give the folder of the nine scenario files with --objectives)")
-    if args.what in ("scenarios", "all"):
-        from .scenarios import reproduce_scenarios
-
-        _writable_folder(out / "scenarios")
-        rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", _run_options(args),
-                                   plots=not args.no_plots)
-        bad = [r["scenario"] for r in rows if not r["as_required"]]
-        print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
-        code = 1 if bad else 0
-    if args.what == "sumo":
-        _reproduce_sumo(args, out)
-    if args.what in ("flow", "all"):
-        _reproduce_flow(args, out)
-    if args.what in ("aggressive", "all"):
-        protocols = ("safe", "paper") if args.what == "all" else (args.protocol,)
-        for protocol in protocols:
-            _reproduce_aggressive(args, out, protocol)
-        if args.designs:
-            _reproduce_designs(args, out)
-    from .studies.report import write_report
-
-    print(f"report -> {write_report(out)}")
-    return code
-
-
-def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
-    from .build import write_atomically
-    from .sim.sumo import SumoEngine
-    from .studies.engines import compare_engines, mismatch_study, sumo_report
-
-    if args.seeds < 1:
-        raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
-    folder = out / "sumo"
-    _writable_folder(folder)
-    api = SumoEngine("probe", dt=0.1, horizon_s=1.0).api  # fails now, with the install hint, if SUMO is missing
-    jobs = args.jobs or os.cpu_count() or 1
-    objectives = Path(args.objectives)
-    bar = _progress_bar(9 * 3, "engines")
-    rows = compare_engines(objectives, jobs=jobs, progress=bar.update)
-    bar.close()
-    bar = _progress_bar(9 * 5 * args.seeds, "mismatch")
-    mismatch = mismatch_study(objectives, seeds=args.seeds, jobs=jobs, progress=bar.update, first_seed=args.seed)
-    bar.close()
-    from .sim.sumo import sumo_version
-
-    version = sumo_version()
-    files = {"engines.json": json.dumps(rows, indent=2) + "\n", "mismatch.json": json.dumps(mismatch, indent=2) + "\n",
-             "sumo.md": sumo_report(rows, mismatch, version, api)}
-    write_atomically(folder, files)
-    same = sum(r["same_outcome"] for r in rows)
-    print(f"sumo: {same}/{len(rows)} scenarios with the same outcome on both engines (rule-based lane changes); "
-          f"model mismatch (full noise) success in SUMO {sum(r['sumo_full']['success'] for r in mismatch)}/"
-          f"{sum(r['seeds'] for r in mismatch)} runs, with SUMO's lane-change model "
-          f"{sum(r['sumo_lc']['success'] for r in mismatch)}/{sum(r['seeds'] for r in mismatch)} -> {folder}/sumo.md")
-
-
-def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
-    from .build import write_atomically
-    from .studies.flow import flow_figure, flow_trials_csv, run_flow_study
-
-    if args.trials < 2:
-        raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
-    folder = out / "flow"
-    _writable_folder(folder)
-    bar = _progress_bar(args.trials, "flow")
-    rows, summary = run_flow_study(args.trials, args.seed, args.jobs or os.cpu_count() or 1,
-                                   horizon_s=args.horizon if args.horizon is not None else 120.0,
-                                   progress=bar.update, **_executor(args))
-    bar.close()
-    files = {"flow.json": json.dumps(summary, indent=2) + "\n", "flow_trials.csv": flow_trials_csv(rows)}
-    if not args.no_plots:
-        files["flow.png"] = flow_figure(rows)
-    write_atomically(folder, files)
-    ms, sg = summary["mean_speed"], summary["speed_gap"]
-    print(f"flow: {summary['trials']} trials; {summary['in_assigned_lane']:.0%} of the humans in their assigned "
-          f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence); first pass: {summary['turns']} turns, "
-          f"{summary['moved']} moved, {summary['skipped']} skipped ({summary['skipped_no_robot']} with no robot "
-          f"able to act, {summary['skipped_timeout']} out of time), {summary['unfinished']} unfinished, "
-          f"{summary['not_reached']} humans never reached; mean "
-          f"speed {ms['t0']:.2f} -> {ms['t120']:.2f} m/s (t = {ms['t']:.2f}), vs no influence "
-          f"{ms['noinf']['t120_noinf']:.2f} (t = {ms['noinf']['t']:.2f}); speed gap {sg['t0']:.2f} -> "
-          f"{sg['t120']:.2f} (t = {sg['t']:.2f}), vs no influence {sg['noinf']['t120_noinf']:.2f} "
-          f"(t = {sg['noinf']['t']:.2f}); collisions {summary['collisions']}/{summary['collisions_noinf']} -> {folder}/")
-
-
-def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
-    from .build import write_atomically
-    from .studies.aggressive import designs_markdown, run_designs
-
-    folder = out / "aggressive_designs"
-    _writable_folder(folder)
-    trials = min(args.trials, 30) if args.trials >= 2 else 2
-    rows = run_designs(trials, args.seed, args.jobs or os.cpu_count() or 1)
-    write_atomically(folder, {"designs.json": json.dumps(rows, indent=2) + "\n",
-                              "designs.md": designs_markdown(rows)})
-    for r in rows:
-        ji = r["jerk_intended"]
-        print(f"design {r['design']}: intended jerk {ji['influence_mean']:.4f} vs {ji['control_mean']:.4f} "
-              f"(t = {ji['t']:.2f}); R1's own jerk {r['robot_jerk']['influence_mean']:.3f} vs "
-              f"{r['robot_jerk']['control_mean']:.3f}")
-    print(f"-> {folder}/designs.md")
-
-
-def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) -> None:
-    from .build import write_atomically
-    from .studies.aggressive import AggressiveConfig, figure, run_study, trials_csv
-
-    if args.trials < 2:
-        raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
-    folder = out / f"aggressive_{protocol}"
-    _writable_folder(folder)
-    jobs = args.jobs or os.cpu_count() or 1
-    files, results = {}, {}
-    for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (DESIGN §7)
-        config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend,
-                                  horizon_s=args.horizon if args.horizon is not None else 60.0)
-        bar = _progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
-        trials, summary = run_study(config, jobs=jobs, progress=bar.update, **_executor(args))
-        bar.close()
-        results[dt] = summary
-        suffix = "" if dt == 0.1 else "_dt0.01"
-        files[f"aggressive_trials{suffix}.csv"] = trials_csv(trials)
-        if not args.no_plots:
-            files[f"aggressive{suffix}.png"] = figure(trials, dt)
-    main = dict(results[0.1])
-    main["dt_0.01"] = results[0.01]
-    files["aggressive.json"] = json.dumps(main, indent=2) + "\n"
-    write_atomically(folder, files)
-    for dt, s in results.items():
-        j, ji = s["jerk"], s["jerk_intended"]
-        print(f"aggressive ({protocol}, dt={dt}): {s['trials']} pairs, {s['redrawn']} redrawn, collisions "
-              f"{s['collisions']['influence']}/{s['collisions']['control']} (influence/control); mean |jerk| "
-              f"{j['influence_mean']:.3f} vs {j['control_mean']:.3f} (t = {j['t']:.2f}, p = {j['p']:.2g}); "
-              f"intended {ji['influence_mean']:.3f} vs {ji['control_mean']:.3f} (t = {ji['t']:.2f}, p = {ji['p']:.2g}) "
-              f"-> {folder}/")
-
-
-def _executor(args: argparse.Namespace) -> dict:
-    if args.executor == "dask" and not args.scheduler:
-        raise ObjectiveError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
-    return {"executor": args.executor, "scheduler": args.scheduler}
-
-
-def _progress_bar(total: int, label: str):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=label, unit="trial", disable=not sys.stderr.isatty(), leave=False)
+    return reproduce_command(args)
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:

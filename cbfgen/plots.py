@@ -106,12 +106,17 @@ def _positions_figure(result) -> bytes:
                 continue  # not a function of the relative position alone
             ax.axhline(-const / coeffs[other], color="k", ls="--", lw=0.9)
             ax.text(result.t[-1], -const / coeffs[other], f" {name}", fontsize=7, va="center")
-        _lane_change_lines(ax, result)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(f"position relative to {human} (m)")
-        ax.legend(fontsize=7, ncol=2)
-        ax.grid(alpha=0.3)
+        _time_axes(ax, result, f"position relative to {human} (m)")
     return _png(fig)
+
+
+def _time_axes(ax, result, ylabel: str, columns: int = 2) -> None:
+    """What every time-series figure of a run has: lane changes, labels, legend and grid."""
+    _lane_change_lines(ax, result)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, ncol=columns)
+    ax.grid(alpha=0.3)
 
 
 def _velocity_figure(result) -> bytes:
@@ -129,11 +134,7 @@ def _velocity_figure(result) -> bytes:
                 h = result.names.index(human)
                 ax.plot(result.t, result.v[:, h] - result.psi[:, k] / c, "k--", lw=0.9)
                 ax.text(result.t[-1], result.v[-1, h] - result.psi[-1, k] / c, f" {name}", fontsize=7)
-    _lane_change_lines(ax, result)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("velocity (m/s)")
-    ax.legend(fontsize=7, ncol=2)
-    ax.grid(alpha=0.3)
+    _time_axes(ax, result, "velocity (m/s)")
     return _png(fig)
 
 
@@ -142,11 +143,7 @@ def _psi_figure(result) -> bytes:
     for k, name in enumerate(result.constraint_names):
         ax.plot(result.t, result.psi[:, k], lw=1.2, label=name)
     ax.axhline(0.0, color="k", ls="--", lw=0.9)
-    _lane_change_lines(ax, result)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("ψ (objective holds when ≥ 0)")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
+    _time_axes(ax, result, "ψ (objective holds when ≥ 0)", columns=1)
     return _png(fig)
 
 

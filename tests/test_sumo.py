@@ -153,11 +153,12 @@ def test_a_car_sumo_cannot_insert_is_one_line_and_writes_nothing(tmp_path, api):
 
 
 def test_a_network_that_fails_to_build_is_one_line(tmp_path):
-    engine = SumoEngine("broken", dt=0.1, horizon_s=1.0)
+    from cbfgen.sim.sumo_inputs import build_network
+
     (tmp_path / "road.nod.xml").write_text('<nodes><node id="start" x="0" y="0"/></nodes>')
     (tmp_path / "road.edg.xml").write_text('<edges><edge id="road" from="start" to="nowhere"/></edges>')
     with pytest.raises(SumoError) as caught:
-        engine._build_network(tmp_path)
+        build_network(tmp_path, "broken")
     message = str(caught.value)
     assert message.startswith("netconvert could not build the road of scenario broken:")
     assert "\n" not in message and "nowhere" in message

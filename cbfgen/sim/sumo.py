@@ -25,120 +25,17 @@ import io
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..codegen.render import render_template
-from ..errors import ObjectiveError
 from .engine import stop_not_reverse
 from .lanes import apply_lane_changes
+from .sumo_inputs import (HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, SUMO_PIN, SumoError, build_network,
+                          first_error, sumo_api, sumo_binary, sumo_inputs, sumo_lane, sumo_version)
 from .world import HUMAN, LaneChangeEvent, World
 
-__all__ = ["SumoEngine", "SumoError", "sumo_version", "SUMO_PIN"]
-
-#: The SUMO release cbfgen is built and tested against (pyproject's ``sumo`` extra pins it).
-SUMO_PIN = "1.28.0"
-INSTALL_HINT = (f"SUMO is not installed: run `bash scripts/setup.sh`, or `pip install "
-                f"'eclipse-sumo=={SUMO_PIN}' 'libsumo=={SUMO_PIN}'`")
-#: Room behind the rearmost car and ahead of the front one at the end of the horizon (m).
-ROAD_MARGIN_M = 500.0
-#: The road's speed limit: far above any v0, so each driver's maxSpeed is its desired speed (m/s).
-SPEED_LIMIT_M_S = 100.0
-#: SUMO's default emergency deceleration for passenger cars (m/s²): the hardest a human brakes.
-HUMAN_EMERGENCY_DECEL_M_S2 = 9.0
-#: What cbfgen runs SUMO with (also written into run.sumocfg). Collisions are only counted
-#: (cbfgen counts them the same way on both engines), never resolved by teleporting cars away.
-SUMO_OPTIONS = (
-    ("step-method.ballistic", "true"),
-    ("collision.action", "warn"),
-    ("collision.mingap-factor", "0"),
-    ("time-to-teleport", "-1"),
-    # SUMO's warnings (emergency braking, mostly) would flood the console; cbfgen reports the
-    # hardest braking itself, and SUMO's errors still reach its error log.
-    ("no-warnings", "true"),
-    ("no-step-log", "true"),
-    ("duration-log.disable", "true"),
-)
-
-
-class SumoError(ObjectiveError):
-    """SUMO could not be run: not installed, a network that did not build, a car not inserted."""
-
-
-@dataclass(frozen=True)
-class _VehicleType:
-    id: str
-    length: float
-    min_gap: float
-    accel: float
-    decel: float
-    emergency_decel: float
-    max_speed: float
-    idm: bool
-    tau: float = 1.0
-    delta: float = 4.0
-    overtake_right: bool = False
-    speed_factor: float = 1.0
-
-
-@dataclass(frozen=True)
-class _Vehicle:
-    id: str
-    type: str
-    lane_index: int
-    pos: float
-    speed: float
-    enter_speed: float  # SUMO refuses a car faster than its desired speed: it enters slower, then is set
-
-
-def _api(prefer: str):
-    """libsumo (in-process, fast) or TraCI (a SUMO process over a socket)."""
-    if prefer not in ("auto", "libsumo", "traci"):
-        raise ValueError(f"unknown SUMO API {prefer!r}: use auto, libsumo or traci")
-    try:
-        if prefer in ("auto", "libsumo"):
-            try:
-                import libsumo
-
-                return libsumo, "libsumo"
-            except ImportError:
-                if prefer == "libsumo":
-                    raise
-        import traci
-
-        return traci, "traci"
-    except ImportError:
-        raise SumoError(INSTALL_HINT) from None
-
-
-def _binary(name: str) -> str:
-    try:
-        import sumo
-    except ImportError:
-        raise SumoError(INSTALL_HINT) from None
-    path = Path(sumo.SUMO_HOME) / "bin" / name
-    if not path.exists():
-        raise SumoError(f"{INSTALL_HINT} ({path} is missing)")
-    return str(path)
-
-
-def sumo_version() -> str:
-    """The installed SUMO's version, e.g. "1.28.0" (a :class:`SumoError` if there is none)."""
-    out = subprocess.run([_binary("sumo"), "--version"], capture_output=True, text=True, check=False)
-    first = out.stdout.splitlines()[0] if out.stdout else ""
-    # "Eclipse SUMO sumo 1.28.0" (possibly with a build suffix)
-    return first.split()[-1] if first else "unknown"
-
-
-def _first_error(text: str) -> str:
-    for line in text.splitlines():
-        if line.startswith("Error"):
-            return line.split(":", 1)[-1].strip()
-    lines = [line for line in text.splitlines() if line.strip()]
-    return lines[-1].strip() if lines else "no message"
-
+__all__ = ["SumoEngine", "SumoError", "sumo_version", "SUMO_PIN", "SPEED_LIMIT_M_S", "HUMAN_EMERGENCY_DECEL_M_S2"]
 
 class SumoEngine:
     """SUMO stepping the world; see the module docstring.
@@ -175,7 +72,7 @@ class SumoEngine:
         self.lane_change = lane_change
         self.rule_lane_changes = lane_change == "rule"
         self.robot_accel, self.robot_decel = float(robot_accel), float(robot_decel)
-        self.traci, self.api = _api(api)
+        self.traci, self.api = sumo_api(api)
         self._files: dict[str, str] = {}
         self._open = False
         self._process = None  # the SUMO process, with TraCI
@@ -184,67 +81,21 @@ class SumoEngine:
         self._colliding: set = set()
         self.sumo_collisions = 0
 
-    # -- building the road and the cars -------------------------------------------------------
-    def _inputs(self, world: World) -> dict[str, str]:
-        ell = world.ell
-        self.offset = float(2.0 * ell + 50.0 - world.p.min())
-        top_speed = max(float(world.v.max()), float(np.nanmax(world.humans.v0, initial=0.0)), 40.0)
-        length = self.offset + float(world.p.max()) + self.horizon_s * (top_speed + 10.0) + ROAD_MARGIN_M
-        self.lanes = world.lanes
-        types = [
-            _VehicleType("robot", ell, 0.0, self.robot_accel, self.robot_decel,
-                         max(self.robot_decel, HUMAN_EMERGENCY_DECEL_M_S2), SPEED_LIMIT_M_S, idm=False),
-            _VehicleType("background", ell, 0.0, 2.0, 4.0, HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, idm=False),
-        ]
-        cars = []
-        H = world.humans
-        for i, name in enumerate(world.names):
-            speed = enter = float(world.v[i])
-            if world.kind[i] == HUMAN:
-                # One type per human: each has its own (possibly perturbed) parameters. A human
-                # faster than its v0 (a perturbed v0, say) cannot have maxSpeed = v0 (SUMO would
-                # brake it to v0 at once); its desired speed is then set as speedFactor × the
-                # road's limit, which SUMO's IDM uses as v0 the same way.
-                kind, v0 = f"human_{name}", float(H.v0[i])
-                faster = speed > v0
-                types.append(_VehicleType(kind, ell, float(H.s0[i]), float(H.a_max[i]), float(H.b_max[i]),
-                                          HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S if faster else v0,
-                                          idm=True, tau=float(H.T[i]), delta=float(H.delta[i]),
-                                          overtake_right=self.rule_lane_changes,
-                                          speed_factor=v0 / SPEED_LIMIT_M_S if faster else 1.0))
-                enter = 0.0 if faster else speed
-            else:
-                kind = "robot" if world.kind[i] == 0 else "background"
-            cars.append(_Vehicle(name, kind, self.sumo_lane(int(world.lane[i])),
-                                 float(world.p[i]) + self.offset, speed, enter))
-        self._cars = cars
-        context = dict(scenario=self.scenario, lanes=world.lanes, length_m=length, speed_limit=SPEED_LIMIT_M_S,
-                       types=types, cars=cars, offset=self.offset, dt=self.dt, end_s=self.horizon_s + 10 * self.dt,
-                       processing=SUMO_OPTIONS, seed=self.seed, rule=self.rule_lane_changes)
-        return {name: render_template(f"sumo/{name}.j2", **context)
-                for name in ("road.nod.xml", "road.edg.xml", "cars.rou.xml", "run.sumocfg")}
-
     def sumo_lane(self, lane: int) -> int:
         """SUMO's lane index of cbfgen's lane (1 = leftmost; SUMO's 0 = rightmost)."""
-        return self.lanes - lane
-
-    def _build_network(self, folder: Path) -> None:
-        command = [_binary("netconvert"), "--node-files", "road.nod.xml", "--edge-files", "road.edg.xml",
-                   "--output-file", "road.net.xml", "--no-turnarounds", "true", "--no-warnings", "true"]
-        done = subprocess.run(command, cwd=folder, capture_output=True, text=True, check=False)
-        if done.returncode != 0 or not (folder / "road.net.xml").exists():
-            raise SumoError(f"netconvert could not build the road of scenario {self.scenario}: "
-                            f"{_first_error(done.stderr + done.stdout)}")
+        return sumo_lane(self.lanes, lane)
 
     def start(self, world: World) -> None:
         """Build the road, insert the cars at the world's state and check that SUMO has them
         exactly there (a :class:`SumoError` naming the car otherwise)."""
         self._folder = Path(tempfile.mkdtemp(prefix="cbfgen-sumo-"))
         try:
-            inputs = self._inputs(world)
+            made = sumo_inputs(world, self.scenario, self.dt, self.horizon_s, self.seed, self.rule_lane_changes,
+                               self.robot_accel, self.robot_decel)
+            self.offset, self._cars, self.lanes, inputs = made.offset, made.cars, world.lanes, made.files
             for name, text in inputs.items():
                 (self._folder / name).write_text(text)
-            self._build_network(self._folder)
+            build_network(self._folder, self.scenario)
             self._files = dict(inputs, **{"road.net.xml": (self._folder / "road.net.xml").read_text()})
             self._launch()
             self._advance("insert the cars of")  # cars with depart = 0 enter during the first step
@@ -254,7 +105,7 @@ class SumoEngine:
             missing = [n for n in world.names if n not in present]
             if missing:
                 raise SumoError(f"SUMO did not insert car {missing[0]} of scenario {self.scenario}: "
-                                f"{_first_error(self._log())}")
+                                f"{first_error(self._log())}")
             self._prepare_vehicles(world)
             before = (world.p.copy(), world.v.copy(), world.lane.copy())
             self._read(world)
@@ -267,7 +118,7 @@ class SumoEngine:
     def _launch(self) -> None:
         tc = self.traci.constants
         self._vars = (tc.VAR_LANEPOSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_INDEX)
-        command = [_binary("sumo"), "-c", str(self._folder / "run.sumocfg"),
+        command = [sumo_binary("sumo"), "-c", str(self._folder / "run.sumocfg"),
                    "--error-log", str(self._folder / "sumo.log")]
         try:
             if self.api == "libsumo":
@@ -282,7 +133,7 @@ class SumoEngine:
                 with contextlib.redirect_stdout(io.StringIO()):  # TraCI's "Retrying in 1 seconds"
                     self.traci.init(port, proc=process)
         except Exception:
-            raise SumoError(f"SUMO could not start scenario {self.scenario}: {_first_error(self._log())}") from None
+            raise SumoError(f"SUMO could not start scenario {self.scenario}: {first_error(self._log())}") from None
         self._open = True
 
     def _advance(self, doing: str) -> None:
@@ -296,7 +147,7 @@ class SumoEngine:
                 except subprocess.TimeoutExpired:
                     self._process.kill()
             if not message or "connection" in message.lower() or message == "Process Error":
-                message = _first_error(self._log())
+                message = first_error(self._log())
             self._open = False
             raise SumoError(f"SUMO could not {doing} scenario {self.scenario}: {message.rstrip('.')}") from None
 

@@ -240,23 +240,7 @@ def run_designs(trials: int, seed: int, jobs: int, protocol: str = "safe", progr
 
 
 def designs_markdown(rows: list[dict]) -> str:
-    lines = [
-        "# Controller designs in the aggressive-behaviour study",
-        "",
-        f"Safe protocol, Δt = 0.1 s, 60 s, {rows[0]['trials']} pairs per design (the same initial states and",
-        "noise for every design). Mean |jerk| of H1 (m/s³) with influence against the control in",
-        "which R1 drives IDM with the normal parameters; a negative difference means influence",
-        "reduced the jerk. Paired t-tests; 95 % confidence intervals of the mean difference.",
-        "",
-        "| design | intended jerk: influence / control | difference [95 % CI] | t | applied jerk: influence / control | t | R1's own jerk: influence / control | relaxed steps | collisions |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        ji, ja = r["jerk_intended"], r["jerk"]
-        lines.append(
-            f"| {r['design']} ({r['description']}) | {ji['influence_mean']:.4f} / {ji['control_mean']:.4f} | "
-            f"{ji['mean_diff']:+.4f} [{ji['ci95'][0]:+.4f}, {ji['ci95'][1]:+.4f}] | {ji['t']:.2f} | "
-            f"{ja['influence_mean']:.4f} / {ja['control_mean']:.4f} | {ja['t']:.2f} | "
-            f"{r['robot_jerk']['influence_mean']:.3f} / {r['robot_jerk']['control_mean']:.3f} | "
-            f"{r['relaxed_share_mean']:.1%} | {r['collisions']['influence']} / {r['collisions']['control']} |")
-    return "\n".join(lines) + "\n"
+    """``designs.md``: the designs of :func:`run_designs` side by side."""
+    from ..codegen.render import render_template
+
+    return render_template("report/designs.md.j2", rows=rows)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..loader import load_objective_file
-from ..scenarios import SCENARIOS
+from ..scenarios import SCENARIOS, lane_change_text
 from ..sim import NoiseConfig, RunOptions, simulate
 from ..sim.sumo import HUMAN_EMERGENCY_DECEL_M_S2
 
@@ -115,7 +115,7 @@ def engine_differences(runs: dict, drift: dict) -> list[str]:
                      f"{HUMAN_EMERGENCY_DECEL_M_S2:g} m/s² ({rule['hardest_human_braking']:.1f} m/s² here), so "
                      f"the cars behind move differently from then on")
     if _changes(lc) != _changes(rule) or not _same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
-        when = ", ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in lc["lane_changes"]) or "none"
+        when = lane_change_text(lc["lane_changes"])
         note = (f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when} (with the "
                 f"rule: {', '.join(f'{e[0]} at {e[1]:.2f} s' for e in _change_times(rule)) or 'none'})")
         counts = {name: c for name, c in lc["lane_change_blocked"].items() if c["steps"]}
@@ -196,7 +196,7 @@ def sumo_report(rows: list[dict], mismatch: list[dict], sumo_version: str, api: 
     from ..codegen.render import render_template
 
     def changes(run):
-        return "; ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in run["lane_changes"]) or "none"
+        return lane_change_text(run["lane_changes"])
 
     def median(block):
         return "–" if block["met_at_median_s"] is None else f"{block['met_at_median_s']:.2f}"

@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 
 from .. import __version__
+from ..build import write_file_atomically
+from ..scenarios import lane_change_text
 from ..codegen.render import render_template
 
 __all__ = ["write_report"]
@@ -33,17 +35,13 @@ def write_report(out: Path) -> Path:
     """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
     when ``cbfgen reproduce sumo`` has run, ``out/sumo/``."""
     out = Path(out)
-    scenarios = (out / "scenarios" / "scenarios.md")
-    table = scenarios.read_text().split("\n", 2)[2] if scenarios.exists() else ""
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
-    designs = out / "aggressive_designs" / "designs.md"
-    text = render_template("report/report.md.j2", version=__version__, scenarios=scenarios.exists(),
-                   scenarios_table=table, flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
-                   designs=designs.read_text().split("\n", 2)[2] if designs.exists() else "",
-                   sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
-                   f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
+    text = render_template("report/report.md.j2", version=__version__,
+                           scenarios=_load(out / "scenarios" / "scenarios.json"), changes=lane_change_text,
+                           flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
+                           designs=_load(out / "aggressive_designs" / "designs.json"),
+                           sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
+                           f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
-    staging = path.with_name(".report.md.tmp")
-    staging.write_text(text)
-    staging.replace(path)  # never seen half-written
+    write_file_atomically(path, text)
     return path
