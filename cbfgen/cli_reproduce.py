@@ -30,7 +30,15 @@ def reproduce_command(args: argparse.Namespace) -> int:
                                      f"scenarios of `all`) only; the {args.what} study fixes its own settings")
         if args.what == "sumo" and args.horizon is not None:
             raise ObjectiveError("--horizon does not apply to `cbfgen reproduce sumo`: each scenario runs its own horizon")
-    if args.what in ("scenarios", "all", "sumo"):  # before anything is written
+    # Every check before anything is written or run (a bad --trials must not surface only after
+    # the scenarios have run).
+    if args.what in ("flow", "aggressive", "all"):
+        if args.trials < 2:
+            raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
+        _executor(args)
+    if args.what == "sumo" and args.seeds < 1:
+        raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.what in ("scenarios", "all", "sumo"):
         from .scenarios import SCENARIOS
 
         missing = [n for n in SCENARIOS if not (Path(args.objectives) / f"{n}.py").is_file()]
@@ -67,11 +75,9 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
     from .sim.sumo import SumoEngine
     from .studies.engines import compare_engines, mismatch_study, sumo_report
 
-    if args.seeds < 1:
-        raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
+    api = SumoEngine("probe", dt=0.1, horizon_s=1.0).api  # fails now, with the install hint, if SUMO is missing
     folder = out / "sumo"
     _writable_folder(folder)
-    api = SumoEngine("probe", dt=0.1, horizon_s=1.0).api  # fails now, with the install hint, if SUMO is missing
     jobs = args.jobs or os.cpu_count() or 1
     objectives = Path(args.objectives)
     bar = _progress_bar(9 * 3, "engines")
@@ -97,8 +103,6 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     from .build import write_atomically
     from .studies.flow import flow_figure, flow_trials_csv, run_flow_study
 
-    if args.trials < 2:
-        raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
     folder = out / "flow"
     _writable_folder(folder)
     bar = _progress_bar(args.trials, "flow")
@@ -144,8 +148,6 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
     from .build import write_atomically
     from .studies.aggressive import AggressiveConfig, figure, run_study, trials_csv
 
-    if args.trials < 2:
-        raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
     folder = out / f"aggressive_{protocol}"
     _writable_folder(folder)
     jobs = args.jobs or os.cpu_count() or 1

@@ -158,3 +158,12 @@ def test_reproduce_never_ignores_an_option_silently(tmp_path, what, args):
     line = one_line_error(run("reproduce", what, *args, "--trials", "2", "--out", tmp_path / "o",
                               "--objectives", REPO / "objectives", cwd=tmp_path))
     assert args[0] in line and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, expected", [(["all", "--trials", "1"], "--trials must be at least 2"),
+                                            (["flow", "--executor", "dask"], "needs --scheduler"),
+                                            (["sumo", "--seeds", "0"], "--seeds must be at least 1")])
+def test_reproduce_checks_its_options_before_running_anything(tmp_path, args, expected):
+    proc = run("reproduce", *args, "--out", tmp_path / "o", "--objectives", REPO / "objectives", cwd=tmp_path)
+    assert expected in one_line_error(proc)
+    assert proc.stdout == "" and not (tmp_path / "o").exists()  # no scenario ran, nothing written
