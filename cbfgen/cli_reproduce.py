@@ -132,7 +132,7 @@ def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
 
     folder = out / "aggressive_designs"
     _writable_folder(folder)
-    trials = min(args.trials, 30) if args.trials >= 2 else 2
+    trials = min(args.trials, 30)  # --trials >= 2 is checked up front
     rows = run_designs(trials, args.seed, args.jobs or os.cpu_count() or 1)
     write_atomically(folder, {"designs.json": json.dumps(rows, indent=2) + "\n",
                               "designs.md": designs_markdown(rows)})
