@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from .cli_common import run_options, writable_folder
 from .errors import ObjectiveError
 
 __all__ = ["main"]
@@ -41,7 +42,7 @@ def _compile_command(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if args.check:
         return _check(out, results)
-    _writable_folder(out / "x")
+    writable_folder(out / "x")
     for name, (path, files, derivation) in results.items():
         write_atomically(out / name, files)
     for name, (path, files, derivation) in results.items():  # only once everything is written
@@ -84,39 +85,13 @@ def _check(out: Path, results) -> int:
     return 0
 
 
-def _writable_folder(folder: Path) -> None:
-    """Fail before a long run, not after it, when the output cannot be written."""
-    parent = folder.parent if not folder.exists() else folder
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        probe = parent / ".cbfgen-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except (FileExistsError, NotADirectoryError):
-        blocker = next((p for p in [parent, *parent.parents] if p.exists() and not p.is_dir()), parent)
-        raise ObjectiveError(f"cannot write to output folder {folder}: {blocker} is a file, not a folder") from None
-    except OSError as exc:
-        raise ObjectiveError(f"cannot write to output folder {folder}: {exc.strerror}") from None
-
-
-def _run_options(args: argparse.Namespace, influence: bool = True):
-    from .sim import NoiseConfig, RunOptions
-
-    if args.horizon is not None and not args.horizon > 0:
-        raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
-    return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
-                      influence=influence, horizon_s=args.horizon, generated=args.generated,
-                      qp=args.backend, engine=args.engine, lane_change=args.lane_change,
-                      sumo_api=args.sumo_api)
-
-
 def _simulate_command(args: argparse.Namespace) -> int:
     from .loader import load_objective_file
     from .scenarios import lane_change_text
     from .sim import simulate
     from .sim.output import write_run
 
-    options = _run_options(args, influence=not args.no_influence)
+    options = run_options(args, influence=not args.no_influence)
     loaded = load_objective_file(args.file)
     several = len(loaded.scenarios) > 1
     for scenario in loaded.scenarios:
@@ -124,7 +99,7 @@ def _simulate_command(args: argparse.Namespace) -> int:
             folder = Path("out") / scenario.name
         else:
             folder = Path(args.out) / scenario.name if several else Path(args.out)
-        _writable_folder(folder)
+        writable_folder(folder)
         result = simulate(scenario, options)
         write_run(result, folder, plots=not args.no_plots)
         s = result.summary

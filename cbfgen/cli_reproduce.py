@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
 
-from .cli import _run_options, _writable_folder
+from .cli_common import progress_bar, run_options, writable_folder
 from .errors import ObjectiveError
 
 __all__ = ["reproduce_command"]
@@ -48,8 +47,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
     if args.what in ("scenarios", "all"):
         from .scenarios import reproduce_scenarios
 
-        _writable_folder(out / "scenarios")
-        rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", _run_options(args),
+        writable_folder(out / "scenarios")
+        rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", run_options(args),
                                    plots=not args.no_plots)
         bad = [r["scenario"] for r in rows if not r["as_required"]]
         print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
@@ -77,13 +76,13 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
 
     api = SumoEngine("probe", dt=0.1, horizon_s=1.0).api  # fails now, with the install hint, if SUMO is missing
     folder = out / "sumo"
-    _writable_folder(folder)
+    writable_folder(folder)
     jobs = args.jobs or os.cpu_count() or 1
     objectives = Path(args.objectives)
-    bar = _progress_bar(9 * 3, "engines")
+    bar = progress_bar(9 * 3, "engines")
     rows = compare_engines(objectives, jobs=jobs, progress=bar.update)
     bar.close()
-    bar = _progress_bar(9 * 5 * args.seeds, "mismatch")
+    bar = progress_bar(9 * 5 * args.seeds, "mismatch")
     mismatch = mismatch_study(objectives, seeds=args.seeds, jobs=jobs, progress=bar.update, first_seed=args.seed)
     bar.close()
     from .sim.sumo import sumo_version
@@ -104,8 +103,8 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     from .studies.flow import flow_figure, flow_trials_csv, run_flow_study
 
     folder = out / "flow"
-    _writable_folder(folder)
-    bar = _progress_bar(args.trials, "flow")
+    writable_folder(folder)
+    bar = progress_bar(args.trials, "flow")
     rows, summary = run_flow_study(args.trials, args.seed, args.jobs or os.cpu_count() or 1,
                                    horizon_s=args.horizon if args.horizon is not None else 120.0,
                                    progress=bar.update, **_executor(args))
@@ -131,7 +130,7 @@ def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
     from .studies.aggressive import designs_markdown, run_designs
 
     folder = out / "aggressive_designs"
-    _writable_folder(folder)
+    writable_folder(folder)
     trials = min(args.trials, 30)  # --trials >= 2 is checked up front
     rows = run_designs(trials, args.seed, args.jobs or os.cpu_count() or 1)
     write_atomically(folder, {"designs.json": json.dumps(rows, indent=2) + "\n",
@@ -149,13 +148,13 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
     from .studies.aggressive import AggressiveConfig, figure, run_study, trials_csv
 
     folder = out / f"aggressive_{protocol}"
-    _writable_folder(folder)
+    writable_folder(folder)
     jobs = args.jobs or os.cpu_count() or 1
     files, results = {}, {}
     for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (DESIGN §7)
         config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend,
                                   horizon_s=args.horizon if args.horizon is not None else 60.0)
-        bar = _progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
+        bar = progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
         trials, summary = run_study(config, jobs=jobs, progress=bar.update, **_executor(args))
         bar.close()
         results[dt] = summary
@@ -181,8 +180,3 @@ def _executor(args: argparse.Namespace) -> dict:
         raise ObjectiveError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
     return {"executor": args.executor, "scheduler": args.scheduler}
 
-
-def _progress_bar(total: int, label: str):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=label, unit="trial", disable=not sys.stderr.isatty(), leave=False)

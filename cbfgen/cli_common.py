@@ -1,0 +1,100 @@
+"""Helpers shared by the commands of the command line (:mod:`cbfgen.cli` and
+:mod:`cbfgen.cli_reproduce`).
+
+This module imports neither of them, so the dependency runs one way:
+``cli -> cli_reproduce -> cli_common`` and ``cli -> cli_common``. Heavy imports (the simulator,
+tqdm) stay inside the functions, so that ``cbfgen compile`` does not pay for them.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import ObjectiveError
+
+__all__ = ["progress_bar", "run_options", "writable_folder"]
+
+
+def writable_folder(folder: Path) -> None:
+    """Fail before a long run, not after it, when the output cannot be written.
+
+    Creates the folder's parent (or the folder itself, if it exists) and writes and removes a
+    probe file in it.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        The output folder a command is about to write.
+
+    Raises
+    ------
+    ObjectiveError
+        If the folder cannot be created or written, e.g. because a file stands where a folder
+        should be, or permission is denied; the message names the folder and the cause.
+    """
+    parent = folder.parent if not folder.exists() else folder
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        probe = parent / ".cbfgen-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in [parent, *parent.parents] if p.exists() and not p.is_dir()), parent)
+        raise ObjectiveError(f"cannot write to output folder {folder}: {blocker} is a file, not a folder") from None
+    except OSError as exc:
+        raise ObjectiveError(f"cannot write to output folder {folder}: {exc.strerror}") from None
+
+
+def run_options(args: argparse.Namespace, influence: bool = True):
+    """The options of one closed-loop run, from the run arguments of the command line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments with the run options of ``cbfgen simulate`` and ``cbfgen reproduce``:
+        ``seed``, ``horizon``, ``noise``, ``generated``, ``backend``, ``engine``, ``lane_change``
+        and ``sumo_api``.
+    influence : bool, optional
+        Whether the robots act on the compiled objective (default) or hold their initial speed
+        (the counterfactual).
+
+    Returns
+    -------
+    cbfgen.sim.RunOptions
+        The options for :func:`cbfgen.sim.simulate`.
+
+    Raises
+    ------
+    ObjectiveError
+        If ``--horizon`` is given and not positive.
+    """
+    from .sim import NoiseConfig, RunOptions
+
+    if args.horizon is not None and not args.horizon > 0:
+        raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
+    return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
+                      influence=influence, horizon_s=args.horizon, generated=args.generated,
+                      qp=args.backend, engine=args.engine, lane_change=args.lane_change,
+                      sumo_api=args.sumo_api)
+
+
+def progress_bar(total: int, label: str):
+    """A progress bar on stderr, shown only when stderr is a terminal.
+
+    Parameters
+    ----------
+    total : int
+        The number of steps (trials, runs) the bar counts to.
+    label : str
+        The text in front of the bar.
+
+    Returns
+    -------
+    tqdm.tqdm
+        The bar; call ``update()`` once per finished step and ``close()`` at the end. When stderr
+        is not a terminal it is disabled and prints nothing.
+    """
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="trial", disable=not sys.stderr.isatty(), leave=False)
