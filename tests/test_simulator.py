@@ -22,54 +22,56 @@ def test_idm_matches_a_hand_computed_value():
     assert free[0] == pytest.approx(1.4 * (1 - (30 / 35) ** 4), rel=1e-12)
 
 
-def world_of(*cars, lanes=2):
+def world_of(*cars, lanes=2, incentive=True, targets=None):
     """A world from (name, kind, lane, p, v) tuples, plus a robot far ahead in lane 1."""
     sc = Scenario("w", lanes=lanes)
     for name, kind, lane, p, v in cars:
         getattr(sc, kind)(name, lane=lane, p=p, v=v)
     far = sc.robot("Rfar", lane=1, p=5000.0, v=30.0)
     sc.require("placeholder", far.v - 1.0, poles=[1.0], order=1)
-    return World.from_objective(sc.build())
-
-
-SPEC = SimulationSpec(horizon_s=10.0, incentive=True)
+    spec = SimulationSpec(horizon_s=10.0, incentive=incentive, targets=targets or {})
+    return World.from_objective(sc.build(), spec)
 
 
 def test_safety_needs_s_min_ahead_and_behind():
-    w = world_of(("H", "human", 1, 0.0, 20.0), ("F", "background", 2, 10.0, 30.0))
-    assert w.safe_to_enter(0, 2)  # exactly s_min = 10 m ahead is enough
-    w.p[1] = 9.99
-    assert not w.safe_to_enter(0, 2)
-    w.p[1] = -9.99  # now behind, too close
-    assert not w.safe_to_enter(0, 2)
+    def moves(p_other):
+        w = world_of(("H", "human", 1, 0.0, 20.0), ("F", "background", 2, p_other, 30.0), incentive=False,
+                     targets={"H": 2})
+        return decide_lane_changes(w, 0.0) == [(0, 2)]
+
+    assert moves(10.0)  # exactly s_min = 10 m ahead is enough
+    assert not moves(9.99)
+    assert not moves(-9.99)  # now behind, too close
+    assert moves(-10.0)
 
 
 def test_incentive_needs_a_faster_lane_and_uses_v0_when_it_is_empty():
     w = world_of(("H", "human", 1, 0.0, 26.0), ("F", "background", 2, 50.0, 29.0))
-    assert w.incentive(0, 2) == pytest.approx(29.0 - 26.0 - 3.0)
-    assert decide_lane_changes(w, 0.0, SPEC) == [(0, 2)]  # 0 ≥ 0: moves
+    assert decide_lane_changes(w, 0.0) == [(0, 2)]  # 29 − 26 − 3 = 0 ≥ 0: moves
     w.v[0] = 26.5
-    assert decide_lane_changes(w, 0.0, SPEC) == []
-    empty = world_of(("H", "human", 1, 0.0, 26.0))
-    assert empty.incentive(0, 2) == pytest.approx(35.0 - 26.0 - 3.0)
+    assert decide_lane_changes(w, 0.0) == []
+    alone = world_of(("H", "human", 1, 0.0, 31.9))  # nobody ahead in lane 2: 35 − 31.9 − 3 ≥ 0
+    assert decide_lane_changes(alone, 0.0) == [(0, 2)]
+    alone.v[0] = 32.1
+    assert decide_lane_changes(alone, 0.0) == []
 
 
 def test_both_sides_qualify_the_larger_incentive_wins():
     w = world_of(("H", "human", 2, 0.0, 20.0), ("L", "background", 1, 50.0, 25.0),
                  ("R", "background", 3, 50.0, 28.0), lanes=3)
-    assert decide_lane_changes(w, 0.0, SPEC) == [(0, 3)]
+    assert decide_lane_changes(w, 0.0) == [(0, 3)]
 
 
 def test_without_incentive_only_targets_move_toward_their_target():
-    w = world_of(("H1", "human", 1, 0.0, 20.0), ("H2", "human", 3, 100.0, 20.0), lanes=3)
-    spec = SimulationSpec(horizon_s=10.0, incentive=False, targets={"H1": 3})
-    assert decide_lane_changes(w, 0.0, spec) == [(0, 2)]  # one lane at a time, toward lane 3
+    w = world_of(("H1", "human", 1, 0.0, 20.0), ("H2", "human", 3, 100.0, 20.0), lanes=3, incentive=False,
+                 targets={"H1": 3})
+    assert decide_lane_changes(w, 0.0) == [(0, 2)]  # one lane at a time, toward lane 3
 
 
 def test_conflicting_changes_are_applied_in_car_order():
-    w = world_of(("H1", "human", 1, 0.0, 20.0), ("H2", "human", 3, 3.0, 20.0), lanes=3)
-    spec = SimulationSpec(horizon_s=10.0, incentive=False, targets={"H1": 2, "H2": 2})
-    proposals = decide_lane_changes(w, 0.0, spec)
+    w = world_of(("H1", "human", 1, 0.0, 20.0), ("H2", "human", 3, 3.0, 20.0), lanes=3, incentive=False,
+                 targets={"H1": 2, "H2": 2})
+    proposals = decide_lane_changes(w, 0.0)
     assert sorted(proposals) == [(0, 2), (1, 2)]  # each is safe on its own
     events = apply_lane_changes(w, proposals, 0.01)
     assert [(e.car, e.to_lane) for e in events] == [("H1", 2)]  # H2 would land 3 m from H1
@@ -77,12 +79,11 @@ def test_conflicting_changes_are_applied_in_car_order():
 
 
 def test_a_human_changes_lanes_at_most_once_per_two_seconds():
-    w = world_of(("H", "human", 1, 0.0, 20.0), lanes=3)
-    spec = SimulationSpec(horizon_s=10.0, incentive=False, targets={"H": 3})
-    apply_lane_changes(w, decide_lane_changes(w, 0.0, spec), 0.0)
+    w = world_of(("H", "human", 1, 0.0, 20.0), lanes=3, incentive=False, targets={"H": 3})
+    apply_lane_changes(w, decide_lane_changes(w, 0.0), 0.0)
     assert w.lane[0] == 2
-    assert decide_lane_changes(w, 1.99, spec) == []
-    assert decide_lane_changes(w, 2.0, spec) == [(0, 3)]
+    assert decide_lane_changes(w, 1.99) == []
+    assert decide_lane_changes(w, 2.0) == [(0, 3)]
 
 
 def test_leaders_are_recomputed_from_lanes_and_positions():
@@ -91,6 +92,77 @@ def test_leaders_are_recomputed_from_lanes_and_positions():
     assert w.leaders()[0] == 1
     w.lane[0] = 2
     assert w.leaders()[0] == 2 and w.leaders()[2] == -1
+
+
+def test_the_core_agrees_with_a_plain_python_model_of_design_2_on_random_traffic():
+    """A second, independent implementation of DESIGN §2 written here (IDM, the lane-change rule
+    with the incentive, car-order application with a re-check, the motion): 300 steps of 8 random
+    cars on 3 lanes, 4 trials in one core, the same lane changes and states to 1e-9."""
+    from cbfgen.sim.core import HUMAN, ROBOT, Traffic
+
+    rng = np.random.default_rng(5)
+    B, N, dt, ell = 4, 8, 0.05, 5.0
+    kind = np.where(rng.random((B, N)) < 0.6, HUMAN, ROBOT)
+    lane = rng.integers(1, 4, (B, N))
+    p = np.cumsum(rng.uniform(8.0, 30.0, (B, N)), axis=1)
+    v = rng.uniform(20.0, 32.0, (B, N))
+    par = {"v0": rng.uniform(28, 36, (B, N)), "T": np.full((B, N), 1.5), "s0": np.full((B, N), 2.0),
+           "a_max": np.full((B, N), 1.4), "b_max": np.full((B, N), 2.0), "delta": np.full((B, N), 4.0),
+           "s_min": np.full((B, N), 10.0), "dv_th": rng.uniform(1.0, 3.0, (B, N)), "idm": kind == HUMAN}
+    core = Traffic(kind, lane, p, v, 3, ell, dt, par)
+    P, V, L, last = p.copy(), v.copy(), lane.copy(), np.full((B, N), -np.inf)
+    u = rng.uniform(-1.0, 1.0, (300, B, N))
+    changes = 0
+    for k in range(300):
+        t = k * dt
+        core.human_idm()
+        core.acc[:] = np.where(kind == HUMAN, core.f, u[k])
+        core.decide(t)
+        changes += core.apply(t + dt)
+        core.integrate()
+        core.observe()
+        for b in range(B):  # the reference, one trial at a time
+            def near(i, ln):
+                ahead = [j for j in range(N) if j != i and L[b, j] == ln and P[b, j] > P[b, i]]
+                behind = [j for j in range(N) if j != i and L[b, j] == ln and P[b, j] <= P[b, i]]
+                return (min(ahead, key=lambda j: P[b, j]) if ahead else -1,
+                        max(behind, key=lambda j: P[b, j]) if behind else -1)
+
+            def safe(i, ln):
+                front, back = near(i, ln)
+                return ((front < 0 or P[b, front] - P[b, i] - 10.0 >= 0) and (back < 0 or P[b, i] - P[b, back] - 10.0 >= 0))
+
+            acc = u[k, b].copy()
+            for i in range(N):
+                if kind[b, i] == HUMAN:
+                    front = near(i, L[b, i])[0]
+                    f = 1.4 * (1 - (V[b, i] / par["v0"][b, i]) ** 4)
+                    if front >= 0:
+                        s_star = 2.0 + V[b, i] * 1.5 + V[b, i] * (V[b, i] - V[b, front]) / (2 * np.sqrt(2.8))
+                        f -= 1.4 * (s_star / (P[b, front] - P[b, i] - ell)) ** 2
+                    acc[i] = f
+            proposals = []
+            for i in range(N):
+                if kind[b, i] != HUMAN or t - last[b, i] < 2.0 - 1e-9:
+                    continue
+                best, gain_best = None, -np.inf
+                for ln in (L[b, i] - 1, L[b, i] + 1):
+                    if 1 <= ln <= 3 and safe(i, ln):
+                        front = near(i, ln)[0]
+                        gain = (par["v0"][b, i] if front < 0 else V[b, front]) - V[b, i] - par["dv_th"][b, i]
+                        if gain >= 0 and gain > gain_best:
+                            best, gain_best = ln, gain
+                if best is not None:
+                    proposals.append((i, best))
+            for i, ln in proposals:
+                if safe(i, ln):
+                    L[b, i], last[b, i] = ln, t + dt
+            acc = np.where(V[b] + acc * dt < 0, -V[b] / dt, acc)
+            P[b], V[b] = P[b] + V[b] * dt + 0.5 * acc * dt * dt, V[b] + acc * dt
+        np.testing.assert_array_equal(core.lane, L)
+        np.testing.assert_allclose(core.p, P, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(core.v, V, rtol=0, atol=1e-9)
+    assert changes >= 3
 
 
 def _s1(horizon=5.0):

@@ -51,12 +51,21 @@ def test_a_trial_pair_shares_its_initial_state_and_noise():
     assert again.jerk_influence == trial.jerk_influence
 
 
-def test_results_do_not_depend_on_the_number_of_jobs():
+def test_results_do_not_depend_on_the_number_of_jobs_or_the_batch_size():
+    from dataclasses import replace
+
     config = AggressiveConfig(trials=4, horizon_s=4.0, seed=11)
     serial, s1 = run_study(config, jobs=1)
     parallel, s2 = run_study(config, jobs=2)
     assert [t.jerk_intended_influence for t in serial] == [t.jerk_intended_influence for t in parallel]
     assert s1["jerk"] == s2["jerk"] and s1["redrawn"] == s2["redrawn"]
+    for qp in ("c", "clarabel"):  # one batch of 4 against batches of 1 (each pair on its own)
+        one, _ = run_study(replace(config, qp=qp, batch=4))
+        each, _ = run_study(replace(config, qp=qp, batch=1))
+        for a, b in zip(one, each):
+            for condition in ("influence", "control"):
+                for key in ("a", "f", "gap"):
+                    np.testing.assert_array_equal(a.series[condition][key], b.series[condition][key])
 
 
 def test_the_paper_design_is_the_objective_file():
@@ -103,50 +112,42 @@ def test_flow_counterfactual_is_deterministic_and_collision_free():
     from cbfgen.studies.flow import draw_trial, run_counterfactual
 
     trial = draw_trial(np.random.default_rng(4))
-    a = run_counterfactual(trial, seed=9, horizon_s=20.0)
-    b = run_counterfactual(trial, seed=9, horizon_s=20.0)
+    (a,) = run_counterfactual([trial], [9], horizon_s=20.0)
+    (b,) = run_counterfactual([trial], [9], horizon_s=20.0)
     assert a == b and a["collisions"] == 0
     assert a["mean_speed_t0"] == pytest.approx(np.mean([c.v for c in trial.cars]))
 
 
-def test_flow_stepper_follows_the_simulators_rules():
-    """The flow study's list-based stepper against cbfgen.sim's World and lane-change rule
-    (numpy, the simulator's own code): the same lane changes at the same times, the same states."""
-    from cbfgen.model import SimulationSpec
-    from cbfgen.sim.lanes import apply_lane_changes, decide_lane_changes
-    from cbfgen.sim.world import ROBOT, World, idm_acceleration
-    from cbfgen.studies.flow import ELL, LANES, draw_trial
-    from cbfgen.studies.flow_sim import FlowSim, robot_idm
+def test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results(cache_dir):
+    """Trials 0 and 3 of seed 0 (influenced and counterfactual, 120 s) against the rows that the
+    flow study's own list-based stepper (cbfgen/studies/flow_sim.py, since deleted) gave before
+    the flow study moved onto the simulator core: tests/data/flow_golden_flow_sim.json."""
+    import json
 
-    trial = draw_trial(np.random.default_rng(0))  # six humans, many lane changes in 30 s
-    dt, steps = 0.01, 3000
-    fast = FlowSim(trial, noise_seed=11, horizon_s=steps * dt, dt=dt)
-    world = World.of_cars(trial.cars, LANES, ELL)
-    spec = SimulationSpec(horizon_s=steps * dt, incentive=True)
-    rng = np.random.default_rng(11)
-    robots, humans = np.flatnonzero(world.kind == ROBOT), world.human_idx
-    v0 = np.array([trial.cars[i].desired for i in robots])
-    events, u = [], [0.0] * fast.n
-    for k in range(steps):
-        leaders = world.leaders()
-        acc = np.zeros(world.n)
-        acc[humans] = world.human_accelerations(leaders) + rng.normal(0.0, 0.2, humans.size)
-        lead = leaders[robots]
-        gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - ELL, np.nan)
-        acc[robots] = np.clip(idm_acceleration(world.v[robots], v0, 1.5, 2.0, 1.4, 2.0, 4, gap,
-                                               np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)), -4, 2)
-        events += [(e.t, e.car, e.to_lane) for e in
-                   apply_lane_changes(world, decide_lane_changes(world, k * dt, spec), (k + 1) * dt)]
-        acc = np.where(world.v + acc * dt < 0.0, -world.v / dt, acc)
-        world.p, world.v = world.p + world.v * dt + 0.5 * acc * dt * dt, world.v + acc * dt
-        for r in fast.robots:
-            u[r] = robot_idm(fast, r, fast.desired[r])
-        fast.step(u)
-    assert len(events) >= 5
-    assert [(t, fast.names[i], new) for t, i, _, new in fast.changes] == events
-    assert fast.lane == list(world.lane)
-    assert np.allclose(fast.p, world.p, rtol=0, atol=1e-9) and np.allclose(fast.v, world.v, rtol=0, atol=1e-9)
-    assert list(fast.leader) == list(world.leaders())
+    from cbfgen.studies.flow import run_flow_trials
+    from conftest import REPO
+
+    golden = {row["trial"]: row for row in json.loads((REPO / "tests/data/flow_golden_flow_sim.json").read_text())}
+    for row in run_flow_trials((0, [0, 3], 120.0, cache_dir)):
+        want = golden[row["trial"]]
+        assert row["lane_changes"] == want["lane_changes"] > 50 and row["moved"] == want["moved"]
+        for key, value in want.items():
+            if isinstance(value, float):
+                assert row[key] == pytest.approx(value, abs=1e-9), key
+            elif isinstance(value, list):
+                np.testing.assert_allclose(row[key], value, rtol=0, atol=1e-9, err_msg=key)
+            else:
+                assert row[key] == value, key
+
+
+def test_flow_batches_do_not_change_a_trials_numbers(cache_dir):
+    """Trials in lockstep on one core give each trial what it gives alone, exactly."""
+    from cbfgen.studies.flow import run_flow_trials
+
+    together = run_flow_trials((2, [0, 1, 2], 15.0, cache_dir))
+    alone = run_flow_trials((2, [1], 15.0, cache_dir))
+    assert together[1] == alone[0]
+    assert together[0] != together[1]
 
 
 def _car(name, lane, p, v, desired, dv_th=3.0):
@@ -174,13 +175,13 @@ def test_flow_planner_brings_every_human_to_its_assigned_lane(cache_dir):
     from cbfgen.studies.flow import run_counterfactual, run_influence
 
     trial = _two_movers()
-    a = run_influence(trial, seed=3, horizon_s=40.0, cache_dir=cache_dir)
+    (a,) = run_influence([trial], [3], horizon_s=40.0, cache_dir=cache_dir)
     assert a["moved"] == 2 and a["skipped"] == 0 and a["collisions"] == 0
     assert a["in_assigned_lane"] == 1.0  # H2's two-lane move included
     assert a["done_at_s"] is not None and a["done_at_s"] < 30.0
     assert a["qp_steps"] > 0  # the generated C controller did it
-    assert a == run_influence(trial, seed=3, horizon_s=40.0, cache_dir=cache_dir)  # deterministic
-    alone = run_counterfactual(trial, seed=3, horizon_s=40.0)
+    assert [a] == run_influence([trial], [3], horizon_s=40.0, cache_dir=cache_dir)  # deterministic
+    (alone,) = run_counterfactual([trial], [3], horizon_s=40.0)
     assert alone["in_assigned_lane"] == 0.0 and alone["lane_changes"] == 0  # influence did it
     assert alone["mean_speed_t0"] == a["mean_speed_t0"]
 
@@ -194,12 +195,12 @@ def test_flow_planner_skips_and_counts_a_human_it_cannot_move(cache_dir, monkeyp
     # ahead of H1, which does not catch up within the run) can be moved.
     cars = (_car("R1", 1, -60.0, 28.0, 28.0), _car("H1", 2, 0.0, 38.0, 38.0), _car("R2", 2, -120.0, 28.0, 28.0),
             _car("R3", 3, 345.0, 28.0, 28.0), _car("H2", 3, 300.0, 28.0, 28.0))
-    a = run_influence(FlowTrial(cars, {"H1": 1, "H2": 2}), seed=1, horizon_s=25.0, cache_dir=cache_dir)
+    (a,) = run_influence([FlowTrial(cars, {"H1": 1, "H2": 2})], [1], horizon_s=25.0, cache_dir=cache_dir)
     assert a["skipped"] == a["skipped_no_robot"] == 1 and a["moved"] == 1
     assert a["done_at_s"] is not None and a["done_at_s"] < 20.0
     # A move that takes longer than the budget is skipped as a timeout, and the next human goes on.
     monkeypatch.setattr(flow_planner, "STEP_BUDGET_S", 0.5)
-    b = run_influence(_two_movers(), seed=3, horizon_s=10.0, cache_dir=cache_dir)
+    (b,) = run_influence([_two_movers()], [3], horizon_s=10.0, cache_dir=cache_dir)
     assert b["skipped_timeout"] == 2 and b["moved"] == 0 and b["done_at_s"] < 2.0
 
 
@@ -213,7 +214,7 @@ def test_a_human_changing_lanes_back_and_forth_cannot_hold_the_planner(cache_dir
     draw_seed, noise_seed = np.random.SeedSequence([0, 12]).generate_state(2)
     trial = draw_trial(np.random.default_rng(draw_seed))
     assert trial.assigned["H1"] == 3 and trial.cars[[c.name for c in trial.cars].index("H1")].lane == 1
-    a = run_influence(trial, int(noise_seed), horizon_s=60.0, cache_dir=cache_dir)
+    (a,) = run_influence([trial], [int(noise_seed)], horizon_s=60.0, cache_dir=cache_dir)
     assert a["skipped_timeout"] >= 1
     assert a["done_at_s"] is not None and a["done_at_s"] <= 2 * flow_planner.STEP_BUDGET_S * len(trial.assigned)
     assert a["turns"] == a["moved"] + a["skipped"] + a["unfinished"]

@@ -29,9 +29,13 @@ class CbfController:
         Generated code used for A and b.
     cache_dir : path, optional
         cbfgen's compile cache.
+    qp : {"clarabel", "c"}
+    x : (3N,) float64 array, optional
+        The state vector to read (C-contiguous; a row of a batch's state matrix).
     """
 
-    def __init__(self, scenario: Scenario, backend: str = "c", cache_dir=None, qp: str = "clarabel"):
+    def __init__(self, scenario: Scenario, backend: str = "c", cache_dir=None, qp: str = "clarabel",
+                 x: np.ndarray | None = None):
         if qp not in ("clarabel", "c") or (qp == "c" and backend != "c"):
             raise ValueError("qp must be 'clarabel', or 'c' with the C backend")
         self.scenario = scenario
@@ -44,7 +48,8 @@ class CbfController:
         self.nu = len(base.control_symbols())
         self.nc = len(base.constraints)
         self.qp = CbfQp(self.nu, self.nc, base.limits, base.dt)
-        self.x = np.zeros(3 * len(base.cars))
+        # x may be a row of a batch's state matrix, which the core fills for every trial at once.
+        self.x = np.zeros(3 * len(base.cars)) if x is None else x
         self.theta = np.array([p.default for p in base.params], dtype=float)
         self.A = np.zeros(self.nc * self.nu)
         self.b = np.zeros(self.nc)

@@ -58,8 +58,8 @@ def stop_not_reverse(v: np.ndarray, acc: np.ndarray, dt: float) -> np.ndarray:
 
 
 class BuiltinEngine:
-    """cbfgen's integrator: lane changes applied in car order (each re-checked, DESIGN §2),
-    then p ← p + v Δt + a Δt²/2 and v ← v + a Δt for every car."""
+    """cbfgen's integrator, the simulator core's: lane changes applied in car order (each
+    re-checked, DESIGN §2), then p ← p + v Δt + a Δt²/2 and v ← v + a Δt for every car."""
 
     name = "builtin"
     rule_lane_changes = True
@@ -70,12 +70,12 @@ class BuiltinEngine:
 
     def step(self, world: World, acc: np.ndarray, proposals: list[tuple[int, int]], t: float,
              dt: float, human_noise: np.ndarray | None = None) -> list[LaneChangeEvent]:
-        # acc already holds the humans' noise. Lane changes decided at t take effect, like the accelerations, from t + dt.
-        events = apply_lane_changes(world, proposals, t + dt)
-        acc = stop_not_reverse(world.v, acc, dt)
-        world.p = world.p + world.v * dt + 0.5 * acc * dt * dt
-        world.v = world.v + acc * dt
-        world.a = acc
+        # acc already holds the humans' noise. Lane changes decided at t take effect, like the
+        # accelerations, from t + dt. The motion is the core's (cars stop, never reverse).
+        events = apply_lane_changes(world, proposals, t + dt) if proposals else []
+        if acc is not world.acc:
+            world.acc[:] = acc
+        world.traffic.integrate()
         return events
 
     def info(self) -> dict:

@@ -1,9 +1,11 @@
 """One closed-loop run: the two-phase tick of DESIGN §2 with the controller of §4.
 
-Each tick, every car decides on the state at t (humans: IDM and the lane-change rule; robots:
-the CBF-QP, or their nominal behaviour; background: constant speed), then the world steps:
-accelerations are integrated, lane changes applied in car order, leaders recomputed and
-collisions counted. Every random draw comes from one ``numpy.random.Generator(seed)``.
+Each tick, every car decides on the state at t (humans: their model and the lane-change rule;
+robots: the CBF-QP, or their nominal behaviour, :mod:`.policy`; background: constant speed),
+then the world steps: accelerations are integrated, lane changes applied in car order, leaders
+recomputed and collisions counted (the rules are the simulator core's, :mod:`.core`; the engine
+moves the world, :mod:`.engine`). What the run logs is :mod:`.log`. Every random draw comes
+from one ``numpy.random.Generator(seed)``.
 """
 from __future__ import annotations
 
@@ -15,17 +17,14 @@ import numpy as np
 
 from ..dsl import Scenario
 from ..errors import ObjectiveError
-from ..model import IDM
 from .config import NoiseConfig, RunOptions
 from .controller import CbfController
 from .engine import BuiltinEngine, Engine
-from .lanes import decide_lane_changes
-from .world import BACKGROUND, HUMAN, ROBOT, LaneChangeEvent, World, idm_acceleration
+from .batch import BatchRun
+from .policy import MODE_CODES
+from .world import BACKGROUND, HUMAN, LaneChangeEvent, World
 
-__all__ = ["simulate", "SimulationResult", "SimulationError", "MODE_CODES"]
-
-#: How the robots' controls of a step were obtained (the ``mode`` column of the log).
-MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4}
+__all__ = ["simulate", "simulate_batch", "SimulationResult", "SimulationError", "MODE_CODES", "draw_human_params", "NoiseStream"]
 
 
 class SimulationError(ObjectiveError):
@@ -57,41 +56,59 @@ class SimulationResult:
     files: dict = field(default_factory=dict)  # the engine's input files worth keeping (name -> text)
 
 
-def _draw_human_params(world: World, noise: NoiseConfig, rng: np.random.Generator) -> None:
-    """Perturb each human's true IDM parameters once (the controller keeps the nominal ones)."""
-    H = world.humans
-    for i in np.flatnonzero(world.kind == HUMAN):
-        H.s0[i] += rng.normal(0.0, noise.s0)
-        H.v0[i] += rng.normal(0.0, noise.v0)
-        H.a_max[i] = max(H.a_max[i] + rng.normal(0.0, noise.a_max), 0.1)
-        H.b_max[i] = max(H.b_max[i] + rng.normal(0.0, noise.b_max), 0.1)
-        H.T[i] = max(H.T[i] + rng.normal(0.0, noise.T), 0.1)
-        H.s0[i] = max(H.s0[i], 0.0)
+def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> None:
+    """Perturb each human's true IDM parameters once, in place (the controller keeps the
+    nominal ones): s0, v0, a_max, b_max, T per human in car order, then clipped."""
+    for i in humans:
+        params["s0"][i] += rng.normal(0.0, noise.s0)
+        params["v0"][i] += rng.normal(0.0, noise.v0)
+        params["a_max"][i] = max(params["a_max"][i] + rng.normal(0.0, noise.a_max), 0.1)
+        params["b_max"][i] = max(params["b_max"][i] + rng.normal(0.0, noise.b_max), 0.1)
+        params["T"][i] = max(params["T"][i] + rng.normal(0.0, noise.T), 0.1)
+        params["s0"][i] = max(params["s0"][i], 0.0)
 
 
-def _check_initial_state(scenario: Scenario) -> None:
-    for car in scenario.build().cars:
+class NoiseStream:
+    """The acceleration noise of a run, N(0, σ) per human (then per background car, with
+    ``background``) per step, drawn from ``rng`` in blocks of steps: the same numbers, in the
+    same order, as drawing step by step."""
+
+    BLOCK_STEPS = 1024
+
+    def __init__(self, rng: np.random.Generator, sd: float, width: int, steps: int):
+        self.rng, self.sd, self.width, self.steps = rng, sd, width, steps
+        self._block, self._first = np.empty((0, width)), 0
+
+    def row(self, k: int) -> np.ndarray:
+        """The draws of step k (steps are read in order)."""
+        if k - self._first >= len(self._block):
+            self._first = k
+            self._block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.width))
+        return self._block[k - self._first]
+
+
+def _check_initial_state(objective) -> None:
+    for car in objective.cars:
         if car.p is None or car.v is None:
             raise ObjectiveError(f"car {car.name} has no initial position and speed: give p= and v=", car.where)
         if car.v < 0:
             raise ObjectiveError(f"car {car.name} starts with a negative speed", car.where)
 
 
-#: The robots' nominal driver (DESIGN §7: IDM with the normal parameters), built once.
-_NORMAL_IDM = IDM.normal()
-
-
-def _robot_nominal(world: World, robots: np.ndarray, leaders: np.ndarray, behaviour: str,
-                   v_initial: np.ndarray, limits) -> np.ndarray:
-    if behaviour == "hold":
-        return np.zeros(len(robots))
-    idm = _NORMAL_IDM
-    lead = leaders[robots]
-    gap = np.where(lead >= 0, world.p[np.maximum(lead, 0)] - world.p[robots] - world.ell, np.nan)
-    v_lead = np.where(lead >= 0, world.v[np.maximum(lead, 0)], np.nan)
-    u = idm_acceleration(world.v[robots], v_initial, idm.T, idm.s0, idm.a_max, idm.b_max,
-                         idm.delta, gap, v_lead)
-    return np.clip(u, limits.a_min, limits.a_max)  # a robot stays within its own limits
+def _checked(scenario: Scenario, options: RunOptions):
+    spec = scenario.simulation
+    if spec is None:
+        raise ObjectiveError(f"scenario {scenario.name!r} does not say how to simulate it: add "
+                             "sc.simulate(horizon=..., targets=...)", scenario.where)
+    objective = scenario.build()
+    _check_initial_state(objective)
+    horizon = spec.horizon_s if options.horizon_s is None else float(options.horizon_s)
+    if not np.isfinite(horizon) or horizon <= 0:
+        raise ObjectiveError(f"the horizon must be positive, got {horizon}")
+    if int(round(horizon / objective.dt)) < 1:
+        raise ObjectiveError(f"the horizon {horizon:g} s is shorter than one step of the scenario "
+                             f"(dt = {objective.dt:g} s)")
+    return spec, objective, horizon
 
 
 def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=None,
@@ -106,29 +123,66 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     SimulationError
         When a car's state becomes NaN or infinite (the step and car are named).
     """
-    spec = scenario.simulation
-    if spec is None:
-        raise ObjectiveError(f"scenario {scenario.name!r} does not say how to simulate it: add "
-                             "sc.simulate(horizon=..., targets=...)", scenario.where)
-    _check_initial_state(scenario)
-    horizon = spec.horizon_s if options.horizon_s is None else float(options.horizon_s)
-    if not np.isfinite(horizon) or horizon <= 0:
-        raise ObjectiveError(f"the horizon must be positive, got {horizon}")
-    if int(round(horizon / scenario.build().dt)) < 1:
-        raise ObjectiveError(f"the horizon {horizon:g} s is shorter than one step of the scenario "
-                             f"(dt = {scenario.build().dt:g} s)")
-    objective = scenario.build()
-    world = World.from_objective(objective)
-    rng = np.random.default_rng(options.seed)
-    if options.noise is not None:
-        _draw_human_params(world, options.noise, rng)
-        world.prepare()
+    spec, objective, horizon = _checked(scenario, options)
+    world = World.from_objective(objective, spec)
+    _check_models(objective, world)
     engine = _engine(options, objective, scenario.name, horizon, dict(spec.targets))
-    engine.start(world)
+    rng = np.random.default_rng(options.seed)
     try:
-        return _run(scenario, options, objective, world, rng, engine, spec, horizon, progress, cache_dir)
+        streams = _noise([world], [rng], options, int(round(horizon / objective.dt)))
+        engine.start(world)
+        return _run(scenario, objective, spec, [world], streams, options, engine, horizon, progress, cache_dir)[0]
     finally:
         engine.close()
+
+
+def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], positions: list[dict] | None = None,
+                   speeds: list[dict] | None = None, cache_dir=None) -> list[SimulationResult]:
+    """Run ``len(seeds)`` trials of ``scenario`` in lockstep on the built-in engine: trial k
+    with ``RunOptions(seed=seeds[k])`` (otherwise ``options``) from the initial positions and
+    speeds ``positions[k]``, ``speeds[k]`` (by car name; default the declared ones). Each
+    result equals ``simulate`` of that trial alone (the same draws from the same seed)."""
+    if options.engine != "builtin":
+        raise ObjectiveError("batched trials run on the built-in engine only")
+    if not seeds:
+        raise ObjectiveError("a batch needs at least one trial")
+    spec, objective, horizon = _checked(scenario, options)
+    worlds = World.from_objective(objective, spec, trials=len(seeds))
+    worlds = worlds if isinstance(worlds, list) else [worlds]
+    _check_models(objective, worlds[0])
+    traffic = worlds[0].traffic
+    for b, world in enumerate(worlds):
+        for what, values in (("p", positions), ("v", speeds)):
+            for name, value in ((values or [{}] * len(seeds))[b]).items():
+                getattr(traffic, what)[b, world.names.index(name)] = float(value)
+    if positions:
+        traffic.observe()
+    streams = _noise(worlds, [np.random.default_rng(s) for s in seeds], options, int(round(horizon / objective.dt)))
+    results = _run(scenario, objective, spec, worlds, streams, options, BuiltinEngine(), horizon, False, cache_dir)
+    for result, seed in zip(results, seeds):
+        result.summary["seed"] = int(seed)
+    return results
+
+
+def _noise(worlds: list[World], rngs, options: RunOptions, steps: int):
+    """Each trial's parameter draws (made now, in place) and acceleration noise stream."""
+    if options.noise is None:
+        return None
+    streams = []
+    for world, rng in zip(worlds, rngs):
+        draw_human_params(world.params, world.human_idx, options.noise, rng)
+        width = world.human_idx.size + (int(np.sum(world.kind == BACKGROUND)) if options.noise.background else 0)
+        streams.append(NoiseStream(rng, options.noise.accel, width, steps))
+    worlds[0].prepare()
+    return streams
+
+
+def _check_models(objective, world: World) -> None:
+    for i in world.human_idx:
+        if i not in world.idm_humans:
+            car = objective.cars[i]
+            raise ObjectiveError(f"human {car.name} drives by its {car.model.type_name} model, which the "
+                                 "simulator cannot evaluate yet; use an IDM human", car.where)
 
 
 def _engine(options: RunOptions, objective, name: str, horizon: float, objective_targets: dict) -> Engine:
@@ -148,130 +202,51 @@ def _engine(options: RunOptions, objective, name: str, horizon: float, objective
     raise ObjectiveError(f"unknown engine {options.engine!r}: use builtin or sumo")
 
 
-def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, engine: Engine, spec,
-         horizon: float, progress, cache_dir) -> SimulationResult:
-    dt = objective.dt
-    steps = int(round(horizon / dt))
-    n = world.n
-    robots = np.flatnonzero(world.kind == ROBOT)
-    humans = np.flatnonzero(world.kind == HUMAN)
-    backgrounds = np.flatnonzero(world.kind == BACKGROUND)
-    v_initial = world.v[robots].copy()
-    normal_v0 = np.full(robots.size, IDM.normal().v0)
-    controller = CbfController(scenario, options.generated, cache_dir, qp=options.qp)
-    nc = controller.nc
-    log_p, log_v, log_a, log_lane = (np.empty((steps + 1, n)) for _ in range(4))
-    log_f = np.full((steps + 1, n), np.nan)  # the humans' intended (model, noise-free) accelerations
-    log_psi = np.empty((steps + 1, nc))
-    log_u = np.empty((steps, robots.size))
-    mode = np.empty(steps, dtype=int)
-    events: list[LaneChangeEvent] = []
-    leaders = world.leaders()
-    controller.update_topology(world, leaders)
-
-    def record(k: int) -> None:
-        log_p[k], log_v[k], log_a[k], log_lane[k] = world.p, world.v, world.a, world.lane
-        controller.load_state(world)
-        log_psi[k] = controller.psi()
-
-    record(0)
-    met_at = None if not (log_psi[0] >= 0).all() else 0.0
-    objective_met_at = met_at if met_at is not None and _targets_reached(world, spec) else None
-    handed_over_at = None
-    colliding: set[tuple[int, int]] = set()  # unordered pairs of cars overlapping in a lane
-    collisions = infeasible = fallbacks = 0
-    collision_log: list[dict] = []
-    max_slack = 0.0
+def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, options: RunOptions, engine: Engine,
+         horizon: float, progress, cache_dir) -> list[SimulationResult]:
+    steps = int(round(horizon / objective.dt))
+    noise_background = options.noise is not None and options.noise.background
+    run = BatchRun(scenario, objective, worlds, streams, noise_background, options.influence, options.baseline,
+                   options.generated, options.qp, steps, engine, spec, cache_dir)
+    run.start()
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(steps, show, scenario.name)
     started = time.perf_counter()
-    controller_s = engine_s = 0.0  # where the wall time goes (summary.json)
-    # A state that overflows is reported by _check_finite with its step and car, not a warning.
+    # A state that overflows is reported with its step and car, not a warning.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for k in range(steps):
-            t = k * dt
-            # Phase 1: every car decides on the state at t.
-            acc = np.zeros(n)
-            acc[humans] = log_f[k, humans] = world.human_accelerations(leaders)
-            human_noise = None
-            if options.noise is not None:
-                human_noise = rng.normal(0.0, options.noise.accel, humans.size)
-                acc[humans] += human_noise
-                if options.noise.background and backgrounds.size:
-                    acc[backgrounds] += rng.normal(0.0, options.noise.accel, backgrounds.size)
-            proposals = decide_lane_changes(world, t, spec) if engine.rule_lane_changes else []
-            if not options.influence and options.baseline == "idm":
-                u = _robot_nominal(world, robots, leaders, "idm", normal_v0, objective.limits)
-                mode[k] = MODE_CODES["nominal"]
-            elif not options.influence:
-                u, mode[k] = np.zeros(robots.size), MODE_CODES["hold"]
-            elif handed_over_at is not None:
-                u = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits)
-                mode[k] = MODE_CODES["nominal"]
-            else:
-                # J = ‖u − u_nom‖² toward the robots' nominal driver: IDM, normal parameters
-                u_nom = (_robot_nominal(world, robots, leaders, "idm", normal_v0, objective.limits)
-                         if objective.cost == "nominal" else None)
-                tic = time.perf_counter()
-                result = controller.control(world.v[robots], u_nom)  # at the state loaded by record()
-                controller_s += time.perf_counter() - tic
-                if result is None:  # no robot can act in this topology, or a collision
-                    u, mode[k] = _robot_nominal(world, robots, leaders, spec.after, v_initial, objective.limits), MODE_CODES["fallback"]
-                    fallbacks += 1
-                else:
-                    u, mode[k] = result.u, MODE_CODES[result.mode]
-                    infeasible += result.mode != "hard"
-                    fallbacks += result.mode == "fallback"
-                    if result.mode == "relaxed":
-                        max_slack = max(max_slack, result.max_slack)
-            acc[robots] = log_u[k] = u
-            # Phase 2: the world steps (the engine applies the lane changes decided at t in car
-            # order, each re-checked, DESIGN §2; with SUMO, SUMO drives the humans).
-            tic = time.perf_counter()
-            events.extend(engine.step(world, acc, proposals, t, dt, human_noise))
-            engine_s += time.perf_counter() - tic
-            order = world.lane_order()  # one sort for the leaders and the collision check
-            new_leaders = world.leaders(order)
-            if not np.array_equal(new_leaders, leaders):  # a lane change, or cars passing through
-                controller.update_topology(world, new_leaders)
-            leaders = new_leaders
-            _check_finite(world, k + 1, t + dt)
-            now = world.colliding_pairs(order)
-            for first, second in sorted(now - colliding):
-                collision_log.append({"t": round(t + dt, 6), "cars": [world.names[first], world.names[second]],
-                                      "lane": int(world.lane[first])})
-            collisions += len(now - colliding)
-            colliding = now
-            record(k + 1)
-            holds = bool((log_psi[k + 1] >= 0).all())
-            if met_at is None and holds:
-                met_at = t + dt
-            if objective_met_at is None and holds and _targets_reached(world, spec):
-                objective_met_at = t + dt
-                if spec.after != "continue":
-                    handed_over_at = t + dt
+            run.step(k)
             bar.update(1)
     bar.close()
-    wall = time.perf_counter() - started
+    wall = (time.perf_counter() - started) / len(worlds)
+    return [_result(scenario, options, objective, engine, spec, horizon, steps, run, b, wall)
+            for b in range(len(worlds))]
+
+
+def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: int, wall: float) -> SimulationResult:
+    dt = objective.dt
+    log, policy, controller, world = run.logs[b], run.policies[b], run.controllers[b], run.worlds[b]
     result = SimulationResult(
         name=scenario.name, t=np.arange(steps + 1) * dt, names=world.names,
-        kinds=[c.kind.value for c in objective.cars], p=log_p, v=log_v, a=log_a, lane=log_lane,
-        psi=log_psi, constraint_names=[c.name for c in objective.constraints], mode=mode, f=log_f,
-        lane_changes=events, psi_exprs=_psi_with_defaults(objective), targets=dict(spec.targets),
-        ell=objective.ell, u=log_u, files=engine.files(),
+        kinds=[c.kind.value for c in objective.cars], p=log.p, v=log.v, a=log.a, lane=log.lane,
+        psi=log.psi, constraint_names=[c.name for c in objective.constraints], mode=log.mode, f=log.f,
+        lane_changes=log.events, psi_exprs=_psi_with_defaults(objective), targets=dict(spec.targets),
+        ell=objective.ell, u=log.u, files=engine.files(),
     )
+    met_at, objective_met_at, handed_over_at = log.met_at, log.objective_met_at, policy.handed_over_at
+    batched_c = options.qp == "c" and run.B > 1  # control_batch reports no slack
     result.summary = {
         "scenario": scenario.name,
         "objective_met": objective_met_at is not None,
         "met_at_s": None if met_at is None else round(met_at, 6),
         "objective_met_at_s": None if objective_met_at is None else round(objective_met_at, 6),
         "handed_over_at_s": None if handed_over_at is None else round(handed_over_at, 6),
-        "lane_changes": [{"car": e.car, "t": round(e.t, 6), "from": e.from_lane, "to": e.to_lane} for e in events],
-        "collisions": collisions,
-        "collision_events": collision_log,
-        "infeasible_steps": int(infeasible),
-        "fallback_steps": int(fallbacks),
-        "max_slack": max_slack,
+        "lane_changes": [{"car": e.car, "t": round(e.t, 6), "from": e.from_lane, "to": e.to_lane} for e in log.events],
+        "collisions": log.collisions,
+        "collision_events": log.collision_events,
+        "infeasible_steps": int(policy.infeasible),
+        "fallback_steps": int(policy.fallbacks),
+        "max_slack": None if batched_c else policy.max_slack,
         "steps": steps,
         "dt": dt,
         "horizon_s": horizon,
@@ -283,8 +258,9 @@ def _run(scenario: Scenario, options: RunOptions, objective, world: World, rng, 
         "qp": options.qp,
         "compiled_topologies": controller.compiles,
         "wall_s": round(wall, 3),
-        "controller_s": round(controller_s, 4),  # A, b and the QP, every step
-        "engine_s": round(engine_s, 4),  # phase 2: the built-in integrator, or SUMO through its API
+        "controller_s": round(float(run.controller_s[b]), 4),  # A, b and the QP, every step
+        "engine_s": round(run.engine_s / run.B, 4),  # phase 2: the built-in integrator, or SUMO through its API
+        "trials_in_batch": run.B,
         **engine.info(),
     }
     return result
@@ -295,17 +271,6 @@ def _psi_with_defaults(objective) -> list:
 
     defaults = {real_symbol(p.name): p.default for p in objective.params}
     return [c.psi.xreplace(defaults) for c in objective.constraints]
-
-
-def _targets_reached(world: World, spec) -> bool:
-    return all(world.lane[world.names.index(h)] == lane for h, lane in spec.targets.items())
-
-
-def _check_finite(world: World, step: int, t: float) -> None:
-    bad = ~(np.isfinite(world.p) & np.isfinite(world.v))
-    if bad.any():
-        car = world.names[int(np.flatnonzero(bad)[0])]
-        raise SimulationError(f"step {step} (t = {t:.2f} s): car {car} has a NaN or infinite state")
 
 
 class _NoBar:

@@ -1,70 +1,41 @@
-"""The numeric world: cars on lanes, leaders, the human IDM, lane changes, collisions.
+"""One run's world: the cars of an objective on the simulator core (:mod:`.core`), B = 1.
 
-Arrays are indexed by car in declaration order. Positions are centres along the lane (m); a
-car's bumper gap to its leader is p_leader − p − ℓ.
+:class:`World` names the cars and gives 1-D views (by car, in declaration order) of the core's
+(1, N) arrays, which every engine and the controller read and write in place. The rules
+themselves — leaders, IDM, lane changes, motion, collisions — are the core's.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
 from ..model import IDM, Kind, LaneChange
 from ..objective import Objective
+from .core import ABSENT, BACKGROUND, HUMAN, ROBOT, Traffic, idm_acceleration
 
-__all__ = ["World", "HumanParams", "idm_acceleration", "LaneChangeEvent"]
+__all__ = ["World", "CarSpec", "LaneChangeEvent", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT"]
 
-ROBOT, HUMAN, BACKGROUND = 0, 1, 2
 _KIND_CODE = {Kind.ROBOT: ROBOT, Kind.HUMAN: HUMAN, Kind.BACKGROUND: BACKGROUND}
-
-
-def _power(x: np.ndarray, delta) -> np.ndarray:
-    """x**delta; δ = 4 (every IDM here) as two squarings, much cheaper than pow. A plain number
-    is checked directly: the array check costs more than the squarings."""
-    if (delta == 4) if isinstance(delta, (int, float)) else np.all(np.asarray(delta) == 4):
-        x = x * x
-        return x * x
-    return x ** delta
-
-
-def idm_acceleration(v, v0, T, s0, a_max, b_max, delta, gap=None, v_lead=None):
-    """DESIGN §2's IDM, numerically; ``gap=None`` (or NaN entries) means no leader."""
-    v = np.asarray(v, dtype=float)
-    free = a_max * (1.0 - _power(v / v0, delta))
-    if gap is None:
-        return free
-    gap, v_lead = np.asarray(gap, dtype=float), np.asarray(v_lead, dtype=float)
-    # No leader: an infinite gap, so the interaction term is exactly 0 (no masks, no copies).
-    none = np.isnan(gap)
-    gap, v_lead = np.where(none, np.inf, gap), np.where(none, v, v_lead)
-    s_star = s0 + v * T + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b_max))
-    return free - a_max * (s_star / gap) ** 2
-
-
-@dataclass
-class HumanParams:
-    """The humans' true IDM parameters (possibly noisy), one entry per car (NaN if not human)."""
-
-    v0: np.ndarray
-    T: np.ndarray
-    s0: np.ndarray
-    a_max: np.ndarray
-    b_max: np.ndarray
-    delta: np.ndarray
-    s_min: np.ndarray
-    dv_th: np.ndarray
+#: The true-parameter names of a human (DESIGN §2 IDM, then its lane-change rule).
+HUMAN_PARAMS = ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")
 
 
 @dataclass(frozen=True)
-class _CarRecord:
+class CarSpec:
+    """What the world needs of a car: for humans their IDM parameters (the true ones; a
+    non-IDM human has ``idm=None`` and gets its acceleration from generated code) and their
+    lane-change rule."""
+
     name: str
     kind: Kind
     lane: int
     p: float
     v: float
-    idm: IDM | None
-    s_min: float
-    dv_th: float
+    idm: IDM | None = None
+    s_min: float = LaneChange().s_min
+    dv_th: float = LaneChange().dv_th
 
 
 @dataclass(frozen=True)
@@ -75,142 +46,101 @@ class LaneChangeEvent:
     to_lane: int
 
 
-@dataclass
+def human_parameter_arrays(cars) -> dict[str, np.ndarray]:
+    """The (N,) arrays of :data:`HUMAN_PARAMS` and ``idm`` for cars of :class:`CarSpec` shape
+    (NaN where a car is not a human or not an IDM human)."""
+    out = {k: np.full(len(cars), np.nan) for k in HUMAN_PARAMS}
+    out["idm"] = np.zeros(len(cars), dtype=bool)
+    for i, car in enumerate(cars):
+        if car.kind is not Kind.HUMAN:
+            continue
+        out["s_min"][i], out["dv_th"][i] = car.s_min, car.dv_th
+        if car.idm is not None:
+            for name, value in car.idm.parameter_defaults().items():
+                out[name][i] = value
+            out["delta"][i] = car.idm.delta
+            out["idm"][i] = True
+    return out
+
+
 class World:
-    """State of every car; :meth:`leaders` and :meth:`lane_neighbours` read it."""
+    """The state of every car of one run.
 
-    names: list[str]
-    kind: np.ndarray
-    lane: np.ndarray
-    p: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    lanes: int
-    ell: float
-    humans: HumanParams
-    last_change: np.ndarray = field(default=None)
+    Attributes
+    ----------
+    names : list of str
+    kind, lane : (N,) int arrays
+    p, v, a, last_change : (N,) float arrays (views of :attr:`traffic`'s arrays)
+    traffic : Traffic
+        The core, with one trial.
+    """
 
-    @classmethod
-    def of_cars(cls, cars, lanes: int, ell: float) -> "World":
-        """A world from cars with ``name``, ``kind``, ``lane``, ``p``, ``v`` and, for humans,
-        ``idm`` (an :class:`IDM`), ``s_min`` and ``dv_th`` (their lane-change rule)."""
-        n = len(cars)
-        nan = np.full(n, np.nan)
-        params = HumanParams(*(nan.copy() for _ in range(8)))
-        for i, car in enumerate(cars):
-            if car.kind is Kind.HUMAN:
-                for name, value in car.idm.parameter_defaults().items():
-                    getattr(params, name)[i] = value
-                params.delta[i] = car.idm.delta
-                params.s_min[i], params.dv_th[i] = car.s_min, car.dv_th
-        world = cls(
-            names=[c.name for c in cars],
-            kind=np.array([_KIND_CODE[c.kind] for c in cars]),
-            lane=np.array([c.lane for c in cars]),
-            p=np.array([c.p for c in cars], dtype=float),
-            v=np.array([c.v for c in cars], dtype=float),
-            a=np.zeros(n),
-            lanes=lanes,
-            ell=ell,
-            humans=params,
-            last_change=np.full(n, -np.inf),
-        )
-        world.prepare()
-        return world
+    def __init__(self, names: list[str], traffic: Traffic, b: int = 0):
+        self.names, self.traffic, self.b = list(names), traffic, b
+        self.lanes, self.ell = traffic.lanes, traffic.ell
+        t = traffic
+        self.kind, self.lane, self.p, self.v, self.a = t.kind[b], t.lane[b], t.p[b], t.v[b], t.a[b]
+        self.last_change, self.acc = t.last_change[b], t.acc[b]
+        self.human_idx = np.flatnonzero(self.kind == HUMAN)
+        #: the humans the core drives by IDM; the others take their f from generated code
+        self.idm_humans = np.flatnonzero(t.idm[b].astype(bool) & (self.kind == HUMAN))
 
     @classmethod
-    def from_objective(cls, objective: Objective) -> "World":
+    def of_cars(cls, cars, lanes: int, ell: float, dt: float = 0.01, incentive: bool = True,
+                targets: dict[str, int] | None = None, lane_change_interval_s: float = 2.0,
+                trials: int = 1) -> list["World"]:
+        """``trials`` worlds of the same cars (:class:`CarSpec`) on one core, one per trial."""
+        kind = np.array([[_KIND_CODE[c.kind] for c in cars]] * trials)
+        target = np.array([[(targets or {}).get(c.name, 0) for c in cars]] * trials)
+        params = {k: np.tile(v, (trials, 1)) for k, v in human_parameter_arrays(cars).items()}
+        traffic = Traffic(kind, [[c.lane for c in cars]] * trials, [[c.p for c in cars]] * trials,
+                          [[c.v for c in cars]] * trials, lanes, ell, dt, params, incentive=incentive,
+                          target=target, lane_change_interval_s=lane_change_interval_s)
+        return [cls([c.name for c in cars], traffic, b) for b in range(trials)]
+
+    @classmethod
+    def from_objective(cls, objective: Objective, spec=None, trials: int = 1) -> "World | list[World]":
+        """The objective's cars at their declared initial state (humans with their declared,
+        nominal parameters; ``spec``, a SimulationSpec, gives the lane-change setting); with
+        ``trials`` > 1, that many worlds on one core (a list)."""
         cars = []
         for car in objective.cars:
-            if car.kind is Kind.HUMAN and not isinstance(car.model, IDM):
-                raise ValueError(f"the simulator drives humans with IDM; {car.name} has {car.model.type_name}")
             rule = car.lane_change or LaneChange()
-            cars.append(_CarRecord(car.name, car.kind, car.lane, car.p, car.v, car.model, rule.s_min, rule.dv_th))
-        return cls.of_cars(cars, objective.lanes, objective.ell)
+            idm = car.model if isinstance(car.model, IDM) else None
+            cars.append(CarSpec(car.name, car.kind, car.lane, car.p, car.v, idm, rule.s_min, rule.dv_th))
+        options = {} if spec is None else dict(incentive=spec.incentive, targets=dict(spec.targets),
+                                               lane_change_interval_s=spec.lane_change_interval_s)
+        worlds = cls.of_cars(cars, objective.lanes, objective.ell, objective.dt, trials=trials, **options)
+        return worlds[0] if trials == 1 else worlds
 
     @property
     def n(self) -> int:
         return len(self.names)
 
+    @property
+    def params(self) -> dict[str, np.ndarray]:
+        """The humans' true parameters by name, (N,) views (change them, then :meth:`prepare`)."""
+        return {k: v[self.b] for k, v in self.traffic.params.items()}
+
+    @property
+    def humans(self) -> SimpleNamespace:
+        """The same parameters as attributes (``world.humans.v0[i]``)."""
+        return SimpleNamespace(**self.params)
+
     def prepare(self) -> None:
-        """Cache the humans' parameters as arrays over the humans (call after any change to
-        :attr:`humans`, e.g. the noise draws)."""
-        h = self.human_idx = np.flatnonzero(self.kind == HUMAN)
-        H = self.humans
-        self._v0, self._T, self._s0, self._a_max = H.v0[h], H.T[h], H.s0[h], H.a_max[h]
-        # One δ for all (4 in every IDM here): a number, so _power skips its array check.
-        self._delta = float(H.delta[h][0]) if h.size and np.all(H.delta[h] == H.delta[h][0]) else H.delta[h]
-        self._root = 2.0 * np.sqrt(H.a_max[h] * H.b_max[h])
-        self._followers_key = None
+        """Re-read the parameters after a change (the noise draws)."""
+        self.traffic.prepare()
 
-    def lane_order(self) -> np.ndarray:
-        """The cars by lane, then front to back (what :meth:`leaders` and
-        :meth:`colliding_pairs` read; pass it to both when the state has not changed)."""
-        return np.lexsort((-self.p, self.lane))
+    def observe(self) -> bool:
+        """Leaders and collisions after the state changed; True when a leader changed."""
+        return bool(self.traffic.observe())
 
-    def leaders(self, order: np.ndarray | None = None) -> np.ndarray:
-        """Index of each car's leader (nearest car ahead in its lane), −1 for none."""
-        order = self.lane_order() if order is None else order
-        in_lane = self.lane[order]
-        same = in_lane[1:] == in_lane[:-1]
-        leaders = np.full(self.n, -1)
-        leaders[order[1:][same]] = order[:-1][same]
-        return leaders
+    def leaders(self) -> np.ndarray:
+        """Index of each car's leader (nearest car ahead in its lane), −1 for none, at the
+        current state."""
+        self.traffic.observe()
+        return self.traffic.leader[self.b].astype(int)
 
-    def gaps(self, leaders: np.ndarray) -> np.ndarray:
-        """Bumper gap to the leader, NaN without one."""
-        lead_p = np.where(leaders >= 0, self.p[np.maximum(leaders, 0)], np.nan)
-        return lead_p - self.p - self.ell
-
-    def human_accelerations(self, leaders: np.ndarray) -> np.ndarray:
-        """The IDM acceleration f of every human, in the order of :attr:`human_idx`."""
-        h = self.human_idx
-        v = self.v[h]
-        f = self._a_max * (1.0 - _power(v / self._v0, self._delta))
-        key = leaders.tobytes()
-        if key != self._followers_key:  # index arrays of who follows whom, per topology
-            lead = leaders[h]
-            has = np.flatnonzero(lead >= 0)
-            self._followers = (has, h[has], lead[has], self._s0[has], self._T[has], self._root[has],
-                               self._a_max[has])
-            self._followers_key = key
-        has, hh, li, s0, T, root, a_max = self._followers
-        if has.size:
-            vh = v[has]
-            gap = self.p[li] - self.p[hh] - self.ell
-            s_star = s0 + vh * T + vh * (vh - self.v[li]) / root
-            f[has] -= a_max * (s_star / gap) ** 2
-        return f
-
-    def lane_neighbours(self, i: int, lane: int) -> tuple[int, int]:
-        """The nearest cars ahead of and behind car i in ``lane`` (−1 where there is none)."""
-        others = np.flatnonzero((self.lane == lane) & (np.arange(self.n) != i))
-        ahead = others[self.p[others] > self.p[i]]
-        behind = others[self.p[others] <= self.p[i]]
-        front = ahead[np.argmin(self.p[ahead])] if ahead.size else -1
-        back = behind[np.argmax(self.p[behind])] if behind.size else -1
-        return int(front), int(back)
-
-    def safe_to_enter(self, i: int, lane: int) -> bool:
-        """z^S of DESIGN §2: room ahead and behind in ``lane`` (a missing car is room)."""
-        front, back = self.lane_neighbours(i, lane)
-        s_min = self.humans.s_min[i]
-        ok_front = front < 0 or self.p[front] - self.p[i] - s_min >= 0
-        ok_back = back < 0 or self.p[i] - self.p[back] - s_min >= 0
-        return bool(ok_front and ok_back)
-
-    def incentive(self, i: int, lane: int) -> float:
-        """z^I of DESIGN §2: v^F − v_H − Δv_th (v0 of the human when nobody is ahead there)."""
-        front, _ = self.lane_neighbours(i, lane)
-        v_front = self.humans.v0[i] if front < 0 else self.v[front]
-        return float(v_front - self.v[i] - self.humans.dv_th[i])
-
-    def colliding_pairs(self, order: np.ndarray | None = None) -> set[tuple[int, int]]:
-        """Unordered pairs (i < j) of cars of one lane that touch (a bumper gap ≤ 0): counted
-        once however the two then move, even if one passes through the other."""
-        order = self.lane_order() if order is None else order
-        ahead, behind = order[:-1], order[1:]
-        touching = (self.lane[ahead] == self.lane[behind]) & (self.p[ahead] - self.p[behind] - self.ell <= 0.0)
-        if not touching.any():  # the usual case, without a Python loop
-            return set()
-        return {(int(min(a, b)), int(max(a, b))) for a, b in zip(ahead[touching], behind[touching])}
+    def human_accelerations(self) -> np.ndarray:
+        """IDM acceleration f of every IDM human (NaN for the others), by car."""
+        return self.traffic.human_idm()[self.b]

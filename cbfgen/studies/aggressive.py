@@ -15,24 +15,29 @@ follower's IDM would need more than 1.5 b_max of braking.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from ..loader import load_objective_file
 from ..model import CAR_LENGTH_M, IDM
-from ..sim import NoiseConfig, RunOptions, simulate
+from ..sim import NoiseConfig, RunOptions
+from ..sim.run import simulate_batch
 from ..sim.world import idm_acceleration
 from .executor import map_trials
 from .stats import paired_test
 
-__all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_study", "PAPER"]
+__all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study",
+           "PAPER", "QP_SOLVERS", "MAX_BATCH"]
 
 #: What the paper reports: t(100) = 2.368, p < 0.01 (mean |jerk| lower with influence).
 PAPER = {"t": 2.368, "p": "< 0.01", "trials": 100}
-OBJECTIVE = Path(__file__).resolve().parents[2] / "objectives" / "aggressive.py"
 ELL = CAR_LENGTH_M
 MAX_REDRAWS = 1000
+#: Who solves the robots' QP: the generated C controller (the studies' default, checked against
+#: Clarabel to 1e-6 per solve), or Clarabel (DESIGN §4's reference).
+QP_SOLVERS = {"c": "the generated C controller (dual active-set QP)", "clarabel": "Clarabel (DESIGN §4)"}
+#: The largest batch of pairs an even split makes (trials in lockstep in one process).
+MAX_BATCH = 50
 
 
 @dataclass(frozen=True)
@@ -44,9 +49,10 @@ class AggressiveConfig:
     seed: int = 0
     dt: float = 0.1  # s (the authors' aggression code)
     horizon_s: float = 60.0
-    qp: str = "clarabel"
-    objective: str = str(OBJECTIVE)
-    design: str = "paper"  # a name of cbfgen.studies.designs.DESIGNS; "paper" is the objective file
+    qp: str = "c"  # a key of QP_SOLVERS
+    objective: str | None = None  # an objective file to run instead of the built-in one
+    design: str = "paper"  # a name of cbfgen.studies.designs.DESIGNS; "paper" is objectives/aggressive.py's
+    batch: int | None = None  # pairs per batch (None: an even split over the jobs)
 
 
 @dataclass(frozen=True)
@@ -100,33 +106,54 @@ def _mean_abs_jerk(acc: np.ndarray, dt: float) -> float:
     return float(np.mean(np.abs(np.diff(acc)) / dt)) if acc.size > 1 else float("nan")
 
 
-def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
-    """One pair of runs sharing the initial state and the noise streams."""
-    seeds = np.random.SeedSequence([config.seed, trial]).generate_state(2)
-    positions, speeds, redrawn = draw_initial_state(config.protocol, np.random.default_rng(seeds[0]))
-    if config.design == "paper":
+def _scenario(config: AggressiveConfig):
+    """The objective of the study's design (the paper's is objectives/aggressive.py, built in
+    the package by :func:`cbfgen.studies.designs.aggressive_scenario`; a test checks they are
+    the same objective), at the study's Δt."""
+    from .designs import DESIGNS, aggressive_scenario
+
+    if config.objective is not None:
         (base,) = load_objective_file(config.objective).scenarios
     else:
-        from .designs import DESIGNS, aggressive_scenario
-
         base = aggressive_scenario(next(d for d in DESIGNS if d.name == config.design))
-    scenario = base.variant(dt=config.dt, positions=positions, speeds=speeds)
+    return base.variant(dt=config.dt)
+
+
+def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
+    """One pair of runs sharing the initial state and the noise streams."""
+    return run_trials((config, [trial]))[0]
+
+
+def run_trials(args) -> list[TrialResult]:
+    """A batch of pairs: each trial's initial state from SeedSequence([seed, trial]), then every
+    trial's influenced run and every trial's control run, each set in lockstep."""
+    config, indices = args
+    seeds = [np.random.SeedSequence([config.seed, trial]).generate_state(2) for trial in indices]
+    starts = [draw_initial_state(config.protocol, np.random.default_rng(s[0])) for s in seeds]
+    scenario = _scenario(config)
     noise = NoiseConfig(background=True)
-    runs, series = {}, {}
+    runs: dict[str, list] = {}
     for condition, options in (
-        ("influence", RunOptions(seed=int(seeds[1]), noise=noise, horizon_s=config.horizon_s, qp=config.qp)),
-        ("control", RunOptions(seed=int(seeds[1]), noise=noise, horizon_s=config.horizon_s, influence=False,
-                               baseline="idm", qp=config.qp)),
+        ("influence", RunOptions(noise=noise, horizon_s=config.horizon_s, qp=config.qp)),
+        ("control", RunOptions(noise=noise, horizon_s=config.horizon_s, influence=False, baseline="idm",
+                               qp=config.qp)),
     ):
-        result = simulate(scenario, options, progress=False)
+        runs[condition] = simulate_batch(scenario, options, [int(s[1]) for s in seeds],
+                                         positions=[p for p, _, _ in starts], speeds=[v for _, v, _ in starts])
+    return [_pair(config, trial, int(s[1]), start[2], runs["influence"][k], runs["control"][k])
+            for k, (trial, s, start) in enumerate(zip(indices, seeds, starts))]
+
+
+def _pair(config: AggressiveConfig, trial: int, seed: int, redrawn: int, influenced, control) -> TrialResult:
+    dt, runs, series = config.dt, {}, {}
+    for condition, result in (("influence", influenced), ("control", control)):
         r1, h1 = result.names.index("R1"), result.names.index("H1")
         runs[condition] = (result.a[1:, h1], result.f[:-1, h1], result.summary["collisions"], result.a[1:, r1],
                            result.summary["infeasible_steps"] / result.summary["steps"])
         series[condition] = {"gap": result.p[:, r1] - result.p[:, h1] - ELL, "v": result.v[:, h1],
                              "a": result.a[:, h1], "f": result.f[:, h1]}
-    dt = config.dt
     return TrialResult(
-        trial=trial, seed=int(seeds[1]), redrawn=redrawn,
+        trial=trial, seed=seed, redrawn=redrawn,
         jerk_influence=_mean_abs_jerk(runs["influence"][0], dt), jerk_control=_mean_abs_jerk(runs["control"][0], dt),
         jerk_intended_influence=_mean_abs_jerk(runs["influence"][1], dt),
         jerk_intended_control=_mean_abs_jerk(runs["control"][1], dt),
@@ -137,16 +164,17 @@ def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
     )
 
 
-def _run_one(args) -> TrialResult:
-    return run_trial(*args)
-
-
 def run_study(config: AggressiveConfig, jobs: int = 1, progress=None, executor: str = "local",
               scheduler: str | None = None) -> tuple[list[TrialResult], dict]:
-    """All trials (in parallel; the results depend neither on ``jobs`` nor on the executor)
-    and the statistics of ``aggressive.json``."""
-    tasks = [(config, k) for k in range(config.trials)]
-    trials = map_trials(_run_one, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
+    """All trials (in batches, in parallel; the results depend neither on ``jobs``, the batch
+    size nor the executor) and the statistics of ``aggressive.json``."""
+    from .flow import batches
+
+    if config.qp not in QP_SOLVERS:
+        raise ValueError(f"qp must be one of {sorted(QP_SOLVERS)}, got {config.qp!r}")
+    tasks = [(config, list(indices)) for indices in batches(config.trials, jobs, config.batch, MAX_BATCH)]
+    trials = [t for batch in map_trials(run_trials, tasks, jobs=jobs, executor=executor, scheduler=scheduler,
+                                        progress=progress, weight=len) for t in batch]
     return trials, summarise(config, trials)
 
 
@@ -164,6 +192,7 @@ def summarise(config: AggressiveConfig, trials: list[TrialResult]) -> dict:
         "horizon_s": config.horizon_s,
         "seed": config.seed,
         "qp": config.qp,
+        "solver": QP_SOLVERS[config.qp],
         "design": config.design,
         "redrawn": int(sum(t.redrawn for t in trials)),
         "collisions": {"influence": int(sum(t.collisions_influence for t in trials)),

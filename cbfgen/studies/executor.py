@@ -15,11 +15,16 @@ EXECUTORS = ("local", "dask")
 
 
 def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "local",
-               scheduler: str | None = None, progress: Callable[[int], None] | None = None) -> list:
+               scheduler: str | None = None, progress: Callable[[int], None] | None = None,
+               weight: Callable[[object], int] = lambda result: 1) -> list:
     """``[fn(t) for t in tasks]``, in parallel.
 
     Parameters
     ----------
+    progress : callable, optional
+        Called with ``weight(result)`` as each task completes (in task order locally).
+    weight : callable, optional
+        How much progress a task's result is (default 1; a batch of trials: its length).
     executor : {"local", "dask"}
         ``local``: ``jobs`` processes on this machine (in-process when ``jobs`` is 1).
         ``dask``: the Dask distributed scheduler at ``scheduler`` (e.g. ``tcp://host:8786``);
@@ -35,19 +40,19 @@ def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "lo
             raise ValueError("the dask executor needs the scheduler's address (--scheduler)")
         with Client(scheduler) as client:
             futures = client.map(fn, list(tasks), pure=False)
-            for _ in as_completed(futures):
+            for future in as_completed(futures):
                 if progress:
-                    progress(1)
+                    progress(weight(future.result()))
             return client.gather(futures)
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             for result in pool.map(fn, tasks):
                 results.append(result)
                 if progress:
-                    progress(1)
+                    progress(weight(result))
         return results
     for task in tasks:
         results.append(fn(task))
         if progress:
-            progress(1)
+            progress(weight(results[-1]))
     return results

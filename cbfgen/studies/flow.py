@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .flow_batch import run_flow_batch
 from .flow_draws import ELL, LANES, FlowCar, FlowTrial, assign_lanes, draw_trial, equilibrium_gap
 from .flow_planner import run_influence
-from .flow_sim import FlowSim, robot_idm, run_flow
 
 __all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_gap", "run_counterfactual",
-           "run_influence", "run_flow_trial", "run_flow_study", "flow_trials_csv", "flow_figure", "CSV_COLUMNS",
+           "run_influence", "run_flow_trials", "run_flow_study", "flow_trials_csv", "flow_figure", "CSV_COLUMNS",
            "PAPER", "DT_S", "ELL", "LANES"]
 
 #: The flow study's time step (s). DESIGN §6's Δt, kept for this study too: a trial costs well
@@ -25,18 +25,12 @@ __all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_ga
 DT_S = 0.01
 
 
-def run_counterfactual(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: float = DT_S) -> dict:
-    """The trial without influence: robots drive IDM at their own desired speeds, humans change
+def run_counterfactual(trials: list[FlowTrial], seeds: list[int], horizon_s: float = 120.0,
+                       dt: float = DT_S) -> list[dict]:
+    """The trials without influence: robots drive IDM at their own desired speeds, humans change
     lanes by their own rule (with the incentive); N(0, 0.2) noise on the humans' accelerations
-    from ``seed`` (the influenced run's stream)."""
-
-    def drive(sim: FlowSim, u: list) -> None:
-        for r in sim.robots:
-            u[r] = robot_idm(sim, r, sim.desired[r])
-
-    sim, result = run_flow(trial, seed, drive, horizon_s, dt)
-    result["lane_changes"] = len(sim.changes)
-    return result
+    from each trial's ``seed`` (the influenced run's stream)."""
+    return run_flow_batch(trials, seeds, None, horizon_s, dt)[1]
 
 
 # -- the study ----------------------------------------------------------------------------------
@@ -45,16 +39,21 @@ CSV_COLUMNS = ["trial", "seed", "mean_speed_t0", "mean_speed_t120", "mean_speed_
 PAPER = {"mean_speed": {"t": 3.829, "p": "< 0.001"}, "speed_gap": {"t": 7.146, "p": "< 0.0001"}, "trials": 100}
 
 
-def run_flow_trial(args) -> dict:
-    """One trial: its draws from SeedSequence([seed, trial]), then the influenced run and the
-    counterfactual on the same noise stream."""
-    seed, trial_index, horizon_s, cache_dir = args
-    draw_seed, noise_seed = np.random.SeedSequence([seed, trial_index]).generate_state(2)
-    trial = draw_trial(np.random.default_rng(draw_seed))
-    influenced = run_influence(trial, int(noise_seed), horizon_s=horizon_s, cache_dir=cache_dir)
-    alone = run_counterfactual(trial, int(noise_seed), horizon_s=horizon_s)
+def run_flow_trials(args) -> list[dict]:
+    """A batch of trials: each one's draws from SeedSequence([seed, trial]), then the influenced
+    runs and the counterfactuals, each in lockstep on the same noise streams."""
+    seed, indices, horizon_s, cache_dir = args
+    seeds = [np.random.SeedSequence([seed, k]).generate_state(2) for k in indices]
+    trials = [draw_trial(np.random.default_rng(draw_seed)) for draw_seed, _ in seeds]
+    noise = [int(noise_seed) for _, noise_seed in seeds]
+    influenced = run_influence(trials, noise, horizon_s=horizon_s, cache_dir=cache_dir)
+    alone = run_counterfactual(trials, noise, horizon_s=horizon_s)
+    return [_row(k, s, t, i, a) for k, s, t, i, a in zip(indices, noise, trials, influenced, alone)]
+
+
+def _row(trial_index: int, noise_seed: int, trial: FlowTrial, influenced: dict, alone: dict) -> dict:
     needed = sum(trial.cars[i].lane != trial.assigned[c.name] for i, c in enumerate(trial.cars) if c.name in trial.assigned)
-    row = {"trial": trial_index, "seed": int(noise_seed), "humans": len(trial.assigned), "needed": needed,
+    row = {"trial": trial_index, "seed": noise_seed, "humans": len(trial.assigned), "needed": needed,
            "mean_speed_t0": influenced["mean_speed_t0"], "mean_speed_t120": influenced["mean_speed_end"],
            "mean_speed_t120_noinf": alone["mean_speed_end"], "speed_gap_t0": influenced["speed_gap_t0"],
            "speed_gap_t120": influenced["speed_gap_end"], "speed_gap_t120_noinf": alone["speed_gap_end"],
@@ -63,22 +62,36 @@ def run_flow_trial(args) -> dict:
            "lane_changes_noinf": alone["lane_changes"], "curve": influenced["mean_speed_curve"],
            "curve_noinf": alone["mean_speed_curve"]}
     for key in ("skipped", "skipped_no_robot", "skipped_timeout", "not_reached", "turns", "unfinished", "moved",
-                "moved_later",
-                "skipped_later", "passes", "in_assigned_lane", "in_assigned_lane_mean", "collisions", "lane_changes",
-                "relaxed_steps", "qp_steps", "done_at_s"):
+                "moved_later", "skipped_later", "passes", "in_assigned_lane", "in_assigned_lane_mean", "collisions",
+                "lane_changes", "relaxed_steps", "qp_steps", "done_at_s"):
         row[key] = influenced[key]
     return row
 
 
+def batches(trials: int, jobs: int, batch: int | None, largest: int | None = None) -> list[range]:
+    """Trial indices split into batches: ``batch`` trials each, or (None) an even split over the
+    jobs of at most ``largest`` (default :data:`MAX_BATCH`) each. The results do not depend on
+    the split."""
+    size = batch or max(1, min(largest or MAX_BATCH, -(-trials // max(jobs, 1))))
+    return [range(k, min(k + size, trials)) for k in range(0, trials, size)]
+
+
+#: The largest batch an even split makes (trials in lockstep in one process).
+MAX_BATCH = 50
+
+
 def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, cache_dir=None,
-                   progress=None, executor: str = "local", scheduler: str | None = None) -> tuple[list[dict], dict]:
-    """All trials (in parallel; results independent of ``jobs`` and of the executor) and the
-    statistics of flow.json."""
+                   progress=None, executor: str = "local", scheduler: str | None = None,
+                   batch: int | None = None) -> tuple[list[dict], dict]:
+    """All trials (in batches, in parallel; results independent of ``jobs``, ``batch`` and the
+    executor) and the statistics of flow.json."""
     from .executor import map_trials
     from .stats import paired_test
 
-    tasks = [(seed, k, horizon_s, cache_dir) for k in range(trials)]
-    rows = map_trials(run_flow_trial, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
+    tasks = [(seed, list(indices), horizon_s, cache_dir) for indices in batches(trials, jobs, batch)]
+    rows = [row for rows in map_trials(run_flow_trials, tasks, jobs=jobs, executor=executor, scheduler=scheduler,
+                                       progress=progress, weight=len)
+            for row in rows]
 
     def col(name):
         return np.array([r[name] for r in rows], dtype=float)
@@ -102,6 +115,7 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
     done = [r["done_at_s"] for r in rows if r["done_at_s"] is not None]
     summary = {
         "trials": len(rows), "horizon_s": horizon_s, "seed": seed, "dt_s": DT_S,
+        "solver": "the generated C controller (dual active-set QP, DESIGN §4)",
         "humans": int(humans), "needed_a_move": total("needed"),
         "skipped": total("skipped"), "skipped_no_robot": total("skipped_no_robot"),
         "skipped_timeout": total("skipped_timeout"), "not_reached": total("not_reached"),

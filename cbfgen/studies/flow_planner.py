@@ -51,7 +51,7 @@ import numpy as np
 from ..build import StateError
 from .flow_draws import ELL, FlowTrial
 from .flow_objectives import Shape, build_objective, theta_values
-from .flow_sim import ROBOT_A_MAX, FlowSim, robot_idm, run_flow
+from .flow_batch import ROBOT_A_MAX, FlowView, run_flow_batch
 
 __all__ = ["InfluencePlanner", "run_influence", "GAP_M", "STEP_BUDGET_S", "INCENTIVE_MARGIN",
            "SKIP_REASONS"]
@@ -89,12 +89,12 @@ GUARD_T = 0.8
 SKIP_REASONS = ("no_robot", "timeout")
 
 
-def nominal_human_acceleration(sim: FlowSim, i: int) -> float:
+def nominal_human_acceleration(sim: FlowView, i: int) -> float:
     """Human i's IDM acceleration with the nominal parameters (the controller's model of it)."""
-    return robot_idm(sim, i, sim.desired[i], clip=False)
+    return sim.nominal[i]
 
 
-def _guard(sim: FlowSim, r: int) -> float:
+def _guard(sim: FlowView, r: int) -> float:
     """The upper bound on robot r's acceleration: IDM toward its leader, headway GUARD_T."""
     j = sim.leader[r]
     if j < 0:
@@ -106,18 +106,19 @@ def _guard(sim: FlowSim, r: int) -> float:
 
 
 class InfluencePlanner:
-    """``drive(sim, u)`` for :func:`~cbfgen.studies.flow_sim.run_flow`; see the module docstring.
+    """One trial's robots for :func:`~cbfgen.studies.flow_batch.run_flow_batch` (``prepare(view)``,
+    then ``planner(view, u)`` every step); see the module docstring.
 
     Parameters
     ----------
     trial : FlowTrial
-    sim : FlowSim
-        The run it drives (for the car indices).
+    sim : FlowView
+        The trial it drives (for the car indices).
     cache_dir : path, optional
         The compile cache (see :func:`cbfgen.build.compile_objective`).
     """
 
-    def __init__(self, trial: FlowTrial, sim: FlowSim, cache_dir=None):
+    def __init__(self, trial: FlowTrial, sim: FlowView, cache_dir=None):
         self.trial, self.cache_dir, self.dt = trial, cache_dir, sim.dt
         self.target = {i: trial.assigned[sim.names[i]] for i in sim.humans}
         self._order = sorted(sim.humans, key=lambda i: int(sim.names[i][1:]))  # H1, H2, …
@@ -134,7 +135,7 @@ class InfluencePlanner:
         self.no_lever_since = None
 
     # -- whose turn ------------------------------------------------------------------------
-    def _advance(self, sim: FlowSim, t: float) -> None:
+    def _advance(self, sim: FlowView, t: float) -> None:
         while True:
             if self.current is None:
                 if not self.queue:
@@ -182,28 +183,30 @@ class InfluencePlanner:
         self.current, self.no_lever_since = None, None
 
     # -- the robots ------------------------------------------------------------------------
-    def __call__(self, sim: FlowSim, u: list) -> None:
+    def prepare(self, sim: FlowView) -> None:
+        """Before the robots' nominal IDM of this step is computed: whose turn it is, and (after
+        the first pass) each robot's nominal speed, the top desired speed of its lane's humans."""
         t = sim.t
         self._advance(sim, t)
-        if self.done_at is None:
-            for r in sim.robots:
-                u[r] = robot_idm(sim, r, sim.desired[r])
-        else:
+        if self.done_at is not None:
             if self._lane_v0 is None or sim.changes and sim.changes[-1][0] > self._lane_v0[0]:
                 self._lane_v0 = (t, self._top_speeds(sim))
-            for r in sim.robots:
-                u[r] = robot_idm(sim, r, self._lane_v0[1].get(sim.lane[r], sim.desired[r]))
+                for r in sim.robots:
+                    sim.v0_nominal[r] = self._lane_v0[1].get(sim.lane[r], sim.desired[r])
+
+    def __call__(self, sim: FlowView, u: list) -> None:
+        """``u`` holds every robot's IDM at its nominal speed; the acting robots' are replaced."""
         while self.current is not None and not self._influence(sim, u):
-            self._advance(sim, t)
+            self._advance(sim, sim.t)
 
     @staticmethod
-    def _top_speeds(sim: FlowSim) -> dict[int, float]:
+    def _top_speeds(sim: FlowView) -> dict[int, float]:
         top: dict[int, float] = {}
         for i in sim.humans:
             top[sim.lane[i]] = max(top.get(sim.lane[i], -math.inf), sim.desired[i])
         return top
 
-    def _influence(self, sim: FlowSim, u: list) -> bool:
+    def _influence(self, sim: FlowView, u: list) -> bool:
         """Set the acting robots' u for the current human; False if it is skipped now."""
         h = self.current
         lane = sim.lane[h]
@@ -222,9 +225,9 @@ class InfluencePlanner:
             # it down), F at the speed that gives it.
             v_goal = (sim.v[F] if F >= 0 else sim.desired[h]) - dv - INCENTIVE_MARGIN
             if robot(L):
-                u[L] = robot_idm(sim, L, max(min(v_goal, sim.desired[L]), 5.0))
+                u[L] = sim.idm(L, max(min(v_goal, sim.desired[L]), 5.0))
             if robot(F):
-                u[F] = robot_idm(sim, F, min(V_MAX_ROBOT, max(sim.desired[F], v_h + dv + INCENTIVE_MARGIN)))
+                u[F] = sim.idm(F, min(V_MAX_ROBOT, max(sim.desired[F], v_h + dv + INCENTIVE_MARGIN)))
             self._act(sim, u, h, L, F, B)
             return True
         if robot(B) and v_h + dv <= V_MAX_ROBOT:
@@ -241,7 +244,7 @@ class InfluencePlanner:
         if near and sim.p[near[0]] - sim.p[h] <= APPROACH_RANGE_M and v_h + dv <= V_MAX_ROBOT:
             self._mode("approach")
             self.no_lever_since = None
-            u[near[0]] = robot_idm(sim, near[0], max(v_h - APPROACH_DV, 5.0))
+            u[near[0]] = sim.idm(near[0], max(v_h - APPROACH_DV, 5.0))
             return True
         behind = [j for j in sim.order[nxt] if sim.p[j] <= sim.p[h] and robot(j)
                   and sim.p[h] - sim.p[j] <= WAIT_RANGE_M]
@@ -262,7 +265,7 @@ class InfluencePlanner:
     def _mode(self, name: str) -> None:
         self.modes[name] = self.modes.get(name, 0) + 1
 
-    def _act(self, sim: FlowSim, u: list, h: int, L: int, F: int, B: int) -> None:
+    def _act(self, sim: FlowView, u: list, h: int, L: int, F: int, B: int) -> None:
         robot = (lambda j: j >= 0 and not sim.is_human[j])
         ids = {"H": h, "L": L, "F": F, "B": B}
         if robot(L) and sim.leader[L] >= 0:
@@ -311,7 +314,7 @@ class InfluencePlanner:
             u[j] = min(float(value), _guard(sim, j))
 
     @staticmethod
-    def _acc(sim: FlowSim, j: int) -> float:
+    def _acc(sim: FlowView, j: int) -> float:
         """The acceleration the controller is given for car j: a robot's applied one; for a human
         its model acceleration with the nominal parameters (normal set, drawn desired speed).
         The measured acceleration of a human carries the N(0, 0.2) noise, and the discrete rule
@@ -321,7 +324,7 @@ class InfluencePlanner:
             return sim.a[j]
         return nominal_human_acceleration(sim, j)
 
-    def _bind(self, sim: FlowSim, shape: Shape, ids: dict, order: tuple, h: int):
+    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int):
         from ..build import compile_objective
         from ..errors import ObjectiveError
 
@@ -347,28 +350,31 @@ class InfluencePlanner:
         return compiled, [ids[r] for r in order], theta, controls
 
 
-def run_influence(trial: FlowTrial, seed: int, horizon_s: float = 120.0, dt: float = 0.01,
-                  cache_dir=None) -> dict:
-    """The trial with influence (the planner of this module); the noise stream is the
-    counterfactual's for the same ``seed``."""
-    holder = {}
+def run_influence(trials: list[FlowTrial], seeds: list[int], horizon_s: float = 120.0, dt: float = 0.01,
+                  cache_dir=None) -> list[dict]:
+    """The trials with influence (the planner of this module, one per trial, in lockstep on
+    the core); each trial's noise stream is its counterfactual's for the same seed."""
+    planners = []
 
-    def drive(sim: FlowSim, u: list) -> None:
-        if "planner" not in holder:
-            holder["planner"] = InfluencePlanner(trial, sim, cache_dir)
-        holder["planner"](sim, u)
+    def planner(trial: FlowTrial, view: FlowView) -> InfluencePlanner:
+        planners.append(InfluencePlanner(trial, view, cache_dir))
+        return planners[-1]
 
-    sim, result = run_flow(trial, seed, drive, horizon_s, dt)
-    planner = holder["planner"]
+    batch, results = run_flow_batch(trials, seeds, planner, horizon_s, dt)
+    for view, planner_, result in zip(batch.views, planners, results):
+        view.refresh()
+        result.update(_planner_counts(planner_, view))
+    return results
+
+
+def _planner_counts(planner: InfluencePlanner, sim: FlowView) -> dict:
     first_pass = planner.passes == 0 and planner.done_at is None  # still running at the end
     # turns = moved + skipped + unfinished; not_reached: humans outside their lane whose first-
     # pass turn never came.
     unfinished = int(first_pass and planner.current is not None)
     not_reached = sum(sim.lane[i] != planner.target[i] for i in planner.queue) if first_pass else 0
-    result.update(moved=planner.moved, skipped=sum(planner.skips.values()), turns=planner.turns,
-                  unfinished=unfinished,
-                  **{f"skipped_{r}": n for r, n in planner.skips.items()}, not_reached=not_reached,
-                  relaxed_steps=planner.relaxed_steps, qp_steps=planner.qp_steps, done_at_s=planner.done_at,
-                  modes=dict(planner.modes), lane_changes=len(sim.changes), passes=planner.passes,
-                  moved_later=planner.moved_later, skipped_later=planner.skips_later)
-    return result
+    return dict(moved=planner.moved, skipped=sum(planner.skips.values()), turns=planner.turns,
+                unfinished=unfinished, **{f"skipped_{r}": n for r, n in planner.skips.items()},
+                not_reached=not_reached, relaxed_steps=planner.relaxed_steps, qp_steps=planner.qp_steps,
+                done_at_s=planner.done_at, modes=dict(planner.modes), passes=planner.passes,
+                moved_later=planner.moved_later, skipped_later=planner.skips_later)

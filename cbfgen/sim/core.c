@@ -1,0 +1,412 @@
+/*
+ * cbfgen's simulator core: the two-phase tick of DESIGN section 2 over B trials of N cars.
+ *
+ * This file is the one implementation of the world's rules: leaders, the IDM of the humans
+ * that drive by it, the lane-change rule (decide on the state at t, apply in car order with a
+ * re-check), the motion (cars stop, never reverse) and the collision count. cbfgen builds it
+ * once into its cache (cbfgen/sim/core.py) and calls it through ctypes; every per-car loop of a
+ * step runs here, so a step costs a few calls from Python whatever the number of trials.
+ *
+ * Arrays are row-major (B, N): entry b * N + i is car i of trial b. A car whose kind is
+ * CBF_ABSENT does not exist in that trial (trials of a batch may have fewer cars than N).
+ * Positions are centres along the lane (m); the bumper gap to the leader is p_lead - p - ell.
+ * Floating-point operations are written in the order of the formulas in DESIGN section 2 and
+ * must not be reassociated: build without -ffast-math, with -ffp-contract=off.
+ */
+#include <math.h>
+#include <stddef.h>
+
+#define CBF_ROBOT 0
+#define CBF_HUMAN 1
+#define CBF_BACKGROUND 2
+#define CBF_ABSENT (-1)
+
+typedef struct {
+    int B, N, lanes;
+    double ell;          /* car length, m */
+    double dt;           /* s */
+    double lc_interval;  /* a human changes lanes at most once per this interval, s */
+    int incentive;       /* 1: z^S and z^I decide; 0: only humans with a target move, toward it */
+    /* per (trial, car), constant during a run */
+    const int *kind;
+    const int *idm;      /* 1: a human the core drives by IDM (others get their f from the caller) */
+    const double *v0, *T, *s0, *a_max, *root, *delta; /* root = 2 sqrt(a_max b_max) */
+    const double *s_min, *dv_th;
+    const int *target;   /* incentive off: the lane a human moves toward, 0 none */
+    /* state */
+    double *p, *v, *a, *last_change;
+    int *lane;
+    /* derived, written by the core */
+    int *order;          /* (B, N): cars by lane, then front to back (ties: car order); absent last */
+    int *lane_start;     /* (B, lanes + 2): lane l's cars are order[lane_start[l] .. lane_start[l+1]) */
+    int *leader;         /* (B, N): nearest car ahead in the lane, -1 none */
+    int *topology;       /* (B): 1 when the last cbf_observe changed a leader */
+    double *f;           /* (B, N): IDM acceleration of the idm humans (others untouched) */
+    double *acc;         /* (B, N): the accelerations the step applies (filled by the caller) */
+    int *proposal;       /* (B, N): lane a human decided to move to, 0 none */
+    int *changed;        /* (B, N): the lane a car left in the last cbf_apply, 0 none */
+    int *touching;       /* (B, N): pairs touching after the last observe, as i * N + j, i < j */
+    int *n_touching;     /* (B) */
+    int *new_pairs;      /* (B, N): pairs that started touching in the last observe */
+    int *n_new;          /* (B) */
+    int *scratch;        /* (B, N): work space */
+} cbf_world;
+
+static int cbf_before(const cbf_world *w, const double *p, const int *lane, const int *kind, int i, int j) {
+    /* Does car i sort before car j: lane ascending, position descending, index ascending. */
+    if (kind[i] == CBF_ABSENT || kind[j] == CBF_ABSENT) {
+        return kind[j] == CBF_ABSENT && (kind[i] != CBF_ABSENT || i < j);
+    }
+    if (lane[i] != lane[j]) {
+        return lane[i] < lane[j];
+    }
+    if (p[i] != p[j]) {
+        return p[i] > p[j];
+    }
+    (void)w;
+    return i < j;
+}
+
+/* Nearest cars ahead (p > p_i) and behind (p <= p_i) of car i in lane l, read off the sorted
+ * order (valid for the state of the last cbf_observe); -1 where there is none. */
+static void cbf_neighbours(const cbf_world *w, int b, int i, int l, int *front, int *back) {
+    const int N = w->N;
+    const int *order = w->order + (size_t)b * N;
+    const int *start = w->lane_start + (size_t)b * (w->lanes + 2);
+    const double *p = w->p + (size_t)b * N;
+    int lo = start[l], hi = start[l + 1], k;
+    const double pi = p[i];
+    /* first position in the lane's segment with p <= p_i (the segment is p descending) */
+    while (lo < hi) {
+        const int mid = lo + (hi - lo) / 2;
+        if (p[order[mid]] > pi) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    *front = -1;
+    for (k = lo - 1; k >= start[l]; --k) {
+        if (order[k] != i) {
+            *front = order[k];
+            break;
+        }
+    }
+    *back = -1;
+    for (k = lo; k < start[l + 1]; ++k) {
+        if (order[k] != i) {
+            *back = order[k];
+            break;
+        }
+    }
+}
+
+/* The same by a scan of the current lanes (lanes may have changed since the last sort). */
+static void cbf_neighbours_scan(const cbf_world *w, int b, int i, int l, int *front, int *back) {
+    const int N = w->N;
+    const double *p = w->p + (size_t)b * N;
+    const int *lane = w->lane + (size_t)b * N;
+    const int *kind = w->kind + (size_t)b * N;
+    int j;
+    *front = -1;
+    *back = -1;
+    for (j = 0; j < N; ++j) {
+        if (j == i || kind[j] == CBF_ABSENT || lane[j] != l) {
+            continue;
+        }
+        if (p[j] > p[i]) {
+            if (*front < 0 || p[j] < p[*front]) {
+                *front = j;
+            }
+        } else if (*back < 0 || p[j] > p[*back]) {
+            *back = j;
+        }
+    }
+}
+
+static int cbf_safe(const cbf_world *w, int b, int i, int front, int back) {
+    const double *p = w->p + (size_t)b * w->N;
+    const double s_min = w->s_min[(size_t)b * w->N + i];
+    return (front < 0 || p[front] - p[i] - s_min >= 0.0) && (back < 0 || p[i] - p[back] - s_min >= 0.0);
+}
+
+/* Sort every trial's cars (insertion sort from the last order: nearly sorted, so linear),
+ * then the lane segments, the leaders and the collisions (a pair of consecutive cars of one
+ * lane with a bumper gap <= 0 counts once, when it starts touching). Returns the number of
+ * trials whose leaders changed. */
+int cbf_observe(cbf_world *w) {
+    const int N = w->N, L = w->lanes;
+    int b, changed = 0;
+    for (b = 0; b < w->B; ++b) {
+        int *order = w->order + (size_t)b * N;
+        int *start = w->lane_start + (size_t)b * (L + 2);
+        int *leader = w->leader + (size_t)b * N;
+        int *touching = w->touching + (size_t)b * N;
+        int *new_pairs = w->new_pairs + (size_t)b * N;
+        const double *p = w->p + (size_t)b * N;
+        const int *lane = w->lane + (size_t)b * N;
+        const int *kind = w->kind + (size_t)b * N;
+        int *now = w->scratch + (size_t)b * N;
+        int k, l, n_now = 0, n_new = 0, topo = 0;
+        for (k = 1; k < N; ++k) {
+            const int car = order[k];
+            int m = k - 1;
+            while (m >= 0 && cbf_before(w, p, lane, kind, car, order[m])) {
+                order[m + 1] = order[m];
+                --m;
+            }
+            order[m + 1] = car;
+        }
+        for (l = 0; l <= L + 1; ++l) {
+            start[l] = 0;
+        }
+        /* lane_start[l] = first position whose lane is >= l (lanes 1..L; absent cars after) */
+        k = 0;
+        for (l = 1; l <= L + 1; ++l) {
+            while (k < N && kind[order[k]] != CBF_ABSENT && lane[order[k]] < l) {
+                ++k;
+            }
+            start[l] = k;
+        }
+        start[0] = 0;
+        for (k = 0; k < N; ++k) {
+            const int car = order[k];
+            int lead = -1;
+            if (kind[car] == CBF_ABSENT) {
+                continue;
+            }
+            if (k > 0 && kind[order[k - 1]] != CBF_ABSENT && lane[order[k - 1]] == lane[car]) {
+                lead = order[k - 1];
+                if (p[lead] - p[car] - w->ell <= 0.0) {
+                    const int lo = lead < car ? lead : car, hi = lead < car ? car : lead;
+                    now[n_now++] = lo * N + hi;
+                }
+            }
+            if (leader[car] != lead) {
+                topo = 1;
+                leader[car] = lead;
+            }
+        }
+        /* pairs that were not touching before, in (first, second) order */
+        for (k = 0; k < n_now; ++k) {
+            int seen = 0, m;
+            for (m = 0; m < w->n_touching[b]; ++m) {
+                if (touching[m] == now[k]) {
+                    seen = 1;
+                    break;
+                }
+            }
+            if (!seen) {
+                int q = n_new++;
+                while (q > 0 && new_pairs[q - 1] > now[k]) {
+                    new_pairs[q] = new_pairs[q - 1];
+                    --q;
+                }
+                new_pairs[q] = now[k];
+            }
+        }
+        for (k = 0; k < n_now; ++k) {
+            touching[k] = now[k];
+        }
+        w->n_touching[b] = n_now;
+        w->n_new[b] = n_new;
+        w->topology[b] = topo;
+        changed += topo;
+    }
+    return changed;
+}
+
+/* x^delta; delta = 4 (every IDM here) as two squarings, which is also what numpy computes. */
+static double cbf_power(double x, double delta) {
+    if (delta == 4.0) {
+        x = x * x;
+        return x * x;
+    }
+    return pow(x, delta);
+}
+
+/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader. */
+static double cbf_idm_value(double v, double v0, double T, double s0, double a_max, double root, double delta,
+                            int has_leader, double gap, double v_lead) {
+    const double free_road = a_max * (1.0 - cbf_power(v / v0, delta));
+    double s_star, q;
+    if (!has_leader) {
+        return free_road;
+    }
+    s_star = s0 + v * T + v * (v - v_lead) / root;
+    q = s_star / gap;
+    return free_road - a_max * (q * q);
+}
+
+/* f of every human with idm = 1, on the leaders of the last cbf_observe. */
+void cbf_human_idm(cbf_world *w) {
+    const int N = w->N;
+    int b, i;
+    for (b = 0; b < w->B; ++b) {
+        const size_t o = (size_t)b * N;
+        for (i = 0; i < N; ++i) {
+            const size_t e = o + i;
+            const int j = w->leader[e];
+            if (!w->idm[e]) {
+                continue;
+            }
+            w->f[e] = cbf_idm_value(w->v[e], w->v0[e], w->T[e], w->s0[e], w->a_max[e], w->root[e], w->delta[e],
+                                    j >= 0, j >= 0 ? w->p[o + j] - w->p[e] - w->ell : 0.0,
+                                    j >= 0 ? w->v[o + j] : 0.0);
+        }
+    }
+}
+
+/* IDM for M chosen cars per trial with their own parameters ((B, M) arrays; cars[b * M + m] is
+ * the car, -1 to skip), behind their leaders: the robots' nominal driver. */
+void cbf_idm_cars(const cbf_world *w, int M, const int *cars, const double *v0, const double *T,
+                  const double *s0, const double *a_max, const double *root, double delta, double *out) {
+    const int N = w->N;
+    int b, m;
+    for (b = 0; b < w->B; ++b) {
+        const size_t o = (size_t)b * N;
+        for (m = 0; m < M; ++m) {
+            const size_t e = (size_t)b * M + m;
+            const int i = cars[e];
+            int j;
+            if (i < 0) {
+                continue;
+            }
+            j = w->leader[o + i];
+            out[e] = cbf_idm_value(w->v[o + i], v0[e], T[e], s0[e], a_max[e], root[e], delta, j >= 0,
+                                   j >= 0 ? w->p[o + j] - w->p[o + i] - w->ell : 0.0, j >= 0 ? w->v[o + j] : 0.0);
+        }
+    }
+}
+
+/* Phase 1 of the lane changes: every human decides on the state at t (the order of the last
+ * cbf_observe). With the incentive it moves to a side where z^S and z^I hold, the larger
+ * incentive winning; without it only a human with a target moves, toward it, when z^S holds.
+ * Returns the number of proposals. */
+int cbf_decide(cbf_world *w, double t) {
+    const int N = w->N;
+    int b, i, count = 0;
+    for (b = 0; b < w->B; ++b) {
+        const size_t o = (size_t)b * N;
+        for (i = 0; i < N; ++i) {
+            const size_t e = o + i;
+            const int lane = w->lane[e];
+            int front, back, side, best = 0;
+            double best_gain = -HUGE_VAL;
+            w->proposal[e] = 0;
+            if (w->lanes < 2 || w->kind[e] != CBF_HUMAN || t - w->last_change[e] < w->lc_interval - 1e-9) {
+                continue;
+            }
+            if (w->incentive) {
+                for (side = -1; side <= 1; side += 2) {
+                    const int next = lane + side;
+                    double gain;
+                    if (next < 1 || next > w->lanes) {
+                        continue;
+                    }
+                    cbf_neighbours(w, b, i, next, &front, &back);
+                    if (!cbf_safe(w, b, i, front, back)) {
+                        continue;
+                    }
+                    gain = (front < 0 ? w->v0[e] : w->v[o + front]) - w->v[e] - w->dv_th[e];
+                    if (gain >= 0.0 && gain > best_gain) {
+                        best = next;
+                        best_gain = gain;
+                    }
+                }
+            } else if (w->target[e] != 0 && w->target[e] != lane) {
+                const int next = lane + (w->target[e] > lane ? 1 : -1);
+                cbf_neighbours(w, b, i, next, &front, &back);
+                if (cbf_safe(w, b, i, front, back)) {
+                    best = next;
+                }
+            }
+            if (best) {
+                w->proposal[e] = best;
+                ++count;
+            }
+        }
+    }
+    return count;
+}
+
+/* Apply the proposals in car order; one no longer safe after those already applied is dropped
+ * (two humans never swap into each other). Returns the number applied. */
+int cbf_apply(cbf_world *w, double t) {
+    const int N = w->N;
+    int b, i, count = 0;
+    for (b = 0; b < w->B; ++b) {
+        const size_t o = (size_t)b * N;
+        for (i = 0; i < N; ++i) {
+            const size_t e = o + i;
+            int front, back;
+            w->changed[e] = 0;
+            if (!w->proposal[e]) {
+                continue;
+            }
+            cbf_neighbours_scan(w, b, i, w->proposal[e], &front, &back);
+            if (cbf_safe(w, b, i, front, back)) {
+                w->changed[e] = w->lane[e];
+                w->lane[e] = w->proposal[e];
+                w->last_change[e] = t;
+                ++count;
+            }
+        }
+    }
+    return count;
+}
+
+/* Phase 2's motion: p += v dt + acc dt^2 / 2, v += acc dt, a = acc, where a car that would
+ * reverse within the step stops instead. Returns the number of cars whose state is not finite
+ * afterwards (the caller names them). */
+int cbf_integrate(cbf_world *w) {
+    const size_t n = (size_t)w->B * w->N;
+    const double dt = w->dt;
+    size_t e;
+    int bad = 0;
+    for (e = 0; e < n; ++e) {
+        double ai = w->acc[e];
+        const double vi = w->v[e];
+        if (w->kind[e] == CBF_ABSENT) {
+            continue;
+        }
+        if (vi + ai * dt < 0.0) {
+            ai = -vi / dt;
+        }
+        w->p[e] = w->p[e] + vi * dt + 0.5 * ai * dt * dt;
+        w->v[e] = vi + ai * dt;
+        w->a[e] = ai;
+        bad += !(isfinite(w->p[e]) && isfinite(w->v[e]));
+    }
+    return bad;
+}
+
+/* x of the generated code, (B, 3N): p, v, a of every car in car order. */
+void cbf_state_vector(const cbf_world *w, double *x) {
+    const size_t n = (size_t)w->B * w->N;
+    size_t e;
+    for (e = 0; e < n; ++e) {
+        x[3 * e] = w->p[e];
+        x[3 * e + 1] = w->v[e];
+        x[3 * e + 2] = w->a[e];
+    }
+}
+
+/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader): the same formula
+ * for callers outside a world, such as a study's check of its initial states. */
+void cbf_idm_array(int n, const double *v, const double *v0, const double *T, const double *s0,
+                   const double *a_max, const double *root, double delta, const double *gap,
+                   const double *v_lead, double *out) {
+    int k;
+    for (k = 0; k < n; ++k) {
+        const int has = !isnan(gap[k]);
+        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, has, has ? gap[k] : 0.0,
+                               has ? v_lead[k] : 0.0);
+    }
+}
+
+/* One car's IDM (the same formula), for callers that need a single value. */
+double cbf_idm_scalar(double v, double v0, double T, double s0, double a_max, double root, double delta,
+                      int has_leader, double gap, double v_lead) {
+    return cbf_idm_value(v, v0, T, s0, a_max, root, delta, has_leader, gap, v_lead);
+}

@@ -1,0 +1,257 @@
+"""The simulator core: the state of B trials of N cars and DESIGN §2's tick, run in C.
+
+:class:`Traffic` holds every array of the world as (trials, cars) numpy arrays and one
+``cbf_world`` struct of pointers to them; the per-car loops of a step (leaders, IDM, lane
+changes, motion, collisions) are the C functions of ``core.c``, built once into cbfgen's cache.
+A step is a handful of calls whatever the number of trials, so Monte-Carlo trials run in
+lockstep at the cost of one. Single runs are B = 1 (:class:`cbfgen.sim.world.World`).
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..build import build_shared_library, cache_root
+
+__all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library"]
+
+ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
+_SOURCE = Path(__file__).with_name("core.c")
+_lib = None
+
+_dbl = ctypes.POINTER(ctypes.c_double)
+_int = ctypes.POINTER(ctypes.c_int)
+#: cbf_world of core.c, field for field.
+_FIELDS = [("B", ctypes.c_int), ("N", ctypes.c_int), ("lanes", ctypes.c_int), ("ell", ctypes.c_double),
+           ("dt", ctypes.c_double), ("lc_interval", ctypes.c_double), ("incentive", ctypes.c_int),
+           ("kind", _int), ("idm", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
+           ("root", _dbl), ("delta", _dbl), ("s_min", _dbl), ("dv_th", _dbl), ("target", _int),
+           ("p", _dbl), ("v", _dbl), ("a", _dbl), ("last_change", _dbl), ("lane", _int),
+           ("order", _int), ("lane_start", _int), ("leader", _int), ("topology", _int), ("f", _dbl),
+           ("acc", _dbl), ("proposal", _int), ("changed", _int), ("touching", _int), ("n_touching", _int),
+           ("new_pairs", _int), ("n_new", _int), ("scratch", _int)]
+
+
+class _World(ctypes.Structure):
+    _fields_ = _FIELDS
+
+
+def core_library(cache_dir=None) -> ctypes.CDLL:
+    """core.c built with cbfgen's C flags into ``<cache>/simcore-<hash>/`` (once) and loaded."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    source = _SOURCE.read_bytes()
+    folder = cache_root(cache_dir) / f"simcore-{hashlib.sha256(source).hexdigest()[:16]}"
+    if not (folder / "libcore.so").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        staging = folder / f".core.c.{id(source)}"
+        shutil.copyfile(_SOURCE, staging)
+        staging.replace(folder / "core.c")
+    lib = ctypes.CDLL(str(build_shared_library(folder, "core")))
+    ref = ctypes.POINTER(_World)
+    for name, args, res in (("cbf_observe", [ref], ctypes.c_int), ("cbf_human_idm", [ref], None),
+                            ("cbf_decide", [ref, ctypes.c_double], ctypes.c_int),
+                            ("cbf_apply", [ref, ctypes.c_double], ctypes.c_int),
+                            ("cbf_integrate", [ref], ctypes.c_int),
+                            ("cbf_state_vector", [ref, _dbl], None),
+                            ("cbf_idm_cars", [ref, ctypes.c_int, _int, _dbl, _dbl, _dbl, _dbl, _dbl,
+                                              ctypes.c_double, _dbl], None),
+                            ("cbf_idm_scalar", [ctypes.c_double] * 7 + [ctypes.c_int, ctypes.c_double,
+                                                                          ctypes.c_double], ctypes.c_double),
+                            ("cbf_idm_array", [ctypes.c_int, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl, ctypes.c_double,
+                                               _dbl, _dbl, _dbl], None)):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = args, res
+    _lib = lib
+    return lib
+
+
+def _ptr(array: np.ndarray):
+    kind = _dbl if array.dtype == np.float64 else _int
+    return array.ctypes.data_as(kind)
+
+
+def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None) -> np.ndarray:
+    """DESIGN §2's IDM for arrays of cars (the core's formula); ``gap=None`` or NaN entries
+    mean no leader. Parameters broadcast against ``v``."""
+    v = np.ascontiguousarray(v, dtype=float)
+    shape = v.shape
+    gap = np.full(shape, np.nan) if gap is None else gap
+    v_lead = np.zeros(shape) if v_lead is None else v_lead
+    args = [np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape)) for x in
+            (v, v0, T, s0, a_max, 2.0 * np.sqrt(np.asarray(a_max, dtype=float) * np.asarray(b_max, dtype=float)))]
+    gap, v_lead = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape)) for x in (gap, v_lead))
+    out = np.empty(shape)
+    core_library().cbf_idm_array(v.size, *(_ptr(x) for x in args), float(delta), _ptr(gap), _ptr(v_lead),
+                                 _ptr(out))
+    return out
+
+
+class Traffic:
+    """B trials of N cars in lockstep, with DESIGN §2's rules.
+
+    Parameters
+    ----------
+    kind : (B, N) int array
+        ROBOT, HUMAN, BACKGROUND or ABSENT (a car slot that trial does not use).
+    lane : (B, N) int array
+        Lanes 1 … ``lanes`` (1 is the leftmost).
+    p, v : (B, N) float arrays
+        Initial positions (m, centres) and speeds (m/s).
+    lanes : int
+    ell, dt : float
+        Car length (m) and time step (s).
+    human : dict of (B, N) arrays
+        The humans' true parameters ``v0, T, s0, a_max, b_max, delta, s_min, dv_th`` (any value
+        where not a human); ``idm`` (B, N) bool: the humans the core drives by IDM.
+    incentive : bool
+        Whether humans need z^I to change lanes; without it only ``target`` humans move.
+    target : (B, N) int array, optional
+        Target lanes (0: none) for ``incentive=False``.
+    lane_change_interval_s : float
+        A human changes lanes at most once per this interval (s).
+
+    Attributes
+    ----------
+    p, v, a, lane, last_change : (B, N) arrays
+        The state, updated in place by the step functions.
+    leader : (B, N) int array
+        Each car's leader (−1 none), valid after :meth:`observe`.
+    f : (B, N) array
+        The IDM humans' model accelerations, after :meth:`human_idm`.
+    acc : (B, N) array
+        The accelerations :meth:`integrate` applies (the caller fills them).
+    """
+
+    def __init__(self, kind, lane, p, v, lanes: int, ell: float, dt: float, human: dict,
+                 incentive: bool = True, target=None, lane_change_interval_s: float = 2.0, cache_dir=None):
+        self._lib = core_library(cache_dir)
+        i32 = np.intc
+        self.kind = np.ascontiguousarray(kind, dtype=i32)
+        self.B, self.N = self.kind.shape
+        shape = (self.B, self.N)
+        self.lanes, self.ell, self.dt = int(lanes), float(ell), float(dt)
+        self.lane = np.ascontiguousarray(lane, dtype=i32).copy()
+        self.p = np.ascontiguousarray(p, dtype=float).copy()
+        self.v = np.ascontiguousarray(v, dtype=float).copy()
+        self.a = np.zeros(shape)
+        self.last_change = np.full(shape, -np.inf)
+        self.params = {k: np.ascontiguousarray(np.broadcast_to(human[k], shape), dtype=float).copy()
+                       for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
+        self.idm = np.ascontiguousarray(np.broadcast_to(human["idm"], shape), dtype=i32).copy()
+        self.target = np.zeros(shape, dtype=i32) if target is None else np.ascontiguousarray(target, dtype=i32)
+        self.order = np.ascontiguousarray(np.tile(np.arange(self.N, dtype=i32), (self.B, 1)))
+        self.lane_start = np.zeros((self.B, self.lanes + 2), dtype=i32)
+        self.leader = np.full(shape, -2, dtype=i32)  # "unknown", so the first observe sets every leader
+        self.topology = np.zeros(self.B, dtype=i32)
+        self.f = np.full(shape, np.nan)
+        self.acc = np.zeros(shape)
+        self.proposal = np.zeros(shape, dtype=i32)
+        self.changed = np.zeros(shape, dtype=i32)
+        self.touching = np.zeros(shape, dtype=i32)
+        self.n_touching = np.zeros(self.B, dtype=i32)
+        self.new_pairs = np.zeros(shape, dtype=i32)
+        self.n_new = np.zeros(self.B, dtype=i32)
+        self._scratch = np.zeros(shape, dtype=i32)
+        self.incentive = bool(incentive)
+        self.lane_change_interval_s = float(lane_change_interval_s)
+        self.prepare()
+        self.observe()
+        # Pairs touching at t = 0 count when the first step finds them touching (as every
+        # pair that touches after a step it did not touch before).
+        self.n_new[:] = 0
+        self.n_touching[:] = 0
+
+    def prepare(self) -> None:
+        """(Re)bind the struct to the arrays; call after changing :attr:`params` (noise draws)."""
+        P = self.params
+        P["root"] = 2.0 * np.sqrt(P["a_max"] * P["b_max"])
+        s = _World()
+        s.B, s.N, s.lanes, s.ell, s.dt = self.B, self.N, self.lanes, self.ell, self.dt
+        s.lc_interval, s.incentive = self.lane_change_interval_s, int(self.incentive)
+        for name, array in (("kind", self.kind), ("idm", self.idm), ("target", self.target), ("p", self.p),
+                            ("v", self.v), ("a", self.a), ("last_change", self.last_change), ("lane", self.lane),
+                            ("order", self.order), ("lane_start", self.lane_start), ("leader", self.leader),
+                            ("topology", self.topology), ("f", self.f), ("acc", self.acc),
+                            ("proposal", self.proposal), ("changed", self.changed), ("touching", self.touching),
+                            ("n_touching", self.n_touching), ("new_pairs", self.new_pairs), ("n_new", self.n_new),
+                            ("scratch", self._scratch), *((k, P[k]) for k in ("v0", "T", "s0", "a_max", "root",
+                                                                              "delta", "s_min", "dv_th"))):
+            setattr(s, name, _ptr(array))
+        self._struct = s
+        self._ref = ctypes.byref(s)
+
+    # -- the tick ------------------------------------------------------------------------------
+    def observe(self) -> int:
+        """Sort, leaders, collisions after the state changed; the number of trials whose
+        leaders changed (:attr:`topology` says which)."""
+        return self._lib.cbf_observe(self._ref)
+
+    def human_idm(self) -> np.ndarray:
+        """:attr:`f` of the IDM humans at the current state."""
+        self._lib.cbf_human_idm(self._ref)
+        return self.f
+
+    def decide(self, t: float) -> int:
+        """The humans' lane-change decisions at t into :attr:`proposal`; their number."""
+        return self._lib.cbf_decide(self._ref, t)
+
+    def apply(self, t: float) -> int:
+        """Apply :attr:`proposal` in car order, each re-checked; :attr:`changed` holds the lanes
+        left. ``t`` is recorded as the time of the change."""
+        return self._lib.cbf_apply(self._ref, t)
+
+    def integrate(self) -> int:
+        """Move every car by :attr:`acc` over one step (stopping rather than reversing); the
+        number of cars whose state is then NaN or infinite."""
+        return self._lib.cbf_integrate(self._ref)
+
+    def state_vector(self, x: np.ndarray) -> None:
+        """Fill ``x`` ((B, 3N) float64, C-contiguous) with p, v, a of every car in car order:
+        the state vector of the generated code."""
+        self._lib.cbf_state_vector(self._ref, _ptr(x))
+
+    def idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0) -> np.ndarray:
+        """IDM of the cars ``cars`` ((B, M), −1 to skip) with (B, M) parameters, behind their
+        leaders (the robots' nominal driver)."""
+        return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta)()
+
+    def bind_idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0):
+        """:meth:`idm_cars` as a zero-argument callable that returns its (B, M) output array,
+        the arguments converted once. ``v0`` may be a (B, M) float64 array that the caller
+        changes in place between calls (a desired speed that changes during a run)."""
+        cars = np.ascontiguousarray(cars, dtype=np.intc)
+        shape = cars.shape
+        v0 = v0 if isinstance(v0, np.ndarray) and v0.shape == shape and v0.dtype == np.float64 \
+            and v0.flags.c_contiguous else np.ascontiguousarray(np.broadcast_to(v0, shape), dtype=float)
+        args = [v0] + [np.ascontiguousarray(np.broadcast_to(x, shape), dtype=float) for x in (T, s0, a_max)]
+        root = np.ascontiguousarray(np.broadcast_to(2.0 * np.sqrt(np.asarray(a_max) * np.asarray(b_max)), shape),
+                                    dtype=float)
+        out = np.full(shape, np.nan)
+        keep = (cars, args, root, out)  # alive as long as the callable
+        fn, ref, m, pointers = self._lib.cbf_idm_cars, self._ref, shape[1], (_ptr(cars), *(_ptr(x) for x in args),
+                                                                             _ptr(root), float(delta), _ptr(out))
+
+        def idm() -> np.ndarray:
+            fn(ref, m, *pointers)
+            return keep[3]
+
+        return idm
+
+    # -- reading the state --------------------------------------------------------------------
+    def lane_members(self, b: int, lane: int) -> np.ndarray:
+        """Trial b's cars in ``lane``, front to back (as of the last :meth:`observe`)."""
+        start = self.lane_start[b]
+        return self.order[b, start[lane]:start[lane + 1]]
+
+    def new_collisions(self, b: int) -> list[tuple[int, int]]:
+        """The pairs of trial b that started touching in the last :meth:`observe`, in order."""
+        return [divmod(int(code), self.N) for code in self.new_pairs[b, :self.n_new[b]]]
+
+    def touching_pairs(self, b: int) -> set[tuple[int, int]]:
+        return {divmod(int(code), self.N) for code in self.touching[b, :self.n_touching[b]]}

@@ -1,0 +1,254 @@
+"""The flow study's runs on the simulator core: many trials in lockstep (DESIGN §7).
+
+:class:`FlowBatch` puts B trials (each drawn by :mod:`.flow_draws`) into one
+:class:`cbfgen.sim.core.Traffic` (trials with fewer cars leave slots ABSENT) and steps them
+together: the humans' IDM with their true parameters plus N(0, 0.2) noise from each trial's own
+stream, the lane-change rule with the incentive, the motion, leaders and collisions are the
+core's, one call per step for all trials. The robots either drive IDM (normal set) at a desired
+speed of their own — the counterfactual — or are driven by one planner per trial
+(:mod:`.flow_planner`), which reads its trial through a :class:`FlowView`.
+
+A trial's numbers depend only on the trial: the core treats every trial on its own and each
+draws from its own seed, so the batch size does not change them (a test checks it).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..model import IDM, Kind
+from ..sim.core import ABSENT, BACKGROUND, HUMAN, ROBOT, Traffic, core_library
+from ..sim.run import NoiseStream
+from .flow_draws import ELL, LANES, FlowTrial
+
+__all__ = ["FlowBatch", "FlowView", "NOISE_SD", "ROBOT_A_MIN", "ROBOT_A_MAX", "LANE_CHANGE_INTERVAL_S",
+           "ROBOT_IDM"]
+
+#: Standard deviation of the noise on the humans' accelerations (m/s², DESIGN §7).
+NOISE_SD = 0.2
+#: Robot acceleration limits (m/s², DESIGN §4); the robots' IDM is clipped to them.
+ROBOT_A_MIN, ROBOT_A_MAX = -4.0, 2.0
+#: A human changes lanes at most once per this interval (s, DESIGN §2).
+LANE_CHANGE_INTERVAL_S = 2.0
+#: The robots' IDM, and the controller's model of every human: the normal set (DESIGN §6) at
+#: the car's desired speed.
+ROBOT_IDM = IDM.normal()
+_KIND = {Kind.ROBOT: ROBOT, Kind.HUMAN: HUMAN, Kind.BACKGROUND: BACKGROUND}
+
+
+class FlowView:
+    """One trial of a :class:`FlowBatch` as its planner reads it (plain lists, refreshed every
+    step before the planner runs).
+
+    Attributes
+    ----------
+    p, v, a, lane, leader : list
+        The trial's state by car (m, m/s, m/s², lane, leader or −1).
+    order : dict
+        Lane → its cars, front to back.
+    nominal : list
+        Every car's normal IDM acceleration toward its leader at its nominal desired speed
+        (:attr:`v0_nominal`), unclipped: for a human the controller's model of it.
+    v0_nominal : ndarray
+        The nominal desired speed of every car (its drawn desired speed until a planner changes
+        a robot's); read by the batch before the planners act.
+    changes : list of tuple
+        (t, car, from lane, to lane) of every lane change so far.
+    """
+
+    def __init__(self, batch: "FlowBatch", b: int, trial: FlowTrial):
+        cars = trial.cars
+        self.batch, self.b, self.trial = batch, b, trial
+        self.n, self.dt = len(cars), batch.dt
+        self.names = [c.name for c in cars]
+        self.is_human = [c.kind is Kind.HUMAN for c in cars]
+        self.humans = [i for i in range(self.n) if self.is_human[i]]
+        self.robots = [i for i in range(self.n) if not self.is_human[i]]
+        self.desired = [c.desired for c in cars]
+        self.dv_th = [c.dv_th if c.kind is Kind.HUMAN else 0.0 for c in cars]
+        self.v0_nominal = batch.v0_nominal[b]
+        self.changes: list[tuple[float, int, int, int]] = []
+        self.k, self.t = 0, 0.0
+
+    def refresh(self) -> None:
+        batch, b, n = self.batch, self.b, self.n
+        traffic = batch.traffic
+        self.k, self.t = batch.k, batch.k * batch.dt
+        self.p, self.v, self.a = traffic.p[b, :n].tolist(), traffic.v[b, :n].tolist(), traffic.a[b, :n].tolist()
+        self.lane, self.leader = traffic.lane[b, :n].tolist(), traffic.leader[b, :n].tolist()
+        order, start = traffic.order[b].tolist(), traffic.lane_start[b].tolist()
+        self.order = {lane: order[start[lane]:start[lane + 1]] for lane in range(1, LANES + 1)}
+        self.nominal = batch.nominal[b, :n].tolist()
+
+    @property
+    def collisions(self) -> int:
+        return int(self.batch.collisions[self.b])
+
+    def neighbours(self, i: int, lane: int) -> tuple[int, int]:
+        """The nearest cars ahead of (p > p_i) and behind (p ≤ p_i) car i in ``lane``, −1 for none."""
+        front, pi, p = -1, self.p[i], self.p
+        for j in self.order[lane]:
+            if j == i:
+                continue
+            if p[j] > pi:
+                front = j
+            else:
+                return front, j
+        return front, -1
+
+    def idm(self, i: int, v0: float, clip: bool = True) -> float:
+        """Car i's normal IDM toward its leader at desired speed ``v0`` (the core's formula),
+        clipped to the robot limits unless ``clip`` is false."""
+        j = self.leader[i]
+        f = self.batch.idm_scalar(self.v[i], v0, ROBOT_IDM.T, ROBOT_IDM.s0, ROBOT_IDM.a_max, self.batch.robot_root,
+                                  4.0, j >= 0, self.p[j] - self.p[i] - ELL if j >= 0 else 0.0,
+                                  self.v[j] if j >= 0 else 0.0)
+        if not clip:
+            return f
+        return ROBOT_A_MIN if f < ROBOT_A_MIN else ROBOT_A_MAX if f > ROBOT_A_MAX else f
+
+
+class FlowBatch:
+    """B flow trials stepped in lockstep on the core.
+
+    Parameters
+    ----------
+    trials : list of FlowTrial
+    noise_seeds : list of int
+        Each trial's seed of its N(0, 0.2) acceleration noise (one draw per human per step, in
+        car order: the trial's own stream, whatever else is in the batch).
+    horizon_s, dt : float
+    """
+
+    def __init__(self, trials: list[FlowTrial], noise_seeds: list[int], horizon_s: float, dt: float):
+        self.trials, self.dt = trials, dt
+        self.steps, self.k = int(round(horizon_s / dt)), 0
+        B, N = len(trials), max(len(t.cars) for t in trials)
+        kind = np.full((B, N), ABSENT)
+        lane, p, v = np.ones((B, N), dtype=int), np.zeros((B, N)), np.zeros((B, N))
+        params = {k: np.zeros((B, N)) for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
+        params["b_max"][:] = params["a_max"][:] = params["v0"][:] = params["T"][:] = 1.0  # unused slots stay finite
+        params["idm"] = np.zeros((B, N), dtype=bool)
+        self.v0_nominal = np.ones((B, N))
+        for b, trial in enumerate(trials):
+            for i, c in enumerate(trial.cars):
+                kind[b, i], lane[b, i], p[b, i], v[b, i] = _KIND[c.kind], c.lane, c.p, c.v
+                self.v0_nominal[b, i] = c.desired
+                if c.kind is Kind.HUMAN:
+                    for name, value in c.idm.parameter_defaults().items():
+                        params[name][b, i] = value
+                    params["delta"][b, i], params["s_min"][b, i], params["dv_th"][b, i] = c.idm.delta, c.s_min, c.dv_th
+                    params["idm"][b, i] = True
+        self.traffic = Traffic(kind, lane, p, v, LANES, ELL, dt, params, incentive=True,
+                               lane_change_interval_s=LANE_CHANGE_INTERVAL_S)
+        self.human = kind == HUMAN
+        self.robot = kind == ROBOT
+        self._humans = [np.flatnonzero(self.human[b]) for b in range(B)]
+        self._noise = [NoiseStream(np.random.default_rng(s), NOISE_SD, h.size, self.steps)
+                       for s, h in zip(noise_seeds, self._humans)]
+        self._noise_block, self._noise_first = np.zeros((0, B, N)), 0
+        self._all = np.ascontiguousarray(np.where(kind == ABSENT, -1, np.arange(N)[None, :]), dtype=np.intc)
+        i = ROBOT_IDM
+        self._nominal = self.traffic.bind_idm_cars(self._all, self.v0_nominal, i.T, i.s0, i.a_max, i.b_max, i.delta)
+        self._robot_f = self.robot.astype(float)
+        self._human_acc = np.zeros((B, N))
+        self.idm_scalar = core_library().cbf_idm_scalar
+        self.robot_root = 2.0 * np.sqrt(ROBOT_IDM.a_max * ROBOT_IDM.b_max)
+        self.collisions = np.zeros(B, dtype=int)
+        self.views = [FlowView(self, b, t) for b, t in enumerate(trials)]
+        self.nominal = np.zeros((B, N))
+
+    def _noise_row(self, k: int) -> np.ndarray:
+        """(B, N): step k's noise of every trial's humans (each from its own stream), drawn in
+        blocks of steps."""
+        if k - self._noise_first >= len(self._noise_block):
+            size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
+            block = np.zeros((size, *self.human.shape))
+            for b, humans in enumerate(self._humans):
+                for row in range(size):
+                    block[row, b, humans] = self._noise[b].row(k + row)
+            self._noise_block, self._noise_first = block, k
+        return self._noise_block[k - self._noise_first]
+
+    def step(self, drives=None) -> None:
+        """One tick: every car decides on the state at t, then the world steps.
+
+        ``drives`` (one planner per trial, or None) is called as ``drive.prepare(view)`` and
+        ``drive(view, u)``; ``u`` holds the robots' IDM at their nominal speed (clipped), which
+        the planner may override. Without drives the robots drive that IDM.
+        """
+        traffic, k = self.traffic, self.k
+        if drives is not None:
+            for drive, view in zip(drives, self.views):
+                view.refresh()
+                drive.prepare(view)
+        self.nominal = self._nominal()
+        u = np.clip(self.nominal, ROBOT_A_MIN, ROBOT_A_MAX)
+        if drives is not None:
+            for b, (drive, view) in enumerate(zip(drives, self.views)):
+                view.nominal = self.nominal[b, :view.n].tolist()
+                row = u[b, :view.n].tolist()
+                drive(view, row)
+                u[b, :view.n] = row
+        f = traffic.human_idm()
+        np.multiply(u, self._robot_f, out=traffic.acc)  # background cars: 0
+        np.add(f, self._noise_row(k), out=self._human_acc)
+        np.copyto(traffic.acc, self._human_acc, where=self.human)
+        if traffic.decide(k * self.dt):
+            if traffic.apply((k + 1) * self.dt):
+                for b, i in zip(*np.nonzero(traffic.changed)):
+                    self.views[b].changes.append(((k + 1) * self.dt, int(i), int(traffic.changed[b, i]),
+                                                  int(traffic.lane[b, i])))
+        traffic.integrate()
+        traffic.observe()
+        self.collisions += traffic.n_new
+        self.k += 1
+
+
+def _metrics(batch: FlowBatch) -> tuple[np.ndarray, np.ndarray]:
+    """Per trial: the mean speed of all cars, and the mean (desired − actual) speed of the humans."""
+    v = batch.traffic.v
+    present = batch.traffic.kind != ABSENT
+    desired = np.where(present, batch.v0_desired, 0.0)
+    speed = np.where(present, v, 0.0).sum(axis=1) / present.sum(axis=1)
+    gap = np.where(batch.human, desired - v, 0.0).sum(axis=1) / batch.human.sum(axis=1)
+    return speed, gap
+
+
+def run_flow_batch(trials: list[FlowTrial], noise_seeds: list[int], planners=None, horizon_s: float = 120.0,
+                   dt: float = 0.01, record_every_s: float = 1.0) -> tuple[FlowBatch, list[dict]]:
+    """Run trials in lockstep, the robots driven by ``planners`` (one per trial, built as
+    ``planner(trial, view)``) or, with None, by their IDM at their own desired speeds.
+
+    Returns the batch and, per trial, the common results: the metrics at t = 0 and at the end,
+    the mean-speed curve (every ``record_every_s``), the collisions, the lane changes and the
+    share of humans in their assigned lane at the end and averaged over the run (sampled every
+    ``record_every_s``).
+    """
+    batch = FlowBatch(trials, noise_seeds, horizon_s, dt)
+    batch.v0_desired = batch.v0_nominal.copy()
+    drives = None if planners is None else [planners(t, v) for t, v in zip(trials, batch.views)]
+    every = max(1, int(round(record_every_s / dt)))
+    assigned = np.zeros(batch.human.shape, dtype=int)
+    for b, trial in enumerate(trials):
+        for i, c in enumerate(trial.cars):
+            assigned[b, i] = trial.assigned.get(c.name, 0)
+    counted = assigned > 0
+
+    def share() -> np.ndarray:
+        return (counted & (batch.traffic.lane == assigned)).sum(axis=1) / counted.sum(axis=1)
+
+    speed0, gap0 = _metrics(batch)
+    curves, shares = [speed0], [share()]
+    for k in range(batch.steps):
+        batch.step(drives)
+        if (k + 1) % every == 0:
+            curves.append(_metrics(batch)[0])
+            shares.append(share())
+    speed, gap = _metrics(batch)
+    curves, shares, last = np.array(curves), np.array(shares), share()
+    results = [{"mean_speed_t0": float(speed0[b]), "speed_gap_t0": float(gap0[b]), "mean_speed_end": float(speed[b]),
+                "speed_gap_end": float(gap[b]), "collisions": int(batch.collisions[b]),
+                "mean_speed_curve": curves[:, b].tolist(), "in_assigned_lane": float(last[b]),
+                "in_assigned_lane_mean": float(shares[:, b].mean()), "lane_changes": len(batch.views[b].changes)}
+               for b in range(len(trials))]
+    return batch, results
