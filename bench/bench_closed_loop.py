@@ -51,12 +51,13 @@ def m1_scenario():
 
 
 def idm_step(world: World, leaders, acc_robots):
-    acc = np.zeros(world.n)
-    acc[world.human_idx] = world.human_accelerations(leaders)
-    acc[world.kind == 0] = acc_robots
-    world.p = world.p + world.v * DT + 0.5 * acc * DT * DT
-    world.v = world.v + acc * DT
-    world.a = acc
+    """The humans' IDM and the motion, by the simulator core (no lane changes here)."""
+    f = world.human_accelerations()
+    world.acc[:] = 0.0
+    world.acc[world.human_idx] = f[world.human_idx]
+    world.acc[world.kind == 0] = acc_robots
+    world.traffic.integrate()
+    world.traffic.observe()
 
 
 # -- loops ---------------------------------------------------------------------------------

@@ -119,7 +119,7 @@ def _reproduce_command(args: argparse.Namespace) -> int:
     return reproduce_command(args)
 
 
-def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
     parser.add_argument("--horizon", type=float, metavar="S",
                         help="simulated seconds (default: the scenario's; 60 s in the aggressive study)")
@@ -128,8 +128,15 @@ def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="write no figures")
     parser.add_argument("--generated", choices=("c", "python"), default="c",
                         help="which generated code evaluates A, b and psi (default c)")
-    parser.add_argument("--backend", choices=("clarabel", "c"), default="clarabel",
-                        help="who solves the QP: Clarabel (default), or the generated C controller")
+    if studies:
+        parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default=None,
+                            help="who solves the robots' QP everywhere: Clarabel (DESIGN §4's reference) or "
+                                 "the generated C controller (default: Clarabel for the scenarios, the C "
+                                 "controller for the case studies' batched trials)")
+    else:
+        parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
+                            help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
+                                 "C controller (the same QP, an exact active-set solver)")
     parser.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
                         help="who steps the world: the built-in simulator (default) or SUMO, its "
                              "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo)")
@@ -201,6 +208,9 @@ def _parser() -> argparse.ArgumentParser:
                            help="seeds per scenario of the SUMO model-mismatch study, from --seed on "
                                 "(default 20)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
+    reproduce.add_argument("--batch", type=int, metavar="N",
+                           help="trials run in lockstep per process (default: the trials split evenly over "
+                                "the jobs, at most 50 each); the results do not depend on it")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
     reproduce.add_argument("--executor", choices=("local", "dask"), default="local",
                            help="run the trials on local processes (default) or a Dask cluster")
@@ -214,7 +224,7 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")
     reproduce.add_argument("--objectives", metavar="DIR", default="objectives",
                            help="folder of the scenario files (default objectives)")
-    _add_run_arguments(reproduce)
+    _add_run_arguments(reproduce, studies=True)
     reproduce.set_defaults(handler=_reproduce_command)
     return parser
 

@@ -53,7 +53,7 @@ def run_options(args: argparse.Namespace, influence: bool = True):
     ----------
     args : argparse.Namespace
         Parsed arguments with the run options of ``cbfgen simulate`` and ``cbfgen reproduce``:
-        ``seed``, ``horizon``, ``noise``, ``generated``, ``backend``, ``engine``, ``lane_change``
+        ``seed``, ``horizon``, ``noise``, ``generated``, ``qp``, ``engine``, ``lane_change``
         and ``sumo_api``.
     influence : bool, optional
         Whether the robots act on the compiled objective (default) or hold their initial speed
@@ -73,9 +73,11 @@ def run_options(args: argparse.Namespace, influence: bool = True):
 
     if args.horizon is not None and not args.horizon > 0:
         raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
+    if args.qp == "c" and args.generated != "c":
+        raise ObjectiveError("--qp c is the generated C controller: it needs --generated c")
     return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
                       influence=influence, horizon_s=args.horizon, generated=args.generated,
-                      qp=args.backend, engine=args.engine, lane_change=args.lane_change,
+                      qp=args.qp or "clarabel", engine=args.engine, lane_change=args.lane_change,
                       sumo_api=args.sumo_api)
 
 

@@ -14,7 +14,7 @@ __all__ = ["reproduce_command"]
 
 
 #: Options of a single run that only the nine scenarios use (the studies fix their own settings).
-_SCENARIO_RUN_OPTIONS = {"noise": False, "generated": "c", "backend": "clarabel", "engine": "builtin",
+_SCENARIO_RUN_OPTIONS = {"noise": False, "generated": "c", "engine": "builtin",
                          "lane_change": "rule", "sumo_api": "auto"}
 
 
@@ -27,6 +27,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
             if getattr(args, name) != default:
                 raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
                                      f"scenarios of `all`) only; the {args.what} study fixes its own settings")
+        if args.what == "sumo" and args.qp is not None:
+            raise ObjectiveError("--qp does not apply to `cbfgen reproduce sumo`: it compares the engines with Clarabel")
         if args.what == "sumo" and args.horizon is not None:
             raise ObjectiveError("--horizon does not apply to `cbfgen reproduce sumo`: each scenario runs its own horizon")
     # Every check before anything is written or run (a bad --trials must not surface only after
@@ -34,6 +36,10 @@ def reproduce_command(args: argparse.Namespace) -> int:
     if args.what in ("flow", "aggressive", "all"):
         if args.trials < 2:
             raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
+        if args.batch is not None and args.batch < 1:
+            raise ObjectiveError(f"--batch must be at least 1 trial, got {args.batch}")
+        if args.jobs < 0:
+            raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
         _executor(args)
     if args.what == "sumo" and args.seeds < 1:
         raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
@@ -107,7 +113,7 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     bar = progress_bar(args.trials, "flow")
     rows, summary = run_flow_study(args.trials, args.seed, args.jobs or os.cpu_count() or 1,
                                    horizon_s=args.horizon if args.horizon is not None else 120.0,
-                                   progress=bar.update, **_executor(args))
+                                   progress=bar.update, batch=args.batch, qp=args.qp or "c", **_executor(args))
     bar.close()
     files = {"flow.json": json.dumps(summary, indent=2) + "\n", "flow_trials.csv": flow_trials_csv(rows)}
     if not args.no_plots:
@@ -152,8 +158,8 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
     jobs = args.jobs or os.cpu_count() or 1
     files, results = {}, {}
     for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (DESIGN §7)
-        config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.backend,
-                                  horizon_s=args.horizon if args.horizon is not None else 60.0)
+        config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.qp or "c",
+                                  batch=args.batch, horizon_s=args.horizon if args.horizon is not None else 60.0)
         bar = progress_bar(args.trials, f"aggressive {protocol} dt={dt}")
         trials, summary = run_study(config, jobs=jobs, progress=bar.update, **_executor(args))
         bar.close()

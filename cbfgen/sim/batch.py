@@ -17,6 +17,7 @@ import numpy as np
 
 from ..qp import QpResult
 from .controller import CbfController
+from .humans import HumanModels
 from .log import RunLog
 from .policy import NominalDriver, RobotPolicy
 from .world import BACKGROUND, World
@@ -56,6 +57,9 @@ class BatchRun:
         self.noise_cars = np.r_[self.humans, np.flatnonzero(kind == BACKGROUND)] if noise_background else self.humans
         self.X = np.zeros((self.B, 3 * traffic.N))
         self.controllers = [CbfController(scenario, generated, cache_dir, qp=qp, x=self.X[b]) for b in range(self.B)]
+        # The humans that do not drive by IDM: their generated model code, per trial and topology.
+        models = [HumanModels(objective, worlds[b], self.X[b], generated, cache_dir) for b in range(self.B)]
+        self.models = models if models[0] else None
         self.nominal = NominalDriver(traffic, np.flatnonzero(kind == 0), objective.limits)
         self.policies = [RobotPolicy(b, kind, self.nominal, objective.cost, influence, baseline, spec.after)
                          for b in range(self.B)]
@@ -74,6 +78,8 @@ class BatchRun:
         self.traffic.observe()
         for b, controller in enumerate(self.controllers):
             controller.update_topology(self.worlds[b], self.traffic.leader[b])
+            if self.models:
+                self.models[b].update_topology(self.traffic.leader[b], 0, 0.0)
         self._record(0, 0.0)
 
     def _record(self, k: int, t: float) -> None:
@@ -93,6 +99,9 @@ class BatchRun:
         acc = traffic.acc
         acc[:] = 0.0
         f = traffic.human_idm()
+        if self.models:  # every other model, from its generated code (on the state in X)
+            for b, models in enumerate(self.models):
+                f[b, models.cars] = models.accelerations(k, t)
         acc[:, humans] = self.F[k][:, humans] = f[:, humans]
         human_noise = [None] * self.B
         if self.noise is not None:
@@ -120,6 +129,8 @@ class BatchRun:
         if traffic.observe():  # a lane change, or cars passing through: the new derivation
             for b in np.flatnonzero(traffic.topology):
                 self.controllers[b].update_topology(self.worlds[b], traffic.leader[b])
+                if self.models:
+                    self.models[b].update_topology(traffic.leader[b], k + 1, t + dt)
         if bad:
             self._non_finite(k + 1, t + dt)
         for b in np.flatnonzero(traffic.n_new):

@@ -44,7 +44,8 @@ class NominalDriver:
 
     def get(self, which: str) -> np.ndarray:
         if which not in self._cache:
-            self._cache[which] = np.clip(self._fns[which](), self.limits.a_min, self.limits.a_max)
+            # np.minimum/np.maximum: np.clip costs several µs on arrays this small
+            self._cache[which] = np.minimum(np.maximum(self._fns[which](), self.limits.a_min), self.limits.a_max)
         return self._cache[which]
 
 

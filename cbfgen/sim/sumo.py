@@ -157,7 +157,11 @@ class SumoEngine:
 
     def _prepare_vehicles(self, world: World) -> None:
         v = self.traci.vehicle
-        self._driven = np.flatnonzero(world.kind != HUMAN)  # robots and background cars
+        # robots, background cars and the humans whose model is not IDM: cbfgen sets their
+        # accelerations (SUMO's IDM drives the IDM humans)
+        self._driven = np.array([i for i in range(world.n) if world.kind[i] != HUMAN or i not in world.idm_humans],
+                                dtype=int)
+        self._sumo_driven = [int(i) for i in world.idm_humans]
         for car in self._cars:
             if car.enter_speed != car.speed:
                 v.setPreviousSpeed(car.id, car.speed, 0.0)  # as if it had been driving at that speed
@@ -166,6 +170,10 @@ class SumoEngine:
             if world.kind[i] != HUMAN:
                 v.setSpeedMode(name, 0)  # no SUMO safety checks: the acceleration is the command
                 v.setLaneChangeMode(name, 0)
+            elif i not in world.idm_humans:
+                v.setSpeedMode(name, 0)
+                if self.rule_lane_changes:
+                    v.setLaneChangeMode(name, 0)
             elif self.rule_lane_changes:
                 v.setLaneChangeMode(name, 0)  # only TraCI requests, executed as given
 
@@ -235,6 +243,8 @@ class SumoEngine:
         starts from it. The noise's share of the position, n Δt²/2 (1e-5 m at Δt = 0.01 s), is
         left out: moving a car along the lane would disturb SUMO's lane-change state."""
         for n, i in zip(noise, world.human_idx):
+            if i not in self._sumo_driven:  # its acceleration, set by cbfgen, has the noise already
+                continue
             v = max(world.v[i] + n * dt, 0.0)
             world.a[i] += (v - world.v[i]) / dt
             world.v[i] = v

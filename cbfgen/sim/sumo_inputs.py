@@ -141,18 +141,25 @@ def sumo_inputs(world: World, scenario: str, dt: float, horizon_s: float, seed: 
     lane-change rule is in charge, not SUMO's model)."""
     ell = world.ell
     offset = float(2.0 * ell + 50.0 - world.p.min())  # 50 m of road behind the rearmost car
-    top_speed = max(float(world.v.max()), float(np.nanmax(world.humans.v0, initial=0.0)), 40.0)
+    top_speed = max(float(world.v.max()), float(np.nanmax(world.humans.v0[world.idm_humans], initial=0.0)), 40.0)
     length = offset + float(world.p.max()) + horizon_s * (top_speed + 10.0) + ROAD_MARGIN_M
     types = [
         _VehicleType("robot", ell, 0.0, robot_accel, robot_decel,
                      max(robot_decel, HUMAN_EMERGENCY_DECEL_M_S2), SPEED_LIMIT_M_S, idm=False),
         _VehicleType("background", ell, 0.0, 2.0, 4.0, HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, idm=False),
+        # A human whose model is not IDM: cbfgen evaluates its model and sets its acceleration,
+        # like a robot's, so SUMO must not cap it.
+        _VehicleType("human_model", ell, 0.0, HUMAN_EMERGENCY_DECEL_M_S2, HUMAN_EMERGENCY_DECEL_M_S2,
+                     HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, idm=False),
     ]
+    idm_humans = set(world.idm_humans.tolist())
     cars = []
     H = world.humans
     for i, name in enumerate(world.names):
         speed = enter = float(world.v[i])
-        if world.kind[i] == HUMAN:
+        if world.kind[i] == HUMAN and i not in idm_humans:
+            kind = "human_model"
+        elif world.kind[i] == HUMAN:
             # One type per human: each has its own (possibly perturbed) parameters. A human
             # faster than its v0 (a perturbed v0, say) cannot have maxSpeed = v0 (SUMO would
             # not insert it); its desired speed is then speedFactor × the road's limit, which

@@ -23,21 +23,16 @@ from ..model import CAR_LENGTH_M, IDM
 from ..sim import NoiseConfig, RunOptions
 from ..sim.run import simulate_batch
 from ..sim.world import idm_acceleration
-from .executor import map_trials
+from .executor import MAX_BATCH, QP_SOLVERS, batches, map_trials
 from .stats import paired_test
 
 __all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study",
-           "PAPER", "QP_SOLVERS", "MAX_BATCH"]
+           "PAPER"]
 
 #: What the paper reports: t(100) = 2.368, p < 0.01 (mean |jerk| lower with influence).
 PAPER = {"t": 2.368, "p": "< 0.01", "trials": 100}
 ELL = CAR_LENGTH_M
 MAX_REDRAWS = 1000
-#: Who solves the robots' QP: the generated C controller (the studies' default, checked against
-#: Clarabel to 1e-6 per solve), or Clarabel (DESIGN §4's reference).
-QP_SOLVERS = {"c": "the generated C controller (dual active-set QP)", "clarabel": "Clarabel (DESIGN §4)"}
-#: The largest batch of pairs an even split makes (trials in lockstep in one process).
-MAX_BATCH = 50
 
 
 @dataclass(frozen=True)
@@ -168,8 +163,6 @@ def run_study(config: AggressiveConfig, jobs: int = 1, progress=None, executor: 
               scheduler: str | None = None) -> tuple[list[TrialResult], dict]:
     """All trials (in batches, in parallel; the results depend neither on ``jobs``, the batch
     size nor the executor) and the statistics of ``aggressive.json``."""
-    from .flow import batches
-
     if config.qp not in QP_SOLVERS:
         raise ValueError(f"qp must be one of {sorted(QP_SOLVERS)}, got {config.qp!r}")
     tasks = [(config, list(indices)) for indices in batches(config.trials, jobs, config.batch, MAX_BATCH)]

@@ -9,9 +9,23 @@ from __future__ import annotations
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-__all__ = ["map_trials", "EXECUTORS"]
+__all__ = ["map_trials", "batches", "EXECUTORS", "QP_SOLVERS", "MAX_BATCH"]
 
 EXECUTORS = ("local", "dask")
+#: Who solves the robots' QP in a study: the generated C controller (the studies' default, equal
+#: to Clarabel to 1e-6 per solve), or Clarabel (DESIGN §4's reference).
+QP_SOLVERS = {"c": "the generated C controller (dual active-set QP)", "clarabel": "Clarabel (DESIGN §4)"}
+#: The largest batch an even split makes (trials in lockstep in one process).
+MAX_BATCH = 50
+
+
+def batches(trials: int, jobs: int, batch: int | None, largest: int | None = None) -> list[range]:
+    """Trial indices split into batches: ``batch`` trials each, or (None) an even split over the
+    jobs of at most ``largest`` (default :data:`MAX_BATCH`) each. The results do not depend on
+    the split."""
+    size = batch or max(1, min(largest or MAX_BATCH, -(-trials // max(jobs, 1))))
+    return [range(k, min(k + size, trials)) for k in range(0, trials, size)]
+
 
 
 def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "local",

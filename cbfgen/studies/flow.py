@@ -42,11 +42,11 @@ PAPER = {"mean_speed": {"t": 3.829, "p": "< 0.001"}, "speed_gap": {"t": 7.146, "
 def run_flow_trials(args) -> list[dict]:
     """A batch of trials: each one's draws from SeedSequence([seed, trial]), then the influenced
     runs and the counterfactuals, each in lockstep on the same noise streams."""
-    seed, indices, horizon_s, cache_dir = args
+    seed, indices, horizon_s, cache_dir, qp = args
     seeds = [np.random.SeedSequence([seed, k]).generate_state(2) for k in indices]
     trials = [draw_trial(np.random.default_rng(draw_seed)) for draw_seed, _ in seeds]
     noise = [int(noise_seed) for _, noise_seed in seeds]
-    influenced = run_influence(trials, noise, horizon_s=horizon_s, cache_dir=cache_dir)
+    influenced = run_influence(trials, noise, horizon_s=horizon_s, cache_dir=cache_dir, qp=qp)
     alone = run_counterfactual(trials, noise, horizon_s=horizon_s)
     return [_row(k, s, t, i, a) for k, s, t, i, a in zip(indices, noise, trials, influenced, alone)]
 
@@ -68,27 +68,15 @@ def _row(trial_index: int, noise_seed: int, trial: FlowTrial, influenced: dict, 
     return row
 
 
-def batches(trials: int, jobs: int, batch: int | None, largest: int | None = None) -> list[range]:
-    """Trial indices split into batches: ``batch`` trials each, or (None) an even split over the
-    jobs of at most ``largest`` (default :data:`MAX_BATCH`) each. The results do not depend on
-    the split."""
-    size = batch or max(1, min(largest or MAX_BATCH, -(-trials // max(jobs, 1))))
-    return [range(k, min(k + size, trials)) for k in range(0, trials, size)]
-
-
-#: The largest batch an even split makes (trials in lockstep in one process).
-MAX_BATCH = 50
-
-
 def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, cache_dir=None,
                    progress=None, executor: str = "local", scheduler: str | None = None,
-                   batch: int | None = None) -> tuple[list[dict], dict]:
+                   batch: int | None = None, qp: str = "c") -> tuple[list[dict], dict]:
     """All trials (in batches, in parallel; results independent of ``jobs``, ``batch`` and the
     executor) and the statistics of flow.json."""
-    from .executor import map_trials
+    from .executor import QP_SOLVERS, batches, map_trials
     from .stats import paired_test
 
-    tasks = [(seed, list(indices), horizon_s, cache_dir) for indices in batches(trials, jobs, batch)]
+    tasks = [(seed, list(indices), horizon_s, cache_dir, qp) for indices in batches(trials, jobs, batch)]
     rows = [row for rows in map_trials(run_flow_trials, tasks, jobs=jobs, executor=executor, scheduler=scheduler,
                                        progress=progress, weight=len)
             for row in rows]
@@ -115,7 +103,7 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
     done = [r["done_at_s"] for r in rows if r["done_at_s"] is not None]
     summary = {
         "trials": len(rows), "horizon_s": horizon_s, "seed": seed, "dt_s": DT_S,
-        "solver": "the generated C controller (dual active-set QP, DESIGN §4)",
+        "qp": qp, "solver": QP_SOLVERS[qp],
         "humans": int(humans), "needed_a_move": total("needed"),
         "skipped": total("skipped"), "skipped_no_robot": total("skipped_no_robot"),
         "skipped_timeout": total("skipped_timeout"), "not_reached": total("not_reached"),

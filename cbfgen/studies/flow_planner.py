@@ -49,6 +49,8 @@ import math
 import numpy as np
 
 from ..build import StateError
+from ..model import Limits
+from ..qp import CbfQp
 from .flow_draws import ELL, FlowTrial
 from .flow_objectives import Shape, build_objective, theta_values
 from .flow_batch import ROBOT_A_MAX, FlowView, run_flow_batch
@@ -116,10 +118,16 @@ class InfluencePlanner:
         The trial it drives (for the car indices).
     cache_dir : path, optional
         The compile cache (see :func:`cbfgen.build.compile_objective`).
+    qp : {"c", "clarabel"}
+        Who solves the acting robots' QP: the generated C controller (the study's default), or
+        Clarabel on the generated A, b (DESIGN §4's reference).
     """
 
-    def __init__(self, trial: FlowTrial, sim: FlowView, cache_dir=None):
-        self.trial, self.cache_dir, self.dt = trial, cache_dir, sim.dt
+    def __init__(self, trial: FlowTrial, sim: FlowView, cache_dir=None, qp: str = "c"):
+        if qp not in ("c", "clarabel"):
+            raise ValueError(f"qp must be 'c' or 'clarabel', got {qp!r}")
+        self.trial, self.cache_dir, self.dt, self.qp = trial, cache_dir, sim.dt, qp
+        self._qps: dict[tuple[int, int], CbfQp] = {}  # Clarabel, one solver per problem size
         self.target = {i: trial.assigned[sim.names[i]] for i in sim.humans}
         self._order = sorted(sim.humans, key=lambda i: int(sim.names[i][1:]))  # H1, H2, …
         self.queue = list(self._order)
@@ -305,13 +313,25 @@ class InfluencePlanner:
         x = np.array([q for j in members for q in (sim.p[j], sim.v[j], self._acc(sim, j))])
         u_nom = np.array([u[j] for j in controls])
         try:
-            out, status, _ = compiled.control(x, theta, u_nom)
+            out, status = self._solve(sim, compiled, x, theta, u_nom, controls)
         except StateError:  # a state the set-up cannot evaluate (cars touching): their IDM
             return
         self.qp_steps += 1
         self.relaxed_steps += status != 0
         for j, value in zip(controls, out):
             u[j] = min(float(value), _guard(sim, j))
+
+    def _solve(self, sim: FlowView, compiled, x, theta, u_nom, controls) -> tuple[np.ndarray, int]:
+        """u and the status (0 hard, 1 relaxed, 2 fallback) of the acting robots' QP."""
+        if self.qp == "c":
+            out, status, _ = compiled.control(x, theta, u_nom)
+            return out, status
+        A, b = compiled.qp_setup(x, theta)
+        size = (compiled.nu, compiled.nc)
+        if size not in self._qps:
+            self._qps[size] = CbfQp(compiled.nu, compiled.nc, Limits(), self.dt)
+        result = self._qps[size].solve(A, b, np.array([sim.v[j] for j in controls]), u_nom, finite=True)
+        return result.u, ("hard", "relaxed", "fallback").index(result.mode)
 
     @staticmethod
     def _acc(sim: FlowView, j: int) -> float:
@@ -351,13 +371,13 @@ class InfluencePlanner:
 
 
 def run_influence(trials: list[FlowTrial], seeds: list[int], horizon_s: float = 120.0, dt: float = 0.01,
-                  cache_dir=None) -> list[dict]:
+                  cache_dir=None, qp: str = "c") -> list[dict]:
     """The trials with influence (the planner of this module, one per trial, in lockstep on
     the core); each trial's noise stream is its counterfactual's for the same seed."""
     planners = []
 
     def planner(trial: FlowTrial, view: FlowView) -> InfluencePlanner:
-        planners.append(InfluencePlanner(trial, view, cache_dir))
+        planners.append(InfluencePlanner(trial, view, cache_dir, qp))
         return planners[-1]
 
     batch, results = run_flow_batch(trials, seeds, planner, horizon_s, dt)
