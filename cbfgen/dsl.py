@@ -6,14 +6,19 @@ written over the cars' handles (``R1.p``, ``H1.v``, ``H1.f``, ``H1.jerk``) and p
 SymPy (the default) or CasADi (``Scenario(..., symbols="casadi")``); both spellings meet in SymPy
 here, so they produce identical code. Every declaration remembers its file and line, so that
 errors point at what the user wrote.
+
+The scenario's own cars are never changed after they are declared: a model is resolved for a
+topology (the declared one, or another from :meth:`Objective.for_topology`) with that topology
+bound to the resolving context (a :class:`contextvars.ContextVar`), which is where the handles'
+``leader`` and ``lane`` look first.
 """
 from __future__ import annotations
 
+import contextvars
 import copy
-import dataclasses
 import re
 from dataclasses import dataclass
-from typing import Any, Literal, Sequence
+from typing import Any, Literal, Mapping, Sequence
 
 import sympy
 
@@ -26,6 +31,20 @@ from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Li
 from .objective import Constraint, Cost, HumanModel, Objective, Param
 
 __all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
+
+@dataclass(frozen=True)
+class _Topology:
+    """The cars and leaders a model is being resolved for."""
+
+    cars: Mapping[str, Car]
+    leaders: Mapping[str, str | None]
+
+
+# Bound only while :meth:`Scenario._resolve_models` runs a user's model function, so that every
+# handle it reaches (``me``, ``me.leader`` and the handles the objective file captured) reports
+# the topology being resolved; context-local, so concurrent resolutions do not see each other's.
+_RESOLVING: contextvars.ContextVar[_Topology | None] = contextvars.ContextVar("cbfgen_topology", default=None)
+
 
 @dataclass
 class _Requirement:
@@ -49,7 +68,18 @@ class CarHandle:
 
     name = property(lambda self: self._car.name)
     kind = property(lambda self: self._car.kind)
-    lane = property(lambda self: self._car.lane)
+
+    def _topology(self) -> _Topology | None:
+        # By name, not by scenario: a model function of a Scenario.variant (a deep copy) still
+        # holds the original's handles, which name the same cars.
+        topology = _RESOLVING.get()
+        return topology if topology is not None and self.name in topology.cars else None
+
+    @property
+    def lane(self) -> int:
+        """The car's lane: the declared one, or inside a model the topology being resolved."""
+        topology = self._topology()
+        return self._car.lane if topology is None else topology.cars[self.name].lane
 
     @property
     def p(self):
@@ -85,8 +115,10 @@ class CarHandle:
 
     @property
     def leader(self) -> "CarHandle | None":
-        """The nearest car ahead in the same lane, from the lanes and positions declared."""
-        name = self._scenario._leaders()[self.name]
+        """The nearest car ahead in the same lane, from the lanes and positions declared (inside
+        a model: those of the topology the model is resolved for)."""
+        topology = self._topology()
+        name = (self._scenario._leaders() if topology is None else topology.leaders)[self.name]
         return None if name is None else self._scenario._handles[name]
 
     def _only_human(self, attr: str) -> None:
@@ -194,6 +226,8 @@ class Scenario:
         """Declare a parameter of θ with its default value; returns its symbol."""
         where = caller_location()
         check_identifier(name, "parameter", where, bare=True)
+        if name == "f":  # the output array of <name>_human_accel
+            raise ObjectiveError("parameter name 'f' is used by the generated code: rename it", where)
         if any(p.name == name for p in self._params):
             raise ObjectiveError(f"parameter {name!r} is declared twice", where)
         if re.match(r"^[pvafuj]_", name) and name[2:] in self._handles:
@@ -282,19 +316,12 @@ class Scenario:
               positions: dict[str, float] | None = None) -> Objective:
         """Validate everything declared and resolve it into an :class:`Objective`.
 
-        ``lanes`` and ``positions`` override the declared ones (for the leader relations of a
-        topology met during a simulation); the constraints are unchanged.
+        ``lanes`` and ``positions`` override the declared ones; this is
+        ``build().for_topology(lanes, positions)`` (see :meth:`Objective.for_topology`), kept
+        for compatibility.
         """
         if lanes or positions:
-            saved = self._cars
-            self._cars = [dataclasses.replace(c, lane=(lanes or {}).get(c.name, c.lane),
-                                              p=(positions or {}).get(c.name, c.p), order=None
-                                              if positions else c.order)
-                          for c in saved]
-            try:
-                return self.build()
-            finally:
-                self._cars = saved
+            return self.build().for_topology(lanes=lanes, positions=positions)
         if not self._cars:
             raise ObjectiveError(f"scenario {self.name!r} declares no cars", self.where)
         if not any(c.kind is Kind.ROBOT for c in self._cars):
@@ -306,12 +333,11 @@ class Scenario:
             )
         leaders = self._leaders()
         params = list(self._params)
-        models: dict[str, HumanModel] = {}
         for car in self._cars:
             if car.kind is Kind.HUMAN:
-                model, model_params = self._resolve_model(car, leaders)
-                models[car.name] = model
-                params.extend(model_params)
+                params.extend(self._model_params(car))
+        cars = tuple(self._cars)
+        models = self._resolve_models(cars, leaders)
         taken = {f"{k}_{c.name}" for c in self._cars for k in "pvaufj"}
         seen_params: dict[str, Param] = {}
         for prm in params:  # user parameters and the models' <param>_<car> share θ
@@ -330,8 +356,9 @@ class Scenario:
         constraints = tuple(self._resolve_requirement(r, known) for r in self._requirements)
         return Objective(
             name=self.name, lanes=self.lanes, dt=self.dt, ell=self.ell, limits=self.limits,
-            cost=self.cost, cars=tuple(self._cars), leaders=leaders, params=tuple(params),
+            cost=self.cost, cars=cars, leaders=leaders, params=tuple(params),
             models=models, constraints=constraints, where=self.where,
+            resolver=self._resolve_models,
         )
 
     # -- internals -------------------------------------------------------------------------
@@ -434,14 +461,27 @@ class Scenario:
                 hint = f"declare it first (cars: {cars}; parameters: {prm})"
             raise ObjectiveError(f"{what}: unknown car or parameter {sym.name!r}; {hint}", where)
 
-    def _resolve_model(self, car: Car, leaders) -> tuple[HumanModel, list[Param]]:
-        model = car.model
-        defaults = model.parameter_defaults()
+    def _model_params(self, car: Car) -> list[Param]:
+        """The entries of θ a human's model adds: ``<param>_<car>`` with the model's defaults."""
         params = []
-        for base, default in defaults.items():
+        for base, default in car.model.parameter_defaults().items():
             check_identifier(f"{base}_{car.name}", f"model parameter of {car.name}", car.where, bare=True)
             params.append(Param(f"{base}_{car.name}", float(default), car.where, car.name, base))
-        names = tuple(p.name for p in params)
+        return params
+
+    def _resolve_models(self, cars: tuple[Car, ...], leaders: Mapping[str, str | None]) -> dict[str, HumanModel]:
+        """Every human's model as an expression, for the topology of ``cars`` and ``leaders``:
+        the :data:`~cbfgen.objective.ModelResolver` every built :class:`Objective` carries."""
+        token = _RESOLVING.set(_Topology({c.name: c for c in cars}, dict(leaders)))
+        try:
+            return {c.name: self._resolve_model(c, leaders) for c in cars if c.kind is Kind.HUMAN}
+        finally:
+            _RESOLVING.reset(token)
+
+    def _resolve_model(self, car: Car, leaders) -> HumanModel:
+        model = car.model
+        defaults = model.parameter_defaults()
+        names = tuple(f"{base}_{car.name}" for base in defaults)
         leader = leaders[car.name]
         leader_symbols = None if leader is None else self._handles[leader]._car.symbols
         if isinstance(model, IDM):
@@ -464,7 +504,7 @@ class Scenario:
             gap = None
         else:  # pragma: no cover - BehaviourModel subclasses are ours
             raise ObjectiveError(f"unsupported model for {car.name}", car.where)
-        return HumanModel(car.name, model.type_name, names, expr, gap), params
+        return HumanModel(car.name, model.type_name, names, expr, gap)
 
     def _resolve_requirement(self, req: _Requirement, known) -> Constraint:
         psi = self._to_sympy(req.psi, known, f"constraint {req.name!r}", req.where)

@@ -3,23 +3,35 @@
 The DSL (:mod:`cbfgen.dsl`) builds an :class:`Objective` from what a user declares; the
 derivation (:mod:`cbfgen.derive`) and code generation never see the DSL. Its
 :meth:`Objective.digest` keys the on-disk cache.
+
+An objective also knows how to re-resolve itself for another topology (other lanes and
+positions, hence other leaders): :meth:`Objective.for_topology`. The leaders are recomputed here;
+turning each human's model into an expression for its new leader is the job of the
+:data:`ModelResolver` the DSL attaches, because a user model is a Python function of the DSL's
+car handles.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
-from dataclasses import dataclass
-from typing import Literal
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Mapping
 
 import sympy
 
-from .errors import SourceLocation
-from .model import Car, CarSymbols, Kind, Limits
+from .errors import ObjectiveError, SourceLocation
+from .model import Car, CarSymbols, Kind, Limits, leaders_of
 
-__all__ = ["Objective", "Constraint", "Param", "HumanModel", "Cost"]
+__all__ = ["Objective", "Constraint", "Param", "HumanModel", "Cost", "ModelResolver", "MODELS_SUFFIX"]
 
 #: ``effort``: J = ‖u‖² (the paper); ``nominal``: J = ‖u − u_nom‖² for a caller's nominal u.
 Cost = Literal["effort", "nominal"]
+
+#: Appended to an objective's name for its models-only variant (:meth:`Objective.models_only`).
+MODELS_SUFFIX = "_models"
 
 
 @dataclass(frozen=True)
@@ -42,6 +54,11 @@ class HumanModel:
     params: tuple[str, ...]  # names in θ, e.g. ("v0_H1", "T_H1", ...)
     expr: sympy.Expr  # f_car(x, θ)
     gap: sympy.Expr | None  # a bumper gap the model divides by, checked > 0 at run time
+
+
+#: ``resolver(cars, leaders)`` -> every human's :class:`HumanModel` for that topology (cars with
+#: their lanes and positions, ``leaders`` from :func:`cbfgen.model.leaders_of`).
+ModelResolver = Callable[[tuple[Car, ...], Mapping[str, "str | None"]], dict[str, HumanModel]]
 
 
 @dataclass(frozen=True)
@@ -76,6 +93,9 @@ class Objective:
     models: dict[str, HumanModel]
     constraints: tuple[Constraint, ...]
     where: SourceLocation | None = None
+    # How the models are re-resolved for another topology; not part of the identity (it is
+    # how the models were made, not what they are), so excluded from ==, repr and the digest.
+    resolver: ModelResolver | None = field(default=None, compare=False, repr=False)
 
     # -- vectors of the generated ABI ------------------------------------------------------
     def car_symbols(self) -> dict[str, CarSymbols]:
@@ -101,6 +121,61 @@ class Objective:
 
     def car(self, name: str) -> Car:
         return next(c for c in self.cars if c.name == name)
+
+    # -- variants --------------------------------------------------------------------------
+    def for_topology(self, lanes: Mapping[str, int] | None = None,
+                     positions: Mapping[str, float] | None = None) -> "Objective":
+        """The same objective in another topology: cars moved, leaders and models re-resolved.
+
+        Parameters
+        ----------
+        lanes : mapping of str to int, optional
+            New lanes by car name (the others keep theirs).
+        positions : mapping of str to float, optional
+            New positions by car name. Given positions replace the declared ``order=`` of every
+            car, so a lane must then be all positions (as in the DSL).
+
+        Returns
+        -------
+        Objective
+            Constraints, parameters (θ keeps its layout) and name unchanged; cars, leaders and
+            models for the new topology. Its digest differs exactly when its leaders or models do.
+
+        Raises
+        ------
+        ObjectiveError
+            For an unknown car, a lane that does not exist, a non-finite position, cars
+            overlapping in a lane, a model that fails in the new topology, or an objective built
+            without a model resolver.
+        """
+        lanes, positions = dict(lanes or {}), dict(positions or {})
+        names = {c.name for c in self.cars}
+        for name in [*lanes, *positions]:
+            if name not in names:
+                raise ObjectiveError(f"objective {self.name!r} has no car named {name!r}", self.where)
+        for name, lane in lanes.items():
+            if isinstance(lane, bool) or not isinstance(lane, numbers.Integral) or not 1 <= lane <= self.lanes:
+                raise ObjectiveError(f"car {name}: lane {lane!r} does not exist (the objective has "
+                                     f"lanes 1..{self.lanes})", self.where)
+        for name, p in positions.items():
+            if isinstance(p, bool) or not isinstance(p, numbers.Real) or not math.isfinite(p):
+                raise ObjectiveError(f"car {name}: position {p!r} is not a finite number", self.where)
+        if self.resolver is None:
+            raise ObjectiveError(f"objective {self.name!r} was not built by a Scenario, so its "
+                                 "models cannot be re-resolved for another topology", self.where)
+        cars = tuple(dataclasses.replace(
+            c, lane=int(lanes.get(c.name, c.lane)), p=float(positions[c.name]) if c.name in positions else c.p,
+            order=None if positions else c.order) for c in self.cars)
+        leaders = leaders_of(list(cars), self.ell)  # ObjectiveError for overlapping cars
+        return dataclasses.replace(self, cars=cars, leaders=leaders, models=self.resolver(cars, leaders))
+
+    def models_only(self) -> "Objective":
+        """This objective without its constraints, named ``<name>_models``: the code generated
+        from it holds only ``<name>_models_human_accel`` (and needs no derivation to succeed).
+        θ keeps its layout, so the same x and θ serve both. Idempotent."""
+        if not self.constraints:
+            return self
+        return dataclasses.replace(self, name=self.name + MODELS_SUFFIX, constraints=())
 
     # -- identity --------------------------------------------------------------------------
     def describe(self) -> dict:

@@ -72,7 +72,7 @@ class CbfController:
             lanes = {n: int(l) for n, l in zip(world.names, world.lane)}
             positions = {n: float(p) for n, p in zip(world.names, world.p)}
             try:
-                objective = self.scenario.build(lanes=lanes, positions=positions)
+                objective = self.objective.for_topology(lanes=lanes, positions=positions)
             except ObjectiveError:  # cars overlapping: a collision, no derivation to use
                 objective = None
         entry = None
