@@ -3,7 +3,9 @@
 ``compile_objective`` derives, generates and caches by the objective's digest (which includes
 cbfgen's version and its templates), so a second call, in this process or a later one, only
 loads the cached files. The C backend builds a shared library with the system compiler
-(``$CC``, default ``cc``) and calls it through :mod:`ctypes`.
+(``$CC``, default ``cc``) and calls it through :mod:`ctypes`. ``compile_human_models`` does the
+same for an objective's models alone (``<name>_models``), which needs no derivation, so that the
+humans of any topology can be moved.
 """
 from __future__ import annotations
 
@@ -25,8 +27,8 @@ from .errors import ObjectiveError
 from .objective import Objective
 
 __all__ = [
-    "compile_objective", "CompiledObjective", "StateError", "BuildError", "write_atomically",
-    "build_shared_library", "cache_root", "C_FLAGS",
+    "compile_objective", "compile_human_models", "CompiledObjective", "StateError", "BuildError",
+    "write_atomically", "build_shared_library", "cache_root", "C_FLAGS",
 ]
 
 Backend = Literal["python", "c"]
@@ -142,8 +144,13 @@ class CompiledObjective:
     folder : Path
         The folder holding the generated files.
     backend : {"python", "c"}
-    nx, np, nu, nc : int
-        Sizes of x, θ, u and the constraints.
+    nx, np, nu, nc, nh : int
+        Sizes of x, θ, u, the constraints and f (the humans).
+    humans : list of str
+        The humans, in the order of f.
+    functions : list of str
+        The generated functions: ``qp_setup``, ``psi`` and ``human_accel``, or only
+        ``human_accel`` for a models-only objective (no constraints, no controller).
     theta_default : ndarray
         θ with the objective's defaults.
     """
@@ -157,34 +164,47 @@ class CompiledObjective:
         self.np = len(self.manifest["params"])
         self.nu = len(self.manifest["controls"])
         self.nc = len(self.manifest["constraints"])
+        self.humans = list(self.manifest["humans"])
+        self.nh = len(self.humans)
+        self.functions = list(self.manifest["functions"])
         self.theta_default = np.array([p["default"] for p in self.manifest["params"]], dtype=float)
         digest = self.manifest["hash"]["objective"][:16]
         self._py = _import_module(self.folder / f"{self.name}.py", f"cbfgen_gen_{self.name}_{digest}")
         if backend == "c":
             self._lib = ctypes.CDLL(str(build_shared_library(self.folder, self.name)))
-            dbl = ctypes.POINTER(ctypes.c_double)
-            for fn, n_out in (("qp_setup", 2), ("psi", 1)):
+            dbl, status = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+            for fn, n_out in (("qp_setup", 2), ("psi", 1), ("human_accel", 1)):
+                if fn not in self.functions:
+                    continue
                 f = getattr(self._lib, f"{self.name}_{fn}")
                 f.argtypes = [dbl] * (2 + n_out)
                 f.restype = ctypes.c_int
-            batch = getattr(self._lib, f"{self.name}_qp_setup_batch")
-            batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, ctypes.POINTER(ctypes.c_int)]
+            batch = getattr(self._lib, f"{self.name}_human_accel_batch")
+            batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, status]
             batch.restype = ctypes.c_int
-
-            class Info(ctypes.Structure):  # <name>_info of the generated header
-                _fields_ = [("iterations", ctypes.c_int), ("n_active", ctypes.c_int),
-                            ("active", ctypes.c_int * (self.nc + 2 * self.nu)),
-                            ("max_slack", ctypes.c_double)]
-
-            self._Info = Info
-            control = getattr(self._lib, f"{self.name}_control")
-            control.argtypes = [dbl, dbl, dbl, dbl, ctypes.POINTER(Info)]
-            control.restype = ctypes.c_int
-            control_batch = getattr(self._lib, f"{self.name}_control_batch")
-            control_batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, ctypes.POINTER(ctypes.c_int)]
-            control_batch.restype = ctypes.c_int
+            if "qp_setup" in self.functions:
+                self._bind_controller(dbl, status)
         elif backend != "python":
             raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
+
+    def _bind_controller(self, dbl, status) -> None:
+        """The ctypes signatures of the QP set-up batch and the C controller."""
+        batch = getattr(self._lib, f"{self.name}_qp_setup_batch")
+        batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, status]
+        batch.restype = ctypes.c_int
+
+        class Info(ctypes.Structure):  # <name>_info of the generated header
+            _fields_ = [("iterations", ctypes.c_int), ("n_active", ctypes.c_int),
+                        ("active", ctypes.c_int * (self.nc + 2 * self.nu)),
+                        ("max_slack", ctypes.c_double)]
+
+        self._Info = Info
+        control = getattr(self._lib, f"{self.name}_control")
+        control.argtypes = [dbl, dbl, dbl, dbl, ctypes.POINTER(Info)]
+        control.restype = ctypes.c_int
+        control_batch = getattr(self._lib, f"{self.name}_control_batch")
+        control_batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, status]
+        control_batch.restype = ctypes.c_int
 
     # -- helpers ---------------------------------------------------------------------------
     def _theta(self, theta) -> np.ndarray:
@@ -208,6 +228,7 @@ class CompiledObjective:
     # -- the generated functions -----------------------------------------------------------
     def qp_setup(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
         """A (NC, NU) and b (NC) at state x; raises :class:`StateError` where it cannot."""
+        self._need("qp_setup")
         if self.backend == "python":
             try:
                 return self._py.qp_setup(x, theta)
@@ -222,6 +243,7 @@ class CompiledObjective:
 
     def psi(self, x, theta=None) -> np.ndarray:
         """The value of every ψ_i at state x."""
+        self._need("psi")
         if self.backend == "python":
             try:
                 return self._py.psi(x, theta)
@@ -236,6 +258,7 @@ class CompiledObjective:
 
     def qp_setup_batch(self, X, theta=None, return_status: bool = False):
         """A (N, NC, NU) and b (N, NC) for states X (N, NX); failed rows are NaN."""
+        self._need("qp_setup")
         if self.backend == "python":
             return self._py.qp_setup_batch(X, theta, return_status=return_status)
         X = np.ascontiguousarray(X, dtype=float)
@@ -254,6 +277,7 @@ class CompiledObjective:
 
     def psi_batch(self, X, theta=None, return_status: bool = False):
         """ψ (N, NC) for states X (N, NX) (computed by the Python module for both backends)."""
+        self._need("psi")
         return self._py.psi_batch(X, theta, return_status=return_status)
 
     def control(self, x, theta=None, u_nom=None) -> tuple[np.ndarray, int, dict]:
@@ -264,6 +288,7 @@ class CompiledObjective:
         set-up cannot evaluate.
         """
         self._need_c("control")
+        self._need("qp_setup")
         x, theta = self._state(x), self._theta(theta)
         u = np.empty(self.nu)
         keep = None if u_nom is None else np.ascontiguousarray(u_nom, dtype=float)  # alive for the call
@@ -281,6 +306,7 @@ class CompiledObjective:
     def control_batch(self, X, theta=None, U_nom=None) -> tuple[np.ndarray, np.ndarray]:
         """u (N, NU) and the status of each state (negative: not evaluated, u undefined)."""
         self._need_c("control_batch")
+        self._need("qp_setup")
         X = np.ascontiguousarray(X, dtype=float)
         n = X.shape[0]
         U = np.empty((n, self.nu))
@@ -297,6 +323,7 @@ class CompiledObjective:
         """A zero-argument callable running ``<name>_control`` at the current contents of x and
         theta (J = ‖u‖²) into ``u``; it returns (status, max_slack). The allocation-free path."""
         self._need_c("bind_control")
+        self._need("qp_setup")
         fn = getattr(self._lib, f"{self.name}_control")
         info = self._Info()
         px, pt, pu, pinfo = self._ptr(x), self._ptr(theta), self._ptr(u), ctypes.byref(info)
@@ -310,6 +337,17 @@ class CompiledObjective:
         if self.backend != "c":
             raise ValueError(f"{what} is the generated C controller: compile with backend='c'")
 
+    def _need(self, function: str) -> None:
+        if function not in self.functions:
+            raise ValueError(f"{self.name} has only the human models (no constraints), so no "
+                             f"{function}: use human_accel, or compile the full objective")
+
+    @staticmethod
+    def _check_arrays(*arrays: tuple[str, np.ndarray, int]) -> None:
+        for name, array, size in arrays:
+            if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != size:
+                raise ValueError(f"{name} must be a C-contiguous float64 array of {size} entries")
+
     def bind(self, x: np.ndarray, theta: np.ndarray, A: np.ndarray, b: np.ndarray, psi: np.ndarray):
         """Two zero-argument callables, ``setup()`` and ``values()``, that evaluate A, b and ψ
         at the current contents of ``x`` and ``theta`` into the given arrays and return the
@@ -318,10 +356,9 @@ class CompiledObjective:
         The arrays must be C-contiguous float64 of the right sizes and stay alive (and in
         place) as long as the callables are used.
         """
-        for name, array, size in (("x", x, self.nx), ("theta", theta, self.np), ("A", A, self.nc * self.nu),
-                                  ("b", b, self.nc), ("psi", psi, self.nc)):
-            if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != size:
-                raise ValueError(f"{name} must be a C-contiguous float64 array of {size} entries")
+        self._need("qp_setup")
+        self._check_arrays(("x", x, self.nx), ("theta", theta, self.np), ("A", A, self.nc * self.nu),
+                           ("b", b, self.nc), ("psi", psi, self.nc))
         if self.backend == "c":
             setup_fn = getattr(self._lib, f"{self.name}_qp_setup")
             psi_fn = getattr(self._lib, f"{self.name}_psi")
@@ -345,11 +382,82 @@ class CompiledObjective:
 
         return setup, values
 
+    # -- the human models ------------------------------------------------------------------
+    def human_accel(self, x, theta=None) -> np.ndarray:
+        """f (NH): every human's model acceleration at state x, in the order of ``humans``.
+
+        Raises :class:`StateError` where it cannot (non-finite x or θ, a human's bumper gap
+        to its leader ≤ 0, non-finite f)."""
+        if self.backend == "python":
+            try:
+                return self._py.human_accel(x, theta)
+            except self._py.StateError as exc:
+                raise StateError(exc.code, str(exc)) from None
+        x, theta = self._state(x), self._theta(theta)
+        f = np.empty(self.nh)
+        code = getattr(self._lib, f"{self.name}_human_accel")(self._ptr(x), self._ptr(theta), self._ptr(f))
+        if code:
+            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
+        return f
+
+    def human_accel_batch(self, X, theta=None, return_status: bool = False):
+        """f (N, NH) for states X (N, NX); rows of states that cannot be evaluated are NaN, and
+        with ``return_status`` the code of every state (0 or an ERR_* code) is returned too."""
+        if self.backend == "python":
+            return self._py.human_accel_batch(X, theta, return_status=return_status)
+        X = np.ascontiguousarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.nx:
+            raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
+        n = X.shape[0]
+        theta = self._theta(theta)
+        f = np.empty((n, self.nh))
+        status = np.zeros(n, dtype=np.intc)
+        getattr(self._lib, f"{self.name}_human_accel_batch")(
+            n, self._ptr(X), self._ptr(theta), self._ptr(f),
+            status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        f[status != 0] = np.nan
+        return (f, status.astype(int)) if return_status else f
+
+    def bind_human_accel(self, x: np.ndarray, theta: np.ndarray, f: np.ndarray):
+        """A zero-argument callable that evaluates f at the current contents of ``x`` and
+        ``theta`` into ``f`` and returns the status code (0 or an ERR_* code): the
+        allocation-free path for a simulator loop.
+
+        The arrays must be C-contiguous float64 of NX, NP and NH entries and stay alive (and in
+        place) as long as the callable is used.
+        """
+        self._check_arrays(("x", x, self.nx), ("theta", theta, self.np), ("f", f, self.nh))
+        if self.backend == "c":
+            fn = getattr(self._lib, f"{self.name}_human_accel")
+            px, pt, pf = self._ptr(x), self._ptr(theta), self._ptr(f)
+            return lambda: fn(px, pt, pf)
+        module = self._py
+
+        def accel() -> int:
+            try:
+                f[:] = module.human_accel(x, theta)
+            except module.StateError as exc:
+                return exc.code
+            return 0
+
+        return accel
+
     def __repr__(self) -> str:
-        return f"<CompiledObjective {self.name} ({self.backend}) nx={self.nx} nu={self.nu} nc={self.nc}>"
+        return (f"<CompiledObjective {self.name} ({self.backend}) nx={self.nx} nu={self.nu} "
+                f"nc={self.nc} nh={self.nh}>")
 
 
 _loaded: dict[tuple[str, str], CompiledObjective] = {}
+
+
+def _objective(objective) -> Objective:
+    """An :class:`Objective` from an Objective or a Scenario (built)."""
+    if isinstance(objective, Objective):
+        return objective
+    build = getattr(objective, "build", None)
+    if build is None:
+        raise ObjectiveError(f"cannot compile {objective!r}: expected a cbfgen.Scenario")
+    return build()
 
 
 def compile_objective(objective, backend: Backend = "python",
@@ -372,11 +480,7 @@ def compile_objective(objective, backend: Backend = "python",
     """
     if backend not in ("python", "c"):
         raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
-    if not isinstance(objective, Objective):
-        build = getattr(objective, "build", None)
-        if build is None:
-            raise ObjectiveError(f"cannot compile {objective!r}: expected a cbfgen.Scenario")
-        objective = build()
+    objective = _objective(objective)
     key = objective.digest(generator_salt())
     folder = cache_root(cache_dir) / f"{objective.name}-{key[:20]}"
     memo = (str(folder), backend)
@@ -391,3 +495,30 @@ def compile_objective(objective, backend: Backend = "python",
                 raise
     _loaded[memo] = CompiledObjective(folder, backend)
     return _loaded[memo]
+
+
+def compile_human_models(objective, backend: Backend = "c",
+                         cache_dir: str | os.PathLike | None = None) -> CompiledObjective:
+    """Generate, cache and load only the human models of an objective, whatever its constraints.
+
+    The objective's models-only variant (:meth:`~cbfgen.objective.Objective.models_only`:
+    named ``<name>_models``, no constraints, the same x and θ) is compiled through the same cache
+    as :func:`compile_objective`. It has ``human_accel``, ``human_accel_batch`` and
+    ``bind_human_accel`` and no QP set-up or controller, and it exists for every topology,
+    also one in which the constraints do not derive (a :class:`~cbfgen.errors.DerivationError`
+    such as "no robot can influence"), so that the humans can still be moved.
+
+    Parameters
+    ----------
+    objective : Scenario or Objective
+        Typically ``objective.for_topology(lanes, positions)`` for the topology a run reached.
+    backend : {"c", "python"}
+    cache_dir : path, optional
+        Where compiled objectives are kept (see :func:`cache_root`).
+
+    Raises
+    ------
+    ObjectiveError
+        For a Scenario that does not build.
+    """
+    return compile_objective(_objective(objective).models_only(), backend=backend, cache_dir=cache_dir)

@@ -77,7 +77,7 @@ class _Function:
     doc: str
     signature: str
     block: Block
-    arrays: tuple[tuple[str, str], ...]  # (C array, size expression)
+    arrays: tuple[tuple[str, str, int], ...]  # (C array, size macro expression, size)
     shapes: tuple[tuple[str, str], ...]  # (Python array, shape tuple text)
     returns: str
     cols: int  # columns of a 2-D output (NU for A), 0 for 1-D outputs
@@ -85,14 +85,20 @@ class _Function:
 
 def _functions(spec: CodeSpec) -> list[_Function]:
     P = spec.prefix
+    accel = _Function("human_accel", "f (NH): every human's model acceleration (declaration order)",
+                      "const double *x, const double *theta, double *f", spec.human_accel,
+                      (("f", f"{P}_NH", spec.nh),), (("f", "(NH,)"),), "f", 0)
+    if not spec.controller:
+        return [accel]
     return [
         _Function("qp_setup", "A (NC, NU) and b (NC) of the CBF constraints A u >= b",
                   "const double *x, const double *theta, double *A, double *b", spec.qp_setup,
-                  (("A", f"{P}_NC * {P}_NU"), ("b", f"{P}_NC")),
+                  (("A", f"{P}_NC * {P}_NU", spec.nc * spec.nu), ("b", f"{P}_NC", spec.nc)),
                   (("A", "(NC, NU)"), ("b", "(NC,)")), "A, b", spec.nu),
         _Function("psi", "psi (NC): the value of each objective, which holds when >= 0",
                   "const double *x, const double *theta, double *psi", spec.psi,
-                  (("psi", f"{P}_NC"),), (("psi", "(NC,)"),), "psi", 0),
+                  (("psi", f"{P}_NC", spec.nc),), (("psi", "(NC,)"),), "psi", 0),
+        accel,
     ]
 
 
@@ -146,7 +152,8 @@ def _python_module(spec: CodeSpec) -> str:
             "scalar_assignments": [(_python_target(fn, a, i, False), scalar.doprint(e)) for a, i, e in b.outputs],
             "batch_assignments": [(_python_target(fn, a, i, True), batch.doprint(e)) for a, i, e in b.outputs],
         })
-    return render_template("python/module.py.j2", spec=spec, dt=float_literal(spec.dt), functions=functions)
+    return render_template("python/module.py.j2", spec=spec, dt=float_literal(spec.dt), functions=functions,
+                           exported=[f["name"] + suffix for f in functions for suffix in ("", "_batch")])
 
 
 def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_sha256: str | None) -> dict:
@@ -157,8 +164,10 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
         entry = {"name": car.name, "kind": car.kind.value, "lane": car.lane, "leader": obj.leaders[car.name]}
         if car.kind is Kind.HUMAN:
             m = obj.models[car.name]
-            entry["model"] = {"type": m.type_name, "params": list(m.params)}
+            entry["model"] = {"type": m.type_name, "params": list(m.params), "expr": sympy.sstr(m.expr),
+                              "gap": None if m.gap is None else sympy.sstr(m.gap)}
         cars.append(entry)
+    functions = [fn.name for fn in _functions(spec)]
     return {
         "generated_by": f"cbfgen {__version__}; do not edit, regenerate with `cbfgen compile`",
         "name": obj.name,
@@ -172,6 +181,8 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
         "state": list(spec.states),
         "params": [{"name": n, "default": d} for n, d in spec.params],
         "controls": list(spec.controls),
+        "humans": list(spec.humans),
+        "functions": functions,
         "constraints": [
             {"name": dc.name, "psi": sympy.sstr(dc.constraint.psi), "level": dc.level, "order": dc.b,
              "alpha": [float(a) for a in dc.alpha],
@@ -179,7 +190,7 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
              "line": dc.constraint.where.line if dc.constraint.where else None}
             for dc in derivation.constraints
         ],
-        "ops": {"qp_setup": spec.qp_setup.total_ops, "psi": spec.psi.total_ops},
+        "ops": {fn.name: fn.block.total_ops for fn in _functions(spec)},
         "source": source,
         "hash": {"objective": obj.digest(generator_salt()), "source_sha256": source_sha256},
     }
@@ -222,7 +233,8 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
         })
     cars = [{"name": c.name, "kind": c.kind.value, "lane": c.lane, "leader": obj.leaders[c.name],
              "model": obj.models[c.name].type_name if c.name in obj.models else None} for c in obj.cars]
-    models = [{"car": h, "latex": tex(m.expr)} for h, m in obj.models.items()]
+    models = [{"car": h, "latex": tex(m.expr), "gap": None if m.gap is None else tex(m.gap)}
+              for h, m in obj.models.items()]
     used = {s for dc in derivation.constraints for e in (*dc.A, dc.b_entry) for s in e.free_symbols}
     partials = [(names[s], tex(v)) for s, v in derivation.partials.items() if s in used]
     return render_template("markdown/derivation.md.j2", spec=spec, version=__version__,

@@ -193,6 +193,74 @@ int aggressive_psi(const double *x, const double *theta, double *psi) {
     return AGGRESSIVE_OK;
 }
 
+int aggressive_human_accel(const double *x, const double *theta, double *f) {
+    /* Total ops: 23 */
+    double theta_default[AGGRESSIVE_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < AGGRESSIVE_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
+        theta = theta_default;
+    }
+    if (x == NULL || f == NULL) {
+        return AGGRESSIVE_ERR_NULL;
+    }
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        if (!(sum - sum == 0.0) && (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP))) {
+            return AGGRESSIVE_ERR_NONFINITE;
+        }
+    }
+
+    /* Inputs */
+    const double p_R1 = x[3];
+    const double v_R1 = x[4];
+    const double p_H1 = x[6];
+    const double v_H1 = x[7];
+    const double v0_H1 = theta[6];
+    const double T_H1 = theta[7];
+    const double s0_H1 = theta[8];
+    const double a_max_H1 = theta[9];
+    const double b_max_H1 = theta[10];
+
+    /* Gaps the models divide by */
+    if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
+        return AGGRESSIVE_ERR_GAP; /* H1 */
+    }
+
+    /* Output terms */
+    f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
+
+    {
+        const double sum = f[0];
+        if (!(sum - sum == 0.0) && (!aggressive_all_finite(f, AGGRESSIVE_NH))) {
+            return AGGRESSIVE_ERR_RESULT;
+        }
+    }
+    return AGGRESSIVE_OK;
+}
+
+int aggressive_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status) {
+    int k;
+    int failed = 0;
+    if (x == NULL || f == NULL) {
+        return n > 0 ? n : 0;
+    }
+    for (k = 0; k < n; ++k) {
+        const int code = aggressive_human_accel(x + (size_t)k * AGGRESSIVE_NX, theta, f + (size_t)k * AGGRESSIVE_NH);
+        if (status != NULL) {
+            status[k] = code;
+        }
+        failed += code != AGGRESSIVE_OK;
+    }
+    return failed;
+}
+
 int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A,
     double *b, int *status) {
     int k;

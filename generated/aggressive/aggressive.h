@@ -4,7 +4,8 @@
 
 /*
  * Objective aggressive: CBF constraints A(x, theta) u >= b(x, theta) on the robot
- * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md).
+ * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
+ * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
  */
 
@@ -16,6 +17,7 @@ extern "C" {
 #define AGGRESSIVE_NP 11 /* entries of the parameters theta */
 #define AGGRESSIVE_NU 1 /* robot controls u (m/s^2) */
 #define AGGRESSIVE_NC 7 /* CBF constraints (rows of A) */
+#define AGGRESSIVE_NH 1 /* humans (entries of f) */
 #define AGGRESSIVE_DT 0.1 /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
@@ -33,7 +35,7 @@ extern "C" {
 #define AGGRESSIVE_FALLBACK 2 /* <name>_control: neither solved; u is the nominal control, clipped */
 #define AGGRESSIVE_ERR_NONFINITE (-1) /* an entry of x or theta is NaN or infinite */
 #define AGGRESSIVE_ERR_GAP (-2) /* a human's bumper gap to its leader is <= 0 */
-#define AGGRESSIVE_ERR_RESULT (-3) /* the state is finite but A, b or psi are not (overflow) */
+#define AGGRESSIVE_ERR_RESULT (-3) /* the state is finite but the outputs are not (overflow) */
 #define AGGRESSIVE_ERR_NULL (-4) /* a required pointer is NULL */
 
 /* x: p (m), v (m/s) and measured a (m/s^2) of every car */
@@ -70,6 +72,23 @@ extern "C" {
 #define AGGRESSIVE_C_JERK_MIN 4
 #define AGGRESSIVE_C_JERK_MAX 5
 #define AGGRESSIVE_C_OWN_GAP 6
+
+/* humans: entries of f */
+#define AGGRESSIVE_H_H1 0
+
+/*
+ * f (AGGRESSIVE_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
+ * with the leaders of manifest.json; the same expressions the derivation uses.
+ * theta may be NULL for the defaults. Returns AGGRESSIVE_OK or a negative AGGRESSIVE_ERR_* code
+ * (AGGRESSIVE_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
+ */
+int aggressive_human_accel(const double *x, const double *theta, double *f);
+
+/* The same for n states (n x AGGRESSIVE_NX) into f (n x AGGRESSIVE_NH); status (n entries, may be
+ * NULL) receives each state's code. Returns the number of states that failed. */
+int aggressive_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status);
+
 /*
  * Fill A (AGGRESSIVE_NC x AGGRESSIVE_NU, row-major) and b (AGGRESSIVE_NC) at the state x.
  * theta may be NULL for the defaults. Returns AGGRESSIVE_OK or a negative AGGRESSIVE_ERR_* code,

@@ -193,6 +193,87 @@ int m2_psi(const double *x, const double *theta, double *psi) {
     return M2_OK;
 }
 
+int m2_human_accel(const double *x, const double *theta, double *f) {
+    /* Total ops: 46 */
+    double theta_default[M2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M2_NP] = M2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
+        theta = theta_default;
+    }
+    if (x == NULL || f == NULL) {
+        return M2_ERR_NULL;
+    }
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
+        if (!(sum - sum == 0.0) && (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP))) {
+            return M2_ERR_NONFINITE;
+        }
+    }
+
+    /* Inputs */
+    const double p_R3 = x[6];
+    const double v_R3 = x[7];
+    const double p_H1 = x[9];
+    const double v_H1 = x[10];
+    const double p_R4 = x[12];
+    const double v_R4 = x[13];
+    const double p_H2 = x[15];
+    const double v_H2 = x[16];
+    const double v0_H1 = theta[1];
+    const double T_H1 = theta[2];
+    const double s0_H1 = theta[3];
+    const double a_max_H1 = theta[4];
+    const double b_max_H1 = theta[5];
+    const double v0_H2 = theta[6];
+    const double T_H2 = theta[7];
+    const double s0_H2 = theta[8];
+    const double a_max_H2 = theta[9];
+    const double b_max_H2 = theta[10];
+
+    /* Gaps the models divide by */
+    if (!(-p_H1 + p_R3 - 5.0 > 0.0)) {
+        return M2_ERR_GAP; /* H1 */
+    }
+    if (!(-p_H2 + p_R4 - 5.0 > 0.0)) {
+        return M2_ERR_GAP; /* H2 */
+    }
+
+    /* Output terms */
+    f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R3)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R3)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R3 + 5.0)*(p_H1 - p_R3 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
+    f[1] = a_max_H2*(1.0 - 0.25*((2.0*T_H2*v_H2 + 2.0*s0_H2 + v_H2*(v_H2 - v_R4)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 + v_H2*(v_H2 - v_R4)/sqrt(a_max_H2*b_max_H2)))/((p_H2 - p_R4 + 5.0)*(p_H2 - p_R4 + 5.0)) - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
+
+    {
+        const double sum = (f[0] + f[1]);
+        if (!(sum - sum == 0.0) && (!m2_all_finite(f, M2_NH))) {
+            return M2_ERR_RESULT;
+        }
+    }
+    return M2_OK;
+}
+
+int m2_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status) {
+    int k;
+    int failed = 0;
+    if (x == NULL || f == NULL) {
+        return n > 0 ? n : 0;
+    }
+    for (k = 0; k < n; ++k) {
+        const int code = m2_human_accel(x + (size_t)k * M2_NX, theta, f + (size_t)k * M2_NH);
+        if (status != NULL) {
+            status[k] = code;
+        }
+        failed += code != M2_OK;
+    }
+    return failed;
+}
+
 int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
     double *b, int *status) {
     int k;

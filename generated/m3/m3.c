@@ -172,6 +172,85 @@ int m3_psi(const double *x, const double *theta, double *psi) {
     return M3_OK;
 }
 
+int m3_human_accel(const double *x, const double *theta, double *f) {
+    /* Total ops: 46 */
+    double theta_default[M3_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[M3_NP] = M3_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < M3_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
+        theta = theta_default;
+    }
+    if (x == NULL || f == NULL) {
+        return M3_ERR_NULL;
+    }
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
+        if (!(sum - sum == 0.0) && (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP))) {
+            return M3_ERR_NONFINITE;
+        }
+    }
+
+    /* Inputs */
+    const double p_R1 = x[0];
+    const double v_R1 = x[1];
+    const double p_H1 = x[3];
+    const double v_H1 = x[4];
+    const double p_H2 = x[6];
+    const double v_H2 = x[7];
+    const double v0_H1 = theta[1];
+    const double T_H1 = theta[2];
+    const double s0_H1 = theta[3];
+    const double a_max_H1 = theta[4];
+    const double b_max_H1 = theta[5];
+    const double v0_H2 = theta[6];
+    const double T_H2 = theta[7];
+    const double s0_H2 = theta[8];
+    const double a_max_H2 = theta[9];
+    const double b_max_H2 = theta[10];
+
+    /* Gaps the models divide by */
+    if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
+        return M3_ERR_GAP; /* H1 */
+    }
+    if (!(p_H1 - p_H2 - 5.0 > 0.0)) {
+        return M3_ERR_GAP; /* H2 */
+    }
+
+    /* Output terms */
+    f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
+    f[1] = a_max_H2*(1.0 - 0.25*((2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2)))/((-p_H1 + p_H2 + 5.0)*(-p_H1 + p_H2 + 5.0)) - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
+
+    {
+        const double sum = (f[0] + f[1]);
+        if (!(sum - sum == 0.0) && (!m3_all_finite(f, M3_NH))) {
+            return M3_ERR_RESULT;
+        }
+    }
+    return M3_OK;
+}
+
+int m3_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status) {
+    int k;
+    int failed = 0;
+    if (x == NULL || f == NULL) {
+        return n > 0 ? n : 0;
+    }
+    for (k = 0; k < n; ++k) {
+        const int code = m3_human_accel(x + (size_t)k * M3_NX, theta, f + (size_t)k * M3_NH);
+        if (status != NULL) {
+            status[k] = code;
+        }
+        failed += code != M3_OK;
+    }
+    return failed;
+}
+
 int m3_qp_setup_batch(int n, const double *x, const double *theta, double *A,
     double *b, int *status) {
     int k;

@@ -4,7 +4,8 @@
 
 /*
  * Objective m3: CBF constraints A(x, theta) u >= b(x, theta) on the robot
- * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md).
+ * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
+ * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
  */
 
@@ -16,6 +17,7 @@ extern "C" {
 #define M3_NP 11 /* entries of the parameters theta */
 #define M3_NU 3 /* robot controls u (m/s^2) */
 #define M3_NC 3 /* CBF constraints (rows of A) */
+#define M3_NH 2 /* humans (entries of f) */
 #define M3_DT 0.01 /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
@@ -33,7 +35,7 @@ extern "C" {
 #define M3_FALLBACK 2 /* <name>_control: neither solved; u is the nominal control, clipped */
 #define M3_ERR_NONFINITE (-1) /* an entry of x or theta is NaN or infinite */
 #define M3_ERR_GAP (-2) /* a human's bumper gap to its leader is <= 0 */
-#define M3_ERR_RESULT (-3) /* the state is finite but A, b or psi are not (overflow) */
+#define M3_ERR_RESULT (-3) /* the state is finite but the outputs are not (overflow) */
 #define M3_ERR_NULL (-4) /* a required pointer is NULL */
 
 /* x: p (m), v (m/s) and measured a (m/s^2) of every car */
@@ -74,6 +76,24 @@ extern "C" {
 #define M3_C_R2_H1 0
 #define M3_C_H1_H2 1
 #define M3_C_H2_R3 2
+
+/* humans: entries of f */
+#define M3_H_H1 0
+#define M3_H_H2 1
+
+/*
+ * f (M3_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
+ * with the leaders of manifest.json; the same expressions the derivation uses.
+ * theta may be NULL for the defaults. Returns M3_OK or a negative M3_ERR_* code
+ * (M3_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
+ */
+int m3_human_accel(const double *x, const double *theta, double *f);
+
+/* The same for n states (n x M3_NX) into f (n x M3_NH); status (n entries, may be
+ * NULL) receives each state's code. Returns the number of states that failed. */
+int m3_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status);
+
 /*
  * Fill A (M3_NC x M3_NU, row-major) and b (M3_NC) at the state x.
  * theta may be NULL for the defaults. Returns M3_OK or a negative M3_ERR_* code,

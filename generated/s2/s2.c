@@ -123,6 +123,74 @@ int s2_psi(const double *x, const double *theta, double *psi) {
     return S2_OK;
 }
 
+int s2_human_accel(const double *x, const double *theta, double *f) {
+    /* Total ops: 23 */
+    double theta_default[S2_NP];
+    if (theta == NULL) { /* the defaults, copied only when asked for */
+        const double defaults[S2_NP] = S2_THETA_DEFAULTS;
+        int i;
+        for (i = 0; i < S2_NP; ++i) {
+            theta_default[i] = defaults[i];
+        }
+        theta = theta_default;
+    }
+    if (x == NULL || f == NULL) {
+        return S2_ERR_NULL;
+    }
+    /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
+     * branches) clears the usual case; only a non-finite sum needs the exact check. */
+    {
+        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (theta[0] + theta[1]))) + ((theta[2] + theta[3]) + (theta[4] + theta[5])));
+        if (!(sum - sum == 0.0) && (!s2_all_finite(x, S2_NX) || !s2_all_finite(theta, S2_NP))) {
+            return S2_ERR_NONFINITE;
+        }
+    }
+
+    /* Inputs */
+    const double p_R1 = x[0];
+    const double v_R1 = x[1];
+    const double p_H1 = x[3];
+    const double v_H1 = x[4];
+    const double v0_H1 = theta[1];
+    const double T_H1 = theta[2];
+    const double s0_H1 = theta[3];
+    const double a_max_H1 = theta[4];
+    const double b_max_H1 = theta[5];
+
+    /* Gaps the models divide by */
+    if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
+        return S2_ERR_GAP; /* H1 */
+    }
+
+    /* Output terms */
+    f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
+
+    {
+        const double sum = f[0];
+        if (!(sum - sum == 0.0) && (!s2_all_finite(f, S2_NH))) {
+            return S2_ERR_RESULT;
+        }
+    }
+    return S2_OK;
+}
+
+int s2_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status) {
+    int k;
+    int failed = 0;
+    if (x == NULL || f == NULL) {
+        return n > 0 ? n : 0;
+    }
+    for (k = 0; k < n; ++k) {
+        const int code = s2_human_accel(x + (size_t)k * S2_NX, theta, f + (size_t)k * S2_NH);
+        if (status != NULL) {
+            status[k] = code;
+        }
+        failed += code != S2_OK;
+    }
+    return failed;
+}
+
 int s2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
     double *b, int *status) {
     int k;

@@ -4,7 +4,8 @@
 
 /*
  * Objective s2: CBF constraints A(x, theta) u >= b(x, theta) on the robot
- * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md).
+ * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
+ * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
  */
 
@@ -16,6 +17,7 @@ extern "C" {
 #define S2_NP 6 /* entries of the parameters theta */
 #define S2_NU 1 /* robot controls u (m/s^2) */
 #define S2_NC 1 /* CBF constraints (rows of A) */
+#define S2_NH 1 /* humans (entries of f) */
 #define S2_DT 0.01 /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
@@ -33,7 +35,7 @@ extern "C" {
 #define S2_FALLBACK 2 /* <name>_control: neither solved; u is the nominal control, clipped */
 #define S2_ERR_NONFINITE (-1) /* an entry of x or theta is NaN or infinite */
 #define S2_ERR_GAP (-2) /* a human's bumper gap to its leader is <= 0 */
-#define S2_ERR_RESULT (-3) /* the state is finite but A, b or psi are not (overflow) */
+#define S2_ERR_RESULT (-3) /* the state is finite but the outputs are not (overflow) */
 #define S2_ERR_NULL (-4) /* a required pointer is NULL */
 
 /* x: p (m), v (m/s) and measured a (m/s^2) of every car */
@@ -56,6 +58,23 @@ extern "C" {
 #define S2_U_R1 0
 /* constraints: rows of A and b, entries of psi */
 #define S2_C_SPEED 0
+
+/* humans: entries of f */
+#define S2_H_H1 0
+
+/*
+ * f (S2_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
+ * with the leaders of manifest.json; the same expressions the derivation uses.
+ * theta may be NULL for the defaults. Returns S2_OK or a negative S2_ERR_* code
+ * (S2_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
+ */
+int s2_human_accel(const double *x, const double *theta, double *f);
+
+/* The same for n states (n x S2_NX) into f (n x S2_NH); status (n entries, may be
+ * NULL) receives each state's code. Returns the number of states that failed. */
+int s2_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status);
+
 /*
  * Fill A (S2_NC x S2_NU, row-major) and b (S2_NC) at the state x.
  * theta may be NULL for the defaults. Returns S2_OK or a negative S2_ERR_* code,

@@ -4,7 +4,8 @@
 
 /*
  * Objective sm1: CBF constraints A(x, theta) u >= b(x, theta) on the robot
- * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md).
+ * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
+ * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
  */
 
@@ -16,6 +17,7 @@ extern "C" {
 #define SM1_NP 7 /* entries of the parameters theta */
 #define SM1_NU 2 /* robot controls u (m/s^2) */
 #define SM1_NC 2 /* CBF constraints (rows of A) */
+#define SM1_NH 1 /* humans (entries of f) */
 #define SM1_DT 0.01 /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
@@ -33,7 +35,7 @@ extern "C" {
 #define SM1_FALLBACK 2 /* <name>_control: neither solved; u is the nominal control, clipped */
 #define SM1_ERR_NONFINITE (-1) /* an entry of x or theta is NaN or infinite */
 #define SM1_ERR_GAP (-2) /* a human's bumper gap to its leader is <= 0 */
-#define SM1_ERR_RESULT (-3) /* the state is finite but A, b or psi are not (overflow) */
+#define SM1_ERR_RESULT (-3) /* the state is finite but the outputs are not (overflow) */
 #define SM1_ERR_NULL (-4) /* a required pointer is NULL */
 
 /* x: p (m), v (m/s) and measured a (m/s^2) of every car */
@@ -65,6 +67,23 @@ extern "C" {
 /* constraints: rows of A and b, entries of psi */
 #define SM1_C_R2_BEHIND 0
 #define SM1_C_INCENTIVE 1
+
+/* humans: entries of f */
+#define SM1_H_H1 0
+
+/*
+ * f (SM1_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
+ * with the leaders of manifest.json; the same expressions the derivation uses.
+ * theta may be NULL for the defaults. Returns SM1_OK or a negative SM1_ERR_* code
+ * (SM1_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
+ */
+int sm1_human_accel(const double *x, const double *theta, double *f);
+
+/* The same for n states (n x SM1_NX) into f (n x SM1_NH); status (n entries, may be
+ * NULL) receives each state's code. Returns the number of states that failed. */
+int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status);
+
 /*
  * Fill A (SM1_NC x SM1_NU, row-major) and b (SM1_NC) at the state x.
  * theta may be NULL for the defaults. Returns SM1_OK or a negative SM1_ERR_* code,

@@ -4,7 +4,8 @@
 
 /*
  * Objective sm3: CBF constraints A(x, theta) u >= b(x, theta) on the robot
- * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md).
+ * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
+ * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
  */
 
@@ -16,6 +17,7 @@ extern "C" {
 #define SM3_NP 7 /* entries of the parameters theta */
 #define SM3_NU 2 /* robot controls u (m/s^2) */
 #define SM3_NC 4 /* CBF constraints (rows of A) */
+#define SM3_NH 1 /* humans (entries of f) */
 #define SM3_DT 0.01 /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
@@ -33,7 +35,7 @@ extern "C" {
 #define SM3_FALLBACK 2 /* <name>_control: neither solved; u is the nominal control, clipped */
 #define SM3_ERR_NONFINITE (-1) /* an entry of x or theta is NaN or infinite */
 #define SM3_ERR_GAP (-2) /* a human's bumper gap to its leader is <= 0 */
-#define SM3_ERR_RESULT (-3) /* the state is finite but A, b or psi are not (overflow) */
+#define SM3_ERR_RESULT (-3) /* the state is finite but the outputs are not (overflow) */
 #define SM3_ERR_NULL (-4) /* a required pointer is NULL */
 
 /* x: p (m), v (m/s) and measured a (m/s^2) of every car */
@@ -73,6 +75,23 @@ extern "C" {
 #define SM3_C_BLOCK_BEHIND 1
 #define SM3_C_B1_BEHIND 2
 #define SM3_C_INCENTIVE 3
+
+/* humans: entries of f */
+#define SM3_H_H1 0
+
+/*
+ * f (SM3_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
+ * with the leaders of manifest.json; the same expressions the derivation uses.
+ * theta may be NULL for the defaults. Returns SM3_OK or a negative SM3_ERR_* code
+ * (SM3_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
+ */
+int sm3_human_accel(const double *x, const double *theta, double *f);
+
+/* The same for n states (n x SM3_NX) into f (n x SM3_NH); status (n entries, may be
+ * NULL) receives each state's code. Returns the number of states that failed. */
+int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f,
+    int *status);
+
 /*
  * Fill A (SM3_NC x SM3_NU, row-major) and b (SM3_NC) at the state x.
  * theta may be NULL for the defaults. Returns SM3_OK or a negative SM3_ERR_* code,
