@@ -128,7 +128,7 @@ def test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results(cache_dir):
     from conftest import REPO
 
     golden = {row["trial"]: row for row in json.loads((REPO / "tests/data/flow_golden_flow_sim.json").read_text())}
-    for row in run_flow_trials((0, [0, 3], 120.0, cache_dir)):
+    for row in run_flow_trials((0, [0, 3], 120.0, cache_dir, "c")):
         want = golden[row["trial"]]
         assert row["lane_changes"] == want["lane_changes"] > 50 and row["moved"] == want["moved"]
         for key, value in want.items():
@@ -144,8 +144,8 @@ def test_flow_batches_do_not_change_a_trials_numbers(cache_dir):
     """Trials in lockstep on one core give each trial what it gives alone, exactly."""
     from cbfgen.studies.flow import run_flow_trials
 
-    together = run_flow_trials((2, [0, 1, 2], 15.0, cache_dir))
-    alone = run_flow_trials((2, [1], 15.0, cache_dir))
+    together = run_flow_trials((2, [0, 1, 2], 15.0, cache_dir, "c"))
+    alone = run_flow_trials((2, [1], 15.0, cache_dir, "c"))
     assert together[1] == alone[0]
     assert together[0] != together[1]
 

@@ -15,17 +15,14 @@ import time
 
 import numpy as np
 
-from ..qp import QpResult
-from .controller import CbfController
+from .controller import CbfController, TopologyCache
 from .humans import HumanModels
-from .log import RunLog
-from .policy import NominalDriver, RobotPolicy
+from .log import BatchLog, RunLog
+from .policy import NominalDriver, RobotPolicies
+from .noise import NoiseBlocks
 from .world import BACKGROUND, World
 
 __all__ = ["BatchRun", "RunLog"]
-
-_MODES = ("hard", "relaxed", "fallback")
-
 
 class BatchRun:
     """B trials of one scenario on one core, ready to step.
@@ -56,20 +53,25 @@ class BatchRun:
         self.humans = np.flatnonzero(kind == 1)
         self.noise_cars = np.r_[self.humans, np.flatnonzero(kind == BACKGROUND)] if noise_background else self.humans
         self.X = np.zeros((self.B, 3 * traffic.N))
-        self.controllers = [CbfController(scenario, generated, cache_dir, qp=qp, x=self.X[b]) for b in range(self.B)]
+        topologies = TopologyCache(objective, generated, cache_dir)  # compiled once for all trials
+        self.controllers = [CbfController(scenario, generated, cache_dir, qp=qp, x=self.X[b], topologies=topologies)
+                            for b in range(self.B)]
         # The humans that do not drive by IDM: their generated model code, per trial and topology.
         models = [HumanModels(objective, worlds[b], self.X[b], generated, cache_dir) for b in range(self.B)]
         self.models = models if models[0] else None
-        self.nominal = NominalDriver(traffic, np.flatnonzero(kind == 0), objective.limits)
-        self.policies = [RobotPolicy(b, kind, self.nominal, objective.cost, influence, baseline, spec.after)
-                         for b in range(self.B)]
-        self.robots = self.policies[0].robots
+        self.robots = np.flatnonzero(kind == 0)
+        self.nominal = NominalDriver(traffic, self.robots, objective.limits)
+        self.policy = RobotPolicies(self.B, self.robots, self.nominal, objective.cost, influence, baseline,
+                                    spec.after)
         nc, n = self.controllers[0].nc, traffic.N
         targets = {worlds[0].names.index(h): lane for h, lane in spec.targets.items()}
-        self.P, self.V, self.A, self.L = (np.empty((steps + 1, self.B, n)) for _ in range(4))
-        self.F = np.full((steps + 1, self.B, n), np.nan)
-        self.logs = [RunLog(steps, nc, self.robots.size, targets, self.P[:, b], self.V[:, b], self.A[:, b],
-                            self.L[:, b], self.F[:, b]) for b in range(self.B)]
+        self.log = BatchLog(steps, self.B, n, nc, self.robots.size)
+        self.logs = [RunLog(self.log, b, targets) for b in range(self.B)]
+        self.noise_rows = None if noise is None else NoiseBlocks(noise, steps)
+        self._all = np.arange(self.B)
+        log = self.log
+        traffic.bind_run(self.robots, self.noise_cars, self.X, self.policy.u, {"p": log.p, "v": log.v, "a": log.a, "lane": log.lane,
+                                                                 "f": log.f})
         self.controller_s = np.zeros(self.B)
         self.engine_s = 0.0
 
@@ -83,35 +85,38 @@ class BatchRun:
         self._record(0, 0.0)
 
     def _record(self, k: int, t: float) -> None:
-        traffic = self.traffic
-        self.P[k], self.V[k], self.A[k], self.L[k] = traffic.p, traffic.v, traffic.a, traffic.lane
-        traffic.state_vector(self.X)
-        for b, (controller, log) in enumerate(zip(self.controllers, self.logs)):
-            # met at t = 0 hands nothing over (the robots start)
-            if log.record(k, self.worlds[b], controller.psi(), t) and k and self.spec.after != "continue":
-                self.policies[b].handed_over_at = t
+        traffic, log = self.traffic, self.log
+        traffic.record(k)  # p, v, a, lane into the logs, and X
+        psi = log.psi[k]
+        for b, controller in enumerate(self.controllers):
+            psi[b] = controller.psi()
+        if self.B == 1:  # the common single run, without the array checks
+            if log.met[0] or not (psi[0] >= 0.0).all():
+                return
+            holds = (0,)
+        else:
+            holds = np.flatnonzero((psi >= 0.0).all(axis=1) & ~log.met)
+        for b in holds:
+            if self.logs[b].holds(self.worlds[b], t):
+                log.met[b] = True
+                # met at t = 0 hands nothing over (the robots start)
+                if k and self.spec.after != "continue":
+                    self.policy.hand_over(b, t)
 
     def step(self, k: int) -> None:
         """Step k: every car decides on the state at t = k Δt, then the world steps."""
         traffic, dt, t = self.traffic, self.dt, k * self.dt
         humans = self.humans
         # Phase 1: every car decides on the state at t.
-        acc = traffic.acc
-        acc[:] = 0.0
         f = traffic.human_idm()
         if self.models:  # every other model, from its generated code (on the state in X)
             for b, models in enumerate(self.models):
                 f[b, models.cars] = models.accelerations(k, t)
-        acc[:, humans] = self.F[k][:, humans] = f[:, humans]
-        human_noise = [None] * self.B
-        if self.noise is not None:
-            for b, stream in enumerate(self.noise):
-                draws = stream.row(k)
-                human_noise[b] = draws[:humans.size]
-                acc[b, self.noise_cars] += draws
         decided = self.engine.rule_lane_changes and traffic.decide(t)
         self.nominal.new_step()
         self._robots(k)
+        # humans' f (+ noise: (B, humans [+ background]) of this step), robots' u, background 0
+        traffic.compose(k, None if self.noise_rows is None else self.noise_rows.address(k))
         # Phase 2: the world steps (the lane changes decided at t apply in car order, each
         # re-checked, DESIGN §2, then the motion; with SUMO, SUMO drives the humans).
         tic = time.perf_counter()
@@ -123,7 +128,8 @@ class BatchRun:
             world = self.worlds[0]
             proposal = traffic.proposal[0]
             proposals = [(int(i), int(proposal[i])) for i in np.flatnonzero(proposal)] if decided else []
-            self.logs[0].events.extend(self.engine.step(world, acc[0], proposals, t, dt, human_noise[0]))
+            human_noise = None if self.noise_rows is None else self.noise_rows.row(k)[0, :humans.size]
+            self.logs[0].events.extend(self.engine.step(world, traffic.acc[0], proposals, t, dt, human_noise))
             bad = int(not np.isfinite(traffic.p.sum() + traffic.v.sum()))
         self.engine_s += time.perf_counter() - tic
         if traffic.observe():  # a lane change, or cars passing through: the new derivation
@@ -133,54 +139,46 @@ class BatchRun:
                     self.models[b].update_topology(traffic.leader[b], k + 1, t + dt)
         if bad:
             self._non_finite(k + 1, t + dt)
-        for b in np.flatnonzero(traffic.n_new):
-            self.logs[b].collided(self.worlds[b], t + dt)
+        if traffic.events:
+            for b in np.flatnonzero(traffic.n_new):
+                self.logs[b].collided(self.worlds[b], t + dt)
         self._record(k + 1, t + dt)
 
     def _robots(self, k: int) -> None:
-        """The robots' u of every trial: planned, or the QP (grouped by topology for the C QP)."""
-        acc, robots = self.traffic.acc, self.robots
-        qp_trials = []
-        for b, policy in enumerate(self.policies):
-            planned = policy.plan()
-            if planned is None:
-                qp_trials.append(b)
-            else:
-                acc[b, robots] = self.logs[b].u[k] = planned[0]
-                self.logs[b].mode[k] = planned[1]
-        if not qp_trials:
-            return
-        results = self._qp(qp_trials)
-        for b, result in zip(qp_trials, results):
-            u, self.logs[b].mode[k] = self.policies[b].from_qp(result)
-            acc[b, robots] = self.logs[b].u[k] = u
+        """The robots' u (B, R) of every trial, into the policy's buffer and the log: planned,
+        or the QP (grouped by topology for the C QP)."""
+        u, mode, needs_qp = self.policy.plan()
+        if needs_qp is self.policy._every:
+            self._qp(self._all, u, mode)
+        elif needs_qp.any():
+            self._qp(np.flatnonzero(needs_qp), u, mode)
+        self.log.u[k], self.log.mode[k] = u, mode
 
-    def _qp(self, trials: list[int]) -> list[QpResult | None]:
-        if self.qp != "c" or len(trials) == 1:
-            out = []
-            for b in trials:
+    def _qp(self, trials: np.ndarray, u: np.ndarray, mode: np.ndarray) -> None:
+        """Solve the QP of the trials ``trials`` into their rows of u and mode."""
+        policy, u_nom = self.policy, self.policy.u_nom()
+        if self.qp != "c" or trials.size == 1:
+            for b in trials.tolist():
                 tic = time.perf_counter()
-                out.append(self.controllers[b].control(self.worlds[b].v[self.robots], self.policies[b].u_nom()))
+                result = self.controllers[b].control(self.worlds[b].v[self.robots],
+                                                     None if u_nom is None else u_nom[b])
                 self.controller_s[b] += time.perf_counter() - tic
-            return out
-        results: dict[int, QpResult | None] = {}
+                u[b], mode[b] = policy.from_qp(b, result)
+            return
         groups: dict[int, list[int]] = {}
         for b in trials:
             current = self.controllers[b].current
-            if current is None:
-                results[b] = None
+            if current is None:  # no robot can act in this topology
+                u[b], mode[b] = policy.from_qp(b, None)
             else:
                 groups.setdefault(id(current), []).append(b)
         for members in groups.values():
+            rows = np.array(members)
             tic = time.perf_counter()
-            compiled = self.controllers[members[0]].current
-            u_nom = [self.policies[b].u_nom() for b in members]
-            U, status = compiled.control_batch(self.X[members], self.controllers[members[0]].theta,
-                                               None if u_nom[0] is None else np.array(u_nom))
-            for row, b in enumerate(members):
-                results[b] = None if status[row] < 0 else QpResult(U[row], _MODES[status[row]], 0.0, 0)
-            self.controller_s[members] += (time.perf_counter() - tic) / len(members)
-        return [results[b] for b in trials]
+            U, status = self.controllers[members[0]].current.control_batch(
+                self.X[rows], self.controllers[members[0]].theta, None if u_nom is None else u_nom[rows])
+            self.controller_s[rows] += (time.perf_counter() - tic) / rows.size
+            u[rows], mode[rows] = policy.from_batch(rows, U, status)
 
     def _lane_changes(self, t: float) -> None:
         from .world import LaneChangeEvent

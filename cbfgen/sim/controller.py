@@ -15,7 +15,45 @@ from ..errors import DerivationError, ObjectiveError
 from ..qp import CbfQp, QpResult
 from .world import World
 
-__all__ = ["CbfController"]
+__all__ = ["CbfController", "TopologyCache"]
+
+
+class TopologyCache:
+    """The objective compiled for each leader relation met, shared by the controllers of a
+    batch's trials (each binds its own arrays): compiled on demand through cbfgen's cache.
+
+    Parameters
+    ----------
+    objective : Objective
+        The scenario's objective in its declared topology.
+    backend : {"c", "python"}
+    cache_dir : path, optional
+    """
+
+    def __init__(self, objective, backend: str = "c", cache_dir=None):
+        self.objective, self.backend, self.cache_dir = objective, backend, cache_dir
+        self._compiled: dict[tuple | None, CompiledObjective | None] = {}
+
+    def get(self, world: World | None, key: tuple | None) -> CompiledObjective | None:
+        """The compiled objective of the world's topology ``key`` (None: the declared one), or
+        None where there is none to use (cars overlapping, or a derivation that fails there)."""
+        if key not in self._compiled:
+            self._compiled[key] = self._compile(world)
+        return self._compiled[key]
+
+    def _compile(self, world: World | None) -> CompiledObjective | None:
+        objective = self.objective
+        if world is not None:
+            lanes = {n: int(l) for n, l in zip(world.names, world.lane)}
+            positions = {n: float(p) for n, p in zip(world.names, world.p)}
+            try:
+                objective = self.objective.for_topology(lanes=lanes, positions=positions)
+            except ObjectiveError:  # cars overlapping: a collision, no derivation to use
+                return None
+        try:
+            return compile_objective(objective, backend=self.backend, cache_dir=self.cache_dir)
+        except DerivationError:  # e.g. the target human now follows a background car
+            return None
 
 
 class CbfController:
@@ -35,19 +73,19 @@ class CbfController:
     """
 
     def __init__(self, scenario: Scenario, backend: str = "c", cache_dir=None, qp: str = "clarabel",
-                 x: np.ndarray | None = None):
+                 x: np.ndarray | None = None, topologies: "TopologyCache | None" = None):
         if qp not in ("clarabel", "c") or (qp == "c" and backend != "c"):
             raise ValueError("qp must be 'clarabel', or 'c' with the C backend")
         self.scenario = scenario
         self.backend = backend
         self.qp_solver = qp
-        self.u = np.zeros(len(scenario.build().control_symbols()))
         self.cache_dir = cache_dir
-        base = scenario.build()
-        self.objective = base
+        self.topologies = topologies or TopologyCache(scenario.build(), backend, cache_dir)
+        base = self.objective = self.topologies.objective
         self.nu = len(base.control_symbols())
         self.nc = len(base.constraints)
-        self.qp = CbfQp(self.nu, self.nc, base.limits, base.dt)
+        self.u = np.zeros(self.nu)
+        self._qp: CbfQp | None = None  # Clarabel's, made on first use
         # x may be a row of a batch's state matrix, which the core fills for every trial at once.
         self.x = np.zeros(3 * len(base.cars)) if x is None else x
         self.theta = np.array([p.default for p in base.params], dtype=float)
@@ -56,7 +94,7 @@ class CbfController:
         self.psi_values = np.zeros(self.nc)
         self._A2 = self.A.reshape(self.nc, self.nu)
         self._by_topology: dict[tuple | None, tuple | None] = {}
-        self.compiles = 0
+        self.compiles = 0  # topologies this controller has used
         self.current: CompiledObjective | None = None
         self._setup = self._values = None
         self._control = None
@@ -64,28 +102,22 @@ class CbfController:
         self._use(self._base)
 
     def _compiled_for(self, world: World | None, key: tuple | None):
-        if key in self._by_topology:
-            return self._by_topology[key]
-        if world is None:
-            objective = self.objective
-        else:
-            lanes = {n: int(l) for n, l in zip(world.names, world.lane)}
-            positions = {n: float(p) for n, p in zip(world.names, world.p)}
-            try:
-                objective = self.objective.for_topology(lanes=lanes, positions=positions)
-            except ObjectiveError:  # cars overlapping: a collision, no derivation to use
-                objective = None
-        entry = None
-        if objective is not None:
-            try:
-                compiled = compile_objective(objective, backend=self.backend, cache_dir=self.cache_dir)
+        if key not in self._by_topology:
+            compiled = self.topologies.get(world, key)
+            entry = None
+            if compiled is not None:
                 self.compiles += 1
                 entry = (compiled, *compiled.bind(self.x, self.theta, self.A, self.b, self.psi_values),
                          compiled.bind_control(self.x, self.theta, self.u) if self.qp_solver == "c" else None)
-            except DerivationError:  # e.g. the target human now follows a background car
-                entry = None
-        self._by_topology[key] = entry
-        return entry
+            self._by_topology[key] = entry
+        return self._by_topology[key]
+
+    @property
+    def qp(self) -> CbfQp:
+        """The Clarabel QP (DESIGN §4), created once, on first use."""
+        if self._qp is None:
+            self._qp = CbfQp(self.nu, self.nc, self.objective.limits, self.objective.dt)
+        return self._qp
 
     def _use(self, entry) -> None:
         self.current, self._setup, self._values, self._control = entry if entry else (None,) * 4

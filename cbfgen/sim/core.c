@@ -50,6 +50,15 @@ typedef struct {
     int *new_pairs;      /* (B, N): pairs that started touching in the last observe */
     int *n_new;          /* (B) */
     int *scratch;        /* (B, N): work space */
+    int events;          /* new touching pairs in all trials in the last cbf_observe */
+    /* for cbf_compose and cbf_record (a run's loop; NULL where unused) */
+    int R;               /* robots per trial */
+    const int *robots;   /* (R): their car indices */
+    int W;               /* noisy cars per trial */
+    const int *noise_cars; /* (W): their car indices (humans, then background cars if noisy) */
+    double *x;           /* (B, 3N): the generated code's state vector */
+    const double *u;     /* (B, R): the robots' accelerations of the step */
+    double *log_p, *log_v, *log_a, *log_lane, *log_f; /* (steps + 1, B, N) */
 } cbf_world;
 
 static int cbf_before(const cbf_world *w, const double *p, const int *lane, const int *kind, int i, int j) {
@@ -136,7 +145,7 @@ static int cbf_safe(const cbf_world *w, int b, int i, int front, int back) {
  * trials whose leaders changed. */
 int cbf_observe(cbf_world *w) {
     const int N = w->N, L = w->lanes;
-    int b, changed = 0;
+    int b, changed = 0, total = 0;
     for (b = 0; b < w->B; ++b) {
         int *order = w->order + (size_t)b * N;
         int *start = w->lane_start + (size_t)b * (L + 2);
@@ -212,7 +221,9 @@ int cbf_observe(cbf_world *w) {
         w->n_new[b] = n_new;
         w->topology[b] = topo;
         changed += topo;
+        total += n_new;
     }
+    w->events = total;
     return changed;
 }
 
@@ -409,4 +420,48 @@ void cbf_idm_array(int n, const double *v, const double *v0, const double *T, co
 double cbf_idm_scalar(double v, double v0, double T, double s0, double a_max, double root, double delta,
                       int has_leader, double gap, double v_lead) {
     return cbf_idm_value(v, v0, T, s0, a_max, root, delta, has_leader, gap, v_lead);
+}
+
+/* Phase 1's accelerations of step k: the humans' f (logged as their intended acceleration),
+ * the robots' u (w->u, (B, R)), 0 for background cars, plus the noise ((B, W), may be NULL) on the
+ * noisy cars. */
+void cbf_compose(cbf_world *w, int k, const double *noise) {
+    const double *u = w->u;
+    const int N = w->N;
+    const size_t row = (size_t)k * w->B * N;
+    int b, i;
+    for (b = 0; b < w->B; ++b) {
+        const size_t o = (size_t)b * N;
+        for (i = 0; i < N; ++i) {
+            if (w->kind[o + i] == CBF_HUMAN) {
+                w->acc[o + i] = w->f[o + i];
+                if (w->log_f != NULL) {
+                    w->log_f[row + o + i] = w->f[o + i];
+                }
+            } else {
+                w->acc[o + i] = 0.0;
+            }
+        }
+        for (i = 0; i < w->R; ++i) {
+            w->acc[o + w->robots[i]] = u[(size_t)b * w->R + i];
+        }
+        if (noise != NULL) {
+            for (i = 0; i < w->W; ++i) {
+                w->acc[o + w->noise_cars[i]] += noise[(size_t)b * w->W + i];
+            }
+        }
+    }
+}
+
+/* Log the state as row k (p, v, a, lane) and fill x. */
+void cbf_record(cbf_world *w, int k) {
+    const size_t n = (size_t)w->B * w->N, row = (size_t)k * n;
+    size_t e;
+    for (e = 0; e < n; ++e) {
+        w->log_p[row + e] = w->p[e];
+        w->log_v[row + e] = w->v[e];
+        w->log_a[row + e] = w->a[e];
+        w->log_lane[row + e] = (double)w->lane[e];
+    }
+    cbf_state_vector(w, w->x);
 }

@@ -33,7 +33,9 @@ _FIELDS = [("B", ctypes.c_int), ("N", ctypes.c_int), ("lanes", ctypes.c_int), ("
            ("p", _dbl), ("v", _dbl), ("a", _dbl), ("last_change", _dbl), ("lane", _int),
            ("order", _int), ("lane_start", _int), ("leader", _int), ("topology", _int), ("f", _dbl),
            ("acc", _dbl), ("proposal", _int), ("changed", _int), ("touching", _int), ("n_touching", _int),
-           ("new_pairs", _int), ("n_new", _int), ("scratch", _int)]
+           ("new_pairs", _int), ("n_new", _int), ("scratch", _int), ("events", ctypes.c_int),
+           ("R", ctypes.c_int), ("robots", _int), ("W", ctypes.c_int), ("noise_cars", _int), ("x", _dbl), ("u", _dbl),
+           ("log_p", _dbl), ("log_v", _dbl), ("log_a", _dbl), ("log_lane", _dbl), ("log_f", _dbl)]
 
 
 class _World(ctypes.Structure):
@@ -59,6 +61,8 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
                             ("cbf_apply", [ref, ctypes.c_double], ctypes.c_int),
                             ("cbf_integrate", [ref], ctypes.c_int),
                             ("cbf_state_vector", [ref, _dbl], None),
+                            ("cbf_compose", [ref, ctypes.c_int, ctypes.c_void_p], None),
+                            ("cbf_record", [ref, ctypes.c_int], None),
                             ("cbf_idm_cars", [ref, ctypes.c_int, _int, _dbl, _dbl, _dbl, _dbl, _dbl,
                                               ctypes.c_double, _dbl], None),
                             ("cbf_idm_scalar", [ctypes.c_double] * 7 + [ctypes.c_int, ctypes.c_double,
@@ -185,6 +189,8 @@ class Traffic:
             setattr(s, name, _ptr(array))
         self._struct = s
         self._ref = ctypes.byref(s)
+        if getattr(self, "_run", None) is not None:
+            self.bind_run(*self._run)
 
     # -- the tick ------------------------------------------------------------------------------
     def observe(self) -> int:
@@ -242,6 +248,34 @@ class Traffic:
             return keep[3]
 
         return idm
+
+    # -- a run's loop ---------------------------------------------------------------------------
+    def bind_run(self, robots: np.ndarray, noise_cars: np.ndarray, x: np.ndarray, u: np.ndarray, log: dict) -> None:
+        """Give the core a run's robots, noisy cars, state vector ((B, 3N)), the buffer of the
+        robots' accelerations ((B, R)) and the logs (``p``, ``v``, ``a``, ``lane``, ``f``:
+        (steps + 1, B, N) float64 arrays) for :meth:`compose` and :meth:`record`."""
+        robots, noise_cars = (np.ascontiguousarray(a, dtype=np.intc) for a in (robots, noise_cars))
+        self._run = (robots, noise_cars, x, u, log)  # alive as long as the struct points at them
+        s = self._struct
+        s.R, s.robots, s.W, s.noise_cars = robots.size, _ptr(robots), noise_cars.size, _ptr(noise_cars)
+        s.x, s.u = _ptr(x), _ptr(u)
+        for name in ("p", "v", "a", "lane", "f"):
+            setattr(s, f"log_{name}", _ptr(log[name]))
+
+    def compose(self, k: int, noise: int | None) -> None:
+        """:attr:`acc` of step k: the humans' :attr:`f` (logged), the robots' u (the buffer
+        bound by :meth:`bind_run`), 0 for background cars, plus the noise at address ``noise``
+        ((B, W) float64, or None)."""
+        self._lib.cbf_compose(self._ref, k, noise)
+
+    def record(self, k: int) -> None:
+        """Log the state as row k and fill the state vector."""
+        self._lib.cbf_record(self._ref, k)
+
+    @property
+    def events(self) -> int:
+        """New touching pairs, all trials, in the last :meth:`observe`."""
+        return self._struct.events
 
     # -- reading the state --------------------------------------------------------------------
     def lane_members(self, b: int, lane: int) -> np.ndarray:

@@ -6,19 +6,17 @@ import numpy as np
 
 from .world import LaneChangeEvent, World
 
-__all__ = ["RunLog"]
+__all__ = ["RunLog", "BatchLog"]
 
 
 class RunLog:
-    """Preallocated logs of one run of ``steps`` steps.
+    """One trial's logs: views of its batch's arrays (:class:`BatchLog`) and its events.
 
     Attributes
     ----------
-    p, v, a, lane : (steps + 1, N) arrays (views)
-        The state at the start of every step and at the end.
-    f : (steps + 1, N) array
-        The humans' intended (model, noise-free) accelerations at each step's start (NaN
-        otherwise).
+    p, v, a, lane, f : (steps + 1, N) arrays
+        The state at the start of every step and at the end; f the humans' intended (model,
+        noise-free) accelerations at each step's start (NaN otherwise).
     psi : (steps + 1, NC) array
     u : (steps, robots) array
         The robots' commanded accelerations.
@@ -26,14 +24,9 @@ class RunLog:
         :data:`cbfgen.sim.policy.MODE_CODES`.
     """
 
-    def __init__(self, steps: int, nc: int, robots: int, targets: dict[int, int], p: np.ndarray, v: np.ndarray,
-                 a: np.ndarray, lane: np.ndarray, f: np.ndarray):
-        # The state logs are this trial's slices of its batch's (steps + 1, B, N) arrays, which
-        # the batch fills for every trial at once.
-        self.p, self.v, self.a, self.lane, self.f = p, v, a, lane, f
-        self.psi = np.empty((steps + 1, nc))
-        self.u = np.empty((steps, robots))
-        self.mode = np.empty(steps, dtype=int)
+    def __init__(self, batch: "BatchLog", b: int, targets: dict[int, int]):
+        self.p, self.v, self.a, self.lane, self.f = (x[:, b] for x in (batch.p, batch.v, batch.a, batch.lane, batch.f))
+        self.psi, self.u, self.mode = batch.psi[:, b], batch.u[:, b], batch.mode[:, b]
         self.events: list[LaneChangeEvent] = []
         self.collision_events: list[dict] = []
         self.collisions = 0
@@ -41,11 +34,9 @@ class RunLog:
         self.objective_met_at: float | None = None  # … and every target human is in its lane
         self._targets = list(targets.items())  # (car index, lane)
 
-    def record(self, k: int, world: World, psi: np.ndarray, t: float) -> bool:
-        """Log ψ at step k (time t); True when the objective is met there for the first time."""
-        self.psi[k] = psi
-        if self.objective_met_at is not None or not (psi >= 0.0).all():
-            return False
+    def holds(self, world: World, t: float) -> bool:
+        """Every constraint holds at t (ψ ≥ 0, checked by the batch): True when the objective
+        (with every target human in its lane) is met there for the first time."""
         if self.met_at is None:
             self.met_at = t
         if all(world.lane[i] == lane for i, lane in self._targets):
@@ -60,3 +51,15 @@ class RunLog:
             self.collision_events.append({"t": round(t, 6), "cars": [world.names[first], world.names[second]],
                                           "lane": int(world.lane[first])})
             self.collisions += 1
+
+
+class BatchLog:
+    """The logs of B trials of ``steps`` steps, (step, trial, …) arrays filled once per step."""
+
+    def __init__(self, steps: int, B: int, n: int, nc: int, robots: int):
+        self.p, self.v, self.a, self.lane = (np.empty((steps + 1, B, n)) for _ in range(4))
+        self.f = np.full((steps + 1, B, n), np.nan)
+        self.psi = np.empty((steps + 1, B, nc))
+        self.u = np.empty((steps, B, robots))
+        self.mode = np.empty((steps, B), dtype=int)
+        self.met = np.zeros(B, dtype=bool)  # the objective met (no more checks needed)

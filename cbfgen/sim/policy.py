@@ -15,7 +15,7 @@ from ..qp import QpResult
 from .core import Traffic
 from .world import ROBOT
 
-__all__ = ["RobotPolicy", "NominalDriver", "MODE_CODES"]
+__all__ = ["RobotPolicies", "NominalDriver", "MODE_CODES"]
 
 #: How the robots' controls of a step were obtained (the ``mode`` column of the log).
 MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4}
@@ -49,13 +49,14 @@ class NominalDriver:
         return self._cache[which]
 
 
-class RobotPolicy:
-    """The robots' accelerations of every step of one trial, and the counts the summary reports.
+class RobotPolicies:
+    """The robots' accelerations of every step of B trials, and the counts the summaries report.
 
     Parameters
     ----------
-    b : int
-        The trial's row in the core.
+    B : int
+    robots : (R,) int array
+        The robots' car indices (the same in every trial).
     nominal : NominalDriver
     cost : {"effort", "nominal"}
         The objective's cost (``nominal``: J = ‖u − u_IDM‖² toward the normal IDM at v0 = 35).
@@ -64,43 +65,74 @@ class RobotPolicy:
         What the robots do without influence.
     after : {"hold", "idm", "continue"}
         What they do once the objective is met (and on a fallback).
+
+    Attributes
+    ----------
+    handed_over_at : (B,) array
+        When each trial handed over to ``after`` (NaN: not yet).
+    infeasible, fallbacks : (B,) int arrays
+        Steps with the relaxed QP (or a fallback), and steps that fell back.
+    max_slack : (B,) array
     """
 
-    def __init__(self, b: int, kind: np.ndarray, nominal: NominalDriver, cost: str, influence: bool,
+    def __init__(self, B: int, robots: np.ndarray, nominal: NominalDriver, cost: str, influence: bool,
                  baseline: str, after: str):
-        self.b, self.robots = b, np.flatnonzero(kind == ROBOT)
-        self.nominal, self.cost = nominal, cost
+        self.B, self.robots, self.nominal, self.cost = B, robots, nominal, cost
         self.influence, self.baseline, self.after = influence, baseline, after
-        self.handed_over_at: float | None = None
-        self.infeasible = self.fallbacks = 0
-        self.max_slack = 0.0
+        self.handed_over_at = np.full(B, np.nan)
+        self.infeasible, self.fallbacks = np.zeros(B, dtype=int), np.zeros(B, dtype=int)
+        self.max_slack = np.zeros(B)
+        self._zeros = np.zeros((B, robots.size))
+        self.u = np.zeros((B, robots.size))  # the step's u (the core reads it from here)
+        self._mode = np.zeros(B, dtype=int)
+        none, every = np.zeros(B, dtype=bool), np.ones(B, dtype=bool)
+        self._without = {"idm": (MODE_CODES["nominal"], none), "hold": (MODE_CODES["hold"], none)}
+        self._every = every
+        self.handed = 0  # trials handed over so far
 
     def _drive(self, behaviour: str) -> np.ndarray:
-        if behaviour == "hold":
-            return np.zeros(self.robots.size)
-        return self.nominal.get("initial")[self.b]
+        return self._zeros if behaviour == "hold" else self.nominal.get("initial")
 
-    def plan(self) -> tuple[np.ndarray, int] | None:
-        """u and the mode code when no QP is needed this step; None when it is."""
+    def hand_over(self, b: int, t: float) -> None:
+        """Trial b met its objective at t: its robots drive ``after`` from now on."""
+        self.handed_over_at[b] = t
+        self.handed += 1
+
+    def plan(self) -> tuple[np.ndarray, np.ndarray | int, np.ndarray]:
+        """(u (B, R), mode codes (B,) or one code for all, the trials that need the QP (B,)
+        bool) of this step. u is always :attr:`u`, which the QP fills where it is needed."""
         if not self.influence:
-            if self.baseline == "idm":
-                return self.nominal.get("normal")[self.b], MODE_CODES["nominal"]
-            return np.zeros(self.robots.size), MODE_CODES["hold"]
-        if self.handed_over_at is not None:
-            return self._drive(self.after), MODE_CODES["nominal"]
-        return None
+            code, none = self._without[self.baseline]
+            np.copyto(self.u, self.nominal.get("normal") if self.baseline == "idm" else self._zeros)
+            return self.u, code, none
+        if not self.handed:
+            return self.u, self._mode, self._every
+        handed = ~np.isnan(self.handed_over_at)
+        np.copyto(self.u, self._drive(self.after))
+        self._mode[:] = np.where(handed, MODE_CODES["nominal"], 0)
+        return self.u, self._mode, ~handed
 
     def u_nom(self) -> np.ndarray | None:
-        """The QP's nominal control (J = ‖u − u_nom‖²), or None for J = ‖u‖²."""
-        return self.nominal.get("normal")[self.b] if self.cost == "nominal" else None
+        """The QP's nominal controls (B, R) (J = ‖u − u_nom‖²), or None for J = ‖u‖²."""
+        return self.nominal.get("normal") if self.cost == "nominal" else None
 
-    def from_qp(self, result: QpResult | None) -> tuple[np.ndarray, int]:
-        """u and the mode code from the QP's result (None: it could not be used)."""
+    def from_qp(self, b: int, result: QpResult | None) -> tuple[np.ndarray, int]:
+        """Trial b's u and mode code from its QP's result (None: the QP could not be used)."""
         if result is None:  # no robot can act in this topology, or a collision
-            self.fallbacks += 1
-            return self._drive(self.after), MODE_CODES["fallback"]
-        self.infeasible += result.mode != "hard"
-        self.fallbacks += result.mode == "fallback"
+            self.fallbacks[b] += 1
+            return self._drive(self.after)[b], MODE_CODES["fallback"]
+        self.infeasible[b] += result.mode != "hard"
+        self.fallbacks[b] += result.mode == "fallback"
         if result.mode == "relaxed":
-            self.max_slack = max(self.max_slack, result.max_slack)
+            self.max_slack[b] = max(self.max_slack[b], result.max_slack)
         return result.u, MODE_CODES[result.mode]
+
+    def from_batch(self, rows: np.ndarray, U: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """u and mode codes of the trials ``rows`` from ``<name>_control_batch``'s U and status
+        (negative: the state could not be evaluated, so the trial falls back)."""
+        failed = status < 0
+        self.infeasible[rows] += status > 0
+        self.fallbacks[rows] += (status == 2) | failed
+        if failed.any():
+            U = np.where(failed[:, None], self._drive(self.after)[rows], U)
+        return U, np.where(failed, MODE_CODES["fallback"], status)

@@ -18,9 +18,9 @@ import numpy as np
 from ..dsl import Scenario
 from ..errors import ObjectiveError
 from .config import NoiseConfig, RunOptions
-from .controller import CbfController
 from .engine import BuiltinEngine, Engine
 from .batch import BatchRun
+from .noise import NoiseStream, draw_human_params  # noqa: F401 (draw_human_params: public here)
 from .policy import MODE_CODES
 from .world import BACKGROUND, HUMAN, LaneChangeEvent, World
 
@@ -54,37 +54,6 @@ class SimulationResult:
     ell: float = 5.0
     summary: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)  # the engine's input files worth keeping (name -> text)
-
-
-def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> None:
-    """Perturb each human's true IDM parameters once, in place (the controller keeps the
-    nominal ones): s0, v0, a_max, b_max, T per human in car order, then clipped."""
-    for i in humans:
-        params["s0"][i] += rng.normal(0.0, noise.s0)
-        params["v0"][i] += rng.normal(0.0, noise.v0)
-        params["a_max"][i] = max(params["a_max"][i] + rng.normal(0.0, noise.a_max), 0.1)
-        params["b_max"][i] = max(params["b_max"][i] + rng.normal(0.0, noise.b_max), 0.1)
-        params["T"][i] = max(params["T"][i] + rng.normal(0.0, noise.T), 0.1)
-        params["s0"][i] = max(params["s0"][i], 0.0)
-
-
-class NoiseStream:
-    """The acceleration noise of a run, N(0, σ) per human (then per background car, with
-    ``background``) per step, drawn from ``rng`` in blocks of steps: the same numbers, in the
-    same order, as drawing step by step."""
-
-    BLOCK_STEPS = 1024
-
-    def __init__(self, rng: np.random.Generator, sd: float, width: int, steps: int):
-        self.rng, self.sd, self.width, self.steps = rng, sd, width, steps
-        self._block, self._first = np.empty((0, width)), 0
-
-    def row(self, k: int) -> np.ndarray:
-        """The draws of step k (steps are read in order)."""
-        if k - self._first >= len(self._block):
-            self._first = k
-            self._block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.width))
-        return self._block[k - self._first]
 
 
 def _check_initial_state(objective) -> None:
@@ -125,7 +94,6 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     """
     spec, objective, horizon = _checked(scenario, options)
     world = World.from_objective(objective, spec)
-    _check_models(objective, world)
     engine = _engine(options, objective, scenario.name, horizon, dict(spec.targets))
     rng = np.random.default_rng(options.seed)
     try:
@@ -149,7 +117,6 @@ def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], po
     spec, objective, horizon = _checked(scenario, options)
     worlds = World.from_objective(objective, spec, trials=len(seeds))
     worlds = worlds if isinstance(worlds, list) else [worlds]
-    _check_models(objective, worlds[0])
     traffic = worlds[0].traffic
     for b, world in enumerate(worlds):
         for what, values in (("p", positions), ("v", speeds)):
@@ -175,14 +142,6 @@ def _noise(worlds: list[World], rngs, options: RunOptions, steps: int):
         streams.append(NoiseStream(rng, options.noise.accel, width, steps))
     worlds[0].prepare()
     return streams
-
-
-def _check_models(objective, world: World) -> None:
-    for i in world.human_idx:
-        if i not in world.idm_humans:
-            car = objective.cars[i]
-            raise ObjectiveError(f"human {car.name} drives by its {car.model.type_name} model, which the "
-                                 "simulator cannot evaluate yet; use an IDM human", car.where)
 
 
 def _engine(options: RunOptions, objective, name: str, horizon: float, objective_targets: dict) -> Engine:
@@ -219,21 +178,24 @@ def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, opti
             bar.update(1)
     bar.close()
     wall = (time.perf_counter() - started) / len(worlds)
-    return [_result(scenario, options, objective, engine, spec, horizon, steps, run, b, wall)
+    psi_exprs = _psi_with_defaults(objective)
+    return [_result(scenario, options, objective, engine, spec, horizon, steps, run, b, wall, psi_exprs)
             for b in range(len(worlds))]
 
 
-def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: int, wall: float) -> SimulationResult:
+def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: int, wall: float,
+            psi_exprs: list) -> SimulationResult:
     dt = objective.dt
-    log, policy, controller, world = run.logs[b], run.policies[b], run.controllers[b], run.worlds[b]
+    log, policy, controller, world = run.logs[b], run.policy, run.controllers[b], run.worlds[b]
     result = SimulationResult(
         name=scenario.name, t=np.arange(steps + 1) * dt, names=world.names,
         kinds=[c.kind.value for c in objective.cars], p=log.p, v=log.v, a=log.a, lane=log.lane,
         psi=log.psi, constraint_names=[c.name for c in objective.constraints], mode=log.mode, f=log.f,
-        lane_changes=log.events, psi_exprs=_psi_with_defaults(objective), targets=dict(spec.targets),
+        lane_changes=log.events, psi_exprs=psi_exprs, targets=dict(spec.targets),
         ell=objective.ell, u=log.u, files=engine.files(),
     )
-    met_at, objective_met_at, handed_over_at = log.met_at, log.objective_met_at, policy.handed_over_at
+    met_at, objective_met_at = log.met_at, log.objective_met_at
+    handed_over_at = None if np.isnan(policy.handed_over_at[b]) else float(policy.handed_over_at[b])
     batched_c = options.qp == "c" and run.B > 1  # control_batch reports no slack
     result.summary = {
         "scenario": scenario.name,
@@ -244,9 +206,9 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
         "lane_changes": [{"car": e.car, "t": round(e.t, 6), "from": e.from_lane, "to": e.to_lane} for e in log.events],
         "collisions": log.collisions,
         "collision_events": log.collision_events,
-        "infeasible_steps": int(policy.infeasible),
-        "fallback_steps": int(policy.fallbacks),
-        "max_slack": None if batched_c else policy.max_slack,
+        "infeasible_steps": int(policy.infeasible[b]),
+        "fallback_steps": int(policy.fallbacks[b]),
+        "max_slack": None if batched_c else float(policy.max_slack[b]),
         "steps": steps,
         "dt": dt,
         "horizon_s": horizon,

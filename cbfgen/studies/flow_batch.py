@@ -17,7 +17,7 @@ import numpy as np
 
 from ..model import IDM, Kind
 from ..sim.core import ABSENT, BACKGROUND, HUMAN, ROBOT, Traffic, core_library
-from ..sim.run import NoiseStream
+from ..sim.noise import NoiseStream
 from .flow_draws import ELL, LANES, FlowTrial
 
 __all__ = ["FlowBatch", "FlowView", "NOISE_SD", "ROBOT_A_MIN", "ROBOT_A_MAX", "LANE_CHANGE_INTERVAL_S",

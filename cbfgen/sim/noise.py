@@ -1,0 +1,66 @@
+"""The noise of DESIGN §7 in a run: each human's true parameters drawn once, and N(0, σ) on every
+applied acceleration, every draw from the trial's own ``numpy.random.Generator``."""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import NoiseConfig
+
+__all__ = ["draw_human_params", "NoiseStream", "NoiseBlocks"]
+
+
+def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> None:
+    """Perturb each human's true IDM parameters once, in place (the controller keeps the
+    nominal ones): s0, v0, a_max, b_max, T per human in car order, then clipped."""
+    for i in humans:
+        params["s0"][i] += rng.normal(0.0, noise.s0)
+        params["v0"][i] += rng.normal(0.0, noise.v0)
+        params["a_max"][i] = max(params["a_max"][i] + rng.normal(0.0, noise.a_max), 0.1)
+        params["b_max"][i] = max(params["b_max"][i] + rng.normal(0.0, noise.b_max), 0.1)
+        params["T"][i] = max(params["T"][i] + rng.normal(0.0, noise.T), 0.1)
+        params["s0"][i] = max(params["s0"][i], 0.0)
+
+
+class NoiseStream:
+    """The acceleration noise of a run, N(0, σ) per human (then per background car, with
+    ``background``) per step, drawn from ``rng`` in blocks of steps: the same numbers, in the
+    same order, as drawing step by step."""
+
+    BLOCK_STEPS = 1024
+
+    def __init__(self, rng: np.random.Generator, sd: float, width: int, steps: int):
+        self.rng, self.sd, self.width, self.steps = rng, sd, width, steps
+        self._block, self._first = np.empty((0, width)), 0
+
+    def row(self, k: int) -> np.ndarray:
+        """The draws of step k (steps are read in order)."""
+        if k - self._first >= len(self._block):
+            self._first = k
+            self._block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.width))
+        return self._block[k - self._first]
+
+
+class NoiseBlocks:
+    """The acceleration noise of B trials as (B, width) rows, one per step: each trial's own
+    :class:`NoiseStream`, gathered in blocks of steps."""
+
+    def __init__(self, streams: list[NoiseStream], steps: int):
+        self.streams, self.steps = streams, steps
+        self._block, self._first = np.empty((0, len(streams), streams[0].width)), 0
+
+    def row(self, k: int) -> np.ndarray:
+        """(B, width): the draws of step k (steps are read in order)."""
+        if k - self._first >= len(self._block):
+            size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
+            block = np.empty((size, len(self.streams), self.streams[0].width))
+            for b, stream in enumerate(self.streams):
+                for j in range(size):
+                    block[j, b] = stream.row(k + j)
+            self._block, self._first = block, k
+            self._address, self._stride = block.ctypes.data, block.strides[0]
+        return self._block[k - self._first]
+
+    def address(self, k: int) -> int:
+        """The memory address of :meth:`row` ``(k)`` (for the core, without an array object)."""
+        self.row(k)
+        return self._address + (k - self._first) * self._stride
