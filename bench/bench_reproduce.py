@@ -12,7 +12,8 @@ Three runs of the whole command, as a user would start it, each into a temporary
 
 Wall and CPU time (the command's and its worker processes') are printed per run, with the ratio
 old / new. Usage: ``python bench/bench_reproduce.py [--trials N] [--baseline REV]
-[--baseline-cache DIR] [--skip-old]``.
+[--baseline-cache DIR] [--skip-old] [--keep DIR]``; with ``--keep`` the timed runs' outputs are
+kept in DIR/old-warm, DIR/new-warm, DIR/new-cold, for ``bench/compare_runs.py``.
 """
 from __future__ import annotations
 
@@ -52,6 +53,7 @@ def main() -> None:
     parser.add_argument("--baseline", default="a683314")
     parser.add_argument("--baseline-cache", type=Path)
     parser.add_argument("--skip-old", action="store_true", help="time only this tree")
+    parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the timed runs' outputs in DIR")
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="cbfgen-bench-reproduce-"))
     rows = []
@@ -73,6 +75,10 @@ def main() -> None:
                 shutil.rmtree(tmp / "warmup", ignore_errors=True)
             wall, cpu = timed(reproduce(tree, cache, tmp / label.replace(", ", "-"), args.trials), env, tree)
             rows.append((label, wall, cpu))
+            if args.keep:
+                args.keep.mkdir(parents=True, exist_ok=True)
+                shutil.rmtree(args.keep / label.replace(", ", "-"), ignore_errors=True)
+                shutil.move(str(tmp / label.replace(", ", "-")), args.keep / label.replace(", ", "-"))
             print(f"{label}: {wall:.1f} s wall, {cpu:.1f} s CPU", flush=True)
     finally:
         if not args.skip_old:

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .cli_common import run_options, writable_folder
+from .cli_common import OneLineParser, run_options, writable_folder
 from .errors import ObjectiveError
 
 __all__ = ["main"]
@@ -149,12 +149,13 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="cbfgen",
         description="Compile influence objectives for robot cars into CBF QP set-up code.",
     )
     parser.add_argument("--version", action="version", version=f"cbfgen {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=OneLineParser)
     compile_ = sub.add_parser(
         "compile",
         help="derive and generate C99 and Python code for objective files",

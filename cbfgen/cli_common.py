@@ -13,7 +13,18 @@ from pathlib import Path
 
 from .errors import ObjectiveError
 
-__all__ = ["progress_bar", "run_options", "writable_folder"]
+__all__ = ["OneLineParser", "progress_bar", "run_options", "writable_folder"]
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr and exit code 2.
+
+    argparse prints the whole usage block before the error; a user who typed ``--qp gurobi``
+    needs the one line that says what is wrong, and ``--help`` for the rest.
+    """
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse's hook
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def writable_folder(folder: Path) -> None:

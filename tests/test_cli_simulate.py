@@ -138,6 +138,7 @@ def test_reproduce_aggressive_writes_json_csv_and_figures(tmp_path):
 @pytest.mark.parametrize("args, expected", [
     (["--horizon", "0.001"], "shorter than one step"),
     (["--sumo-api", "traci"], "--sumo-api traci needs --engine sumo"),
+    (["--qp", "osqp"], "invalid choice: 'osqp'"),
 ])
 def test_options_that_cannot_work_are_one_line(tmp_path, args, expected):
     line = one_line_error(run("simulate", REPO / "objectives" / "s1.py", *args, "--out", tmp_path / "o",
@@ -162,7 +163,12 @@ def test_reproduce_never_ignores_an_option_silently(tmp_path, what, args):
 
 @pytest.mark.parametrize("args, expected", [(["all", "--trials", "1"], "--trials must be at least 2"),
                                             (["flow", "--executor", "dask"], "needs --scheduler"),
-                                            (["sumo", "--seeds", "0"], "--seeds must be at least 1")])
+                                            (["sumo", "--seeds", "0"], "--seeds must be at least 1"),
+                                            (["flow", "--batch", "0"], "--batch must be at least 1"),
+                                            (["aggressive", "--jobs", "-1"], "--jobs must be 0"),
+                                            (["sumo", "--qp", "c"], "--qp does not apply"),
+                                            (["all", "--qp", "gurobi"], "invalid choice: 'gurobi'"),
+                                            (["flow", "--trials", "many"], "invalid int value")])
 def test_reproduce_checks_its_options_before_running_anything(tmp_path, args, expected):
     proc = run("reproduce", *args, "--out", tmp_path / "o", "--objectives", REPO / "objectives", cwd=tmp_path)
     assert expected in one_line_error(proc)

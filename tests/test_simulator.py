@@ -212,3 +212,39 @@ def test_the_robot_follows_the_qp_and_the_log_says_how(cache_dir):
     assert s["objective_met"] and s["collisions"] == 0
     assert 0 < s["infeasible_steps"] < s["steps"]  # relaxed at the start, hard later
     assert (result.a[1:, 0] <= 2.0 + 1e-9).all() and (result.a[1:, 0] >= -4.0 - 1e-9).all()
+
+
+def test_noise_blocks_equal_drawing_step_by_step_across_a_block_boundary():
+    from cbfgen.sim.noise import NoiseBlocks, NoiseStream
+    steps, width = NoiseStream.BLOCK_STEPS + 300, 3
+    stepwise = [np.random.default_rng(s) for s in (5, 6)]
+    expected = np.array([[g.normal(0.0, 0.2, width) for g in stepwise] for _ in range(steps)])
+    blocks = NoiseBlocks([NoiseStream(np.random.default_rng(s), 0.2, width, steps) for s in (5, 6)], steps)
+    got = np.array([blocks.row(k).copy() for k in range(steps)])
+    np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize("noise", [None, NoiseConfig()])
+def test_a_batch_of_trials_equals_the_single_runs_even_when_their_lane_changes_diverge(cache_dir, noise):
+    """sm3 from different initial speeds (and noise): the humans change lanes at different
+    steps, so the batch's trials leave their shared topology; each must still equal its own
+    run (a batch of one; ``simulate`` for the declared start) to 1e-12."""
+    from cbfgen.loader import load_objective_file
+    from cbfgen.sim.run import simulate_batch
+    from conftest import REPO
+    (sc,) = load_objective_file(str(REPO / "objectives" / "sm3.py")).scenarios
+    seeds, speeds = [11, 12, 13, 14], [{}, {"H1": 24.0}, {}, {"H1": 21.0}]
+    options = RunOptions(noise=noise, horizon_s=6.0)
+    batch = simulate_batch(sc, options, seeds, speeds=speeds, cache_dir=cache_dir)
+    changes = set()
+    for seed, speed, got in zip(seeds, speeds, batch):
+        (one,) = simulate_batch(sc, options, [seed], speeds=[speed], cache_dir=cache_dir)
+        alone = [one] + ([simulate(sc, RunOptions(seed=seed, noise=noise, horizon_s=6.0), cache_dir=cache_dir)]
+                         if not speed else [])
+        for reference in alone:
+            for what in ("p", "v", "a", "lane", "psi", "u"):
+                np.testing.assert_allclose(getattr(got, what), getattr(reference, what), rtol=0, atol=1e-12,
+                                           err_msg=what)
+            np.testing.assert_array_equal(got.mode, reference.mode)
+        changes.add(tuple((e.car, round(e.t, 2)) for e in got.lane_changes))
+    assert len(changes) > 1  # the trials really took different topologies
