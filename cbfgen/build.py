@@ -22,13 +22,14 @@ from typing import Literal
 import numpy as np
 
 from .codegen import generate, generator_salt
+from .codegen.spec import CAbi, c_abi
 from .derive import derive
 from .errors import ObjectiveError
 from .objective import Objective
 
 __all__ = [
     "compile_objective", "compile_human_models", "CompiledObjective", "StateError", "BuildError",
-    "write_atomically", "build_shared_library", "cache_root", "C_FLAGS",
+    "write_atomically", "build_shared_library", "cache_root", "C_FLAGS", "info_structure", "bind_abi",
 ]
 
 Backend = Literal["python", "c"]
@@ -127,6 +128,31 @@ def build_shared_library(folder: Path, name: str, opt: str = "-O2") -> Path:
     return lib
 
 
+_SCALARS = {"int": ctypes.c_int, "double": ctypes.c_double}
+
+
+def info_structure(abi: CAbi) -> type[ctypes.Structure]:
+    """The :class:`ctypes.Structure` of ``<name>_info``, field by field from the ABI."""
+    fields = [(f.name, _SCALARS[f.ctype] * f.length if f.length_c else _SCALARS[f.ctype]) for f in abi.info]
+    return type(f"{abi.name}_info", (ctypes.Structure,), {"_fields_": fields})
+
+
+def bind_abi(lib: ctypes.CDLL, abi: CAbi) -> type[ctypes.Structure] | None:
+    """Set ``argtypes`` and ``restype`` of every exported function of ``lib`` from the ABI;
+    returns the ``<name>_info`` Structure (None without a controller)."""
+    info = info_structure(abi) if abi.info else None
+    types = {"int": ctypes.c_int, "double": ctypes.c_double,
+             "const double *": ctypes.POINTER(ctypes.c_double), "double *": ctypes.POINTER(ctypes.c_double),
+             "const int *": ctypes.POINTER(ctypes.c_int), "int *": ctypes.POINTER(ctypes.c_int)}
+    if info is not None:
+        types[f"{abi.name}_info *"] = ctypes.POINTER(info)
+    for fn in abi.functions:
+        function = getattr(lib, f"{abi.name}_{fn.short}")
+        function.argtypes = [types[a.ctype] for a in fn.args]
+        function.restype = types[fn.returns]
+    return info
+
+
 def _import_module(path: Path, unique: str):
     spec = importlib.util.spec_from_file_location(unique, path)
     module = importlib.util.module_from_spec(spec)
@@ -172,39 +198,14 @@ class CompiledObjective:
         self._py = _import_module(self.folder / f"{self.name}.py", f"cbfgen_gen_{self.name}_{digest}")
         if backend == "c":
             self._lib = ctypes.CDLL(str(build_shared_library(self.folder, self.name)))
-            dbl, status = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-            for fn, n_out in (("qp_setup", 2), ("psi", 1), ("human_accel", 1)):
-                if fn not in self.functions:
-                    continue
-                f = getattr(self._lib, f"{self.name}_{fn}")
-                f.argtypes = [dbl] * (2 + n_out)
-                f.restype = ctypes.c_int
-            batch = getattr(self._lib, f"{self.name}_human_accel_batch")
-            batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, status]
-            batch.restype = ctypes.c_int
-            if "qp_setup" in self.functions:
-                self._bind_controller(dbl, status)
+            self._Info = bind_abi(self._lib, self.abi)
         elif backend != "python":
             raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
 
-    def _bind_controller(self, dbl, status) -> None:
-        """The ctypes signatures of the QP set-up batch and the C controller."""
-        batch = getattr(self._lib, f"{self.name}_qp_setup_batch")
-        batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, status]
-        batch.restype = ctypes.c_int
-
-        class Info(ctypes.Structure):  # <name>_info of the generated header
-            _fields_ = [("iterations", ctypes.c_int), ("n_active", ctypes.c_int),
-                        ("active", ctypes.c_int * (self.nc + 2 * self.nu)),
-                        ("max_slack", ctypes.c_double)]
-
-        self._Info = Info
-        control = getattr(self._lib, f"{self.name}_control")
-        control.argtypes = [dbl, dbl, dbl, dbl, ctypes.POINTER(Info)]
-        control.restype = ctypes.c_int
-        control_batch = getattr(self._lib, f"{self.name}_control_batch")
-        control_batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, status]
-        control_batch.restype = ctypes.c_int
+    @property
+    def abi(self) -> CAbi:
+        """The C interface of the generated code (:func:`cbfgen.codegen.spec.c_abi`)."""
+        return c_abi(self.name, self.nc, self.nu, "qp_setup" in self.functions)
 
     # -- helpers ---------------------------------------------------------------------------
     def _theta(self, theta) -> np.ndarray:

@@ -8,6 +8,11 @@ Every objective gets ``human_accel`` (each human's model f_i); one with constrai
 ``qp_setup`` and ``psi`` and the controller. An objective without constraints (the models-only
 variant, :meth:`cbfgen.objective.Objective.models_only`) gets ``human_accel`` alone, so that
 the models of a topology whose constraints do not derive can still be evaluated.
+
+The C ABI (every exported function's name, arguments with their C types and return type, the
+``<name>_info`` struct and the controller's workspace) is described once, by :func:`c_abi`:
+the header and source templates print the prototypes from it and :mod:`cbfgen.build` builds its
+:mod:`ctypes` bindings from it.
 """
 from __future__ import annotations
 
@@ -18,7 +23,8 @@ import sympy
 from ..derive import Derivation
 from ..model import SLACK_WEIGHT
 
-__all__ = ["Block", "CodeSpec", "build_spec"]
+__all__ = ["Block", "CodeSpec", "build_spec", "CArg", "CFunction", "CField", "CAbi", "WorkArray", "c_abi",
+           "workspace", "solver_sizes"]
 
 
 @dataclass(frozen=True)
@@ -30,6 +36,143 @@ class Block:
     temporaries: tuple[tuple[sympy.Symbol, sympy.Expr], ...]
     outputs: tuple[tuple[str, int, sympy.Expr], ...]  # (array, flat index, expression)
     total_ops: int
+
+
+@dataclass(frozen=True)
+class CArg:
+    """One argument of an exported C function."""
+
+    name: str
+    ctype: str  # e.g. "const double *", "int", "<name>_info *"
+
+    @property
+    def declaration(self) -> str:
+        """``const double *x``, ``int n``."""
+        return f"{self.ctype}{self.name}" if self.ctype.endswith("*") else f"{self.ctype} {self.name}"
+
+
+@dataclass(frozen=True)
+class CFunction:
+    """One exported C function, ``<name>_<short>``."""
+
+    short: str  # the name without the objective's prefix
+    returns: str
+    args: tuple[CArg, ...]
+
+
+@dataclass(frozen=True)
+class CField:
+    """One field of ``<name>_info``: a scalar (``length`` 0) or an array of ``length`` entries,
+    declared with the C size expression ``length_c``."""
+
+    name: str
+    ctype: str  # "int" or "double"
+    length: int = 0
+    length_c: str = ""
+
+
+@dataclass(frozen=True)
+class CAbi:
+    """The exported C interface of one objective."""
+
+    name: str
+    functions: tuple[CFunction, ...]
+    info: tuple[CField, ...]  # empty without a controller
+    work: tuple["WorkArray", ...]  # <name>_control_work's workspace, empty without a controller
+
+    def work_size(self, ctype: str) -> int:
+        """Entries of the workspace of one type: ``"double"`` (work) or ``"int"`` (iwork)."""
+        return sum(a.count for a in self.work if a.ctype == ctype)
+
+    def work_arrays(self, owner: str) -> tuple["WorkArray", ...]:
+        """The arrays of the ``"control"`` or the ``"solver"`` part."""
+        return tuple(a for a in self.work if a.owner == owner)
+
+    def function(self, short: str) -> CFunction:
+        """The function ``<name>_<short>``."""
+        return next(f for f in self.functions if f.short == short)
+
+
+def _args(text: str, name: str) -> tuple[CArg, ...]:
+    """``"const double *x, int n"`` -> the arguments (``INFO`` stands for ``<name>_info``)."""
+    args = []
+    for part in text.split(","):
+        part = part.strip().replace("INFO", f"{name}_info")
+        star = part.rfind("*")
+        ctype, arg = (part[:star + 1], part[star + 1:]) if star >= 0 else tuple(part.rsplit(" ", 1))
+        args.append(CArg(arg.strip(), ctype if star >= 0 else ctype.strip()))
+    return tuple(args)
+
+
+def solver_sizes(nc: int, nu: int) -> tuple[int, int]:
+    """(variables, constraints) of the larger, relaxed QP the controller solves: (u, sigma) and
+    the CBF rows, the slacks and the box."""
+    return nu + nc, 2 * nc + 2 * nu
+
+
+@dataclass(frozen=True)
+class WorkArray:
+    """One array carved out of ``<name>_control_work``'s workspace."""
+
+    owner: str  # "control" or "solver" (the QP solver, called with the rest of the workspace)
+    ctype: str  # "double" (from work) or "int" (from iwork)
+    name: str  # the local name in the template
+    count: int
+    offset: int  # entries of the same type before it
+
+
+def workspace(nc: int, nu: int) -> tuple[WorkArray, ...]:
+    """Every array of the controller and of its QP solver, in the order they are carved out of
+    the caller's workspace; each function's arrays of one type are contiguous, the controller's
+    first (the solver gets ``work + <controller's doubles>``)."""
+    n, m = solver_sizes(nc, nu)
+    sizes = [
+        ("control", "double", (("A", nc * nu), ("b", nc), ("lo", nu), ("hi", nu), ("C", m * n), ("c0", m),
+                               ("y0", n), ("y", n))),
+        ("control", "int", (("active", m + 1),)),
+        ("solver", "double", (("J", n * n), ("R", n * n), ("d", n), ("z", n), ("r", n + 1), ("y_old", n),
+                              ("s", m), ("u", m + 1), ("u_old", m + 1))),
+        ("solver", "int", (("A", m + 1), ("A_old", m + 1), ("iai", m), ("usable", m))),
+    ]
+    arrays, offsets = [], {"double": 0, "int": 0}
+    for owner, ctype, entries in sizes:
+        for array, count in entries:
+            arrays.append(WorkArray(owner, ctype, array, count, offsets[ctype]))
+            offsets[ctype] += count
+    return tuple(arrays)
+
+
+def c_abi(name: str, nc: int, nu: int, controller: bool) -> CAbi:
+    """The C ABI of objective ``name`` with ``nc`` constraints and ``nu`` controls.
+
+    Only these sizes enter, so a loader can rebuild it from ``manifest.json`` alone.
+    """
+    signatures = [
+        ("human_accel", "const double *x, const double *theta, double *f"),
+        ("human_accel_batch", "int n, const double *x, const double *theta, double *f, int *status"),
+        ("topology_matches", "const int *leaders"),
+    ]
+    info: tuple[CField, ...] = ()
+    work: tuple[WorkArray, ...] = ()
+    if controller:
+        signatures = [
+            ("qp_setup", "const double *x, const double *theta, double *A, double *b"),
+            ("qp_setup_batch", "int n, const double *x, const double *theta, double *A, double *b, int *status"),
+            ("psi", "const double *x, const double *theta, double *psi"),
+            *signatures,
+            ("control", "const double *x, const double *theta, const double *u_nom, double *u, INFO *info"),
+            ("control_work", "const double *x, const double *theta, const double *u_nom, double *u, "
+                             "INFO *info, double *work, int *iwork"),
+            ("control_batch", "int n, const double *x, const double *theta, const double *u_nom, double *u, "
+                              "int *status"),
+        ]
+        prefix = name.upper()
+        info = (CField("iterations", "int"), CField("n_active", "int"),
+                CField("active", "int", nc + 2 * nu, f"{prefix}_NC + 2 * {prefix}_NU"),
+                CField("max_slack", "double"))
+        work = workspace(nc, nu)
+    functions = tuple(CFunction(short, "int", _args(text, name)) for short, text in signatures)
+    return CAbi(name, functions, info, work)
 
 
 @dataclass(frozen=True)
@@ -50,6 +193,8 @@ class CodeSpec:
     limits: tuple[float, float, float, float]  # a_min, a_max, v_min, v_max of the robots
     speed_index: tuple[int, ...]  # where each robot's speed is in x
     slack_weight: float
+    cars: tuple[str, ...]  # every car, in declaration order (the car indices of the header)
+    leaders: tuple[int, ...]  # per car: the index of the leader the objective assumed, or -1
 
     nx = property(lambda self: len(self.states))
     np_ = property(lambda self: len(self.params))
@@ -58,6 +203,11 @@ class CodeSpec:
     nh = property(lambda self: len(self.humans))
     #: Whether the QP set-up and the controller are generated (the objective has constraints).
     controller = property(lambda self: self.qp_setup is not None)
+
+    @property
+    def abi(self) -> CAbi:
+        """The exported C interface (:func:`c_abi`)."""
+        return c_abi(self.name, self.nc, self.nu, self.controller)
 
 
 def _block(outputs: list[tuple[str, int, sympy.Expr]], guards, index: dict[str, tuple[str, int]]) -> Block:
@@ -113,4 +263,7 @@ def build_spec(derivation: Derivation) -> CodeSpec:
         limits=(obj.limits.a_min, obj.limits.a_max, obj.limits.v_min, obj.limits.v_max),
         speed_index=tuple(states.index(f"v_{c.name}") for c in obj.robots()),
         slack_weight=SLACK_WEIGHT,
+        cars=tuple(c.name for c in obj.cars),
+        leaders=tuple(-1 if obj.leaders[c.name] is None else [k.name for k in obj.cars].index(obj.leaders[c.name])
+                      for c in obj.cars),
     )

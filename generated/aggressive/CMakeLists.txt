@@ -3,17 +3,39 @@
 # The controller of objective aggressive as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/aggressive)
-#     target_link_libraries(my_controller PRIVATE aggressive)
+#     target_link_libraries(my_controller PRIVATE cbfgen::aggressive)
+#
+# The target is cbfgen_aggressive (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::aggressive. The alias aggressive of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): aggressive.c needs IEEE NaN and infinity (see
+# aggressive.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c aggressive.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(aggressive LANGUAGES C)
+project(cbfgen_aggressive LANGUAGES C)
 
-add_library(aggressive STATIC aggressive.c)
-target_include_directories(aggressive PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(aggressive PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_aggressive STATIC aggressive.c)
+add_library(cbfgen::aggressive ALIAS cbfgen_aggressive)
+target_include_directories(cbfgen_aggressive PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_aggressive PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(AGGRESSIVE_LIBM m)
-if(AGGRESSIVE_LIBM)
-    target_link_libraries(aggressive PUBLIC ${AGGRESSIVE_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_aggressive PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_AGGRESSIVE_LIBM m)
+if(CBFGEN_AGGRESSIVE_LIBM)
+    target_link_libraries(cbfgen_aggressive PUBLIC ${CBFGEN_AGGRESSIVE_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called aggressive (wherever it declares it).
+function(cbfgen_aggressive_bare_alias)
+    if(NOT TARGET aggressive)
+        add_library(aggressive ALIAS cbfgen_aggressive)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_aggressive_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_aggressive_bare_alias)
 endif()

@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "aggressive.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see aggressive.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int aggressive_all_finite(const double *v, int n) {
     int i;
@@ -244,29 +249,55 @@ int aggressive_human_accel(const double *x, const double *theta, double *f) {
     return AGGRESSIVE_OK;
 }
 
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int aggressive_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = AGGRESSIVE_ERR_NULL;
+        }
+    }
+    return n;
+}
+
 int aggressive_human_accel_batch(int n, const double *x, const double *theta, double *f,
     int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return aggressive_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = aggressive_human_accel(x + (size_t)k * AGGRESSIVE_NX, theta, f + (size_t)k * AGGRESSIVE_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != AGGRESSIVE_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int aggressive_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return AGGRESSIVE_ERR_NULL;
+    }
+    return leaders[AGGRESSIVE_CAR_B1] == AGGRESSIVE_LEADER_B1
+        && leaders[AGGRESSIVE_CAR_R1] == AGGRESSIVE_LEADER_R1
+        && leaders[AGGRESSIVE_CAR_H1] == AGGRESSIVE_LEADER_H1;
+}
+
+int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return aggressive_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = aggressive_qp_setup(x + (size_t)k * AGGRESSIVE_NX, theta,
@@ -274,7 +305,7 @@ int aggressive_qp_setup_batch(int n, const double *x, const double *theta, doubl
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != AGGRESSIVE_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -288,12 +319,12 @@ int aggressive_qp_setup_batch(int n, const double *x, const double *theta, doubl
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define AGGRESSIVE_GI_N (AGGRESSIVE_NU + AGGRESSIVE_NC) /* variables of the larger (relaxed) QP */
 #define AGGRESSIVE_GI_M (2 * AGGRESSIVE_NC + 2 * AGGRESSIVE_NU) /* its constraints */
-#define AGGRESSIVE_GI_MAX_ITER (10 * (AGGRESSIVE_GI_N + AGGRESSIVE_GI_M))
+#define AGGRESSIVE_GI_MAX_ITER (AGGRESSIVE_QP_MAX_ITER) /* see the header */
 
 #define AGGRESSIVE_GI_OPTIMAL 0
 #define AGGRESSIVE_GI_INFEASIBLE 1
@@ -404,13 +435,23 @@ static double aggressive_gi_row(int n, const double *C, int row, const double *y
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int aggressive_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[AGGRESSIVE_GI_N * AGGRESSIVE_GI_N], R[AGGRESSIVE_GI_N * AGGRESSIVE_GI_N];
-    double d[AGGRESSIVE_GI_N], z[AGGRESSIVE_GI_N], r[AGGRESSIVE_GI_N + 1], y_old[AGGRESSIVE_GI_N];
-    double s[AGGRESSIVE_GI_M], u[AGGRESSIVE_GI_M + 1], u_old[AGGRESSIVE_GI_M + 1];
-    int A[AGGRESSIVE_GI_M + 1], A_old[AGGRESSIVE_GI_M + 1], iai[AGGRESSIVE_GI_M], usable[AGGRESSIVE_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 176; /* 64 */
+    double *const R = work + 240; /* 64 */
+    double *const d = work + 304; /* 8 */
+    double *const z = work + 312; /* 8 */
+    double *const r = work + 320; /* 9 */
+    double *const y_old = work + 329; /* 8 */
+    double *const s = work + 337; /* 16 */
+    double *const u = work + 353; /* 17 */
+    double *const u_old = work + 370; /* 17 */
+    int *const A = iwork + 17; /* 17 */
+    int *const A_old = iwork + 34; /* 17 */
+    int *const iai = iwork + 51; /* 16 */
+    int *const usable = iwork + 67; /* 16 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -587,13 +628,20 @@ static double aggressive_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int aggressive_control(const double *x, const double *theta, const double *u_nom, double *u,
-    aggressive_info *info) {
-    double A[AGGRESSIVE_NC * AGGRESSIVE_NU], b[AGGRESSIVE_NC], lo[AGGRESSIVE_NU], hi[AGGRESSIVE_NU];
-    double C[AGGRESSIVE_GI_M * AGGRESSIVE_GI_N], c0[AGGRESSIVE_GI_M], y0[AGGRESSIVE_GI_N], y[AGGRESSIVE_GI_N];
-    int active[AGGRESSIVE_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int aggressive_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    aggressive_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 7 */
+    double *const b = work + 7; /* 7 */
+    double *const lo = work + 14; /* 1 */
+    double *const hi = work + 15; /* 1 */
+    double *const C = work + 16; /* 128 */
+    double *const c0 = work + 144; /* 16 */
+    double *const y0 = work + 160; /* 8 */
+    double *const y = work + 168; /* 8 */
+    int *const active = iwork + 0; /* 17 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(AGGRESSIVE_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return AGGRESSIVE_ERR_NULL;
     }
     code = aggressive_qp_setup(x, theta, A, b);
@@ -625,7 +673,7 @@ int aggressive_control(const double *x, const double *theta, const double *u_nom
         c0[AGGRESSIVE_NC + AGGRESSIVE_NU + j] = -lo[j];
     }
     status = aggressive_gi_solve(AGGRESSIVE_NU, AGGRESSIVE_NC + 2 * AGGRESSIVE_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == AGGRESSIVE_GI_OPTIMAL) {
         for (j = 0; j < AGGRESSIVE_NU; ++j) {
@@ -663,7 +711,7 @@ int aggressive_control(const double *x, const double *theta, const double *u_nom
         c0[2 * AGGRESSIVE_NC + AGGRESSIVE_NU + j] = -lo[j];
     }
     status = aggressive_gi_solve(AGGRESSIVE_GI_N, AGGRESSIVE_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == AGGRESSIVE_GI_OPTIMAL) {
         double largest = 0.0;
@@ -697,17 +745,27 @@ int aggressive_control(const double *x, const double *theta, const double *u_nom
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return AGGRESSIVE_FALLBACK;
+}
+
+int aggressive_control(const double *x, const double *theta, const double *u_nom, double *u,
+    aggressive_info *info) {
+    double work[AGGRESSIVE_WORK_DOUBLES];
+    int iwork[AGGRESSIVE_WORK_INTS];
+    return aggressive_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
 int aggressive_control_batch(int n, const double *x, const double *theta, const double *u_nom,
     double *u, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return aggressive_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = aggressive_control(x + (size_t)k * AGGRESSIVE_NX, theta,

@@ -7,6 +7,23 @@
  * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
  * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
+ *
+ * Conventions of this interface:
+ * - IEEE arithmetic is required. aggressive.c stops with #error under -ffast-math or
+ *   -ffinite-math-only (__FAST_MATH__, __FINITE_MATH_ONLY__): those flags let the compiler assume
+ *   that no value is NaN or infinite, which deletes the check behind AGGRESSIVE_ERR_NONFINITE (a NaN
+ *   state would return AGGRESSIVE_OK with garbage outputs) and the infinities the QP solver's step
+ *   lengths rely on. Code that only includes this header may use them; build aggressive.c
+ *   without (the CMake target adds -fno-fast-math for GCC and Clang).
+ * - Every macro that expands to a number is one token or parenthesised, so it can be used in
+ *   any expression (AGGRESSIVE_DT, the limits, -1 as (-1)).
+ * - Every function returns an int code: AGGRESSIVE_OK (0), AGGRESSIVE_RELAXED or AGGRESSIVE_FALLBACK (> 0, <name>_control
+ *   only) or a negative AGGRESSIVE_ERR_*. A negative code leaves the outputs unspecified.
+ * - A _batch function writes the code of each of its n states into status[0..n-1] (when status
+ *   is not NULL) and returns how many of them are negative; a NULL required pointer gives
+ *   AGGRESSIVE_ERR_NULL for every state (and returns n); n <= 0 touches nothing and returns 0.
+ * - The derivation is valid for one topology: the leaders below (AGGRESSIVE_LEADER_*). Check the
+ *   live traffic with aggressive_topology_matches before trusting the outputs.
  */
 
 #ifdef __cplusplus
@@ -18,14 +35,14 @@ extern "C" {
 #define AGGRESSIVE_NU 1 /* robot controls u (m/s^2) */
 #define AGGRESSIVE_NC 7 /* CBF constraints (rows of A) */
 #define AGGRESSIVE_NH 1 /* humans (entries of f) */
-#define AGGRESSIVE_DT 0.1 /* time step of the discrete rules (s) */
+#define AGGRESSIVE_DT (0.1) /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
-#define AGGRESSIVE_A_MIN -4.0 /* m/s^2 */
-#define AGGRESSIVE_A_MAX 2.0 /* m/s^2 */
-#define AGGRESSIVE_V_MIN 0.0 /* m/s */
-#define AGGRESSIVE_V_MAX 35.0 /* m/s */
-#define AGGRESSIVE_SLACK_WEIGHT 1000000.0
+#define AGGRESSIVE_A_MIN (-4.0) /* m/s^2 */
+#define AGGRESSIVE_A_MAX (2.0) /* m/s^2 */
+#define AGGRESSIVE_V_MIN (0.0) /* m/s */
+#define AGGRESSIVE_V_MAX (35.0) /* m/s */
+#define AGGRESSIVE_SLACK_WEIGHT (1000000.0)
 #define AGGRESSIVE_ROBOT_SPEED_INDEX { 4 } /* x index of each robot's speed */
 
 /* Return codes */
@@ -77,6 +94,33 @@ extern "C" {
 #define AGGRESSIVE_H_H1 0
 
 /*
+ * The topology the code was derived for. Cars are numbered in declaration order
+ * (AGGRESSIVE_CAR_*); AGGRESSIVE_LEADER_<car> is the index of the car it follows (the nearest car ahead in
+ * its lane), or (-1) for none. The humans' models, and so f, A, b and psi, use these leaders:
+ * after a lane change the objective needs the derivation of the new topology.
+ * AGGRESSIVE_OBJECTIVE_HASH is manifest.json's hash.objective (the objective, this topology and
+ * the generator).
+ */
+#define AGGRESSIVE_NCARS 3
+#define AGGRESSIVE_CAR_B1 0
+#define AGGRESSIVE_CAR_R1 1
+#define AGGRESSIVE_CAR_H1 2
+#define AGGRESSIVE_LEADER_B1 (-1) /* B1 follows no car */
+#define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
+#define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
+#define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
+#define AGGRESSIVE_OBJECTIVE_HASH "c9691c6673c151d8fdc07c1347a241422fe76d8a05cc3d032ff8f5ee05c83eaa"
+
+/*
+ * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when
+ * leaders is NULL. leaders has AGGRESSIVE_NCARS entries, indexed by car (AGGRESSIVE_CAR_*): leaders[i] is
+ * the index of the car that car i follows now, or -1 when none is ahead of it in its lane. Every
+ * car's entry is compared (a model may look past its own leader), so a mismatch of any car
+ * says: derive again for the new topology.
+ */
+int aggressive_topology_matches(const int *leaders);
+
+/*
  * f (AGGRESSIVE_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
  * with the leaders of manifest.json; the same expressions the derivation uses.
  * theta may be NULL for the defaults. Returns AGGRESSIVE_OK or a negative AGGRESSIVE_ERR_* code
@@ -85,7 +129,7 @@ extern "C" {
 int aggressive_human_accel(const double *x, const double *theta, double *f);
 
 /* The same for n states (n x AGGRESSIVE_NX) into f (n x AGGRESSIVE_NH); status (n entries, may be
- * NULL) receives each state's code. Returns the number of states that failed. */
+ * NULL) receives each state's code. Returns the number of states with a negative code. */
 int aggressive_human_accel_batch(int n, const double *x, const double *theta, double *f,
     int *status);
 
@@ -99,10 +143,10 @@ int aggressive_qp_setup(const double *x, const double *theta, double *A, double 
 /*
  * The same for n states stored one after another in x (n x AGGRESSIVE_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
- * that failed.
+ * with a negative code.
  */
-int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status);
+int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status);
 
 /*
  * psi (AGGRESSIVE_NC): the current value of each objective psi_i (it holds when >= 0).
@@ -115,7 +159,7 @@ typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[AGGRESSIVE_NC + 2 * AGGRESSIVE_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* the largest CBF slack of the relaxed QP; 0 when the hard QP was solved */
+    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } aggressive_info;
 
 /*
@@ -125,9 +169,28 @@ typedef struct {
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF
  * row, weight SLACK_WEIGHT). u receives NU accelerations (m/s^2); info may be NULL.
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
+ * FALLBACK only happens when the solver reaches AGGRESSIVE_QP_MAX_ITER active-set changes in a QP;
+ * define that macro when compiling aggressive.c to bound the time of a call.
+ * Its arrays live on the stack: AGGRESSIVE_WORK_DOUBLES doubles and AGGRESSIVE_WORK_INTS ints
+ * (3428 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
+#ifndef AGGRESSIVE_QP_MAX_ITER
+#define AGGRESSIVE_QP_MAX_ITER (10 * (3 * AGGRESSIVE_NU + 3 * AGGRESSIVE_NC))
+#endif
 int aggressive_control(const double *x, const double *theta, const double *u_nom, double *u,
     aggressive_info *info);
+
+/*
+ * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
+ * work has AGGRESSIVE_WORK_DOUBLES doubles and iwork AGGRESSIVE_WORK_INTS ints, neither read before it is
+ * written, so they may be reused freely between calls (not shared by concurrent calls); only
+ * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
+ * NULL.
+ */
+#define AGGRESSIVE_WORK_DOUBLES 387
+#define AGGRESSIVE_WORK_INTS 83
+int aggressive_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    aggressive_info *info, double *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */

@@ -3,17 +3,39 @@
 # The controller of objective m1 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/m1)
-#     target_link_libraries(my_controller PRIVATE m1)
+#     target_link_libraries(my_controller PRIVATE cbfgen::m1)
+#
+# The target is cbfgen_m1 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::m1. The alias m1 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): m1.c needs IEEE NaN and infinity (see
+# m1.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c m1.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(m1 LANGUAGES C)
+project(cbfgen_m1 LANGUAGES C)
 
-add_library(m1 STATIC m1.c)
-target_include_directories(m1 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(m1 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_m1 STATIC m1.c)
+add_library(cbfgen::m1 ALIAS cbfgen_m1)
+target_include_directories(cbfgen_m1 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_m1 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(M1_LIBM m)
-if(M1_LIBM)
-    target_link_libraries(m1 PUBLIC ${M1_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_m1 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_M1_LIBM m)
+if(CBFGEN_M1_LIBM)
+    target_link_libraries(cbfgen_m1 PUBLIC ${CBFGEN_M1_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called m1 (wherever it declares it).
+function(cbfgen_m1_bare_alias)
+    if(NOT TARGET m1)
+        add_library(m1 ALIAS cbfgen_m1)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_m1_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_m1_bare_alias)
 endif()

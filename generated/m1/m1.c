@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "m1.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see m1.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int m1_all_finite(const double *v, int n) {
     int i;
@@ -231,29 +236,55 @@ int m1_human_accel(const double *x, const double *theta, double *f) {
     return M1_OK;
 }
 
-int m1_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int m1_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = M1_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int m1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return m1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = m1_human_accel(x + (size_t)k * M1_NX, theta, f + (size_t)k * M1_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != M1_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int m1_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return M1_ERR_NULL;
+    }
+    return leaders[M1_CAR_R1] == M1_LEADER_R1
+        && leaders[M1_CAR_H1] == M1_LEADER_H1
+        && leaders[M1_CAR_R2] == M1_LEADER_R2
+        && leaders[M1_CAR_H2] == M1_LEADER_H2;
+}
+
+int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return m1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = m1_qp_setup(x + (size_t)k * M1_NX, theta,
@@ -261,7 +292,7 @@ int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != M1_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -275,12 +306,12 @@ int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define M1_GI_N (M1_NU + M1_NC) /* variables of the larger (relaxed) QP */
 #define M1_GI_M (2 * M1_NC + 2 * M1_NU) /* its constraints */
-#define M1_GI_MAX_ITER (10 * (M1_GI_N + M1_GI_M))
+#define M1_GI_MAX_ITER (M1_QP_MAX_ITER) /* see the header */
 
 #define M1_GI_OPTIMAL 0
 #define M1_GI_INFEASIBLE 1
@@ -391,13 +422,23 @@ static double m1_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int m1_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[M1_GI_N * M1_GI_N], R[M1_GI_N * M1_GI_N];
-    double d[M1_GI_N], z[M1_GI_N], r[M1_GI_N + 1], y_old[M1_GI_N];
-    double s[M1_GI_M], u[M1_GI_M + 1], u_old[M1_GI_M + 1];
-    int A[M1_GI_M + 1], A_old[M1_GI_M + 1], iai[M1_GI_M], usable[M1_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 58; /* 16 */
+    double *const R = work + 74; /* 16 */
+    double *const d = work + 90; /* 4 */
+    double *const z = work + 94; /* 4 */
+    double *const r = work + 98; /* 5 */
+    double *const y_old = work + 103; /* 4 */
+    double *const s = work + 107; /* 8 */
+    double *const u = work + 115; /* 9 */
+    double *const u_old = work + 124; /* 9 */
+    int *const A = iwork + 9; /* 9 */
+    int *const A_old = iwork + 18; /* 9 */
+    int *const iai = iwork + 27; /* 8 */
+    int *const usable = iwork + 35; /* 8 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -574,13 +615,20 @@ static double m1_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int m1_control(const double *x, const double *theta, const double *u_nom, double *u,
-    m1_info *info) {
-    double A[M1_NC * M1_NU], b[M1_NC], lo[M1_NU], hi[M1_NU];
-    double C[M1_GI_M * M1_GI_N], c0[M1_GI_M], y0[M1_GI_N], y[M1_GI_N];
-    int active[M1_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int m1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    m1_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 4 */
+    double *const b = work + 4; /* 2 */
+    double *const lo = work + 6; /* 2 */
+    double *const hi = work + 8; /* 2 */
+    double *const C = work + 10; /* 32 */
+    double *const c0 = work + 42; /* 8 */
+    double *const y0 = work + 50; /* 4 */
+    double *const y = work + 54; /* 4 */
+    int *const active = iwork + 0; /* 9 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(M1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return M1_ERR_NULL;
     }
     code = m1_qp_setup(x, theta, A, b);
@@ -612,7 +660,7 @@ int m1_control(const double *x, const double *theta, const double *u_nom, double
         c0[M1_NC + M1_NU + j] = -lo[j];
     }
     status = m1_gi_solve(M1_NU, M1_NC + 2 * M1_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == M1_GI_OPTIMAL) {
         for (j = 0; j < M1_NU; ++j) {
@@ -650,7 +698,7 @@ int m1_control(const double *x, const double *theta, const double *u_nom, double
         c0[2 * M1_NC + M1_NU + j] = -lo[j];
     }
     status = m1_gi_solve(M1_GI_N, M1_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == M1_GI_OPTIMAL) {
         double largest = 0.0;
@@ -684,17 +732,26 @@ int m1_control(const double *x, const double *theta, const double *u_nom, double
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return M1_FALLBACK;
 }
 
-int m1_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int m1_control(const double *x, const double *theta, const double *u_nom, double *u, m1_info *info) {
+    double work[M1_WORK_DOUBLES];
+    int iwork[M1_WORK_INTS];
+    return m1_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int m1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return m1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = m1_control(x + (size_t)k * M1_NX, theta,

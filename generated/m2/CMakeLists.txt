@@ -3,17 +3,39 @@
 # The controller of objective m2 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/m2)
-#     target_link_libraries(my_controller PRIVATE m2)
+#     target_link_libraries(my_controller PRIVATE cbfgen::m2)
+#
+# The target is cbfgen_m2 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::m2. The alias m2 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): m2.c needs IEEE NaN and infinity (see
+# m2.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c m2.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(m2 LANGUAGES C)
+project(cbfgen_m2 LANGUAGES C)
 
-add_library(m2 STATIC m2.c)
-target_include_directories(m2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(m2 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_m2 STATIC m2.c)
+add_library(cbfgen::m2 ALIAS cbfgen_m2)
+target_include_directories(cbfgen_m2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_m2 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(M2_LIBM m)
-if(M2_LIBM)
-    target_link_libraries(m2 PUBLIC ${M2_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_m2 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_M2_LIBM m)
+if(CBFGEN_M2_LIBM)
+    target_link_libraries(cbfgen_m2 PUBLIC ${CBFGEN_M2_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called m2 (wherever it declares it).
+function(cbfgen_m2_bare_alias)
+    if(NOT TARGET m2)
+        add_library(m2 ALIAS cbfgen_m2)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_m2_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_m2_bare_alias)
 endif()

@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "m2.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see m2.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int m2_all_finite(const double *v, int n) {
     int i;
@@ -257,29 +262,57 @@ int m2_human_accel(const double *x, const double *theta, double *f) {
     return M2_OK;
 }
 
-int m2_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int m2_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = M2_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int m2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return m2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = m2_human_accel(x + (size_t)k * M2_NX, theta, f + (size_t)k * M2_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != M2_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int m2_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return M2_ERR_NULL;
+    }
+    return leaders[M2_CAR_R1] == M2_LEADER_R1
+        && leaders[M2_CAR_R2] == M2_LEADER_R2
+        && leaders[M2_CAR_R3] == M2_LEADER_R3
+        && leaders[M2_CAR_H1] == M2_LEADER_H1
+        && leaders[M2_CAR_R4] == M2_LEADER_R4
+        && leaders[M2_CAR_H2] == M2_LEADER_H2;
+}
+
+int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return m2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = m2_qp_setup(x + (size_t)k * M2_NX, theta,
@@ -287,7 +320,7 @@ int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != M2_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -301,12 +334,12 @@ int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define M2_GI_N (M2_NU + M2_NC) /* variables of the larger (relaxed) QP */
 #define M2_GI_M (2 * M2_NC + 2 * M2_NU) /* its constraints */
-#define M2_GI_MAX_ITER (10 * (M2_GI_N + M2_GI_M))
+#define M2_GI_MAX_ITER (M2_QP_MAX_ITER) /* see the header */
 
 #define M2_GI_OPTIMAL 0
 #define M2_GI_INFEASIBLE 1
@@ -417,13 +450,23 @@ static double m2_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int m2_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[M2_GI_N * M2_GI_N], R[M2_GI_N * M2_GI_N];
-    double d[M2_GI_N], z[M2_GI_N], r[M2_GI_N + 1], y_old[M2_GI_N];
-    double s[M2_GI_M], u[M2_GI_M + 1], u_old[M2_GI_M + 1];
-    int A[M2_GI_M + 1], A_old[M2_GI_M + 1], iai[M2_GI_M], usable[M2_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 149; /* 49 */
+    double *const R = work + 198; /* 49 */
+    double *const d = work + 247; /* 7 */
+    double *const z = work + 254; /* 7 */
+    double *const r = work + 261; /* 8 */
+    double *const y_old = work + 269; /* 7 */
+    double *const s = work + 276; /* 14 */
+    double *const u = work + 290; /* 15 */
+    double *const u_old = work + 305; /* 15 */
+    int *const A = iwork + 15; /* 15 */
+    int *const A_old = iwork + 30; /* 15 */
+    int *const iai = iwork + 45; /* 14 */
+    int *const usable = iwork + 59; /* 14 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -600,13 +643,20 @@ static double m2_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int m2_control(const double *x, const double *theta, const double *u_nom, double *u,
-    m2_info *info) {
-    double A[M2_NC * M2_NU], b[M2_NC], lo[M2_NU], hi[M2_NU];
-    double C[M2_GI_M * M2_GI_N], c0[M2_GI_M], y0[M2_GI_N], y[M2_GI_N];
-    int active[M2_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int m2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    m2_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 12 */
+    double *const b = work + 12; /* 3 */
+    double *const lo = work + 15; /* 4 */
+    double *const hi = work + 19; /* 4 */
+    double *const C = work + 23; /* 98 */
+    double *const c0 = work + 121; /* 14 */
+    double *const y0 = work + 135; /* 7 */
+    double *const y = work + 142; /* 7 */
+    int *const active = iwork + 0; /* 15 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(M2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return M2_ERR_NULL;
     }
     code = m2_qp_setup(x, theta, A, b);
@@ -638,7 +688,7 @@ int m2_control(const double *x, const double *theta, const double *u_nom, double
         c0[M2_NC + M2_NU + j] = -lo[j];
     }
     status = m2_gi_solve(M2_NU, M2_NC + 2 * M2_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == M2_GI_OPTIMAL) {
         for (j = 0; j < M2_NU; ++j) {
@@ -676,7 +726,7 @@ int m2_control(const double *x, const double *theta, const double *u_nom, double
         c0[2 * M2_NC + M2_NU + j] = -lo[j];
     }
     status = m2_gi_solve(M2_GI_N, M2_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == M2_GI_OPTIMAL) {
         double largest = 0.0;
@@ -710,17 +760,26 @@ int m2_control(const double *x, const double *theta, const double *u_nom, double
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return M2_FALLBACK;
 }
 
-int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int m2_control(const double *x, const double *theta, const double *u_nom, double *u, m2_info *info) {
+    double work[M2_WORK_DOUBLES];
+    int iwork[M2_WORK_INTS];
+    return m2_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return m2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = m2_control(x + (size_t)k * M2_NX, theta,

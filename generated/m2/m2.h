@@ -7,6 +7,23 @@
  * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
  * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
+ *
+ * Conventions of this interface:
+ * - IEEE arithmetic is required. m2.c stops with #error under -ffast-math or
+ *   -ffinite-math-only (__FAST_MATH__, __FINITE_MATH_ONLY__): those flags let the compiler assume
+ *   that no value is NaN or infinite, which deletes the check behind M2_ERR_NONFINITE (a NaN
+ *   state would return M2_OK with garbage outputs) and the infinities the QP solver's step
+ *   lengths rely on. Code that only includes this header may use them; build m2.c
+ *   without (the CMake target adds -fno-fast-math for GCC and Clang).
+ * - Every macro that expands to a number is one token or parenthesised, so it can be used in
+ *   any expression (M2_DT, the limits, -1 as (-1)).
+ * - Every function returns an int code: M2_OK (0), M2_RELAXED or M2_FALLBACK (> 0, <name>_control
+ *   only) or a negative M2_ERR_*. A negative code leaves the outputs unspecified.
+ * - A _batch function writes the code of each of its n states into status[0..n-1] (when status
+ *   is not NULL) and returns how many of them are negative; a NULL required pointer gives
+ *   M2_ERR_NULL for every state (and returns n); n <= 0 touches nothing and returns 0.
+ * - The derivation is valid for one topology: the leaders below (M2_LEADER_*). Check the
+ *   live traffic with m2_topology_matches before trusting the outputs.
  */
 
 #ifdef __cplusplus
@@ -18,14 +35,14 @@ extern "C" {
 #define M2_NU 4 /* robot controls u (m/s^2) */
 #define M2_NC 3 /* CBF constraints (rows of A) */
 #define M2_NH 2 /* humans (entries of f) */
-#define M2_DT 0.01 /* time step of the discrete rules (s) */
+#define M2_DT (0.01) /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
-#define M2_A_MIN -4.0 /* m/s^2 */
-#define M2_A_MAX 2.0 /* m/s^2 */
-#define M2_V_MIN 0.0 /* m/s */
-#define M2_V_MAX 35.0 /* m/s */
-#define M2_SLACK_WEIGHT 1000000.0
+#define M2_A_MIN (-4.0) /* m/s^2 */
+#define M2_A_MAX (2.0) /* m/s^2 */
+#define M2_V_MIN (0.0) /* m/s */
+#define M2_V_MAX (35.0) /* m/s */
+#define M2_SLACK_WEIGHT (1000000.0)
 #define M2_ROBOT_SPEED_INDEX { 1, 4, 7, 13 } /* x index of each robot's speed */
 
 /* Return codes */
@@ -86,6 +103,39 @@ extern "C" {
 #define M2_H_H2 1
 
 /*
+ * The topology the code was derived for. Cars are numbered in declaration order
+ * (M2_CAR_*); M2_LEADER_<car> is the index of the car it follows (the nearest car ahead in
+ * its lane), or (-1) for none. The humans' models, and so f, A, b and psi, use these leaders:
+ * after a lane change the objective needs the derivation of the new topology.
+ * M2_OBJECTIVE_HASH is manifest.json's hash.objective (the objective, this topology and
+ * the generator).
+ */
+#define M2_NCARS 6
+#define M2_CAR_R1 0
+#define M2_CAR_R2 1
+#define M2_CAR_R3 2
+#define M2_CAR_H1 3
+#define M2_CAR_R4 4
+#define M2_CAR_H2 5
+#define M2_LEADER_R1 (-1) /* R1 follows no car */
+#define M2_LEADER_R2 0 /* R2 follows R1 */
+#define M2_LEADER_R3 (-1) /* R3 follows no car */
+#define M2_LEADER_H1 2 /* H1 follows R3 */
+#define M2_LEADER_R4 (-1) /* R4 follows no car */
+#define M2_LEADER_H2 4 /* H2 follows R4 */
+#define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
+#define M2_OBJECTIVE_HASH "0afc6f8731679a4b422c5187fe52567a8bdbbf9447345ffd3a03d4011ae241c4"
+
+/*
+ * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when
+ * leaders is NULL. leaders has M2_NCARS entries, indexed by car (M2_CAR_*): leaders[i] is
+ * the index of the car that car i follows now, or -1 when none is ahead of it in its lane. Every
+ * car's entry is compared (a model may look past its own leader), so a mismatch of any car
+ * says: derive again for the new topology.
+ */
+int m2_topology_matches(const int *leaders);
+
+/*
  * f (M2_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
  * with the leaders of manifest.json; the same expressions the derivation uses.
  * theta may be NULL for the defaults. Returns M2_OK or a negative M2_ERR_* code
@@ -94,9 +144,8 @@ extern "C" {
 int m2_human_accel(const double *x, const double *theta, double *f);
 
 /* The same for n states (n x M2_NX) into f (n x M2_NH); status (n entries, may be
- * NULL) receives each state's code. Returns the number of states that failed. */
-int m2_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status);
+ * NULL) receives each state's code. Returns the number of states with a negative code. */
+int m2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
 
 /*
  * Fill A (M2_NC x M2_NU, row-major) and b (M2_NC) at the state x.
@@ -108,10 +157,10 @@ int m2_qp_setup(const double *x, const double *theta, double *A, double *b);
 /*
  * The same for n states stored one after another in x (n x M2_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
- * that failed.
+ * with a negative code.
  */
-int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status);
+int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status);
 
 /*
  * psi (M2_NC): the current value of each objective psi_i (it holds when >= 0).
@@ -124,7 +173,7 @@ typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[M2_NC + 2 * M2_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* the largest CBF slack of the relaxed QP; 0 when the hard QP was solved */
+    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } m2_info;
 
 /*
@@ -134,14 +183,32 @@ typedef struct {
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF
  * row, weight SLACK_WEIGHT). u receives NU accelerations (m/s^2); info may be NULL.
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
+ * FALLBACK only happens when the solver reaches M2_QP_MAX_ITER active-set changes in a QP;
+ * define that macro when compiling m2.c to bound the time of a call.
+ * Its arrays live on the stack: M2_WORK_DOUBLES doubles and M2_WORK_INTS ints
+ * (2852 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
-int m2_control(const double *x, const double *theta, const double *u_nom, double *u,
-    m2_info *info);
+#ifndef M2_QP_MAX_ITER
+#define M2_QP_MAX_ITER (10 * (3 * M2_NU + 3 * M2_NC))
+#endif
+int m2_control(const double *x, const double *theta, const double *u_nom, double *u, m2_info *info);
+
+/*
+ * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
+ * work has M2_WORK_DOUBLES doubles and iwork M2_WORK_INTS ints, neither read before it is
+ * written, so they may be reused freely between calls (not shared by concurrent calls); only
+ * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
+ * NULL.
+ */
+#define M2_WORK_DOUBLES 320
+#define M2_WORK_INTS 73
+int m2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    m2_info *info, double *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status);
 
 #ifdef __cplusplus
 }

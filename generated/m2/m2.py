@@ -3,8 +3,14 @@
 
 Needs only numpy. ``qp_setup(x, theta)``, ``psi(x, theta)`` and ``human_accel(x, theta)`` (every
 human's model acceleration) take one state; the ``_batch`` variants take states along a leading
-axis. ``theta=None`` means the defaults in THETA_DEFAULT. See manifest.json for the order of x,
+axis. ``theta=None`` means the defaults in THETA_DEFAULTS. See manifest.json for the order of x,
 theta, u, the constraints and the humans, derivation.md for the maths.
+
+The conventions of the C header m2.h, in Python: the names (THETA_DEFAULTS, OK, ERR_*)
+and codes are the same; a scalar function raises StateError with the code where C returns it; a
+``_batch`` function gives every state's code (with ``return_status``) and NaN rows where it
+failed. The C controller's ``max_slack`` is 0 when the hard QP was solved and NaN on fallback
+(no QP solved), as in cbfgen.qp.
 """
 import math
 
@@ -15,7 +21,7 @@ DT = 0.01  # s
 NX, NP, NU, NC, NH = 18, 11, 4, 3, 2
 STATE = ("p_R1", "v_R1", "a_R1", "p_R2", "v_R2", "a_R2", "p_R3", "v_R3", "a_R3", "p_H1", "v_H1", "a_H1", "p_R4", "v_R4", "a_R4", "p_H2", "v_H2", "a_H2", )
 PARAMS = ("s_min", "v0_H1", "T_H1", "s0_H1", "a_max_H1", "b_max_H1", "v0_H2", "T_H2", "s0_H2", "a_max_H2", "b_max_H2", )
-THETA_DEFAULT = numpy.array([10.0, 35.0, 1.5, 2.0, 1.4, 2.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
+THETA_DEFAULTS = numpy.array([10.0, 35.0, 1.5, 2.0, 1.4, 2.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
 CONTROLS = ("u_R1", "u_R2", "u_R3", "u_R4", )
 CONSTRAINTS = ("r1_h1", "h1_h2", "h2_r2", )
 HUMANS = ("H1", "H2", )
@@ -24,6 +30,7 @@ OK = 0
 ERR_NONFINITE = -1  # an entry of x or theta is NaN or infinite
 ERR_GAP = -2  # a human's bumper gap to its leader is <= 0
 ERR_RESULT = -3  # the state is finite but the outputs are not (overflow)
+ERR_NULL = -4  # C only: a required pointer is NULL (Python has none to pass)
 
 __all__ = ["qp_setup", "qp_setup_batch", "psi", "psi_batch", "human_accel", "human_accel_batch", "StateError"]
 
@@ -57,7 +64,7 @@ def qp_setup(x, theta=None):
     """
     # Total ops: 153
     x = _vector(x, NX, "x")
-    theta = THETA_DEFAULT if theta is None else _vector(theta, NP, "theta")
+    theta = THETA_DEFAULTS if theta is None else _vector(theta, NP, "theta")
     if not (numpy.isfinite(x).all() and numpy.isfinite(theta).all()):
         raise StateError(ERR_NONFINITE, "x or theta has a NaN or infinite entry")
     p_R1 = float(x[0])
@@ -166,7 +173,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULT if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -280,7 +287,7 @@ def psi(x, theta=None):
     """
     # Total ops: 6
     x = _vector(x, NX, "x")
-    theta = THETA_DEFAULT if theta is None else _vector(theta, NP, "theta")
+    theta = THETA_DEFAULTS if theta is None else _vector(theta, NP, "theta")
     if not (numpy.isfinite(x).all() and numpy.isfinite(theta).all()):
         raise StateError(ERR_NONFINITE, "x or theta has a NaN or infinite entry")
     p_R1 = float(x[0])
@@ -305,7 +312,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULT if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -335,7 +342,7 @@ def human_accel(x, theta=None):
     """
     # Total ops: 46
     x = _vector(x, NX, "x")
-    theta = THETA_DEFAULT if theta is None else _vector(theta, NP, "theta")
+    theta = THETA_DEFAULTS if theta is None else _vector(theta, NP, "theta")
     if not (numpy.isfinite(x).all() and numpy.isfinite(theta).all()):
         raise StateError(ERR_NONFINITE, "x or theta has a NaN or infinite entry")
     p_R3 = float(x[6])
@@ -376,7 +383,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULT if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE

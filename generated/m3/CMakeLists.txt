@@ -3,17 +3,39 @@
 # The controller of objective m3 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/m3)
-#     target_link_libraries(my_controller PRIVATE m3)
+#     target_link_libraries(my_controller PRIVATE cbfgen::m3)
+#
+# The target is cbfgen_m3 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::m3. The alias m3 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): m3.c needs IEEE NaN and infinity (see
+# m3.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c m3.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(m3 LANGUAGES C)
+project(cbfgen_m3 LANGUAGES C)
 
-add_library(m3 STATIC m3.c)
-target_include_directories(m3 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(m3 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_m3 STATIC m3.c)
+add_library(cbfgen::m3 ALIAS cbfgen_m3)
+target_include_directories(cbfgen_m3 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_m3 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(M3_LIBM m)
-if(M3_LIBM)
-    target_link_libraries(m3 PUBLIC ${M3_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_m3 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_M3_LIBM m)
+if(CBFGEN_M3_LIBM)
+    target_link_libraries(cbfgen_m3 PUBLIC ${CBFGEN_M3_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called m3 (wherever it declares it).
+function(cbfgen_m3_bare_alias)
+    if(NOT TARGET m3)
+        add_library(m3 ALIAS cbfgen_m3)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_m3_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_m3_bare_alias)
 endif()

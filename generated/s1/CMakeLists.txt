@@ -3,17 +3,39 @@
 # The controller of objective s1 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/s1)
-#     target_link_libraries(my_controller PRIVATE s1)
+#     target_link_libraries(my_controller PRIVATE cbfgen::s1)
+#
+# The target is cbfgen_s1 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::s1. The alias s1 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): s1.c needs IEEE NaN and infinity (see
+# s1.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c s1.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(s1 LANGUAGES C)
+project(cbfgen_s1 LANGUAGES C)
 
-add_library(s1 STATIC s1.c)
-target_include_directories(s1 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(s1 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_s1 STATIC s1.c)
+add_library(cbfgen::s1 ALIAS cbfgen_s1)
+target_include_directories(cbfgen_s1 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_s1 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(S1_LIBM m)
-if(S1_LIBM)
-    target_link_libraries(s1 PUBLIC ${S1_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_s1 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_S1_LIBM m)
+if(CBFGEN_S1_LIBM)
+    target_link_libraries(cbfgen_s1 PUBLIC ${CBFGEN_S1_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called s1 (wherever it declares it).
+function(cbfgen_s1_bare_alias)
+    if(NOT TARGET s1)
+        add_library(s1 ALIAS cbfgen_s1)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_s1_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_s1_bare_alias)
 endif()

@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "s1.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see s1.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int s1_all_finite(const double *v, int n) {
     int i;
@@ -175,29 +180,53 @@ int s1_human_accel(const double *x, const double *theta, double *f) {
     return S1_OK;
 }
 
-int s1_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int s1_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = S1_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int s1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return s1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = s1_human_accel(x + (size_t)k * S1_NX, theta, f + (size_t)k * S1_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != S1_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int s1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int s1_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return S1_ERR_NULL;
+    }
+    return leaders[S1_CAR_R1] == S1_LEADER_R1
+        && leaders[S1_CAR_H1] == S1_LEADER_H1;
+}
+
+int s1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return s1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = s1_qp_setup(x + (size_t)k * S1_NX, theta,
@@ -205,7 +234,7 @@ int s1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != S1_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -219,12 +248,12 @@ int s1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define S1_GI_N (S1_NU + S1_NC) /* variables of the larger (relaxed) QP */
 #define S1_GI_M (2 * S1_NC + 2 * S1_NU) /* its constraints */
-#define S1_GI_MAX_ITER (10 * (S1_GI_N + S1_GI_M))
+#define S1_GI_MAX_ITER (S1_QP_MAX_ITER) /* see the header */
 
 #define S1_GI_OPTIMAL 0
 #define S1_GI_INFEASIBLE 1
@@ -335,13 +364,23 @@ static double s1_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int s1_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[S1_GI_N * S1_GI_N], R[S1_GI_N * S1_GI_N];
-    double d[S1_GI_N], z[S1_GI_N], r[S1_GI_N + 1], y_old[S1_GI_N];
-    double s[S1_GI_M], u[S1_GI_M + 1], u_old[S1_GI_M + 1];
-    int A[S1_GI_M + 1], A_old[S1_GI_M + 1], iai[S1_GI_M], usable[S1_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 20; /* 4 */
+    double *const R = work + 24; /* 4 */
+    double *const d = work + 28; /* 2 */
+    double *const z = work + 30; /* 2 */
+    double *const r = work + 32; /* 3 */
+    double *const y_old = work + 35; /* 2 */
+    double *const s = work + 37; /* 4 */
+    double *const u = work + 41; /* 5 */
+    double *const u_old = work + 46; /* 5 */
+    int *const A = iwork + 5; /* 5 */
+    int *const A_old = iwork + 10; /* 5 */
+    int *const iai = iwork + 15; /* 4 */
+    int *const usable = iwork + 19; /* 4 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -518,13 +557,20 @@ static double s1_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int s1_control(const double *x, const double *theta, const double *u_nom, double *u,
-    s1_info *info) {
-    double A[S1_NC * S1_NU], b[S1_NC], lo[S1_NU], hi[S1_NU];
-    double C[S1_GI_M * S1_GI_N], c0[S1_GI_M], y0[S1_GI_N], y[S1_GI_N];
-    int active[S1_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int s1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    s1_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 1 */
+    double *const b = work + 1; /* 1 */
+    double *const lo = work + 2; /* 1 */
+    double *const hi = work + 3; /* 1 */
+    double *const C = work + 4; /* 8 */
+    double *const c0 = work + 12; /* 4 */
+    double *const y0 = work + 16; /* 2 */
+    double *const y = work + 18; /* 2 */
+    int *const active = iwork + 0; /* 5 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(S1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return S1_ERR_NULL;
     }
     code = s1_qp_setup(x, theta, A, b);
@@ -556,7 +602,7 @@ int s1_control(const double *x, const double *theta, const double *u_nom, double
         c0[S1_NC + S1_NU + j] = -lo[j];
     }
     status = s1_gi_solve(S1_NU, S1_NC + 2 * S1_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == S1_GI_OPTIMAL) {
         for (j = 0; j < S1_NU; ++j) {
@@ -594,7 +640,7 @@ int s1_control(const double *x, const double *theta, const double *u_nom, double
         c0[2 * S1_NC + S1_NU + j] = -lo[j];
     }
     status = s1_gi_solve(S1_GI_N, S1_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == S1_GI_OPTIMAL) {
         double largest = 0.0;
@@ -628,17 +674,26 @@ int s1_control(const double *x, const double *theta, const double *u_nom, double
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return S1_FALLBACK;
 }
 
-int s1_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int s1_control(const double *x, const double *theta, const double *u_nom, double *u, s1_info *info) {
+    double work[S1_WORK_DOUBLES];
+    int iwork[S1_WORK_INTS];
+    return s1_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int s1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return s1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = s1_control(x + (size_t)k * S1_NX, theta,

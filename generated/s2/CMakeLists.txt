@@ -3,17 +3,39 @@
 # The controller of objective s2 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/s2)
-#     target_link_libraries(my_controller PRIVATE s2)
+#     target_link_libraries(my_controller PRIVATE cbfgen::s2)
+#
+# The target is cbfgen_s2 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::s2. The alias s2 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): s2.c needs IEEE NaN and infinity (see
+# s2.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c s2.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(s2 LANGUAGES C)
+project(cbfgen_s2 LANGUAGES C)
 
-add_library(s2 STATIC s2.c)
-target_include_directories(s2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(s2 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_s2 STATIC s2.c)
+add_library(cbfgen::s2 ALIAS cbfgen_s2)
+target_include_directories(cbfgen_s2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_s2 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(S2_LIBM m)
-if(S2_LIBM)
-    target_link_libraries(s2 PUBLIC ${S2_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_s2 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_S2_LIBM m)
+if(CBFGEN_S2_LIBM)
+    target_link_libraries(cbfgen_s2 PUBLIC ${CBFGEN_S2_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called s2 (wherever it declares it).
+function(cbfgen_s2_bare_alias)
+    if(NOT TARGET s2)
+        add_library(s2 ALIAS cbfgen_s2)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_s2_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_s2_bare_alias)
 endif()

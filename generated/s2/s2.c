@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "s2.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see s2.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int s2_all_finite(const double *v, int n) {
     int i;
@@ -174,29 +179,53 @@ int s2_human_accel(const double *x, const double *theta, double *f) {
     return S2_OK;
 }
 
-int s2_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int s2_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = S2_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int s2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return s2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = s2_human_accel(x + (size_t)k * S2_NX, theta, f + (size_t)k * S2_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != S2_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int s2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int s2_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return S2_ERR_NULL;
+    }
+    return leaders[S2_CAR_R1] == S2_LEADER_R1
+        && leaders[S2_CAR_H1] == S2_LEADER_H1;
+}
+
+int s2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return s2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = s2_qp_setup(x + (size_t)k * S2_NX, theta,
@@ -204,7 +233,7 @@ int s2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != S2_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -218,12 +247,12 @@ int s2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define S2_GI_N (S2_NU + S2_NC) /* variables of the larger (relaxed) QP */
 #define S2_GI_M (2 * S2_NC + 2 * S2_NU) /* its constraints */
-#define S2_GI_MAX_ITER (10 * (S2_GI_N + S2_GI_M))
+#define S2_GI_MAX_ITER (S2_QP_MAX_ITER) /* see the header */
 
 #define S2_GI_OPTIMAL 0
 #define S2_GI_INFEASIBLE 1
@@ -334,13 +363,23 @@ static double s2_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int s2_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[S2_GI_N * S2_GI_N], R[S2_GI_N * S2_GI_N];
-    double d[S2_GI_N], z[S2_GI_N], r[S2_GI_N + 1], y_old[S2_GI_N];
-    double s[S2_GI_M], u[S2_GI_M + 1], u_old[S2_GI_M + 1];
-    int A[S2_GI_M + 1], A_old[S2_GI_M + 1], iai[S2_GI_M], usable[S2_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 20; /* 4 */
+    double *const R = work + 24; /* 4 */
+    double *const d = work + 28; /* 2 */
+    double *const z = work + 30; /* 2 */
+    double *const r = work + 32; /* 3 */
+    double *const y_old = work + 35; /* 2 */
+    double *const s = work + 37; /* 4 */
+    double *const u = work + 41; /* 5 */
+    double *const u_old = work + 46; /* 5 */
+    int *const A = iwork + 5; /* 5 */
+    int *const A_old = iwork + 10; /* 5 */
+    int *const iai = iwork + 15; /* 4 */
+    int *const usable = iwork + 19; /* 4 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -517,13 +556,20 @@ static double s2_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int s2_control(const double *x, const double *theta, const double *u_nom, double *u,
-    s2_info *info) {
-    double A[S2_NC * S2_NU], b[S2_NC], lo[S2_NU], hi[S2_NU];
-    double C[S2_GI_M * S2_GI_N], c0[S2_GI_M], y0[S2_GI_N], y[S2_GI_N];
-    int active[S2_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int s2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    s2_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 1 */
+    double *const b = work + 1; /* 1 */
+    double *const lo = work + 2; /* 1 */
+    double *const hi = work + 3; /* 1 */
+    double *const C = work + 4; /* 8 */
+    double *const c0 = work + 12; /* 4 */
+    double *const y0 = work + 16; /* 2 */
+    double *const y = work + 18; /* 2 */
+    int *const active = iwork + 0; /* 5 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(S2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return S2_ERR_NULL;
     }
     code = s2_qp_setup(x, theta, A, b);
@@ -555,7 +601,7 @@ int s2_control(const double *x, const double *theta, const double *u_nom, double
         c0[S2_NC + S2_NU + j] = -lo[j];
     }
     status = s2_gi_solve(S2_NU, S2_NC + 2 * S2_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == S2_GI_OPTIMAL) {
         for (j = 0; j < S2_NU; ++j) {
@@ -593,7 +639,7 @@ int s2_control(const double *x, const double *theta, const double *u_nom, double
         c0[2 * S2_NC + S2_NU + j] = -lo[j];
     }
     status = s2_gi_solve(S2_GI_N, S2_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == S2_GI_OPTIMAL) {
         double largest = 0.0;
@@ -627,17 +673,26 @@ int s2_control(const double *x, const double *theta, const double *u_nom, double
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return S2_FALLBACK;
 }
 
-int s2_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int s2_control(const double *x, const double *theta, const double *u_nom, double *u, s2_info *info) {
+    double work[S2_WORK_DOUBLES];
+    int iwork[S2_WORK_INTS];
+    return s2_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int s2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return s2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = s2_control(x + (size_t)k * S2_NX, theta,

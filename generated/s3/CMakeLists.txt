@@ -3,17 +3,39 @@
 # The controller of objective s3 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/s3)
-#     target_link_libraries(my_controller PRIVATE s3)
+#     target_link_libraries(my_controller PRIVATE cbfgen::s3)
+#
+# The target is cbfgen_s3 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::s3. The alias s3 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): s3.c needs IEEE NaN and infinity (see
+# s3.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c s3.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(s3 LANGUAGES C)
+project(cbfgen_s3 LANGUAGES C)
 
-add_library(s3 STATIC s3.c)
-target_include_directories(s3 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(s3 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_s3 STATIC s3.c)
+add_library(cbfgen::s3 ALIAS cbfgen_s3)
+target_include_directories(cbfgen_s3 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_s3 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(S3_LIBM m)
-if(S3_LIBM)
-    target_link_libraries(s3 PUBLIC ${S3_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_s3 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_S3_LIBM m)
+if(CBFGEN_S3_LIBM)
+    target_link_libraries(cbfgen_s3 PUBLIC ${CBFGEN_S3_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called s3 (wherever it declares it).
+function(cbfgen_s3_bare_alias)
+    if(NOT TARGET s3)
+        add_library(s3 ALIAS cbfgen_s3)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_s3_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_s3_bare_alias)
 endif()

@@ -3,17 +3,39 @@
 # The controller of objective sm1 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/sm1)
-#     target_link_libraries(my_controller PRIVATE sm1)
+#     target_link_libraries(my_controller PRIVATE cbfgen::sm1)
+#
+# The target is cbfgen_sm1 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::sm1. The alias sm1 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): sm1.c needs IEEE NaN and infinity (see
+# sm1.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c sm1.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(sm1 LANGUAGES C)
+project(cbfgen_sm1 LANGUAGES C)
 
-add_library(sm1 STATIC sm1.c)
-target_include_directories(sm1 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(sm1 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_sm1 STATIC sm1.c)
+add_library(cbfgen::sm1 ALIAS cbfgen_sm1)
+target_include_directories(cbfgen_sm1 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_sm1 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(SM1_LIBM m)
-if(SM1_LIBM)
-    target_link_libraries(sm1 PUBLIC ${SM1_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_sm1 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_SM1_LIBM m)
+if(CBFGEN_SM1_LIBM)
+    target_link_libraries(cbfgen_sm1 PUBLIC ${CBFGEN_SM1_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called sm1 (wherever it declares it).
+function(cbfgen_sm1_bare_alias)
+    if(NOT TARGET sm1)
+        add_library(sm1 ALIAS cbfgen_sm1)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_sm1_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_sm1_bare_alias)
 endif()

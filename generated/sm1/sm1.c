@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "sm1.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see sm1.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int sm1_all_finite(const double *v, int n) {
     int i;
@@ -192,29 +197,55 @@ int sm1_human_accel(const double *x, const double *theta, double *f) {
     return SM1_OK;
 }
 
-int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int sm1_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = SM1_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return sm1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm1_human_accel(x + (size_t)k * SM1_NX, theta, f + (size_t)k * SM1_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != SM1_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int sm1_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return SM1_ERR_NULL;
+    }
+    return leaders[SM1_CAR_R1] == SM1_LEADER_R1
+        && leaders[SM1_CAR_H1] == SM1_LEADER_H1
+        && leaders[SM1_CAR_B1] == SM1_LEADER_B1
+        && leaders[SM1_CAR_R2] == SM1_LEADER_R2;
+}
+
+int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return sm1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm1_qp_setup(x + (size_t)k * SM1_NX, theta,
@@ -222,7 +253,7 @@ int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != SM1_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -236,12 +267,12 @@ int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define SM1_GI_N (SM1_NU + SM1_NC) /* variables of the larger (relaxed) QP */
 #define SM1_GI_M (2 * SM1_NC + 2 * SM1_NU) /* its constraints */
-#define SM1_GI_MAX_ITER (10 * (SM1_GI_N + SM1_GI_M))
+#define SM1_GI_MAX_ITER (SM1_QP_MAX_ITER) /* see the header */
 
 #define SM1_GI_OPTIMAL 0
 #define SM1_GI_INFEASIBLE 1
@@ -352,13 +383,23 @@ static double sm1_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int sm1_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[SM1_GI_N * SM1_GI_N], R[SM1_GI_N * SM1_GI_N];
-    double d[SM1_GI_N], z[SM1_GI_N], r[SM1_GI_N + 1], y_old[SM1_GI_N];
-    double s[SM1_GI_M], u[SM1_GI_M + 1], u_old[SM1_GI_M + 1];
-    int A[SM1_GI_M + 1], A_old[SM1_GI_M + 1], iai[SM1_GI_M], usable[SM1_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 58; /* 16 */
+    double *const R = work + 74; /* 16 */
+    double *const d = work + 90; /* 4 */
+    double *const z = work + 94; /* 4 */
+    double *const r = work + 98; /* 5 */
+    double *const y_old = work + 103; /* 4 */
+    double *const s = work + 107; /* 8 */
+    double *const u = work + 115; /* 9 */
+    double *const u_old = work + 124; /* 9 */
+    int *const A = iwork + 9; /* 9 */
+    int *const A_old = iwork + 18; /* 9 */
+    int *const iai = iwork + 27; /* 8 */
+    int *const usable = iwork + 35; /* 8 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -535,13 +576,20 @@ static double sm1_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int sm1_control(const double *x, const double *theta, const double *u_nom, double *u,
-    sm1_info *info) {
-    double A[SM1_NC * SM1_NU], b[SM1_NC], lo[SM1_NU], hi[SM1_NU];
-    double C[SM1_GI_M * SM1_GI_N], c0[SM1_GI_M], y0[SM1_GI_N], y[SM1_GI_N];
-    int active[SM1_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int sm1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    sm1_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 4 */
+    double *const b = work + 4; /* 2 */
+    double *const lo = work + 6; /* 2 */
+    double *const hi = work + 8; /* 2 */
+    double *const C = work + 10; /* 32 */
+    double *const c0 = work + 42; /* 8 */
+    double *const y0 = work + 50; /* 4 */
+    double *const y = work + 54; /* 4 */
+    int *const active = iwork + 0; /* 9 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(SM1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return SM1_ERR_NULL;
     }
     code = sm1_qp_setup(x, theta, A, b);
@@ -573,7 +621,7 @@ int sm1_control(const double *x, const double *theta, const double *u_nom, doubl
         c0[SM1_NC + SM1_NU + j] = -lo[j];
     }
     status = sm1_gi_solve(SM1_NU, SM1_NC + 2 * SM1_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == SM1_GI_OPTIMAL) {
         for (j = 0; j < SM1_NU; ++j) {
@@ -611,7 +659,7 @@ int sm1_control(const double *x, const double *theta, const double *u_nom, doubl
         c0[2 * SM1_NC + SM1_NU + j] = -lo[j];
     }
     status = sm1_gi_solve(SM1_GI_N, SM1_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == SM1_GI_OPTIMAL) {
         double largest = 0.0;
@@ -645,17 +693,27 @@ int sm1_control(const double *x, const double *theta, const double *u_nom, doubl
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return SM1_FALLBACK;
 }
 
-int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int sm1_control(const double *x, const double *theta, const double *u_nom, double *u,
+    sm1_info *info) {
+    double work[SM1_WORK_DOUBLES];
+    int iwork[SM1_WORK_INTS];
+    return sm1_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return sm1_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm1_control(x + (size_t)k * SM1_NX, theta,

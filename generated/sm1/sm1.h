@@ -7,6 +7,23 @@
  * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
  * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
+ *
+ * Conventions of this interface:
+ * - IEEE arithmetic is required. sm1.c stops with #error under -ffast-math or
+ *   -ffinite-math-only (__FAST_MATH__, __FINITE_MATH_ONLY__): those flags let the compiler assume
+ *   that no value is NaN or infinite, which deletes the check behind SM1_ERR_NONFINITE (a NaN
+ *   state would return SM1_OK with garbage outputs) and the infinities the QP solver's step
+ *   lengths rely on. Code that only includes this header may use them; build sm1.c
+ *   without (the CMake target adds -fno-fast-math for GCC and Clang).
+ * - Every macro that expands to a number is one token or parenthesised, so it can be used in
+ *   any expression (SM1_DT, the limits, -1 as (-1)).
+ * - Every function returns an int code: SM1_OK (0), SM1_RELAXED or SM1_FALLBACK (> 0, <name>_control
+ *   only) or a negative SM1_ERR_*. A negative code leaves the outputs unspecified.
+ * - A _batch function writes the code of each of its n states into status[0..n-1] (when status
+ *   is not NULL) and returns how many of them are negative; a NULL required pointer gives
+ *   SM1_ERR_NULL for every state (and returns n); n <= 0 touches nothing and returns 0.
+ * - The derivation is valid for one topology: the leaders below (SM1_LEADER_*). Check the
+ *   live traffic with sm1_topology_matches before trusting the outputs.
  */
 
 #ifdef __cplusplus
@@ -18,14 +35,14 @@ extern "C" {
 #define SM1_NU 2 /* robot controls u (m/s^2) */
 #define SM1_NC 2 /* CBF constraints (rows of A) */
 #define SM1_NH 1 /* humans (entries of f) */
-#define SM1_DT 0.01 /* time step of the discrete rules (s) */
+#define SM1_DT (0.01) /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
-#define SM1_A_MIN -4.0 /* m/s^2 */
-#define SM1_A_MAX 2.0 /* m/s^2 */
-#define SM1_V_MIN 0.0 /* m/s */
-#define SM1_V_MAX 35.0 /* m/s */
-#define SM1_SLACK_WEIGHT 1000000.0
+#define SM1_A_MIN (-4.0) /* m/s^2 */
+#define SM1_A_MAX (2.0) /* m/s^2 */
+#define SM1_V_MIN (0.0) /* m/s */
+#define SM1_V_MAX (35.0) /* m/s */
+#define SM1_SLACK_WEIGHT (1000000.0)
 #define SM1_ROBOT_SPEED_INDEX { 1, 10 } /* x index of each robot's speed */
 
 /* Return codes */
@@ -72,6 +89,35 @@ extern "C" {
 #define SM1_H_H1 0
 
 /*
+ * The topology the code was derived for. Cars are numbered in declaration order
+ * (SM1_CAR_*); SM1_LEADER_<car> is the index of the car it follows (the nearest car ahead in
+ * its lane), or (-1) for none. The humans' models, and so f, A, b and psi, use these leaders:
+ * after a lane change the objective needs the derivation of the new topology.
+ * SM1_OBJECTIVE_HASH is manifest.json's hash.objective (the objective, this topology and
+ * the generator).
+ */
+#define SM1_NCARS 4
+#define SM1_CAR_R1 0
+#define SM1_CAR_H1 1
+#define SM1_CAR_B1 2
+#define SM1_CAR_R2 3
+#define SM1_LEADER_R1 (-1) /* R1 follows no car */
+#define SM1_LEADER_H1 0 /* H1 follows R1 */
+#define SM1_LEADER_B1 (-1) /* B1 follows no car */
+#define SM1_LEADER_R2 2 /* R2 follows B1 */
+#define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
+#define SM1_OBJECTIVE_HASH "18bd1a9e52d1b00062e95ddb03d20b07e3a1f5e8ee098c589767918b280fc913"
+
+/*
+ * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when
+ * leaders is NULL. leaders has SM1_NCARS entries, indexed by car (SM1_CAR_*): leaders[i] is
+ * the index of the car that car i follows now, or -1 when none is ahead of it in its lane. Every
+ * car's entry is compared (a model may look past its own leader), so a mismatch of any car
+ * says: derive again for the new topology.
+ */
+int sm1_topology_matches(const int *leaders);
+
+/*
  * f (SM1_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
  * with the leaders of manifest.json; the same expressions the derivation uses.
  * theta may be NULL for the defaults. Returns SM1_OK or a negative SM1_ERR_* code
@@ -80,9 +126,8 @@ extern "C" {
 int sm1_human_accel(const double *x, const double *theta, double *f);
 
 /* The same for n states (n x SM1_NX) into f (n x SM1_NH); status (n entries, may be
- * NULL) receives each state's code. Returns the number of states that failed. */
-int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status);
+ * NULL) receives each state's code. Returns the number of states with a negative code. */
+int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
 
 /*
  * Fill A (SM1_NC x SM1_NU, row-major) and b (SM1_NC) at the state x.
@@ -94,10 +139,10 @@ int sm1_qp_setup(const double *x, const double *theta, double *A, double *b);
 /*
  * The same for n states stored one after another in x (n x SM1_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
- * that failed.
+ * with a negative code.
  */
-int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status);
+int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status);
 
 /*
  * psi (SM1_NC): the current value of each objective psi_i (it holds when >= 0).
@@ -110,7 +155,7 @@ typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[SM1_NC + 2 * SM1_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* the largest CBF slack of the relaxed QP; 0 when the hard QP was solved */
+    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } sm1_info;
 
 /*
@@ -120,14 +165,33 @@ typedef struct {
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF
  * row, weight SLACK_WEIGHT). u receives NU accelerations (m/s^2); info may be NULL.
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
+ * FALLBACK only happens when the solver reaches SM1_QP_MAX_ITER active-set changes in a QP;
+ * define that macro when compiling sm1.c to bound the time of a call.
+ * Its arrays live on the stack: SM1_WORK_DOUBLES doubles and SM1_WORK_INTS ints
+ * (1236 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
+#ifndef SM1_QP_MAX_ITER
+#define SM1_QP_MAX_ITER (10 * (3 * SM1_NU + 3 * SM1_NC))
+#endif
 int sm1_control(const double *x, const double *theta, const double *u_nom, double *u,
     sm1_info *info);
 
+/*
+ * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
+ * work has SM1_WORK_DOUBLES doubles and iwork SM1_WORK_INTS ints, neither read before it is
+ * written, so they may be reused freely between calls (not shared by concurrent calls); only
+ * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
+ * NULL.
+ */
+#define SM1_WORK_DOUBLES 133
+#define SM1_WORK_INTS 43
+int sm1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    sm1_info *info, double *work, int *iwork);
+
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status);
 
 #ifdef __cplusplus
 }

@@ -3,17 +3,39 @@
 # The controller of objective sm2 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/sm2)
-#     target_link_libraries(my_controller PRIVATE sm2)
+#     target_link_libraries(my_controller PRIVATE cbfgen::sm2)
+#
+# The target is cbfgen_sm2 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::sm2. The alias sm2 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): sm2.c needs IEEE NaN and infinity (see
+# sm2.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c sm2.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(sm2 LANGUAGES C)
+project(cbfgen_sm2 LANGUAGES C)
 
-add_library(sm2 STATIC sm2.c)
-target_include_directories(sm2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(sm2 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_sm2 STATIC sm2.c)
+add_library(cbfgen::sm2 ALIAS cbfgen_sm2)
+target_include_directories(cbfgen_sm2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_sm2 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(SM2_LIBM m)
-if(SM2_LIBM)
-    target_link_libraries(sm2 PUBLIC ${SM2_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_sm2 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_SM2_LIBM m)
+if(CBFGEN_SM2_LIBM)
+    target_link_libraries(cbfgen_sm2 PUBLIC ${CBFGEN_SM2_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called sm2 (wherever it declares it).
+function(cbfgen_sm2_bare_alias)
+    if(NOT TARGET sm2)
+        add_library(sm2 ALIAS cbfgen_sm2)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_sm2_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_sm2_bare_alias)
 endif()

@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "sm2.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see sm2.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int sm2_all_finite(const double *v, int n) {
     int i;
@@ -214,29 +219,55 @@ int sm2_human_accel(const double *x, const double *theta, double *f) {
     return SM2_OK;
 }
 
-int sm2_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int sm2_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = SM2_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int sm2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return sm2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm2_human_accel(x + (size_t)k * SM2_NX, theta, f + (size_t)k * SM2_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != SM2_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int sm2_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return SM2_ERR_NULL;
+    }
+    return leaders[SM2_CAR_R1] == SM2_LEADER_R1
+        && leaders[SM2_CAR_H1] == SM2_LEADER_H1
+        && leaders[SM2_CAR_R2] == SM2_LEADER_R2
+        && leaders[SM2_CAR_R3] == SM2_LEADER_R3;
+}
+
+int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return sm2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm2_qp_setup(x + (size_t)k * SM2_NX, theta,
@@ -244,7 +275,7 @@ int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != SM2_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -258,12 +289,12 @@ int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define SM2_GI_N (SM2_NU + SM2_NC) /* variables of the larger (relaxed) QP */
 #define SM2_GI_M (2 * SM2_NC + 2 * SM2_NU) /* its constraints */
-#define SM2_GI_MAX_ITER (10 * (SM2_GI_N + SM2_GI_M))
+#define SM2_GI_MAX_ITER (SM2_QP_MAX_ITER) /* see the header */
 
 #define SM2_GI_OPTIMAL 0
 #define SM2_GI_INFEASIBLE 1
@@ -374,13 +405,23 @@ static double sm2_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int sm2_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[SM2_GI_N * SM2_GI_N], R[SM2_GI_N * SM2_GI_N];
-    double d[SM2_GI_N], z[SM2_GI_N], r[SM2_GI_N + 1], y_old[SM2_GI_N];
-    double s[SM2_GI_M], u[SM2_GI_M + 1], u_old[SM2_GI_M + 1];
-    int A[SM2_GI_M + 1], A_old[SM2_GI_M + 1], iai[SM2_GI_M], usable[SM2_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 114; /* 36 */
+    double *const R = work + 150; /* 36 */
+    double *const d = work + 186; /* 6 */
+    double *const z = work + 192; /* 6 */
+    double *const r = work + 198; /* 7 */
+    double *const y_old = work + 205; /* 6 */
+    double *const s = work + 211; /* 12 */
+    double *const u = work + 223; /* 13 */
+    double *const u_old = work + 236; /* 13 */
+    int *const A = iwork + 13; /* 13 */
+    int *const A_old = iwork + 26; /* 13 */
+    int *const iai = iwork + 39; /* 12 */
+    int *const usable = iwork + 51; /* 12 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -557,13 +598,20 @@ static double sm2_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int sm2_control(const double *x, const double *theta, const double *u_nom, double *u,
-    sm2_info *info) {
-    double A[SM2_NC * SM2_NU], b[SM2_NC], lo[SM2_NU], hi[SM2_NU];
-    double C[SM2_GI_M * SM2_GI_N], c0[SM2_GI_M], y0[SM2_GI_N], y[SM2_GI_N];
-    int active[SM2_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int sm2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    sm2_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 9 */
+    double *const b = work + 9; /* 3 */
+    double *const lo = work + 12; /* 3 */
+    double *const hi = work + 15; /* 3 */
+    double *const C = work + 18; /* 72 */
+    double *const c0 = work + 90; /* 12 */
+    double *const y0 = work + 102; /* 6 */
+    double *const y = work + 108; /* 6 */
+    int *const active = iwork + 0; /* 13 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(SM2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return SM2_ERR_NULL;
     }
     code = sm2_qp_setup(x, theta, A, b);
@@ -595,7 +643,7 @@ int sm2_control(const double *x, const double *theta, const double *u_nom, doubl
         c0[SM2_NC + SM2_NU + j] = -lo[j];
     }
     status = sm2_gi_solve(SM2_NU, SM2_NC + 2 * SM2_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == SM2_GI_OPTIMAL) {
         for (j = 0; j < SM2_NU; ++j) {
@@ -633,7 +681,7 @@ int sm2_control(const double *x, const double *theta, const double *u_nom, doubl
         c0[2 * SM2_NC + SM2_NU + j] = -lo[j];
     }
     status = sm2_gi_solve(SM2_GI_N, SM2_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == SM2_GI_OPTIMAL) {
         double largest = 0.0;
@@ -667,17 +715,27 @@ int sm2_control(const double *x, const double *theta, const double *u_nom, doubl
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return SM2_FALLBACK;
 }
 
-int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int sm2_control(const double *x, const double *theta, const double *u_nom, double *u,
+    sm2_info *info) {
+    double work[SM2_WORK_DOUBLES];
+    int iwork[SM2_WORK_INTS];
+    return sm2_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return sm2_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm2_control(x + (size_t)k * SM2_NX, theta,

@@ -7,6 +7,23 @@
  * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
  * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
+ *
+ * Conventions of this interface:
+ * - IEEE arithmetic is required. sm2.c stops with #error under -ffast-math or
+ *   -ffinite-math-only (__FAST_MATH__, __FINITE_MATH_ONLY__): those flags let the compiler assume
+ *   that no value is NaN or infinite, which deletes the check behind SM2_ERR_NONFINITE (a NaN
+ *   state would return SM2_OK with garbage outputs) and the infinities the QP solver's step
+ *   lengths rely on. Code that only includes this header may use them; build sm2.c
+ *   without (the CMake target adds -fno-fast-math for GCC and Clang).
+ * - Every macro that expands to a number is one token or parenthesised, so it can be used in
+ *   any expression (SM2_DT, the limits, -1 as (-1)).
+ * - Every function returns an int code: SM2_OK (0), SM2_RELAXED or SM2_FALLBACK (> 0, <name>_control
+ *   only) or a negative SM2_ERR_*. A negative code leaves the outputs unspecified.
+ * - A _batch function writes the code of each of its n states into status[0..n-1] (when status
+ *   is not NULL) and returns how many of them are negative; a NULL required pointer gives
+ *   SM2_ERR_NULL for every state (and returns n); n <= 0 touches nothing and returns 0.
+ * - The derivation is valid for one topology: the leaders below (SM2_LEADER_*). Check the
+ *   live traffic with sm2_topology_matches before trusting the outputs.
  */
 
 #ifdef __cplusplus
@@ -18,14 +35,14 @@ extern "C" {
 #define SM2_NU 3 /* robot controls u (m/s^2) */
 #define SM2_NC 3 /* CBF constraints (rows of A) */
 #define SM2_NH 1 /* humans (entries of f) */
-#define SM2_DT 0.01 /* time step of the discrete rules (s) */
+#define SM2_DT (0.01) /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
-#define SM2_A_MIN -4.0 /* m/s^2 */
-#define SM2_A_MAX 2.0 /* m/s^2 */
-#define SM2_V_MIN 0.0 /* m/s */
-#define SM2_V_MAX 35.0 /* m/s */
-#define SM2_SLACK_WEIGHT 1000000.0
+#define SM2_A_MIN (-4.0) /* m/s^2 */
+#define SM2_A_MAX (2.0) /* m/s^2 */
+#define SM2_V_MIN (0.0) /* m/s */
+#define SM2_V_MAX (35.0) /* m/s */
+#define SM2_SLACK_WEIGHT (1000000.0)
 #define SM2_ROBOT_SPEED_INDEX { 1, 7, 10 } /* x index of each robot's speed */
 
 /* Return codes */
@@ -74,6 +91,35 @@ extern "C" {
 #define SM2_H_H1 0
 
 /*
+ * The topology the code was derived for. Cars are numbered in declaration order
+ * (SM2_CAR_*); SM2_LEADER_<car> is the index of the car it follows (the nearest car ahead in
+ * its lane), or (-1) for none. The humans' models, and so f, A, b and psi, use these leaders:
+ * after a lane change the objective needs the derivation of the new topology.
+ * SM2_OBJECTIVE_HASH is manifest.json's hash.objective (the objective, this topology and
+ * the generator).
+ */
+#define SM2_NCARS 4
+#define SM2_CAR_R1 0
+#define SM2_CAR_H1 1
+#define SM2_CAR_R2 2
+#define SM2_CAR_R3 3
+#define SM2_LEADER_R1 (-1) /* R1 follows no car */
+#define SM2_LEADER_H1 0 /* H1 follows R1 */
+#define SM2_LEADER_R2 (-1) /* R2 follows no car */
+#define SM2_LEADER_R3 2 /* R3 follows R2 */
+#define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
+#define SM2_OBJECTIVE_HASH "358aedc3f955a501b704b24d9f7b0b8e4c9dab31dab83ae9d943e0883e2cd81e"
+
+/*
+ * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when
+ * leaders is NULL. leaders has SM2_NCARS entries, indexed by car (SM2_CAR_*): leaders[i] is
+ * the index of the car that car i follows now, or -1 when none is ahead of it in its lane. Every
+ * car's entry is compared (a model may look past its own leader), so a mismatch of any car
+ * says: derive again for the new topology.
+ */
+int sm2_topology_matches(const int *leaders);
+
+/*
  * f (SM2_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
  * with the leaders of manifest.json; the same expressions the derivation uses.
  * theta may be NULL for the defaults. Returns SM2_OK or a negative SM2_ERR_* code
@@ -82,9 +128,8 @@ extern "C" {
 int sm2_human_accel(const double *x, const double *theta, double *f);
 
 /* The same for n states (n x SM2_NX) into f (n x SM2_NH); status (n entries, may be
- * NULL) receives each state's code. Returns the number of states that failed. */
-int sm2_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status);
+ * NULL) receives each state's code. Returns the number of states with a negative code. */
+int sm2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
 
 /*
  * Fill A (SM2_NC x SM2_NU, row-major) and b (SM2_NC) at the state x.
@@ -96,10 +141,10 @@ int sm2_qp_setup(const double *x, const double *theta, double *A, double *b);
 /*
  * The same for n states stored one after another in x (n x SM2_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
- * that failed.
+ * with a negative code.
  */
-int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status);
+int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status);
 
 /*
  * psi (SM2_NC): the current value of each objective psi_i (it holds when >= 0).
@@ -112,7 +157,7 @@ typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[SM2_NC + 2 * SM2_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* the largest CBF slack of the relaxed QP; 0 when the hard QP was solved */
+    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } sm2_info;
 
 /*
@@ -122,14 +167,33 @@ typedef struct {
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF
  * row, weight SLACK_WEIGHT). u receives NU accelerations (m/s^2); info may be NULL.
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
+ * FALLBACK only happens when the solver reaches SM2_QP_MAX_ITER active-set changes in a QP;
+ * define that macro when compiling sm2.c to bound the time of a call.
+ * Its arrays live on the stack: SM2_WORK_DOUBLES doubles and SM2_WORK_INTS ints
+ * (2244 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
+#ifndef SM2_QP_MAX_ITER
+#define SM2_QP_MAX_ITER (10 * (3 * SM2_NU + 3 * SM2_NC))
+#endif
 int sm2_control(const double *x, const double *theta, const double *u_nom, double *u,
     sm2_info *info);
 
+/*
+ * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
+ * work has SM2_WORK_DOUBLES doubles and iwork SM2_WORK_INTS ints, neither read before it is
+ * written, so they may be reused freely between calls (not shared by concurrent calls); only
+ * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
+ * NULL.
+ */
+#define SM2_WORK_DOUBLES 249
+#define SM2_WORK_INTS 63
+int sm2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    sm2_info *info, double *work, int *iwork);
+
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status);
 
 #ifdef __cplusplus
 }

@@ -3,17 +3,39 @@
 # The controller of objective sm3 as a static library target, for a host project:
 #
 #     add_subdirectory(path/to/sm3)
-#     target_link_libraries(my_controller PRIVATE sm3)
+#     target_link_libraries(my_controller PRIVATE cbfgen::sm3)
+#
+# The target is cbfgen_sm3 (prefixed, so it cannot clash with a target of the host), with
+# the alias cbfgen::sm3. The alias sm3 of earlier versions is also made, at the end of
+# the host's configuration and only if the host has no target of that name.
+# It is compiled with -fno-fast-math (GCC, Clang): sm3.c needs IEEE NaN and infinity (see
+# sm3.h), also when the host's CMAKE_C_FLAGS say -ffast-math.
 #
 # The same two files also build without CMake: cc -std=c99 -c sm3.c (link with -lm).
 cmake_minimum_required(VERSION 3.13)
-project(sm3 LANGUAGES C)
+project(cbfgen_sm3 LANGUAGES C)
 
-add_library(sm3 STATIC sm3.c)
-target_include_directories(sm3 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-set_target_properties(sm3 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
+add_library(cbfgen_sm3 STATIC sm3.c)
+add_library(cbfgen::sm3 ALIAS cbfgen_sm3)
+target_include_directories(cbfgen_sm3 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(cbfgen_sm3 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF
     POSITION_INDEPENDENT_CODE ON)
-find_library(SM3_LIBM m)
-if(SM3_LIBM)
-    target_link_libraries(sm3 PUBLIC ${SM3_LIBM})
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(cbfgen_sm3 PRIVATE -fno-fast-math)
+endif()
+find_library(CBFGEN_SM3_LIBM m)
+if(CBFGEN_SM3_LIBM)
+    target_link_libraries(cbfgen_sm3 PUBLIC ${CBFGEN_SM3_LIBM})
+endif()
+
+# The old, unprefixed name, unless the host has a target called sm3 (wherever it declares it).
+function(cbfgen_sm3_bare_alias)
+    if(NOT TARGET sm3)
+        add_library(sm3 ALIAS cbfgen_sm3)
+    endif()
+endfunction()
+if(CMAKE_VERSION VERSION_LESS 3.19)
+    cbfgen_sm3_bare_alias()
+else()
+    cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL cbfgen_sm3_bare_alias)
 endif()

@@ -5,6 +5,11 @@
 #include <math.h>
 #include <stddef.h>
 
+/* The NaN and infinity checks below and the QP solver need IEEE arithmetic (see the header). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "sm3.c must not be compiled with -ffast-math or -ffinite-math-only: they remove its NaN and infinity checks (see sm3.h)"
+#endif
+
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
 static int sm3_all_finite(const double *v, int n) {
     int i;
@@ -211,29 +216,57 @@ int sm3_human_accel(const double *x, const double *theta, double *f) {
     return SM3_OK;
 }
 
-int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+/* A batch whose required pointers are NULL: ERR_NULL for every state (the header's convention). */
+static int sm3_batch_null(int n, int *status) {
+    int k;
+    if (status != NULL) {
+        for (k = 0; k < n; ++k) {
+            status[k] = SM3_ERR_NULL;
+        }
+    }
+    return n;
+}
+
+int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || f == NULL) {
-        return n > 0 ? n : 0;
+        return sm3_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm3_human_accel(x + (size_t)k * SM3_NX, theta, f + (size_t)k * SM3_NH);
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != SM3_OK;
+        failed += code < 0;
     }
     return failed;
 }
 
-int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status) {
+int sm3_topology_matches(const int *leaders) {
+    if (leaders == NULL) {
+        return SM3_ERR_NULL;
+    }
+    return leaders[SM3_CAR_R1] == SM3_LEADER_R1
+        && leaders[SM3_CAR_H1] == SM3_LEADER_H1
+        && leaders[SM3_CAR_B2] == SM3_LEADER_B2
+        && leaders[SM3_CAR_R2] == SM3_LEADER_R2
+        && leaders[SM3_CAR_B3] == SM3_LEADER_B3
+        && leaders[SM3_CAR_B1] == SM3_LEADER_B1;
+}
+
+int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || A == NULL || b == NULL) {
-        return n > 0 ? n : 0;
+        return sm3_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm3_qp_setup(x + (size_t)k * SM3_NX, theta,
@@ -241,7 +274,7 @@ int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A,
         if (status != NULL) {
             status[k] = code;
         }
-        failed += code != SM3_OK;
+        failed += code < 0;
     }
     return failed;
 }
@@ -255,12 +288,12 @@ int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A,
  * It starts from the unconstrained minimum y0 and adds violated constraints one at a time,
  * dropping those whose multiplier would turn negative, with J = L^-T and the triangular R of
  * the active constraints updated by Givens rotations. A constraint that cannot be added because
- * no primal or dual step exists proves the QP infeasible. No allocation: every array is sized
- * by the macros below.
+ * no primal or dual step exists proves the QP infeasible. No allocation: every array is carved
+ * out of the caller's workspace (<name>_control_work), sized by the macros below.
  */
 #define SM3_GI_N (SM3_NU + SM3_NC) /* variables of the larger (relaxed) QP */
 #define SM3_GI_M (2 * SM3_NC + 2 * SM3_NU) /* its constraints */
-#define SM3_GI_MAX_ITER (10 * (SM3_GI_N + SM3_GI_M))
+#define SM3_GI_MAX_ITER (SM3_QP_MAX_ITER) /* see the header */
 
 #define SM3_GI_OPTIMAL 0
 #define SM3_GI_INFEASIBLE 1
@@ -371,13 +404,23 @@ static double sm3_gi_row(int n, const double *C, int row, const double *y) {
 }
 
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
- * active[0..*n_active-1] the active constraints, *iterations the active-set changes. */
+ * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
+ * are the solver's part of the workspace (work and iwork are the whole workspace). */
 static int sm3_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations) {
-    double J[SM3_GI_N * SM3_GI_N], R[SM3_GI_N * SM3_GI_N];
-    double d[SM3_GI_N], z[SM3_GI_N], r[SM3_GI_N + 1], y_old[SM3_GI_N];
-    double s[SM3_GI_M], u[SM3_GI_M + 1], u_old[SM3_GI_M + 1];
-    int A[SM3_GI_M + 1], A_old[SM3_GI_M + 1], iai[SM3_GI_M], usable[SM3_GI_M];
+    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
+    double *const J = work + 112; /* 36 */
+    double *const R = work + 148; /* 36 */
+    double *const d = work + 184; /* 6 */
+    double *const z = work + 190; /* 6 */
+    double *const r = work + 196; /* 7 */
+    double *const y_old = work + 203; /* 6 */
+    double *const s = work + 209; /* 12 */
+    double *const u = work + 221; /* 13 */
+    double *const u_old = work + 234; /* 13 */
+    int *const A = iwork + 13; /* 13 */
+    int *const A_old = iwork + 26; /* 13 */
+    int *const iai = iwork + 39; /* 12 */
+    int *const usable = iwork + 51; /* 12 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
     double R_norm = 1.0, ss, t, t1, t2, psi, znp;
     const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
@@ -554,13 +597,20 @@ static double sm3_clip(double value, double lo, double hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int sm3_control(const double *x, const double *theta, const double *u_nom, double *u,
-    sm3_info *info) {
-    double A[SM3_NC * SM3_NU], b[SM3_NC], lo[SM3_NU], hi[SM3_NU];
-    double C[SM3_GI_M * SM3_GI_N], c0[SM3_GI_M], y0[SM3_GI_N], y[SM3_GI_N];
-    int active[SM3_GI_M + 1], n_active = 0, iterations = 0, total = 0, i, j, code, status;
+int sm3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    sm3_info *info, double *work, int *iwork) {
+    double *const A = work + 0; /* 8 */
+    double *const b = work + 8; /* 4 */
+    double *const lo = work + 12; /* 2 */
+    double *const hi = work + 14; /* 2 */
+    double *const C = work + 16; /* 72 */
+    double *const c0 = work + 88; /* 12 */
+    double *const y0 = work + 100; /* 6 */
+    double *const y = work + 106; /* 6 */
+    int *const active = iwork + 0; /* 13 */
+    int n_active = 0, iterations = 0, total = 0, i, j, code, status;
     const double root = sqrt(SM3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
-    if (u == NULL) {
+    if (u == NULL || work == NULL || iwork == NULL) {
         return SM3_ERR_NULL;
     }
     code = sm3_qp_setup(x, theta, A, b);
@@ -592,7 +642,7 @@ int sm3_control(const double *x, const double *theta, const double *u_nom, doubl
         c0[SM3_NC + SM3_NU + j] = -lo[j];
     }
     status = sm3_gi_solve(SM3_NU, SM3_NC + 2 * SM3_NU, C, c0, y0, y, active,
-        &n_active, &iterations);
+        &n_active, &iterations, work, iwork);
     total = iterations;
     if (status == SM3_GI_OPTIMAL) {
         for (j = 0; j < SM3_NU; ++j) {
@@ -630,7 +680,7 @@ int sm3_control(const double *x, const double *theta, const double *u_nom, doubl
         c0[2 * SM3_NC + SM3_NU + j] = -lo[j];
     }
     status = sm3_gi_solve(SM3_GI_N, SM3_GI_M, C, c0, y0, y, active, &n_active,
-        &iterations);
+        &iterations, work, iwork);
     total += iterations;
     if (status == SM3_GI_OPTIMAL) {
         double largest = 0.0;
@@ -664,17 +714,27 @@ int sm3_control(const double *x, const double *theta, const double *u_nom, doubl
     if (info != NULL) {
         info->iterations = total;
         info->n_active = 0;
-        info->max_slack = HUGE_VAL;
+        info->max_slack = NAN; /* no QP was solved, so there is no slack */
     }
     return SM3_FALLBACK;
 }
 
-int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int sm3_control(const double *x, const double *theta, const double *u_nom, double *u,
+    sm3_info *info) {
+    double work[SM3_WORK_DOUBLES];
+    int iwork[SM3_WORK_INTS];
+    return sm3_control_work(x, theta, u_nom, u, info, work, iwork);
+}
+
+int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status) {
     int k;
     int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
     if (x == NULL || u == NULL) {
-        return n > 0 ? n : 0;
+        return sm3_batch_null(n, status);
     }
     for (k = 0; k < n; ++k) {
         const int code = sm3_control(x + (size_t)k * SM3_NX, theta,

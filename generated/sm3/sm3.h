@@ -7,6 +7,23 @@
  * accelerations u, derived from the influence objectives psi_i(x) >= 0 (see derivation.md),
  * and the humans' model accelerations f(x, theta).
  * Plain C99, no allocation, no global state, libm only.
+ *
+ * Conventions of this interface:
+ * - IEEE arithmetic is required. sm3.c stops with #error under -ffast-math or
+ *   -ffinite-math-only (__FAST_MATH__, __FINITE_MATH_ONLY__): those flags let the compiler assume
+ *   that no value is NaN or infinite, which deletes the check behind SM3_ERR_NONFINITE (a NaN
+ *   state would return SM3_OK with garbage outputs) and the infinities the QP solver's step
+ *   lengths rely on. Code that only includes this header may use them; build sm3.c
+ *   without (the CMake target adds -fno-fast-math for GCC and Clang).
+ * - Every macro that expands to a number is one token or parenthesised, so it can be used in
+ *   any expression (SM3_DT, the limits, -1 as (-1)).
+ * - Every function returns an int code: SM3_OK (0), SM3_RELAXED or SM3_FALLBACK (> 0, <name>_control
+ *   only) or a negative SM3_ERR_*. A negative code leaves the outputs unspecified.
+ * - A _batch function writes the code of each of its n states into status[0..n-1] (when status
+ *   is not NULL) and returns how many of them are negative; a NULL required pointer gives
+ *   SM3_ERR_NULL for every state (and returns n); n <= 0 touches nothing and returns 0.
+ * - The derivation is valid for one topology: the leaders below (SM3_LEADER_*). Check the
+ *   live traffic with sm3_topology_matches before trusting the outputs.
  */
 
 #ifdef __cplusplus
@@ -18,14 +35,14 @@ extern "C" {
 #define SM3_NU 2 /* robot controls u (m/s^2) */
 #define SM3_NC 4 /* CBF constraints (rows of A) */
 #define SM3_NH 1 /* humans (entries of f) */
-#define SM3_DT 0.01 /* time step of the discrete rules (s) */
+#define SM3_DT (0.01) /* time step of the discrete rules (s) */
 
 /* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
-#define SM3_A_MIN -4.0 /* m/s^2 */
-#define SM3_A_MAX 2.0 /* m/s^2 */
-#define SM3_V_MIN 0.0 /* m/s */
-#define SM3_V_MAX 35.0 /* m/s */
-#define SM3_SLACK_WEIGHT 1000000.0
+#define SM3_A_MIN (-4.0) /* m/s^2 */
+#define SM3_A_MAX (2.0) /* m/s^2 */
+#define SM3_V_MIN (0.0) /* m/s */
+#define SM3_V_MAX (35.0) /* m/s */
+#define SM3_SLACK_WEIGHT (1000000.0)
 #define SM3_ROBOT_SPEED_INDEX { 1, 10 } /* x index of each robot's speed */
 
 /* Return codes */
@@ -80,6 +97,39 @@ extern "C" {
 #define SM3_H_H1 0
 
 /*
+ * The topology the code was derived for. Cars are numbered in declaration order
+ * (SM3_CAR_*); SM3_LEADER_<car> is the index of the car it follows (the nearest car ahead in
+ * its lane), or (-1) for none. The humans' models, and so f, A, b and psi, use these leaders:
+ * after a lane change the objective needs the derivation of the new topology.
+ * SM3_OBJECTIVE_HASH is manifest.json's hash.objective (the objective, this topology and
+ * the generator).
+ */
+#define SM3_NCARS 6
+#define SM3_CAR_R1 0
+#define SM3_CAR_H1 1
+#define SM3_CAR_B2 2
+#define SM3_CAR_R2 3
+#define SM3_CAR_B3 4
+#define SM3_CAR_B1 5
+#define SM3_LEADER_R1 (-1) /* R1 follows no car */
+#define SM3_LEADER_H1 0 /* H1 follows R1 */
+#define SM3_LEADER_B2 (-1) /* B2 follows no car */
+#define SM3_LEADER_R2 2 /* R2 follows B2 */
+#define SM3_LEADER_B3 (-1) /* B3 follows no car */
+#define SM3_LEADER_B1 4 /* B1 follows B3 */
+#define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
+#define SM3_OBJECTIVE_HASH "91991a79364226aa90c1c0317ea878d35cf6204f0fb0db7b00947a39093e3db7"
+
+/*
+ * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
+ * leaders is NULL. leaders has SM3_NCARS entries, indexed by car (SM3_CAR_*): leaders[i] is
+ * the index of the car that car i follows now, or -1 when none is ahead of it in its lane. Every
+ * car's entry is compared (a model may look past its own leader), so a mismatch of any car
+ * says: derive again for the new topology.
+ */
+int sm3_topology_matches(const int *leaders);
+
+/*
  * f (SM3_NH): every human's model acceleration f_i(x, theta) (m/s^2), in declaration order,
  * with the leaders of manifest.json; the same expressions the derivation uses.
  * theta may be NULL for the defaults. Returns SM3_OK or a negative SM3_ERR_* code
@@ -88,9 +138,8 @@ extern "C" {
 int sm3_human_accel(const double *x, const double *theta, double *f);
 
 /* The same for n states (n x SM3_NX) into f (n x SM3_NH); status (n entries, may be
- * NULL) receives each state's code. Returns the number of states that failed. */
-int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status);
+ * NULL) receives each state's code. Returns the number of states with a negative code. */
+int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
 
 /*
  * Fill A (SM3_NC x SM3_NU, row-major) and b (SM3_NC) at the state x.
@@ -102,10 +151,10 @@ int sm3_qp_setup(const double *x, const double *theta, double *A, double *b);
 /*
  * The same for n states stored one after another in x (n x SM3_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
- * that failed.
+ * with a negative code.
  */
-int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A,
-    double *b, int *status);
+int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+    int *status);
 
 /*
  * psi (SM3_NC): the current value of each objective psi_i (it holds when >= 0).
@@ -118,7 +167,7 @@ typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[SM3_NC + 2 * SM3_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* the largest CBF slack of the relaxed QP; 0 when the hard QP was solved */
+    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } sm3_info;
 
 /*
@@ -128,14 +177,33 @@ typedef struct {
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF
  * row, weight SLACK_WEIGHT). u receives NU accelerations (m/s^2); info may be NULL.
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
+ * FALLBACK only happens when the solver reaches SM3_QP_MAX_ITER active-set changes in a QP;
+ * define that macro when compiling sm3.c to bound the time of a call.
+ * Its arrays live on the stack: SM3_WORK_DOUBLES doubles and SM3_WORK_INTS ints
+ * (2228 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
+#ifndef SM3_QP_MAX_ITER
+#define SM3_QP_MAX_ITER (10 * (3 * SM3_NU + 3 * SM3_NC))
+#endif
 int sm3_control(const double *x, const double *theta, const double *u_nom, double *u,
     sm3_info *info);
 
+/*
+ * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
+ * work has SM3_WORK_DOUBLES doubles and iwork SM3_WORK_INTS ints, neither read before it is
+ * written, so they may be reused freely between calls (not shared by concurrent calls); only
+ * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
+ * NULL.
+ */
+#define SM3_WORK_DOUBLES 247
+#define SM3_WORK_INTS 63
+int sm3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
+    sm3_info *info, double *work, int *iwork);
+
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
+    int *status);
 
 #ifdef __cplusplus
 }

@@ -3,8 +3,14 @@
 
 Needs only numpy. ``qp_setup(x, theta)``, ``psi(x, theta)`` and ``human_accel(x, theta)`` (every
 human's model acceleration) take one state; the ``_batch`` variants take states along a leading
-axis. ``theta=None`` means the defaults in THETA_DEFAULT. See manifest.json for the order of x,
+axis. ``theta=None`` means the defaults in THETA_DEFAULTS. See manifest.json for the order of x,
 theta, u, the constraints and the humans, derivation.md for the maths.
+
+The conventions of the C header sm3.h, in Python: the names (THETA_DEFAULTS, OK, ERR_*)
+and codes are the same; a scalar function raises StateError with the code where C returns it; a
+``_batch`` function gives every state's code (with ``return_status``) and NaN rows where it
+failed. The C controller's ``max_slack`` is 0 when the hard QP was solved and NaN on fallback
+(no QP solved), as in cbfgen.qp.
 """
 import math
 
@@ -15,7 +21,7 @@ DT = 0.01  # s
 NX, NP, NU, NC, NH = 18, 7, 2, 4, 1
 STATE = ("p_R1", "v_R1", "a_R1", "p_H1", "v_H1", "a_H1", "p_B2", "v_B2", "a_B2", "p_R2", "v_R2", "a_R2", "p_B3", "v_B3", "a_B3", "p_B1", "v_B1", "a_B1", )
 PARAMS = ("s_min", "dv_th", "v0_H1", "T_H1", "s0_H1", "a_max_H1", "b_max_H1", )
-THETA_DEFAULT = numpy.array([10.0, 3.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
+THETA_DEFAULTS = numpy.array([10.0, 3.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
 CONTROLS = ("u_R1", "u_R2", )
 CONSTRAINTS = ("block_ahead", "block_behind", "b1_behind", "incentive", )
 HUMANS = ("H1", )
@@ -24,6 +30,7 @@ OK = 0
 ERR_NONFINITE = -1  # an entry of x or theta is NaN or infinite
 ERR_GAP = -2  # a human's bumper gap to its leader is <= 0
 ERR_RESULT = -3  # the state is finite but the outputs are not (overflow)
+ERR_NULL = -4  # C only: a required pointer is NULL (Python has none to pass)
 
 __all__ = ["qp_setup", "qp_setup_batch", "psi", "psi_batch", "human_accel", "human_accel_batch", "StateError"]
 
@@ -57,7 +64,7 @@ def qp_setup(x, theta=None):
     """
     # Total ops: 88
     x = _vector(x, NX, "x")
-    theta = THETA_DEFAULT if theta is None else _vector(theta, NP, "theta")
+    theta = THETA_DEFAULTS if theta is None else _vector(theta, NP, "theta")
     if not (numpy.isfinite(x).all() and numpy.isfinite(theta).all()):
         raise StateError(ERR_NONFINITE, "x or theta has a NaN or infinite entry")
     p_R1 = float(x[0])
@@ -128,7 +135,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULT if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -205,7 +212,7 @@ def psi(x, theta=None):
     """
     # Total ops: 9
     x = _vector(x, NX, "x")
-    theta = THETA_DEFAULT if theta is None else _vector(theta, NP, "theta")
+    theta = THETA_DEFAULTS if theta is None else _vector(theta, NP, "theta")
     if not (numpy.isfinite(x).all() and numpy.isfinite(theta).all()):
         raise StateError(ERR_NONFINITE, "x or theta has a NaN or infinite entry")
     p_H1 = float(x[3])
@@ -234,7 +241,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULT if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -268,7 +275,7 @@ def human_accel(x, theta=None):
     """
     # Total ops: 23
     x = _vector(x, NX, "x")
-    theta = THETA_DEFAULT if theta is None else _vector(theta, NP, "theta")
+    theta = THETA_DEFAULTS if theta is None else _vector(theta, NP, "theta")
     if not (numpy.isfinite(x).all() and numpy.isfinite(theta).all()):
         raise StateError(ERR_NONFINITE, "x or theta has a NaN or infinite entry")
     p_R1 = float(x[0])
@@ -297,7 +304,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULT if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
