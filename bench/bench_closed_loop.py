@@ -1,10 +1,13 @@
 """Per-step cost of the M1 closed loop (set-up + QP + dynamics), against baselines in one run.
 
 Loops, all on scenario M1 from its initial state, the robots solving the CBF QP every step
-(the objective is kept, never handed over), the humans on IDM, Δt = 0.01 s:
+(the objective is kept, never handed over), the humans on IDM, Δt = 0.01 s, except the first:
 
+* ``cbfgen simulate objectives/m1.py as shipped``: the command a user runs (default options,
+  the file's own spec: the QP until the objective is met, then IDM; H2 changes lanes), the
+  figure issue 10's target is about (per step against the researcher's loop);
 * ``cbfgen simulate``: the whole built-in simulator (also lane-change rule, leaders, collision
-  check, logging) with the generated C and the persistent Clarabel QP;
+  check, logging) with the generated C and the persistent Clarabel QP; also with ``--qp c``;
 * ``cbfgen core``: the same controller (generated C bound to preallocated buffers + the
   persistent Clarabel QP) and the same dynamics, without the simulator's bookkeeping;
 * ``researcher``: what one would write first: SymPy ``lambdify`` of the same A, b, and a new
@@ -65,6 +68,21 @@ def loop_simulate(sc, steps):
     started = time.perf_counter()
     result = simulate(sc, RunOptions(horizon_s=steps * DT), progress=False)
     return time.perf_counter() - started, result.p[-1]
+
+
+def loop_simulate_c(sc, steps):
+    started = time.perf_counter()
+    result = simulate(sc, RunOptions(horizon_s=steps * DT, qp="c"), progress=False)
+    return time.perf_counter() - started, result.p[-1]
+
+
+def loop_shipped(sc, steps):
+    """``cbfgen simulate objectives/m1.py`` as a user runs it: the file's own spec (the QP until
+    the objective is met, then the robots hand over to IDM; H2's lane change), default options."""
+    shipped = runpy.run_path(str(REPO / "objectives" / "m1.py"))["sc"]
+    started = time.perf_counter()
+    simulate(shipped, RunOptions(horizon_s=steps * DT), progress=False)
+    return time.perf_counter() - started, None
 
 
 def loop_core(sc, steps, qp="clarabel"):
@@ -224,7 +242,9 @@ def loop_core_c(sc, steps):
     return loop_core(sc, steps, qp="c")
 
 
-LOOPS = [("cbfgen simulate (whole simulator)", loop_simulate), ("cbfgen core (set-up + QP + dynamics)", loop_core),
+LOOPS = [("cbfgen simulate objectives/m1.py as shipped", loop_shipped),
+         ("cbfgen simulate (whole simulator)", loop_simulate),
+         ("cbfgen simulate --qp c (whole simulator)", loop_simulate_c), ("cbfgen core (set-up + QP + dynamics)", loop_core),
          ("cbfgen core with the generated C controller", loop_core_c),
          ("researcher (lambdify + new Clarabel per step)", loop_researcher),
          ("paper design (hand partials + cvxopt per step)", loop_paper),
@@ -258,6 +278,10 @@ def main() -> None:
     relaxed = simulate(sc, RunOptions(horizon_s=steps * DT), progress=False).summary["infeasible_steps"]
     print(f"  (the hard QP was infeasible, and the relaxed one solved too, in {relaxed} of {steps} steps)")
     core_med = statistics.median(per_step["cbfgen core (set-up + QP + dynamics)"])
+    naive = statistics.median(per_step["researcher (lambdify + new Clarabel per step)"])
+    for name in ("cbfgen simulate objectives/m1.py as shipped", "cbfgen simulate (whole simulator)",
+                 "cbfgen simulate --qp c (whole simulator)"):
+        print(f"researcher / {name}: {naive / statistics.median(per_step[name]):.1f}x")
     print(f"target: <= 30 µs per step and <= 1.5x bare Clarabel: core {core_med:.1f} µs "
           f"({core_med / bare:.2f}x) -> {'met' if core_med <= 30 and core_med <= 1.5 * bare else 'NOT met'}")
 
