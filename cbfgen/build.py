@@ -9,6 +9,7 @@ humans of any topology can be moved.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import importlib.util
 import json
@@ -23,12 +24,12 @@ import numpy as np
 
 from .codegen import generate, generator_salt
 from .derive import derive
-from .errors import ObjectiveError
+from .errors import InternalError, ObjectiveError
 from .objective import Objective
 
 __all__ = [
     "compile_objective", "compile_human_models", "CompiledObjective", "StateError", "BuildError",
-    "write_atomically", "build_shared_library", "cache_root", "C_FLAGS",
+    "generate_code", "internal_errors", "write_atomically", "build_shared_library", "cache_root", "C_FLAGS",
 ]
 
 Backend = Literal["python", "c"]
@@ -51,6 +52,48 @@ class BuildError(RuntimeError):
 
 _MESSAGES = {-1: "x or theta has a NaN or infinite entry", -2: "a human's bumper gap is <= 0",
              -3: "the outputs overflowed at this state", -4: "a required pointer is NULL"}
+
+
+@contextlib.contextmanager
+def internal_errors(doing: str):
+    """Turn any exception but an :class:`ObjectiveError` raised inside into an :class:`InternalError`.
+
+    Parameters
+    ----------
+    doing : str
+        What cbfgen was doing, for the message ("generating the code of m1").
+
+    Raises
+    ------
+    InternalError
+        One line: what was being done, the failure's type and first words, and a request for a
+        bug report; the original exception is its ``__cause__``.
+    """
+    try:
+        yield
+    except ObjectiveError:
+        raise
+    except Exception as exc:  # a bug in cbfgen, whatever its type
+        detail = " ".join(str(exc).split())
+        detail = detail if len(detail) <= 160 else detail[:157] + "..."
+        raise InternalError(
+            f"internal error while {doing}: {type(exc).__name__}: {detail} -- this is a bug in "
+            "cbfgen, not in the objective: please report it with the objective file"
+        ) from exc
+
+
+def generate_code(derivation, source: str | None = None,
+                  source_sha256: str | None = None) -> dict[str, str]:
+    """:func:`cbfgen.codegen.generate` for ``cbfgen.compile`` and ``cbfgen compile``: the one
+    place where generated code is printed, so that a printer's failure is a bug-report line.
+
+    Raises
+    ------
+    InternalError
+        If the printers or templates fail on this (validated) derivation.
+    """
+    with internal_errors(f"generating the code of {derivation.objective.name}"):
+        return generate(derivation, source=source, source_sha256=source_sha256)
 
 
 def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
@@ -487,7 +530,7 @@ def compile_objective(objective, backend: Backend = "python",
     if memo in _loaded:
         return _loaded[memo]
     if not (folder / "manifest.json").exists():
-        files = generate(derive(objective))
+        files = generate_code(derive(objective))
         try:
             write_atomically(folder, files)
         except OSError:

@@ -1,7 +1,8 @@
 """The command line, thin over the API: ``cbfgen compile``.
 
 User errors print one line ``FILE:LINE: problem`` on stderr and exit with status 2; nothing is
-written unless every file compiles.
+written unless every file compiles. A bug in cbfgen met while generating code prints one
+"internal error ... please report" line and exits with status 70.
 """
 from __future__ import annotations
 
@@ -13,17 +14,17 @@ from pathlib import Path
 
 from . import __version__
 from .cli_common import OneLineParser, run_options, writable_folder
-from .errors import ObjectiveError
+from .errors import InternalError, ObjectiveError
 
 __all__ = ["main"]
 
 EXIT_USAGE = 2
 EXIT_DIFFERENT = 1
+EXIT_INTERNAL = 70  # EX_SOFTWARE of sysexits.h
 
 
 def _compile_command(args: argparse.Namespace) -> int:
-    from .build import write_atomically
-    from .codegen import generate
+    from .build import generate_code, write_atomically
     from .derive import derive
     from .loader import load_objective_file
 
@@ -37,7 +38,7 @@ def _compile_command(args: argparse.Namespace) -> int:
                     objective.where,
                 )
             derivation = derive(objective)
-            files = generate(derivation, source=Path(path).name, source_sha256=loaded.sha256)
+            files = generate_code(derivation, source=Path(path).name, source_sha256=loaded.sha256)
             results[objective.name] = (path, files, derivation)
     out = Path(args.output)
     if args.check:
@@ -246,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     except ObjectiveError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_USAGE
+    except InternalError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_INTERNAL
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -29,6 +29,7 @@ from .expressions import (OnDemandSymbols, canonical_numbers, check_identifier, 
 from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Limits, SimulationSpec,
                     UserModel, leaders_of, real_symbol)
 from .objective import Constraint, Cost, HumanModel, Objective, Param
+from .psi_parser import PsiStringError, parse_psi
 
 __all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
 
@@ -410,11 +411,15 @@ class Scenario:
     def _to_sympy(self, value: Any, known: dict[str, sympy.Symbol], what: str,
                   where: SourceLocation | None) -> sympy.Expr:
         """Any spelling of an expression, into SymPy, with unknown names reported."""
-        if isinstance(value, str):
+        if isinstance(value, str):  # data, never run: see cbfgen.psi_parser
+            def unknown(name: str) -> sympy.Symbol:  # refused with the scenario's hints
+                self._check_names(real_symbol(name), known, what, where)
+                return real_symbol(name)  # pragma: no cover - _check_names raised
+
             try:
-                expr = sympy.parse_expr(value, local_dict=dict(known), evaluate=True)
-            except Exception as exc:  # SymPy raises many types for unparsable text
-                raise ObjectiveError(f"{what}: cannot parse {value!r} ({exc})", where) from None
+                expr = parse_psi(value, known, unknown)
+            except PsiStringError as exc:
+                raise ObjectiveError(f"{what}: {exc}", where) from None
         elif is_casadi(value):
             table = OnDemandSymbols()
             try:

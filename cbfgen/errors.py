@@ -2,6 +2,8 @@
 
 Everything the user can get wrong raises :class:`ObjectiveError`. The command line prints it as
 one line ``FILE:LINE: message`` and exits with status 2; the Python API lets it propagate.
+A failure of cbfgen itself on an objective that passed validation is an :class:`InternalError`:
+one line asking for a bug report (exit status 70 on the command line).
 """
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import inspect
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ObjectiveError", "DerivationError", "SourceLocation", "caller_location"]
+__all__ = ["ObjectiveError", "DerivationError", "InternalError", "SourceLocation", "caller_location"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,17 @@ class ObjectiveError(ValueError):
 
 class DerivationError(ObjectiveError):
     """The rules of DESIGN §3 cannot turn a constraint into an affine constraint on u."""
+
+
+class InternalError(RuntimeError):
+    """A bug in cbfgen met on a valid objective (e.g. a printer that cannot print a term).
+
+    Its message is one line that says what cbfgen was doing and asks for a report; the failure
+    itself is chained as ``__cause__`` for whoever debugs it.
+    """
+
+    def __str__(self) -> str:
+        return " ".join(super().__str__().split())
 
 
 _PACKAGE_DIR = Path(__file__).resolve().parent

@@ -17,7 +17,8 @@ from .errors import ObjectiveError, SourceLocation
 from .model import real_symbol
 
 __all__ = ["check_identifier", "unique_ignoring_case", "canonical_numbers", "check_smooth",
-           "finite_number", "SMOOTH_FUNCTIONS", "OnDemandSymbols"]
+           "non_smooth_hint", "unsupported_hint", "finite_number", "SMOOTH_FUNCTIONS",
+           "OnDemandSymbols"]
 
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset(
@@ -82,12 +83,22 @@ def check_smooth(expr: sympy.Expr, what: str, where: SourceLocation | None) -> N
         if isinstance(fn, sympy.core.function.AppliedUndef):
             hint = f"{name} is an undefined function: write it out as an expression"
         elif isinstance(fn, (sympy.Abs, sympy.Min, sympy.Max, sympy.sign, sympy.Heaviside, sympy.Piecewise)):
-            hint = (f"{name} is not differentiable everywhere, and CBFs need a smooth psi: split "
-                    "it into several constraints (|e| <= c is c - e >= 0 and c + e >= 0)")
+            hint = non_smooth_hint(name)
         else:
-            allowed = ", ".join(f.__name__ for f in SMOOTH_FUNCTIONS)
-            hint = f"{name} is not supported (use sqrt, powers, {allowed})"
+            hint = unsupported_hint(name)
         raise ObjectiveError(f"{what}: {hint}", where)
+
+
+def non_smooth_hint(name: str) -> str:
+    """Why a non-smooth or discontinuous operation (``Abs``, CasADi's ``fmax``, ...) is refused."""
+    return (f"{name} is not differentiable everywhere, and CBFs need a smooth psi: split "
+            "it into several constraints (|e| <= c is c - e >= 0 and c + e >= 0)")
+
+
+def unsupported_hint(name: str) -> str:
+    """Why a function outside :data:`SMOOTH_FUNCTIONS` (and sqrt and powers) is refused."""
+    allowed = ", ".join(f.__name__ for f in SMOOTH_FUNCTIONS)
+    return f"{name} is not supported (use sqrt, powers, {allowed})"
 
 
 def finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
