@@ -76,6 +76,13 @@ def check_smooth(expr: sympy.Expr, what: str, where: SourceLocation | None) -> N
         raise ObjectiveError(f"{what}: the expression is infinite or undefined (a division by zero?)", where)
     if expr.has(sympy.I):
         raise ObjectiveError(f"{what}: the expression is complex (it contains I)", where)
+    for number in expr.atoms(sympy.Number):  # the generated code holds every constant as a double
+        try:
+            finite = math.isfinite(float(number))
+        except OverflowError:
+            finite = False
+        if not finite:
+            raise ObjectiveError(f"{what}: the constant {sympy.N(number, 3)} is too large for a double", where)
     for fn in sorted(expr.atoms(sympy.Function), key=str):
         if isinstance(fn, SMOOTH_FUNCTIONS):
             continue

@@ -140,6 +140,7 @@ REFUSED = [
     ("p_R9 - p_H1", "unknown car or parameter 'p_R9'"),
     ("p_R1 - a_H1", "measured accelerations cannot appear"),
     ("p_R1 - p_H1 - 9**9**9", "too large a number"),
+    ("p_R1 - p_H1 - 10**400", "the constant -1.00E+400 is too large for a double"),
     ("p_R1 - p_H1 - 1e999", "infinite"),
     ("p_R1 - p_H1 - 10/0", "infinite or undefined"),
     ("p_R1 - p_H1 - asin(d_min)", "a call of 'asin'"),
