@@ -10,17 +10,18 @@ humans of any topology can be moved.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import importlib.util
 import json
 import os
-import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from .atomic import (atomic_write_text, clean_leftovers, fsync_file, fsync_folder, temporary_sibling,
+                     write_folder)
 from .codegen import generate, generator_salt
 from .derive import derive
 from .errors import ObjectiveError
@@ -62,68 +63,44 @@ def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
     return Path.home() / ".cache" / "cbfgen"
 
 
-def write_atomically(target: Path, files: dict[str, str | bytes]) -> None:
-    """Write ``files`` into the folder ``target`` so that it is never seen half-written.
-
-    The files go to a temporary folder beside ``target`` which then replaces it; an existing
-    ``target`` is moved aside first and removed only once the new one is in place.
-    """
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
-    try:
-        for name, content in files.items():
-            path = staging / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if isinstance(content, bytes):
-                path.write_bytes(content)
-            else:
-                path.write_text(content)
-        old = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
-            os.replace(target, old / target.name)
-        os.replace(staging, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+def write_atomically(target: Path, files: dict[str, str | bytes], replace: bool = True) -> None:
+    """Write ``files`` as the whole content of the folder ``target``, never seen half-written
+    (:func:`cbfgen.atomic.write_folder`: a complete temporary folder swapped in)."""
+    write_folder(target, files, replace=replace)
 
 
 def write_file_atomically(path: Path, content: str) -> None:
-    """Write one file so that it is never seen half-written (a temporary beside it, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, staging = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w") as file:
-            file.write(content)
-        os.replace(staging, path)
-    except BaseException:
-        Path(staging).unlink(missing_ok=True)
-        raise
+    """Write one file so that it is never seen half-written (:func:`cbfgen.atomic.atomic_write_text`)."""
+    atomic_write_text(path, content)
 
 
 def build_shared_library(folder: Path, name: str, opt: str = "-O2") -> Path:
-    """Compile ``folder/<name>.c`` into ``folder/lib<name>.so`` (atomically) and return its path."""
+    """Compile ``folder/<name>.c`` into ``folder/lib<name>.so`` (atomically) and return its path.
+
+    The compiler writes a temporary sibling, which is fsynced and renamed into place only once
+    it is complete, so a killed build never leaves a ``lib<name>.so`` that is partly written;
+    temporaries of killed builds are removed by the next build.
+    """
     folder = Path(folder)
     lib = folder / f"lib{name}.so"
     if lib.exists():
         return lib
     cc = os.environ.get("CC", "cc")
-    fd, tmp = tempfile.mkstemp(prefix=f".lib{name}.", suffix=".so", dir=folder)
-    os.close(fd)
-    cmd = [cc, *C_FLAGS, opt, "-fPIC", "-shared", str(folder / f"{name}.c"), "-o", tmp, "-lm"]
+    clean_leftovers(lib)
+    tmp = temporary_sibling(lib)
+    cmd = [cc, *C_FLAGS, opt, "-fPIC", "-shared", str(folder / f"{name}.c"), "-o", str(tmp), "-lm"]
     try:
-        result = subprocess.run(cmd, capture_output=True, text=True)
-    except FileNotFoundError:
-        os.unlink(tmp)
-        raise BuildError(f"no C compiler: {cc!r} not found (install gcc or set $CC)") from None
-    if result.returncode != 0:
-        os.unlink(tmp)
-        raise BuildError(f"{' '.join(cmd)} failed:\n{result.stderr}")
-    os.replace(tmp, lib)
+        try:
+            result = subprocess.run(cmd, capture_output=True, text=True)
+        except FileNotFoundError:
+            raise BuildError(f"no C compiler: {cc!r} not found (install gcc or set $CC)") from None
+        if result.returncode != 0:
+            raise BuildError(f"{' '.join(cmd)} failed:\n{result.stderr}")
+        fsync_file(tmp)
+        os.replace(tmp, lib)
+    finally:
+        tmp.unlink(missing_ok=True)
+    fsync_folder(folder)
     return lib
 
 
@@ -486,15 +463,43 @@ def compile_objective(objective, backend: Backend = "python",
     memo = (str(folder), backend)
     if memo in _loaded:
         return _loaded[memo]
-    if not (folder / "manifest.json").exists():
-        files = generate(derive(objective))
+    for attempt in range(2):
+        if attempt or not _entry_intact(folder):
+            # A missing entry is installed only if no other process installed it meanwhile (the
+            # first complete one wins); a damaged one, or one that failed to load, is replaced.
+            write_atomically(folder, _with_checksums(generate(derive(objective))),
+                             replace=bool(attempt) or os.path.lexists(folder))
         try:
-            write_atomically(folder, files)
-        except OSError:
-            if not (folder / "manifest.json").exists():  # lost a race only if the other won
+            compiled = CompiledObjective(folder, backend)
+        except (BuildError, ObjectiveError):
+            raise
+        except Exception:  # the entry does not load (a damaged library or module): rebuild once
+            if attempt:
                 raise
-    _loaded[memo] = CompiledObjective(folder, backend)
-    return _loaded[memo]
+            continue
+        break
+    _loaded[memo] = compiled
+    return compiled
+
+
+#: The last file of a cache entry: the SHA-256 of every generated file, checked on every load.
+_CHECKSUMS = "checksums.json"
+
+
+def _with_checksums(files: dict[str, str | bytes]) -> dict[str, str | bytes]:
+    sums = {name: hashlib.sha256(content if isinstance(content, bytes) else content.encode()).hexdigest()
+            for name, content in files.items()}
+    return {**files, _CHECKSUMS: json.dumps(sums, indent=2, sort_keys=True) + "\n"}
+
+
+def _entry_intact(folder: Path) -> bool:
+    """Whether a cache entry has every generated file with the content it was written with."""
+    try:
+        sums = json.loads((folder / _CHECKSUMS).read_text())
+        return "manifest.json" in sums and all(
+            hashlib.sha256((folder / name).read_bytes()).hexdigest() == digest for name, digest in sums.items())
+    except (OSError, ValueError, AttributeError, TypeError):
+        return False
 
 
 def compile_human_models(objective, backend: Backend = "c",

@@ -22,7 +22,7 @@ EXIT_DIFFERENT = 1
 
 
 def _compile_command(args: argparse.Namespace) -> int:
-    from .build import write_atomically
+    from .atomic import write_folder
     from .codegen import generate
     from .derive import derive
     from .loader import load_objective_file
@@ -43,8 +43,8 @@ def _compile_command(args: argparse.Namespace) -> int:
     if args.check:
         return _check(out, results)
     writable_folder(out / "x")
-    for name, (path, files, derivation) in results.items():
-        write_atomically(out / name, files)
+    for name, (path, files, derivation) in results.items():  # each folder as it was, or complete
+        write_folder(out / name, files)
     for name, (path, files, derivation) in results.items():  # only once everything is written
         print(_summary(name, derivation, out / name))
     return 0

@@ -51,11 +51,12 @@ def reproduce_command(args: argparse.Namespace) -> int:
             raise ObjectiveError(f"{Path(args.objectives) / (missing[0] + '.py')}: no such scenario file "
                                  f"(give the folder of the nine scenario files with --objectives)")
     if args.what in ("scenarios", "all"):
+        from .atomic import atomic_folder
         from .scenarios import reproduce_scenarios
 
         writable_folder(out / "scenarios")
-        rows = reproduce_scenarios(Path(args.objectives), out / "scenarios", run_options(args),
-                                   plots=not args.no_plots)
+        with atomic_folder(out / "scenarios") as staging:  # replaced whole once all eighteen runs are done
+            rows = reproduce_scenarios(Path(args.objectives), staging, run_options(args), plots=not args.no_plots)
         bad = [r["scenario"] for r in rows if not r["as_required"]]
         print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
         code = 1 if bad else 0
@@ -76,7 +77,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
 
 
 def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
-    from .build import write_atomically
+    from .atomic import write_folder
     from .sim.sumo import SumoEngine
     from .studies.engines import compare_engines, mismatch_study, sumo_report
 
@@ -96,7 +97,7 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
     version = sumo_version()
     files = {"engines.json": json.dumps(rows, indent=2) + "\n", "mismatch.json": json.dumps(mismatch, indent=2) + "\n",
              "sumo.md": sumo_report(rows, mismatch, version, api)}
-    write_atomically(folder, files)
+    write_folder(folder, files)
     same = sum(r["same_outcome"] for r in rows)
     print(f"sumo: {same}/{len(rows)} scenarios with the same outcome on both engines (rule-based lane changes); "
           f"model mismatch (full noise) success in SUMO {sum(r['sumo_full']['success'] for r in mismatch)}/"
@@ -105,7 +106,7 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
 
 
 def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
-    from .build import write_atomically
+    from .atomic import write_folder
     from .studies.flow import flow_figure, flow_trials_csv, run_flow_study
 
     folder = out / "flow"
@@ -118,7 +119,7 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
     files = {"flow.json": json.dumps(summary, indent=2) + "\n", "flow_trials.csv": flow_trials_csv(rows)}
     if not args.no_plots:
         files["flow.png"] = flow_figure(rows)
-    write_atomically(folder, files)
+    write_folder(folder, files)
     ms, sg = summary["mean_speed"], summary["speed_gap"]
     print(f"flow: {summary['trials']} trials; {summary['in_assigned_lane']:.0%} of the humans in their assigned "
           f"lane ({summary['in_assigned_lane_noinf']:.0%} without influence); first pass: {summary['turns']} turns, "
@@ -132,14 +133,14 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
 
 
 def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
-    from .build import write_atomically
+    from .atomic import write_folder
     from .studies.aggressive import designs_markdown, run_designs
 
     folder = out / "aggressive_designs"
     writable_folder(folder)
     trials = min(args.trials, 30)  # --trials >= 2 is checked up front
     rows = run_designs(trials, args.seed, args.jobs or os.cpu_count() or 1)
-    write_atomically(folder, {"designs.json": json.dumps(rows, indent=2) + "\n",
+    write_folder(folder, {"designs.json": json.dumps(rows, indent=2) + "\n",
                               "designs.md": designs_markdown(rows)})
     for r in rows:
         ji = r["jerk_intended"]
@@ -150,7 +151,7 @@ def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
 
 
 def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) -> None:
-    from .build import write_atomically
+    from .atomic import write_folder
     from .studies.aggressive import AggressiveConfig, figure, run_study, trials_csv
 
     folder = out / f"aggressive_{protocol}"
@@ -171,7 +172,7 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
     main = dict(results[0.1])
     main["dt_0.01"] = results[0.01]
     files["aggressive.json"] = json.dumps(main, indent=2) + "\n"
-    write_atomically(folder, files)
+    write_folder(folder, files)
     for dt, s in results.items():
         j, ji = s["jerk"], s["jerk_intended"]
         print(f"aggressive ({protocol}, dt={dt}): {s['trials']} pairs, {s['redrawn']} redrawn, collisions "

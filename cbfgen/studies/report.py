@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from .. import __version__
-from ..build import write_file_atomically
+from ..atomic import atomic_write_text
 from ..scenarios import lane_change_text
 from ..codegen.render import render_template
 
@@ -43,5 +43,5 @@ def write_report(out: Path) -> Path:
                            sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
                            f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
-    write_file_atomically(path, text)
+    atomic_write_text(path, text)
     return path
