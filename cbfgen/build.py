@@ -454,6 +454,14 @@ def compile_objective(objective, backend: Backend = "python",
     ------
     ObjectiveError
         For anything wrong with the objective (with its source line).
+
+    Notes
+    -----
+    An entry is a folder written whole (:mod:`cbfgen.atomic`), with ``checksums.json`` holding
+    the SHA-256 of each generated file; its shared library is renamed into it only once built.
+    An entry whose files do not match their checksums, or that fails to load, is generated
+    again and replaces the damaged one, so a process killed at any moment never leaves an
+    entry that loads wrong.
     """
     if backend not in ("python", "c"):
         raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
@@ -463,6 +471,7 @@ def compile_objective(objective, backend: Backend = "python",
     memo = (str(folder), backend)
     if memo in _loaded:
         return _loaded[memo]
+    clean_leftovers(folder)  # what writers of this entry that were killed left beside it
     for attempt in range(2):
         if attempt or not _entry_intact(folder):
             # A missing entry is installed only if no other process installed it meanwhile (the
@@ -476,10 +485,26 @@ def compile_objective(objective, backend: Backend = "python",
         except Exception:  # the entry does not load (a damaged library or module): rebuild once
             if attempt:
                 raise
+            _forget_library(folder / f"lib{objective.name}.so")
             continue
         break
     _loaded[memo] = compiled
     return compiled
+
+
+def _forget_library(path: Path) -> None:
+    """Unload what this process loaded from ``path`` (a damaged entry's library that loaded but
+    lacked its functions): the dynamic loader would otherwise hand back that stale library, by
+    its path, instead of loading the rebuilt one."""
+    import _ctypes
+
+    for _ in range(100):
+        try:
+            handle = ctypes.CDLL(str(path), mode=getattr(os, "RTLD_NOLOAD", 4))._handle
+        except OSError:
+            return  # not loaded (any more)
+        _ctypes.dlclose(handle)  # the reference just taken
+        _ctypes.dlclose(handle)  # and one the failed load took
 
 
 #: The last file of a cache entry: the SHA-256 of every generated file, checked on every load.
