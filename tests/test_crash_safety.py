@@ -270,7 +270,7 @@ def test_compile_killed_at_random_moments_leaves_each_folder_old_or_complete(tmp
     rng = np.random.default_rng(20261111)
     cmd = [sys.executable, "-m", "cbfgen.cli", "compile", *FILES, "-o"]
     kills = [{"delay": duration * (i + rng.uniform()) / POINTS} for i in range(POINTS)]  # over the run
-    kills += [{"after_write": rng.uniform(0.0, 0.03)} for _ in range(-(-POINTS // 2))]  # while it writes
+    kills += [{"after_write": rng.uniform(0.0, 0.1)} for _ in range(-(-POINTS // 2))]  # while it writes
     seen = []
     for i, kill in enumerate(kills):
         out = tmp_path / f"out{i}"
@@ -335,7 +335,7 @@ def test_reproduce_killed_at_random_moments_leaves_each_output_old_or_complete(t
     kills = [({"delay": duration * (i + rng.uniform()) / points}, tmp_path / f"cache{i}") for i in range(points)]
     for i in range(points):
         shutil.copytree(tmp_path / "ref-cache", tmp_path / f"warm{i}")
-        kills.append(({"after_write": rng.uniform(0.0, 0.03)}, tmp_path / f"warm{i}"))
+        kills.append(({"after_write": rng.uniform(0.0, 0.1)}, tmp_path / f"warm{i}"))
     for i, (kill, cache) in enumerate(kills):
         out = tmp_path / f"out{i}"
         write_folder(out / "aggressive_safe", {"aggressive.json": "{}\n", "old.csv": "old\n"})
