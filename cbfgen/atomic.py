@@ -235,8 +235,8 @@ def _install(staging: Path, target: Path, replace: bool) -> bool:
             shutil.rmtree(staging, ignore_errors=True)
             return False
         code = _rename2(staging, target, _RENAME_EXCHANGE)
-        if code == 0:  # staging now holds the old folder
-            shutil.rmtree(staging, ignore_errors=True)
+        if code == 0:  # staging now holds the old folder (or whatever stood at target)
+            _remove(staging)
             return True
         if code == errno.ENOENT:
             continue  # the target went away meanwhile (another writer's window)
@@ -251,12 +251,12 @@ def _install(staging: Path, target: Path, replace: bool) -> bool:
             os.rename(staging, target)
         except OSError as exc:
             if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):  # another writer's folder is there
-                shutil.rmtree(old, ignore_errors=True)
+                _remove(old)
                 continue
             with contextlib.suppress(OSError):
                 os.rename(old, target)
             raise
-        shutil.rmtree(old, ignore_errors=True)
+        _remove(old)
         return True
     raise OSError(errno.EBUSY, "too many concurrent writers", str(target))
 
