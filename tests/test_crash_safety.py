@@ -3,8 +3,8 @@ random moment leaves every output folder as it was or complete, the compile cach
 an entry that loads wrong, and concurrent writers of one folder both end with a complete folder.
 
 The commands run in subprocesses of this tree that are killed after seeded random delays spread
-over a reference run's duration, and also just after their first write has started (a temporary
-sibling has appeared). ``CBFGEN_CRASH_POINTS`` (default 2) sets the number of timed kill points
+over a reference run's duration, and also while they write (just after the temporary sibling
+of one of their outputs has appeared: first the second of the three folders a compile writes). ``CBFGEN_CRASH_POINTS`` (default 2) sets the number of timed kill points
 of ``cbfgen compile`` (and half as many of the other kinds); more give more confidence at a
 proportional cost, e.g. ``CBFGEN_CRASH_POINTS=20`` (several minutes).
 """
@@ -61,17 +61,17 @@ def leftover_name(path: Path, kind: str, pid: int) -> Path:
 
 
 def run_and_kill(cmd: list[str], environ: dict, delay: float | None = None, watch: Path | None = None,
-                 after_write: float = 0.0, timeout: float = 300.0) -> bool:
+                 writing: str = "", after_write: float = 0.0, timeout: float = 300.0) -> bool:
     """Run ``cmd`` and SIGKILL it after ``delay`` seconds, or (``watch``) ``after_write`` seconds
-    after a temporary sibling (``.*.tmp-*``) appears in the folder ``watch``. Returns whether it
-    was killed; a run that ended first must have succeeded."""
+    after the temporary sibling of ``writing`` (``.<writing>.tmp-*``) appears in the folder
+    ``watch``. Returns whether it was killed; a run that ended first must have succeeded."""
     proc = subprocess.Popen(cmd, cwd=REPO, env=environ, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
     start = time.monotonic()
     while proc.poll() is None and time.monotonic() - start < timeout:
         if watch is not None:
             with contextlib.suppress(FileNotFoundError):
-                if any(".tmp-" in name for name in os.listdir(watch)):
+                if any(name.startswith(f".{writing}.tmp-") for name in os.listdir(watch)):
                     time.sleep(after_write)
                     break
             time.sleep(0.001)
@@ -270,7 +270,8 @@ def test_compile_killed_at_random_moments_leaves_each_folder_old_or_complete(tmp
     rng = np.random.default_rng(20261111)
     cmd = [sys.executable, "-m", "cbfgen.cli", "compile", *FILES, "-o"]
     kills = [{"delay": duration * (i + rng.uniform()) / POINTS} for i in range(POINTS)]  # over the run
-    kills += [{"after_write": rng.uniform(0.0, 0.1)} for _ in range(-(-POINTS // 2))]  # while it writes
+    kills += [{"writing": NAMES[(i + 1) % len(NAMES)], "after_write": rng.uniform(0.0, 0.02)}  # while writing
+              for i in range(-(-POINTS // 2))]
     seen = []
     for i, kill in enumerate(kills):
         out = tmp_path / f"out{i}"
@@ -335,7 +336,7 @@ def test_reproduce_killed_at_random_moments_leaves_each_output_old_or_complete(t
     kills = [({"delay": duration * (i + rng.uniform()) / points}, tmp_path / f"cache{i}") for i in range(points)]
     for i in range(points):
         shutil.copytree(tmp_path / "ref-cache", tmp_path / f"warm{i}")
-        kills.append(({"after_write": rng.uniform(0.0, 0.1)}, tmp_path / f"warm{i}"))
+        kills.append(({"writing": names[i % 2], "after_write": rng.uniform(0.0, 0.02)}, tmp_path / f"warm{i}"))
     for i, (kill, cache) in enumerate(kills):
         out = tmp_path / f"out{i}"
         write_folder(out / "aggressive_safe", {"aggressive.json": "{}\n", "old.csv": "old\n"})
