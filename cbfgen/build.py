@@ -9,6 +9,7 @@ humans of any topology can be moved.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import importlib.util
@@ -23,13 +24,15 @@ import numpy as np
 from .atomic import (atomic_write_text, clean_leftovers, fsync_file, fsync_folder, temporary_sibling,
                      write_folder)
 from .codegen import generate, generator_salt
+from .codegen.spec import CAbi, c_abi
 from .derive import derive
-from .errors import ObjectiveError
+from .errors import InternalError, ObjectiveError
 from .objective import Objective
 
 __all__ = [
     "compile_objective", "compile_human_models", "CompiledObjective", "StateError", "BuildError",
-    "write_atomically", "build_shared_library", "cache_root", "C_FLAGS",
+    "generate_code", "internal_errors", "write_atomically", "build_shared_library", "cache_root", "C_FLAGS",
+    "info_structure", "bind_abi",
 ]
 
 Backend = Literal["python", "c"]
@@ -52,6 +55,48 @@ class BuildError(RuntimeError):
 
 _MESSAGES = {-1: "x or theta has a NaN or infinite entry", -2: "a human's bumper gap is <= 0",
              -3: "the outputs overflowed at this state", -4: "a required pointer is NULL"}
+
+
+@contextlib.contextmanager
+def internal_errors(doing: str):
+    """Turn any exception but an :class:`ObjectiveError` raised inside into an :class:`InternalError`.
+
+    Parameters
+    ----------
+    doing : str
+        What cbfgen was doing, for the message ("generating the code of m1").
+
+    Raises
+    ------
+    InternalError
+        One line: what was being done, the failure's type and first words, and a request for a
+        bug report; the original exception is its ``__cause__``.
+    """
+    try:
+        yield
+    except ObjectiveError:
+        raise
+    except Exception as exc:  # a bug in cbfgen, whatever its type
+        detail = " ".join(str(exc).split())
+        detail = detail if len(detail) <= 160 else detail[:157] + "..."
+        raise InternalError(
+            f"internal error while {doing}: {type(exc).__name__}: {detail} -- this is a bug in "
+            "cbfgen, not in the objective: please report it with the objective file"
+        ) from exc
+
+
+def generate_code(derivation, source: str | None = None,
+                  source_sha256: str | None = None) -> dict[str, str]:
+    """:func:`cbfgen.codegen.generate` for ``cbfgen.compile`` and ``cbfgen compile``: the one
+    place where generated code is printed, so that a printer's failure is a bug-report line.
+
+    Raises
+    ------
+    InternalError
+        If the printers or templates fail on this (validated) derivation.
+    """
+    with internal_errors(f"generating the code of {derivation.objective.name}"):
+        return generate(derivation, source=source, source_sha256=source_sha256)
 
 
 def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
@@ -104,6 +149,31 @@ def build_shared_library(folder: Path, name: str, opt: str = "-O2") -> Path:
     return lib
 
 
+_SCALARS = {"int": ctypes.c_int, "double": ctypes.c_double}
+
+
+def info_structure(abi: CAbi) -> type[ctypes.Structure]:
+    """The :class:`ctypes.Structure` of ``<name>_info``, field by field from the ABI."""
+    fields = [(f.name, _SCALARS[f.ctype] * f.length if f.length_c else _SCALARS[f.ctype]) for f in abi.info]
+    return type(f"{abi.name}_info", (ctypes.Structure,), {"_fields_": fields})
+
+
+def bind_abi(lib: ctypes.CDLL, abi: CAbi) -> type[ctypes.Structure] | None:
+    """Set ``argtypes`` and ``restype`` of every exported function of ``lib`` from the ABI;
+    returns the ``<name>_info`` Structure (None without a controller)."""
+    info = info_structure(abi) if abi.info else None
+    types = {"int": ctypes.c_int, "double": ctypes.c_double,
+             "const double *": ctypes.POINTER(ctypes.c_double), "double *": ctypes.POINTER(ctypes.c_double),
+             "const int *": ctypes.POINTER(ctypes.c_int), "int *": ctypes.POINTER(ctypes.c_int)}
+    if info is not None:
+        types[f"{abi.name}_info *"] = ctypes.POINTER(info)
+    for fn in abi.functions:
+        function = getattr(lib, f"{abi.name}_{fn.short}")
+        function.argtypes = [types[a.ctype] for a in fn.args]
+        function.restype = types[fn.returns]
+    return info
+
+
 def _import_module(path: Path, unique: str):
     spec = importlib.util.spec_from_file_location(unique, path)
     module = importlib.util.module_from_spec(spec)
@@ -149,39 +219,14 @@ class CompiledObjective:
         self._py = _import_module(self.folder / f"{self.name}.py", f"cbfgen_gen_{self.name}_{digest}")
         if backend == "c":
             self._lib = ctypes.CDLL(str(build_shared_library(self.folder, self.name)))
-            dbl, status = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-            for fn, n_out in (("qp_setup", 2), ("psi", 1), ("human_accel", 1)):
-                if fn not in self.functions:
-                    continue
-                f = getattr(self._lib, f"{self.name}_{fn}")
-                f.argtypes = [dbl] * (2 + n_out)
-                f.restype = ctypes.c_int
-            batch = getattr(self._lib, f"{self.name}_human_accel_batch")
-            batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, status]
-            batch.restype = ctypes.c_int
-            if "qp_setup" in self.functions:
-                self._bind_controller(dbl, status)
+            self._Info = bind_abi(self._lib, self.abi)
         elif backend != "python":
             raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
 
-    def _bind_controller(self, dbl, status) -> None:
-        """The ctypes signatures of the QP set-up batch and the C controller."""
-        batch = getattr(self._lib, f"{self.name}_qp_setup_batch")
-        batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, status]
-        batch.restype = ctypes.c_int
-
-        class Info(ctypes.Structure):  # <name>_info of the generated header
-            _fields_ = [("iterations", ctypes.c_int), ("n_active", ctypes.c_int),
-                        ("active", ctypes.c_int * (self.nc + 2 * self.nu)),
-                        ("max_slack", ctypes.c_double)]
-
-        self._Info = Info
-        control = getattr(self._lib, f"{self.name}_control")
-        control.argtypes = [dbl, dbl, dbl, dbl, ctypes.POINTER(Info)]
-        control.restype = ctypes.c_int
-        control_batch = getattr(self._lib, f"{self.name}_control_batch")
-        control_batch.argtypes = [ctypes.c_int, dbl, dbl, dbl, dbl, status]
-        control_batch.restype = ctypes.c_int
+    @property
+    def abi(self) -> CAbi:
+        """The C interface of the generated code (:func:`cbfgen.codegen.spec.c_abi`)."""
+        return c_abi(self.name, self.nc, self.nu, "qp_setup" in self.functions)
 
     # -- helpers ---------------------------------------------------------------------------
     def _theta(self, theta) -> np.ndarray:
@@ -476,11 +521,11 @@ def compile_objective(objective, backend: Backend = "python",
         if attempt or not _entry_intact(folder):
             # A missing entry is installed only if no other process installed it meanwhile (the
             # first complete one wins); a damaged one, or one that failed to load, is replaced.
-            write_atomically(folder, _with_checksums(generate(derive(objective))),
+            write_atomically(folder, _with_checksums(generate_code(derive(objective))),
                              replace=bool(attempt) or os.path.lexists(folder))
         try:
             compiled = CompiledObjective(folder, backend)
-        except (BuildError, ObjectiveError):
+        except (BuildError, ObjectiveError, InternalError):
             raise
         except Exception:  # the entry does not load (a damaged library or module): rebuild once
             if attempt:
