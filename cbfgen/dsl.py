@@ -226,9 +226,7 @@ class Scenario:
     def param(self, name: str, default: float):
         """Declare a parameter of θ with its default value; returns its symbol."""
         where = caller_location()
-        check_identifier(name, "parameter", where, bare=True)
-        if name == "f":  # the output array of <name>_human_accel
-            raise ObjectiveError("parameter name 'f' is used by the generated code: rename it", where)
+        check_identifier(name, "parameter", where, bare=True, prefix=self.name)
         if any(p.name == name for p in self._params):
             raise ObjectiveError(f"parameter {name!r} is declared twice", where)
         if re.match(r"^[pvafuj]_", name) and name[2:] in self._handles:
@@ -470,7 +468,8 @@ class Scenario:
         """The entries of θ a human's model adds: ``<param>_<car>`` with the model's defaults."""
         params = []
         for base, default in car.model.parameter_defaults().items():
-            check_identifier(f"{base}_{car.name}", f"model parameter of {car.name}", car.where, bare=True)
+            check_identifier(f"{base}_{car.name}", f"model parameter of {car.name}", car.where, bare=True,
+                             prefix=self.name)
             params.append(Param(f"{base}_{car.name}", float(default), car.where, car.name, base))
         return params
 
