@@ -73,7 +73,12 @@ def _printer_names() -> set[str]:
     """What cbfgen's printers can write besides the user's names: the functions and constants
     SymPy's C99 printer knows (M_PI, hypot, …), and the reserved words every printer renames
     (SymPy's C printer writes a symbol ``entry`` as ``entry_``, which the C then lacks)."""
-    from .codegen.printers import CPrinter, PythonBatchPrinter, PythonScalarPrinter
+    # The SymPy classes that codegen/printers.py extends (importing that package here would be
+    # circular: codegen imports the derivation, which imports this module); they change neither
+    # table, which tests/test_reserved_names.py checks on cbfgen's own printers.
+    from sympy.printing.c import C99CodePrinter as CPrinter
+    from sympy.printing.numpy import NumPyPrinter as PythonBatchPrinter
+    from sympy.printing.pycode import PythonCodePrinter as PythonScalarPrinter
 
     c = CPrinter()
     names = set(c.math_macros.values()) | set(c.reserved_words)

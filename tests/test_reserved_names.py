@@ -205,9 +205,22 @@ def test_derived_list_covers_what_the_generated_code_really_uses(cache_dir):
             python |= {n.id for target in node.targets for n in ast.walk(target) if isinstance(n, ast.Name)}
         elif isinstance(node, (ast.Import, ast.ImportFrom)):
             python |= {alias.asname or alias.name for alias in node.names}
-    assert {"count", "math", "numpy", "float", "THETA_DEFAULT", "NC"} <= python
+    assert {"count", "math", "numpy", "float", "THETA_DEFAULTS", "NC"} <= python
     missing = foreign(python) - RESERVED_NAMES
     assert not missing, missing
+
+
+def test_what_cbfgens_printers_can_write_or_rename_is_reserved():
+    from cbfgen.codegen.printers import CPrinter, PythonBatchPrinter, PythonScalarPrinter
+
+    c = CPrinter()
+    functions = {v if isinstance(v, str) else name for name, v in c.known_functions.items()}
+    functions = {f for f in functions if re.fullmatch(r"[A-Za-z]\w*", f) and f[0].islower()}
+    assert {"sqrt", "exp", "tanh", "entry", "M_PI"} <= RESERVED_NAMES
+    assert functions <= RESERVED_NAMES, functions - RESERVED_NAMES
+    assert set(c.reserved_words) | set(c.math_macros.values()) <= RESERVED_NAMES
+    for printer in (PythonScalarPrinter, PythonBatchPrinter):
+        assert set(printer.reserved_words) <= RESERVED_NAMES
 
 
 @pytest.mark.parametrize("name", sorted(RESERVED_OBJECTIVE_NAMES) + ["int", "while", "def"])
