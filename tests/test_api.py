@@ -71,3 +71,22 @@ def test_state_errors_carry_their_code(cache_dir):
 def test_unknown_backend_is_refused(cache_dir):
     with pytest.raises(ValueError, match="backend"):
         cbfgen.compile(merge(), backend="fortran", cache_dir=cache_dir)
+
+
+def test_named_constants_compile_in_strict_c99_and_agree_with_python(cache_dir, rng):
+    """π and e in ψ: C99's <math.h> has no M_PI or M_E, so they must reach C as literals."""
+    import sympy
+    sc = Scenario("api_consts")
+    R1 = sc.robot("R1", lane=1, p=0.0, v=30.0)
+    H1 = sc.human("H1", lane=1, p=-30.0, v=30.0, model=IDM.normal())
+    sc.require("gap", R1.p - H1.p - sympy.pi * sympy.E - sympy.GoldenRatio, poles=[1, 2, 3])
+    c = cbfgen.compile(sc, backend="c", cache_dir=cache_dir)
+    py = cbfgen.compile(sc, backend="python", cache_dir=cache_dir)
+    source = (c.folder / "api_consts.c").read_text()
+    assert "M_PI" not in source and "M_E" not in source
+    X = random_states(py.manifest, 50, rng)
+    np.testing.assert_allclose(c.qp_setup_batch(X)[1], py.qp_setup_batch(X)[1], rtol=1e-12, atol=1e-9)
+    x = X[0]
+    i = {name: k for k, name in enumerate(py.manifest["state"])}
+    gap = x[i["p_R1"]] - x[i["p_H1"]] - np.pi * np.e - (1 + 5 ** 0.5) / 2
+    assert np.isclose(c.psi(x)[0], gap, rtol=0, atol=1e-12) and np.isclose(py.psi(x)[0], gap, rtol=0, atol=1e-12)

@@ -56,6 +56,13 @@ class _PowerMixin:
         # p/q in double arithmetic is correctly rounded, as is the literal of its repr.
         return float_literal(expr.p / expr.q)
 
+    def _print_NumberSymbol(self, expr):  # noqa: N802
+        # π, e and the other named constants as literals: C99's <math.h> has no M_PI or M_E
+        # (they are POSIX), and a literal reads the same in C and Python.
+        return float_literal(float(expr))
+
+    _print_Pi = _print_Exp1 = _print_GoldenRatio = _print_EulerGamma = _print_Catalan = _print_NumberSymbol
+
 
 class CPrinter(_PowerMixin, C99CodePrinter):
     """C99 for the generated ``.c``: doubles only, libm functions."""
