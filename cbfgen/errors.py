@@ -60,14 +60,25 @@ def caller_location() -> SourceLocation | None:
     frame = inspect.currentframe()
     try:
         while frame is not None:
-            filename = frame.f_code.co_filename
-            try:
-                inside = Path(filename).resolve().is_relative_to(_PACKAGE_DIR)
-            except (OSError, ValueError):
-                inside = False
-            if not inside and not filename.startswith("<frozen"):
-                return SourceLocation(filename, frame.f_lineno)
+            if not _is_ours(frame):
+                return SourceLocation(frame.f_code.co_filename, frame.f_lineno)
             frame = frame.f_back
         return None
     finally:
         del frame
+
+
+def _is_ours(frame) -> bool:
+    """A frame of the cbfgen package, of the import machinery, or of code generated at run time
+    for one of our classes (a dataclass's ``__init__``, whose file is ``<string>``)."""
+    filename = frame.f_code.co_filename
+    if filename.startswith("<frozen"):
+        return True
+    if filename.startswith("<"):
+        owner = frame.f_locals.get("self")
+        return owner is not None and any(cls.__module__.partition(".")[0] == __package__
+                                         for cls in type(owner).__mro__)
+    try:
+        return Path(filename).resolve().is_relative_to(_PACKAGE_DIR)
+    except (OSError, ValueError):
+        return False

@@ -7,12 +7,14 @@ Everything here is symbolic (SymPy). The state of car ``k`` is ``p_k`` (m), ``v_
 from __future__ import annotations
 
 import enum
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
+from typing import Callable
 
 import sympy
 
-from .errors import ObjectiveError, SourceLocation
+from .errors import ObjectiveError, SourceLocation, caller_location
 
 __all__ = [
     "Kind",
@@ -29,6 +31,9 @@ __all__ = [
     "CAR_LENGTH_M",
 ]
 
+# The type name of a user model, as the manifest and derivation.md record it.
+_MODEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
+
 #: Car length ℓ (m), DESIGN §2.
 CAR_LENGTH_M = 5.0
 
@@ -40,6 +45,18 @@ SLACK_WEIGHT = 1.0e6
 def real_symbol(name: str) -> sympy.Symbol:
     """The one way cbfgen makes a symbol, so that equal names are equal symbols."""
     return sympy.Symbol(name, real=True)
+
+
+def _check_values(owner: object, what: str, rules: Mapping[str, str],
+                  where: SourceLocation | None) -> None:
+    """Check the named fields of ``owner``: each a finite number, and ``> 0`` or ``>= 0`` as
+    ``rules`` says (``""``: any finite value), raising the user's one-line error at ``where``."""
+    from .expressions import finite_number  # expressions imports this module
+
+    for name, rule in rules.items():
+        value = finite_number(getattr(owner, name), f"{what} {name}", where)
+        if (rule == ">" and not value > 0) or (rule == ">=" and not value >= 0):
+            raise ObjectiveError(f"{what} {name} must be {rule} 0, got {value!r}", where)
 
 
 class Kind(enum.Enum):
@@ -88,10 +105,12 @@ class Limits:
     v_min: float = 0.0  # m/s
     v_max: float = 35.0  # m/s
 
+    def __post_init__(self) -> None:
+        self.validate(caller_location())
+
     def validate(self, where: SourceLocation | None) -> None:
-        values = (self.a_min, self.a_max, self.v_min, self.v_max)
-        if not all(isinstance(x, (int, float)) and abs(x) < float("inf") for x in values):
-            raise ObjectiveError("robot limits must be finite numbers", where)
+        """Finite numbers with ``a_min < 0 < a_max`` and ``0 <= v_min < v_max``."""
+        _check_values(self, "robot limit", {"a_min": "", "a_max": "", "v_min": ">=", "v_max": ""}, where)
         if not (self.a_min < 0.0 < self.a_max):
             raise ObjectiveError(
                 f"robot acceleration limits need a_min < 0 < a_max, got [{self.a_min}, {self.a_max}]",
@@ -120,6 +139,8 @@ class IDM(BehaviourModel):
     ``s = p_leader - p - ℓ``, ``Δv = v - v_leader``. Without a leader only the free-road term is
     left. δ is a structural constant (an integer exponent keeps the code cheap); the other five
     values are parameters ``<name>_<car>`` of the compiled objective, these being their defaults.
+    Every value must be a finite number, and v0, T, a_max, b_max and δ positive and s0 ≥ 0: a
+    model declared otherwise is the user's error, at the line that declares it.
     """
 
     v0: float = 35.0  # desired speed, m/s
@@ -130,6 +151,10 @@ class IDM(BehaviourModel):
     delta: int = 4  # acceleration exponent
 
     type_name = "IDM"
+
+    def __post_init__(self) -> None:
+        _check_values(self, "IDM", {"v0": ">", "T": ">", "s0": ">=", "a_max": ">", "b_max": ">",
+                                    "delta": ">"}, caller_location())
 
     @classmethod
     def normal(cls, v0: float = 35.0) -> "IDM":
@@ -181,12 +206,34 @@ class UserModel(BehaviourModel):
     params : mapping of str to float
         Parameter names and defaults; they become ``<name>_<car>`` in the compiled objective.
     name : str
-        The model type recorded in the manifest.
+        The model type recorded in the manifest: letters, digits, ``_`` and ``-``.
+
+    Raises
+    ------
+    ObjectiveError
+        At the line that declares it, if ``fn`` is not callable, a default is not a finite
+        number or ``name`` is not a plain name.
     """
 
     fn: Callable = field(compare=False)
     params: Mapping[str, float] = field(default_factory=dict)
     name: str = "user"
+
+    def __post_init__(self) -> None:
+        from .expressions import finite_number  # expressions imports this module
+
+        where = caller_location()
+        if not callable(self.fn):
+            raise ObjectiveError(f"UserModel needs a function fn(me, P) returning the acceleration, "
+                                 f"got {self.fn!r}", where)
+        if not isinstance(self.params, Mapping):
+            raise ObjectiveError(f"UserModel params must map parameter names to default values, "
+                                 f"got {self.params!r}", where)
+        for base, default in self.params.items():
+            finite_number(default, f"default of UserModel parameter {base!r}", where)
+        if not isinstance(self.name, str) or not _MODEL_NAME.match(self.name):
+            raise ObjectiveError(f"UserModel name {self.name!r} must be letters, digits, _ and - "
+                                 "(starting with a letter)", where)
 
     @property
     def type_name(self) -> str:  # type: ignore[override]
@@ -198,10 +245,14 @@ class UserModel(BehaviourModel):
 
 @dataclass(frozen=True)
 class LaneChange:
-    """A human's lane-change rule of DESIGN §2 (centre-to-centre distances)."""
+    """A human's lane-change rule of DESIGN §2 (centre-to-centre distances); both thresholds are
+    finite and non-negative."""
 
     s_min: float = 10.0  # space needed to the nearest cars ahead and behind in the new lane, m
     dv_th: float = 3.0  # speed gain the new lane must offer, m/s
+
+    def __post_init__(self) -> None:
+        _check_values(self, "LaneChange", {"s_min": ">=", "dv_th": ">="}, caller_location())
 
 
 @dataclass(frozen=True)
