@@ -1,10 +1,16 @@
 """The examples the README points users to work as written."""
 from __future__ import annotations
 
+import ast
+import json
+import re
+import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from cbfgen.build import C_FLAGS, CompiledObjective
 from cbfgen.cli import main
@@ -59,3 +65,77 @@ def test_sumo_drop_in_example_drives_the_robot_in_a_users_sumo_loop(tmp_path):
                          check=True, cwd=tmp_path).stdout
     met = float(out.split("objective met at ")[1].split(" s")[0])
     assert abs(met - summary["met_at_s"]) <= 0.02
+
+
+# -- every example runs with the command its docstring gives ----------------------------------
+COMMAND = re.compile(r"^\s*((?:cbfgen|python) .+?)\s*(?:#.*)?$")  # an indented command line
+INLINE_COMMAND = re.compile(r"(?<!`)`((?:cbfgen|python) [^`]+)`(?!`)")  # not ``literal`` prose
+SHORT_HORIZON_S = "2"
+
+
+def docstring_commands(path) -> list[list[str]]:
+    """The shell commands of an example's module docstring, each split at ``&&``, as argument
+    lists: indented lines and inline code that start with ``cbfgen`` or ``python``."""
+    doc = ast.get_docstring(ast.parse(path.read_text()), clean=False) or ""
+    lines = []
+    for line in doc.splitlines():
+        inline = INLINE_COMMAND.findall(line)
+        match = COMMAND.match(line) if line.startswith("    ") else None
+        lines += inline if inline else [match.group(1)] if match else []
+    return [shlex.split(part) for line in lines for part in line.split("&&")]
+
+
+def place(arg: str, tmp: Path) -> str:
+    """An output path of a docstring (``/tmp/out...``, ``out/...``) moved under ``tmp``."""
+    for root, folder in (("/tmp/out", tmp / "tmp_out"), ("out", tmp / "out")):
+        if arg == root or arg.startswith(root + "/"):
+            return str(folder) + arg[len(root):]
+    return arg
+
+
+def runnable(argv: list[str], tmp: Path) -> list[str]:
+    """The command as this test runs it: ``cbfgen`` and ``python`` are this interpreter, the
+    outputs go under ``tmp``, and a simulation is cut to a short horizon without figures."""
+    head = {"cbfgen": [sys.executable, "-m", "cbfgen.cli"], "python": [sys.executable]}[argv[0]]
+    rest = [place(a, tmp) for a in argv[1:]]
+    if rest[0] == "simulate" and "--horizon" not in rest:
+        rest += ["--horizon", SHORT_HORIZON_S, "--no-plots"]
+    return head + rest
+
+
+PY_EXAMPLES = sorted(EXAMPLES.glob("*.py"))
+
+
+@pytest.mark.parametrize("path", PY_EXAMPLES, ids=lambda p: p.stem)
+def test_example_runs_with_the_command_its_docstring_gives(path, tmp_path):
+    commands = docstring_commands(path)
+    assert any(path.name in " ".join(c) for c in commands), f"{path.name}: no command in its docstring runs it"
+    for argv in commands:
+        if argv[0] == "less":  # the page a reader is sent to must be there
+            (page,) = argv[1:]
+            assert Path(place(page, tmp_path)).stat().st_size > 0
+            continue
+        cmd = runnable(argv, tmp_path)
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, f"{' '.join(argv)}\n{proc.stdout}\n{proc.stderr}"
+        assert "Traceback" not in proc.stderr
+        if argv[:2] == ["cbfgen", "simulate"]:
+            out = Path(cmd[cmd.index("--out") + 1])
+            summary = json.loads((out / "summary.json").read_text())
+            assert summary["horizon_s"] == float(SHORT_HORIZON_S) and summary["collisions"] == 0
+
+
+def test_docstring_commands_are_read_as_written():
+    assert docstring_commands(EXAMPLES / "custom_model.py") == [
+        ["cbfgen", "compile", "examples/custom_model.py", "-o", "/tmp/out"],
+        ["less", "/tmp/out/wary/derivation.md"],
+        ["cbfgen", "simulate", "examples/custom_model.py", "--out", "out/wary"]]
+    tmp = Path("/x")
+    assert [place(a, tmp) for a in ("/tmp/out", "/tmp/out/wary/derivation.md", "out/s1/sumo/run.sumocfg",
+                                    "objectives/s1.py", "/tmp/output")] == [
+        "/x/tmp_out", "/x/tmp_out/wary/derivation.md", "/x/out/s1/sumo/run.sumocfg", "objectives/s1.py",
+        "/tmp/output"]
+    assert docstring_commands(EXAMPLES / "m1_casadi.py") == [
+        ["cbfgen", "compile", "examples/m1_casadi.py", "-o", "/tmp/out"]]
+    assert docstring_commands(EXAMPLES / "sumo_drop_in.py")[1] == [
+        "python", "examples/sumo_drop_in.py", "objectives/s1.py", "out/s1/sumo/run.sumocfg"]
