@@ -148,3 +148,86 @@ def test_the_quoted_objective_is_the_file(page):
 ])
 def test_slug_follows_github(heading, expected):
     assert slug(heading) == expected
+
+
+# -- tables ------------------------------------------------------------------------------------
+TABLE_PAGES = [REPO / "BENCHMARKS.md", *PAGES]
+DELIMITER = re.compile(r"^\|?\s*:?-+:?\s*(\|\s*:?-+:?\s*)*\|?$")
+CELL_SEPARATOR = re.compile(r"(?<!\\)\|")  # GitHub splits cells even inside code unless escaped
+
+
+def is_delimiter(row: str) -> bool:
+    """A table's delimiter row; without a ``|`` it is a rule (``---``) or a heading's underline."""
+    return "|" in row and bool(DELIMITER.match(row.strip()))
+
+
+def cells(row: str) -> int:
+    """The number of cells of a table row written with a leading and a trailing ``|``."""
+    return len(CELL_SEPARATOR.split(row.strip()[1:-1]))
+
+
+def tables(text: str) -> list[tuple[int, list[str]]]:
+    """Every table outside code: (line number of its first row, its rows). A table is a run of
+    non-blank lines of which one starts with ``|`` or is a delimiter row (``|---|:--:|``)."""
+    found, block, fenced = [], [], False
+    for number, line in enumerate([*text.splitlines(), ""], start=1):
+        if FENCE.match(line.lstrip()):
+            fenced = not fenced
+        if fenced or FENCE.match(line.lstrip()) or not line.strip():
+            if any(row.lstrip().startswith("|") or is_delimiter(row) for row in block):
+                found.append((number - len(block), block))
+            block = []
+        else:
+            block.append(line)
+    return found
+
+
+def table_problems(text: str) -> list[str]:
+    """What is wrong with each table: a header row, then a delimiter row of as many cells, then
+    body rows of as many cells, every row between a leading and a trailing ``|``."""
+    problems = []
+    for first, rows in tables(text):
+        where = f"the table at line {first}"
+        if any(not (r.strip().startswith("|") and r.strip().endswith("|")) for r in rows):
+            problems.append(f"{where}: a row does not start and end with |")
+            continue
+        if len(rows) < 2 or is_delimiter(rows[0]) or not is_delimiter(rows[1]):
+            problems.append(f"{where}: it needs a header row and then a delimiter row")
+            continue
+        width = cells(rows[0])
+        for offset, row in enumerate(rows[1:], start=1):
+            if offset > 1 and is_delimiter(row):
+                problems.append(f"{where}: a second delimiter row at line {first + offset}")
+            elif cells(row) != width:
+                problems.append(f"{where}: line {first + offset} has {cells(row)} cells, the header {width}")
+    return problems
+
+
+@pytest.mark.parametrize("page", TABLE_PAGES, ids=lambda p: p.name)
+def test_every_table_is_well_formed(page):
+    assert table_problems(page.read_text()) == []
+
+
+def test_the_pages_have_tables():
+    assert len(tables((REPO / "BENCHMARKS.md").read_text())) >= 10
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("| a | b |\n|---|--:|\n| 1 | 2 |\n", None),
+    ("| a | `x \\| y` |\n|---|---|\n| 1 | 2 |\n", None),  # an escaped pipe is not a separator
+    ("```\n| not | a table\n```\n", None),  # inside code
+    ("Text.\n\n---\n\nHeading\n-------\n", None),  # a rule and a heading's underline
+    ("| a | b |\n|---|---|\n| 1 | 2 | 3 |\n", "line 3 has 3 cells, the header 2"),
+    ("| a | b |\n|---|---|---|\n| 1 | 2 |\n", "line 2 has 3 cells, the header 2"),
+    ("| a | b |\n| 1 | 2 |\n", "header row and then a delimiter row"),
+    ("Text.\n\n---------|---:|\n| x | 1 |\n", "does not start and end with |"),  # the stray fragment
+    ("|---|---|\n| 1 | 2 |\n", "header row and then a delimiter row"),
+    ("| a | b |\n|---|---|\n| 1 | 2 |\n|---|---|\n", "a second delimiter row at line 4"),
+    ("| a | `x | y` |\n|---|---|\n", "line 2 has 2 cells, the header 3"),  # GitHub splits in code
+])
+def test_table_check_finds_each_problem(text, problem):
+    problems = table_problems(text)
+    if problem is None:
+        assert problems == []
+    else:
+        assert len(problems) == 1 and problem in problems[0], problems
