@@ -1,31 +1,67 @@
 """The SymPy and CasADi spellings of an objective generate identical code."""
 from __future__ import annotations
 
+import ast
+import hashlib
 import textwrap
 
+import casadi as ca
 import pytest
 
 from cbfgen.codegen import generate
 from cbfgen.derive import derive
-from cbfgen.dsl import Scenario
 from cbfgen.loader import load_objective_file
 from conftest import OBJECTIVES
 
 
-def _generate(path):
+def _generate(path, source_sha256=None):
     loaded = load_objective_file(str(path))
-    return [generate(derive(o), source=path.name, source_sha256=loaded.sha256) for o in loaded.objectives]
+    files = [generate(derive(o), source=path.name, source_sha256=source_sha256 or loaded.sha256)
+             for o in loaded.objectives]
+    return loaded, files
+
+
+def _with_symbols(source: str, symbols: str) -> str:
+    """The objective file with ``symbols=<symbols>`` passed to every ``Scenario(...)`` it calls
+    (a file that already chooses its spelling is refused, so no call is left out)."""
+    tree = ast.parse(source)
+    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)
+             and isinstance(node.func, ast.Name) and node.func.id == "Scenario"]
+    assert calls, "the file makes no Scenario"
+    for call in calls:
+        assert all(k.arg != "symbols" for k in call.keywords), "the file chooses its own spelling"
+        call.keywords.append(ast.keyword(arg="symbols", value=ast.Constant(symbols)))
+    return ast.unparse(tree)
+
+
+def _spelling_used(loaded) -> set[str]:
+    """The front end each scenario of a loaded file really used: CasADi when its handles made SX
+    symbols (and it holds them), SymPy when they made none."""
+    used = set()
+    for scenario in loaded.scenarios:
+        assert scenario.spelling in ("sympy", "casadi")
+        made_sx = bool(scenario._sx_cache) and all(isinstance(s, ca.SX) for s in scenario._sx_cache.values())
+        assert made_sx == (scenario.spelling == "casadi"), scenario.name
+        used.add(scenario.spelling)
+    return used
 
 
 @pytest.mark.parametrize("path", OBJECTIVES, ids=lambda p: p.stem)
-def test_every_objective_in_casadi_spelling_generates_the_same_code(path, monkeypatch):
-    """The objective files use only handle arithmetic, so they run in either spelling."""
-    sympy_files = _generate(path)
-    defaults = list(Scenario.__init__.__defaults__)
-    defaults[-1] = "casadi"  # symbols=
-    monkeypatch.setattr(Scenario.__init__, "__defaults__", tuple(defaults))
-    casadi_files = _generate(path)
-    assert casadi_files == sympy_files
+def test_every_objective_in_casadi_spelling_generates_the_same_code(path, tmp_path):
+    """The objective files use only handle arithmetic, so they run in either spelling: each is
+    built once with ``symbols="sympy"`` and once with ``symbols="casadi"``, by an explicit
+    argument, and the generated files (for the original file's hash) are the same."""
+    source = path.read_text()
+    sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
+    results = {}
+    for symbols in ("sympy", "casadi"):
+        (tmp_path / symbols).mkdir()
+        spelled = tmp_path / symbols / path.name
+        spelled.write_text(_with_symbols(source, symbols))
+        loaded, files = _generate(spelled, source_sha256=sha256)
+        assert _spelling_used(loaded) == {symbols}
+        results[symbols] = files
+    assert results["casadi"] == results["sympy"]
 
 
 SYMPY_SOURCE = """
@@ -53,6 +89,7 @@ def test_explicit_casadi_file_matches_sympy_file(tmp_path):
     a, b = tmp_path / "a.py", tmp_path / "b.py"
     a.write_text(textwrap.dedent(SYMPY_SOURCE))
     b.write_text(textwrap.dedent(casadi_source))
-    (files_a,), (files_b,) = _generate(a), _generate(b)
+    (loaded_a, (files_a,)), (loaded_b, (files_b,)) = _generate(a), _generate(b)
+    assert _spelling_used(loaded_a) == {"sympy"} and _spelling_used(loaded_b) == {"casadi"}
     for name in ("spelling.c", "spelling.h", "spelling.py"):
         assert files_a[name] == files_b[name], name

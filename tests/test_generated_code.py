@@ -6,8 +6,10 @@ import subprocess
 
 import numpy as np
 import pytest
+import sympy
 
 from cbfgen.build import C_FLAGS, CompiledObjective, StateError
+from cbfgen.model import real_symbol
 from conftest import GENERATED, OBJECTIVES, random_states, random_theta
 
 NAMES = [p.stem for p in OBJECTIVES]
@@ -37,6 +39,22 @@ def test_c_and_python_agree_on_random_states(name, generated_copy, rng):
         np.testing.assert_allclose(c.psi(X[k], theta), py.psi(X[k], theta), rtol=1e-12, atol=1e-12)
 
 
+def _exact_outputs_overflow(name, manifest, x) -> bool:
+    """Whether some entry of A(x) or b(x) at the default θ, evaluated from the derivation in
+    60-digit arithmetic (no double rounding, no intermediate overflow), is beyond DBL_MAX."""
+    from cbfgen.derive import derive
+    from cbfgen.loader import load_objective_file
+
+    (objective,) = load_objective_file(str(OBJECTIVES[NAMES.index(name)])).objectives
+    derivation = derive(objective)
+    point = {real_symbol(n): sympy.Float(float(v), 60) for n, v in zip(manifest["state"], x)}
+    point |= {real_symbol(q["name"]): sympy.Float(float(q["default"]), 60) for q in manifest["params"]}
+    entries = [e for row in derivation.A_matrix() for e in row] + derivation.b_vector()
+    values = [sympy.N(e.xreplace(point), 60) for e in entries]
+    assert all(v.is_real for v in values), values
+    return max(abs(v) for v in values) > sympy.Float(np.finfo(float).max, 60)
+
+
 def _first_follower(manifest):
     return next(c for c in manifest["cars"] if c["kind"] == "human" and c["leader"] is not None)
 
@@ -62,11 +80,11 @@ def test_adversarial_states_give_status_codes(name, generated_copy, rng):
         assert err.value.code == -1
     y = x.copy()
     y[1], y[2] = 1.7e308, 1.7e308  # finite entries whose sum overflows: not "non-finite"
+    assert _exact_outputs_overflow(name, m, y)  # so the finite state must give ERR_RESULT
     for backend in (c, py):
-        try:
+        with pytest.raises(StateError) as err:
             backend.qp_setup(y)
-        except StateError as exc:
-            assert exc.code in (-2, -3)
+        assert err.value.code == -3
     human = _first_follower(m)
     y = x.copy()
     i, j = m["state"].index(f"p_{human['name']}"), m["state"].index(f"p_{human['leader']}")
