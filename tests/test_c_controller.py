@@ -7,7 +7,12 @@ that the relaxed objective is dominated by ρ‖s‖² (≥ 2.5e9) and even the 
 (cbfgen.qp: interior point, then the exact active set) carries rounding of order ρ·s·ε, about
 1e-6 at s = 100; on those states the C solution is checked against a third solver, cvxopt at
 1e-12 tolerances: it must cost no more than cvxopt's (the optimum is unique, so a solution that
-costs no more is at least as good).
+costs no more is at least as good). Every objective must have THIRD_SOLVER_CASES such states
+checked against cvxopt (a test dependency: without it the test fails). On many of them cvxopt
+stops with status "unknown" (its 1e-12 feasibility tolerance is not reached on slacks of order
+1e4); its point, clipped to the box, is still a feasible u whose cost bounds the optimum from
+above, so the check holds either way and is tight where cvxopt reports "optimal" (at least
+THIRD_SOLVER_OPTIMAL of them).
 """
 from __future__ import annotations
 
@@ -22,11 +27,23 @@ from conftest import OBJECTIVES, random_states
 STATES = 10_000
 TOL = 1e-6
 CLARABEL_ACCURATE_SLACK = 50.0
+THIRD_SOLVER_CASES = 60  # large-slack relaxed QPs checked against cvxopt, per objective
+THIRD_SOLVER_OPTIMAL = 5  # of which cvxopt solved at least this many to "optimal" (9 to 38 do)
+
+
+def _cvxopt():
+    try:
+        import cvxopt.solvers
+    except ImportError:
+        pytest.fail("cvxopt is a test dependency (pyproject.toml [test]): pip install -e '.[test]'")
+    return cvxopt
 
 
 def _cvxopt_relaxed(A, b, lo, hi, u_nom):
-    """The relaxed QP by cvxopt, in the slack σ = √ρ s (Hessian 2I); None if cvxopt fails."""
-    from cvxopt import matrix, solvers
+    """The relaxed QP by cvxopt, in the slack σ = √ρ s (Hessian 2I): (u, status) when cvxopt
+    ends "optimal" or "unknown" (its last iterate), None if it fails."""
+    cvxopt = _cvxopt()
+    matrix, solvers = cvxopt.matrix, cvxopt.solvers
 
     solvers.options.update(show_progress=False, abstol=1e-12, reltol=1e-12, feastol=1e-12, maxiters=500)
     nc, nu = A.shape
@@ -40,7 +57,9 @@ def _cvxopt_relaxed(A, b, lo, hi, u_nom):
         solution = solvers.qp(matrix(P), matrix(q), matrix(G), matrix(h))
     except (ValueError, ArithmeticError):
         return None
-    return np.array(solution["x"]).ravel()[:nu] if solution["status"] == "optimal" else None
+    if solution["status"] not in ("optimal", "unknown") or solution["x"] is None:
+        return None
+    return np.array(solution["x"]).ravel()[:nu], solution["status"]
 
 
 def _relaxed_cost(u, A, b, u_nom):
@@ -50,6 +69,7 @@ def _relaxed_cost(u, A, b, u_nom):
 
 @pytest.mark.parametrize("path", OBJECTIVES, ids=lambda p: p.stem)
 def test_c_solver_equals_clarabel(path, generated_copy, rng):
+    _cvxopt()  # before the long loop: its branch must be able to run
     c = CompiledObjective(generated_copy(path.stem), "c")
     m = c.manifest
     qp = CbfQp(c.nu, c.nc, Limits(**m["limits"]), m["dt"])
@@ -59,7 +79,8 @@ def test_c_solver_equals_clarabel(path, generated_copy, rng):
     U_nom = np.where(rng.random((STATES, 1)) < 0.5, rng.uniform(-4.0, 2.0, (STATES, c.nu)), 0.0)
     U, status = c.control_batch(X, U_nom=U_nom)
     assert (status >= 0).all()
-    seen = {"hard": 0, "relaxed": 0, "bound active": 0, "bound inactive": 0, "third solver": 0}
+    seen = {"hard": 0, "relaxed": 0, "bound active": 0, "bound inactive": 0, "third solver": 0,
+            "third solver optimal": 0, "third solver failed": 0}
     for k in range(STATES):
         A, b = c.qp_setup(X[k])
         ref = qp.solve(A, b, X[k, speed], U_nom[k])
@@ -73,10 +94,13 @@ def test_c_solver_equals_clarabel(path, generated_copy, rng):
             seen["relaxed"] += 1
             assert np.abs(U[k] - ref.u).max() <= TOL, (k, U[k], ref.u, ref.max_slack)
         elif status[k] != 0 and ref.mode != "hard":
-            if seen["third solver"] < 60:  # the large-slack relaxed QPs: against cvxopt
+            if seen["third solver"] < THIRD_SOLVER_CASES:  # the large-slack relaxed QPs: against cvxopt
                 other = _cvxopt_relaxed(A, b, lo, hi, U_nom[k])
+                seen["third solver failed"] += other is None
                 if other is not None:
+                    other, how = other
                     seen["third solver"] += 1
+                    seen["third solver optimal"] += how == "optimal"
                     # Within the box, the C solution's cost (with the best slack for its u) is
                     # no higher than cvxopt's: it is at least as close to the unique optimum.
                     assert (lo - 1e-12 <= U[k]).all() and (U[k] <= hi + 1e-12).all()
@@ -86,6 +110,9 @@ def test_c_solver_equals_clarabel(path, generated_copy, rng):
             violation = np.maximum(b - A @ (U[k] if status[k] == 0 else ref.u), 0.0).max()
             assert violation <= 1e-6 * (1.0 + np.abs(b).max()), (k, status[k], ref.mode, violation)
     assert seen["hard"] >= 100 and seen["relaxed"] >= 20, seen
+    # cvxopt's own failures (a singular KKT system, ...) are skipped and counted in the message
+    assert seen["third solver"] == THIRD_SOLVER_CASES, str(seen)
+    assert seen["third solver optimal"] >= THIRD_SOLVER_OPTIMAL, str(seen)
     assert seen["bound active"] >= 100 and seen["bound inactive"] >= 100, seen
 
 
