@@ -370,6 +370,14 @@ class CompiledObjective:
             if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != size:
                 raise ValueError(f"{name} must be a C-contiguous float64 array of {size} entries")
 
+    def psi_address(self) -> int | None:
+        """The address of the generated C ``<name>_psi`` (for a caller in C, such as the
+        simulator core), or None with the Python backend."""
+        if self.backend != "c":
+            return None
+        self._need("qp_setup")
+        return ctypes.cast(getattr(self._lib, f"{self.name}_psi"), ctypes.c_void_p).value
+
     def bind(self, x: np.ndarray, theta: np.ndarray, A: np.ndarray, b: np.ndarray, psi: np.ndarray):
         """Two zero-argument callables, ``setup()`` and ``values()``, that evaluate A, b and ψ
         at the current contents of ``x`` and ``theta`` into the given arrays and return the

@@ -72,30 +72,46 @@ class BatchRun:
         log = self.log
         traffic.bind_run(self.robots, self.noise_cars, self.X, self.policy.u, {"p": log.p, "v": log.v, "a": log.a, "lane": log.lane,
                                                                  "f": log.f})
+        # ψ in the core (one call for every trial) with the generated C code; else here.
+        self._holds = np.zeros(self.B, dtype=np.intc)
+        self._core_psi = generated == "c"
+        if self._core_psi:
+            traffic.bind_psi(nc, log.psi, log.met, self._holds)
         self.controller_s = np.zeros(self.B)
         self.engine_s = 0.0
 
     # -- the loop -------------------------------------------------------------------------------
     def start(self) -> None:
         self.traffic.observe()
-        for b, controller in enumerate(self.controllers):
-            controller.update_topology(self.worlds[b], self.traffic.leader[b])
-            if self.models:
-                self.models[b].update_topology(self.traffic.leader[b], 0, 0.0)
-        self._record(0, 0.0)
+        for b in range(self.B):
+            self._new_topology(b, 0, 0.0)
+        self.traffic.record(0)  # p, v, a, lane into the logs, and X
+        self._check(0, 0.0)
 
-    def _record(self, k: int, t: float) -> None:
-        traffic, log = self.traffic, self.log
-        traffic.record(k)  # p, v, a, lane into the logs, and X
-        psi = log.psi[k]
-        for b, controller in enumerate(self.controllers):
-            psi[b] = controller.psi()
-        if self.B == 1:  # the common single run, without the array checks
-            if log.met[0] or not (psi[0] >= 0.0).all():
+    def _new_topology(self, b: int, k: int, t: float) -> None:
+        """Trial b's leaders changed (or the run starts): its derivation for them."""
+        controller = self.controllers[b]
+        controller.update_topology(self.worlds[b], self.traffic.leader[b])
+        if self._core_psi:
+            self.traffic.set_psi(b, controller.psi_address(), controller.theta)
+        if self.models:
+            self.models[b].update_topology(self.traffic.leader[b], k, t)
+
+    def _check(self, k: int, t: float, holding: int = -1) -> None:
+        """ψ at the state of row k (recorded; ``holding`` ≥ 0: the core's :meth:`Traffic.check`
+        count, already done), and whether the objective is now met."""
+        log = self.log
+        if self._core_psi:
+            if holding < 0:
+                holding = self.traffic.check(k)
+            if not holding:
                 return
-            holds = (0,)
+            holds = np.flatnonzero(self._holds)
         else:
-            holds = np.flatnonzero((psi >= 0.0).all(axis=1) & ~log.met)
+            psi = log.psi[k]
+            for b, controller in enumerate(self.controllers):
+                psi[b] = controller.psi()
+            holds = np.flatnonzero((psi >= 0.0).all(axis=1) & (log.met == 0))
         for b in holds:
             if self.logs[b].holds(self.worlds[b], t):
                 log.met[b] = True
@@ -106,52 +122,59 @@ class BatchRun:
     def step(self, k: int) -> None:
         """Step k: every car decides on the state at t = k Δt, then the world steps."""
         traffic, dt, t = self.traffic, self.dt, k * self.dt
-        humans = self.humans
-        # Phase 1: every car decides on the state at t.
-        f = traffic.human_idm()
-        if self.models:  # every other model, from its generated code (on the state in X)
+        builtin = self.engine.name == "builtin"
+        # Phase 1: every car decides on the state at t: the IDM humans and the lane-change
+        # rule in the core, every other model from its generated code (on the state in X),
+        # the robots by their policy.
+        decided = traffic.tick_decide(t, self.engine.rule_lane_changes)
+        if self.models:
+            f = traffic.f
             for b, models in enumerate(self.models):
                 f[b, models.cars] = models.accelerations(k, t)
-        decided = self.engine.rule_lane_changes and traffic.decide(t)
-        self.nominal.new_step()
         self._robots(k)
         # humans' f (+ noise: (B, humans [+ background]) of this step), robots' u, background 0
-        traffic.compose(k, None if self.noise_rows is None else self.noise_rows.address(k))
+        noise = None if self.noise_rows is None else self.noise_rows.address(k)
         # Phase 2: the world steps (the lane changes decided at t apply in car order, each
         # re-checked, DESIGN §2, then the motion; with SUMO, SUMO drives the humans).
         tic = time.perf_counter()
-        if self.engine.name == "builtin":
-            if decided and traffic.apply(t + dt):
+        if builtin:  # compose, lane changes, motion, leaders, collisions and the log: one call
+            changes, bad, topology, events, holding = traffic.tick_step(k, noise, t + dt, decided)
+            if changes:
                 self._lane_changes(t + dt)
-            bad = traffic.integrate()
         else:
-            world = self.worlds[0]
-            proposal = traffic.proposal[0]
-            proposals = [(int(i), int(proposal[i])) for i in np.flatnonzero(proposal)] if decided else []
-            human_noise = None if self.noise_rows is None else self.noise_rows.row(k)[0, :humans.size]
-            self.logs[0].events.extend(self.engine.step(world, traffic.acc[0], proposals, t, dt, human_noise))
-            bad = int(not np.isfinite(traffic.p.sum() + traffic.v.sum()))
+            traffic.compose(k, noise)
+            bad, topology, events = self._engine_step(k, t, decided)
+            holding = -1
         self.engine_s += time.perf_counter() - tic
-        if traffic.observe():  # a lane change, or cars passing through: the new derivation
+        if topology:  # a lane change, or cars passing through: the new derivation
             for b in np.flatnonzero(traffic.topology):
-                self.controllers[b].update_topology(self.worlds[b], traffic.leader[b])
-                if self.models:
-                    self.models[b].update_topology(traffic.leader[b], k + 1, t + dt)
+                self._new_topology(b, k + 1, t + dt)
         if bad:
             self._non_finite(k + 1, t + dt)
-        if traffic.events:
+        if events:
             for b in np.flatnonzero(traffic.n_new):
                 self.logs[b].collided(self.worlds[b], t + dt)
-        self._record(k + 1, t + dt)
+        self._check(k + 1, t + dt, holding)
+
+    def _engine_step(self, k: int, t: float, decided: int) -> tuple[int, int, int]:
+        """Phase 2 on an engine other than the built-in one (B = 1); as :meth:`Traffic.tick_step`
+        (bad cars, trials whose leaders changed, new touching pairs), the state recorded."""
+        traffic, world, humans = self.traffic, self.worlds[0], self.humans
+        proposal = traffic.proposal[0]
+        proposals = [(int(i), int(proposal[i])) for i in np.flatnonzero(proposal)] if decided else []
+        human_noise = None if self.noise_rows is None else self.noise_rows.row(k)[0, :humans.size]
+        self.logs[0].events.extend(self.engine.step(world, traffic.acc[0], proposals, t, self.dt, human_noise))
+        bad = int(not np.isfinite(traffic.p.sum() + traffic.v.sum()))
+        topology = traffic.observe()
+        traffic.record(k + 1)
+        return bad, topology, traffic.events
 
     def _robots(self, k: int) -> None:
         """The robots' u (B, R) of every trial, into the policy's buffer and the log: planned,
         or the QP (grouped by topology for the C QP)."""
         u, mode, needs_qp = self.policy.plan()
-        if needs_qp is self.policy._every:
-            self._qp(self._all, u, mode)
-        elif needs_qp.any():
-            self._qp(np.flatnonzero(needs_qp), u, mode)
+        if needs_qp is not None:
+            self._qp(self._all if needs_qp is self.policy.every else np.flatnonzero(needs_qp), u, mode)
         self.log.u[k], self.log.mode[k] = u, mode
 
     def _qp(self, trials: np.ndarray, u: np.ndarray, mode: np.ndarray) -> None:

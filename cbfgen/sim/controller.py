@@ -153,6 +153,14 @@ class CbfController:
             return None
         return self.qp.solve(self._A2, self.b, v_robots, u_nom, finite=True)  # checked in C
 
+    def psi_address(self) -> int | None:
+        """The generated C ``<name>_psi`` that :meth:`psi` evaluates now (0 when none can be;
+        None with the Python backend): what the simulator core calls for this trial."""
+        if self.backend != "c":
+            return None
+        entry = self.current if self._values else (self._base[0] if self._base else None)
+        return entry.psi_address() if entry is not None else 0
+
     def psi(self) -> np.ndarray:
         """ψ at the loaded state (with the current topology's models; NaN where it cannot be
         evaluated). Without a usable topology, ψ of the declared one is used."""

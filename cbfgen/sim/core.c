@@ -15,6 +15,7 @@
  */
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
 
 #define CBF_ROBOT 0
 #define CBF_HUMAN 1
@@ -59,7 +60,29 @@ typedef struct {
     double *x;           /* (B, 3N): the generated code's state vector */
     const double *u;     /* (B, R): the robots' accelerations of the step */
     double *log_p, *log_v, *log_a, *log_lane, *log_f; /* (steps + 1, B, N) */
+    int n_jobs;          /* IDM of chosen cars that every cbf_tick_decide computes (the robots' */
+    const struct cbf_idm_job *jobs; /* nominal drivers): n_jobs of them, NULL when none */
+    /* for cbf_check: each trial's generated <name>_psi (its current topology's); psi_fn NULL when
+     * the caller evaluates psi itself (the Python backend) */
+    int nc;                       /* constraints */
+    const uintptr_t *psi_fn;      /* (B): addresses of int fn(const double *x, const double *theta, double *psi) */
+    const uintptr_t *psi_theta;   /* (B): addresses of each trial's theta */
+    double *log_psi;              /* (steps + 1, B, nc) */
+    const int *met;               /* (B): 1 once the trial's objective was met (no more checks) */
+    int *holds;                   /* (B): 1 when not met and every psi >= 0 at the last check */
 } cbf_world;
+
+typedef int (*cbf_psi_function)(const double *x, const double *theta, double *psi);
+
+/* IDM for M chosen cars per trial with their own parameters ((B, M) arrays; cars[b * M + m] is
+ * the car, -1 to skip), behind their leaders, clipped to [lo, hi], into out (B, M). */
+typedef struct cbf_idm_job {
+    int M;
+    const int *cars;
+    const double *v0, *T, *s0, *a_max, *root;
+    double delta, lo, hi;
+    double *out;
+} cbf_idm_job;
 
 static int cbf_before(const cbf_world *w, const double *p, const int *lane, const int *kind, int i, int j) {
     /* Does car i sort before car j: lane ascending, position descending, index ascending. */
@@ -268,24 +291,28 @@ void cbf_human_idm(cbf_world *w) {
     }
 }
 
-/* IDM for M chosen cars per trial with their own parameters ((B, M) arrays; cars[b * M + m] is
- * the car, -1 to skip), behind their leaders: the robots' nominal driver. */
-void cbf_idm_cars(const cbf_world *w, int M, const int *cars, const double *v0, const double *T,
-                  const double *s0, const double *a_max, const double *root, double delta, double *out) {
-    const int N = w->N;
+/* One cbf_idm_job on the leaders of the last cbf_observe (NaN stays NaN when clipping): the
+ * robots' nominal driver within their limits. */
+void cbf_idm_cars(const cbf_world *w, const cbf_idm_job *job) {
+    const int N = w->N, M = job->M;
     int b, m;
     for (b = 0; b < w->B; ++b) {
         const size_t o = (size_t)b * N;
         for (m = 0; m < M; ++m) {
             const size_t e = (size_t)b * M + m;
-            const int i = cars[e];
+            const int i = job->cars[e];
             int j;
+            double value;
             if (i < 0) {
                 continue;
             }
             j = w->leader[o + i];
-            out[e] = cbf_idm_value(w->v[o + i], v0[e], T[e], s0[e], a_max[e], root[e], delta, j >= 0,
-                                   j >= 0 ? w->p[o + j] - w->p[o + i] - w->ell : 0.0, j >= 0 ? w->v[o + j] : 0.0);
+            value = cbf_idm_value(w->v[o + i], job->v0[e], job->T[e], job->s0[e], job->a_max[e], job->root[e],
+                                  job->delta, j >= 0, j >= 0 ? w->p[o + j] - w->p[o + i] - w->ell : 0.0,
+                                  j >= 0 ? w->v[o + j] : 0.0);
+            /* comparisons, not fmin/fmax, so that NaN passes through as in numpy's clip */
+            value = value < job->lo ? job->lo : value;
+            job->out[e] = value > job->hi ? job->hi : value;
         }
     }
 }
@@ -464,4 +491,59 @@ void cbf_record(cbf_world *w, int k) {
         w->log_lane[row + e] = (double)w->lane[e];
     }
     cbf_state_vector(w, w->x);
+}
+
+/* psi of every trial at the state of row k (x filled by cbf_record) into the log, NaN where its
+ * code cannot evaluate the state; holds[b] = 1 where the trial is not yet met and every psi >= 0.
+ * Returns the number of such trials (-1 when psi_fn is not bound). */
+int cbf_check(cbf_world *w, int k) {
+    const int nc = w->nc;
+    int b, i, count = 0;
+    if (w->psi_fn == NULL) {
+        return -1;
+    }
+    for (b = 0; b < w->B; ++b) {
+        double *psi = w->log_psi + ((size_t)k * w->B + b) * nc;
+        const cbf_psi_function fn = (cbf_psi_function)w->psi_fn[b];
+        int ok = fn != NULL && fn(w->x + (size_t)b * 3 * w->N, (const double *)w->psi_theta[b], psi) == 0;
+        if (!ok) {
+            for (i = 0; i < nc; ++i) {
+                psi[i] = NAN;
+            }
+        }
+        for (i = 0; ok && i < nc; ++i) {
+            ok = psi[i] >= 0.0;
+        }
+        w->holds[b] = ok && !w->met[b];
+        count += w->holds[b];
+    }
+    return count;
+}
+
+/* Phase 1 of step k for the core's part, in one call: f of the IDM humans on the state at t, the
+ * IDM jobs of the world (the robots' nominal drivers) and, when decide is set, the humans' lane-change proposals (returns their number, else 0). The
+ * caller then fills f of the other humans and the robots' u. */
+int cbf_tick_decide(cbf_world *w, double t, int decide) {
+    int j;
+    cbf_human_idm(w);
+    for (j = 0; j < w->n_jobs; ++j) {
+        cbf_idm_cars(w, &w->jobs[j]);
+    }
+    return decide ? cbf_decide(w, t) : 0;
+}
+
+/* Phase 2 of step k for the built-in engine, in one call: compose the accelerations (with the
+ * noise at `noise`, or none), apply the proposals at t_next when `apply` is set, move, observe
+ * the new state and record it as row k + 1. out[0]: lane changes applied, out[1]: cars whose
+ * state is not finite, out[2]: trials whose leaders changed, out[3]: new touching pairs. With
+ * check set (and the leaders unchanged, so that every trial's psi_fn is still its topology's),
+ * also cbf_check of row k + 1 into out[4]; otherwise out[4] = -1 and the caller checks. */
+void cbf_tick_step(cbf_world *w, int k, const double *noise, double t_next, int apply, int check, int *out) {
+    cbf_compose(w, k, noise);
+    out[0] = apply ? cbf_apply(w, t_next) : 0;
+    out[1] = cbf_integrate(w);
+    out[2] = cbf_observe(w);
+    out[3] = w->events;
+    cbf_record(w, k + 1);
+    out[4] = check && out[2] == 0 && out[1] == 0 ? cbf_check(w, k + 1) : -1;
 }

@@ -38,8 +38,18 @@ _FIELDS = [("B", ctypes.c_int), ("N", ctypes.c_int), ("lanes", ctypes.c_int), ("
            ("log_p", _dbl), ("log_v", _dbl), ("log_a", _dbl), ("log_lane", _dbl), ("log_f", _dbl)]
 
 
+class _IdmJob(ctypes.Structure):
+    """cbf_idm_job of core.c."""
+
+    _fields_ = [("M", ctypes.c_int), ("cars", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
+                ("root", _dbl), ("delta", ctypes.c_double), ("lo", ctypes.c_double), ("hi", ctypes.c_double),
+                ("out", _dbl)]
+
+
 class _World(ctypes.Structure):
-    _fields_ = _FIELDS
+    _fields_ = _FIELDS + [("n_jobs", ctypes.c_int), ("jobs", ctypes.POINTER(_IdmJob)), ("nc", ctypes.c_int),
+                          ("psi_fn", ctypes.POINTER(ctypes.c_size_t)), ("psi_theta", ctypes.POINTER(ctypes.c_size_t)),
+                          ("log_psi", _dbl), ("met", _int), ("holds", _int)]
 
 
 def core_library(cache_dir=None) -> ctypes.CDLL:
@@ -63,8 +73,11 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
                             ("cbf_state_vector", [ref, _dbl], None),
                             ("cbf_compose", [ref, ctypes.c_int, ctypes.c_void_p], None),
                             ("cbf_record", [ref, ctypes.c_int], None),
-                            ("cbf_idm_cars", [ref, ctypes.c_int, _int, _dbl, _dbl, _dbl, _dbl, _dbl,
-                                              ctypes.c_double, _dbl], None),
+                            ("cbf_idm_cars", [ref, ctypes.POINTER(_IdmJob)], None),
+                            ("cbf_tick_decide", [ref, ctypes.c_double, ctypes.c_int], ctypes.c_int),
+                            ("cbf_tick_step", [ref, ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_int,
+                                               ctypes.c_int, _int], None),
+                            ("cbf_check", [ref, ctypes.c_int], ctypes.c_int),
                             ("cbf_idm_scalar", [ctypes.c_double] * 7 + [ctypes.c_int, ctypes.c_double,
                                                                           ctypes.c_double], ctypes.c_double),
                             ("cbf_idm_array", [ctypes.c_int, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl, ctypes.c_double,
@@ -162,6 +175,10 @@ class Traffic:
         self.new_pairs = np.zeros(shape, dtype=i32)
         self.n_new = np.zeros(self.B, dtype=i32)
         self._scratch = np.zeros(shape, dtype=i32)
+        self._jobs: list = []  # idm_each_step's, computed by every tick_decide
+        self._psi = None  # bind_psi's arrays
+        self._tick_out = np.zeros(5, dtype=i32)
+        self._tick_out_ptr = _ptr(self._tick_out)
         self.incentive = bool(incentive)
         self.lane_change_interval_s = float(lane_change_interval_s)
         self.prepare()
@@ -191,6 +208,8 @@ class Traffic:
         self._ref = ctypes.byref(s)
         if getattr(self, "_run", None) is not None:
             self.bind_run(*self._run)
+        self._bind_jobs()
+        self._bind_psi()
 
     # -- the tick ------------------------------------------------------------------------------
     def observe(self) -> int:
@@ -222,32 +241,55 @@ class Traffic:
         the state vector of the generated code."""
         self._lib.cbf_state_vector(self._ref, _ptr(x))
 
-    def idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0) -> np.ndarray:
+    def idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
+                 clip: tuple[float, float] = (-np.inf, np.inf)) -> np.ndarray:
         """IDM of the cars ``cars`` ((B, M), −1 to skip) with (B, M) parameters, behind their
-        leaders (the robots' nominal driver)."""
-        return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta)()
+        leaders, clipped to ``clip`` (the robots' nominal driver within their limits)."""
+        return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta, clip)()
 
-    def bind_idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0):
+    def bind_idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
+                      clip: tuple[float, float] = (-np.inf, np.inf)):
         """:meth:`idm_cars` as a zero-argument callable that returns its (B, M) output array,
         the arguments converted once. ``v0`` may be a (B, M) float64 array that the caller
         changes in place between calls (a desired speed that changes during a run)."""
+        job, keep = self._idm_job(cars, v0, T, s0, a_max, b_max, delta, clip)
+        fn, ref, job_ref, out = self._lib.cbf_idm_cars, self._ref, ctypes.byref(job), keep[-1]
+
+        def idm() -> np.ndarray:
+            fn(ref, job_ref)
+            return out
+
+        idm.keep = (job, keep)  # alive as long as the callable
+        return idm
+
+    def idm_each_step(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
+                      clip: tuple[float, float] = (-np.inf, np.inf)) -> np.ndarray:
+        """The (B, M) array of :meth:`idm_cars` that every :meth:`tick_decide` refreshes on the
+        state at its t (the robots' nominal drivers, at no cost per step from Python)."""
+        job, keep = self._idm_job(cars, v0, T, s0, a_max, b_max, delta, clip)
+        self._jobs.append((job, keep))
+        self._bind_jobs()
+        return keep[-1]
+
+    def _idm_job(self, cars, v0, T, s0, a_max, b_max, delta, clip):
         cars = np.ascontiguousarray(cars, dtype=np.intc)
         shape = cars.shape
         v0 = v0 if isinstance(v0, np.ndarray) and v0.shape == shape and v0.dtype == np.float64 \
             and v0.flags.c_contiguous else np.ascontiguousarray(np.broadcast_to(v0, shape), dtype=float)
-        args = [v0] + [np.ascontiguousarray(np.broadcast_to(x, shape), dtype=float) for x in (T, s0, a_max)]
+        T, s0, a_max = (np.ascontiguousarray(np.broadcast_to(x, shape), dtype=float) for x in (T, s0, a_max))
         root = np.ascontiguousarray(np.broadcast_to(2.0 * np.sqrt(np.asarray(a_max) * np.asarray(b_max)), shape),
                                     dtype=float)
         out = np.full(shape, np.nan)
-        keep = (cars, args, root, out)  # alive as long as the callable
-        fn, ref, m, pointers = self._lib.cbf_idm_cars, self._ref, shape[1], (_ptr(cars), *(_ptr(x) for x in args),
-                                                                             _ptr(root), float(delta), _ptr(out))
+        keep = (cars, v0, T, s0, a_max, root, out)
+        job = _IdmJob(shape[1], _ptr(cars), _ptr(v0), _ptr(T), _ptr(s0), _ptr(a_max), _ptr(root), float(delta),
+                      float(clip[0]), float(clip[1]), _ptr(out))
+        return job, keep
 
-        def idm() -> np.ndarray:
-            fn(ref, m, *pointers)
-            return keep[3]
-
-        return idm
+    def _bind_jobs(self) -> None:
+        jobs = (_IdmJob * len(self._jobs))(*(job for job, _ in self._jobs)) if self._jobs else None
+        self._job_array = jobs  # alive as long as the struct points at it
+        self._struct.n_jobs = len(self._jobs)
+        self._struct.jobs = ctypes.cast(jobs, ctypes.POINTER(_IdmJob)) if jobs is not None else None
 
     # -- a run's loop ---------------------------------------------------------------------------
     def bind_run(self, robots: np.ndarray, noise_cars: np.ndarray, x: np.ndarray, u: np.ndarray, log: dict) -> None:
@@ -267,6 +309,47 @@ class Traffic:
         bound by :meth:`bind_run`), 0 for background cars, plus the noise at address ``noise``
         ((B, W) float64, or None)."""
         self._lib.cbf_compose(self._ref, k, noise)
+
+    def tick_decide(self, t: float, decide: bool) -> int:
+        """Phase 1 of a step for the core's part, one call: :meth:`human_idm`, then (when
+        ``decide``) :meth:`decide` at t; the number of lane-change proposals."""
+        return self._lib.cbf_tick_decide(self._ref, t, decide)
+
+    def tick_step(self, k: int, noise: int | None, t_next: float, apply: bool) -> list[int]:
+        """Phase 2 of step k on the built-in engine, one call: :meth:`compose`, :meth:`apply`
+        at ``t_next`` (when ``apply``), :meth:`integrate`, :meth:`observe` and :meth:`record`
+        of row k + 1, and :meth:`check` of it when ψ is bound and no leader changed. Returns
+        [lane changes applied, non-finite cars, trials whose leaders changed, new touching
+        pairs, :meth:`check`'s count or −1 when not checked]."""
+        self._lib.cbf_tick_step(self._ref, k, noise, t_next, apply, self._psi is not None, self._tick_out_ptr)
+        return self._tick_out.tolist()
+
+    def bind_psi(self, nc: int, log_psi: np.ndarray, met: np.ndarray, holds: np.ndarray) -> None:
+        """Let :meth:`check` evaluate ψ in the core: ``nc`` constraints, logged into ``log_psi``
+        ((steps + 1, B, nc) float64), with the trials' ``met`` and ``holds`` flags ((B,) intc).
+        Each trial's function is set by :meth:`set_psi` (before the first check)."""
+        fn, theta = np.zeros(self.B, dtype=np.uintp), np.zeros(self.B, dtype=np.uintp)
+        self._psi = (nc, fn, theta, log_psi, met, holds)
+        self._bind_psi()
+
+    def set_psi(self, b: int, function: int, theta: np.ndarray) -> None:
+        """Trial b's ψ: the address of a generated ``<name>_psi`` and its θ array (kept alive
+        by the caller)."""
+        self._psi[1][b], self._psi[2][b] = function, theta.ctypes.data
+
+    def check(self, k: int) -> int:
+        """ψ of every trial at row k (recorded) into the log (NaN where it cannot be
+        evaluated); the ``holds`` flags of :meth:`bind_psi` for the trials not yet met where
+        every ψ ≥ 0. Their number."""
+        return self._lib.cbf_check(self._ref, k)
+
+    def _bind_psi(self) -> None:
+        if self._psi is None:
+            return
+        nc, fn, theta, log_psi, met, holds = self._psi
+        s, size_t = self._struct, ctypes.POINTER(ctypes.c_size_t)
+        s.nc, s.psi_fn, s.psi_theta = nc, fn.ctypes.data_as(size_t), theta.ctypes.data_as(size_t)
+        s.log_psi, s.met, s.holds = _ptr(log_psi), _ptr(met), _ptr(holds)
 
     def record(self, k: int) -> None:
         """Log the state as row k and fill the state vector."""

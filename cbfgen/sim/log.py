@@ -62,4 +62,4 @@ class BatchLog:
         self.psi = np.empty((steps + 1, B, nc))
         self.u = np.empty((steps, B, robots))
         self.mode = np.empty((steps, B), dtype=int)
-        self.met = np.zeros(B, dtype=bool)  # the objective met (no more checks needed)
+        self.met = np.zeros(B, dtype=np.intc)  # 1: the objective met (no more checks; the core reads it)

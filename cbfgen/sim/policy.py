@@ -25,28 +25,26 @@ NORMAL_IDM = IDM.normal()
 
 class NominalDriver:
     """The robots' nominal IDM (normal set) toward their leaders, for every trial of a core,
-    computed at most once per step: at their initial speeds (``"initial"``, what ``after`` and
-    the fallback drive) or at v0 = 35 m/s (``"normal"``, the control and u_nom), clipped to the
-    robots' limits."""
+    computed by the core in every step's phase 1: at their initial speeds (``"initial"``, what
+    ``after`` and the fallback drive) or at v0 = 35 m/s (``"normal"``, the control and u_nom),
+    clipped to the robots' limits."""
 
     def __init__(self, traffic: Traffic, robots: np.ndarray, limits: Limits):
         cars = np.tile(robots, (traffic.B, 1))
         i = NORMAL_IDM
         self.v_initial = traffic.v[:, robots].copy()
-        self._fns = {"initial": traffic.bind_idm_cars(cars, self.v_initial, i.T, i.s0, i.a_max, i.b_max, i.delta),
-                     "normal": traffic.bind_idm_cars(cars, np.full(cars.shape, i.v0), i.T, i.s0, i.a_max, i.b_max,
-                                                     i.delta)}
+        clip = (limits.a_min, limits.a_max)
+        # computed by the core in every step's phase 1 (Traffic.tick_decide), clipped there
+        self._out = {"initial": traffic.idm_each_step(cars, self.v_initial, i.T, i.s0, i.a_max, i.b_max, i.delta,
+                                                      clip),
+                     "normal": traffic.idm_each_step(cars, np.full(cars.shape, i.v0), i.T, i.s0, i.a_max, i.b_max,
+                                                     i.delta, clip)}
         self.limits = limits
-        self._cache: dict[str, np.ndarray] = {}
-
-    def new_step(self) -> None:
-        self._cache.clear()
 
     def get(self, which: str) -> np.ndarray:
-        if which not in self._cache:
-            # np.minimum/np.maximum: np.clip costs several µs on arrays this small
-            self._cache[which] = np.minimum(np.maximum(self._fns[which](), self.limits.a_min), self.limits.a_max)
-        return self._cache[which]
+        """The (B, R) nominal accelerations ``"initial"`` or ``"normal"`` on the state of this
+        step's phase 1."""
+        return self._out[which]
 
 
 class RobotPolicies:
@@ -85,9 +83,11 @@ class RobotPolicies:
         self._zeros = np.zeros((B, robots.size))
         self.u = np.zeros((B, robots.size))  # the step's u (the core reads it from here)
         self._mode = np.zeros(B, dtype=int)
-        none, every = np.zeros(B, dtype=bool), np.ones(B, dtype=bool)
-        self._without = {"idm": (MODE_CODES["nominal"], none), "hold": (MODE_CODES["hold"], none)}
-        self._every = every
+        self._without = {"idm": MODE_CODES["nominal"], "hold": MODE_CODES["hold"]}
+        self._every = np.ones(B, dtype=bool)
+        # Kept up to date by hand_over, so that a step after it costs no array operations.
+        self._needs_qp = np.ones(B, dtype=bool)  # not handed over
+        self._mode_after = np.zeros(B, dtype=int)  # nominal where handed over, 0 elsewhere
         self.handed = 0  # trials handed over so far
 
     def _drive(self, behaviour: str) -> np.ndarray:
@@ -97,20 +97,29 @@ class RobotPolicies:
         """Trial b met its objective at t: its robots drive ``after`` from now on."""
         self.handed_over_at[b] = t
         self.handed += 1
+        self._needs_qp[b] = False
+        self._mode_after[b] = MODE_CODES["nominal"]
 
-    def plan(self) -> tuple[np.ndarray, np.ndarray | int, np.ndarray]:
-        """(u (B, R), mode codes (B,) or one code for all, the trials that need the QP (B,)
-        bool) of this step. u is always :attr:`u`, which the QP fills where it is needed."""
+    def plan(self) -> tuple[np.ndarray, np.ndarray | int, np.ndarray | None]:
+        """(u (B, R), mode codes (B,) or one code for all, the trials that need the QP: (B,)
+        bool, or None for none) of this step. u is always :attr:`u`, which the QP fills where
+        it is needed; all trials need it while none has handed over (the array is
+        :attr:`every`)."""
         if not self.influence:
-            code, none = self._without[self.baseline]
             np.copyto(self.u, self.nominal.get("normal") if self.baseline == "idm" else self._zeros)
-            return self.u, code, none
+            return self.u, self._without[self.baseline], None
         if not self.handed:
             return self.u, self._mode, self._every
-        handed = ~np.isnan(self.handed_over_at)
         np.copyto(self.u, self._drive(self.after))
-        self._mode[:] = np.where(handed, MODE_CODES["nominal"], 0)
-        return self.u, self._mode, ~handed
+        if self.handed == self.B:
+            return self.u, MODE_CODES["nominal"], None
+        np.copyto(self._mode, self._mode_after)
+        return self.u, self._mode, self._needs_qp
+
+    @property
+    def every(self) -> np.ndarray:
+        """The (B,) all-True array :meth:`plan` returns while every trial needs the QP."""
+        return self._every
 
     def u_nom(self) -> np.ndarray | None:
         """The QP's nominal controls (B, R) (J = ‖u − u_nom‖²), or None for J = ‖u‖²."""
