@@ -18,7 +18,7 @@ from .world import ROBOT
 __all__ = ["RobotPolicies", "NominalDriver", "MODE_CODES"]
 
 #: How the robots' controls of a step were obtained (the ``mode`` column of the log).
-MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4}
+MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4, "external": 5}
 #: The robots' nominal driver (DESIGN §7): IDM with the normal parameters.
 NORMAL_IDM = IDM.normal()
 
@@ -73,6 +73,10 @@ class RobotPolicies:
     infeasible, fallbacks : (B,) int arrays
         Steps with the relaxed QP (or a fallback), and steps that fell back.
     max_slack : (B,) array
+    external : (B, R) array or None
+        Controls supplied from outside each step (:mod:`cbfgen.gym`'s actions). When set, they
+        are the QP's u_nom (J = ‖u − external‖², whatever ``cost``) and what a fallback drives;
+        with ``influence=False`` and ``baseline="external"`` the robots drive them as given.
     """
 
     def __init__(self, B: int, robots: np.ndarray, nominal: NominalDriver, cost: str, influence: bool,
@@ -89,8 +93,12 @@ class RobotPolicies:
         self._without = {"idm": (MODE_CODES["nominal"], none), "hold": (MODE_CODES["hold"], none)}
         self._every = every
         self.handed = 0  # trials handed over so far
+        self.external: np.ndarray | None = None
+        self._without["external"] = (MODE_CODES["external"], none)
 
     def _drive(self, behaviour: str) -> np.ndarray:
+        if self.external is not None:  # an action filter falls back to the action itself
+            return self.external
         return self._zeros if behaviour == "hold" else self.nominal.get("initial")
 
     def hand_over(self, b: int, t: float) -> None:
@@ -103,7 +111,8 @@ class RobotPolicies:
         bool) of this step. u is always :attr:`u`, which the QP fills where it is needed."""
         if not self.influence:
             code, none = self._without[self.baseline]
-            np.copyto(self.u, self.nominal.get("normal") if self.baseline == "idm" else self._zeros)
+            np.copyto(self.u, self.nominal.get("normal") if self.baseline == "idm" else
+                      self.external if self.baseline == "external" else self._zeros)
             return self.u, code, none
         if not self.handed:
             return self.u, self._mode, self._every
@@ -114,6 +123,8 @@ class RobotPolicies:
 
     def u_nom(self) -> np.ndarray | None:
         """The QP's nominal controls (B, R) (J = ‖u − u_nom‖²), or None for J = ‖u‖²."""
+        if self.external is not None:
+            return self.external
         return self.nominal.get("normal") if self.cost == "nominal" else None
 
     def from_qp(self, b: int, result: QpResult | None) -> tuple[np.ndarray, int]:

@@ -1,0 +1,141 @@
+"""``cbfgen/Influence-v0``: one scenario as a Gymnasium environment, the CBF QP as an action filter.
+
+The agent chooses the robots' *nominal* accelerations; each step the objective's CBF QP (DESIGN
+§4) is solved with J = ‖u − action‖² at the state the cars decide on, and its u is applied — the
+least change to the action that keeps A(x) u ≥ b(x) and the robots' limits (or, when that is
+infeasible, the relaxed QP's). The world then steps by the simulator's own tick (DESIGN §2).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from .trials import StepResult, Trials, load_scenario
+
+__all__ = ["InfluenceEnv", "default_reward", "spaces_of"]
+
+
+def default_reward(state: np.ndarray, u: np.ndarray, info: dict) -> float:
+    """The negative filter correction −‖u_filter − action‖₂ (0 when the action was safe).
+
+    Parameters
+    ----------
+    state : (3N,) array
+        The state after the step.
+    u : (R,) array
+        The robots' applied accelerations.
+    info : dict
+        The step's info (``info["correction"]``).
+    """
+    return -float(info["correction"])
+
+
+def spaces_of(trials: Trials) -> tuple[spaces.Box, spaces.Box]:
+    """The observation space (the state, unbounded) and the action space (the robots'
+    accelerations within DESIGN §4's limits) of one environment."""
+    observation = spaces.Box(-np.inf, np.inf, shape=(trials.nx,), dtype=np.float64)
+    action = spaces.Box(trials.limits.a_min, trials.limits.a_max, shape=(trials.nu,), dtype=np.float64)
+    return observation, action
+
+
+def step_info(trials: Trials, result: StepResult, action: np.ndarray, b: int) -> dict[str, Any]:
+    """The info of trial b's step."""
+    return {"u": result.u[b], "u_filter": result.u_filter[b], "action": action[b],
+            "correction": float(np.linalg.norm(result.u_filter[b] - action[b])),
+            "filtered": trials.filter, "mode": result.mode[b], "psi": result.psi[b],
+            "lane_changes": result.lane_changes[b], "collisions": result.collisions[b],
+            "lanes": trials.lanes()[b], "t": float(trials.k[b] * trials.dt)}
+
+
+def reset_info(trials: Trials, b: int) -> dict[str, Any]:
+    """The info of trial b's reset: ψ, the lanes and the names of the state, the controls and
+    the constraints."""
+    return {"psi": trials.psi()[b], "lanes": trials.lanes()[b], "t": 0.0, "state_names": list(trials.state_names),
+            "robots": list(trials.robot_names), "constraint_names": list(trials.constraint_names)}
+
+
+class InfluenceEnv(gymnasium.Env):
+    """A scenario of cbfgen with the robots' CBF QP as an action filter.
+
+    Parameters
+    ----------
+    objective : str, path or Scenario
+        An objective file with ``sc.simulate(...)`` (``"objectives/m1.py"``) or a scenario.
+    scenario : str, optional
+        Which scenario of a file that defines several.
+    horizon_s : float, optional
+        Episode length in simulated seconds (default: the scenario's horizon); the episode is
+        truncated after ``round(horizon_s / dt)`` steps.
+    noise : bool or NoiseConfig, optional
+        DESIGN §7's noise, as ``cbfgen simulate --noise`` (True: the defaults), drawn from the
+        episode's generator.
+    filter : bool
+        True (default): apply the filter's u. False: apply the action as given (clipped to the
+        acceleration limits) and only report the filter (its u, mode and correction).
+    reward_fn : callable, optional
+        ``reward_fn(state, u, info) -> float`` (default :func:`default_reward`).
+    generated : {"c", "python"}
+        Which generated code evaluates A, b and ψ.
+    qp : {"clarabel", "c"}
+        Who solves the QP: Clarabel (DESIGN §4) or the generated C controller.
+    cache_dir : path, optional
+        cbfgen's compile cache.
+    render_mode : None
+        No rendering (``cbfgen simulate`` draws figures).
+
+    Notes
+    -----
+    Observation: the state vector x = (p, v, a) of every car in the order of the compiled
+    objective's manifest (``info["state_names"]`` at reset, :attr:`state_names`). Action: the
+    robots' nominal accelerations (m/s², :attr:`robots` order) in [a_min, a_max]; an action
+    outside is clipped first. ``info`` of a step: ``u`` (applied), ``u_filter``, ``action``,
+    ``correction`` (‖u_filter − action‖₂), ``mode`` ("hard", "relaxed" or "fallback"), ``psi``,
+    ``lane_changes``, ``collisions``, ``lanes`` and ``t``. Terminated: a collision. Truncated:
+    the horizon. ``reset(seed=s)`` makes the episode's draws those of ``cbfgen simulate --seed s``;
+    ``reset(options={"p": {...}, "v": {...}})`` sets initial positions and speeds by car name.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, objective, scenario: str | None = None, horizon_s: float | None = None, noise=None,
+                 filter: bool = True, reward_fn: Callable | None = None, generated: str = "c",
+                 qp: str = "clarabel", cache_dir=None, render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+        self.trials = Trials(load_scenario(objective, scenario), 1, horizon_s, noise, filter, generated, qp,
+                             cache_dir)
+        self.reward_fn = reward_fn or default_reward
+        self.observation_space, self.action_space = spaces_of(self.trials)
+        self.state_names, self.robots = self.trials.state_names, self.trials.robot_names
+        self.constraint_names = self.trials.constraint_names
+        self._started = False
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode at the scenario's initial state (or ``options``' positions and
+        speeds); returns the state and :func:`reset_info`."""
+        super().reset(seed=seed)
+        obs = self.trials.start(np.ones(1, dtype=bool), [self.np_random], [options])
+        self._started = True
+        return obs[0], reset_info(self.trials, 0)
+
+    def step(self, action):
+        """One tick: filter the action, apply u, step the world.
+
+        Raises
+        ------
+        ValueError
+            For an action of the wrong shape or with a NaN or infinite entry.
+        """
+        if not self._started:
+            raise RuntimeError("no episode to step: call reset() (first, and after the horizon)")
+        a = self.trials.check_action(action, batched=False)
+        result = self.trials.step(a)
+        info = step_info(self.trials, result, a, 0)
+        reward = float(self.reward_fn(result.obs[0], result.u[0], info))
+        terminated = bool(result.collisions[0])
+        truncated = bool(self.trials.k[0] >= self.trials.steps)
+        self._started = not truncated  # after a collision the world may go on; after the horizon, not
+        return result.obs[0], reward, terminated, truncated, info

@@ -1,0 +1,147 @@
+"""``cbfgen/Influence-v0`` as a vector environment: N episodes in lockstep on the batched core.
+
+One :class:`cbfgen.sim.batch.BatchRun` moves every sub-environment: the humans' IDM, lane
+changes, motion and collisions of a step are a few C calls for all of them, and with the C QP
+(``qp="c"``) the sub-environments on the same topology are filtered in one
+``<name>_control_batch`` call. Sub-environment i is the same episode as
+:class:`cbfgen.gym.InfluenceEnv` reset with seed ``seed + i`` and given the same actions.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .env import default_reward, reset_info, spaces_of, step_info
+from .trials import Trials, load_scenario
+
+__all__ = ["InfluenceVectorEnv"]
+
+
+class InfluenceVectorEnv(VectorEnv):
+    """``num_envs`` episodes of a scenario with the CBF QP as an action filter, batched.
+
+    Parameters
+    ----------
+    num_envs : int
+    objective, scenario, horizon_s, noise, filter, reward_fn, generated, qp, cache_dir
+        As :class:`cbfgen.gym.InfluenceEnv`.
+    autoreset_mode : AutoresetMode or str
+        ``NEXT_STEP`` (default, Gymnasium's): the step after an episode ends resets that
+        sub-environment (its action ignored, reward 0). ``SAME_STEP``: the step that ends it
+        returns the new episode's first state, the last one in ``info["final_obs"]`` (and its
+        info in ``info["final_info"]``). ``DISABLED``: reset ended sub-environments yourself with
+        ``reset(options={"reset_mask": mask})``.
+    render_mode : None
+
+    Notes
+    -----
+    ``reset(seed=s)`` seeds sub-environment i with ``s + i`` (a list gives one seed each);
+    ``options`` may hold ``reset_mask`` ((num_envs,) bool) and the initial ``p``, ``v`` (by car
+    name) of the sub-environments it resets. Infos are Gymnasium's vector infos: every key of
+    the single environment's info as an array over the sub-environments, with its ``_key``
+    mask.
+    """
+
+    def __init__(self, num_envs: int, objective, scenario: str | None = None, horizon_s: float | None = None,
+                 noise=None, filter: bool = True, reward_fn: Callable | None = None, generated: str = "c",
+                 qp: str = "clarabel", cache_dir=None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.num_envs = int(num_envs)
+        self.trials = Trials(load_scenario(objective, scenario), self.num_envs, horizon_s, noise, filter, generated,
+                             qp, cache_dir)
+        self.reward_fn = reward_fn or default_reward
+        self.single_observation_space, self.single_action_space = spaces_of(self.trials)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.state_names, self.robots = self.trials.state_names, self.trials.robot_names
+        self.constraint_names = self.trials.constraint_names
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._done = np.zeros(self.num_envs, dtype=bool)  # episodes that ended (NEXT_STEP: reset next)
+        self._started = False
+
+    # -- episodes ------------------------------------------------------------------------------
+    def _start(self, mask: np.ndarray, options: dict | None) -> tuple[np.ndarray, dict]:
+        """Start new episodes in the sub-environments of ``mask``; the state and their infos."""
+        for b in np.flatnonzero(mask):
+            if self._rngs[b] is None:  # never seeded: a seed from the vector environment's generator
+                self._rngs[b] = seeding.np_random(int(self.np_random.integers(2**31)))[0]
+        initial = [options if m else None for m in mask]
+        obs = self.trials.start(mask, self._rngs, initial)
+        self._done[mask] = False
+        infos: dict = {}
+        for b in np.flatnonzero(mask):
+            infos = self._add_info(infos, reset_info(self.trials, b), b)
+        return obs, infos
+
+    def reset(self, *, seed: int | list | None = None, options: dict | None = None):
+        """Reset every sub-environment (or those of ``options["reset_mask"]``)."""
+        options = dict(options or {})
+        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, dtype=bool)), dtype=bool)
+        if mask.shape != (self.num_envs,) or not mask.any():
+            raise ValueError(f"reset_mask must be a ({self.num_envs},) bool array with at least one True")
+        if not self._started and not mask.all():
+            raise ValueError("the first reset must reset every sub-environment")
+        if seed is not None:
+            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must be an int or {self.num_envs} seeds, got {len(seeds)}")
+            super().reset(seed=int(seeds[0]))
+            for b in np.flatnonzero(mask):
+                self._rngs[b] = seeding.np_random(int(seeds[b]))[0]
+        obs, infos = self._start(mask, options)
+        self._started = True
+        return obs, infos
+
+    # -- a step --------------------------------------------------------------------------------
+    def step(self, actions):
+        """One tick of every sub-environment (see ``autoreset_mode`` for ended episodes).
+
+        Raises
+        ------
+        ValueError
+            For actions of the wrong shape (``(num_envs, robots)``) or a NaN or infinite entry.
+        """
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        trials, B = self.trials, self.num_envs
+        a = trials.check_action(actions, batched=True)
+        next_step = self.autoreset_mode is AutoresetMode.NEXT_STEP
+        if self.autoreset_mode is AutoresetMode.DISABLED and self._done.any():
+            raise RuntimeError(f"sub-environments {np.flatnonzero(self._done).tolist()} have ended: reset them with "
+                               "reset(options={'reset_mask': mask}) first (autoreset_mode DISABLED)")
+        rewards = np.zeros(B)
+        terminated, truncated = np.zeros(B, dtype=bool), np.zeros(B, dtype=bool)
+        infos: dict = {}
+        stepping = ~self._done if next_step else np.ones(B, dtype=bool)
+        if stepping.any():  # the ended sub-environments step too (the batch moves together); dropped
+            result = trials.step(a)
+            obs = result.obs
+            for b in np.flatnonzero(stepping):
+                info = step_info(trials, result, a, b)
+                rewards[b] = float(self.reward_fn(obs[b], result.u[b], info))
+                terminated[b], truncated[b] = bool(result.collisions[b]), bool(trials.k[b] >= trials.steps)
+                if self.autoreset_mode is AutoresetMode.SAME_STEP and (terminated[b] or truncated[b]):
+                    infos = self._add_info(infos, {"final_obs": obs[b].copy(), "final_info": info}, b)
+                else:
+                    infos = self._add_info(infos, info, b)
+        ended = terminated | truncated
+        fresh = self._done if next_step else ended if self.autoreset_mode is AutoresetMode.SAME_STEP else None
+        if fresh is not None and fresh.any():
+            obs, started = self._start(fresh.copy(), None)
+            for key, value in started.items():  # the new episodes' reset infos
+                if key.startswith("_"):
+                    continue
+                for b in np.flatnonzero(fresh):
+                    infos = self._add_info(infos, {key: value[b]}, b)
+        self._done = ended
+        return obs, rewards, terminated, truncated, infos
