@@ -51,10 +51,10 @@ def step_info(trials: Trials, result: StepResult, action: np.ndarray, b: int) ->
 
 
 def reset_info(trials: Trials, b: int) -> dict[str, Any]:
-    """The info of trial b's reset: ψ, the lanes and the names of the state, the controls and
-    the constraints."""
+    """The info of trial b's reset: ψ, the lanes and the manifest's names of the state, the
+    controls and the constraints."""
     return {"psi": trials.psi()[b], "lanes": trials.lanes()[b], "t": 0.0, "state_names": list(trials.state_names),
-            "robots": list(trials.robot_names), "constraint_names": list(trials.constraint_names)}
+            "control_names": list(trials.control_names), "constraint_names": list(trials.constraint_names)}
 
 
 class InfluenceEnv(gymnasium.Env):
@@ -90,7 +90,7 @@ class InfluenceEnv(gymnasium.Env):
     -----
     Observation: the state vector x = (p, v, a) of every car in the order of the compiled
     objective's manifest (``info["state_names"]`` at reset, :attr:`state_names`). Action: the
-    robots' nominal accelerations (m/s², :attr:`robots` order) in [a_min, a_max]; an action
+    robots' nominal accelerations (m/s², in the order of :attr:`control_names`) in [a_min, a_max]; an action
     outside is clipped first. ``info`` of a step: ``u`` (applied), ``u_filter``, ``action``,
     ``correction`` (‖u_filter − action‖₂), ``mode`` ("hard", "relaxed" or "fallback"), ``psi``,
     ``lane_changes``, ``collisions``, ``lanes`` and ``t``. Terminated: a collision. Truncated:
@@ -109,7 +109,7 @@ class InfluenceEnv(gymnasium.Env):
                              cache_dir)
         self.reward_fn = reward_fn or default_reward
         self.observation_space, self.action_space = spaces_of(self.trials)
-        self.state_names, self.robots = self.trials.state_names, self.trials.robot_names
+        self.state_names, self.control_names = self.trials.state_names, self.trials.control_names
         self.constraint_names = self.trials.constraint_names
         self._started = False
 

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from ..dsl import Scenario
-from ..errors import ObjectiveError
+from ..build import compile_objective
+from ..errors import InternalError, ObjectiveError
 from ..model import SimulationSpec
 from ..sim.batch import BatchRun
 from ..sim.config import NoiseConfig
@@ -138,15 +139,14 @@ class Trials:
     Raises
     ------
     ValueError
-        For a scenario without robots, or without a horizon.
+        For a scenario without robots (:class:`cbfgen.errors.ObjectiveError`), or without a
+        horizon.
     """
 
     def __init__(self, scenario: Scenario, B: int = 1, horizon_s: float | None = None, noise=None,
                  filter: bool = True, generated: str = "c", qp: str = "clarabel", cache_dir=None):
         self.scenario = scenario
-        objective = self.objective = scenario.build()
-        if not objective.robots():
-            raise ValueError(f"scenario {scenario.name!r} has no robots: an action filter needs at least one")
+        objective = self.objective = scenario.build()  # ObjectiveError (a ValueError) without robots
         spec = scenario.simulation
         horizon = horizon_s if horizon_s is not None else None if spec is None else spec.horizon_s
         if horizon is None or not np.isfinite(horizon) or horizon <= 0:
@@ -168,8 +168,12 @@ class Trials:
         self.filter, self.generated, self.qp, self.cache_dir = bool(filter), generated, qp, cache_dir
         self.names = [car.name for car in objective.cars]
         self.robot_names = [car.name for car in objective.robots()]
-        self.state_names = [f"{q}_{name}" for name in self.names for q in "pva"]
-        self.constraint_names = [c.name for c in objective.constraints]
+        # The names of the generated code, whose x the core fills (p, v, a of every car in order).
+        manifest = compile_objective(objective, backend=generated, cache_dir=cache_dir).manifest
+        self.state_names, self.control_names = list(manifest["state"]), list(manifest["controls"])
+        self.constraint_names = [c["name"] for c in manifest["constraints"]]
+        if self.state_names != [f"{q}_{name}" for name in self.names for q in "pva"]:
+            raise InternalError(f"the manifest's state order {self.state_names} is not the simulator's")
         self.limits = objective.limits
         self.nx, self.nu = 3 * len(self.names), len(self.robot_names)
         self.k = np.zeros(self.B, dtype=int)  # each trial's steps in its episode

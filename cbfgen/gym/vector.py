@@ -63,7 +63,7 @@ class InfluenceVectorEnv(VectorEnv):
         self.single_observation_space, self.single_action_space = spaces_of(self.trials)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.state_names, self.robots = self.trials.state_names, self.trials.robot_names
+        self.state_names, self.control_names = self.trials.state_names, self.trials.control_names
         self.constraint_names = self.trials.constraint_names
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._done = np.zeros(self.num_envs, dtype=bool)  # episodes that ended (NEXT_STEP: reset next)
@@ -135,9 +135,9 @@ class InfluenceVectorEnv(VectorEnv):
                 else:
                     infos = self._add_info(infos, info, b)
         ended = terminated | truncated
-        fresh = self._done if next_step else ended if self.autoreset_mode is AutoresetMode.SAME_STEP else None
+        fresh = self._done.copy() if next_step else ended if self.autoreset_mode is AutoresetMode.SAME_STEP else None
         if fresh is not None and fresh.any():
-            obs, started = self._start(fresh.copy(), None)
+            obs, started = self._start(fresh, None)
             for key, value in started.items():  # the new episodes' reset infos
                 if key.startswith("_"):
                     continue
