@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import importlib.util
 import json
 import re
 import shlex
@@ -103,7 +104,11 @@ def runnable(argv: list[str], tmp: Path) -> list[str]:
     return head + rest
 
 
-PY_EXAMPLES = sorted(EXAMPLES.glob("*.py"))
+#: Examples of an optional extra, by the module it needs: skipped only where it is absent.
+NEEDS = {"gym_filter": "gymnasium"}
+PY_EXAMPLES = [pytest.param(p, marks=pytest.mark.skipif(importlib.util.find_spec(NEEDS[p.stem]) is None,
+                                                       reason=f"needs {NEEDS[p.stem]} (an optional extra)"))
+               if p.stem in NEEDS else p for p in sorted(EXAMPLES.glob("*.py"))]
 
 
 @pytest.mark.parametrize("path", PY_EXAMPLES, ids=lambda p: p.stem)

@@ -2,6 +2,8 @@
 form on the batched core."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -110,6 +112,38 @@ def test_zero_action_is_the_simulators_run_with_the_papers_cost():
     for _ in range(150):
         other, *_ = env.step(np.zeros(1))
     assert abs(other[4] - states[-1, 4]) > 1e-6
+
+
+def test_zero_action_on_m1_changes_lanes_and_topology_as_the_simulator_does():
+    """M1 with J = ‖u − 0‖² is ``cbfgen simulate`` with the QP kept on (``after="continue"``):
+    the same trajectory, before and after H2's lane change (the new topology's derivation), and
+    the change reported in info at the time the simulator logs."""
+    scenario = load_objective_file(M1).scenarios[0]
+    scenario.simulation = replace(scenario.simulation, after="continue")
+    result = simulate(scenario, RunOptions(qp="c", horizon_s=6.0))
+    (change,) = result.summary["lane_changes"]
+    env = InfluenceEnv(scenario, horizon_s=6.0, qp="c")
+    x, _ = env.reset(seed=0)
+    states, changes, truncated = [x], [], False
+    while not truncated:
+        x, _, _, truncated, info = env.step(np.zeros(2))
+        states.append(x)
+        changes += [(info["t"], c) for c in info["lane_changes"]]
+    assert [(round(t, 6), c["car"], c["from"], c["to"]) for t, c in changes] == [
+        (change["t"], change["car"], change["from"], change["to"])]
+    assert info["lanes"].tolist() == [1, 1, 2, 1] and change["t"] < 5.0
+    np.testing.assert_allclose(np.array(states)[:, 0::3], result.p, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array(states)[:, 1::3], result.v, rtol=0, atol=1e-9)
+
+
+def test_reset_options_set_the_initial_state():
+    env = InfluenceEnv(S1, horizon_s=0.1)
+    x, _ = env.reset(seed=0, options={"p": {"H1": -40.0}, "v": {"R1": 20.0}})
+    assert x[3] == -40.0 and x[1] == 20.0
+    x, _ = env.reset(seed=0)
+    assert x[3] == -25.0 and x[1] == 15.0
+    with pytest.raises(ValueError, match="no car 'H9'"):
+        env.reset(options={"p": {"H9": 0.0}})
 
 
 def test_without_the_filter_the_action_is_applied_and_the_filter_only_reported():
