@@ -24,13 +24,13 @@ import numpy as np
 
 from ..dsl import Scenario
 from ..build import compile_objective
-from ..errors import InternalError, ObjectiveError
-from ..model import SimulationSpec
+from ..errors import InternalError
 from ..sim.batch import BatchRun
-from ..sim.config import NoiseConfig
+from ..sim.config import NoiseConfig, RunOptions
 from ..sim.engine import BuiltinEngine
 from ..sim.noise import NoiseStream, draw_human_params
 from ..sim.policy import MODE_CODES
+from ..sim.run import _checked
 from ..sim.world import BACKGROUND, World
 
 __all__ = ["Trials", "StepResult", "load_scenario", "MODES"]
@@ -126,7 +126,8 @@ class Trials:
     B : int
         Number of trials.
     horizon_s : float, optional
-        Episode length (default: the scenario's ``sc.simulate`` horizon).
+        Episode length (default: the horizon of the scenario's ``sc.simulate``, which it must
+        have, as for ``cbfgen simulate``).
     noise : NoiseConfig, bool or None
         DESIGN §7's noise (``True``: :class:`cbfgen.sim.NoiseConfig` defaults), as
         ``cbfgen simulate --noise``.
@@ -139,26 +140,20 @@ class Trials:
     Raises
     ------
     ValueError
-        For a scenario without robots (:class:`cbfgen.errors.ObjectiveError`), or without a
-        horizon.
+        :class:`cbfgen.errors.ObjectiveError` for a scenario without robots, without
+        ``sc.simulate`` or initial states, or a horizon that is not positive.
     """
 
     def __init__(self, scenario: Scenario, B: int = 1, horizon_s: float | None = None, noise=None,
                  filter: bool = True, generated: str = "c", qp: str = "clarabel", cache_dir=None):
         self.scenario = scenario
-        objective = self.objective = scenario.build()  # ObjectiveError (a ValueError) without robots
-        spec = scenario.simulation
-        horizon = horizon_s if horizon_s is not None else None if spec is None else spec.horizon_s
-        if horizon is None or not np.isfinite(horizon) or horizon <= 0:
-            raise ValueError(f"scenario {scenario.name!r}: give a positive horizon_s (got {horizon})")
-        steps = int(round(float(horizon) / objective.dt))
-        if steps < 1:
-            raise ValueError(f"the horizon {horizon:g} s is shorter than one step (dt = {objective.dt:g} s)")
-        for car in objective.cars:
-            if car.p is None or car.v is None:
-                raise ObjectiveError(f"car {car.name} has no initial position and speed: give p= and v=", car.where)
+        # The checks of `cbfgen simulate` (a simulate spec, initial states, the horizon), raised
+        # as ObjectiveError (a ValueError); building fails for a scenario without robots.
+        spec, objective, horizon = _checked(scenario, RunOptions(horizon_s=horizon_s))
+        self.objective = objective
+        steps = int(round(horizon / objective.dt))
         # The filter stays on once the objective holds ("continue": no hand-over).
-        self.spec = replace(spec or SimulationSpec(horizon_s=float(horizon)), after="continue")
+        self.spec = replace(spec, after="continue")
         if generated not in ("c", "python") or qp not in ("clarabel", "c") or (qp == "c" and generated != "c"):
             raise ValueError("generated must be 'c' or 'python', qp 'clarabel' or 'c' (which needs generated='c')")
         self.noise = NoiseConfig() if noise is True else (noise or None)
@@ -190,6 +185,8 @@ class Trials:
         old, B = self.run, self.B
         if old is None and not fresh.all():
             raise RuntimeError("the first start must start every trial")
+        for b in np.flatnonzero(fresh):  # checked before anything changes
+            self._check_initial(initial[b])
         worlds = World.from_objective(self.objective, self.spec, trials=B)
         worlds = worlds if isinstance(worlds, list) else [worlds]
         traffic = worlds[0].traffic
@@ -203,14 +200,9 @@ class Trials:
                 traffic.params[name][carried] = src.params[name][carried]
         for b in np.flatnonzero(fresh):
             self.k[b] = 0
-            for what, values in ((initial[b] or {}).items()):
-                column = {"p": traffic.p, "v": traffic.v}.get(what)
-                if column is None:
-                    raise ValueError(f"initial state: use 'p' and 'v' (by car name), got {what!r}")
+            for what, values in (initial[b] or {}).items():
                 for name, value in values.items():
-                    if name not in self.names:
-                        raise ValueError(f"initial state: no car {name!r} (cars: {', '.join(self.names)})")
-                    column[b, self.names.index(name)] = float(value)
+                    getattr(traffic, what)[b, self.names.index(name)] = float(value)
             if self.noise is not None:  # the draws of `cbfgen simulate --noise`, in its order
                 world, rng = worlds[b], rngs[b]
                 draw_human_params(world.params, world.human_idx, self.noise, rng)
@@ -230,6 +222,17 @@ class Trials:
         self._seen = [0] * B  # lane-change events and collisions already reported, per trial
         self._hits = [0] * B
         return run.X.copy()
+
+    def _check_initial(self, initial: dict | None) -> None:
+        for what, values in (initial or {}).items():
+            if what not in ("p", "v") or not isinstance(values, dict):
+                raise ValueError(f"initial state: give 'p' and 'v' as {{car: value}}, got {what!r}: {values!r}")
+            for name, value in values.items():
+                if name not in self.names:
+                    raise ValueError(f"initial state: no car {name!r} (cars: {', '.join(self.names)})")
+                if not np.isfinite(float(value)) or (what == "v" and float(value) < 0):
+                    raise ValueError(f"initial state: {what} of {name} must be finite{' and >= 0' if what == 'v' else ''}, "
+                                     f"got {value!r}")
 
     # -- a step --------------------------------------------------------------------------------
     def check_action(self, action, batched: bool) -> np.ndarray:
