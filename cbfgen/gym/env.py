@@ -41,20 +41,37 @@ def spaces_of(trials: Trials) -> tuple[spaces.Box, spaces.Box]:
     return observation, action
 
 
-def step_info(trials: Trials, result: StepResult, action: np.ndarray, b: int) -> dict[str, Any]:
-    """The info of trial b's step."""
-    return {"u": result.u[b], "u_filter": result.u_filter[b], "action": action[b],
-            "correction": float(np.linalg.norm(result.u_filter[b] - action[b])),
-            "filtered": trials.filter, "mode": result.mode[b], "psi": result.psi[b],
-            "lane_changes": result.lane_changes[b], "collisions": result.collisions[b],
-            "lanes": trials.lanes()[b], "t": float(trials.k[b] * trials.dt)}
+def _objects(items: list) -> np.ndarray:
+    """A (B,) object array of ``items`` (strings, lists), one per trial."""
+    out = np.empty(len(items), dtype=object)
+    for b, item in enumerate(items):
+        out[b] = item
+    return out
 
 
-def reset_info(trials: Trials, b: int) -> dict[str, Any]:
-    """The info of trial b's reset: ψ, the lanes and the manifest's names of the state, the
-    controls and the constraints."""
-    return {"psi": trials.psi()[b], "lanes": trials.lanes()[b], "t": 0.0, "state_names": list(trials.state_names),
-            "control_names": list(trials.control_names), "constraint_names": list(trials.constraint_names)}
+def step_infos(trials: Trials, result: StepResult, action: np.ndarray) -> dict[str, np.ndarray]:
+    """The infos of every trial's step, each key an array over the trials (a vector
+    environment's infos; one environment's info is row 0 of each)."""
+    return {"u": result.u, "u_filter": result.u_filter, "action": action,
+            "correction": np.linalg.norm(result.u_filter - action, axis=1),
+            "filtered": np.full(trials.B, trials.filter), "mode": _objects(result.mode), "psi": result.psi,
+            "lane_changes": _objects(result.lane_changes), "collisions": _objects(result.collisions),
+            "lanes": trials.lanes(), "t": trials.k * trials.dt}
+
+
+def reset_infos(trials: Trials) -> dict[str, np.ndarray]:
+    """The infos of a reset, arrays over the trials: ψ, the lanes, t = 0 and the manifest's
+    names of the state, the controls and the constraints."""
+    B = trials.B
+    return {"psi": trials.psi(), "lanes": trials.lanes(), "t": np.zeros(B),
+            "state_names": _objects([list(trials.state_names) for _ in range(B)]),
+            "control_names": _objects([list(trials.control_names) for _ in range(B)]),
+            "constraint_names": _objects([list(trials.constraint_names) for _ in range(B)])}
+
+
+def row(infos: dict[str, np.ndarray], b: int) -> dict:
+    """Trial b's info from batched infos (numpy scalars as Python numbers)."""
+    return {k: v[b].item() if isinstance(v[b], np.generic) else v[b] for k, v in infos.items()}
 
 
 class InfluenceEnv(gymnasium.Env):
@@ -115,11 +132,11 @@ class InfluenceEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode at the scenario's initial state (or ``options``' positions and
-        speeds); returns the state and :func:`reset_info`."""
+        speeds); returns the state and :func:`reset_infos`' row."""
         super().reset(seed=seed)
         obs = self.trials.start(np.ones(1, dtype=bool), [self.np_random], [options])
         self._started = True
-        return obs[0], reset_info(self.trials, 0)
+        return obs[0], row(reset_infos(self.trials), 0)
 
     def step(self, action):
         """One tick: filter the action, apply u, step the world.
@@ -133,7 +150,7 @@ class InfluenceEnv(gymnasium.Env):
             raise RuntimeError("no episode to step: call reset() (first, and after the horizon)")
         a = self.trials.check_action(action, batched=False)
         result = self.trials.step(a)
-        info = step_info(self.trials, result, a, 0)
+        info = row(step_infos(self.trials, result, a), 0)
         reward = float(self.reward_fn(result.obs[0], result.u[0], info))
         terminated = bool(result.collisions[0])
         truncated = bool(self.trials.k[0] >= self.trials.steps)

@@ -15,7 +15,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import default_reward, reset_info, spaces_of, step_info
+from .env import default_reward, reset_infos, row, spaces_of, step_infos
 from .trials import Trials, load_scenario
 
 __all__ = ["InfluenceVectorEnv"]
@@ -70,18 +70,14 @@ class InfluenceVectorEnv(VectorEnv):
         self._started = False
 
     # -- episodes ------------------------------------------------------------------------------
-    def _start(self, mask: np.ndarray, options: dict | None) -> tuple[np.ndarray, dict]:
-        """Start new episodes in the sub-environments of ``mask``; the state and their infos."""
+    def _start(self, mask: np.ndarray, options: dict | None) -> np.ndarray:
+        """Start new episodes in the sub-environments of ``mask``; the state of all."""
         for b in np.flatnonzero(mask):
             if self._rngs[b] is None:  # never seeded: a seed from the vector environment's generator
                 self._rngs[b] = seeding.np_random(int(self.np_random.integers(2**31)))[0]
-        initial = [options if m else None for m in mask]
-        obs = self.trials.start(mask, self._rngs, initial)
+        obs = self.trials.start(mask, self._rngs, [options if m else None for m in mask])
         self._done[mask] = False
-        infos: dict = {}
-        for b in np.flatnonzero(mask):
-            infos = self._add_info(infos, reset_info(self.trials, b), b)
-        return obs, infos
+        return obs
 
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
         """Reset every sub-environment (or those of ``options["reset_mask"]``)."""
@@ -98,9 +94,9 @@ class InfluenceVectorEnv(VectorEnv):
             super().reset(seed=int(seeds[0]))
             for b in np.flatnonzero(mask):
                 self._rngs[b] = seeding.np_random(int(seeds[b]))[0]
-        obs, infos = self._start(mask, options)
+        obs = self._start(mask, options)
         self._started = True
-        return obs, infos
+        return obs, _merge({}, reset_infos(self.trials), mask)
 
     # -- a step --------------------------------------------------------------------------------
     def step(self, actions):
@@ -125,23 +121,41 @@ class InfluenceVectorEnv(VectorEnv):
         stepping = ~self._done if next_step else np.ones(B, dtype=bool)
         if stepping.any():  # the ended sub-environments step too (the batch moves together); dropped
             result = trials.step(a)
-            obs = result.obs
-            for b in np.flatnonzero(stepping):
-                info = step_info(trials, result, a, b)
-                rewards[b] = float(self.reward_fn(obs[b], result.u[b], info))
-                terminated[b], truncated[b] = bool(result.collisions[b]), bool(trials.k[b] >= trials.steps)
-                if self.autoreset_mode is AutoresetMode.SAME_STEP and (terminated[b] or truncated[b]):
-                    infos = self._add_info(infos, {"final_obs": obs[b].copy(), "final_info": info}, b)
-                else:
-                    infos = self._add_info(infos, info, b)
+            obs, step = result.obs, step_infos(trials, result, a)
+            terminated[stepping] = [bool(c) for c, s in zip(result.collisions, stepping) if s]
+            truncated[stepping] = trials.k[stepping] >= trials.steps
+            if self.reward_fn is default_reward:
+                rewards[stepping] = -step["correction"][stepping]
+            else:
+                for b in np.flatnonzero(stepping):
+                    rewards[b] = float(self.reward_fn(obs[b], result.u[b], row(step, b)))
+            ended = terminated | truncated
+            if self.autoreset_mode is AutoresetMode.SAME_STEP and ended.any():
+                final = np.empty(B, dtype=object)
+                for b in np.flatnonzero(ended):
+                    final[b] = obs[b].copy()
+                infos = {"final_obs": final, "_final_obs": ended.copy(), "final_info": _merge({}, step, ended),
+                         "_final_info": ended.copy()}
+                infos = _merge(infos, step, stepping & ~ended)
+            else:
+                infos = _merge(infos, step, stepping)
         ended = terminated | truncated
         fresh = self._done.copy() if next_step else ended if self.autoreset_mode is AutoresetMode.SAME_STEP else None
         if fresh is not None and fresh.any():
-            obs, started = self._start(fresh, None)
-            for key, value in started.items():  # the new episodes' reset infos
-                if key.startswith("_"):
-                    continue
-                for b in np.flatnonzero(fresh):
-                    infos = self._add_info(infos, {key: value[b]}, b)
+            obs = self._start(fresh, None)
+            infos = _merge(infos, reset_infos(trials), fresh)
         self._done = ended
         return obs, rewards, terminated, truncated, infos
+
+
+def _merge(infos: dict, new: dict[str, np.ndarray], mask: np.ndarray) -> dict:
+    """``infos`` with the rows ``mask`` of every key of ``new`` (arrays over the
+    sub-environments) and their ``_key`` masks, as Gymnasium's vector infos."""
+    for key, value in new.items():
+        if key in infos:
+            infos[key] = infos[key].copy()
+            infos[key][mask] = value[mask]
+            infos[f"_{key}"] = infos[f"_{key}"] | mask
+        else:
+            infos[key], infos[f"_{key}"] = value.copy(), mask.copy()
+    return infos
