@@ -76,7 +76,7 @@ def check_random_episode(path, steps: int, qp: str) -> int:
                                           positions={n: float(p) for n, p in zip(names, x_before[0::3])})
             compiled[key] = compile_objective(topo, backend="python")
         A, b = compiled[key].qp_setup(x_before)
-        assert np.all(A @ u >= b - 1e-6 * (1.0 + np.abs(b))), (done_steps, A @ u - b)
+        assert np.all(A @ u >= b - 1e-6), (done_steps, A @ u - b)
     assert done_steps == steps
     return hard
 

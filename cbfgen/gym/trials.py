@@ -231,8 +231,8 @@ class Trials:
                 if name not in self.names:
                     raise ValueError(f"initial state: no car {name!r} (cars: {', '.join(self.names)})")
                 if not np.isfinite(float(value)) or (what == "v" and float(value) < 0):
-                    raise ValueError(f"initial state: {what} of {name} must be finite{' and >= 0' if what == 'v' else ''}, "
-                                     f"got {value!r}")
+                    bound = " and >= 0" if what == "v" else ""
+                    raise ValueError(f"initial state: {what} of {name} must be finite{bound}, got {value!r}")
 
     # -- a step --------------------------------------------------------------------------------
     def check_action(self, action, batched: bool) -> np.ndarray:
@@ -251,8 +251,9 @@ class Trials:
             raise ValueError(f"the action must be an array of shape {shape} (the robots' nominal accelerations, "
                              f"m/s²), got {action!r}") from None
         if a.shape != shape:
+            each = " per environment" if batched else ""
             raise ValueError(f"the action must have shape {shape} (the nominal accelerations of "
-                             f"{', '.join(self.robot_names)}{' per environment' if batched else ''}), got shape {a.shape}")
+                             f"{', '.join(self.robot_names)}{each}), got shape {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"the action (shape {shape}) has a NaN or infinite entry: {a.tolist()}")
         return np.clip(a.reshape(self.B, self.nu), self.limits.a_min, self.limits.a_max)
