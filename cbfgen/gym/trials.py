@@ -28,10 +28,10 @@ from ..errors import InternalError
 from ..sim.batch import BatchRun
 from ..sim.config import NoiseConfig, RunOptions
 from ..sim.engine import BuiltinEngine
-from ..sim.noise import NoiseStream, draw_human_params
+from ..sim.noise import NoiseStream
 from ..sim.policy import MODE_CODES
-from ..sim.run import _checked
-from ..sim.world import BACKGROUND, World
+from ..sim.run import _checked, _noise
+from ..sim.world import World
 
 __all__ = ["Trials", "StepResult", "load_scenario", "MODES"]
 
@@ -203,11 +203,12 @@ class Trials:
             for what, values in (initial[b] or {}).items():
                 for name, value in values.items():
                     getattr(traffic, what)[b, self.names.index(name)] = float(value)
-            if self.noise is not None:  # the draws of `cbfgen simulate --noise`, in its order
-                world, rng = worlds[b], rngs[b]
-                draw_human_params(world.params, world.human_idx, self.noise, rng)
-                width = world.human_idx.size + (int(np.sum(world.kind == BACKGROUND)) if self.noise.background else 0)
-                self.streams[b] = NoiseStream(rng, self.noise.accel, width, self.steps)
+        if self.noise is not None:  # the draws of `cbfgen simulate --noise` (its own code), in its order
+            started = np.flatnonzero(fresh)
+            streams = _noise([worlds[b] for b in started], [rngs[b] for b in started], RunOptions(noise=self.noise),
+                             self.steps)
+            for b, stream in zip(started, streams):
+                self.streams[b] = stream
         traffic.prepare()
         traffic.observe()
         streams = None if self.noise is None else [_Offset(s, int(k)) for s, k in zip(self.streams, self.k)]
