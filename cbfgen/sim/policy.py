@@ -18,7 +18,7 @@ from .world import ROBOT
 __all__ = ["RobotPolicies", "NominalDriver", "MODE_CODES"]
 
 #: How the robots' controls of a step were obtained (the ``mode`` column of the log).
-MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4}
+MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4, "external": 5}
 #: The robots' nominal driver (DESIGN §7): IDM with the normal parameters.
 NORMAL_IDM = IDM.normal()
 
@@ -71,6 +71,10 @@ class RobotPolicies:
     infeasible, fallbacks : (B,) int arrays
         Steps with the relaxed QP (or a fallback), and steps that fell back.
     max_slack : (B,) array
+    external : (B, R) array or None
+        Controls supplied from outside each step (:mod:`cbfgen.gym`'s actions). When set, they
+        are the QP's u_nom (J = ‖u − external‖², whatever ``cost``) and what a fallback drives;
+        with ``influence=False`` and ``baseline="external"`` the robots drive them as given.
     """
 
     def __init__(self, B: int, robots: np.ndarray, nominal: NominalDriver, cost: str, influence: bool,
@@ -89,8 +93,12 @@ class RobotPolicies:
         self._needs_qp = np.ones(B, dtype=bool)  # not handed over
         self._mode_after = np.zeros(B, dtype=int)  # nominal where handed over, 0 elsewhere
         self.handed = 0  # trials handed over so far
+        self.external: np.ndarray | None = None
+        self._without["external"] = MODE_CODES["external"]
 
     def _drive(self, behaviour: str) -> np.ndarray:
+        if self.external is not None:  # an action filter falls back to the action itself
+            return self.external
         return self._zeros if behaviour == "hold" else self.nominal.get("initial")
 
     def hand_over(self, b: int, t: float) -> None:
@@ -106,7 +114,8 @@ class RobotPolicies:
         it is needed; all trials need it while none has handed over (the array is
         :attr:`every`)."""
         if not self.influence:
-            np.copyto(self.u, self.nominal.get("normal") if self.baseline == "idm" else self._zeros)
+            np.copyto(self.u, self.nominal.get("normal") if self.baseline == "idm" else
+                      self.external if self.baseline == "external" else self._zeros)
             return self.u, self._without[self.baseline], None
         if not self.handed:
             return self.u, self._mode, self._every
@@ -123,6 +132,8 @@ class RobotPolicies:
 
     def u_nom(self) -> np.ndarray | None:
         """The QP's nominal controls (B, R) (J = ‖u − u_nom‖²), or None for J = ‖u‖²."""
+        if self.external is not None:
+            return self.external
         return self.nominal.get("normal") if self.cost == "nominal" else None
 
     def from_qp(self, b: int, result: QpResult | None) -> tuple[np.ndarray, int]:
