@@ -22,6 +22,7 @@ __all__ = [
     "Car",
     "Limits",
     "IDM",
+    "IDM_FORMS",
     "UserModel",
     "BehaviourModel",
     "leaders_of",
@@ -33,6 +34,9 @@ __all__ = [
 
 # The type name of a user model, as the manifest and derivation.md record it.
 _MODEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
+
+#: The forms of :class:`IDM`: DESIGN §2's (the paper's) and IDM's standard form.
+IDM_FORMS = ("paper", "standard")
 
 #: Car length ℓ (m), DESIGN §2.
 CAR_LENGTH_M = 5.0
@@ -133,14 +137,27 @@ class BehaviourModel:
 
 @dataclass(frozen=True)
 class IDM(BehaviourModel):
-    """The Intelligent Driver Model, DESIGN §2.
+    """The Intelligent Driver Model, DESIGN §2, in the paper's form or IDM's standard form.
 
-    ``f = a_max (1 - (v/v0)^δ - (s*/s)²)``, ``s* = s0 + v T + v Δv / (2 sqrt(a_max b_max))``,
-    ``s = p_leader - p - ℓ``, ``Δv = v - v_leader``. Without a leader only the free-road term is
-    left. δ is a structural constant (an integer exponent keeps the code cheap); the other five
-    values are parameters ``<name>_<car>`` of the compiled objective, these being their defaults.
-    Every value must be a finite number, and v0, T, a_max, b_max and δ positive and s0 ≥ 0: a
-    model declared otherwise is the user's error, at the line that declares it.
+    ``f = a_max (1 - (v/v0)^δ - (s*/s)²)``, ``s = p_leader - p - ℓ``, ``Δv = v - v_leader``, and
+    with ``z = v T + v Δv / (2 sqrt(a_max b_max))``:
+
+    * ``form="paper"`` (the default, DESIGN §2): ``s* = s0 + z``, not clipped, so behind a leader
+      more than about T·2√(a_max b_max) (5 m/s for the normal driver) faster s* is negative and
+      its square makes the follower brake hard;
+    * ``form="standard"`` (Treiber's definition, and SUMO's IDM): ``s* = s0 + max(0, z)``.
+
+    The standard form has a kink at z = 0. Its expression is the two smooth pieces, the paper's
+    where z ≥ 0 and ``s* = s0`` where z < 0 (a :class:`sympy.Piecewise`), so the derivation
+    differentiates each piece and the generated code evaluates the piece that is active at the
+    current state; exactly at the kink that is the paper's piece (docs/compiling.md).
+
+    Without a leader only the free-road term is left (both forms). δ is a structural constant
+    (an integer exponent keeps the code cheap); the other five values are parameters
+    ``<name>_<car>`` of the compiled objective, these being their defaults. Every value must be
+    a finite number, and v0, T, a_max, b_max and δ positive and s0 ≥ 0, and ``form`` one of
+    :data:`IDM_FORMS`: a model declared otherwise is the user's error, at the line that declares
+    it.
     """
 
     v0: float = 35.0  # desired speed, m/s
@@ -149,22 +166,30 @@ class IDM(BehaviourModel):
     a_max: float = 1.4  # maximum acceleration, m/s²
     b_max: float = 2.0  # comfortable deceleration, m/s²
     delta: int = 4  # acceleration exponent
-
-    type_name = "IDM"
+    form: str = "paper"  # "paper" (DESIGN §2) or "standard" (s* = s0 + max(0, z))
 
     def __post_init__(self) -> None:
+        where = caller_location()
         _check_values(self, "IDM", {"v0": ">", "T": ">", "s0": ">=", "a_max": ">", "b_max": ">",
-                                    "delta": ">"}, caller_location())
+                                    "delta": ">"}, where)
+        if not isinstance(self.form, str) or self.form not in IDM_FORMS:
+            raise ObjectiveError(f"IDM form must be one of {', '.join(map(repr, IDM_FORMS))}, "
+                                 f"got {self.form!r}", where)
+
+    @property
+    def type_name(self) -> str:  # type: ignore[override]
+        """``IDM`` (the paper's form) or ``IDM-standard``, as manifest.json records it."""
+        return "IDM" if self.form == "paper" else f"IDM-{self.form}"
 
     @classmethod
-    def normal(cls, v0: float = 35.0) -> "IDM":
+    def normal(cls, v0: float = 35.0, form: str = "paper") -> "IDM":
         """The normal driver of DESIGN §6 (Sunberg, Ho & Kochenderfer 2017)."""
-        return cls(v0=v0, T=1.5, s0=2.0, a_max=1.4, b_max=2.0)
+        return cls(v0=v0, T=1.5, s0=2.0, a_max=1.4, b_max=2.0, form=form)
 
     @classmethod
-    def aggressive(cls, v0: float = 38.9) -> "IDM":
+    def aggressive(cls, v0: float = 38.9, form: str = "paper") -> "IDM":
         """The aggressive driver of DESIGN §6."""
-        return cls(v0=v0, T=1.0, s0=1.0, a_max=2.0, b_max=3.0)
+        return cls(v0=v0, T=1.0, s0=1.0, a_max=2.0, b_max=3.0, form=form)
 
     def parameter_defaults(self) -> dict[str, float]:
         return {"v0": self.v0, "T": self.T, "s0": self.s0, "a_max": self.a_max, "b_max": self.b_max}
@@ -185,7 +210,13 @@ class IDM(BehaviourModel):
         s_star = P["s0"] + me.v * P["T"] + me.v * (me.v - leader.v) / (
             2 * sympy.sqrt(P["a_max"] * P["b_max"])
         )
-        return free_road - P["a_max"] * (s_star / gap) ** 2
+        paper = free_road - P["a_max"] * (s_star / gap) ** 2
+        if self.form == "paper":
+            return paper
+        # The standard form's two smooth pieces: the paper's where z = s* − s0 ≥ 0 (the kink
+        # itself included, so that both forms agree wherever the paper's s* ≥ s0), s* = s0 below.
+        z = s_star - P["s0"]
+        return sympy.Piecewise((paper, z >= 0), (free_road - P["a_max"] * (P["s0"] / gap) ** 2, True))
 
     def gap(self, me: CarSymbols, leader: CarSymbols | None, ell: float) -> sympy.Expr | None:
         """The bumper gap the model divides by (must stay positive), or None without a leader."""

@@ -3,6 +3,11 @@
 Both print floats as the shortest string that round-trips (``repr``), so C and Python read
 identical constants, and small integer powers as products, which is what makes the generated
 C fast (``pow(x, 4)`` is a library call at -O2 without -ffast-math).
+
+A :class:`sympy.Piecewise` (the two pieces of a model with a kink, such as IDM's standard
+form) is printed as a choice evaluated at the current state, on one line: ``c ? a : b`` in C,
+``a if c else b`` in scalar Python and ``numpy.where(c, a, b)`` on arrays. Its last piece must
+hold otherwise (condition True).
 """
 from __future__ import annotations
 
@@ -64,8 +69,22 @@ class _PowerMixin:
     _print_Pi = _print_Exp1 = _print_GoldenRatio = _print_EulerGamma = _print_Catalan = _print_NumberSymbol
 
 
+def _pieces(printer, expr, choose) -> str:
+    """``expr`` (a Piecewise ending in an otherwise-piece) as nested ``choose(cond, then, else)``."""
+    *pieces, (last, otherwise) = expr.args
+    if otherwise != sympy.true:
+        raise ValueError(f"a Piecewise without an otherwise-piece cannot be printed: {expr}")
+    text = printer._print(last)
+    for value, cond in reversed(pieces):
+        text = choose(printer._print(cond), printer._print(value), text)
+    return text
+
+
 class CPrinter(_PowerMixin, C99CodePrinter):
     """C99 for the generated ``.c``: doubles only, libm functions."""
+
+    def _print_Piecewise(self, expr):  # noqa: N802 - one line, where SymPy's spans several
+        return _pieces(self, expr, lambda c, a, b: f"(({c}) ? ({a}) : ({b}))")
 
     def _print_Integer(self, expr):  # noqa: N802 - doubles everywhere avoids int division
         return float_literal(int(expr))
@@ -79,6 +98,9 @@ class PythonScalarPrinter(_PowerMixin, PythonCodePrinter):
     def _print_Integer(self, expr):  # noqa: N802
         return float_literal(int(expr))
 
+    def _print_Piecewise(self, expr):  # noqa: N802
+        return _pieces(self, expr, lambda c, a, b: f"(({a}) if ({c}) else ({b}))")
+
 
 class PythonBatchPrinter(_PowerMixin, NumPyPrinter):
     """Python on numpy arrays of states (``numpy`` module, elementwise)."""
@@ -87,3 +109,6 @@ class PythonBatchPrinter(_PowerMixin, NumPyPrinter):
 
     def _print_Integer(self, expr):  # noqa: N802
         return float_literal(int(expr))
+
+    def _print_Piecewise(self, expr):  # noqa: N802 - elementwise; SymPy's numpy.select needs bool lists
+        return _pieces(self, expr, lambda c, a, b: f"numpy.where({c}, {a}, {b})")

@@ -2,7 +2,8 @@
 
 A :class:`CodeSpec` holds the ABI (names and order of x, θ, u, constraints, humans) and, per
 generated function, one :class:`Block`: the inputs it reads, one deterministic CSE pass over all
-of its outputs (temporaries ``_tmp0``, ``_tmp1``, …) and the gaps it must check first.
+of its outputs (temporaries ``_tmp0``, ``_tmp1``, …, after ``_kink0``, … where a model has a
+kink: :func:`_selectors`) and the gaps it must check first.
 
 Every objective gets ``human_accel`` (each human's model f_i); one with constraints also gets
 ``qp_setup`` and ``psi`` and the controller. An objective without constraints (the models-only
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 import sympy
 
 from ..derive import Derivation
-from ..model import SLACK_WEIGHT
+from ..model import SLACK_WEIGHT, real_symbol
 
 __all__ = ["Block", "CodeSpec", "build_spec", "CArg", "CFunction", "CField", "CAbi", "WorkArray", "c_abi",
            "workspace", "solver_sizes"]
@@ -210,11 +211,36 @@ class CodeSpec:
         return c_abi(self.name, self.nc, self.nu, self.controller)
 
 
+def _selectors(exprs: list[sympy.Expr]) -> tuple[list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Expr]], dict]:
+    """Every Piecewise condition ``z ≥ 0`` (a model's kink) as a temporary ``_kinkN = z``.
+
+    A model with a kink (IDM's standard form) makes every output that involves it a Piecewise of
+    the pieces' expressions, all under the same condition. Left to CSE, that comparison would be
+    shared as a temporary itself (a ``double`` holding a truth value, in C); instead each distinct
+    condition is replaced by a placeholder atom, its ``z`` becomes the first temporaries, and
+    :func:`_block` writes ``_kinkN >= 0`` back after CSE. Returns the expressions with
+    placeholders, the ``(_kinkN, z)`` temporaries and {placeholder: condition on ``_kinkN``}.
+    """
+    conditions = sorted({c for e in exprs for pw in e.atoms(sympy.Piecewise) for _, c in pw.args
+                         if c != sympy.true}, key=sympy.default_sort_key)
+    placeholders, kinks, back = {}, [], {}
+    for n, cond in enumerate(conditions):
+        if not isinstance(cond, sympy.core.relational.Relational):
+            raise ValueError(f"a Piecewise condition must be a comparison, got {cond}")
+        kink = real_symbol(f"_kink{n}")
+        placeholders[cond] = sympy.Symbol(f"_piece{n}")  # no assumptions: never a real input
+        kinks.append((kink, cond.lhs - cond.rhs))
+        back[placeholders[cond]] = type(cond)(kink, 0)
+    return [e.xreplace(placeholders) for e in exprs], kinks, back
+
+
 def _block(outputs: list[tuple[str, int, sympy.Expr]], guards, index: dict[str, tuple[str, int]]) -> Block:
-    exprs = [e for _, _, e in outputs]
+    exprs, kinks, back = _selectors([e for _, _, e in outputs])
     temporaries, reduced = sympy.cse(
         exprs, symbols=sympy.numbered_symbols("_tmp"), optimizations="basic", order="canonical"
     )
+    temporaries = kinks + [(t, e.xreplace(back)) for t, e in temporaries]
+    reduced = [e.xreplace(back) for e in reduced]
     reduced_outputs = tuple((arr, i, e) for (arr, i, _), e in zip(outputs, reduced))
     used: set[str] = set()
     for e in [*(t for _, t in temporaries), *reduced, *(g for _, g in guards)]:

@@ -22,6 +22,12 @@
 #define CBF_BACKGROUND 2
 #define CBF_ABSENT (-1)
 
+/* What the idm flag of a car says: not driven by the core's IDM, DESIGN section 2's (the
+ * paper's) form, or IDM's standard form, whose s* = s0 + max(0, v T + v dv / root). */
+#define CBF_IDM_NONE 0
+#define CBF_IDM_PAPER 1
+#define CBF_IDM_STANDARD 2
+
 typedef struct {
     int B, N, lanes;
     double ell;          /* car length, m */
@@ -30,7 +36,8 @@ typedef struct {
     int incentive;       /* 1: z^S and z^I decide; 0: only humans with a target move, toward it */
     /* per (trial, car), constant during a run */
     const int *kind;
-    const int *idm;      /* 1: a human the core drives by IDM (others get their f from the caller) */
+    const int *idm;      /* CBF_IDM_PAPER or _STANDARD: a human the core drives by IDM, in that form;
+                          * CBF_IDM_NONE: the caller gives its f */
     const double *v0, *T, *s0, *a_max, *root, *delta; /* root = 2 sqrt(a_max b_max) */
     const double *s_min, *dv_th;
     const int *target;   /* incentive off: the lane a human moves toward, 0 none */
@@ -259,20 +266,24 @@ static double cbf_power(double x, double delta) {
     return pow(x, delta);
 }
 
-/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader. */
+/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader;
+ * with standard != 0 IDM's standard form, whose s_star is s0 where v T + v dv / root < 0. */
 static double cbf_idm_value(double v, double v0, double T, double s0, double a_max, double root, double delta,
-                            int has_leader, double gap, double v_lead) {
+                            int standard, int has_leader, double gap, double v_lead) {
     const double free_road = a_max * (1.0 - cbf_power(v / v0, delta));
     double s_star, q;
     if (!has_leader) {
         return free_road;
     }
     s_star = s0 + v * T + v * (v - v_lead) / root;
+    if (standard && v * T + v * (v - v_lead) / root < 0.0) {
+        s_star = s0;
+    }
     q = s_star / gap;
     return free_road - a_max * (q * q);
 }
 
-/* f of every human with idm = 1, on the leaders of the last cbf_observe. */
+/* f of every human with an idm flag, in its form, on the leaders of the last cbf_observe. */
 void cbf_human_idm(cbf_world *w) {
     const int N = w->N;
     int b, i;
@@ -285,7 +296,7 @@ void cbf_human_idm(cbf_world *w) {
                 continue;
             }
             w->f[e] = cbf_idm_value(w->v[e], w->v0[e], w->T[e], w->s0[e], w->a_max[e], w->root[e], w->delta[e],
-                                    j >= 0, j >= 0 ? w->p[o + j] - w->p[e] - w->ell : 0.0,
+                                    w->idm[e] == CBF_IDM_STANDARD, j >= 0, j >= 0 ? w->p[o + j] - w->p[e] - w->ell : 0.0,
                                     j >= 0 ? w->v[o + j] : 0.0);
         }
     }
@@ -308,7 +319,7 @@ void cbf_idm_cars(const cbf_world *w, const cbf_idm_job *job) {
             }
             j = w->leader[o + i];
             value = cbf_idm_value(w->v[o + i], job->v0[e], job->T[e], job->s0[e], job->a_max[e], job->root[e],
-                                  job->delta, j >= 0, j >= 0 ? w->p[o + j] - w->p[o + i] - w->ell : 0.0,
+                                  job->delta, 0, j >= 0, j >= 0 ? w->p[o + j] - w->p[o + i] - w->ell : 0.0,
                                   j >= 0 ? w->v[o + j] : 0.0);
             /* comparisons, not fmin/fmax, so that NaN passes through as in numpy's clip */
             value = value < job->lo ? job->lo : value;
@@ -430,23 +441,24 @@ void cbf_state_vector(const cbf_world *w, double *x) {
     }
 }
 
-/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader): the same formula
- * for callers outside a world, such as a study's check of its initial states. */
+/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader; standard != 0: the
+ * standard form): the same formula for callers outside a world, such as a study's check of its
+ * initial states. */
 void cbf_idm_array(int n, const double *v, const double *v0, const double *T, const double *s0,
                    const double *a_max, const double *root, double delta, const double *gap,
-                   const double *v_lead, double *out) {
+                   const double *v_lead, int standard, double *out) {
     int k;
     for (k = 0; k < n; ++k) {
         const int has = !isnan(gap[k]);
-        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, has, has ? gap[k] : 0.0,
-                               has ? v_lead[k] : 0.0);
+        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, standard, has,
+                               has ? gap[k] : 0.0, has ? v_lead[k] : 0.0);
     }
 }
 
-/* One car's IDM (the same formula), for callers that need a single value. */
+/* One car's IDM (the paper's form), for callers that need a single value. */
 double cbf_idm_scalar(double v, double v0, double T, double s0, double a_max, double root, double delta,
                       int has_leader, double gap, double v_lead) {
-    return cbf_idm_value(v, v0, T, s0, a_max, root, delta, has_leader, gap, v_lead);
+    return cbf_idm_value(v, v0, T, s0, a_max, root, delta, 0, has_leader, gap, v_lead);
 }
 
 /* Phase 1's accelerations of step k: the humans' f (logged as their intended acceleration),

@@ -17,9 +17,15 @@ import numpy as np
 
 from ..build import build_shared_library, cache_root
 
-__all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library"]
+__all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library",
+           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES"]
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
+#: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
+#: DESIGN §2's (the paper's) form or in IDM's standard form (s* = s0 + max(0, v T + v Δv/root)).
+IDM_NONE, IDM_PAPER, IDM_STANDARD = 0, 1, 2
+#: The flag of each :data:`cbfgen.model.IDM_FORMS` entry.
+IDM_FORM_CODES = {"paper": IDM_PAPER, "standard": IDM_STANDARD}
 _SOURCE = Path(__file__).with_name("core.c")
 _lib = None
 
@@ -81,7 +87,7 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
                             ("cbf_idm_scalar", [ctypes.c_double] * 7 + [ctypes.c_int, ctypes.c_double,
                                                                           ctypes.c_double], ctypes.c_double),
                             ("cbf_idm_array", [ctypes.c_int, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl, ctypes.c_double,
-                                               _dbl, _dbl, _dbl], None)):
+                                               _dbl, _dbl, ctypes.c_int, _dbl], None)):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = args, res
     _lib = lib
@@ -93,9 +99,11 @@ def _ptr(array: np.ndarray):
     return array.ctypes.data_as(kind)
 
 
-def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None) -> np.ndarray:
-    """DESIGN §2's IDM for arrays of cars (the core's formula); ``gap=None`` or NaN entries
-    mean no leader. Parameters broadcast against ``v``."""
+def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None, form="paper") -> np.ndarray:
+    """DESIGN §2's IDM for arrays of cars (the core's formula), in the ``form`` of
+    :class:`cbfgen.model.IDM` ("paper" or "standard"); ``gap=None`` or NaN entries mean no
+    leader. Parameters broadcast against ``v``."""
+    standard = IDM_FORM_CODES[form] == IDM_STANDARD  # KeyError for an unknown form
     v = np.ascontiguousarray(v, dtype=float)
     shape = v.shape
     gap = np.full(shape, np.nan) if gap is None else gap
@@ -105,7 +113,7 @@ def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None)
     gap, v_lead = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape)) for x in (gap, v_lead))
     out = np.empty(shape)
     core_library().cbf_idm_array(v.size, *(_ptr(x) for x in args), float(delta), _ptr(gap), _ptr(v_lead),
-                                 _ptr(out))
+                                 int(standard), _ptr(out))
     return out
 
 
@@ -125,7 +133,9 @@ class Traffic:
         Car length (m) and time step (s).
     human : dict of (B, N) arrays
         The humans' true parameters ``v0, T, s0, a_max, b_max, delta, s_min, dv_th`` (any value
-        where not a human); ``idm`` (B, N) bool: the humans the core drives by IDM.
+        where not a human); ``idm`` (B, N): the humans the core drives by IDM, by form
+        (:data:`IDM_PAPER`, :data:`IDM_STANDARD`; a bool True is the paper's form), else
+        :data:`IDM_NONE`.
     incentive : bool
         Whether humans need z^I to change lanes; without it only ``target`` humans move.
     target : (B, N) int array, optional

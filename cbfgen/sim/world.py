@@ -13,7 +13,7 @@ import numpy as np
 
 from ..model import IDM, Kind, LaneChange
 from ..objective import Objective
-from .core import ABSENT, BACKGROUND, HUMAN, ROBOT, Traffic, idm_acceleration
+from .core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, idm_acceleration
 
 __all__ = ["World", "CarSpec", "LaneChangeEvent", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT"]
 
@@ -47,10 +47,11 @@ class LaneChangeEvent:
 
 
 def human_parameter_arrays(cars) -> dict[str, np.ndarray]:
-    """The (N,) arrays of :data:`HUMAN_PARAMS` and ``idm`` for cars of :class:`CarSpec` shape
+    """The (N,) arrays of :data:`HUMAN_PARAMS` and ``idm`` (the core's flag of each IDM human's
+    form, :data:`~cbfgen.sim.core.IDM_NONE` for the others) for cars of :class:`CarSpec` shape
     (NaN where a car is not a human or not an IDM human)."""
     out = {k: np.full(len(cars), np.nan) for k in HUMAN_PARAMS}
-    out["idm"] = np.zeros(len(cars), dtype=bool)
+    out["idm"] = np.full(len(cars), IDM_NONE, dtype=np.intc)
     for i, car in enumerate(cars):
         if car.kind is not Kind.HUMAN:
             continue
@@ -59,7 +60,7 @@ def human_parameter_arrays(cars) -> dict[str, np.ndarray]:
             for name, value in car.idm.parameter_defaults().items():
                 out[name][i] = value
             out["delta"][i] = car.idm.delta
-            out["idm"][i] = True
+            out["idm"][i] = IDM_FORM_CODES[car.idm.form]
     return out
 
 

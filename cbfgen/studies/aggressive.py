@@ -70,7 +70,7 @@ class TrialResult:
 def _braking_needed(v_follower, v_leader, gap, idm: IDM) -> float:
     """The deceleration the follower's IDM asks for at this start (m/s², positive)."""
     f = idm_acceleration(np.array([v_follower]), idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta,
-                         np.array([gap]), np.array([v_leader]))[0]
+                         np.array([gap]), np.array([v_leader]), form=idm.form)[0]
     return max(-f, 0.0)
 
 
