@@ -41,3 +41,15 @@ def idm(p, v, pl, vl, P: IDMParams, ell=ELL):
 def idm_free(v, P: IDMParams):
     """f without a leader (free road)."""
     return P.a * (1.0 - (v / P.v0) ** 4)
+
+
+def idm_standard(p, v, pl, vl, P: IDMParams, ell=ELL):
+    """IDM's standard form, s* = s0 + max(0, z): f and its partials as :func:`idm`, by piece —
+    :func:`idm`'s where z = v T + v (v − vl) / (2 √(ab)) ≥ 0, and where z < 0 those of
+    f = a (1 − (v/v0)⁴ − (s0/s)²), written out: ∂f/∂p = −2a s0²/s³ = −∂f/∂pl, ∂f/∂v = −4a v³/v0⁴,
+    ∂f/∂vl = 0."""
+    s = pl - p - ell
+    z = v * P.T + v * (v - vl) / (2.0 * np.sqrt(P.a * P.b))
+    clipped = (P.a * (1.0 - (v / P.v0) ** 4 - (P.s0 / s) ** 2), -2.0 * P.a * P.s0**2 / s**3,
+               -4.0 * P.a * v**3 / P.v0**4, 2.0 * P.a * P.s0**2 / s**3, 0.0 * v)
+    return tuple(np.where(z >= 0, full, cut) for full, cut in zip(idm(p, v, pl, vl, P, ell), clipped))
