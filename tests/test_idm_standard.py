@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import cbfgen
+import cbfgen.loader
 from cbfgen import IDM, Scenario
 from cbfgen.build import compile_objective
 from cbfgen.errors import ObjectiveError
@@ -229,3 +230,58 @@ def test_the_simulator_moves_a_standard_human_by_the_standard_form(compiled):
     assert f == pytest.approx(c.human_accel(x)[0], rel=1e-14)
     assert f == pytest.approx(treiber(20.0, 12.0, 28.0, **NORMAL), rel=1e-12)
     assert f > treiber(20.0, 12.0, 28.0, **NORMAL, form="paper") + 2.0
+
+
+TWO_KINKS = '''\
+from cbfgen import IDM, Scenario
+
+sc = Scenario("two_kinks", lanes=2, dt=0.01)
+R1 = sc.robot("R1", lane=1, p=0.0, v=30.0)
+H1 = sc.human("H1", lane=1, p=-74.3, v=30.0, model=IDM.normal(form="standard"))
+R2 = sc.robot("R2", lane=2, p=-5.0, v=30.0)
+H2 = sc.human("H2", lane=2, p=-79.3, v=30.0, model=IDM.aggressive(form="standard"))
+s_min = sc.param("s_min", 10.0)
+sc.require("front", R1.p - H2.p - s_min, poles=[1.0, 2.0, 3.0])
+sc.require("back", H2.p - H1.p - s_min, poles=[1.0, 2.0, 3.0])
+sc.require("calm", 1.0 - H1.jerk)
+'''
+
+
+def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path, rng):
+    """M1 with both humans on the standard form: one selector per kink, the same files under
+    another hash seed (SymPy's sets must not order the output), C = Python = the pieces by hand."""
+    import subprocess
+    import sys
+    import os
+    from cbfgen.cli import main
+    from idm_closed_form import IDMParams, idm_standard
+
+    source = tmp_path / "two_kinks.py"
+    source.write_text(TWO_KINKS)
+    assert main(["compile", str(source), "-o", str(tmp_path / "here")]) == 0
+    done = subprocess.run([sys.executable, "-m", "cbfgen.cli", "compile", str(source), "-o", str(tmp_path / "there")],
+                          env=dict(os.environ, PYTHONHASHSEED="4242"), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    outs = [{p.name: p.read_text() for p in (tmp_path / where / "two_kinks").iterdir()} for where in ("here", "there")]
+    assert outs[0] == outs[1]
+    c_source = outs[0]["two_kinks.c"]
+    assert "const double _kink0 = " in c_source and "const double _kink1 = " in c_source
+    (obj,) = cbfgen.loader.load_objective_file(str(source)).objectives
+    c, py = (compile_objective(obj, backend, cache_dir=tmp_path / "cache") for backend in ("c", "python"))
+    X = random_states(c.manifest, 3000, rng)
+    theta = random_theta(c.manifest, rng)
+    (A_c, b_c), (A_p, b_p) = c.qp_setup_batch(X, theta), py.qp_setup_batch(X, theta)
+    np.testing.assert_allclose(A_c, A_p, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(b_c, b_p, rtol=1e-12, atol=1e-8)
+    f = c.human_accel_batch(X, theta)
+    np.testing.assert_allclose(f, py.human_accel_batch(X, theta), rtol=1e-12, atol=1e-12)
+    x = {n: X[:, i] for i, n in enumerate(c.manifest["state"])}
+    P = {prm["name"]: theta[i] for i, prm in enumerate(c.manifest["params"])}
+    for k, (human, leader) in enumerate((("H1", "R1"), ("H2", "R2"))):
+        params = IDMParams(*(P[f"{n}_{human}"] for n in ("v0", "T", "s0", "a_max", "b_max")))
+        expected = idm_standard(x[f"p_{human}"], x[f"v_{human}"], x[f"p_{leader}"], x[f"v_{leader}"], params)
+        np.testing.assert_allclose(f[:, k], expected[0], rtol=1e-11, atol=1e-11)
+        # jerk row "calm" (b = 0): A = −∂f_H1/∂v_R1 on u_R1, nothing on u_R2
+        if human == "H1":
+            np.testing.assert_allclose(A_c[:, 2, 0], -expected[4], rtol=1e-10, atol=1e-12)
+            assert (A_c[:, 2, 1] == 0).all()
