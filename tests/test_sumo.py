@@ -224,3 +224,26 @@ def test_sumo_humans_get_the_same_acceleration_noise_as_on_the_built_in_engine(t
     np.testing.assert_allclose(draws["sumo"], draws["builtin"], rtol=0, atol=1e-9)
     assert 0.18 < draws["sumo"].std() < 0.22 and abs(draws["sumo"].mean()) < 0.02
     assert runs["sumo"].summary["objective_met"]
+
+
+def test_sumo_idm_is_the_standard_form(tmp_path):
+    """Behind a robot 10 m/s faster (z = v T + v Δv / (2√(ab)) < 0 throughout), SUMO's IDM human
+    accelerates as IDM's standard form does (s* = s0 + max(0, z)), not as the paper's form, and
+    the built-in engine with IDM(form="standard") gives the same trajectory."""
+    path = s1_variant(tmp_path, 'R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)', 'R1 = sc.robot("R1", lane=1, p=0.0, v=25.0)')
+    path.write_text(path.read_text().replace("model=IDM.normal())", 'model=IDM.normal(form="standard"))'))
+    (variant,) = load_objective_file(str(path)).scenarios
+    options = dict(horizon_s=3.0, influence=False)
+    result = simulate(variant, RunOptions(engine="sumo", **options), cache_dir=tmp_path)
+    builtin = simulate(variant, RunOptions(**options), cache_dir=tmp_path)
+    r, h = result.names.index("R1"), result.names.index("H1")
+    idm = IDM.normal(form="standard")
+    gap = result.p[:-1, r] - result.p[:-1, h] - result.ell
+    v, v_lead = result.v[:-1, h], result.v[:-1, r]
+    z = v * idm.T + v * (v - v_lead) / (2.0 * np.sqrt(idm.a_max * idm.b_max))
+    assert (z < -5.0).all()
+    forms = {form: idm_acceleration(v, idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta, gap, v_lead, form=form)
+             for form in ("standard", "paper")}
+    np.testing.assert_allclose(result.a[1:, h], forms["standard"], rtol=0, atol=1e-9)
+    assert (forms["standard"] - forms["paper"])[:50].min() > 0.5  # the paper form brakes 1.4 m/s² harder
+    np.testing.assert_allclose(builtin.p, result.p, rtol=0, atol=1e-9)
