@@ -285,3 +285,14 @@ def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path
         if human == "H1":
             np.testing.assert_allclose(A_c[:, 2, 0], -expected[4], rtol=1e-10, atol=1e-12)
             assert (A_c[:, 2, 1] == 0).all()
+
+
+def test_an_unknown_form_is_one_line_at_its_declaration(tmp_path, capsys):
+    from cbfgen.cli import main
+
+    path = tmp_path / "bad_form.py"
+    path.write_text(TWO_KINKS.replace('IDM.aggressive(form="standard")', 'IDM.aggressive(form="Standard")'))
+    assert main(["compile", str(path), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == f"{path}:7: IDM form must be one of 'paper', 'standard', got 'Standard'"
+    assert not (tmp_path / "out").exists()
