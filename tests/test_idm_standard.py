@@ -8,17 +8,23 @@ so its differences are exact to O(h²) even at the kink).
 """
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 import cbfgen
-import cbfgen.loader
 from cbfgen import IDM, Scenario
 from cbfgen.build import compile_objective
+from cbfgen.cli import main
 from cbfgen.errors import ObjectiveError
+from cbfgen.loader import load_objective_file
 from cbfgen.sim.core import HUMAN, IDM_PAPER, IDM_STANDARD, ROBOT, Traffic
 from cbfgen.sim.world import World, idm_acceleration
 from conftest import random_states, random_theta
+from idm_closed_form import IDMParams, idm_standard
 
 ELL, DT = 5.0, 0.01
 NORMAL = dict(v0=35.0, T=1.5, s0=2.0, a_max=1.4, b_max=2.0)
@@ -77,7 +83,8 @@ def test_core_standard_idm_is_treibers_formula_and_the_paper_form_is_unchanged(r
     s0 = params["s0"][:, 0]
     hard, mild = z < -2 * s0, (z < 0) & (z > -2 * s0)
     assert hard.sum() > 500 and mild.sum() > 20
-    assert (out["standard"][hard] > out["paper"][hard]).all() and (out["standard"][mild] < out["paper"][mild]).all()
+    assert (out["standard"][hard] > out["paper"][hard]).all()
+    assert (out["standard"][mild] < out["paper"][mild]).all()
 
 
 def test_behind_a_much_faster_leader_the_paper_form_brakes_hard_and_the_standard_does_not():
@@ -85,7 +92,8 @@ def test_behind_a_much_faster_leader_the_paper_form_brakes_hard_and_the_standard
     # so the paper's s* = −27.76 m and f = −9.83 m/s²; the standard's s* = s0 = 2 m, f = +1.19.
     args = (np.array([20.0]), *NORMAL.values(), 4, np.array([10.0]), np.array([30.0]))
     paper, standard = idm_acceleration(*args, form="paper")[0], idm_acceleration(*args, form="standard")[0]
-    assert paper == pytest.approx(1.4 * (1 - (20 / 35) ** 4 - ((2 + 30 - 100 / np.sqrt(2.8)) / 10) ** 2), rel=1e-12)
+    s_star = 2 + 30 - 100 / np.sqrt(2.8)
+    assert paper == pytest.approx(1.4 * (1 - (20 / 35) ** 4 - (s_star / 10) ** 2), rel=1e-12)
     assert paper < -9.5
     assert standard == pytest.approx(1.4 * (1 - (20 / 35) ** 4 - 0.2 ** 2), rel=1e-12) and standard > 1.0
     with pytest.raises(KeyError):
@@ -177,8 +185,6 @@ def test_derivation_at_the_kink_takes_the_active_piece(compiled, side, dv_R, pie
 def test_c_and_python_agree_and_equal_the_pieces_by_hand_on_random_states(compiled, rng):
     """4000 random states (a third to two thirds of them below the kink) and θ: C and Python
     agree, and A, b, f equal the hand-written partials of the active piece (idm_closed_form)."""
-    from idm_closed_form import IDMParams, idm_standard
-
     c, py = compiled
     X = random_states(c.manifest, 4000, rng)
     theta = random_theta(c.manifest, rng)
@@ -250,23 +256,18 @@ sc.require("calm", 1.0 - H1.jerk)
 def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path, rng):
     """M1 with both humans on the standard form: one selector per kink, the same files under
     another hash seed (SymPy's sets must not order the output), C = Python = the pieces by hand."""
-    import subprocess
-    import sys
-    import os
-    from cbfgen.cli import main
-    from idm_closed_form import IDMParams, idm_standard
 
     source = tmp_path / "two_kinks.py"
     source.write_text(TWO_KINKS)
     assert main(["compile", str(source), "-o", str(tmp_path / "here")]) == 0
-    done = subprocess.run([sys.executable, "-m", "cbfgen.cli", "compile", str(source), "-o", str(tmp_path / "there")],
-                          env=dict(os.environ, PYTHONHASHSEED="4242"), capture_output=True, text=True)
+    command = [sys.executable, "-m", "cbfgen.cli", "compile", str(source), "-o", str(tmp_path / "there")]
+    done = subprocess.run(command, env=dict(os.environ, PYTHONHASHSEED="4242"), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    outs = [{p.name: p.read_text() for p in (tmp_path / where / "two_kinks").iterdir()} for where in ("here", "there")]
+    outs = [{f.name: f.read_text() for f in (tmp_path / where / "two_kinks").iterdir()} for where in ("here", "there")]
     assert outs[0] == outs[1]
     c_source = outs[0]["two_kinks.c"]
     assert "const double _kink0 = " in c_source and "const double _kink1 = " in c_source
-    (obj,) = cbfgen.loader.load_objective_file(str(source)).objectives
+    (obj,) = load_objective_file(str(source)).objectives
     c, py = (compile_objective(obj, backend, cache_dir=tmp_path / "cache") for backend in ("c", "python"))
     X = random_states(c.manifest, 3000, rng)
     theta = random_theta(c.manifest, rng)
@@ -288,8 +289,6 @@ def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path
 
 
 def test_an_unknown_form_is_one_line_at_its_declaration(tmp_path, capsys):
-    from cbfgen.cli import main
-
     path = tmp_path / "bad_form.py"
     path.write_text(TWO_KINKS.replace('IDM.aggressive(form="standard")', 'IDM.aggressive(form="Standard")'))
     assert main(["compile", str(path), "-o", str(tmp_path / "out")]) == 2

@@ -230,7 +230,7 @@ def test_sumo_idm_is_the_standard_form(tmp_path):
     """Behind a robot 10 m/s faster (z = v T + v Δv / (2√(ab)) < 0 throughout), SUMO's IDM human
     accelerates as IDM's standard form does (s* = s0 + max(0, z)), not as the paper's form, and
     the built-in engine with IDM(form="standard") gives the same trajectory."""
-    path = s1_variant(tmp_path, 'R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)', 'R1 = sc.robot("R1", lane=1, p=0.0, v=25.0)')
+    path = s1_variant(tmp_path, 'p=0.0, v=15.0)', 'p=0.0, v=25.0)')  # R1
     path.write_text(path.read_text().replace("model=IDM.normal())", 'model=IDM.normal(form="standard"))'))
     (variant,) = load_objective_file(str(path)).scenarios
     options = dict(horizon_s=3.0, influence=False)
@@ -242,8 +242,8 @@ def test_sumo_idm_is_the_standard_form(tmp_path):
     v, v_lead = result.v[:-1, h], result.v[:-1, r]
     z = v * idm.T + v * (v - v_lead) / (2.0 * np.sqrt(idm.a_max * idm.b_max))
     assert (z < -5.0).all()
-    forms = {form: idm_acceleration(v, idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta, gap, v_lead, form=form)
-             for form in ("standard", "paper")}
+    forms = {form: idm_acceleration(v, idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta, gap, v_lead,
+                                    form=form) for form in ("standard", "paper")}
     np.testing.assert_allclose(result.a[1:, h], forms["standard"], rtol=0, atol=1e-9)
     assert (forms["standard"] - forms["paper"])[:50].min() > 0.5  # the paper form brakes 1.4 m/s² harder
     np.testing.assert_allclose(builtin.p, result.p, rtol=0, atol=1e-9)

@@ -211,7 +211,8 @@ class CodeSpec:
         return c_abi(self.name, self.nc, self.nu, self.controller)
 
 
-def _selectors(exprs: list[sympy.Expr]) -> tuple[list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Expr]], dict]:
+def _selectors(exprs: list[sympy.Expr]) -> tuple[list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Expr]],
+                                               dict]:
     """Every Piecewise condition ``z ≥ 0`` (a model's kink) as a temporary ``_kinkN = z``.
 
     A model with a kink (IDM's standard form) makes every output that involves it a Piecewise of

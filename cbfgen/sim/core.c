@@ -296,8 +296,8 @@ void cbf_human_idm(cbf_world *w) {
                 continue;
             }
             w->f[e] = cbf_idm_value(w->v[e], w->v0[e], w->T[e], w->s0[e], w->a_max[e], w->root[e], w->delta[e],
-                                    w->idm[e] == CBF_IDM_STANDARD, j >= 0, j >= 0 ? w->p[o + j] - w->p[e] - w->ell : 0.0,
-                                    j >= 0 ? w->v[o + j] : 0.0);
+                                    w->idm[e] == CBF_IDM_STANDARD, j >= 0,
+                                    j >= 0 ? w->p[o + j] - w->p[e] - w->ell : 0.0, j >= 0 ? w->v[o + j] : 0.0);
         }
     }
 }
