@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import IDM, Kind
-from ..sim.core import ABSENT, BACKGROUND, HUMAN, ROBOT, Traffic, core_library
+from ..sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, core_library
 from ..sim.noise import NoiseStream
 from .flow_draws import ELL, LANES, FlowTrial
 
@@ -127,7 +127,7 @@ class FlowBatch:
         lane, p, v = np.ones((B, N), dtype=int), np.zeros((B, N)), np.zeros((B, N))
         params = {k: np.zeros((B, N)) for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
         params["b_max"][:] = params["a_max"][:] = params["v0"][:] = params["T"][:] = 1.0  # unused slots stay finite
-        params["idm"] = np.zeros((B, N), dtype=bool)
+        params["idm"] = np.full((B, N), IDM_NONE, dtype=np.intc)
         self.v0_nominal = np.ones((B, N))
         for b, trial in enumerate(trials):
             for i, c in enumerate(trial.cars):
@@ -137,7 +137,7 @@ class FlowBatch:
                     for name, value in c.idm.parameter_defaults().items():
                         params[name][b, i] = value
                     params["delta"][b, i], params["s_min"][b, i], params["dv_th"][b, i] = c.idm.delta, c.s_min, c.dv_th
-                    params["idm"][b, i] = True
+                    params["idm"][b, i] = IDM_FORM_CODES[c.idm.form]
         self.traffic = Traffic(kind, lane, p, v, LANES, ELL, dt, params, incentive=True,
                                lane_change_interval_s=LANE_CHANGE_INTERVAL_S)
         self.human = kind == HUMAN
