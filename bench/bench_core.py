@@ -12,7 +12,7 @@ Three measurements, each against a same-run reference:
 3. *Cars*: the core alone (humans on IDM with the lane-change rule, no controller) with
    N = 10 … 3000 cars on 3 lanes: time per car per step.
 
-Usage: ``python bench/bench_core.py [--rounds R] [--quick] [--baseline REV] [--json FILE]``.
+Usage: ``python bench/bench_core.py [--rounds R] [--quick] [--baseline REV ...] [--json FILE]``.
 """
 from __future__ import annotations
 
@@ -35,7 +35,9 @@ SCENARIOS = ("s1", "m1", "sm3")
 
 
 def per_step_outside_controller(rounds: int, qp: str = "c") -> dict:
-    """µs per step: the whole run, the controller, and the rest (median over rounds)."""
+    """µs per step: the whole run, the controller, and the rest — wall time (median over rounds)
+    and CPU time of the whole ``simulate`` call (its set-up included; the lowest over rounds,
+    what a loaded machine disturbs least)."""
     from cbfgen.sim import RunOptions, simulate
 
     out = {}
@@ -44,14 +46,18 @@ def per_step_outside_controller(rounds: int, qp: str = "c") -> dict:
         # the generated C QP where this tree has it, so the controller is the smallest part
         options = RunOptions(qp=qp) if qp else RunOptions()
         simulate(sc, options, progress=False)  # compile and warm up
-        totals, controllers = [], []
+        totals, controllers, cpu_rest = [], [], []
         for _ in range(rounds):
+            tic = time.process_time()
             s = simulate(sc, options, progress=False).summary
+            cpu = time.process_time() - tic
             totals.append(s["wall_s"] / s["steps"] * 1e6)
             controllers.append(s["controller_s"] / s["steps"] * 1e6)
+            cpu_rest.append((cpu - s["controller_s"]) / s["steps"] * 1e6)
         total, controller = statistics.median(totals), statistics.median(controllers)
         cars = len(sc.build().cars)
-        out[name] = {"cars": cars, "total_us": total, "controller_us": controller, "rest_us": total - controller}
+        out[name] = {"cars": cars, "total_us": total, "controller_us": controller, "rest_us": total - controller,
+                     "cpu_rest_us": min(cpu_rest)}
     return out
 
 
@@ -123,18 +129,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--baseline", default="a683314", help="git revision of the simulator before the core")
+    parser.add_argument("--baseline", nargs="+", default=["a683314"], metavar="REV",
+                        help="git revisions to compare with (default: a683314, the simulator before the core)")
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
     rounds = 2 if args.quick else args.rounds
     new = per_step_outside_controller(rounds)
-    old = baseline(args.baseline, rounds)
-    print("1. one trial, µs per step (median of %d runs): total / controller / rest" % rounds)
+    olds = {rev: baseline(rev, rounds) for rev in args.baseline}
+    print("1. one trial, µs per step (wall: median of %d runs; CPU: lowest): total / controller / rest (wall), "
+          "rest (CPU)" % rounds)
     for name in SCENARIOS:
-        n, o = new[name], old[name]
-        print(f"   {name} ({n['cars']} cars): core {n['total_us']:.1f} / {n['controller_us']:.1f} / "
-              f"{n['rest_us']:.1f}   old {o['total_us']:.1f} / {o['controller_us']:.1f} / {o['rest_us']:.1f}"
-              f"   rest old/new {o['rest_us'] / n['rest_us']:.1f}x")
+        n = new[name]
+        print(f"   {name} ({n['cars']} cars): this tree {n['total_us']:.1f} / {n['controller_us']:.1f} / "
+              f"{n['rest_us']:.1f}, CPU {n['cpu_rest_us']:.1f}")
+        for rev, old in olds.items():
+            o = old[name]
+            cpu = f", CPU {o['cpu_rest_us']:.1f} ({o['cpu_rest_us'] / n['cpu_rest_us']:.1f}x)" if "cpu_rest_us" in o else ""
+            print(f"      {rev}: {o['total_us']:.1f} / {o['controller_us']:.1f} / {o['rest_us']:.1f}"
+                  f"   rest {rev}/this {o['rest_us'] / n['rest_us']:.1f}x{cpu}")
     trials = trials_scaling((1, 10, 100) if args.quick else (1, 10, 100, 1000), 20.0 if args.quick else 60.0)
     print("2. aggressive scenario in lockstep, CPU µs per trial per simulated second")
     for r in trials:
@@ -144,7 +156,7 @@ def main() -> None:
     for r in cars:
         print(f"   N = {r['cars']:5d}: {r['us_per_step']:.1f} µs per step, {r['ns_per_car_step']:.0f} ns per car-step")
     if args.json:
-        Path(args.json).write_text(json.dumps({"one_trial": new, "baseline": old, "trials": trials, "cars": cars},
+        Path(args.json).write_text(json.dumps({"one_trial": new, "baselines": olds, "trials": trials, "cars": cars},
                                               indent=2))
 
 

@@ -1,6 +1,9 @@
 """The simulator: IDM, the lane-change rule of DESIGN §2, leaders, noise, the QP fallback."""
 from __future__ import annotations
 
+import runpy
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -11,6 +14,8 @@ from cbfgen.sim import NoiseConfig, RunOptions, simulate
 from cbfgen.sim.lanes import apply_lane_changes, decide_lane_changes
 from cbfgen.sim.run import SimulationError
 from cbfgen.sim.world import World, idm_acceleration
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_idm_matches_a_hand_computed_value():
@@ -248,3 +253,17 @@ def test_a_batch_of_trials_equals_the_single_runs_even_when_their_lane_changes_d
             np.testing.assert_array_equal(got.mode, reference.mode)
         changes.add(tuple((e.car, round(e.t, 2)) for e in got.lane_changes))
     assert len(changes) > 1  # the trials really took different topologies
+
+
+@pytest.mark.parametrize("name", ["m1", "sm3"])
+def test_psi_evaluated_in_the_core_equals_the_python_backend_and_meets_at_the_same_step(cache_dir, name):
+    # With the C backend the core calls each trial's generated <name>_psi (switched with the
+    # topology) and checks psi >= 0 itself; with the Python backend this loop evaluates the
+    # generated Python module. M1 changes topology when H2 merges; SM3 hands over when met.
+    sc = runpy.run_path(str(ROOT / "objectives" / f"{name}.py"))["sc"]
+    core = simulate(sc, RunOptions(generated="c"), cache_dir=cache_dir)
+    python = simulate(sc, RunOptions(generated="python"), cache_dir=cache_dir)
+    np.testing.assert_allclose(core.psi, python.psi, rtol=0, atol=1e-9)
+    for key in ("met_at_s", "objective_met_at_s", "handed_over_at_s", "lane_changes", "infeasible_steps"):
+        assert core.summary[key] == python.summary[key], key
+    np.testing.assert_allclose(core.u, python.u, rtol=0, atol=1e-7)
