@@ -74,6 +74,8 @@ class BatchRun:
                                                                  "f": log.f})
         # ψ in the core (one call for every trial) with the generated C code; else here.
         self._holds = np.zeros(self.B, dtype=np.intc)
+        self._group = np.full(self.B, -1)  # each trial's derivation, as a key (-1: none usable)
+        self._group_keys: dict[int, int] = {}
         self._core_psi = generated == "c"
         if self._core_psi:
             traffic.bind_psi(nc, log.psi, log.met, self._holds)
@@ -96,6 +98,9 @@ class BatchRun:
             self.traffic.set_psi(b, controller.psi_address(), controller.theta)
         if self.models:
             self.models[b].update_topology(self.traffic.leader[b], k, t)
+        # the group of trials whose C QPs are solved in one call: one key per derivation
+        current = controller.current
+        self._group[b] = -1 if current is None else self._group_keys.setdefault(id(current), len(self._group_keys))
 
     def _check(self, k: int, t: float, holding: int = -1) -> None:
         """ψ at the state of row k (recorded; ``holding`` ≥ 0: the core's :meth:`Traffic.check`
@@ -188,18 +193,20 @@ class BatchRun:
                 self.controller_s[b] += time.perf_counter() - tic
                 u[b], mode[b] = policy.from_qp(b, result)
             return
-        groups: dict[int, list[int]] = {}
-        for b in trials:
-            current = self.controllers[b].current
-            if current is None:  # no robot can act in this topology
-                u[b], mode[b] = policy.from_qp(b, None)
-            else:
-                groups.setdefault(id(current), []).append(b)
-        for members in groups.values():
-            rows = np.array(members)
+        keys = self._group[trials]
+        if (keys == keys[0]).all():  # the common case: every trial on one derivation
+            groups = ((keys[0], trials),)
+        else:
+            groups = ((key, trials[keys == key]) for key in np.unique(keys))
+        for key, rows in groups:
+            if key < 0:  # no robot can act in this topology
+                for b in rows.tolist():
+                    u[b], mode[b] = policy.from_qp(b, None)
+                continue
+            controller = self.controllers[rows[0]]
             tic = time.perf_counter()
-            U, status = self.controllers[members[0]].current.control_batch(
-                self.X[rows], self.controllers[members[0]].theta, None if u_nom is None else u_nom[rows])
+            U, status = controller.current.control_batch(self.X[rows], controller.theta,
+                                                         None if u_nom is None else u_nom[rows])
             self.controller_s[rows] += (time.perf_counter() - tic) / rows.size
             u[rows], mode[rows] = policy.from_batch(rows, U, status)
 

@@ -39,6 +39,18 @@ class NoiseStream:
             self._block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.width))
         return self._block[k - self._first]
 
+    def rows(self, k: int, size: int) -> np.ndarray:
+        """(size, width): the draws of steps k … k + size − 1 (read in order, as :meth:`row`)."""
+        out = np.empty((size, self.width))
+        j = 0
+        while j < size:
+            self.row(k + j)  # the block that holds step k + j
+            start = k + j - self._first
+            n = min(size - j, len(self._block) - start)
+            out[j:j + n] = self._block[start:start + n]
+            j += n
+        return out
+
 
 class NoiseBlocks:
     """The acceleration noise of B trials as (B, width) rows, one per step: each trial's own
@@ -54,8 +66,7 @@ class NoiseBlocks:
             size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
             block = np.empty((size, len(self.streams), self.streams[0].width))
             for b, stream in enumerate(self.streams):
-                for j in range(size):
-                    block[j, b] = stream.row(k + j)
+                block[:, b] = stream.rows(k, size)
             self._block, self._first = block, k
             self._address, self._stride = block.ctypes.data, block.strides[0]
         return self._block[k - self._first]
