@@ -326,17 +326,29 @@ class CompiledObjective:
                          "max_slack": info.max_slack}
 
     def control_batch(self, X, theta=None, U_nom=None) -> tuple[np.ndarray, np.ndarray]:
-        """u (N, NU) and the status of each state (negative: not evaluated, u undefined)."""
+        """u (N, NU) and the status of each state (negative: not evaluated, u undefined).
+
+        ``theta`` is one θ (NP,) for every state (``<name>_control_batch``) or one per state
+        (N, NP) (``<name>_control_batch_theta``); None: the defaults."""
         self._need_c("control_batch")
         self._need("qp_setup")
         X = np.ascontiguousarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.nx:
+            raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
         n = X.shape[0]
         U = np.empty((n, self.nu))
         status = np.zeros(n, dtype=np.intc)
         keep = None if U_nom is None else np.ascontiguousarray(U_nom, dtype=float).reshape(n, self.nu)
         nominal = None if keep is None else self._ptr(keep)  # keep: alive for the call
-        theta = self._theta(theta)
-        getattr(self._lib, f"{self.name}_control_batch")(
+        function = "control_batch"
+        if theta is not None and np.ndim(theta) == 2:
+            theta = np.ascontiguousarray(theta, dtype=float)
+            if theta.shape != (n, self.np):
+                raise ValueError(f"theta rows must have shape ({n}, {self.np}), got {theta.shape}")
+            function = "control_batch_theta"
+        else:
+            theta = self._theta(theta)
+        getattr(self._lib, f"{self.name}_{function}")(
             n, self._ptr(X), self._ptr(theta), nominal, self._ptr(U),
             status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
         return U, status.astype(int)

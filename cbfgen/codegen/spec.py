@@ -165,6 +165,8 @@ def c_abi(name: str, nc: int, nu: int, controller: bool) -> CAbi:
                              "INFO *info, double *work, int *iwork"),
             ("control_batch", "int n, const double *x, const double *theta, const double *u_nom, double *u, "
                               "int *status"),
+            ("control_batch_theta", "int n, const double *x, const double *theta, const double *u_nom, "
+                                    "double *u, int *status"),
         ]
         prefix = name.upper()
         info = (CField("iterations", "int"), CField("n_active", "int"),

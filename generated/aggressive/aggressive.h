@@ -109,7 +109,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "c9691c6673c151d8fdc07c1347a241422fe76d8a05cc3d032ff8f5ee05c83eaa"
+#define AGGRESSIVE_OBJECTIVE_HASH "c6ee35340187ade10ba5c4719093eed08a9c41a68c19566cd4da9d6e08e6477b"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when
@@ -195,6 +195,11 @@ int aggressive_control_work(const double *x, const double *theta, const double *
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
 int aggressive_control_batch(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int aggressive_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
     double *u, int *status);
 
 #ifdef __cplusplus

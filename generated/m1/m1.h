@@ -111,7 +111,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "698faae73b49357ebc54dc8bcb6b85135031470e3a0bceaa9631fc1dab5ecca1"
+#define M1_OBJECTIVE_HASH "9211397112c6423974a4409ed4df54263dfdd106d43dcc440799e451f892330b"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when
@@ -196,6 +196,11 @@ int m1_control_work(const double *x, const double *theta, const double *u_nom, d
  * NULL) receives each code. Returns the number of states with a negative code. */
 int m1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int m1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -124,7 +124,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "0afc6f8731679a4b422c5187fe52567a8bdbbf9447345ffd3a03d4011ae241c4"
+#define M2_OBJECTIVE_HASH "4c6c7245ec013ff38c08db701e5e74c71a0497151827705739daee213d5efda5"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when
@@ -209,6 +209,11 @@ int m2_control_work(const double *x, const double *theta, const double *u_nom, d
  * NULL) receives each code. Returns the number of states with a negative code. */
 int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int m2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

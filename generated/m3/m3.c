@@ -767,3 +767,25 @@ int m3_control_batch(int n, const double *x, const double *theta, const double *
     }
     return failed;
 }
+
+int m3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status) {
+    int k;
+    int failed = 0;
+    if (n <= 0) {
+        return 0;
+    }
+    if (x == NULL || u == NULL) {
+        return m3_batch_null(n, status);
+    }
+    for (k = 0; k < n; ++k) {
+        const int code = m3_control(x + (size_t)k * M3_NX,
+            theta == NULL ? NULL : theta + (size_t)k * M3_NP,
+            u_nom == NULL ? NULL : u_nom + (size_t)k * M3_NU, u + (size_t)k * M3_NU, NULL);
+        if (status != NULL) {
+            status[k] = code;
+        }
+        failed += code < 0;
+    }
+    return failed;
+}

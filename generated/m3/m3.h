@@ -118,7 +118,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "ad18117c4fb99958a6a6b103167365e7be54ced6328c4930f5dc5d5870b59e15"
+#define M3_OBJECTIVE_HASH "e4ff5e88c7b15b2280a4f9c9b8a13852591f8308001645837b243cff39dc96a3"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when
@@ -203,6 +203,11 @@ int m3_control_work(const double *x, const double *theta, const double *u_nom, d
  * NULL) receives each code. Returns the number of states with a negative code. */
 int m3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int m3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -93,7 +93,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "f7d263fcdcb9fdafc413a542f2524a57cc92b2488de9585a17bf5ca70f7aed79"
+#define S1_OBJECTIVE_HASH "f8c687f18508b4d9fc7f707411108fa6258bbcba6184f0e57041d4622670354f"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when
@@ -178,6 +178,11 @@ int s1_control_work(const double *x, const double *theta, const double *u_nom, d
  * NULL) receives each code. Returns the number of states with a negative code. */
 int s1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int s1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

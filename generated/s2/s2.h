@@ -93,7 +93,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "c90a7a4a766d7d11a4dae71ded2ca0ed3e388f6546b1fbe9acf79a67758dfee9"
+#define S2_OBJECTIVE_HASH "0314707e3b0833af14f31df561e23167197b07db46e3f378c1f75dc1ce62547c"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when
@@ -178,6 +178,11 @@ int s2_control_work(const double *x, const double *theta, const double *u_nom, d
  * NULL) receives each code. Returns the number of states with a negative code. */
 int s2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int s2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

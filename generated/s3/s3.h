@@ -98,7 +98,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "81bd6996f3db531f538a40a88390fab4304983c93100952430ccd2ae315887cf"
+#define S3_OBJECTIVE_HASH "32c80f9744afea2069881d6a9160e45f78f8090cac9d4b865ebf9c77582ef8fc"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when
@@ -183,6 +183,11 @@ int s3_control_work(const double *x, const double *theta, const double *u_nom, d
  * NULL) receives each code. Returns the number of states with a negative code. */
 int s3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int s3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

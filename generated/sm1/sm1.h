@@ -106,7 +106,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "18bd1a9e52d1b00062e95ddb03d20b07e3a1f5e8ee098c589767918b280fc913"
+#define SM1_OBJECTIVE_HASH "40e5de41a8014c64cbe6c3a702d977a77255edee723f1586993aa253d7cf2d0a"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when
@@ -192,6 +192,11 @@ int sm1_control_work(const double *x, const double *theta, const double *u_nom, 
  * NULL) receives each code. Returns the number of states with a negative code. */
 int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int sm1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -108,7 +108,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "358aedc3f955a501b704b24d9f7b0b8e4c9dab31dab83ae9d943e0883e2cd81e"
+#define SM2_OBJECTIVE_HASH "c306187a65276fca2d84c276277ebfa1b832dfe4081a18fc6e437b97f9ac431b"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when
@@ -194,6 +194,11 @@ int sm2_control_work(const double *x, const double *theta, const double *u_nom, 
  * NULL) receives each code. Returns the number of states with a negative code. */
 int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int sm2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -118,7 +118,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "91991a79364226aa90c1c0317ea878d35cf6204f0fb0db7b00947a39093e3db7"
+#define SM3_OBJECTIVE_HASH "a2ca2a8ff4487e73d2d063676889efe02ae7ffac92132485cc229f152b798595"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
@@ -204,6 +204,11 @@ int sm3_control_work(const double *x, const double *theta, const double *u_nom, 
  * NULL) receives each code. Returns the number of states with a negative code. */
 int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
     int *status);
+
+/* The same with one theta per state (n x NP; NULL: the defaults for every state): many
+ * instances of one objective whose parameters differ, such as the matches of a role objective. */
+int sm3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
+    double *u, int *status);
 
 #ifdef __cplusplus
 }
