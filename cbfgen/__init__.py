@@ -8,8 +8,9 @@ __version__ = "0.1.0"
 
 from .dsl import IDM, LaneChange, Limits, Scenario, UserModel  # noqa: E402
 from .errors import DerivationError, ObjectiveError  # noqa: E402
+from .roles import RoleScenario  # noqa: E402
 
-__all__ = ["Scenario", "IDM", "UserModel", "Limits", "LaneChange", "ObjectiveError", "DerivationError",
+__all__ = ["Scenario", "RoleScenario", "IDM", "UserModel", "Limits", "LaneChange", "ObjectiveError", "DerivationError",
            "compile", "__version__"]
 
 

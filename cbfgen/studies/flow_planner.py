@@ -51,6 +51,7 @@ import numpy as np
 from ..build import StateError
 from ..model import Limits
 from ..qp import CbfQp
+from ..sim.shapes import CompiledShapes, theta_rows
 from .flow_draws import ELL, FlowTrial
 from .flow_objectives import Shape, build_objective, theta_values
 from .flow_batch import ROBOT_A_MAX, FlowView, run_flow_batch
@@ -137,7 +138,7 @@ class InfluencePlanner:
         self.turns, self.turn_lanes = 0, 0  # first-pass turns begun (the human outside its lane)
         self.done_at, self.relaxed_steps, self.qp_steps = None, 0, 0
         self.modes: dict[str, int] = {}
-        self._compiled: dict[Shape, object] = {}
+        self._compiled = CompiledShapes(self._objective, backend="c", cache_dir=cache_dir)
         self._key, self._bound = None, None
         self._lane_v0 = None
         self.no_lever_since = None
@@ -344,27 +345,20 @@ class InfluencePlanner:
             return sim.a[j]
         return nominal_human_acceleration(sim, j)
 
-    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int):
-        from ..build import compile_objective
-        from ..errors import ObjectiveError
+    def _objective(self, shape: Shape):
+        # Positions only fix who follows whom in the objective; these give the relations the
+        # roles mean (LL ahead of L ahead of H; FL ahead of F ahead of B).
+        canonical = {"H": 0.0, "L": 30.0, "LL": 60.0, "F": 20.0, "FL": 50.0, "B": -20.0}
+        return build_objective(shape, canonical, self.dt).build()
 
-        compiled = self._compiled.get(shape)
+    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int):
+        compiled = self._compiled.get(shape)  # None: no robot can influence a constraint here
         if compiled is None:
-            # Positions only fix who follows whom in the objective; these give the relations
-            # the roles mean (LL ahead of L ahead of H; FL ahead of F ahead of B).
-            canonical = {"H": 0.0, "L": 30.0, "LL": 60.0, "F": 20.0, "FL": 50.0, "B": -20.0}
-            try:
-                compiled = compile_objective(build_objective(shape, canonical, self.dt).build(), backend="c",
-                                             cache_dir=self.cache_dir)
-            except ObjectiveError:  # no robot can influence one of these constraints here
-                compiled = False
-            self._compiled[shape] = compiled
-        if compiled is False:
             return None
         desired = {r: sim.desired[ids[r]] for r, k in shape.kinds if k == "human"}
         values = theta_values(desired, s_gap=ELL + GAP_M, dv=sim.dv_th[h] + INCENTIVE_MARGIN,
                               s_own=ELL + OWN_GAP_M, v_free=sim.desired[h])
-        theta = np.array([values.get(p["name"], p["default"]) for p in compiled.manifest["params"]])
+        theta = theta_rows(compiled, values)[0]
         by_role = {f"u_{r}": ids[r] for r in order}
         controls = [by_role[name] for name in compiled.manifest["controls"]]
         return compiled, [ids[r] for r in order], theta, controls

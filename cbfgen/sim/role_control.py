@@ -1,0 +1,174 @@
+"""Every matched robot's u for one step: one batched generated-C call per shape.
+
+:class:`RoleControl` keeps the match of its role objectives (:mod:`.matching`, redone when the
+leaders change), compiles each shape once through the cache (:class:`.shapes.CompiledShapes`), and
+for each (objective, shape) builds the state rows X — p, v, a of the instance's cars in the
+objective's state order — and the θ rows — the objective's parameters, with every human role's
+model parameters taken from the matched human's *nominal* values — and solves them all in one
+``<name>_control_batch_theta`` call (the generated C QP, DESIGN §4; relaxed where infeasible).
+Nothing per car runs in Python: the rows are numpy gathers over the (B, N) arrays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .matching import Instances, Match, RoleMatcher
+from .shapes import CompiledShapes, theta_rows
+
+__all__ = ["RoleControl", "RoleStep", "NOT_CONTROLLED", "MODEL_PARAMS"]
+
+#: The status of a car no instance controls.
+NOT_CONTROLLED = -100
+#: The human model parameters θ takes from the match (``<base>_<role>``).
+MODEL_PARAMS = ("v0", "T", "s0", "a_max", "b_max")
+
+
+@dataclass
+class RoleStep:
+    """One step of :meth:`RoleControl.step`.
+
+    Attributes
+    ----------
+    u : (B, N) array
+        The controlled robots' accelerations (NaN elsewhere).
+    status : (B, N) int array
+        0 solved, 1 relaxed, 2 fallback (the generated controller's codes), a negative
+        ``ERR_*`` code where the state could not be evaluated (a bumper gap ≤ 0: u undefined),
+        :data:`NOT_CONTROLLED` where no instance controls the car.
+    match : Match
+    calls : int
+        Batched controller calls made (one per shape with instances and compiled code).
+    uncompiled : int
+        Instances whose shape has no compiled objective (its constraints do not derive there).
+    """
+
+    u: np.ndarray
+    status: np.ndarray
+    match: Match
+    calls: int = 0
+    uncompiled: int = 0
+    per_shape: dict = field(default_factory=dict)
+
+    @property
+    def controlled(self) -> np.ndarray:
+        """(B, N) bool: the robots whose u this step is the QP's."""
+        return self.status >= 0
+
+
+class _Layout:
+    """How a shape's rows are gathered: state columns (role, quantity), θ columns of the human
+    roles' model parameters, the sides for unwrapping a ring."""
+
+    def __init__(self, compiled, shape: tuple[str, ...], roles: Sequence, params: Mapping[str, float]):
+        self.compiled = compiled
+        self.theta = theta_rows(compiled, params)[0]  # the defaults with the caller's values
+        position = {name: j for j, name in enumerate(shape)}
+        quantity = {"p": 0, "v": 1, "a": 2}
+        state = [name.split("_", 1) for name in compiled.manifest["state"]]
+        self.role_col = np.array([position[car] for _, car in state])
+        self.quantity = np.array([quantity[q] for q, _ in state])
+        side = {r.name: r.side for r in roles}
+        self.side = np.array([side[name] for name in shape], dtype=float)
+        (control,) = compiled.manifest["controls"]  # a role objective controls its anchor only
+        assert control == f"u_{shape[0]}"
+        params = {p["name"]: k for k, p in enumerate(compiled.manifest["params"])}
+        humans = [r.name for r in roles if r.kind == "human" and r.name in position]
+        self.model = [(params[f"{base}_{h}"], base, position[h]) for h in humans for base in MODEL_PARAMS
+                      if f"{base}_{h}" in params]
+
+
+class RoleControl:
+    """Role objectives applied wherever they match, solved batched per shape.
+
+    Parameters
+    ----------
+    objectives : sequence of RoleScenario
+        In priority order (a robot matched by several is controlled by the first).
+    cache_dir : path, optional
+        cbfgen's compile cache.
+    ring_length : float, optional
+        The road is a ring of this length (m): positions in a row are unwrapped around the
+        anchor, so that roles ahead are ahead and roles behind are behind across the seam.
+    params : sequence of mapping, optional
+        Per objective, θ values by name that replace the file's defaults (scalars).
+    """
+
+    def __init__(self, objectives: Sequence, cache_dir=None, ring_length: float | None = None,
+                 params: Sequence[Mapping[str, float]] | None = None):
+        self.objectives = list(objectives)
+        self.matcher = RoleMatcher(self.objectives)
+        self.ring_length = None if ring_length is None else float(ring_length)
+        self.params = [dict(p) for p in (params or [{}] * len(self.objectives))]
+        self.shapes = CompiledShapes(lambda key: self.objectives[key[0]].shape_objective(key[1]), "c", cache_dir)
+        self._layouts: dict[tuple, _Layout | None] = {}
+
+    def layout(self, objective: int, shape: tuple[str, ...]) -> _Layout | None:
+        """The compiled objective of a shape and how its rows are gathered (None: no code)."""
+        key = (objective, shape)
+        if key not in self._layouts:
+            compiled = self.shapes.get(key)
+            self._layouts[key] = None if compiled is None else _Layout(
+                compiled, shape, self.objectives[objective].roles, self.params[objective])
+        return self._layouts[key]
+
+    def rows(self, group: Instances, traffic, accel: np.ndarray | None = None,
+             nominal: Mapping[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """X (M, NX) and θ (M, NP) of a group's instances (see :meth:`step` for the arguments)."""
+        lay = self.layout(group.objective, group.shape)
+        b = group.trial[:, None]
+        P = traffic.p[b, group.cars]
+        if self.ring_length is not None:  # each role on its side of the anchor, across the seam
+            side = lay.side[None, :]
+            anchor = P[:, :1]
+            P = np.where(side == 0, P, anchor + side * np.mod(side * (P - anchor), self.ring_length))
+        a = traffic.a if accel is None else accel
+        S = np.stack([P, traffic.v[b, group.cars], a[b, group.cars]], axis=2)  # (M, roles, p v a)
+        X = np.ascontiguousarray(S[:, lay.role_col, lay.quantity])
+        theta = np.repeat(lay.theta[None, :], len(group), axis=0)
+        nominal = traffic.params if nominal is None else nominal
+        for column, base, j in lay.model:
+            theta[:, column] = nominal[base][group.trial, group.cars[:, j]]
+        return X, theta
+
+    def step(self, traffic, u_nom: np.ndarray | None = None, accel: np.ndarray | None = None,
+             nominal: Mapping[str, np.ndarray] | None = None) -> RoleStep:
+        """Every matched robot's u at the current state (re-matching first if leaders changed).
+
+        Parameters
+        ----------
+        traffic : Traffic
+            Or any object with (B, N) arrays ``p``, ``v``, ``a``, ``leader``, ``kind`` (and
+            ``params`` when ``nominal`` is not given).
+        u_nom : (B, N) array, optional
+            Each car's nominal control (J = ‖u − u_nom‖² for the robots; an objective with
+            ``cost="nominal"`` needs it); None: J = ‖u‖².
+        accel : (B, N) array, optional
+            The accelerations the controller is given (default ``traffic.a``, the measured ones;
+            pass the humans' noise-free model accelerations to keep their noise out of the
+            discrete rule, as the flow study does).
+        nominal : mapping of (B, N) arrays, optional
+            The humans' nominal model parameters by name (``v0``, ``T``, ``s0``, ``a_max``,
+            ``b_max``); default ``traffic.params`` (the true ones).
+        """
+        self.matcher.update(traffic.leader, traffic.kind)
+        match = self.matcher.match
+        u = np.full(traffic.kind.shape, np.nan)
+        status = np.full(traffic.kind.shape, NOT_CONTROLLED, dtype=int)
+        out = RoleStep(u, status, match)
+        for group in match.groups:
+            lay = self.layout(group.objective, group.shape)
+            if lay is None:
+                out.uncompiled += len(group)
+                continue
+            X, theta = self.rows(group, traffic, accel, nominal)
+            anchors = group.cars[:, 0]
+            U_nom = None if u_nom is None else u_nom[group.trial, anchors][:, None]
+            U, codes = lay.compiled.control_batch(X, theta, U_nom)
+            u[group.trial, anchors] = np.where(codes >= 0, U[:, 0], np.nan)
+            status[group.trial, anchors] = codes
+            out.calls += 1
+            out.per_shape[(group.objective, group.shape)] = len(group)
+        return out
