@@ -293,3 +293,18 @@ def test_control_batch_theta_equals_control_state_by_state(generated_copy, rng):
     assert np.array_equal(same, c.control_batch(X, theta[0], U_nom)[0])  # one θ for all, the old call
     with pytest.raises(ValueError, match="theta rows"):
         c.control_batch(X, theta[:5], U_nom)
+
+
+def test_values_are_each_instances_psi(harmonize, rng, cache_dir):
+    t = random_traffic(rng, B=2, N=40)
+    control = RoleControl([harmonize], cache_dir=cache_dir, params=[{"s_min": 12.0}])
+    groups = control.values(t)
+    assert sum(len(g) for g, _, _ in groups) == control.matcher.match.count() > 3
+    for group, names, psi in groups:
+        R, H = group.cars[:, 0], group.cars[:, 1]
+        b = group.trial
+        assert names[:2] == ["gap", "speed"]
+        np.testing.assert_allclose(psi[:, 0], t.p[b, R] - t.p[b, H] - ELL - 12.0, atol=1e-9)
+        np.testing.assert_allclose(psi[:, 1], 30.0 - t.v[b, H], atol=1e-9)
+        if "L" in group.shape:  # own_gap: the robot's bumper gap to L beyond s_own = 10 m
+            np.testing.assert_allclose(psi[:, 4], t.p[b, group.cars[:, 2]] - t.p[b, R] - ELL - 10.0, atol=1e-9)

@@ -133,6 +133,21 @@ class RoleControl:
             theta[:, column] = nominal[base][group.trial, group.cars[:, j]]
         return X, theta
 
+    def values(self, traffic, accel: np.ndarray | None = None,
+               nominal: Mapping[str, np.ndarray] | None = None) -> list[tuple[Instances, list[str], np.ndarray]]:
+        """ψ of every instance at the current state (re-matching first if leaders changed): per
+        group with compiled code, (group, constraint names, ψ (M, NC)); ψ ≥ 0 where an objective
+        holds, NaN where the state cannot be evaluated. The arguments are :meth:`step`'s."""
+        self.matcher.update(traffic.leader, traffic.kind)
+        out = []
+        for group in self.matcher.match.groups:
+            lay = self.layout(group.objective, group.shape)
+            if lay is not None:
+                X, theta = self.rows(group, traffic, accel, nominal)
+                names = [c["name"] for c in lay.compiled.manifest["constraints"]]
+                out.append((group, names, lay.compiled.psi_batch(X, theta)))
+        return out
+
     def step(self, traffic, u_nom: np.ndarray | None = None, accel: np.ndarray | None = None,
              nominal: Mapping[str, np.ndarray] | None = None) -> RoleStep:
         """Every matched robot's u at the current state (re-matching first if leaders changed).
