@@ -26,7 +26,7 @@ def _with_symbols(source: str, symbols: str) -> str:
     (a file that already chooses its spelling is refused, so no call is left out)."""
     tree = ast.parse(source)
     calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)
-             and isinstance(node.func, ast.Name) and node.func.id == "Scenario"]
+             and isinstance(node.func, ast.Name) and node.func.id in ("Scenario", "RoleScenario")]
     assert calls, "the file makes no Scenario"
     for call in calls:
         assert all(k.arg != "symbols" for k in call.keywords), "the file chooses its own spelling"
