@@ -308,3 +308,9 @@ def test_values_are_each_instances_psi(harmonize, rng, cache_dir):
         np.testing.assert_allclose(psi[:, 1], 30.0 - t.v[b, H], atol=1e-9)
         if "L" in group.shape:  # own_gap: the robot's bumper gap to L beyond s_own = 10 m
             np.testing.assert_allclose(psi[:, 4], t.p[b, group.cars[:, 2]] - t.p[b, R] - ELL - 10.0, atol=1e-9)
+
+
+def test_the_objectives_dt_must_be_the_traffics(harmonize, rng):
+    t = random_traffic(rng, B=1, N=20)
+    with pytest.raises(ValueError, match="variant"):
+        RoleControl([harmonize.variant(dt=0.1)]).step(t)

@@ -105,6 +105,14 @@ class RoleControl:
         self.shapes = CompiledShapes(lambda key: self.objectives[key[0]].shape_objective(key[1]), "c", cache_dir)
         self._layouts: dict[tuple, _Layout | None] = {}
 
+    def _check_dt(self, traffic) -> None:
+        """The discrete rules use the objective's Δt: it must be the simulation's."""
+        dt = getattr(traffic, "dt", None)
+        for sc in self.objectives:
+            if dt is not None and abs(sc.dt - dt) > 1e-12 * dt:
+                raise ValueError(f"role objective {sc.name} has dt = {sc.dt} s and the traffic steps "
+                                 f"{dt} s: use sc.variant(dt={dt})")
+
     def layout(self, objective: int, shape: tuple[str, ...]) -> _Layout | None:
         """The compiled objective of a shape and how its rows are gathered (None: no code)."""
         key = (objective, shape)
@@ -138,6 +146,7 @@ class RoleControl:
         """ψ of every instance at the current state (re-matching first if leaders changed): per
         group with compiled code, (group, constraint names, ψ (M, NC)); ψ ≥ 0 where an objective
         holds, NaN where the state cannot be evaluated. The arguments are :meth:`step`'s."""
+        self._check_dt(traffic)
         self.matcher.update(traffic.leader, traffic.kind)
         out = []
         for group in self.matcher.match.groups:
@@ -168,6 +177,7 @@ class RoleControl:
             The humans' nominal model parameters by name (``v0``, ``T``, ``s0``, ``a_max``,
             ``b_max``); default ``traffic.params`` (the true ones).
         """
+        self._check_dt(traffic)
         self.matcher.update(traffic.leader, traffic.kind)
         match = self.matcher.match
         u = np.full(traffic.kind.shape, np.nan)
