@@ -314,3 +314,28 @@ def test_the_objectives_dt_must_be_the_traffics(harmonize, rng):
     t = random_traffic(rng, B=1, N=20)
     with pytest.raises(ValueError, match="variant"):
         RoleControl([harmonize.variant(dt=0.1)]).step(t)
+
+
+def test_a_closed_loop_on_the_core_rematches_whenever_leaders_change(harmonize, rng, cache_dir):
+    """200 steps of 90 cars: humans by IDM and the lane-change rule, robots by harmonize where
+    it matches and IDM elsewhere; a re-match exactly on the steps whose leaders changed."""
+    t = random_traffic(rng, B=2, N=90)
+    robots = np.where(t.kind == ROBOT, np.arange(t.N)[None, :], -1)
+    idm = t.bind_idm_cars(robots, 33.0, 1.5, 2.0, 1.4, 2.0)
+    control = RoleControl([harmonize], cache_dir=cache_dir)
+    changed, controlled = 0, []
+    for k in range(200):
+        u_idm = np.clip(idm(), -4.0, 2.0)
+        step = control.step(t, u_nom=u_idm, accel=np.where(t.kind == HUMAN, t.human_idm(), t.a))
+        assert (step.status[step.controlled] <= 2).all()
+        controlled.append(int(step.controlled.sum()))
+        u = np.where(step.controlled, step.u, u_idm)
+        f = t.human_idm()
+        t.acc[:] = np.where(t.kind == HUMAN, f, np.where(t.kind == ROBOT, u, 0.0))
+        if t.decide(k * t.dt):
+            t.apply((k + 1) * t.dt)
+        assert t.integrate() == 0
+        changed += t.observe() > 0
+    control.step(t)  # the last observe's leaders
+    assert changed > 0 and control.matcher.rematches == changed + 1
+    assert min(controlled) > 10 and len(set(controlled)) > 1  # instances come and go
