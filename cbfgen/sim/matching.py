@@ -116,8 +116,15 @@ def match_roles(leader: np.ndarray, kind: np.ndarray, objectives: Sequence, clai
     -------
     Match
     """
-    leader, kind = np.asarray(leader), np.asarray(kind)
-    follower = followers(leader)
+    kind = np.asarray(kind)
+    B = kind.shape[0]
+    # A sentinel column at index −1: "no car" (−1) indexes it, and it has no leader, no follower
+    # and kind ABSENT, so following a missing role needs no masking.
+    pad = np.full((B, 1), -1, dtype=np.intp)
+    leader = np.where(np.asarray(leader) >= 0, leader, -1).astype(np.intp)
+    step = {"ahead_of": np.concatenate([leader, pad], axis=1),
+            "behind": np.concatenate([followers(leader), pad], axis=1)}
+    kinds = np.concatenate([kind, np.full((B, 1), ABSENT, dtype=kind.dtype)], axis=1)
     owner = np.full(kind.shape, -1, dtype=np.intp)
     taken = np.zeros(kind.shape, dtype=bool) if claimed is None else np.array(claimed, dtype=bool)
     groups, candidates = [], []
@@ -128,13 +135,9 @@ def match_roles(leader: np.ndarray, kind: np.ndarray, objectives: Sequence, clai
         cars = {roles[0].name: anchor}
         ok = np.ones(trial.size, dtype=bool)
         for role in roles[1:]:
-            base = cars[role.of]
-            step = leader if role.relation == "ahead_of" else follower
-            car = np.where(base >= 0, step[trial, np.maximum(base, 0)], -1)
-            car = np.where(car >= 0, car, -1)
-            found = car >= 0
-            k = kind[trial, np.maximum(car, 0)]
-            found &= (k != ABSENT) if role.kind == "any" else (k == _KIND_CODES[role.kind])
+            car = step[role.relation][trial, cars[role.of]]
+            k = kinds[trial, car]
+            found = (k != ABSENT) if role.kind == "any" else (k == _KIND_CODES[role.kind])
             car = np.where(found, car, -1)
             for other in cars.values():  # two roles on one car: the relations cannot hold as modelled
                 ok &= ~(found & (car == other))
