@@ -254,6 +254,27 @@ CASES = [
         R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
         raise ValueError("first line\\nsecond line")  # <-- error
         """, "ValueError"),
+    # role objectives (cbfgen.roles): a human role ahead of the robot, a position that
+    # contradicts its relation, a fixed car declared in a role scenario
+    Case("role_human_ahead_of_the_robot", """
+        from cbfgen import RoleScenario
+        sc = RoleScenario("bad")
+        R = sc.role("R", robot=True, v=30.0)
+        H = sc.role("H", ahead_of=R, kind="human", v=30.0)  # <-- error
+        """, "behind="),
+    Case("role_position_contradicts_its_relation", """
+        from cbfgen import RoleScenario
+        sc = RoleScenario("bad")
+        R = sc.role("R", robot=True, v=30.0)
+        H = sc.role("H", behind=R, kind="human", p=25.0, v=30.0)  # <-- error
+        sc.require("gap", R.p - H.p - 30.0, poles=[1.0, 2.0, 3.0])
+        """, "does not put it behind R"),
+    Case("role_scenario_with_a_fixed_car", """
+        from cbfgen import RoleScenario
+        sc = RoleScenario("bad")
+        R = sc.role("R", robot=True, v=30.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=30.0)  # <-- error
+        """, "sc.role"),
 ]
 
 GOOD = _source("""
