@@ -139,9 +139,10 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
                             help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
                                  "C controller (the same QP, an exact active-set solver)")
-    parser.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
-                        help="who steps the world: the built-in simulator (default) or SUMO, its "
-                             "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo)")
+    parser.add_argument("--engine", choices=("builtin", "sumo", "highway-env"), default="builtin",
+                        help="who steps the world: the built-in simulator (default), SUMO, its "
+                             "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo), or "
+                             "highway-env, its humans its IDMVehicles with IDM and MOBIL (needs highway-env)")
     parser.add_argument("--lane-change", choices=("rule", "sumo"), default="rule",
                         help="with --engine sumo: humans change lanes by DESIGN's rule through TraCI "
                              "(default, comparable with the built-in engine) or by SUMO's own model")

@@ -94,7 +94,7 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     """
     spec, objective, horizon = _checked(scenario, options)
     world = World.from_objective(objective, spec)
-    engine = _engine(options, objective, scenario.name, horizon, dict(spec.targets))
+    engine = _engine(options, objective, scenario.name, horizon, dict(spec.targets), spec.incentive)
     rng = np.random.default_rng(options.seed)
     try:
         streams = _noise([world], [rng], options, int(round(horizon / objective.dt)))
@@ -144,7 +144,8 @@ def _noise(worlds: list[World], rngs, options: RunOptions, steps: int):
     return streams
 
 
-def _engine(options: RunOptions, objective, name: str, horizon: float, objective_targets: dict) -> Engine:
+def _engine(options: RunOptions, objective, name: str, horizon: float, objective_targets: dict,
+            incentive: bool = True) -> Engine:
     if options.engine == "builtin":
         if options.lane_change != "rule":
             raise ObjectiveError("--lane-change sumo needs --engine sumo: the built-in engine "
@@ -158,7 +159,15 @@ def _engine(options: RunOptions, objective, name: str, horizon: float, objective
         return SumoEngine(name, objective.dt, horizon, seed=options.seed, lane_change=options.lane_change,
                           api=options.sumo_api, robot_accel=objective.limits.a_max,
                           robot_decel=-objective.limits.a_min, targets=objective_targets)
-    raise ObjectiveError(f"unknown engine {options.engine!r}: use builtin or sumo")
+    if options.engine == "highway-env":
+        if options.lane_change != "rule" or options.sumo_api != "auto":
+            raise ObjectiveError("--lane-change and --sumo-api need --engine sumo: on highway-env the humans "
+                                 "change lanes by highway-env's MOBIL")
+        from .highway import HighwayEnvEngine
+
+        return HighwayEnvEngine(name, objective.dt, horizon, targets=objective_targets, incentive=incentive,
+                                v_max=objective.limits.v_max, seed=options.seed)
+    raise ObjectiveError(f"unknown engine {options.engine!r}: use builtin, sumo or highway-env")
 
 
 def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, options: RunOptions, engine: Engine,
