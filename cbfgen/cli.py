@@ -200,14 +200,16 @@ def _parser() -> argparse.ArgumentParser:
             "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
             "the traffic-flow study into DIR/flow/ and the aggressive-behaviour study (DESIGN §7) "
             "into DIR/aggressive_<protocol>/, with DIR/report.md next to the paper's numbers. "
-            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/."
+            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/; `reproduce engines` on the "
+            "built-in engine, SUMO and highway-env side by side, into DIR/engines/."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo"),
+    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo", "engines"),
                            default="all",
                            help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
                                 "study, or all of them (default); sumo: the nine scenarios on both "
-                                "engines and the model-mismatch study in SUMO (not part of all)")
+                                "engines and the model-mismatch study in SUMO; engines: the nine "
+                                "scenarios on the built-in engine, SUMO and highway-env (neither part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
                            help="seeds per scenario of the SUMO model-mismatch study, from --seed on "
                                 "(default 20)")

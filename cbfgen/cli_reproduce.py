@@ -22,15 +22,17 @@ def reproduce_command(args: argparse.Namespace) -> int:
     """``cbfgen reproduce``: see ``cbfgen reproduce --help``."""
     out = Path(args.out)
     code = 0
-    if args.what in ("flow", "aggressive", "sumo"):  # never ignore an option silently
+    if args.what in ("flow", "aggressive", "sumo", "engines"):  # never ignore an option silently
         for name, default in _SCENARIO_RUN_OPTIONS.items():
             if getattr(args, name) != default:
                 raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
                                      f"scenarios of `all`) only; the {args.what} study fixes its own settings")
-        if args.what == "sumo" and args.qp is not None:
-            raise ObjectiveError("--qp does not apply to `cbfgen reproduce sumo`: it compares the engines with Clarabel")
-        if args.what == "sumo" and args.horizon is not None:
-            raise ObjectiveError("--horizon does not apply to `cbfgen reproduce sumo`: each scenario runs its own horizon")
+        if args.what in ("sumo", "engines") and args.qp is not None:
+            raise ObjectiveError(f"--qp does not apply to `cbfgen reproduce {args.what}`: it compares the engines "
+                                 "with Clarabel")
+        if args.what in ("sumo", "engines") and args.horizon is not None:
+            raise ObjectiveError(f"--horizon does not apply to `cbfgen reproduce {args.what}`: each scenario runs its "
+                                 "own horizon")
     # Every check before anything is written or run (a bad --trials must not surface only after
     # the scenarios have run).
     if args.what in ("flow", "aggressive", "all"):
@@ -43,7 +45,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
         _executor(args)
     if args.what == "sumo" and args.seeds < 1:
         raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.what in ("scenarios", "all", "sumo"):
+    if args.what in ("scenarios", "all", "sumo", "engines"):
         from .scenarios import SCENARIOS
 
         missing = [n for n in SCENARIOS if not (Path(args.objectives) / f"{n}.py").is_file()]
@@ -62,6 +64,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
         code = 1 if bad else 0
     if args.what == "sumo":
         _reproduce_sumo(args, out)
+    if args.what == "engines":
+        _reproduce_engines(args, out)
     if args.what in ("flow", "all"):
         _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
@@ -103,6 +107,28 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
           f"model mismatch (full noise) success in SUMO {sum(r['sumo_full']['success'] for r in mismatch)}/"
           f"{sum(r['seeds'] for r in mismatch)} runs, with SUMO's lane-change model "
           f"{sum(r['sumo_lc']['success'] for r in mismatch)}/{sum(r['seeds'] for r in mismatch)} -> {folder}/sumo.md")
+
+
+def _reproduce_engines(args: argparse.Namespace, out: Path) -> None:
+    from .atomic import write_folder
+    from .sim.highway import highway_env_version
+    from .sim.sumo import SumoEngine, sumo_version
+    from .studies.engines import ALL_ENGINES, compare_engines
+    from .studies.engines_highway import engines_report
+
+    # both fail now, with their install hints, if an engine is missing
+    versions = {"sumo": f"{sumo_version()} ({SumoEngine('probe', dt=0.1, horizon_s=1.0).api})",
+                "highway_env": highway_env_version()}
+    folder = out / "engines"
+    writable_folder(folder)
+    bar = progress_bar(9 * len(ALL_ENGINES), "engines")
+    rows = compare_engines(Path(args.objectives), jobs=args.jobs or os.cpu_count() or 1, progress=bar.update,
+                           engines=ALL_ENGINES)
+    bar.close()
+    write_folder(folder, {"engines.json": json.dumps(rows, indent=2) + "\n", "engines.md": engines_report(rows, versions)})
+    met = {label: sum(r["runs"][label]["success"] for r in rows) for label, _ in ALL_ENGINES}
+    print("engines: objective met without collision in " + ", ".join(f"{label} {n}/{len(rows)}" for label, n in met.items())
+          + f" -> {folder}/engines.md")
 
 
 def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:

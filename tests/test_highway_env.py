@@ -171,3 +171,25 @@ def test_sumo_options_need_the_sumo_engine(tmp_path, capsys):
     code = main(["simulate", str(REPO / "objectives" / "s1.py"), "--engine", "highway-env", "--lane-change", "sumo",
                  "--out", str(tmp_path / "o")])
     assert code == 2 and "MOBIL" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_engine_comparison_explains_s3_from_the_run_data():
+    """S3 on the built-in engine and highway-env: MOBIL moves H1 to lane 2 well before DESIGN's
+    Δv_th holds, so R1 no longer leads it and the objective is never met; the explanation
+    quotes the decision time and the speed difference, checked here against the run's rows."""
+    from cbfgen.studies.engines import ALL_ENGINES, ENGINES, compare_engines
+    from cbfgen.studies.engines_highway import engines_report
+
+    (row,) = compare_engines(REPO / "objectives", names=("s3",), engines=(ENGINES[0], ALL_ENGINES[-1]))
+    base, he = row["runs"]["builtin"], row["runs"]["highway_env"]
+    assert base["objective_met"] and not he["objective_met"]
+    (change,) = he["highway_changes"]
+    assert change["decided_at"] < change["t"] < base["lane_changes"][0]["t"]
+    assert change["at_decision"]["dv_leader"] < 3.0  # DESIGN's Δv_th does not hold yet
+    assert change["mobil"]["gain"] >= he["mobil"]["lane_change_min_acc_gain"]  # MOBIL's does
+    assert change["best_psi_after"] < 0
+    note = next(n for n in row["highway_differences"] if n.startswith("H1 1→2"))
+    assert f"MOBIL decided at {change['decided_at']:.2f} s" in note and "left the robots' reach" in note
+    text = engines_report([row], {"sumo": "-", "highway_env": "1.12.1"})
+    assert f"| s3 | highway-env | not met | H1 1→2 at {change['t']:.2f} s | 0 |" in text
+    assert "SUMO beside the built-in engine" not in text  # no SUMO runs in this comparison

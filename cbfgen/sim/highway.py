@@ -91,6 +91,10 @@ class _Blocked:
     no_gain: int = 0  # without a route: acceleration gain below LANE_CHANGE_MIN_ACC_GAIN
     mobil_yes: int = 0  # MOBIL would change now (it decides once per LANE_CHANGE_DELAY)
     decided_at: list = field(default_factory=list)  # times MOBIL set a new target lane
+    #: MOBIL's quantities at each decision (m/s²): the gain, the new follower's acceleration
+    #: behind the human, the human's own behind its new leader
+    decisions: list = field(default_factory=list)
+    last: dict = field(default_factory=dict, repr=False)
 
 
 class HighwayEnvEngine:
@@ -210,7 +214,13 @@ class HighwayEnvEngine:
         lanes_before, v_before = world.lane.copy(), world.v.copy()
         acc = stop_not_reverse(world.v, acc, dt)
         for i in self._driven:
-            self.vehicles[i].action = {"steering": 0.0, "acceleration": float(acc[i])}
+            vehicle = self.vehicles[i]
+            vehicle.action = {"steering": 0.0, "acceleration": float(acc[i])}
+            # MOBIL judges a lane change by the new follower's IDM toward its target_speed; a
+            # plain Vehicle has none, which highway-env's IDM reads as 0 m/s (a free-road term of
+            # −a (v/0.01)^δ, braking of 1e13 m/s²) and so vetoes every move in front of a robot.
+            # To MOBIL a robot or background car is a driver content with its current speed.
+            vehicle.target_speed = vehicle.speed
         self._diagnose(world, t)
         targets_before = [getattr(v, "target_lane_index", None) for v in self.vehicles]
         self.road.act()  # highway-env's AbstractEnv._simulate: everyone acts, then everyone moves
@@ -261,20 +271,24 @@ class HighwayEnvEngine:
             side = (*_ROAD, h.lane_index[2] + step)
             ahead, behind = self.road.neighbour_vehicles(h, side)
             limit = h.LANE_CHANGE_MAX_BRAKING_IMPOSED
-            b.unsafe_for_follower += bool(h.acceleration(ego_vehicle=behind, front_vehicle=h) < -limit)
-            mine = h.acceleration(ego_vehicle=h, front_vehicle=ahead)
+            follower = float(h.acceleration(ego_vehicle=behind, front_vehicle=h))
+            mine = float(h.acceleration(ego_vehicle=h, front_vehicle=ahead))
+            now = float(h.acceleration(ego_vehicle=h, front_vehicle=self.road.neighbour_vehicles(h)[0]))
+            b.unsafe_for_follower += follower < -limit
             if h.route:
-                b.unsafe_for_self += bool(mine < -limit)
+                b.unsafe_for_self += mine < -limit
             else:
-                now = h.acceleration(ego_vehicle=h, front_vehicle=self.road.neighbour_vehicles(h)[0])
-                b.no_gain += bool(mine - now < h.LANE_CHANGE_MIN_ACC_GAIN)
+                b.no_gain += mine - now < h.LANE_CHANGE_MIN_ACC_GAIN
             b.mobil_yes += bool(h.enable_lane_change and h.mobil(side))
+            b.last = {"gain": round(mine - now, 4), "new_follower_a": round(follower, 4), "own_a_new_lane": round(mine, 4)}
 
     def _record_decisions(self, targets_before: list, t: float) -> None:
         for vehicle, before in zip(self.vehicles, targets_before):
             after = getattr(vehicle, "target_lane_index", None)
             if after is not None and after != before and vehicle.name in self.targets:
-                self.blocked.setdefault(vehicle.name, _Blocked()).decided_at.append(round(t, 6))
+                b = self.blocked.setdefault(vehicle.name, _Blocked())
+                b.decided_at.append(round(t, 6))
+                b.decisions.append({"t": round(t, 6), "to": cbfgen_lane(after[2]), **b.last})
 
     def info(self) -> dict:
         from dataclasses import asdict
@@ -287,7 +301,8 @@ class HighwayEnvEngine:
         return {"engine": self.name, "highway_env_version": highway_env_version(),
                 "highway_env_offset_m": getattr(self, "offset", None), "highway_env_road_m": ROAD_LENGTH_M,
                 "highway_env_crashed": self.crashed, "highway_env_mobil": mobil,
-                "highway_env_lane_change_blocked": {k: asdict(v) for k, v in self.blocked.items()}}
+                "highway_env_lane_change_blocked": {k: {f: x for f, x in asdict(v).items() if f != "last"}
+                                                    for k, v in self.blocked.items()}}
 
     def files(self) -> dict[str, str]:
         return {}

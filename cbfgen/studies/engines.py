@@ -1,10 +1,12 @@
-"""The nine scenarios on both engines, and the model-mismatch study in SUMO.
+"""The nine scenarios on several engines, and the model-mismatch study in SUMO.
 
 ``cbfgen reproduce sumo`` runs every scenario on the built-in engine, in SUMO with DESIGN §2's
 lane-change rule, and in SUMO with SUMO's own lane-change model; it puts the times at which the
 objectives were met, the lane changes and the collisions side by side and says where and why
 they differ. The model-mismatch study then keeps the controller's nominal IDM while the SUMO
 drivers get the perturbed parameters of DESIGN §7, over 20 seeds per scenario.
+``cbfgen reproduce engines`` adds highway-env (:data:`ALL_ENGINES`, explained by
+:mod:`cbfgen.studies.engines_highway`).
 """
 from __future__ import annotations
 
@@ -17,8 +19,9 @@ from ..loader import load_objective_file
 from ..scenarios import SCENARIOS, lane_change_text
 from ..sim import NoiseConfig, RunOptions, simulate
 from ..sim.sumo import HUMAN_EMERGENCY_DECEL_M_S2
+from .engines_highway import highway_differences, highway_facts
 
-__all__ = ["ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome", "sumo_report"]
+__all__ = ["ENGINES", "ALL_ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome", "sumo_report"]
 
 #: The three ways a scenario is run: (label, options).
 ENGINES = (
@@ -26,6 +29,8 @@ ENGINES = (
     ("sumo_rule", RunOptions(engine="sumo", lane_change="rule")),
     ("sumo_lc", RunOptions(engine="sumo", lane_change="sumo")),
 )
+#: ``cbfgen reproduce engines``: the same, and highway-env (its IDMVehicles: IDM and MOBIL).
+ALL_ENGINES = ENGINES + (("highway_env", RunOptions(engine="highway-env")),)
 #: Met times closer than this count as the same (s): one step at Δt = 0.01 s, and a margin.
 SAME_TIME_S = 0.05
 
@@ -56,7 +61,11 @@ def _run(task: _Task) -> dict:
         "p": result.p,  # for the drift between engines; dropped from engines.json
         "lane_change_blocked": s.get("sumo_lane_change_blocked", {}),
         "wall_s": s["wall_s"], "steps": s["steps"], "dt": s["dt"],
+        # per-step cost: the whole tick, the engine's phase 2, the controllers (ms)
+        "step_ms": 1e3 * s["wall_s"] / s["steps"], "engine_ms": 1e3 * s["engine_s"] / s["steps"],
+        "controller_ms": 1e3 * s["controller_s"] / s["steps"],
         "success": bool(s["objective_met"] and s["collisions"] == 0),
+        **({} if s["engine"] != "highway-env" else highway_facts(result)),
     }
 
 
@@ -72,23 +81,28 @@ def _min_gap(result) -> float:
     return smallest
 
 
-def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENARIOS) -> list[dict]:
-    """One row per scenario: its run on each of :data:`ENGINES` and the differences found."""
+def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENARIOS, engines=ENGINES) -> list[dict]:
+    """One row per scenario: its run on each of ``engines`` (:data:`ENGINES`, or
+    :data:`ALL_ENGINES` with highway-env) and the differences found."""
     from .executor import map_trials
 
-    tasks = [_Task(str(objectives), name, label, options) for name in names for label, options in ENGINES]
+    tasks = [_Task(str(objectives), name, label, options) for name in names for label, options in engines]
     runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
     rows = []
     for name in names:
         by_engine = {r["engine"]: r for r in runs if r["scenario"] == name}
-        base, rule = by_engine["builtin"]["p"], by_engine["sumo_rule"]["p"]
-        at = int(np.argmax(np.abs(base - rule).max(axis=1)))
-        drift = {"max_m": float(np.abs(base - rule).max()), "at_s": at * by_engine["builtin"]["dt"]}
+        row = {"scenario": name, "runs": by_engine}
+        if {"sumo_rule", "sumo_lc"} <= by_engine.keys():
+            base, rule = by_engine["builtin"]["p"], by_engine["sumo_rule"]["p"]
+            at = int(np.argmax(np.abs(base - rule).max(axis=1)))
+            drift = {"max_m": float(np.abs(base - rule).max()), "at_s": at * by_engine["builtin"]["dt"]}
+            row.update(drift=drift, same_outcome=same_outcome(by_engine["builtin"], by_engine["sumo_rule"]),
+                       differences=engine_differences(by_engine, drift))
+        if "highway_env" in by_engine:
+            row["highway_differences"] = highway_differences(by_engine)
         for run in by_engine.values():
             del run["p"]
-        rows.append({"scenario": name, "runs": by_engine, "drift": drift,
-                     "same_outcome": same_outcome(by_engine["builtin"], by_engine["sumo_rule"]),
-                     "differences": engine_differences(by_engine, drift)})
+        rows.append(row)
     return rows
 
 

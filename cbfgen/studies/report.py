@@ -10,6 +10,7 @@ from .. import __version__
 from ..atomic import atomic_write_text
 from ..scenarios import lane_change_text
 from ..codegen.render import render_template
+from .engines_highway import ENGINE_NAMES
 
 __all__ = ["write_report"]
 
@@ -33,7 +34,8 @@ def _ci(block: dict, digits: int = 3) -> str:
 
 def write_report(out: Path) -> Path:
     """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
-    when ``cbfgen reproduce sumo`` has run, ``out/sumo/``."""
+    when ``cbfgen reproduce sumo`` or ``cbfgen reproduce engines`` has run, ``out/sumo/`` and
+    ``out/engines/``."""
     out = Path(out)
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
     text = render_template("report/report.md.j2", version=__version__,
@@ -41,7 +43,8 @@ def write_report(out: Path) -> Path:
                            flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
                            designs=_load(out / "aggressive_designs" / "designs.json"),
                            sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
-                           f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
+                           engines=_load(out / "engines" / "engines.json"),
+                           engine_names=ENGINE_NAMES, f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
     atomic_write_text(path, text)
     return path

@@ -1,0 +1,153 @@
+"""highway-env beside the built-in engine and SUMO (``cbfgen reproduce engines``): what its run
+of a scenario shows (:func:`highway_facts`) and where and why its outcome differs from the
+built-in engine's (:func:`highway_differences`), each cause checked on the runs' own numbers.
+
+highway-env's drivers differ from DESIGN §2 in four ways that matter here: its IDM measures the
+distance to the leader between centres, with jam distance s0 + ℓ (DESIGN: the bumper gap s and
+s0); it clips every acceleration at ±ACC_MAX = 6 m/s²; MOBIL decides once per LANE_CHANGE_DELAY
+(1 s) by an acceleration gain (≥ 0.2 m/s², politeness 0) and a braking limit for the new follower
+(2 m/s²), not by DESIGN's Δv_th and s_min; and a lane change is a steered bicycle-model manoeuvre
+whose lane index changes only as the car crosses the line between the lanes.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["highway_facts", "highway_differences", "engines_report", "ENGINE_NAMES"]
+
+#: Column labels of the engines in the report.
+ENGINE_NAMES = {"builtin": "built-in", "sumo_rule": "SUMO, rule", "sumo_lc": "SUMO, LC2013",
+                "highway_env": "highway-env"}
+
+
+def _neighbours(result, k: int, car: int, lane: int) -> dict:
+    """The nearest cars ahead and behind ``car`` in ``lane`` at row ``k``: centre distances and
+    the leader's speed minus the car's."""
+    p, v, lanes = result.p[k], result.v[k], result.lane[k]
+    others = [j for j in range(len(result.names)) if j != car and lanes[j] == lane]
+    ahead = [j for j in others if p[j] >= p[car]]
+    behind = [j for j in others if p[j] < p[car]]
+    front = min(ahead, key=lambda j: p[j]) if ahead else None
+    back = max(behind, key=lambda j: p[j]) if behind else None
+    return {"v": float(v[car]),
+            "dv_leader": None if front is None else float(v[front] - v[car]),
+            "gap_front": None if front is None else float(p[front] - p[car]),
+            "gap_back": None if back is None else float(p[car] - p[back])}
+
+
+def highway_facts(result) -> dict:
+    """What a highway-env run's report needs beyond the common columns: MOBIL's diagnostics, the
+    humans' accelerations against DESIGN's IDM on the same states, and the situation at each
+    human's MOBIL decision and lane change."""
+    s, dt = result.summary, result.summary["dt"]
+    humans = [j for j, k in enumerate(result.kinds) if k == "human"]
+    acc_max = (s["highway_env_mobil"] or {}).get("acc_max", 6.0)
+    blocked = s["highway_env_lane_change_blocked"]
+    # f: DESIGN's IDM on the run's states (NaN for other models); a: what highway-env applied.
+    # Compared where only the IDM form can differ: not clipped at ACC_MAX and not during a lane
+    # change (from MOBIL's decision to 1.5 s after the index changed: the mover still steers and
+    # takes the smaller IDM of both lanes, and highway-env counts it in both lanes meanwhile).
+    a, f = result.a[1:, humans], result.f[:-1, humans]
+    mask = np.isfinite(f) & (a > -acc_max + 1e-9) & (a < acc_max - 1e-9)
+    for e in s["lane_changes"]:  # every human is masked: the followers see the mover in both lanes
+        start = max([d for d in blocked.get(e["car"], {}).get("decided_at", []) if d <= e["t"]] or [e["t"] - 1.0])
+        mask[int(start / dt):int((e["t"] + 1.5) / dt) + 1, :] = False
+    finite = np.where(mask, np.abs(a - f), 0.0) if humans else np.zeros((1, 1))
+    k, j = np.unravel_index(int(np.argmax(finite)), finite.shape)
+    clipped = int(np.sum(a <= -acc_max + 1e-9))
+    changes = []
+    for e in s["lane_changes"]:
+        car = result.names.index(e["car"])
+        k_change = int(round(e["t"] / dt))
+        decided = [d for d in blocked.get(e["car"], {}).get("decisions", []) if d["t"] <= e["t"]]
+        k_decided = int(round(decided[-1]["t"] / dt)) if decided else None
+        psi_after = result.psi[k_change:].min(axis=1).max() if result.psi.size else None
+        changes.append({**e, "decided_at": decided[-1]["t"] if decided else None,
+                        "mobil": decided[-1] if decided else None,
+                        "at_decision": None if k_decided is None else _neighbours(result, k_decided, car, e["to"]),
+                        "at_change": _neighbours(result, k_change, car, e["to"]),
+                        "best_psi_after": None if psi_after is None else float(psi_after)})
+    return {"highway_blocked": blocked, "highway_crashed": s["highway_env_crashed"], "mobil": s["highway_env_mobil"],
+            "idm_difference": {"max": float(finite[k, j]), "at_s": float(k * dt),
+                               "car": result.names[humans[j]] if humans else None},
+            "braking_clipped_steps": clipped, "highway_changes": changes}
+
+
+def _pct(part: int, whole: int) -> str:
+    return f"{100 * part / whole:.0f} %" if whole else "–"
+
+
+def _met(run: dict) -> str:
+    return f"met at {run['objective_met_at_s']:.2f} s" if run["objective_met"] else "not met"
+
+
+def highway_differences(runs: dict) -> list[str]:
+    """Where highway-env's run differs from the built-in one, and why (each cause checked on the
+    runs' numbers). ``runs``: the runs of a scenario by engine label, with their ``p``."""
+    from .engines import same_outcome
+
+    base, he = runs["builtin"], runs["highway_env"]
+    mobil = he["mobil"] or {}
+    notes = []
+    drift = float(np.abs(base["p"] - he["p"]).max())
+    verdict = "the same outcome" if same_outcome(base, he) else "a different outcome"
+    notes.append(f"highway-env: {verdict} (objective {_met(he)}; built-in {_met(base)}), positions at most "
+                 f"{drift:.3g} m from the built-in run's")
+    idm = he["idm_difference"]
+    if idm["car"] is not None and idm["max"] > 1e-6:
+        notes.append(f"its IDM (centre distance s + ℓ, jam distance s0 + ℓ; DESIGN: the gap s and s0) "
+                     f"accelerates the humans differently from DESIGN's on the same states (outside lane "
+                     f"changes and the clip), by up to "
+                     f"{idm['max']:.2f} m/s² ({idm['car']} at t = {idm['at_s']:.2f} s)")
+    if he["braking_clipped_steps"]:
+        notes.append(f"it clips braking at ACC_MAX = {mobil.get('acc_max', 6.0):g} m/s² ({he['braking_clipped_steps']} "
+                     f"human steps; the built-in IDM brakes at up to {base['hardest_human_braking']:.1f} m/s²)")
+    base_changes = {e["car"]: e for e in base["lane_changes"]}
+    for e in he["highway_changes"]:
+        other = base_changes.get(e["car"])
+        when = f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" + (
+            f" (built-in: at {other['t']:.2f} s)" if other else " (built-in: no such change)")
+        if e["decided_at"] is not None:
+            when += (f"; MOBIL decided at {e['decided_at']:.2f} s (once per LANE_CHANGE_DELAY = "
+                     f"{mobil.get('lane_change_delay_s', 1.0):g} s) and the lane index changed "
+                     f"{e['t'] - e['decided_at']:.2f} s later, at the line between the lanes")
+        d = e["at_decision"]
+        if d and d["dv_leader"] is not None and (other is None or e["t"] < other["t"] - 0.05):
+            gain = (e["mobil"] or {}).get("gain")
+            when += (f"; at the decision its new leader was {d['gap_front']:.1f} m ahead and "
+                     f"{d['dv_leader']:+.2f} m/s faster (DESIGN's rule waits for Δv_th, 3 m/s in §6)"
+                     + (f", an acceleration gain of {gain:.2f} m/s² by its IDM" if gain is not None else "")
+                     + f": MOBIL asks only {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s²")
+        if e["best_psi_after"] is not None and e["best_psi_after"] < 0 and not he["objective_met"]:
+            when += (f"; after it the objective's constraints never all held again (best min ψ "
+                     f"{e['best_psi_after']:.2f}): the human left the robots' reach too early")
+        notes.append(when)
+    for name, b in he["highway_blocked"].items():
+        free = b["steps"] - b["changing"]
+        if not free:
+            continue
+        reasons = [f"its own braking toward the new leader above {mobil.get('lane_change_max_braking_imposed', 2.0):g} "
+                   f"m/s² in {_pct(b['unsafe_for_self'], free)}" if b["unsafe_for_self"] else "",
+                   f"the new follower's braking above that in {_pct(b['unsafe_for_follower'], free)}"
+                   if b["unsafe_for_follower"] else "",
+                   f"a gain below {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s² in {_pct(b['no_gain'], free)}"
+                   if b["no_gain"] else ""]
+        reasons = [r for r in reasons if r]
+        if reasons:
+            notes.append(f"while {name} was outside its target lane and not already changing ({free} steps), MOBIL's "
+                         f"tests failed on " + ", ".join(reasons) + " of them")
+        if name not in {e["car"] for e in he["lane_changes"]} and not reasons and b["mobil_yes"] == 0:
+            notes.append(f"{name} never changed: MOBIL never recommended it")
+    if he["collisions"] or he["highway_crashed"]:
+        crashed = ", ".join(f"{c['car']} at {c['t']:.2f} s" for c in he["highway_crashed"]) or "none"
+        notes.append(f"{he['collisions']} collisions (highway-env marked crashed: {crashed})")
+    return notes
+
+
+def engines_report(rows: list[dict], versions: dict) -> str:
+    """``engines.md``: the nine scenarios on every engine, from :func:`compare_engines`' rows."""
+    from ..codegen.render import render_template
+    from ..scenarios import lane_change_text
+
+    return render_template("report/engines.md.j2", rows=rows, versions=versions, engine_names=ENGINE_NAMES,
+                           changes=lambda run: lane_change_text(run["lane_changes"]))
