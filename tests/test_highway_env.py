@@ -193,3 +193,29 @@ def test_engine_comparison_explains_s3_from_the_run_data():
     text = engines_report([row], {"sumo": "-", "highway_env": "1.12.1"})
     assert f"| s3 | highway-env | not met | H1 1→2 at {change['t']:.2f} s | 0 |" in text
     assert "SUMO beside the built-in engine" not in text  # no SUMO runs in this comparison
+
+
+def test_mobil_sees_a_robot_follower_as_a_driver_content_with_its_speed():
+    """MOBIL's safety test evaluates the new follower's IDM toward its target_speed. A plain
+    highway-env Vehicle has none (read as 0 m/s: braking of order 1e13 m/s²), which would veto
+    every lane change in front of a robot; the engine gives robots target_speed = their speed,
+    so the follower's IDM is the interaction term alone (closed form below)."""
+    from cbfgen.model import IDM
+
+    sc = scenario("sm1")
+    objective = sc.build()
+    world = World.from_objective(objective, sc.simulation)
+    r2, h1 = world.names.index("R2"), world.names.index("H1")
+    world.p[r2] = -90.0  # R2 behind H1 in the next lane
+    engine = HighwayEnvEngine("sm1", objective.dt, 1.0, targets=dict(sc.simulation.targets),
+                              incentive=sc.simulation.incentive)
+    engine.start(world)
+    engine.step(world, np.zeros(world.n), [], 0.0, objective.dt)
+    human, robot = engine.vehicles[h1], engine.vehicles[r2]
+    idm, ell = IDM.normal(), world.ell
+    v, d = world.v[r2], world.p[h1] - world.p[r2]
+    s_star = idm.s0 + ell + v * idm.T + v * (v - world.v[h1]) / (2 * np.sqrt(idm.a_max * idm.b_max))
+    expected = -idm.a_max * (s_star / d) ** 2
+    assert human.acceleration(ego_vehicle=robot, front_vehicle=human) == pytest.approx(expected, rel=1e-12)
+    del robot.target_speed  # highway-env's reading of a vehicle without one
+    assert human.acceleration(ego_vehicle=robot, front_vehicle=human) < -1e10
