@@ -219,3 +219,12 @@ def test_mobil_sees_a_robot_follower_as_a_driver_content_with_its_speed():
     assert human.acceleration(ego_vehicle=robot, front_vehicle=human) == pytest.approx(expected, rel=1e-12)
     del robot.target_speed  # highway-env's reading of a vehicle without one
     assert human.acceleration(ego_vehicle=robot, front_vehicle=human) < -1e10
+
+
+@pytest.mark.parametrize("args, message", [(["--horizon", "3"], "--horizon does not apply to `cbfgen reproduce engines`"),
+                                           (["--noise"], "--noise applies to `cbfgen reproduce scenarios`"),
+                                           (["--qp", "c"], "--qp does not apply to `cbfgen reproduce engines`")])
+def test_reproduce_engines_refuses_options_it_would_ignore(tmp_path, capsys, args, message):
+    code = main(["reproduce", "engines", *args, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()

@@ -65,16 +65,22 @@ def highway_facts(result) -> dict:
         changes.append({**e, "decided_at": decided[-1]["t"] if decided else None,
                         "mobil": decided[-1] if decided else None,
                         "at_decision": None if k_decided is None else _neighbours(result, k_decided, car, e["to"]),
+                        "own_lane_at_decision": None if k_decided is None else _neighbours(result, k_decided, car,
+                                                                                           e["from"]),
                         "at_change": _neighbours(result, k_change, car, e["to"]),
                         "best_psi_after": None if psi_after is None else float(psi_after)})
+    signed = (a - f)[mask]
     return {"highway_blocked": blocked, "highway_crashed": s["highway_env_crashed"], "mobil": s["highway_env_mobil"],
             "idm_difference": {"max": float(finite[k, j]), "at_s": float(k * dt),
+                               "mean": float(signed.mean()) if signed.size else 0.0,
                                "car": result.names[humans[j]] if humans else None},
             "braking_clipped_steps": clipped, "highway_changes": changes}
 
 
 def _pct(part: int, whole: int) -> str:
-    return f"{100 * part / whole:.0f} %" if whole else "–"
+    if not whole:
+        return "–"
+    return "under 1 %" if 0 < 100 * part / whole < 1 else f"{100 * part / whole:.0f} %"
 
 
 def _met(run: dict) -> str:
@@ -98,7 +104,9 @@ def highway_differences(runs: dict) -> list[str]:
         notes.append(f"its IDM (centre distance s + ℓ, jam distance s0 + ℓ; DESIGN: the gap s and s0) "
                      f"accelerates the humans differently from DESIGN's on the same states (outside lane "
                      f"changes and the clip), by up to "
-                     f"{idm['max']:.2f} m/s² ({idm['car']} at t = {idm['at_s']:.2f} s)")
+                     f"{idm['max']:.2f} m/s² ({idm['car']} at t = {idm['at_s']:.2f} s), on average "
+                     f"{abs(idm['mean']):.3f} m/s² {'less' if idm['mean'] < 0 else 'more'}"
+                     + (" (its equilibrium gap is longer by ℓ(1/r − 1))" if idm["mean"] < 0 else ""))
     if he["braking_clipped_steps"]:
         notes.append(f"it clips braking at ACC_MAX = {mobil.get('acc_max', 6.0):g} m/s² ({he['braking_clipped_steps']} "
                      f"human steps; the built-in IDM brakes at up to {base['hardest_human_braking']:.1f} m/s²)")
@@ -111,13 +119,19 @@ def highway_differences(runs: dict) -> list[str]:
             when += (f"; MOBIL decided at {e['decided_at']:.2f} s (once per LANE_CHANGE_DELAY = "
                      f"{mobil.get('lane_change_delay_s', 1.0):g} s) and the lane index changed "
                      f"{e['t'] - e['decided_at']:.2f} s later, at the line between the lanes")
-        d = e["at_decision"]
+        d, own = e["at_decision"], e["own_lane_at_decision"]
+        if d:
+            slot = [f"its new leader was {d['gap_front']:.1f} m ahead" if d["gap_front"] is not None else "it had no new leader",
+                    f"its new follower {d['gap_back']:.1f} m behind" if d["gap_back"] is not None else "no new follower"]
+            when += "; at the decision (centre distances; s_min = 10 m in §6) " + ", ".join(slot)
         if d and d["dv_leader"] is not None and (other is None or e["t"] < other["t"] - 0.05):
             gain = (e["mobil"] or {}).get("gain")
-            when += (f"; at the decision its new leader was {d['gap_front']:.1f} m ahead and "
-                     f"{d['dv_leader']:+.2f} m/s faster (DESIGN's rule waits for Δv_th, 3 m/s in §6)"
-                     + (f", an acceleration gain of {gain:.2f} m/s² by its IDM" if gain is not None else "")
-                     + f": MOBIL asks only {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s²")
+            dv = d["dv_leader"]
+            current = "" if not own or own["gap_front"] is None else f" (its current leader {own['gap_front']:.1f} m ahead)"
+            when += (f"; the new leader was {abs(dv):.2f} m/s {'faster' if dv >= 0 else 'slower'} than it{current}: "
+                     f"DESIGN's rule waits for it to be Δv_th = 3 m/s faster (§6), MOBIL only for an acceleration "
+                     f"gain of {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s², which its IDM gave"
+                     + (f" ({gain:.2f} m/s²)" if gain is not None else ""))
         if e["best_psi_after"] is not None and e["best_psi_after"] < 0 and not he["objective_met"]:
             when += (f"; after it the objective's constraints never all held again (best min ψ "
                      f"{e['best_psi_after']:.2f}): the human left the robots' reach too early")
@@ -126,9 +140,10 @@ def highway_differences(runs: dict) -> list[str]:
         free = b["steps"] - b["changing"]
         if not free:
             continue
-        reasons = [f"its own braking toward the new leader above {mobil.get('lane_change_max_braking_imposed', 2.0):g} "
-                   f"m/s² in {_pct(b['unsafe_for_self'], free)}" if b["unsafe_for_self"] else "",
-                   f"the new follower's braking above that in {_pct(b['unsafe_for_follower'], free)}"
+        limit = mobil.get("lane_change_max_braking_imposed", 2.0)
+        reasons = [f"its own braking behind the new leader above {limit:g} m/s² in {_pct(b['unsafe_for_self'], free)}"
+                   if b["unsafe_for_self"] else "",
+                   f"the new follower's braking above {limit:g} m/s² in {_pct(b['unsafe_for_follower'], free)}"
                    if b["unsafe_for_follower"] else "",
                    f"a gain below {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s² in {_pct(b['no_gain'], free)}"
                    if b["no_gain"] else ""]
