@@ -84,6 +84,7 @@ class _Blocked:
     """Why a human outside its target lane is not moving there, counted per step (MOBIL's own
     tests toward the adjacent lane on the target's side, evaluated with highway-env's IDM)."""
 
+    route: bool = False  # the target lane is its MOBIL route (incentive off): no gain test
     steps: int = 0
     changing: int = 0  # steps in the middle of a lane change (target lane index set)
     unsafe_for_follower: int = 0  # the new follower would brake harder than MAX_BRAKING_IMPOSED
@@ -262,7 +263,7 @@ class HighwayEnvEngine:
             h = self.vehicles[i]
             if world.lane[i] == target or i not in self._idm:
                 continue
-            b = self.blocked.setdefault(name, _Blocked())
+            b = self.blocked.setdefault(name, _Blocked(route=bool(h.route)))
             b.steps += 1
             if h.target_lane_index != h.lane_index:
                 b.changing += 1
@@ -286,7 +287,7 @@ class HighwayEnvEngine:
         for vehicle, before in zip(self.vehicles, targets_before):
             after = getattr(vehicle, "target_lane_index", None)
             if after is not None and after != before and vehicle.name in self.targets:
-                b = self.blocked.setdefault(vehicle.name, _Blocked())
+                b = self.blocked.setdefault(vehicle.name, _Blocked(route=bool(vehicle.route)))
                 b.decided_at.append(round(t, 6))
                 b.decisions.append({"t": round(t, 6), "to": cbfgen_lane(after[2]), **b.last})
 

@@ -124,14 +124,21 @@ def highway_differences(runs: dict) -> list[str]:
             slot = [f"its new leader was {d['gap_front']:.1f} m ahead" if d["gap_front"] is not None else "it had no new leader",
                     f"its new follower {d['gap_back']:.1f} m behind" if d["gap_back"] is not None else "no new follower"]
             when += "; at the decision (centre distances; s_min = 10 m in §6) " + ", ".join(slot)
-        if d and d["dv_leader"] is not None and (other is None or e["t"] < other["t"] - 0.05):
-            gain = (e["mobil"] or {}).get("gain")
+        if d and d["dv_leader"] is not None:
             dv = d["dv_leader"]
             current = "" if not own or own["gap_front"] is None else f" (its current leader {own['gap_front']:.1f} m ahead)"
-            when += (f"; the new leader was {abs(dv):.2f} m/s {'faster' if dv >= 0 else 'slower'} than it{current}: "
-                     f"DESIGN's rule waits for it to be Δv_th = 3 m/s faster (§6), MOBIL only for an acceleration "
-                     f"gain of {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s², which its IDM gave"
-                     + (f" ({gain:.2f} m/s²)" if gain is not None else ""))
+            when += f"; the new leader was {abs(dv):.2f} m/s {'faster' if dv >= 0 else 'slower'} than it{current}"
+        q = e["mobil"]
+        if q:
+            when += (f"; MOBIL's quantities (highway-env's IDM): its own acceleration behind the new leader "
+                     f"{q['own_a_new_lane']:+.2f} m/s², the new follower's {q['new_follower_a']:+.2f} m/s² (limit "
+                     f"−{mobil.get('lane_change_max_braking_imposed', 2.0):g}), the gain {q['gain']:+.2f} m/s²"
+                     + (" (not tested: the target lane is its route)"
+                        if he["highway_blocked"].get(e["car"], {}).get("route") else ""))
+        if d and d["dv_leader"] is not None and (other is None or e["t"] < other["t"] - 0.05) \
+                and d["dv_leader"] < 3.0:
+            when += (f"; DESIGN's rule waits for the new leader to be Δv_th = 3 m/s faster (§6), MOBIL only for "
+                     f"a gain of {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s²")
         if e["best_psi_after"] is not None and e["best_psi_after"] < 0 and not he["objective_met"]:
             when += (f"; after it the objective's constraints never all held again (best min ψ "
                      f"{e['best_psi_after']:.2f}): the human left the robots' reach too early")
