@@ -91,6 +91,10 @@ def test_the_lane_read_back_is_the_closest_lane_and_a_change_is_counted_once():
     assert [(e.car, e.from_lane, e.to_lane) for e in events] == [("H1", 1, 2)]
     k = int(round(events[0].t / dt)) - 1
     assert ys[k - 1] < LANE_WIDTH / 2 <= ys[k]
+    # the engine's replay of MOBIL's checks agrees with MOBIL: it recommended the lane at the one
+    # check at which highway-env's MOBIL chose it
+    b = engine.blocked["H1"]
+    assert b.checks >= 1 and b.mobil_yes == len(b.decided_at) == 1 and b.decided_at[0] < events[0].t
     # the robots and the background car, steered at 0, never leave their lane's centre line
     assert all(engine.vehicles[i].position[1] == LANE_WIDTH * (world.lane[i] - 1) for i in range(world.n) if i != h)
 

@@ -81,16 +81,18 @@ def cbfgen_lane(lane_id: int) -> int:
 
 @dataclass
 class _Blocked:
-    """Why a human outside its target lane is not moving there, counted per step (MOBIL's own
-    tests toward the adjacent lane on the target's side, evaluated with highway-env's IDM)."""
+    """Why a human outside its target lane is not moving there: MOBIL's own tests toward the
+    adjacent lane on the target's side, evaluated with highway-env's IDM at the instants MOBIL
+    itself checks (once per LANE_CHANGE_DELAY, when no lane change is under way)."""
 
     route: bool = False  # the target lane is its MOBIL route (incentive off): no gain test
-    steps: int = 0
-    changing: int = 0  # steps in the middle of a lane change (target lane index set)
+    steps: int = 0  # steps outside the target lane
+    changing: int = 0  # of them, steps in the middle of a lane change (target lane index set)
+    checks: int = 0  # MOBIL's checks meanwhile
     unsafe_for_follower: int = 0  # the new follower would brake harder than MAX_BRAKING_IMPOSED
     unsafe_for_self: int = 0  # with a route: it would itself brake harder than that
     no_gain: int = 0  # without a route: acceleration gain below LANE_CHANGE_MIN_ACC_GAIN
-    mobil_yes: int = 0  # MOBIL would change now (it decides once per LANE_CHANGE_DELAY)
+    mobil_yes: int = 0  # checks at which ``mobil`` recommends the lane
     decided_at: list = field(default_factory=list)  # times MOBIL set a new target lane
     #: MOBIL's quantities at each decision (m/s²): the gain, the new follower's acceleration
     #: behind the human, the human's own behind its new leader
@@ -256,8 +258,9 @@ class HighwayEnvEngine:
             world.v[i] = self.vehicles[i].speed = v
 
     def _diagnose(self, world: World, t: float) -> None:
-        """For each human with a target lane, outside it: MOBIL's tests toward the adjacent lane
-        on the target's side, on the state at t (highway-env's own IDM and ``mobil``)."""
+        """For each human with a target lane, outside it, at the steps where its MOBIL checks
+        (its timer past LANE_CHANGE_DELAY, no change under way): MOBIL's tests toward the
+        adjacent lane on the target's side, on the state at t (highway-env's IDM and ``mobil``)."""
         for name, target in self.targets.items():
             i = world.names.index(name)
             h = self.vehicles[i]
@@ -268,6 +271,9 @@ class HighwayEnvEngine:
             if h.target_lane_index != h.lane_index:
                 b.changing += 1
                 continue
+            if not (h.enable_lane_change and h.timer > h.LANE_CHANGE_DELAY):  # utils.do_every
+                continue
+            b.checks += 1
             step = 1 if target > world.lane[i] else -1
             side = (*_ROAD, h.lane_index[2] + step)
             ahead, behind = self.road.neighbour_vehicles(h, side)
@@ -280,7 +286,7 @@ class HighwayEnvEngine:
                 b.unsafe_for_self += mine < -limit
             else:
                 b.no_gain += mine - now < h.LANE_CHANGE_MIN_ACC_GAIN
-            b.mobil_yes += bool(h.enable_lane_change and h.mobil(side))
+            b.mobil_yes += bool(h.mobil(side))
             b.last = {"gain": round(mine - now, 4), "new_follower_a": round(follower, 4), "own_a_new_lane": round(mine, 4)}
 
     def _record_decisions(self, targets_before: list, t: float) -> None:

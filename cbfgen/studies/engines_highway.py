@@ -77,12 +77,6 @@ def highway_facts(result) -> dict:
             "braking_clipped_steps": clipped, "highway_changes": changes}
 
 
-def _pct(part: int, whole: int) -> str:
-    if not whole:
-        return "–"
-    return "under 1 %" if 0 < 100 * part / whole < 1 else f"{100 * part / whole:.0f} %"
-
-
 def _met(run: dict) -> str:
     return f"met at {run['objective_met_at_s']:.2f} s" if run["objective_met"] else "not met"
 
@@ -144,20 +138,21 @@ def highway_differences(runs: dict) -> list[str]:
                      f"{e['best_psi_after']:.2f}): the human left the robots' reach too early")
         notes.append(when)
     for name, b in he["highway_blocked"].items():
-        free = b["steps"] - b["changing"]
+        free = b["checks"]
         if not free:
             continue
         limit = mobil.get("lane_change_max_braking_imposed", 2.0)
-        reasons = [f"its own braking behind the new leader above {limit:g} m/s² in {_pct(b['unsafe_for_self'], free)}"
+        reasons = [f"its own braking behind the new leader above {limit:g} m/s² at {b['unsafe_for_self']}"
                    if b["unsafe_for_self"] else "",
-                   f"the new follower's braking above {limit:g} m/s² in {_pct(b['unsafe_for_follower'], free)}"
+                   f"the new follower's braking above {limit:g} m/s² at {b['unsafe_for_follower']}"
                    if b["unsafe_for_follower"] else "",
-                   f"a gain below {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s² in {_pct(b['no_gain'], free)}"
+                   f"a gain below {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s² at {b['no_gain']}"
                    if b["no_gain"] else ""]
         reasons = [r for r in reasons if r]
         if reasons:
-            notes.append(f"while {name} was outside its target lane and not already changing ({free} steps), MOBIL's "
-                         f"tests failed on " + ", ".join(reasons) + " of them")
+            notes.append(f"MOBIL checked {name}'s move toward its target lane {free} times (once per second, over "
+                         f"{b['steps'] * he['dt']:.1f} s outside it) and refused {free - b['mobil_yes']}: for "
+                         + ", ".join(reasons) + " of the checks")
         if name not in {e["car"] for e in he["lane_changes"]} and not reasons and b["mobil_yes"] == 0:
             notes.append(f"{name} never changed: MOBIL never recommended it")
     if he["collisions"] or he["highway_crashed"]:
