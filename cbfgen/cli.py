@@ -180,7 +180,8 @@ def _parser() -> argparse.ArgumentParser:
         help="run a scenario in closed loop (robots driven by the compiled objective)",
         description=(
             "Run the scenario of FILE on the built-in highway simulator (or in SUMO with "
-            "--engine sumo), the robots solving the CBF QP with Clarabel every step, and write "
+            "--engine sumo, in highway-env with --engine highway-env), the robots solving the CBF QP "
+            "with Clarabel every step, and write "
             "trajectory.csv, summary.json and figures to DIR (default out/<name>/); with SUMO also "
             "the road, cars and configuration SUMO ran (DIR/sumo/)."
         ),

@@ -1,6 +1,6 @@
 """Phase 2 of the tick — the world steps — behind one small interface, so that one controller
-runs on two engines: cbfgen's own integrator (:class:`BuiltinEngine`) and SUMO
-(:class:`cbfgen.sim.sumo.SumoEngine`).
+runs on three engines: cbfgen's own integrator (:class:`BuiltinEngine`), SUMO
+(:class:`cbfgen.sim.sumo.SumoEngine`) and highway-env (:class:`cbfgen.sim.highway.HighwayEnvEngine`).
 
 An engine receives every car's acceleration decided in phase 1 and the humans' lane changes
 decided by the DESIGN §2 rule, moves the world to t + Δt and leaves the new state (p, v, the
@@ -21,7 +21,7 @@ __all__ = ["Engine", "BuiltinEngine", "stop_not_reverse"]
 class Engine(Protocol):
     """What :func:`cbfgen.sim.simulate` needs from an engine."""
 
-    #: "builtin" or "sumo" (``summary.json``'s ``engine``).
+    #: "builtin", "sumo" or "highway-env" (``summary.json``'s ``engine``).
     name: str
     #: True when the humans' lane changes come from the DESIGN §2 rule (decided by the caller
     #: and passed to :meth:`step`); False when the engine's own lane-change model decides.
