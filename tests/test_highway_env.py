@@ -181,10 +181,11 @@ def test_engine_comparison_explains_s3_from_the_run_data():
     """S3 on the built-in engine and highway-env: MOBIL moves H1 to lane 2 well before DESIGN's
     Δv_th holds, so R1 no longer leads it and the objective is never met; the explanation
     quotes the decision time and the speed difference, checked here against the run's rows."""
-    from cbfgen.studies.engines import ALL_ENGINES, ENGINES, compare_engines
+    from cbfgen.studies.engines import compare_engines
     from cbfgen.studies.engines_highway import engines_report
 
-    (row,) = compare_engines(REPO / "objectives", names=("s3",), engines=(ENGINES[0], ALL_ENGINES[-1]))
+    short = (("builtin", RunOptions(horizon_s=4.0)), ("highway_env", RunOptions(engine="highway-env", horizon_s=4.0)))
+    (row,) = compare_engines(REPO / "objectives", names=("s3",), engines=short)
     base, he = row["runs"]["builtin"], row["runs"]["highway_env"]
     assert base["objective_met"] and not he["objective_met"]
     (change,) = he["highway_changes"]
