@@ -85,6 +85,15 @@ class _Offset:
         j = k + self.offset
         return self.stream.row(j) if j < self.stream.steps else self._zeros
 
+    def rows(self, k: int, size: int) -> np.ndarray:
+        """(size, width): :meth:`row` of steps k … k + size − 1 (as NoiseStream.rows)."""
+        j = k + self.offset
+        n = max(0, min(size, self.stream.steps - j))
+        out = np.zeros((size, self.width))
+        if n:
+            out[:n] = self.stream.rows(j, n)
+        return out
+
 
 @dataclass
 class StepResult:
