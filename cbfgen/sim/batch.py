@@ -41,11 +41,19 @@ class BatchRun:
     steps : int
     engine : Engine
         Phase 2 (B must be 1 for an engine other than the built-in one).
+    observer : callable, optional
+        ``observer(run)``, called once at :meth:`start`, may return ``hook(k)``, which is called
+        every step just before the robots' QP, with the state of t = k Δt in :attr:`X`: what the
+        controllers see of that state (e.g. an estimate of the humans' accelerations instead of
+        the measured ones, :mod:`cbfgen.studies.estimators`). The hook may overwrite rows of
+        :attr:`X` (the core refills them when it records the next state; the logged state and ψ
+        are the true ones) and the controllers' ``theta``.
     """
 
     def __init__(self, scenario, objective, worlds: list[World], noise, noise_background: bool, influence: bool,
-                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None):
+                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None, observer=None):
         self.scenario, self.objective, self.worlds, self.spec = scenario, objective, worlds, spec
+        self.observer, self._hook = observer, None
         self.traffic = traffic = worlds[0].traffic
         self.B, self.steps, self.dt, self.engine = len(worlds), steps, objective.dt, engine
         self.noise, self.qp = noise, qp
@@ -83,6 +91,7 @@ class BatchRun:
             if self.models:
                 self.models[b].update_topology(self.traffic.leader[b], 0, 0.0)
         self._record(0, 0.0)
+        self._hook = self.observer(self) if self.observer is not None else None
 
     def _record(self, k: int, t: float) -> None:
         traffic, log = self.traffic, self.log
@@ -114,6 +123,8 @@ class BatchRun:
                 f[b, models.cars] = models.accelerations(k, t)
         decided = self.engine.rule_lane_changes and traffic.decide(t)
         self.nominal.new_step()
+        if self._hook is not None:
+            self._hook(k)
         self._robots(k)
         # humans' f (+ noise: (B, humans [+ background]) of this step), robots' u, background 0
         traffic.compose(k, None if self.noise_rows is None else self.noise_rows.address(k))
@@ -170,8 +181,8 @@ class BatchRun:
             current = self.controllers[b].current
             if current is None:  # no robot can act in this topology
                 u[b], mode[b] = policy.from_qp(b, None)
-            else:
-                groups.setdefault(id(current), []).append(b)
+            else:  # one call per topology and parameter vector (trials may have their own theta)
+                groups.setdefault((id(current), self.controllers[b].theta.tobytes()), []).append(b)
         for members in groups.values():
             rows = np.array(members)
             tic = time.perf_counter()

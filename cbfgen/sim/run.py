@@ -105,11 +105,12 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
 
 
 def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], positions: list[dict] | None = None,
-                   speeds: list[dict] | None = None, cache_dir=None) -> list[SimulationResult]:
+                   speeds: list[dict] | None = None, cache_dir=None, observer=None) -> list[SimulationResult]:
     """Run ``len(seeds)`` trials of ``scenario`` in lockstep on the built-in engine: trial k
     with ``RunOptions(seed=seeds[k])`` (otherwise ``options``) from the initial positions and
     speeds ``positions[k]``, ``speeds[k]`` (by car name; default the declared ones). Each
-    result equals ``simulate`` of that trial alone (the same draws from the same seed)."""
+    result equals ``simulate`` of that trial alone (the same draws from the same seed).
+    ``observer``: see :class:`cbfgen.sim.batch.BatchRun` (what the controllers see)."""
     if options.engine != "builtin":
         raise ObjectiveError("batched trials run on the built-in engine only")
     if not seeds:
@@ -125,7 +126,8 @@ def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], po
     if positions:
         traffic.observe()
     streams = _noise(worlds, [np.random.default_rng(s) for s in seeds], options, int(round(horizon / objective.dt)))
-    results = _run(scenario, objective, spec, worlds, streams, options, BuiltinEngine(), horizon, False, cache_dir)
+    results = _run(scenario, objective, spec, worlds, streams, options, BuiltinEngine(), horizon, False, cache_dir,
+                   observer)
     for result, seed in zip(results, seeds):
         result.summary["seed"] = int(seed)
     return results
@@ -162,11 +164,11 @@ def _engine(options: RunOptions, objective, name: str, horizon: float, objective
 
 
 def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, options: RunOptions, engine: Engine,
-         horizon: float, progress, cache_dir) -> list[SimulationResult]:
+         horizon: float, progress, cache_dir, observer=None) -> list[SimulationResult]:
     steps = int(round(horizon / objective.dt))
     noise_background = options.noise is not None and options.noise.background
     run = BatchRun(scenario, objective, worlds, streams, noise_background, options.influence, options.baseline,
-                   options.generated, options.qp, steps, engine, spec, cache_dir)
+                   options.generated, options.qp, steps, engine, spec, cache_dir, observer=observer)
     run.start()
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(steps, show, scenario.name)

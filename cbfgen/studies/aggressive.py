@@ -27,7 +27,7 @@ from .executor import MAX_BATCH, QP_SOLVERS, batches, map_trials
 from .stats import paired_test
 
 __all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study",
-           "PAPER"]
+           "PAPER", "noise_floor"]
 
 #: What the paper reports: t(100) = 2.368, p < 0.01 (mean |jerk| lower with influence).
 PAPER = {"t": 2.368, "p": "< 0.01", "trials": 100}
@@ -48,6 +48,20 @@ class AggressiveConfig:
     objective: str | None = None  # an objective file to run instead of the built-in one
     design: str = "paper"  # a name of cbfgen.studies.designs.DESIGNS; "paper" is objectives/aggressive.py's
     batch: int | None = None  # pairs per batch (None: an even split over the jobs)
+    # issue 12's factors (the defaults are DESIGN §7's): the acceleration noise SD on H1 and B1,
+    # a factor on every parameter-noise SD, the controller's model of H1 ("nominal": the
+    # aggressive set; "oracle": the trial's true drawn parameters) and a design of
+    # designs.NOISE_DESIGNS (what the controller sees of H1's acceleration, or a margin).
+    accel_sd: float = 0.2  # m/s²
+    param_scale: float = 1.0
+    model: str = "nominal"  # "nominal" | "oracle"
+    noise_design: str = "measured"
+
+    def noise(self) -> NoiseConfig:
+        """DESIGN §7's noise with the acceleration SD and the parameter-SD factor of this run."""
+        k, base = self.param_scale, NoiseConfig()
+        return NoiseConfig(s0=k * base.s0, v0=k * base.v0, a_max=k * base.a_max, b_max=k * base.b_max, T=k * base.T,
+                           accel=self.accel_sd, background=True)
 
 
 @dataclass(frozen=True)
@@ -65,6 +79,12 @@ class TrialResult:
     robot_jerk_control: float
     relaxed_share: float  # share of steps in which the hard QP was infeasible (influence)
     series: dict  # time series of H1 for the figures: gap, v, a per condition
+    relaxed_steps: int = 0  # steps in which the hard QP was infeasible (influence)
+    # The part of H1's mean |jerk| that no causal controller can remove (noise_floor):
+    floor_intended_influence: float = float("nan")
+    floor_intended_control: float = float("nan")
+    floor_applied_influence: float = float("nan")
+    floor_applied_control: float = float("nan")
 
 
 def _braking_needed(v_follower, v_leader, gap, idm: IDM) -> float:
@@ -101,17 +121,62 @@ def _mean_abs_jerk(acc: np.ndarray, dt: float) -> float:
     return float(np.mean(np.abs(np.diff(acc)) / dt)) if acc.size > 1 else float("nan")
 
 
+def noise_floor(p_h, v_h, a_h, f_h, p_lead, v_lead, params: dict, dt: float) -> tuple[float, float]:
+    """The part of H1's mean |jerk| (intended, applied) that no causal controller can remove.
+
+    The noise ε_k of step k (H1's applied minus intended acceleration) is drawn after the robot
+    chose u_k, yet it moves H1's speed and position and so its next intended acceleration:
+    f_{k+1} = c_k + n_k, where c_k is what the state at k and u_k determine and
+    n_k = f(x_{k+1}) − f(x_{k+1} without ε_k) (H1 moved by f_k alone; the true parameters).
+    For noise symmetric about 0 and independent of the past, E|c + n| ≥ E|n| whatever c is
+    (|c + n| + |c − n| ≥ 2|n|), so mean_k |n_k|/Δt is a floor on the intended mean |jerk| (to
+    first order in ε: n is odd in ε only to first order). The applied acceleration a_{k+1} =
+    f_k + ε_k is fixed at step k up to ε_k, and u_{k−1} is the last control that reaches f_k, so
+    the applied jerk's floor is mean_k |n_{k−1} + ε_k − ε_{k−1}|/Δt. Computed from a run's logs
+    (arrays over the steps, row k = the state at t = k Δt, a_h[k] = the acceleration applied
+    over step k − 1), with H1's true parameters ``params`` (v0, T, s0, a_max, b_max, delta).
+    """
+    from ..sim.core import idm_acceleration
+
+    eps = a_h[1:] - f_h[:-1]  # ε_k, k = 0 .. steps − 1
+    # x_{k+1} without ε_k: the integrator's p += v Δt + a Δt²/2, v += a Δt
+    v_clean, p_clean = v_h[1:] - eps * dt, p_h[1:] - 0.5 * eps * dt * dt
+    args = [params[k] for k in ("v0", "T", "s0", "a_max", "b_max")]
+    f_clean = idm_acceleration(v_clean, *args, params["delta"], p_lead[1:] - p_clean - ELL, v_lead[1:])
+    n = f_h[1:] - f_clean  # n_k, the noise's part of f_{k+1}
+    n = n[:-1]  # f has steps + 1 rows; the intended jerk uses f_0 .. f_{steps−1}: n_0 .. n_{steps−2}
+    applied = n + eps[1:] - eps[:-1]  # a_{k+1} − a_k, k = 1 .. steps − 1: n_{k−1} + ε_k − ε_{k−1}
+    keep, keep_a = np.isfinite(n), np.isfinite(applied)
+    return float(np.mean(np.abs(n[keep])) / dt), float(np.mean(np.abs(applied[keep_a])) / dt)
+
+
 def _scenario(config: AggressiveConfig):
     """The objective of the study's design (the paper's is objectives/aggressive.py, built in
     the package by :func:`cbfgen.studies.designs.aggressive_scenario`; a test checks they are
-    the same objective), at the study's Δt."""
-    from .designs import DESIGNS, aggressive_scenario
+    the same objective), at the study's Δt. A noise design with a margin changes s_min."""
+    from .designs import DESIGNS, aggressive_scenario, noise_design
 
     if config.objective is not None:
         (base,) = load_objective_file(config.objective).scenarios
+    elif config.noise_design != "measured":
+        if config.design != "paper":
+            raise ValueError("a noise design applies to the paper's design only")
+        base = aggressive_scenario(noise_design(config.noise_design).objective_design(config.accel_sd))
     else:
         base = aggressive_scenario(next(d for d in DESIGNS if d.name == config.design))
     return base.variant(dt=config.dt)
+
+
+def _views(config: AggressiveConfig):
+    """The observers of the influenced and the control run (:class:`.estimators.ControllerView`):
+    the design's estimator and the oracle for the influenced run; the control's only records the
+    true parameters (its R1 drives IDM and sees nothing of H1's model)."""
+    from .designs import noise_design
+    from .estimators import ControllerView
+
+    design = noise_design(config.noise_design)
+    influenced = ControllerView("H1", design.estimator, config.accel_sd, oracle=config.model == "oracle")
+    return influenced, ControllerView("H1", sigma_a=config.accel_sd)
 
 
 def run_trial(config: AggressiveConfig, trial: int) -> TrialResult:
@@ -126,27 +191,37 @@ def run_trials(args) -> list[TrialResult]:
     seeds = [np.random.SeedSequence([config.seed, trial]).generate_state(2) for trial in indices]
     starts = [draw_initial_state(config.protocol, np.random.default_rng(s[0])) for s in seeds]
     scenario = _scenario(config)
-    noise = NoiseConfig(background=True)
+    noise = config.noise()
     runs: dict[str, list] = {}
+    views = dict(zip(("influence", "control"), _views(config)))
     for condition, options in (
         ("influence", RunOptions(noise=noise, horizon_s=config.horizon_s, qp=config.qp)),
         ("control", RunOptions(noise=noise, horizon_s=config.horizon_s, influence=False, baseline="idm",
                                qp=config.qp)),
     ):
         runs[condition] = simulate_batch(scenario, options, [int(s[1]) for s in seeds],
-                                         positions=[p for p, _, _ in starts], speeds=[v for _, v, _ in starts])
-    return [_pair(config, trial, int(s[1]), start[2], runs["influence"][k], runs["control"][k])
+                                         positions=[p for p, _, _ in starts], speeds=[v for _, v, _ in starts],
+                                         observer=views[condition])
+    params = {c: [{k: float(v[b]) for k, v in views[c].true_params.items()} for b in range(len(indices))]
+              for c in views}
+    return [_pair(config, trial, int(s[1]), start[2], runs["influence"][k], runs["control"][k],
+                  params["influence"][k], params["control"][k])
             for k, (trial, s, start) in enumerate(zip(indices, seeds, starts))]
 
 
-def _pair(config: AggressiveConfig, trial: int, seed: int, redrawn: int, influenced, control) -> TrialResult:
-    dt, runs, series = config.dt, {}, {}
-    for condition, result in (("influence", influenced), ("control", control)):
+def _pair(config: AggressiveConfig, trial: int, seed: int, redrawn: int, influenced, control,
+          params_influence: dict | None = None, params_control: dict | None = None) -> TrialResult:
+    dt, runs, series, floors = config.dt, {}, {}, {}
+    for condition, result, params in (("influence", influenced, params_influence),
+                                      ("control", control, params_control)):
         r1, h1 = result.names.index("R1"), result.names.index("H1")
         runs[condition] = (result.a[1:, h1], result.f[:-1, h1], result.summary["collisions"], result.a[1:, r1],
                            result.summary["infeasible_steps"] / result.summary["steps"])
         series[condition] = {"gap": result.p[:, r1] - result.p[:, h1] - ELL, "v": result.v[:, h1],
                              "a": result.a[:, h1], "f": result.f[:, h1]}
+        floors[condition] = (float("nan"),) * 2 if params is None else noise_floor(
+            result.p[:, h1], result.v[:, h1], result.a[:, h1], result.f[:, h1], result.p[:, r1], result.v[:, r1],
+            params, dt)
     return TrialResult(
         trial=trial, seed=seed, redrawn=redrawn,
         jerk_influence=_mean_abs_jerk(runs["influence"][0], dt), jerk_control=_mean_abs_jerk(runs["control"][0], dt),
@@ -155,7 +230,9 @@ def _pair(config: AggressiveConfig, trial: int, seed: int, redrawn: int, influen
         collisions_influence=runs["influence"][2], collisions_control=runs["control"][2],
         robot_jerk_influence=_mean_abs_jerk(runs["influence"][3], dt),
         robot_jerk_control=_mean_abs_jerk(runs["control"][3], dt), relaxed_share=runs["influence"][4],
-        series=series,
+        series=series, relaxed_steps=int(influenced.summary["infeasible_steps"]),
+        floor_intended_influence=floors["influence"][0], floor_intended_control=floors["control"][0],
+        floor_applied_influence=floors["influence"][1], floor_applied_control=floors["control"][1],
     )
 
 

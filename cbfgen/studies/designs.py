@@ -4,14 +4,21 @@ reduce the human's jerk, and why).
 :func:`aggressive_scenario` builds the objective of ``objectives/aggressive.py`` in code, with
 the design choices as arguments; with the defaults it is that objective exactly (the test
 compares their digests). The variants change one thing each.
+
+:data:`NOISE_DESIGNS` are the designs of issue 12 that attack the way the noise of the measured
+acceleration reaches u (what the controller sees, :mod:`.estimators`, or a margin grown with
+σ_a); :func:`noise_design` looks one up by name. Their settings were chosen on seeds ≥ 1000
+(``docs/studies-aggressive.md``) and fixed before the confirmation at seed 0.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from ..dsl import IDM, Scenario
+from .estimators import EstimatorSpec
 
-__all__ = ["Design", "DESIGNS", "aggressive_scenario"]
+__all__ = ["Design", "DESIGNS", "aggressive_scenario", "NoiseDesign", "NOISE_DESIGNS", "noise_design",
+           "DesignUnavailable"]
 
 
 @dataclass(frozen=True)
@@ -22,6 +29,7 @@ class Design:
     pole_scale: float = 1.0  # every pole multiplied by this
     jerk_bound: bool = True  # the |ḟ_H1| ≤ j_max rows (b = 0)
     j_max: float = 1.0  # m/s³
+    s_min: float = 10.0  # m, H1's gap bound
 
 
 DESIGNS = (
@@ -41,7 +49,7 @@ def aggressive_scenario(design: Design = DESIGNS[0], dt: float = 0.1) -> Scenari
     B1 = sc.background("B1", lane=1, p=20.0, v=30.0)
     R1 = sc.robot("R1", lane=1, p=0.0, v=30.0)
     H1 = sc.human("H1", lane=1, p=-20.0, v=30.0, model=IDM.aggressive())
-    s_min = sc.param("s_min", 10.0)
+    s_min = sc.param("s_min", design.s_min)
     v_max = sc.param("v_max", 30.0)
     a_min = sc.param("a_min", -2.0)
     a_max = sc.param("a_max", 1.4)
@@ -62,3 +70,60 @@ def aggressive_scenario(design: Design = DESIGNS[0], dt: float = 0.1) -> Scenari
     sc.require("own_gap", B1.p - R1.p - sc.ell - gap_R1, poles=poles(1.0, 2.0, 3.0))
     sc.simulate(horizon=60.0, after="continue")
     return sc
+
+
+class DesignUnavailable(ValueError):
+    """A named design whose implementation is not on this branch (the run records the reason)."""
+
+
+@dataclass(frozen=True)
+class NoiseDesign:
+    """A design of issue 12: the paper's objective, with what the controller sees of H1's
+    acceleration (``estimator``), and/or H1's gap bound grown with the noise:
+    s_min = 10 m + ``margin_s2`` · σ_a (a margin of ``margin_s2`` seconds² per m/s² of noise).
+
+    ``needs`` names a feature the design needs that this branch lacks: running it raises
+    :class:`DesignUnavailable` with that reason (the sweep records it and goes on).
+    """
+
+    name: str
+    description: str
+    estimator: EstimatorSpec = EstimatorSpec()
+    margin_s2: float = 0.0
+    needs: str | None = None
+
+    def objective_design(self, sigma_a: float) -> Design:
+        """The objective of this design at the noise σ_a (the paper's unless it has a margin)."""
+        if self.needs:
+            raise DesignUnavailable(f"design {self.name!r} needs {self.needs}")
+        if self.margin_s2 == 0.0:
+            return DESIGNS[0]
+        return Design(self.name, self.description, s_min=10.0 + self.margin_s2 * sigma_a)
+
+
+#: Issue 12's designs. The settings (α, q, the margin) were chosen on seeds 1000–1059 (60 pairs,
+#: the candidates and their numbers are in docs/studies-aggressive.md) before the seed-0 run.
+NOISE_DESIGNS = (
+    NoiseDesign("measured", "the paper's controller: λ uses H1's measured (noisy) acceleration"),
+    NoiseDesign("est_model", "λ uses the controller's own model f_H at the measured state instead of a_H",
+                EstimatorSpec("model")),
+    NoiseDesign("est_ema", "λ uses an exponential filter of a_H (weight ALPHA)", EstimatorSpec("ema", alpha=0.3)),
+    NoiseDesign("est_kalman", "λ uses a Kalman filter on (v_H, a_H) (white jerk q, r_v = 0.01 m/s)",
+                EstimatorSpec("kalman", q=1.0)),
+    NoiseDesign("robust_margin", "H1's gap bound grown with the noise: s_min = 10 m + MARGIN σ_a", margin_s2=25.0),
+    # Design (2) of issue 12, the jerk-aware cost sc.minimize(H1.jerk, weight=w): built on branch
+    # issue12-minimize (a DSL feature and a general Hessian in both QPs). Until it is merged this
+    # entry is recorded as skipped, with the reason, in sweep.csv and report.md. To wire it:
+    # give aggressive_scenario a jerk-cost weight, build sc.minimize(H1.jerk, weight=w) there,
+    # return that Design from objective_design, and drop `needs`.
+    NoiseDesign("jerk_cost", "cost ‖u‖² + w·(ḟ_H1)² (sc.minimize(H1.jerk, weight=w))",
+                needs="sc.minimize (DSL cost terms, branch issue12-minimize, not merged here)"),
+)
+
+
+def noise_design(name: str) -> NoiseDesign:
+    """The design of :data:`NOISE_DESIGNS` called ``name`` (ValueError naming the known ones)."""
+    for design in NOISE_DESIGNS:
+        if design.name == name:
+            return design
+    raise ValueError(f"unknown design {name!r}: use one of {', '.join(d.name for d in NOISE_DESIGNS)}")
