@@ -199,14 +199,17 @@ def _parser() -> argparse.ArgumentParser:
             "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
             "the traffic-flow study into DIR/flow/ and the aggressive-behaviour study (DESIGN §7) "
             "into DIR/aggressive_<protocol>/, with DIR/report.md next to the paper's numbers. "
-            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/."
+            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/. `reproduce sweep` maps "
+            "the aggressive study over noise and model mismatch and tries designs that might survive "
+            "noise, into DIR/sweep/ (issue 12; not part of all)."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo"),
+    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo", "sweep"),
                            default="all",
                            help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
                                 "study, or all of them (default); sumo: the nine scenarios on both "
-                                "engines and the model-mismatch study in SUMO (not part of all)")
+                                "engines and the model-mismatch study in SUMO (not part of all); sweep: "
+                                "the aggressive study over noise and model mismatch (not part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
                            help="seeds per scenario of the SUMO model-mismatch study, from --seed on "
                                 "(default 20)")
@@ -222,6 +225,13 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--designs", action="store_true",
                            help="also compare controller designs in the aggressive study (cost, poles, "
                                 "jerk bounds; at most 30 pairs each) -> DIR/aggressive_designs/")
+    sweep = reproduce.add_argument_group("the sweep (reproduce sweep; comma-separated lists, default the whole grid)")
+    sweep.add_argument("--sigmas", metavar="LIST", help="acceleration noise SDs σ_a, m/s² (default 0,0.02,0.05,0.1,0.2,0.3)")
+    sweep.add_argument("--scales", metavar="LIST", help="factors k on the parameter-noise SDs (default 0,0.5,1,2)")
+    sweep.add_argument("--models", metavar="LIST", help="the controller's model of H1: nominal, oracle (default both)")
+    sweep.add_argument("--noise-designs", metavar="LIST",
+                       help="designs of cbfgen/studies/designs.py NOISE_DESIGNS to try at σ_a = 0.1 and 0.2 "
+                            "(default all; 'measured' alone: no design cells)")
     reproduce.add_argument("--protocol", choices=("safe", "paper"), default="safe",
                            help="initial-state draws of the aggressive study (default safe; all runs both)")
     reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")

@@ -22,7 +22,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
     """``cbfgen reproduce``: see ``cbfgen reproduce --help``."""
     out = Path(args.out)
     code = 0
-    if args.what in ("flow", "aggressive", "sumo"):  # never ignore an option silently
+    _check_sweep_options(args)
+    if args.what in ("flow", "aggressive", "sumo", "sweep"):  # never ignore an option silently
         for name, default in _SCENARIO_RUN_OPTIONS.items():
             if getattr(args, name) != default:
                 raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
@@ -33,7 +34,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
             raise ObjectiveError("--horizon does not apply to `cbfgen reproduce sumo`: each scenario runs its own horizon")
     # Every check before anything is written or run (a bad --trials must not surface only after
     # the scenarios have run).
-    if args.what in ("flow", "aggressive", "all"):
+    cells = _sweep_cells(args) if args.what == "sweep" else None
+    if args.what in ("flow", "aggressive", "all", "sweep"):
         if args.trials < 2:
             raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
         if args.batch is not None and args.batch < 1:
@@ -62,6 +64,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
         code = 1 if bad else 0
     if args.what == "sumo":
         _reproduce_sumo(args, out)
+    if args.what == "sweep":
+        _reproduce_sweep(args, out, cells)
     if args.what in ("flow", "all"):
         _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
@@ -180,6 +184,88 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
               f"{j['influence_mean']:.3f} vs {j['control_mean']:.3f} (t = {j['t']:.2f}, p = {j['p']:.2g}); "
               f"intended {ji['influence_mean']:.3f} vs {ji['control_mean']:.3f} (t = {ji['t']:.2f}, p = {ji['p']:.2g}) "
               f"-> {folder}/")
+
+
+_SWEEP_OPTIONS = ("sigmas", "scales", "models", "noise_designs")
+
+
+def _check_sweep_options(args: argparse.Namespace) -> None:
+    if args.what != "sweep":
+        for name in _SWEEP_OPTIONS:
+            if getattr(args, name, None) is not None:
+                raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce sweep` only")
+        return
+    if args.executor != "local" or args.batch is not None or args.qp not in (None, "c") or args.horizon is not None \
+            or args.protocol != "safe" or args.designs:
+        raise ObjectiveError("`cbfgen reproduce sweep` fixes its own settings (safe protocol, Δt = 0.1 s, 60 s, the C "
+                             "QP, local processes): only --trials, --seed, --jobs, --out and the sweep's lists apply")
+
+
+def _list(text: str | None, name: str, default, convert):
+    if text is None:
+        return tuple(default)
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ObjectiveError(f"--{name} is an empty list: the sweep would have no cells of it")
+    try:
+        return tuple(convert(t) for t in items)
+    except ValueError:
+        raise ObjectiveError(f"--{name}: not a comma-separated list of numbers: {text!r}") from None
+
+
+def _sweep_cells(args: argparse.Namespace) -> list:
+    """The sweep's cells from the options, every error (an unknown design, an empty cell list,
+    a σ < 0) a one-line error before any run."""
+    from .studies import sweep
+    from .studies.designs import NOISE_DESIGNS
+
+    sigmas = _list(args.sigmas, "sigmas", sweep.SIGMAS, float)
+    scales = _list(args.scales, "scales", sweep.SCALES, float)
+    models = _list(args.models, "models", sweep.MODELS, str)
+    designs = _list(args.noise_designs, "noise-designs", [d.name for d in NOISE_DESIGNS], str)
+    cells = sweep.default_cells(sigmas, scales, models, designs)
+    try:
+        for value in (*sigmas, *scales):
+            if not value >= 0:
+                raise ValueError(f"--sigmas and --scales must be ≥ 0, got {value:g}")
+        sweep.check_cells(cells)
+        from .studies.designs import noise_design
+
+        for name in designs:
+            noise_design(name)
+    except ValueError as error:
+        raise ObjectiveError(str(error)) from None
+    return cells
+
+
+def _reproduce_sweep(args: argparse.Namespace, out: Path, cells: list) -> None:
+    import time
+
+    from .atomic import write_folder
+    from .studies import sweep
+    from .studies.designs import noise_design
+
+    folder = out / "sweep"
+    writable_folder(folder)
+    jobs = args.jobs or os.cpu_count() or 1
+    running = [c for c in cells if not noise_design(c.design).needs]
+    bar = progress_bar(args.trials * len(running), "sweep")
+    started = time.perf_counter()
+    rows = sweep.run_sweep(cells, args.trials, args.seed, jobs=jobs, progress=bar.update)
+    wall = time.perf_counter() - started
+    bar.close()
+    meta = {"trials": args.trials, "seed": args.seed, "jobs": jobs, "wall_s": round(wall, 1), "protocol": "safe",
+            "dt": 0.1, "horizon_s": 60.0, "qp": "c", "cells": len(cells),
+            "skipped": [{"cell": r["cell"].key, "reason": r["skipped"]} for r in rows if r["skipped"]]}
+    files = {"sweep.csv": sweep.sweep_csv(rows), "sweep_trials.csv": sweep.sweep_trials_csv(rows),
+             "sweep.json": json.dumps(sweep.sweep_json(rows, meta), indent=2) + "\n",
+             "sweep.md": sweep.sweep_markdown(rows, meta)}
+    if not args.no_plots:
+        files["sweep.png"] = sweep.sweep_figure(rows)
+    write_folder(folder, files)
+    for line in sweep.findings(rows):
+        print(line.replace("**", ""))
+    print(f"sweep: {len(cells)} cells ({len(meta['skipped'])} skipped), {args.trials} pairs each, {wall:.0f} s -> {folder}/")
 
 
 def _executor(args: argparse.Namespace) -> dict:
