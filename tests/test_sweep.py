@@ -202,3 +202,25 @@ def test_empty_cell_list_and_negative_sigma_in_the_api():
         sweep.run_sweep([sweep.Cell("sigma_a", -0.1, 1.0, "nominal")], trials=2, seed=1000)
     with pytest.raises(ValueError, match="unknown design"):
         sweep.check_cells([sweep.Cell("design", 0.1, 1.0, "nominal", "nope")])
+
+
+def test_a_shared_control_gives_the_same_pairs_as_each_cell_alone():
+    from dataclasses import asdict
+
+    from cbfgen.studies.aggressive import run_trials, run_trials_shared
+
+    base = AggressiveConfig(trials=2, seed=1003, horizon_s=4.0)
+    configs = (base, AggressiveConfig(trials=2, seed=1003, horizon_s=4.0, model="oracle"),
+               AggressiveConfig(trials=2, seed=1003, horizon_s=4.0, noise_design="robust_margin"),
+               AggressiveConfig(trials=2, seed=1003, horizon_s=4.0, noise_design="est_ema"))
+    shared = run_trials_shared((configs, [0, 1]))
+    for config, together in zip(configs, shared):
+        for a, b in zip(together, run_trials((config, [0, 1]))):
+            one, two = asdict(a), asdict(b)
+            series_a, series_b = one.pop("series"), two.pop("series")
+            assert one == pytest.approx(two, rel=0, abs=0, nan_ok=True)
+            for condition in series_a:
+                for key in series_a[condition]:
+                    np.testing.assert_array_equal(series_a[condition][key], series_b[condition][key])
+    with pytest.raises(ValueError, match="share a control|sharing a control"):
+        run_trials_shared(((base, AggressiveConfig(trials=2, seed=1003, horizon_s=4.0, accel_sd=0.1)), [0]))

@@ -27,7 +27,7 @@ from .executor import MAX_BATCH, QP_SOLVERS, batches, map_trials
 from .stats import paired_test
 
 __all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study",
-           "PAPER", "noise_floor"]
+           "PAPER", "noise_floor", "run_trials_shared", "control_key"]
 
 #: What the paper reports: t(100) = 2.368, p < 0.01 (mean |jerk| lower with influence).
 PAPER = {"t": 2.368, "p": "< 0.01", "trials": 100}
@@ -55,7 +55,7 @@ class AggressiveConfig:
     accel_sd: float = 0.2  # m/s²
     param_scale: float = 1.0
     model: str = "nominal"  # "nominal" | "oracle"
-    noise_design: str = "measured"
+    noise_design: "str | object" = "measured"  # a name of NOISE_DESIGNS, or a NoiseDesign (settings searches)
 
     def noise(self) -> NoiseConfig:
         """DESIGN §7's noise with the acceleration SD and the parameter-SD factor of this run."""
@@ -158,7 +158,7 @@ def _scenario(config: AggressiveConfig):
 
     if config.objective is not None:
         (base,) = load_objective_file(config.objective).scenarios
-    elif config.noise_design != "measured":
+    elif noise_design(config.noise_design).name != "measured":
         if config.design != "paper":
             raise ValueError("a noise design applies to the paper's design only")
         base = aggressive_scenario(noise_design(config.noise_design).objective_design(config.accel_sd))
@@ -188,25 +188,43 @@ def run_trials(args) -> list[TrialResult]:
     """A batch of pairs: each trial's initial state from SeedSequence([seed, trial]), then every
     trial's influenced run and every trial's control run, each set in lockstep."""
     config, indices = args
-    seeds = [np.random.SeedSequence([config.seed, trial]).generate_state(2) for trial in indices]
-    starts = [draw_initial_state(config.protocol, np.random.default_rng(s[0])) for s in seeds]
-    scenario = _scenario(config)
-    noise = config.noise()
-    runs: dict[str, list] = {}
-    views = dict(zip(("influence", "control"), _views(config)))
-    for condition, options in (
-        ("influence", RunOptions(noise=noise, horizon_s=config.horizon_s, qp=config.qp)),
-        ("control", RunOptions(noise=noise, horizon_s=config.horizon_s, influence=False, baseline="idm",
-                               qp=config.qp)),
-    ):
-        runs[condition] = simulate_batch(scenario, options, [int(s[1]) for s in seeds],
-                                         positions=[p for p, _, _ in starts], speeds=[v for _, v, _ in starts],
-                                         observer=views[condition])
-    params = {c: [{k: float(v[b]) for k, v in views[c].true_params.items()} for b in range(len(indices))]
-              for c in views}
-    return [_pair(config, trial, int(s[1]), start[2], runs["influence"][k], runs["control"][k],
-                  params["influence"][k], params["control"][k])
-            for k, (trial, s, start) in enumerate(zip(indices, seeds, starts))]
+    return run_trials_shared(((config,), indices))[0]
+
+
+def control_key(config: AggressiveConfig) -> tuple:
+    """What a run's control depends on: configs with the same key share their control runs
+    (R1 drives IDM and sees neither H1's model nor any estimate or margin)."""
+    return (config.seed, config.protocol, config.dt, config.horizon_s, config.qp, config.accel_sd,
+            config.param_scale, config.objective)
+
+
+def run_trials_shared(args) -> list[list[TrialResult]]:
+    """:func:`run_trials` for several configs of one :func:`control_key` on the same trials:
+    the control runs once, each config's influenced run on its own. The results equal
+    :func:`run_trials` of each config (tested)."""
+    configs, indices = args
+    if len({control_key(c) for c in configs}) != 1:
+        raise ValueError("configs sharing a control must agree on its settings")
+    first = configs[0]
+    seeds = [np.random.SeedSequence([first.seed, trial]).generate_state(2) for trial in indices]
+    starts = [draw_initial_state(first.protocol, np.random.default_rng(s[0])) for s in seeds]
+    noise = first.noise()
+    batch = dict(positions=[p for p, _, _ in starts], speeds=[v for _, v, _ in starts])
+
+    def simulate(config, view, **options):
+        results = simulate_batch(_scenario(config), RunOptions(noise=noise, horizon_s=config.horizon_s, qp=config.qp,
+                                                               **options),
+                                 [int(s[1]) for s in seeds], observer=view, **batch)
+        return results, [{k: float(v[b]) for k, v in view.true_params.items()} for b in range(len(indices))]
+
+    control, control_params = simulate(first, _views(first)[1], influence=False, baseline="idm")
+    out = []
+    for config in configs:
+        influenced, params = simulate(config, _views(config)[0])
+        out.append([_pair(config, trial, int(s[1]), start[2], influenced[k], control[k], params[k],
+                          control_params[k])
+                    for k, (trial, s, start) in enumerate(zip(indices, seeds, starts))])
+    return out
 
 
 def _pair(config: AggressiveConfig, trial: int, seed: int, redrawn: int, influenced, control,

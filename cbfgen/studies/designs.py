@@ -121,8 +121,11 @@ NOISE_DESIGNS = (
 )
 
 
-def noise_design(name: str) -> NoiseDesign:
-    """The design of :data:`NOISE_DESIGNS` called ``name`` (ValueError naming the known ones)."""
+def noise_design(name: "str | NoiseDesign") -> NoiseDesign:
+    """The design of :data:`NOISE_DESIGNS` called ``name`` (ValueError naming the known ones);
+    a :class:`NoiseDesign` itself is returned as it is (the candidates of a settings search)."""
+    if isinstance(name, NoiseDesign):
+        return name
     for design in NOISE_DESIGNS:
         if design.name == name:
             return design

@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .aggressive import AggressiveConfig, MAX_BATCH, TrialResult, run_trials
+from .aggressive import AggressiveConfig, MAX_BATCH, TrialResult, control_key, run_trials_shared
 from .designs import DesignUnavailable, NOISE_DESIGNS, noise_design
 from .executor import batches, map_trials
 from .stats import paired_test
@@ -48,8 +48,12 @@ class Cell:
     design: str = "measured"
 
     @property
+    def design_name(self) -> str:
+        return getattr(self.design, "name", self.design)
+
+    @property
     def key(self) -> str:
-        return f"{self.factor}/sigma={self.accel_sd:g}/k={self.param_scale:g}/{self.model}/{self.design}"
+        return f"{self.factor}/sigma={self.accel_sd:g}/k={self.param_scale:g}/{self.model}/{self.design_name}"
 
     def config(self, trials: int, seed: int, horizon_s: float = 60.0) -> AggressiveConfig:
         return AggressiveConfig(trials=trials, seed=seed, protocol="safe", dt=0.1, horizon_s=horizon_s,
@@ -91,7 +95,7 @@ def run_sweep(cells: list[Cell], trials: int, seed: int, jobs: int = 1, progress
     its trials (:class:`TrialResult`) and statistics, or ``skipped`` with the reason.
     ``horizon_s`` is the study's 60 s (shorter only in tests)."""
     check_cells(cells)
-    rows, tasks, owner = [], [], []
+    rows, groups = [], {}
     for index, cell in enumerate(cells):
         row = {"cell": cell, "trials": [], "skipped": None}
         try:
@@ -101,14 +105,19 @@ def run_sweep(cells: list[Cell], trials: int, seed: int, jobs: int = 1, progress
         except DesignUnavailable as error:
             row["skipped"] = str(error)
         rows.append(row)
-        if row["skipped"] is None:
+        if row["skipped"] is None:  # cells of one control key share their control runs
             config = cell.config(trials, seed, horizon_s)
-            for indices in batches(trials, jobs, None, MAX_BATCH):
-                tasks.append((config, list(indices)))
-                owner.append(index)
-    results = map_trials(run_trials, tasks, jobs=jobs, progress=progress, weight=len)
-    for index, batch in zip(owner, results):
-        rows[index]["trials"].extend(_lean(t) for t in batch)
+            groups.setdefault(control_key(config), []).append((index, config))
+    tasks, owners = [], []
+    for members in groups.values():
+        for indices in batches(trials, jobs, None, MAX_BATCH):
+            tasks.append((tuple(c for _, c in members), list(indices)))
+            owners.append([i for i, _ in members])
+    results = map_trials(run_trials_shared, tasks, jobs=jobs, progress=progress,
+                         weight=lambda result: sum(len(r) for r in result))
+    for owner, result in zip(owners, results):
+        for index, batch in zip(owner, result):
+            rows[index]["trials"].extend(_lean(t) for t in batch)
     for row in rows:
         row["stats"] = cell_stats(row["trials"]) if row["skipped"] is None else None
     return rows
@@ -177,7 +186,7 @@ SWEEP_COLUMNS = ["cell", "factor", "sigma_a", "param_scale", "model", "design", 
 
 
 def _cell_fields(cell: Cell) -> list:
-    return [cell.key, cell.factor, cell.accel_sd, cell.param_scale, cell.model, cell.design]
+    return [cell.key, cell.factor, cell.accel_sd, cell.param_scale, cell.model, cell.design_name]
 
 
 def _text(value) -> str:
@@ -288,7 +297,7 @@ def design_findings(rows: list[dict]) -> list[str]:
         cell = row["cell"]
         if cell.factor != "design":
             continue
-        label = f"design {cell.design}, σ_a = {cell.accel_sd:g}, {cell.model} model"
+        label = f"design {cell.design_name}, σ_a = {cell.accel_sd:g}, {cell.model} model"
         if row["stats"] is None:
             lines.append(f"{label}: not run ({row['skipped']})")
             continue
@@ -331,7 +340,7 @@ def sweep_json(rows: list[dict], meta: dict) -> dict:
     """``sweep.json``: the run's settings, every cell's statistics and the findings in words
     (``report.md`` is rebuilt from it)."""
     cells = [{"cell": r["cell"].key, "factor": r["cell"].factor, "sigma_a": r["cell"].accel_sd,
-              "param_scale": r["cell"].param_scale, "model": r["cell"].model, "design": r["cell"].design,
+              "param_scale": r["cell"].param_scale, "model": r["cell"].model, "design": r["cell"].design_name,
               "status": "ok" if r["stats"] else f"skipped: {r['skipped']}", "stats": r["stats"]} for r in rows]
     return _clean({"meta": meta, "cells": cells, "findings": findings(rows), "designs": design_findings(rows),
                    "floor": floor_findings(rows)})
