@@ -31,8 +31,10 @@ CANDIDATES = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--only", nargs="*", choices=sorted(CANDIDATES), help="these designs' candidates only")
     args = parser.parse_args()
-    cells = [Cell("design", s, 1.0, "nominal", d) for group in CANDIDATES.values() for d in group for s in SIGMAS]
+    chosen = {k: v for k, v in CANDIDATES.items() if not args.only or k in args.only}
+    cells = [Cell("design", s, 1.0, "nominal", d) for group in chosen.values() for d in group for s in SIGMAS]
     started = time.perf_counter()
     rows = run_sweep(cells, PAIRS, SEED, jobs=args.jobs)
     print(f"{len(cells)} cells, {PAIRS} pairs each at seed {SEED}: {time.perf_counter() - started:.0f} s")
@@ -43,7 +45,7 @@ def main() -> None:
         print(f"{row['cell'].design_name:20s} sigma={row['cell'].accel_sd:<4g} intended diff {c['diff']:+.4f} "
               f"[{c['ci_low']:+.4f}, {c['ci_high']:+.4f}] t={c['t']:.2f}  relaxed {row['stats']['relaxed_steps']} "
               f"collisions {row['stats']['collisions_influence']}")
-    for design, group in CANDIDATES.items():
+    for design, group in chosen.items():
         best = min(group, key=lambda d: sum(by_name[d.name]) / len(by_name[d.name]))
         print(f"chosen for {design}: {best.name} (mean diff {sum(by_name[best.name]) / 2:+.4f})")
 

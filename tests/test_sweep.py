@@ -92,23 +92,25 @@ def test_exponential_filter_is_the_recursive_filter():
 def test_kalman_filter_matches_a_textbook_loop():
     dt, q, r_v, sigma = 0.1, 0.8, 0.01, 0.2
     rng = np.random.default_rng(8)
-    a_true = np.cumsum(rng.normal(0, 0.05, 60))
-    v = 30 + np.cumsum(a_true) * dt
-    z = np.stack([v + rng.normal(0, r_v, 60), a_true + rng.normal(0, sigma, 60)], axis=1)
+    intended = 0.5 * np.sin(np.arange(80) * 0.05)  # a smooth intended acceleration
+    eps = rng.normal(0, sigma, 80)
+    v = 30 + np.r_[0.0, np.cumsum((intended + eps)[:-1]) * dt]  # v_{k+1} = v_k + (a_k + ε_k) Δt
+    measured_a = np.r_[0.0, (intended + eps)[:-1]]
     kf = KalmanFilter(dt, q, r_v, sigma)
-    ours = np.array([kf(z[k:k + 1, 0], z[k:k + 1, 1])[0] for k in range(60)])
+    ours = np.array([kf(v[k:k + 1], measured_a[k:k + 1])[0] for k in range(80)])
     # the textbook filter, matrices and numpy.linalg.inv
-    F = np.array([[1, dt], [0, 1]])
-    Q = q * q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
-    R = np.diag([r_v ** 2, sigma ** 2])
-    m, P, ref = z[0].copy(), R.copy(), [z[0, 1]]
-    for k in range(1, 60):
+    F, H = np.array([[1, dt], [0, 1]]), np.array([[1.0, 0.0]])
+    Q = q * q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]]) + np.diag([(sigma * dt) ** 2, 0.0])
+    m, P, ref = np.array([v[0], measured_a[0]]), np.diag([r_v ** 2, sigma ** 2]), [measured_a[0]]
+    for k in range(1, 80):
         m, P = F @ m, F @ P @ F.T + Q
-        K = P @ np.linalg.inv(P + R)
-        m, P = m + K @ (z[k] - m), (np.eye(2) - K) @ P
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + r_v ** 2)
+        m, P = m + (K * (v[k] - H @ m)).ravel(), (np.eye(2) - K @ H) @ P
         ref.append(m[1])
     np.testing.assert_allclose(ours, ref, rtol=1e-9, atol=1e-12)
-    assert np.std(ours[20:] - a_true[20:]) < 0.6 * sigma  # it does filter the noise of a
+    # it does filter: closer to the intended acceleration than the measured one is
+    late = slice(30, 80)
+    assert np.std(ours[late] - intended[late]) < 0.8 * np.std(measured_a[late] - intended[late])
 
 
 @pytest.mark.parametrize("design", ["est_model", "est_ema", "est_kalman"])

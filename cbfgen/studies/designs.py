@@ -101,16 +101,17 @@ class NoiseDesign:
         return Design(self.name, self.description, s_min=10.0 + self.margin_s2 * sigma_a)
 
 
-#: Issue 12's designs. The settings (α, q, the margin) were chosen on seeds 1000–1059 (60 pairs,
-#: the candidates and their numbers are in docs/studies-aggressive.md) before the seed-0 run.
+#: Issue 12's designs. The settings (α, q, the margin) were chosen by scripts/select_noise_designs.py
+#: (seed 1000, 60 pairs, σ_a = 0.1 and 0.2; the candidates and their numbers are in
+#: docs/studies-aggressive.md) before the seed-0 run, and not changed after it.
 NOISE_DESIGNS = (
     NoiseDesign("measured", "the paper's controller: λ uses H1's measured (noisy) acceleration"),
     NoiseDesign("est_model", "λ uses the controller's own model f_H at the measured state instead of a_H",
                 EstimatorSpec("model")),
-    NoiseDesign("est_ema", "λ uses an exponential filter of a_H (weight ALPHA)", EstimatorSpec("ema", alpha=0.3)),
-    NoiseDesign("est_kalman", "λ uses a Kalman filter on (v_H, a_H) (white jerk q, r_v = 0.01 m/s)",
-                EstimatorSpec("kalman", q=1.0)),
-    NoiseDesign("robust_margin", "H1's gap bound grown with the noise: s_min = 10 m + MARGIN σ_a", margin_s2=25.0),
+    NoiseDesign("est_ema", "λ uses an exponential filter of a_H (weight α = 0.1)", EstimatorSpec("ema", alpha=0.1)),
+    NoiseDesign("est_kalman", "λ uses a Kalman filter on (v_H, a_H) (white jerk q = 0.3 m/s³/√s, r_v = 0.01 m/s)",
+                EstimatorSpec("kalman", q=0.3)),
+    NoiseDesign("robust_margin", "H1's gap bound grown with the noise: s_min = 10 m + 25 s² · σ_a", margin_s2=25.0),
     # Design (2) of issue 12, the jerk-aware cost sc.minimize(H1.jerk, weight=w): built on branch
     # issue12-minimize (a DSL feature and a general Hessian in both QPs). Until it is merged this
     # entry is recorded as skipped, with the reason, in sweep.csv and report.md. To wire it:

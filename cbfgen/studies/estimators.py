@@ -11,8 +11,8 @@ apply next:
 - ``model``: the controller's own model f_H at the measured state (its IDM with the parameters it
   believes: the nominal set, or the true ones for the oracle); the flow planner does the same;
 - ``ema``: an exponential filter â ← α a + (1 − α) â;
-- ``kalman``: a two-state Kalman filter on (v_H, a_H): v' = v + a Δt, a' = a + white jerk of
-  spectral density q², measuring v (SD ``r_v``) and a (SD σ_a).
+- ``kalman``: a two-state Kalman filter on (v_H, a_H): v' = v + (a + ε) Δt with ε the step's
+  N(0, σ_a²) noise, a' = a + white jerk of spectral density q², measuring v (SD ``r_v``).
 
 None of them draws a random number: given the same measurements they give the same estimates.
 :class:`ControllerView` is the :class:`cbfgen.sim.batch.BatchRun` observer that applies one to the
@@ -76,28 +76,32 @@ class ExponentialFilter:
 
 
 class KalmanFilter:
-    """A constant-acceleration Kalman filter on (v, a), B independent trials at once.
+    """A Kalman filter on (v, a) of one car, B independent trials at once.
 
-    Model: v_{k+1} = v_k + a_k Δt, a_{k+1} = a_k + w_k, with w the integral of white jerk of
-    spectral density q² (process covariance q² [[Δt³/3, Δt²/2], [Δt²/2, Δt]]); measurements
-    z = (v, a) with covariance diag(r_v², σ_a²). The 2×2 algebra is written out (no inverse of
-    a general matrix); the tests check it against a textbook loop with ``numpy.linalg``.
+    Model: v_{k+1} = v_k + (a_k + ε_k) Δt, a_{k+1} = a_k + w_k, with ε ~ N(0, σ_a²) the applied
+    noise of each step and w the integral of white jerk of spectral density q² (process
+    covariance q² [[Δt³/3, Δt²/2], [Δt²/2, Δt]] + diag(σ_a² Δt², 0)); a is the acceleration the
+    car *intends* (the one that will persist), ε what the step added to it. It measures v alone
+    (SD ``r_v``): the measured acceleration is (v_k − v_{k−1})/Δt exactly, so measuring both would
+    count one piece of information twice. The 2×2 algebra is written out; the tests check it
+    against a textbook loop with ``numpy.linalg``.
     """
 
     def __init__(self, dt: float, q: float, r_v: float, sigma_a: float):
         self.dt = float(dt)
         self.Q = q * q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-        # A noise-free acceleration (σ_a = 0) would make the filter trust a exactly; a floor keeps
-        # the covariance invertible.
-        self.R = np.array([r_v * r_v, max(sigma_a, 1e-6) ** 2])
+        self.Q[0, 0] += (sigma_a * dt) ** 2
+        self.r = r_v * r_v
+        self.prior_a = max(sigma_a, 0.1) ** 2  # the first estimate of a: the measurement, this uncertain
         self.m = self.P = None
 
     def __call__(self, v: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """Update with the measurements (v, a) of each trial; the estimated a."""
+        """Update with the measured v of each trial (a: the measured acceleration, which only
+        starts the filter); the estimated a."""
         v, a = np.asarray(v, dtype=float), np.asarray(a, dtype=float)
-        if self.m is None:  # the first measurement, with its own covariance
+        if self.m is None:
             self.m = np.stack([v, a], axis=-1)
-            self.P = np.broadcast_to(np.diag(self.R), v.shape + (2, 2)).copy()
+            self.P = np.broadcast_to(np.diag([self.r, self.prior_a]), v.shape + (2, 2)).copy()
             return self.m[..., 1].copy()
         dt, (q00, q01), (_, q11) = self.dt, self.Q[0], self.Q[1]
         m, P = self.m, self.P
@@ -106,18 +110,11 @@ class KalmanFilter:
         p00 = P[..., 0, 0] + 2 * dt * P[..., 0, 1] + dt * dt * P[..., 1, 1] + q00
         p01 = P[..., 0, 1] + dt * P[..., 1, 1] + q01
         p11 = P[..., 1, 1] + q11
-        # update with H = I: S = P + R, K = P S⁻¹
-        s00, s01, s11 = p00 + self.R[0], p01, p11 + self.R[1]
-        det = s00 * s11 - s01 * s01
-        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-        k00, k01 = p00 * i00 + p01 * i01, p00 * i01 + p01 * i11
-        k10, k11 = p01 * i00 + p11 * i01, p01 * i01 + p11 * i11
-        rv, ra = v - mv, a - ma
-        m = np.stack([mv + k00 * rv + k01 * ra, ma + k10 * rv + k11 * ra], axis=-1)
-        # P ← (I − K) P
-        n00 = (1 - k00) * p00 - k01 * p01
-        n01 = (1 - k00) * p01 - k01 * p11
-        n11 = -k10 * p01 + (1 - k11) * p11
+        # update with H = [1, 0]: S = p00 + r, K = (p00, p01) / S, P ← (I − K H) P
+        k0, k1 = p00 / (p00 + self.r), p01 / (p00 + self.r)
+        residual = v - mv
+        m = np.stack([mv + k0 * residual, ma + k1 * residual], axis=-1)
+        n00, n01, n11 = (1 - k0) * p00, (1 - k0) * p01, p11 - k1 * p01
         self.m, self.P = m, np.stack([np.stack([n00, n01], -1), np.stack([n01, n11], -1)], -2)
         return m[..., 1].copy()
 
