@@ -62,6 +62,14 @@ def test_sweep_statistics_recompute_from_the_trials_csv(small_sweep):
             assert float(cell[name]) == pytest.approx(np.mean([float(r[name]) for r in rows]), rel=1e-12)
 
 
+def test_the_rows_rebuild_from_the_csv_files(small_sweep):
+    rebuilt = sweep.rows_from_csv(sweep.sweep_csv(small_sweep), sweep.sweep_trials_csv(small_sweep))
+    assert sweep.sweep_csv(rebuilt) == sweep.sweep_csv(small_sweep)  # every statistic, to the last bit
+    assert sweep.sweep_trials_csv(rebuilt) == sweep.sweep_trials_csv(small_sweep)
+    meta = {"trials": 4, "seed": 1001, "jobs": 1, "wall_s": 0.0}
+    assert sweep.sweep_markdown(rebuilt, meta) == sweep.sweep_markdown(small_sweep, meta)
+
+
 def test_the_sweep_writes_findings_and_a_figure(small_sweep):
     meta = {"trials": 4, "seed": 1001, "jobs": 1, "wall_s": 0.0}
     text = sweep.sweep_markdown(small_sweep, meta)

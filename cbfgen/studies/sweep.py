@@ -28,7 +28,7 @@ from .stats import paired_test
 
 __all__ = ["Cell", "SIGMAS", "SCALES", "MODELS", "DESIGN_SIGMAS", "default_cells", "check_cells", "run_sweep",
            "sweep_csv", "sweep_trials_csv", "sweep_figure", "findings", "design_findings", "floor_findings", "cell_stats",
-           "sweep_json", "sweep_markdown", "crossing", "TRIAL_COLUMNS", "SWEEP_COLUMNS"]
+           "sweep_json", "sweep_markdown", "crossing", "rows_from_csv", "TRIAL_COLUMNS", "SWEEP_COLUMNS"]
 
 SIGMAS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3)  # m/s², the acceleration noise
 SCALES = (0.0, 0.5, 1.0, 2.0)  # factor on DESIGN §7's parameter-noise SDs
@@ -192,12 +192,22 @@ def _cell_fields(cell: Cell) -> list:
 def _text(value) -> str:
     if isinstance(value, (float, np.floating)):
         return repr(float(value))  # exact: the statistics recompute to the last bit
-    return str(value).replace(",", ";")
+    return str(value)
+
+
+def _csv_text(header: list[str], records) -> str:
+    import csv
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")  # quotes a reason that holds a comma
+    writer.writerow(header)
+    writer.writerows([_text(v) for v in values] for values in records)
+    return buffer.getvalue()
 
 
 def sweep_csv(rows: list[dict]) -> str:
     """``sweep.csv``: one row per cell (a skipped cell: its reason under ``status``)."""
-    lines = [",".join(SWEEP_COLUMNS)]
+    records = []
     for row in rows:
         stats = row["stats"]
         if stats is None:
@@ -206,18 +216,17 @@ def sweep_csv(rows: list[dict]) -> str:
             flat = {f"{w}_{s}": stats[w][s] for w in ("intended", "applied") for s in stats[w]}
             values = [*_cell_fields(row["cell"]), "ok", *(flat[c] for c in _STAT_COLUMNS),
                       *(stats[c] for c in SWEEP_COLUMNS[7 + len(_STAT_COLUMNS):])]
-        lines.append(",".join(_text(v) for v in values))
-    return "\n".join(lines) + "\n"
+        records.append(values)
+    return _csv_text(SWEEP_COLUMNS, records)
 
 
 def sweep_trials_csv(rows: list[dict]) -> str:
     """``sweep_trials.csv``: one row per trial and cell."""
-    lines = [",".join(TRIAL_COLUMNS)]
-    for row in rows:
-        for t in row["trials"]:
-            values = _cell_fields(row["cell"]) + [getattr(t, c) for c in TRIAL_COLUMNS[6:]]
-            lines.append(",".join(_text(v) for v in values))
-    return "\n".join(lines) + "\n"
+    def value(t, c):
+        return t[c] if isinstance(t, dict) else getattr(t, c)
+
+    return _csv_text(TRIAL_COLUMNS, (_cell_fields(row["cell"]) + [value(t, c) for c in TRIAL_COLUMNS[6:]]
+                                     for row in rows for t in row["trials"]))
 
 
 def _sigma_curves(rows: list[dict], what: str) -> dict[str, list[tuple[float, dict]]]:
@@ -309,20 +318,45 @@ def design_findings(rows: list[dict]) -> list[str]:
 
 
 def floor_findings(rows: list[dict]) -> list[str]:
-    """The noise floor in words for every σ_a cell: how much of the control's intended jerk a
-    causal controller could remove at most, and what influence leaves above its own floor."""
+    """The noise floor in words for every σ_a and design cell: how much of the control's intended
+    jerk a causal controller could remove at most, what influence leaves above its own floor, and
+    the difference split into the floor's part (the operating point) and the part above it."""
     lines = []
     for row in rows:
         cell, stats = row["cell"], row["stats"]
-        if cell.factor != "sigma_a" or stats is None or cell.accel_sd == 0:
+        if cell.factor == "param_scale" or stats is None or cell.accel_sd == 0:
             continue
         i = stats["intended"]
-        removable = i["control"] - stats["floor_intended_control"]
-        lines.append(f"σ_a = {cell.accel_sd:g}, {cell.model}: control {i['control']:.4f} of which floor "
-                     f"{stats['floor_intended_control']:.4f} (removable at most {removable:.4f}); influence "
-                     f"{i['influence']:.4f} with floor {stats['floor_intended_influence']:.4f} (above its floor "
-                     f"{i['influence'] - stats['floor_intended_influence']:.4f})")
+        floor_i, floor_c = stats["floor_intended_influence"], stats["floor_intended_control"]
+        above_i, above_c = i["influence"] - floor_i, i["control"] - floor_c
+        lines.append(f"σ_a = {cell.accel_sd:g}, {cell.model}, {cell.design_name}: control {i['control']:.4f} of which "
+                     f"floor {floor_c:.4f} (removable at most {above_c:.4f}); influence {i['influence']:.4f} with "
+                     f"floor {floor_i:.4f}; Δ {i['diff']:+.4f} = floor {floor_i - floor_c:+.4f} + above the floor "
+                     f"{above_i - above_c:+.4f} (H1 at {stats['speed_influence']:.1f} against "
+                     f"{stats['speed_control']:.1f} m/s, gap {stats['gap_influence']:.1f} against "
+                     f"{stats['gap_control']:.1f} m)")
     return lines
+
+
+def rows_from_csv(sweep_text: str, trials_text: str) -> list[dict]:
+    """The rows of :func:`run_sweep` rebuilt from ``sweep.csv`` (the cells, skipped ones with
+    their reason) and ``sweep_trials.csv`` (every statistic recomputed from the trials), for
+    :func:`sweep_json` / :func:`sweep_markdown` without running anything again."""
+    import csv
+
+    trials: dict[str, list] = {}
+    for t in csv.DictReader(io.StringIO(trials_text)):
+        trials.setdefault(t["cell"], []).append({k: v if k in ("cell", "factor", "model", "design") else
+                                                 int(v) if v.lstrip("-").isdigit() else float(v)
+                                                 for k, v in t.items()})
+    rows = []
+    for c in csv.DictReader(io.StringIO(sweep_text)):
+        cell = Cell(c["factor"], float(c["sigma_a"]), float(c["param_scale"]), c["model"], c["design"])
+        ok = c["status"] == "ok"
+        mine = trials.get(c["cell"], [])
+        rows.append({"cell": cell, "trials": mine, "skipped": None if ok else c["status"].removeprefix("skipped: "),
+                     "stats": cell_stats(mine) if ok else None})
+    return rows
 
 
 def _clean(value):
