@@ -41,11 +41,19 @@ class BatchRun:
     steps : int
     engine : Engine
         Phase 2 (B must be 1 for an engine other than the built-in one).
+    observer : callable, optional
+        ``observer(run)``, called once at :meth:`start`, may return ``hook(k)``, which is called
+        every step just before the robots' QP, with the state of t = k Δt in :attr:`X`: what the
+        controllers see of that state (e.g. an estimate of the humans' accelerations instead of
+        the measured ones, :mod:`cbfgen.studies.estimators`). The hook may overwrite rows of
+        :attr:`X` (the core refills them when it records the next state; the logged state and ψ
+        are the true ones) and the controllers' ``theta``.
     """
 
     def __init__(self, scenario, objective, worlds: list[World], noise, noise_background: bool, influence: bool,
-                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None):
+                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None, observer=None):
         self.scenario, self.objective, self.worlds, self.spec = scenario, objective, worlds, spec
+        self.observer, self._hook = observer, None
         self.traffic = traffic = worlds[0].traffic
         self.B, self.steps, self.dt, self.engine = len(worlds), steps, objective.dt, engine
         self.noise, self.qp = noise, qp
@@ -85,6 +93,8 @@ class BatchRun:
     # -- the loop -------------------------------------------------------------------------------
     def start(self) -> None:
         self.traffic.observe()
+        # the observer first: an oracle's theta is in place before the C QP groups are keyed
+        self._hook = self.observer(self) if self.observer is not None else None
         for b in range(self.B):
             self._new_topology(b, 0, 0.0)
         self.traffic.record(0)  # p, v, a, lane into the logs, and X
@@ -98,9 +108,11 @@ class BatchRun:
             self.traffic.set_psi(b, controller.psi_address(), controller.theta)
         if self.models:
             self.models[b].update_topology(self.traffic.leader[b], k, t)
-        # the group of trials whose C QPs are solved in one call: one key per derivation
+        # the group of trials whose C QPs are solved in one call: one key per derivation and
+        # parameter vector (an observer may give each trial its own theta)
         current = controller.current
-        self._group[b] = -1 if current is None else self._group_keys.setdefault(id(current), len(self._group_keys))
+        self._group[b] = -1 if current is None else self._group_keys.setdefault(
+            (id(current), controller.theta.tobytes()), len(self._group_keys))
 
     def _check(self, k: int, t: float, holding: int = -1) -> None:
         """ψ at the state of row k (recorded; ``holding`` ≥ 0: the core's :meth:`Traffic.check`
@@ -136,6 +148,8 @@ class BatchRun:
             f = traffic.f
             for b, models in enumerate(self.models):
                 f[b, models.cars] = models.accelerations(k, t)
+        if self._hook is not None:  # what the controllers see (an estimate, ...)
+            self._hook(k)
         self._robots(k)
         # humans' f (+ noise: (B, humans [+ background]) of this step), robots' u, background 0
         noise = None if self.noise_rows is None else self.noise_rows.address(k)
