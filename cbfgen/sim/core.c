@@ -10,6 +10,12 @@
  * Arrays are row-major (B, N): entry b * N + i is car i of trial b. A car whose kind is
  * CBF_ABSENT does not exist in that trial (trials of a batch may have fewer cars than N).
  * Positions are centres along the lane (m); the bumper gap to the leader is p_lead - p - ell.
+ * With ring > 0 the road is a ring of that length: positions stay in [0, ring) (cbf_integrate
+ * wraps them), and every "how far ahead along the road" is cbf_ahead's, which wraps across the
+ * seam (the front-most car of a lane follows the rear-most one). A lone car in a lane of a ring
+ * has no leader (free road): following its own tail at ring - ell would change its IDM by a
+ * term (s* / (ring - ell))^2 that no road this core runs makes worth a self-leader.
+ * ring = 0 is the straight road, computed by the same operations as before the ring existed.
  * Floating-point operations are written in the order of the formulas in DESIGN section 2 and
  * must not be reassociated: build without -ffast-math, with -ffp-contract=off.
  */
@@ -77,6 +83,7 @@ typedef struct {
     double *log_psi;              /* (steps + 1, B, nc) */
     const int *met;               /* (B): 1 once the trial's objective was met (no more checks) */
     int *holds;                   /* (B): 1 when not met and every psi >= 0 at the last check */
+    double ring;                  /* road length of a ring road (m), 0: a straight road */
 } cbf_world;
 
 typedef int (*cbf_psi_function)(const double *x, const double *theta, double *psi);
@@ -89,7 +96,22 @@ typedef struct cbf_idm_job {
     const double *v0, *T, *s0, *a_max, *root;
     double delta, lo, hi;
     double *out;
+    int standard;        /* 1: IDM's standard form, 0: the paper's */
 } cbf_idm_job;
+
+/* How far `to` is ahead of `from` along the road: to - from on a straight road; on a ring,
+ * wrapped into [0, ring) (positions are in [0, ring), so one correction suffices). */
+static double cbf_ahead(const cbf_world *w, double from, double to) {
+    double d = to - from;
+    if (w->ring > 0.0) {
+        if (d < 0.0) {
+            d += w->ring;
+        } else if (d >= w->ring) {
+            d -= w->ring;
+        }
+    }
+    return d;
+}
 
 static int cbf_before(const cbf_world *w, const double *p, const int *lane, const int *kind, int i, int j) {
     /* Does car i sort before car j: lane ascending, position descending, index ascending. */
@@ -138,6 +160,20 @@ static void cbf_neighbours(const cbf_world *w, int b, int i, int l, int *front, 
             break;
         }
     }
+    if (w->ring > 0.0) {
+        /* across the seam: ahead of the front-most car is the rear-most one, and behind the
+         * rear-most the front-most */
+        for (k = start[l + 1] - 1; *front < 0 && k >= start[l]; --k) {
+            if (order[k] != i) {
+                *front = order[k];
+            }
+        }
+        for (k = start[l]; *back < 0 && k < start[l + 1]; ++k) {
+            if (order[k] != i) {
+                *back = order[k];
+            }
+        }
+    }
 }
 
 /* The same by a scan of the current lanes (lanes may have changed since the last sort). */
@@ -147,10 +183,25 @@ static void cbf_neighbours_scan(const cbf_world *w, int b, int i, int l, int *fr
     const int *lane = w->lane + (size_t)b * N;
     const int *kind = w->kind + (size_t)b * N;
     int j;
+    double best_front = HUGE_VAL, best_back = HUGE_VAL;
     *front = -1;
     *back = -1;
     for (j = 0; j < N; ++j) {
         if (j == i || kind[j] == CBF_ABSENT || lane[j] != l) {
+            continue;
+        }
+        if (w->ring > 0.0) {
+            /* the nearest ahead (distance > 0) and the nearest behind (distance >= 0) along the
+             * ring; with one other car in the lane it is both */
+            const double ahead = cbf_ahead(w, p[i], p[j]), behind = cbf_ahead(w, p[j], p[i]);
+            if (ahead > 0.0 && ahead < best_front) {
+                *front = j;
+                best_front = ahead;
+            }
+            if (behind < best_back) {
+                *back = j;
+                best_back = behind;
+            }
             continue;
         }
         if (p[j] > p[i]) {
@@ -166,7 +217,8 @@ static void cbf_neighbours_scan(const cbf_world *w, int b, int i, int l, int *fr
 static int cbf_safe(const cbf_world *w, int b, int i, int front, int back) {
     const double *p = w->p + (size_t)b * w->N;
     const double s_min = w->s_min[(size_t)b * w->N + i];
-    return (front < 0 || p[front] - p[i] - s_min >= 0.0) && (back < 0 || p[i] - p[back] - s_min >= 0.0);
+    return (front < 0 || cbf_ahead(w, p[i], p[front]) - s_min >= 0.0) &&
+           (back < 0 || cbf_ahead(w, p[back], p[i]) - s_min >= 0.0);
 }
 
 /* Sort every trial's cars (insertion sort from the last order: nearly sorted, so linear),
@@ -216,9 +268,17 @@ int cbf_observe(cbf_world *w) {
             }
             if (k > 0 && kind[order[k - 1]] != CBF_ABSENT && lane[order[k - 1]] == lane[car]) {
                 lead = order[k - 1];
-                if (p[lead] - p[car] - w->ell <= 0.0) {
-                    const int lo = lead < car ? lead : car, hi = lead < car ? car : lead;
-                    now[n_now++] = lo * N + hi;
+            } else if (w->ring > 0.0 && start[lane[car] + 1] - k >= 2) {
+                lead = order[start[lane[car] + 1] - 1]; /* the front-most car follows the rear-most */
+            }
+            if (lead >= 0 && cbf_ahead(w, p[car], p[lead]) - w->ell <= 0.0) {
+                const int lo = lead < car ? lead : car, hi = lead < car ? car : lead, code = lo * N + hi;
+                int m, dup = 0;
+                for (m = 0; m < n_now; ++m) { /* two cars on a tiny ring touch at both ends */
+                    dup |= now[m] == code;
+                }
+                if (!dup) {
+                    now[n_now++] = code;
                 }
             }
             if (leader[car] != lead) {
@@ -297,7 +357,8 @@ void cbf_human_idm(cbf_world *w) {
             }
             w->f[e] = cbf_idm_value(w->v[e], w->v0[e], w->T[e], w->s0[e], w->a_max[e], w->root[e], w->delta[e],
                                     w->idm[e] == CBF_IDM_STANDARD, j >= 0,
-                                    j >= 0 ? w->p[o + j] - w->p[e] - w->ell : 0.0, j >= 0 ? w->v[o + j] : 0.0);
+                                    j >= 0 ? cbf_ahead(w, w->p[e], w->p[o + j]) - w->ell : 0.0,
+                                    j >= 0 ? w->v[o + j] : 0.0);
         }
     }
 }
@@ -319,7 +380,8 @@ void cbf_idm_cars(const cbf_world *w, const cbf_idm_job *job) {
             }
             j = w->leader[o + i];
             value = cbf_idm_value(w->v[o + i], job->v0[e], job->T[e], job->s0[e], job->a_max[e], job->root[e],
-                                  job->delta, 0, j >= 0, j >= 0 ? w->p[o + j] - w->p[o + i] - w->ell : 0.0,
+                                  job->delta, job->standard, j >= 0,
+                                  j >= 0 ? cbf_ahead(w, w->p[o + i], w->p[o + j]) - w->ell : 0.0,
                                   j >= 0 ? w->v[o + j] : 0.0);
             /* comparisons, not fmin/fmax, so that NaN passes through as in numpy's clip */
             value = value < job->lo ? job->lo : value;
@@ -423,6 +485,9 @@ int cbf_integrate(cbf_world *w) {
             ai = -vi / dt;
         }
         w->p[e] = w->p[e] + vi * dt + 0.5 * ai * dt * dt;
+        if (w->ring > 0.0 && w->p[e] >= w->ring) { /* through the seam: re-enter at the start */
+            w->p[e] -= w->ring;
+        }
         w->v[e] = vi + ai * dt;
         w->a[e] = ai;
         bad += !(isfinite(w->p[e]) && isfinite(w->v[e]));

@@ -49,13 +49,13 @@ class _IdmJob(ctypes.Structure):
 
     _fields_ = [("M", ctypes.c_int), ("cars", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
                 ("root", _dbl), ("delta", ctypes.c_double), ("lo", ctypes.c_double), ("hi", ctypes.c_double),
-                ("out", _dbl)]
+                ("out", _dbl), ("standard", ctypes.c_int)]
 
 
 class _World(ctypes.Structure):
     _fields_ = _FIELDS + [("n_jobs", ctypes.c_int), ("jobs", ctypes.POINTER(_IdmJob)), ("nc", ctypes.c_int),
                           ("psi_fn", ctypes.POINTER(ctypes.c_size_t)), ("psi_theta", ctypes.POINTER(ctypes.c_size_t)),
-                          ("log_psi", _dbl), ("met", _int), ("holds", _int)]
+                          ("log_psi", _dbl), ("met", _int), ("holds", _int), ("ring", ctypes.c_double)]
 
 
 def core_library(cache_dir=None) -> ctypes.CDLL:
@@ -142,6 +142,11 @@ class Traffic:
         Target lanes (0: none) for ``incentive=False``.
     lane_change_interval_s : float
         A human changes lanes at most once per this interval (s).
+    ring : float
+        0 (default): a straight road. > 0: a ring road of this length (m); positions must be in
+        [0, ring) and stay there (a car through the seam re-enters at 0), the front-most car of
+        a lane follows the rear-most one across the seam (gap p_lead + ring − p − ℓ), and the
+        lane-change neighbours and collisions wrap too. A lone car in a lane has no leader.
 
     Attributes
     ----------
@@ -156,7 +161,8 @@ class Traffic:
     """
 
     def __init__(self, kind, lane, p, v, lanes: int, ell: float, dt: float, human: dict,
-                 incentive: bool = True, target=None, lane_change_interval_s: float = 2.0, cache_dir=None):
+                 incentive: bool = True, target=None, lane_change_interval_s: float = 2.0, cache_dir=None,
+                 ring: float = 0.0):
         self._lib = core_library(cache_dir)
         i32 = np.intc
         self.kind = np.ascontiguousarray(kind, dtype=i32)
@@ -166,6 +172,13 @@ class Traffic:
         self.lane = np.ascontiguousarray(lane, dtype=i32).copy()
         self.p = np.ascontiguousarray(p, dtype=float).copy()
         self.v = np.ascontiguousarray(v, dtype=float).copy()
+        self.ring = float(ring)
+        if not (np.isfinite(self.ring) and self.ring >= 0.0):
+            raise ValueError(f"a ring road's length must be finite and >= 0, got {ring}")
+        if self.ring > 0.0:
+            present = self.kind != ABSENT
+            if np.any(present & ~((self.p >= 0.0) & (self.p < self.ring))):
+                raise ValueError(f"on a ring of {self.ring:g} m every position must be in [0, {self.ring:g})")
         self.a = np.zeros(shape)
         self.last_change = np.full(shape, -np.inf)
         self.params = {k: np.ascontiguousarray(np.broadcast_to(human[k], shape), dtype=float).copy()
@@ -205,6 +218,7 @@ class Traffic:
         s = _World()
         s.B, s.N, s.lanes, s.ell, s.dt = self.B, self.N, self.lanes, self.ell, self.dt
         s.lc_interval, s.incentive = self.lane_change_interval_s, int(self.incentive)
+        s.ring = self.ring
         for name, array in (("kind", self.kind), ("idm", self.idm), ("target", self.target), ("p", self.p),
                             ("v", self.v), ("a", self.a), ("last_change", self.last_change), ("lane", self.lane),
                             ("order", self.order), ("lane_start", self.lane_start), ("leader", self.leader),
@@ -252,17 +266,18 @@ class Traffic:
         self._lib.cbf_state_vector(self._ref, _ptr(x))
 
     def idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
-                 clip: tuple[float, float] = (-np.inf, np.inf)) -> np.ndarray:
+                 clip: tuple[float, float] = (-np.inf, np.inf), form: str = "paper") -> np.ndarray:
         """IDM of the cars ``cars`` ((B, M), −1 to skip) with (B, M) parameters, behind their
-        leaders, clipped to ``clip`` (the robots' nominal driver within their limits)."""
-        return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta, clip)()
+        leaders, clipped to ``clip`` (the robots' nominal driver within their limits), in the
+        IDM ``form`` ("paper" or "standard")."""
+        return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta, clip, form)()
 
     def bind_idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
-                      clip: tuple[float, float] = (-np.inf, np.inf)):
+                      clip: tuple[float, float] = (-np.inf, np.inf), form: str = "paper"):
         """:meth:`idm_cars` as a zero-argument callable that returns its (B, M) output array,
         the arguments converted once. ``v0`` may be a (B, M) float64 array that the caller
         changes in place between calls (a desired speed that changes during a run)."""
-        job, keep = self._idm_job(cars, v0, T, s0, a_max, b_max, delta, clip)
+        job, keep = self._idm_job(cars, v0, T, s0, a_max, b_max, delta, clip, form)
         fn, ref, job_ref, out = self._lib.cbf_idm_cars, self._ref, ctypes.byref(job), keep[-1]
 
         def idm() -> np.ndarray:
@@ -273,15 +288,16 @@ class Traffic:
         return idm
 
     def idm_each_step(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
-                      clip: tuple[float, float] = (-np.inf, np.inf)) -> np.ndarray:
+                      clip: tuple[float, float] = (-np.inf, np.inf), form: str = "paper") -> np.ndarray:
         """The (B, M) array of :meth:`idm_cars` that every :meth:`tick_decide` refreshes on the
         state at its t (the robots' nominal drivers, at no cost per step from Python)."""
-        job, keep = self._idm_job(cars, v0, T, s0, a_max, b_max, delta, clip)
+        job, keep = self._idm_job(cars, v0, T, s0, a_max, b_max, delta, clip, form)
         self._jobs.append((job, keep))
         self._bind_jobs()
         return keep[-1]
 
-    def _idm_job(self, cars, v0, T, s0, a_max, b_max, delta, clip):
+    def _idm_job(self, cars, v0, T, s0, a_max, b_max, delta, clip, form="paper"):
+        standard = int(IDM_FORM_CODES[form] == IDM_STANDARD)  # KeyError for an unknown form
         cars = np.ascontiguousarray(cars, dtype=np.intc)
         shape = cars.shape
         v0 = v0 if isinstance(v0, np.ndarray) and v0.shape == shape and v0.dtype == np.float64 \
@@ -292,7 +308,7 @@ class Traffic:
         out = np.full(shape, np.nan)
         keep = (cars, v0, T, s0, a_max, root, out)
         job = _IdmJob(shape[1], _ptr(cars), _ptr(v0), _ptr(T), _ptr(s0), _ptr(a_max), _ptr(root), float(delta),
-                      float(clip[0]), float(clip[1]), _ptr(out))
+                      float(clip[0]), float(clip[1]), _ptr(out), standard)
         return job, keep
 
     def _bind_jobs(self) -> None:
