@@ -1,4 +1,4 @@
-"""The command line, thin over the API: ``cbfgen compile``.
+"""The command line, thin over the API: ``cbfgen compile``, ``simulate``, ``reproduce``, ``traffic``.
 
 User errors print one line ``FILE:LINE: problem`` on stderr and exit with status 2; nothing is
 written unless every file compiles. A bug in cbfgen met while generating code prints one
@@ -229,6 +229,10 @@ def _parser() -> argparse.ArgumentParser:
                            help="folder of the scenario files (default objectives)")
     _add_run_arguments(reproduce, studies=True)
     reproduce.set_defaults(handler=_reproduce_command)
+
+    from .cli_traffic import add_traffic_parser
+
+    add_traffic_parser(sub)
     return parser
 
 

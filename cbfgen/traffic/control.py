@@ -1,0 +1,123 @@
+"""Phase 1 for the robots of a traffic run: one small interface, two implementations.
+
+``controls(traffic, k)`` returns the robots' accelerations of step k ((B, R), the order of
+``robots``) and a :class:`ControlInfo` of what produced them. It is called after
+:meth:`Traffic.tick_decide`, so the core has already computed, on the state at t, the humans' f
+and the robots' IDM (an IDM job of the core, :meth:`Traffic.idm_each_step`):
+
+- :class:`IdmRobots`: every robot drives IDM (normal set at its desired speed, in the run's IDM
+  form) within the robot limits;
+- :class:`RoleRobots`: the role objectives (:class:`cbfgen.sim.role_control.RoleControl`, one
+  batched generated-C QP call per shape, re-matched when leaders change) wherever they match,
+  IDM elsewhere and wherever an instance's state cannot be evaluated. On the ring, the matched
+  rows are unwrapped around each robot (RoleControl's ``ring_length``), since the generated
+  controllers know nothing of the ring. The cost's nominal control is the robot's IDM.
+
+Nothing here loops over cars in Python.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model import IDM, Limits
+from ..sim.core import HUMAN, Traffic
+from ..sim.role_control import NOT_CONTROLLED, RoleControl
+
+__all__ = ["ControlInfo", "IdmRobots", "RoleRobots"]
+
+
+@dataclass
+class ControlInfo:
+    """What a step's controls were.
+
+    Attributes
+    ----------
+    controlled : int
+        Robots whose u is a role objective's QP this step.
+    relaxed, fallback, unevaluable : int
+        Of those, solved relaxed (DESIGN §4), by the controller's fallback, or not evaluable (the
+        state outside the code's domain, e.g. a bumper gap ≤ 0; IDM drove them).
+    per_objective : list of int
+        Instances per role objective (priority order).
+    mask : (B, R) bool array or None
+        Which robots were controlled.
+    """
+
+    controlled: int = 0
+    relaxed: int = 0
+    fallback: int = 0
+    unevaluable: int = 0
+    per_objective: list = field(default_factory=list)
+    mask: np.ndarray | None = None
+
+
+class IdmRobots:
+    """Every robot drives IDM: the normal parameters at its desired speed ``v0`` ((B, R)), in
+    ``form``, clipped to ``limits`` — computed by the core in every ``tick_decide``."""
+
+    def __init__(self, traffic: Traffic, robots: np.ndarray, v0: np.ndarray, form: str = "standard",
+                 limits: Limits = Limits()):
+        self.robots = np.asarray(robots, dtype=np.intc)
+        self.limits = limits
+        n = IDM.normal()
+        cars = np.tile(self.robots, (traffic.B, 1))
+        v0 = np.broadcast_to(np.asarray(v0, dtype=float), cars.shape)
+        self.u_idm = traffic.idm_each_step(cars, v0, n.T, n.s0, n.a_max, n.b_max, n.delta,
+                                           (limits.a_min, limits.a_max), form)
+        self._none = ControlInfo(mask=np.zeros(cars.shape, dtype=bool))
+
+    def controls(self, traffic: Traffic, k: int) -> tuple[np.ndarray, ControlInfo]:
+        return self.u_idm, self._none
+
+
+class RoleRobots(IdmRobots):
+    """The role objectives ``objectives`` (priority order) wherever they match, IDM elsewhere.
+
+    Parameters
+    ----------
+    traffic, robots, v0, form, limits
+        As :class:`IdmRobots` (the IDM of the robots no instance controls, and u_nom).
+    objectives : list of RoleScenario
+        With Δt equal to the traffic's.
+    nominal : dict of (B, N) arrays
+        The humans' nominal model parameters, what θ is given (not the true, noisy ones).
+    ring : float
+        The ring's length (0: a straight road).
+    """
+
+    def __init__(self, traffic: Traffic, robots: np.ndarray, v0: np.ndarray, objectives, nominal: dict,
+                 ring: float = 0.0, form: str = "standard", limits: Limits = Limits(), cache_dir=None):
+        super().__init__(traffic, robots, v0, form, limits)
+        self.control = RoleControl(objectives, cache_dir=cache_dir, ring_length=ring or None)
+        for j, sc in enumerate(self.control.objectives):  # compiled (or loaded) now, not in the loop
+            for shape in sc.shapes():
+                self.control.layout(j, shape)
+        self.nominal = nominal
+        self._u_nom = np.zeros((traffic.B, traffic.N))
+        self._human = traffic.kind == HUMAN
+        self._u = np.zeros_like(self.u_idm)
+
+    def controls(self, traffic: Traffic, k: int) -> tuple[np.ndarray, ControlInfo]:
+        robots = self.robots
+        self._u_nom[:, robots] = self.u_idm
+        # The humans' noise-free model accelerations, not the measured (noisy) ones, for the
+        # discrete rule (as the flow study does); robots and others: their measured a.
+        accel = np.where(self._human, traffic.f, traffic.a)
+        step = self.control.step(traffic, u_nom=self._u_nom, accel=accel, nominal=self.nominal)
+        status = step.status[:, robots]
+        solved = status >= 0
+        np.copyto(self._u, np.where(solved, step.u[:, robots], self.u_idm))
+        match = step.match
+        info = ControlInfo(controlled=int(solved.sum()), relaxed=int(np.sum(status == 1)),
+                           fallback=int(np.sum(status == 2)),
+                           unevaluable=int(np.sum((status < 0) & (status != NOT_CONTROLLED))),
+                           per_objective=[match.count(j) for j in range(len(self.control.objectives))],
+                           mask=solved)
+        return self._u, info
+
+    def values(self, traffic: Traffic):
+        """ψ of every instance now: (constraint names of each group, ψ (M, NC)) per group."""
+        accel = np.where(self._human, traffic.f, traffic.a)
+        return [(names, psi) for _, names, psi in self.control.values(traffic, accel=accel, nominal=self.nominal)]
