@@ -44,11 +44,11 @@ def space_time(result: TrafficResult, lane: int) -> bytes:
     here = ln == lane
     robot = here & (result.kind == ROBOT)[None, :]
     fig, ax = plt.subplots(figsize=(9, 5))
-    dots = ax.scatter(T[here], p[here], c=v[here], s=0.6, cmap="RdYlGn", vmin=0.0,
+    dots = ax.scatter(T[here], p[here], c=v[here], s=2.0, cmap="RdYlGn", vmin=0.0,
                       vmax=max(1.0, float(result.v.max())), linewidths=0, rasterized=True)
     if robot.any():
-        ax.scatter(T[robot], p[robot], c="black", s=0.3, linewidths=0, rasterized=True, label="robots")
-        ax.legend(loc="upper right", markerscale=12)
+        ax.scatter(T[robot], p[robot], c="black", s=1.0, linewidths=0, rasterized=True, label="robots")
+        ax.legend(loc="upper right", markerscale=6)
     fig.colorbar(dots, ax=ax, label="speed (m/s)")
     ax.set(xlabel="t (s)", ylabel="position on the ring (m)", ylim=(0, result.spec.ring_m),
            title=f"lane {lane}: {result.summary['cars']} cars, {result.summary['robots']} robots, "
