@@ -104,6 +104,9 @@ class RoleControl:
         self.params = [dict(p) for p in (params or [{}] * len(self.objectives))]
         self.shapes = CompiledShapes(lambda key: self.objectives[key[0]].shape_objective(key[1]), "c", cache_dir)
         self._layouts: dict[tuple, _Layout | None] = {}
+        # Per group of the current match: its flat car indices and θ rows, which do not change
+        # until the next re-match (θ is the nominal parameters of the matched humans).
+        self._gathers: dict[int, tuple] = {}
 
     def _check_dt(self, traffic) -> None:
         """The discrete rules use the objective's Δt: it must be the simulation's."""
@@ -112,6 +115,10 @@ class RoleControl:
             if dt is not None and abs(sc.dt - dt) > 1e-12 * dt:
                 raise ValueError(f"role objective {sc.name} has dt = {sc.dt} s and the traffic steps "
                                  f"{dt} s: use sc.variant(dt={dt})")
+
+    def _rematch(self, traffic) -> None:
+        if self.matcher.update(traffic.leader, traffic.kind):
+            self._gathers.clear()
 
     def layout(self, objective: int, shape: tuple[str, ...]) -> _Layout | None:
         """The compiled objective of a shape and how its rows are gathered (None: no code)."""
@@ -126,19 +133,24 @@ class RoleControl:
              nominal: Mapping[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """X (M, NX) and θ (M, NP) of a group's instances (see :meth:`step` for the arguments)."""
         lay = self.layout(group.objective, group.shape)
-        b = group.trial[:, None]
-        P = traffic.p[b, group.cars]
+        nominal = traffic.params if nominal is None else nominal
+        cached, n = self._gathers.get(id(group)), traffic.p.shape[1]
+        if cached is None or cached[0] is not group or cached[1] is not nominal or cached[2] != n:
+            theta = np.repeat(lay.theta[None, :], len(group), axis=0)
+            for column, base, j in lay.model:
+                theta[:, column] = nominal[base][group.trial, group.cars[:, j]]
+            theta.setflags(write=False)
+            cached = (group, nominal, n, group.trial[:, None] * n + group.cars, theta)
+            self._gathers[id(group)] = cached
+        flat, theta = cached[3], cached[4]  # θ is read, never written, by the callers
+        P = np.take(traffic.p, flat)
         if self.ring_length is not None:  # each role on its side of the anchor, across the seam
             side = lay.side[None, :]
             anchor = P[:, :1]
             P = np.where(side == 0, P, anchor + side * np.mod(side * (P - anchor), self.ring_length))
         a = traffic.a if accel is None else accel
-        S = np.stack([P, traffic.v[b, group.cars], a[b, group.cars]], axis=2)  # (M, roles, p v a)
+        S = np.stack([P, np.take(traffic.v, flat), np.take(a, flat)], axis=2)  # (M, roles, p v a)
         X = np.ascontiguousarray(S[:, lay.role_col, lay.quantity])
-        theta = np.repeat(lay.theta[None, :], len(group), axis=0)
-        nominal = traffic.params if nominal is None else nominal
-        for column, base, j in lay.model:
-            theta[:, column] = nominal[base][group.trial, group.cars[:, j]]
         return X, theta
 
     def values(self, traffic, accel: np.ndarray | None = None,
@@ -147,7 +159,7 @@ class RoleControl:
         group with compiled code, (group, constraint names, ψ (M, NC)); ψ ≥ 0 where an objective
         holds, NaN where the state cannot be evaluated. The arguments are :meth:`step`'s."""
         self._check_dt(traffic)
-        self.matcher.update(traffic.leader, traffic.kind)
+        self._rematch(traffic)
         out = []
         for group in self.matcher.match.groups:
             lay = self.layout(group.objective, group.shape)
@@ -178,7 +190,7 @@ class RoleControl:
             ``b_max``); default ``traffic.params`` (the true ones).
         """
         self._check_dt(traffic)
-        self.matcher.update(traffic.leader, traffic.kind)
+        self._rematch(traffic)
         match = self.matcher.match
         u = np.full(traffic.kind.shape, np.nan)
         status = np.full(traffic.kind.shape, NOT_CONTROLLED, dtype=int)

@@ -38,7 +38,8 @@ class ControlInfo:
         Robots whose u is a role objective's QP this step.
     relaxed, fallback, unevaluable : int
         Of those, solved relaxed (DESIGN §4), by the controller's fallback, or not evaluable (the
-        state outside the code's domain, e.g. a bumper gap ≤ 0; IDM drove them).
+        state outside the code's domain, e.g. a bumper gap ≤ 0; IDM drove those, as it drives
+        the robots of a shape without compiled code).
     per_objective : list of int
         Instances per role objective (priority order).
     mask : (B, R) bool array or None
@@ -110,10 +111,13 @@ class RoleRobots(IdmRobots):
         solved = status >= 0
         np.copyto(self._u, np.where(solved, step.u[:, robots], self.u_idm))
         match = step.match
-        info = ControlInfo(controlled=int(solved.sum()), relaxed=int(np.sum(status == 1)),
-                           fallback=int(np.sum(status == 2)),
-                           unevaluable=int(np.sum((status < 0) & (status != NOT_CONTROLLED))),
-                           per_objective=[match.count(j) for j in range(len(self.control.objectives))],
+        per_objective = [match.count(j) for j in range(len(self.control.objectives))]
+        # one pass over the statuses (>= NOT_CONTROLLED): solved 0, relaxed 1, fallback 2, < 0 not
+        # evaluable or not controlled
+        counts = np.bincount(status.ravel() - NOT_CONTROLLED, minlength=3 - NOT_CONTROLLED)
+        ok = counts[-NOT_CONTROLLED:]
+        info = ControlInfo(controlled=int(ok.sum()), relaxed=int(ok[1]), fallback=int(ok[2]),
+                           unevaluable=int(counts[1:-NOT_CONTROLLED].sum()), per_objective=per_objective,
                            mask=solved)
         return self._u, info
 

@@ -116,7 +116,9 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None)
     stats = _Stats(objectives, humans, steps, samples)
     bar = _progress(steps, sys.stderr.isatty() if progress is None else progress, "traffic")
     started = time.perf_counter()
-    a_prev, f_prev = traffic.a[0, humans].copy(), None
+    # the humans' applied and intended accelerations of the last step, for their jerk
+    a_prev, a_now = traffic.a[0, humans], np.empty(humans.size)
+    f_prev, f_now = None, np.empty(humans.size)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for k in range(steps):
             t = k * dt
@@ -128,9 +130,9 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None)
                 _record(rec, r, traffic, robots, info)
                 if isinstance(controller, RoleRobots):
                     stats.psi(controller.values(traffic))
-            f_now = traffic.f[0, humans]
+            np.take(traffic.f[0], humans, out=f_now)
             stats.step(k, info, f_now, f_prev)
-            f_prev = f_now.copy()
+            f_prev, f_now = f_now, (np.empty(humans.size) if f_prev is None else f_prev)
             changes, bad, _, events, _ = traffic.tick_step(0, None if noise is None else noise.address(k),
                                                            t + dt, decided)
             if bad:
@@ -138,9 +140,9 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None)
             stats.lane_changes += changes
             if events:
                 stats.collided(t + dt, traffic.new_collisions(0))
-            a_now = traffic.a[0, humans]
+            np.take(traffic.a[0], humans, out=a_now)
             stats.applied_jerk += float(np.abs(a_now - a_prev).sum())
-            a_prev = a_now.copy()
+            a_prev, a_now = a_now, a_prev
             bar.update(1)
     wall = time.perf_counter() - started
     bar.close()
