@@ -143,13 +143,14 @@ class RoleControl:
             cached = (group, nominal, n, group.trial[:, None] * n + group.cars, theta)
             self._gathers[id(group)] = cached
         flat, theta = cached[3], cached[4]  # θ is read, never written, by the callers
-        P = np.take(traffic.p, flat)
+        # ravel()[flat], not np.take: the same gather, several times faster on small arrays
+        P = traffic.p.ravel()[flat]
         if self.ring_length is not None:  # each role on its side of the anchor, across the seam
-            side = lay.side[None, :]
+            # (side 0 is the anchor alone, whose offset is 0, so it keeps its position exactly)
             anchor = P[:, :1]
-            P = np.where(side == 0, P, anchor + side * np.mod(side * (P - anchor), self.ring_length))
+            P = anchor + lay.side * np.mod(lay.side * (P - anchor), self.ring_length)
         a = traffic.a if accel is None else accel
-        S = np.stack([P, np.take(traffic.v, flat), np.take(a, flat)], axis=2)  # (M, roles, p v a)
+        S = np.stack([P, traffic.v.ravel()[flat], a.ravel()[flat]], axis=2)  # (M, roles, p v a)
         X = np.ascontiguousarray(S[:, lay.role_col, lay.quantity])
         return X, theta
 
