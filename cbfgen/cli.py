@@ -202,14 +202,17 @@ def _parser() -> argparse.ArgumentParser:
             "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo"),
+    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo", "traffic"),
                            default="all",
                            help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
                                 "study, or all of them (default); sumo: the nine scenarios on both "
-                                "engines and the model-mismatch study in SUMO (not part of all)")
+                                "engines and the model-mismatch study in SUMO (not part of all); traffic: "
+                                "harmonize.py at robot shares 0/10/30/50 %% over --seeds seeds, paired by seed "
+                                "(not part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
-                           help="seeds per scenario of the SUMO model-mismatch study, from --seed on "
-                                "(default 20)")
+                           help="seeds per scenario of the SUMO model-mismatch study, and per robot share of "
+                                "the traffic study, from --seed on (default 20)")
+    reproduce.add_argument("--cars", type=int, default=90, help="cars of the traffic study (default 90)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--batch", type=int, metavar="N",
                            help="trials run in lockstep per process (default: the trials split evenly over "

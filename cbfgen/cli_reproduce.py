@@ -22,7 +22,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
     """``cbfgen reproduce``: see ``cbfgen reproduce --help``."""
     out = Path(args.out)
     code = 0
-    if args.what in ("flow", "aggressive", "sumo"):  # never ignore an option silently
+    if args.what in ("flow", "aggressive", "sumo", "traffic"):  # never ignore an option silently
         for name, default in _SCENARIO_RUN_OPTIONS.items():
             if getattr(args, name) != default:
                 raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
@@ -38,6 +38,12 @@ def reproduce_command(args: argparse.Namespace) -> int:
             raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
         if args.batch is not None and args.batch < 1:
             raise ObjectiveError(f"--batch must be at least 1 trial, got {args.batch}")
+        if args.jobs < 0:
+            raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
+        _executor(args)
+    if args.what == "traffic":
+        if args.seeds < 2:
+            raise ObjectiveError(f"--seeds must be at least 2 for a paired test, got {args.seeds}")
         if args.jobs < 0:
             raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
         _executor(args)
@@ -62,6 +68,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
         code = 1 if bad else 0
     if args.what == "sumo":
         _reproduce_sumo(args, out)
+    if args.what == "traffic":
+        _reproduce_traffic(args, out)
     if args.what in ("flow", "all"):
         _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
@@ -180,6 +188,29 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
               f"{j['influence_mean']:.3f} vs {j['control_mean']:.3f} (t = {j['t']:.2f}, p = {j['p']:.2g}); "
               f"intended {ji['influence_mean']:.3f} vs {ji['control_mean']:.3f} (t = {ji['t']:.2f}, p = {ji['p']:.2g}) "
               f"-> {folder}/")
+
+
+def _reproduce_traffic(args: argparse.Namespace, out: Path) -> None:
+    from .atomic import write_folder
+    from .studies.traffic_study import SHARES, run_traffic_study, trials_csv
+
+    folder = out / "traffic"
+    writable_folder(folder)
+    objective = Path(args.objectives) / "harmonize.py"
+    if not objective.is_file():
+        raise ObjectiveError(f"{objective}: no such file (the study runs harmonize.py of --objectives)")
+    bar = progress_bar(args.seeds * len(SHARES), "traffic")
+    rows, summary = run_traffic_study(str(objective), args.seeds, args.seed, cars=args.cars,
+                                      horizon_s=args.horizon if args.horizon is not None else 60.0,
+                                      jobs=args.jobs or os.cpu_count() or 1, progress=bar.update, **_executor(args))
+    bar.close()
+    write_folder(folder, {"traffic.json": json.dumps(summary, indent=2) + "\n", "traffic_trials.csv": trials_csv(rows)})
+    for share, block in summary["against_share_0"].items():
+        v, j = block["human_mean_speed"], block["human_jerk_intended"]
+        print(f"traffic share {share}: humans' mean speed {v['mean_diff']:+.3f} m/s [{v['ci95'][0]:+.3f}, "
+              f"{v['ci95'][1]:+.3f}] vs share 0; intended jerk {j['mean_diff']:+.4f} [{j['ci95'][0]:+.4f}, "
+              f"{j['ci95'][1]:+.4f}]; collisions {summary['collisions'][share]}")
+    print(f"-> {folder}/traffic.json")
 
 
 def _executor(args: argparse.Namespace) -> dict:

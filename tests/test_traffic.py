@@ -169,3 +169,30 @@ def test_a_file_without_role_objectives_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "defines no role objective" in err and err.count("\n") == 1
     assert not (tmp_path / "t").exists()
+
+
+def test_the_study_pairs_by_seed_and_does_not_depend_on_the_executor(tmp_path):
+    from cbfgen.studies.traffic_study import run_traffic_study
+
+    def study(jobs):
+        return run_traffic_study(HARMONIZE, seeds=2, seed=5, cars=12, lanes=2, horizon_s=0.3, shares=(0.0, 0.5),
+                                 jobs=jobs)
+
+    (rows, summary), (rows2, _) = study(1), study(2)
+    drop = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
+    assert drop(rows) == drop(rows2)  # two processes: the same numbers
+    assert [(r["share"], r["seed"]) for r in rows] == [(0.0, 5), (0.0, 6), (0.5, 5), (0.5, 6)]
+    test = summary["against_share_0"]["0.5"]["human_mean_speed"]
+    by = {(r["share"], r["seed"]): r["human_mean_speed"] for r in rows}
+    diffs = [by[(0.5, s)] - by[(0.0, s)] for s in (5, 6)]
+    assert test["mean_diff"] == pytest.approx(np.mean(diffs), abs=1e-12) and test["n"] == 2
+
+
+def test_reproduce_traffic_writes_its_table_and_the_report(tmp_path, capsys):
+    code = main(["reproduce", "traffic", "--seeds", "2", "--cars", "12", "--horizon", "0.2", "--jobs", "1",
+                 "--out", str(tmp_path / "out")])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((tmp_path / "out" / "traffic" / "traffic.json").read_text())
+    assert summary["seeds"] == 2 and set(summary["against_share_0"]) == {"0.1", "0.3", "0.5"}
+    assert (tmp_path / "out" / "traffic" / "traffic_trials.csv").read_text().count("\n") == 9  # header + 8 runs
+    assert "harmonization at traffic scale" in (tmp_path / "out" / "report.md").read_text()

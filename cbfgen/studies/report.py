@@ -33,7 +33,7 @@ def _ci(block: dict, digits: int = 3) -> str:
 
 def write_report(out: Path) -> Path:
     """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
-    when ``cbfgen reproduce sumo`` has run, ``out/sumo/``."""
+    when ``cbfgen reproduce sumo`` or ``traffic`` has run, ``out/sumo/`` and ``out/traffic/``."""
     out = Path(out)
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
     text = render_template("report/report.md.j2", version=__version__,
@@ -41,6 +41,7 @@ def write_report(out: Path) -> Path:
                            flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
                            designs=_load(out / "aggressive_designs" / "designs.json"),
                            sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
+                           traffic=_load(out / "traffic" / "traffic.json"),
                            f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
     atomic_write_text(path, text)
