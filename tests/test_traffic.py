@@ -196,3 +196,23 @@ def test_reproduce_traffic_writes_its_table_and_the_report(tmp_path, capsys):
     assert summary["seeds"] == 2 and set(summary["against_share_0"]) == {"0.1", "0.3", "0.5"}
     assert (tmp_path / "out" / "traffic" / "traffic_trials.csv").read_text().count("\n") == 9  # header + 8 runs
     assert "harmonization at traffic scale" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_run_that_ends_in_collisions_reports_them(tmp_path, capsys):
+    # Δt = 2 s: the humans' IDM overshoots and cars run into each other
+    out = tmp_path / "t"
+    code = main(["traffic", HARMONIZE, "--cars", "30", "--lanes", "2", "--robot-share", "0", "--dt", "2",
+                 "--horizon", "30", "--noise", "--seed", "1", "--no-plots", "--out", str(out)])
+    err = capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 0 and summary["collisions"] > 0
+    assert f"{summary['collisions']} collisions: see collision_events" in err
+    assert len(summary["collision_events"]) == min(100, summary["collisions"])
+    with np.load(out / "trajectory.npz") as z:  # every step recorded (2 s > 0.1 s)
+        t, p, lane, ring = z["t"], z["p"].astype(float), z["lane"], float(z["ring_m"])
+    for event in summary["collision_events"]:  # each pair touches in the trajectory: one lane, gap <= 0
+        k = int(np.argmin(np.abs(t - event["t"])))
+        i, j = event["cars"]
+        assert lane[k, i] == lane[k, j]
+        gap = min((p[k, j] - p[k, i]) % ring, (p[k, i] - p[k, j]) % ring) - CAR_LENGTH_M
+        assert gap <= 1e-3  # float32 positions
