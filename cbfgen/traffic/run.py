@@ -23,7 +23,12 @@ from ..sim.run import SimulationError, _progress
 from .control import IdmRobots, RoleRobots
 from .draws import TrafficSpec, draw_traffic
 
-__all__ = ["TrafficResult", "run_traffic", "AccelerationNoise"]
+__all__ = ["TrafficResult", "run_traffic", "AccelerationNoise", "PSI_EVERY_S"]
+
+#: ψ of every instance (the violation statistics) is evaluated at this interval: the batched ψ
+#: runs in the generated Python module, which would cost more than the rest of a step if it ran
+#: every step.
+PSI_EVERY_S = 0.5
 
 
 @dataclass
@@ -110,6 +115,7 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None)
     noise = AccelerationNoise(np.random.default_rng([spec.seed, 1]), NoiseConfig().accel, n, humans, steps) \
         if spec.noise else None
     every = max(1, int(round(spec.record_every_s / dt)))
+    psi_every = max(1, int(round(PSI_EVERY_S / dt)))
     samples = steps // every + 1
     rec = {"p": np.empty((samples, n), np.float32), "v": np.empty((samples, n), np.float32),
            "lane": np.empty((samples, n), np.int8), "controlled": np.zeros((samples, n), bool)}
@@ -128,8 +134,8 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None)
             if k % every == 0:
                 r = k // every
                 _record(rec, r, traffic, robots, info)
-                if isinstance(controller, RoleRobots):
-                    stats.psi(controller.values(traffic))
+            if k % psi_every == 0 and isinstance(controller, RoleRobots):
+                stats.psi(controller.values(traffic))
             np.take(traffic.f[0], humans, out=f_now)
             stats.step(k, info, f_now, f_prev)
             f_prev, f_now = f_now, (np.empty(humans.size) if f_prev is None else f_prev)
@@ -234,7 +240,7 @@ class _Stats:
             "robot_qp_steps": int(self.controlled),
             "relaxed_robot_steps": int(self.relaxed), "steps_with_relaxed": int(self.steps_relaxed),
             "fallback_robot_steps": int(self.fallback), "unevaluable_robot_steps": int(self.unevaluable),
-            "violations": violations,
+            "violations": violations, "violations_every_s": max(dt, PSI_EVERY_S),
             "collisions": len(self.events),
             "collision_events": [{"t": t, "cars": [i, j]} for t, i, j in self.events[:100]],
             "lane_changes": int(self.lane_changes),
