@@ -77,7 +77,8 @@ def _role_objectives(path: str) -> list:
 
 def _line(label: str, s: dict) -> str:
     inst = s["instances"]
-    return (f"{label}: {s['cars']} cars ({s['robots']} robots) on {s['lanes']} lanes of a {s['ring_m']:g} m ring, "
+    lanes = f"{s['lanes']} lane{'' if s['lanes'] == 1 else 's'}"
+    return (f"{label}: {s['cars']} cars ({s['robots']} robots) on {lanes} of a {s['ring_m']:g} m ring, "
             f"{s['horizon_s']:g} s; instances {inst['mean']:.1f} on average; {s['collisions']} collisions; "
             f"relaxed QP {s['relaxed_robot_steps']}/{s['robot_qp_steps']} robot-steps, fallback "
             f"{s['fallback_robot_steps']}; mean speed {s['speed']['all']['mean']:.2f} m/s (sd "
