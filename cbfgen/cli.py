@@ -139,9 +139,10 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
                             help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
                                  "C controller (the same QP, an exact active-set solver)")
-    parser.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
-                        help="who steps the world: the built-in simulator (default) or SUMO, its "
-                             "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo)")
+    parser.add_argument("--engine", choices=("builtin", "sumo", "highway-env"), default="builtin",
+                        help="who steps the world: the built-in simulator (default), SUMO, its "
+                             "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo), or "
+                             "highway-env, its humans its IDMVehicles with IDM and MOBIL (needs highway-env)")
     parser.add_argument("--lane-change", choices=("rule", "sumo"), default="rule",
                         help="with --engine sumo: humans change lanes by DESIGN's rule through TraCI "
                              "(default, comparable with the built-in engine) or by SUMO's own model")
@@ -179,7 +180,8 @@ def _parser() -> argparse.ArgumentParser:
         help="run a scenario in closed loop (robots driven by the compiled objective)",
         description=(
             "Run the scenario of FILE on the built-in highway simulator (or in SUMO with "
-            "--engine sumo), the robots solving the CBF QP with Clarabel every step, and write "
+            "--engine sumo, in highway-env with --engine highway-env), the robots solving the CBF QP "
+            "with Clarabel every step, and write "
             "trajectory.csv, summary.json and figures to DIR (default out/<name>/); with SUMO also "
             "the road, cars and configuration SUMO ran (DIR/sumo/)."
         ),
@@ -199,16 +201,19 @@ def _parser() -> argparse.ArgumentParser:
             "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
             "the traffic-flow study into DIR/flow/ and the aggressive-behaviour study (DESIGN §7) "
             "into DIR/aggressive_<protocol>/, with DIR/report.md next to the paper's numbers. "
-            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/."
+            "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/; `reproduce engines` on the "
+            "built-in engine, SUMO and highway-env side by side, into DIR/engines/."
         ),
     )
-    reproduce.add_argument("what", nargs="?", choices=("scenarios", "flow", "aggressive", "all", "sumo", "traffic"),
+    reproduce.add_argument("what", nargs="?",
+                           choices=("scenarios", "flow", "aggressive", "all", "sumo", "engines", "traffic"),
                            default="all",
                            help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
                                 "study, or all of them (default); sumo: the nine scenarios on both "
-                                "engines and the model-mismatch study in SUMO (not part of all); traffic: "
+                                "engines and the model-mismatch study in SUMO; engines: the nine "
+                                "scenarios on the built-in engine, SUMO and highway-env; traffic: "
                                 "harmonize.py at robot shares 0/10/30/50 %% over --seeds seeds, paired by seed "
-                                "(not part of all)")
+                                "(none of these three part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
                            help="seeds per scenario of the SUMO model-mismatch study, and per robot share of "
                                 "the traffic study, from --seed on (default 20)")

@@ -10,6 +10,7 @@ from .. import __version__
 from ..atomic import atomic_write_text
 from ..scenarios import lane_change_text
 from ..codegen.render import render_template
+from .engines_highway import ENGINE_NAMES
 
 __all__ = ["write_report"]
 
@@ -33,7 +34,8 @@ def _ci(block: dict, digits: int = 3) -> str:
 
 def write_report(out: Path) -> Path:
     """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
-    when ``cbfgen reproduce sumo`` or ``traffic`` has run, ``out/sumo/`` and ``out/traffic/``."""
+    when ``cbfgen reproduce sumo``, ``engines`` or ``traffic`` has run, ``out/sumo/``,
+    ``out/engines/`` and ``out/traffic/``."""
     out = Path(out)
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
     text = render_template("report/report.md.j2", version=__version__,
@@ -41,8 +43,9 @@ def write_report(out: Path) -> Path:
                            flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
                            designs=_load(out / "aggressive_designs" / "designs.json"),
                            sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
+                           engines=_load(out / "engines" / "engines.json"),
                            traffic=_load(out / "traffic" / "traffic.json"),
-                           f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
+                           engine_names=ENGINE_NAMES, f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
     atomic_write_text(path, text)
     return path
