@@ -353,6 +353,30 @@ class CompiledObjective:
             status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
         return U, status.astype(int)
 
+    def bind_control_batch(self, X: np.ndarray, theta: np.ndarray, U_nom: np.ndarray | None, U: np.ndarray,
+                           status: np.ndarray):
+        """A zero-argument callable running ``<name>_control_batch_theta`` at the current contents
+        of X (n, NX), theta (n, NP) and U_nom (n, NU; None: J = ‖u‖²) into U (n, NU) and status
+        (n,) intc: :meth:`control_batch` with the pointers converted once (the allocation-free
+        batched path; the arrays must stay alive and C-contiguous)."""
+        self._need_c("bind_control_batch")
+        self._need("qp_setup")
+        n = X.shape[0]
+        for name, array, shape, dtype in (("X", X, (n, self.nx), np.float64), ("theta", theta, (n, self.np), np.float64),
+                                          ("U", U, (n, self.nu), np.float64), ("status", status, (n,), np.intc)):
+            if array.shape != shape or array.dtype != dtype or not array.flags.c_contiguous:
+                raise ValueError(f"{name} must be a C-contiguous {np.dtype(dtype).name} array of shape {shape}")
+        if U_nom is not None and (U_nom.shape != (n, self.nu) or not U_nom.flags.c_contiguous):
+            raise ValueError(f"U_nom must be a C-contiguous array of shape {(n, self.nu)}")
+        fn = getattr(self._lib, f"{self.name}_control_batch_theta")
+        args = (n, self._ptr(X), self._ptr(theta), None if U_nom is None else self._ptr(U_nom), self._ptr(U),
+                status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+
+        def control() -> None:
+            fn(*args)
+
+        return control
+
     def bind_control(self, x: np.ndarray, theta: np.ndarray, u: np.ndarray):
         """A zero-argument callable running ``<name>_control`` at the current contents of x and
         theta (J = ‖u‖²) into ``u``; it returns (status, max_slack). The allocation-free path."""

@@ -107,6 +107,7 @@ class RoleControl:
         # Per group of the current match: its flat car indices and θ rows, which do not change
         # until the next re-match (θ is the nominal parameters of the matched humans).
         self._gathers: dict[int, tuple] = {}
+        self._solvers: dict[int, tuple] = {}  # per group: its buffers and bound batched controller
 
     def _check_dt(self, traffic) -> None:
         """The discrete rules use the objective's Δt: it must be the simulation's."""
@@ -119,6 +120,7 @@ class RoleControl:
     def _rematch(self, traffic) -> None:
         if self.matcher.update(traffic.leader, traffic.kind):
             self._gathers.clear()
+            self._solvers.clear()
 
     def layout(self, objective: int, shape: tuple[str, ...]) -> _Layout | None:
         """The compiled objective of a shape and how its rows are gathered (None: no code)."""
@@ -153,6 +155,19 @@ class RoleControl:
         S = np.stack([P, traffic.v.ravel()[flat], a.ravel()[flat]], axis=2)  # (M, roles, p v a)
         X = np.ascontiguousarray(S[:, lay.role_col, lay.quantity])
         return X, theta
+
+    def _solver(self, group: Instances, lay: _Layout, theta: np.ndarray, nominal: bool, n: int) -> tuple:
+        """The group's buffers X, U_nom (None without), U, status and its bound batched controller
+        (:meth:`CompiledObjective.bind_control_batch`), made once per match."""
+        cached = self._solvers.get(id(group))
+        if cached is None or cached[5] is not group or cached[7] is not theta or (cached[1] is not None) != nominal:
+            m, compiled = len(group), lay.compiled
+            X, U = np.zeros((m, compiled.nx)), np.zeros((m, compiled.nu))
+            U_nom, status = (np.zeros((m, compiled.nu)) if nominal else None), np.zeros(m, dtype=np.intc)
+            fn = compiled.bind_control_batch(X, theta, U_nom, U, status)
+            cached = (X, U_nom, U, status, fn, group, group.trial * n + group.cars[:, 0], theta)
+            self._solvers[id(group)] = cached
+        return cached[:5]
 
     def values(self, traffic, accel: np.ndarray | None = None,
                nominal: Mapping[str, np.ndarray] | None = None) -> list[tuple[Instances, list[str], np.ndarray]]:
@@ -203,8 +218,11 @@ class RoleControl:
                 continue
             X, theta = self.rows(group, traffic, accel, nominal)
             anchors = group.cars[:, 0]
-            U_nom = None if u_nom is None else u_nom[group.trial, anchors][:, None]
-            U, codes = lay.compiled.control_batch(X, theta, U_nom)
+            Xb, Ub_nom, U, codes, solve = self._solver(group, lay, theta, u_nom is not None, traffic.p.shape[1])
+            np.copyto(Xb, X)
+            if Ub_nom is not None:
+                Ub_nom[:, 0] = u_nom.ravel()[self._solvers[id(group)][6]]
+            solve()  # <name>_control_batch_theta, as CompiledObjective.control_batch
             u[group.trial, anchors] = np.where(codes >= 0, U[:, 0], np.nan)
             status[group.trial, anchors] = codes
             out.calls += 1
