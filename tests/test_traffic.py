@@ -71,13 +71,13 @@ def test_the_start_is_each_lane_at_one_speed_and_equilibrium_gaps(length, crowde
         assert uncapped.sum() > 40 and (f[uncapped] >= -1e-9).all()
 
 
-def _core(kind, lane, p, v, ring):
+def _core(kind, lane, p, v, ring, lanes=2):
     n = len(kind)
     full = lambda x: np.full((1, n), x)  # noqa: E731
     par = {"v0": full(33.0), "T": full(1.5), "s0": full(2.0), "a_max": full(1.4), "b_max": full(2.0),
            "delta": full(4.0), "s_min": full(7.0), "dv_th": full(3.0),
            "idm": np.where(np.array([kind]) == HUMAN, IDM_STANDARD, 0)}
-    return Traffic([kind], [lane], [p], [v], 2, CAR_LENGTH_M, 0.01, par, ring=ring)
+    return Traffic([kind], [lane], [p], [v], lanes, CAR_LENGTH_M, 0.01, par, ring=ring)
 
 
 def test_a_role_instance_across_the_seam_gets_the_u_it_gets_away_from_it(harmonize):
@@ -216,3 +216,28 @@ def test_a_run_that_ends_in_collisions_reports_them(tmp_path, capsys):
         assert lane[k, i] == lane[k, j]
         gap = min((p[k, j] - p[k, i]) % ring, (p[k, i] - p[k, j]) % ring) - CAR_LENGTH_M
         assert gap <= 1e-3  # float32 positions
+
+
+def test_the_bound_batched_controller_equals_control_batch(harmonize):
+    """RoleControl.step's bound <name>_control_batch_theta (pointers converted once per match)
+    gives control_batch's u and status on the same rows, step after step."""
+    from cbfgen.sim.role_control import RoleControl
+
+    spec = TrafficSpec(cars=60, lanes=3, robot_share=0.4, seed=7, noise=True)
+    draw = draw_traffic(spec)
+    t = _core(list(draw.kind), list(draw.lane), draw.p, draw.v, spec.ring_m, lanes=3)
+    control = RoleControl([harmonize], ring_length=spec.ring_m)
+    u_nom = np.random.default_rng(1).uniform(-1.0, 1.0, t.kind.shape)
+    for k in range(3):
+        step = control.step(t, u_nom=u_nom)
+        assert step.match.count() > 5 and step.controlled.sum() > 5
+        for group in step.match.groups:
+            X, theta = control.rows(group, t)
+            U, codes = control.layout(group.objective, group.shape).compiled.control_batch(
+                X, theta, u_nom[group.trial, group.cars[:, 0]][:, None])
+            anchors = group.cars[:, 0]
+            np.testing.assert_array_equal(step.status[group.trial, anchors], codes)
+            np.testing.assert_array_equal(step.u[group.trial, anchors], np.where(codes >= 0, U[:, 0], np.nan))
+        t.acc[:] = 0.0
+        t.integrate()
+        t.observe()
