@@ -1,4 +1,4 @@
-"""The command line, thin over the API: ``cbfgen compile``.
+"""The command line, thin over the API: ``cbfgen compile``, ``simulate``, ``reproduce``, ``traffic``.
 
 User errors print one line ``FILE:LINE: problem`` on stderr and exit with status 2; nothing is
 written unless every file compiles. A bug in cbfgen met while generating code prints one
@@ -208,16 +208,20 @@ def _parser() -> argparse.ArgumentParser:
         ),
     )
     reproduce.add_argument("what", nargs="?",
-                           choices=("scenarios", "flow", "aggressive", "all", "sumo", "engines", "sweep"),
+                           choices=("scenarios", "flow", "aggressive", "all", "sumo", "engines", "sweep",
+                                    "traffic"),
                            default="all",
                            help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
                                 "study, or all of them (default); sumo: the nine scenarios on both "
                                 "engines and the model-mismatch study in SUMO; engines: the nine "
                                 "scenarios on the built-in engine, SUMO and highway-env; sweep: the "
-                                "aggressive study over noise and model mismatch (none of these three is part of all)")
+                                "aggressive study over noise and model mismatch; traffic: "
+                                "harmonize.py at robot shares 0/10/30/50 %% over --seeds seeds, paired by seed "
+                                "(none of these four is part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
-                           help="seeds per scenario of the SUMO model-mismatch study, from --seed on "
-                                "(default 20)")
+                           help="seeds per scenario of the SUMO model-mismatch study, and per robot share of "
+                                "the traffic study, from --seed on (default 20)")
+    reproduce.add_argument("--cars", type=int, default=90, help="cars of the traffic study (default 90)")
     reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
     reproduce.add_argument("--batch", type=int, metavar="N",
                            help="trials run in lockstep per process (default: the trials split evenly over "
@@ -244,6 +248,10 @@ def _parser() -> argparse.ArgumentParser:
                            help="folder of the scenario files (default objectives)")
     _add_run_arguments(reproduce, studies=True)
     reproduce.set_defaults(handler=_reproduce_command)
+
+    from .cli_traffic import add_traffic_parser
+
+    add_traffic_parser(sub)
     return parser
 
 

@@ -104,6 +104,10 @@ class RoleControl:
         self.params = [dict(p) for p in (params or [{}] * len(self.objectives))]
         self.shapes = CompiledShapes(lambda key: self.objectives[key[0]].shape_objective(key[1]), "c", cache_dir)
         self._layouts: dict[tuple, _Layout | None] = {}
+        # Per group of the current match: its flat car indices and θ rows, which do not change
+        # until the next re-match (θ is the nominal parameters of the matched humans).
+        self._gathers: dict[int, tuple] = {}
+        self._solvers: dict[int, tuple] = {}  # per group: its buffers and bound batched controller
 
     def _check_dt(self, traffic) -> None:
         """The discrete rules use the objective's Δt: it must be the simulation's."""
@@ -112,6 +116,11 @@ class RoleControl:
             if dt is not None and abs(sc.dt - dt) > 1e-12 * dt:
                 raise ValueError(f"role objective {sc.name} has dt = {sc.dt} s and the traffic steps "
                                  f"{dt} s: use sc.variant(dt={dt})")
+
+    def _rematch(self, traffic) -> None:
+        if self.matcher.update(traffic.leader, traffic.kind):
+            self._gathers.clear()
+            self._solvers.clear()
 
     def layout(self, objective: int, shape: tuple[str, ...]) -> _Layout | None:
         """The compiled objective of a shape and how its rows are gathered (None: no code)."""
@@ -126,20 +135,39 @@ class RoleControl:
              nominal: Mapping[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """X (M, NX) and θ (M, NP) of a group's instances (see :meth:`step` for the arguments)."""
         lay = self.layout(group.objective, group.shape)
-        b = group.trial[:, None]
-        P = traffic.p[b, group.cars]
-        if self.ring_length is not None:  # each role on its side of the anchor, across the seam
-            side = lay.side[None, :]
-            anchor = P[:, :1]
-            P = np.where(side == 0, P, anchor + side * np.mod(side * (P - anchor), self.ring_length))
-        a = traffic.a if accel is None else accel
-        S = np.stack([P, traffic.v[b, group.cars], a[b, group.cars]], axis=2)  # (M, roles, p v a)
-        X = np.ascontiguousarray(S[:, lay.role_col, lay.quantity])
-        theta = np.repeat(lay.theta[None, :], len(group), axis=0)
         nominal = traffic.params if nominal is None else nominal
-        for column, base, j in lay.model:
-            theta[:, column] = nominal[base][group.trial, group.cars[:, j]]
+        cached, n = self._gathers.get(id(group)), traffic.p.shape[1]
+        if cached is None or cached[0] is not group or cached[1] is not nominal or cached[2] != n:
+            theta = np.repeat(lay.theta[None, :], len(group), axis=0)
+            for column, base, j in lay.model:
+                theta[:, column] = nominal[base][group.trial, group.cars[:, j]]
+            theta.setflags(write=False)
+            cached = (group, nominal, n, group.trial[:, None] * n + group.cars, theta)
+            self._gathers[id(group)] = cached
+        flat, theta = cached[3], cached[4]  # θ is read, never written, by the callers
+        # ravel()[flat], not np.take: the same gather, several times faster on small arrays
+        P = traffic.p.ravel()[flat]
+        if self.ring_length is not None:  # each role on its side of the anchor, across the seam
+            # (side 0 is the anchor alone, whose offset is 0, so it keeps its position exactly)
+            anchor = P[:, :1]
+            P = anchor + lay.side * np.mod(lay.side * (P - anchor), self.ring_length)
+        a = traffic.a if accel is None else accel
+        S = np.stack([P, traffic.v.ravel()[flat], a.ravel()[flat]], axis=2)  # (M, roles, p v a)
+        X = np.ascontiguousarray(S[:, lay.role_col, lay.quantity])
         return X, theta
+
+    def _solver(self, group: Instances, lay: _Layout, theta: np.ndarray, nominal: bool, n: int) -> tuple:
+        """The group's buffers X, U_nom (None without), U, status and its bound batched controller
+        (:meth:`CompiledObjective.bind_control_batch`), made once per match."""
+        cached = self._solvers.get(id(group))
+        if cached is None or cached[5] is not group or cached[7] is not theta or (cached[1] is not None) != nominal:
+            m, compiled = len(group), lay.compiled
+            X, U = np.zeros((m, compiled.nx)), np.zeros((m, compiled.nu))
+            U_nom, status = (np.zeros((m, compiled.nu)) if nominal else None), np.zeros(m, dtype=np.intc)
+            fn = compiled.bind_control_batch(X, theta, U_nom, U, status)
+            cached = (X, U_nom, U, status, fn, group, group.trial * n + group.cars[:, 0], theta)
+            self._solvers[id(group)] = cached
+        return cached[:5]
 
     def values(self, traffic, accel: np.ndarray | None = None,
                nominal: Mapping[str, np.ndarray] | None = None) -> list[tuple[Instances, list[str], np.ndarray]]:
@@ -147,7 +175,7 @@ class RoleControl:
         group with compiled code, (group, constraint names, ψ (M, NC)); ψ ≥ 0 where an objective
         holds, NaN where the state cannot be evaluated. The arguments are :meth:`step`'s."""
         self._check_dt(traffic)
-        self.matcher.update(traffic.leader, traffic.kind)
+        self._rematch(traffic)
         out = []
         for group in self.matcher.match.groups:
             lay = self.layout(group.objective, group.shape)
@@ -178,7 +206,7 @@ class RoleControl:
             ``b_max``); default ``traffic.params`` (the true ones).
         """
         self._check_dt(traffic)
-        self.matcher.update(traffic.leader, traffic.kind)
+        self._rematch(traffic)
         match = self.matcher.match
         u = np.full(traffic.kind.shape, np.nan)
         status = np.full(traffic.kind.shape, NOT_CONTROLLED, dtype=int)
@@ -190,8 +218,11 @@ class RoleControl:
                 continue
             X, theta = self.rows(group, traffic, accel, nominal)
             anchors = group.cars[:, 0]
-            U_nom = None if u_nom is None else u_nom[group.trial, anchors][:, None]
-            U, codes = lay.compiled.control_batch(X, theta, U_nom)
+            Xb, Ub_nom, U, codes, solve = self._solver(group, lay, theta, u_nom is not None, traffic.p.shape[1])
+            np.copyto(Xb, X)
+            if Ub_nom is not None:
+                Ub_nom[:, 0] = u_nom.ravel()[self._solvers[id(group)][6]]
+            solve()  # <name>_control_batch_theta, as CompiledObjective.control_batch
             u[group.trial, anchors] = np.where(codes >= 0, U[:, 0], np.nan)
             status[group.trial, anchors] = codes
             out.calls += 1

@@ -34,8 +34,8 @@ def _ci(block: dict, digits: int = 3) -> str:
 
 def write_report(out: Path) -> Path:
     """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
-    when ``cbfgen reproduce sumo``, ``engines`` or ``sweep`` has run, ``out/sumo/``, ``out/engines/``
-    and ``out/sweep/``."""
+    when ``cbfgen reproduce sumo``, ``engines``, ``sweep`` or ``traffic`` has run, ``out/sumo/``,
+    ``out/engines/``, ``out/sweep/`` and ``out/traffic/``."""
     out = Path(out)
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
     text = render_template("report/report.md.j2", version=__version__,
@@ -45,6 +45,7 @@ def write_report(out: Path) -> Path:
                            sumo=_load(out / "sumo" / "engines.json"), mismatch=_load(out / "sumo" / "mismatch.json"),
                            engines=_load(out / "engines" / "engines.json"),
                            sweep=_load(out / "sweep" / "sweep.json"),
+                           traffic=_load(out / "traffic" / "traffic.json"),
                            engine_names=ENGINE_NAMES, f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
     atomic_write_text(path, text)
