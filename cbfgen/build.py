@@ -191,8 +191,8 @@ class CompiledObjective:
     folder : Path
         The folder holding the generated files.
     backend : {"python", "c"}
-    nx, np, nu, nc, nh : int
-        Sizes of x, θ, u, the constraints and f (the humans).
+    nx, np, nu, nc, nh, nk : int
+        Sizes of x, θ, u, the constraints, f (the humans) and the cost terms.
     humans : list of str
         The humans, in the order of f.
     functions : list of str
@@ -200,6 +200,8 @@ class CompiledObjective:
         ``human_accel`` for a models-only objective (no constraints, no controller).
     theta_default : ndarray
         θ with the objective's defaults.
+    cost_weights : ndarray
+        The weight w of each cost term (``sc.minimize``), NK entries (none without them).
     """
 
     def __init__(self, folder: Path, backend: Backend):
@@ -213,6 +215,9 @@ class CompiledObjective:
         self.nc = len(self.manifest["constraints"])
         self.humans = list(self.manifest["humans"])
         self.nh = len(self.humans)
+        costs = self.manifest.get("costs", [])  # absent without cost terms
+        self.nk = len(costs)
+        self.cost_weights = np.array([k["weight"] for k in costs], dtype=float)
         self.functions = list(self.manifest["functions"])
         self.theta_default = np.array([p["default"] for p in self.manifest["params"]], dtype=float)
         digest = self.manifest["hash"]["objective"][:16]
@@ -226,7 +231,7 @@ class CompiledObjective:
     @property
     def abi(self) -> CAbi:
         """The C interface of the generated code (:func:`cbfgen.codegen.spec.c_abi`)."""
-        return c_abi(self.name, self.nc, self.nu, "qp_setup" in self.functions)
+        return c_abi(self.name, self.nc, self.nu, "qp_setup" in self.functions, self.nk)
 
     # -- helpers ---------------------------------------------------------------------------
     def _theta(self, theta) -> np.ndarray:
@@ -277,6 +282,49 @@ class CompiledObjective:
         if code:
             raise StateError(code, _MESSAGES.get(code, f"status {code}"))
         return out
+
+    def cost_terms(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
+        """c (NK, NU) and d (NK) of the cost terms at state x, e_k = c_k·u + d_k; raises
+        :class:`StateError` where it cannot. Empty arrays for an objective without cost terms."""
+        self._need("qp_setup")
+        if not self.nk:
+            return np.zeros((0, self.nu)), np.zeros(0)
+        if self.backend == "python":
+            try:
+                return self._py.cost_terms(x, theta)
+            except self._py.StateError as exc:
+                raise StateError(exc.code, str(exc)) from None
+        x, theta = self._state(x), self._theta(theta)
+        c, d = np.empty((self.nk, self.nu)), np.empty(self.nk)
+        code = getattr(self._lib, f"{self.name}_cost_terms")(self._ptr(x), self._ptr(theta), self._ptr(c),
+                                                             self._ptr(d))
+        if code:
+            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
+        return c, d
+
+    def bind_cost(self, x: np.ndarray, theta: np.ndarray, c: np.ndarray, d: np.ndarray):
+        """A zero-argument callable that evaluates the cost terms' c (NK·NU, row-major) and d
+        (NK) at the current contents of ``x`` and ``theta`` into the given arrays and returns the
+        status code; like :meth:`bind`, for a control loop (only for objectives with cost terms)."""
+        self._need("qp_setup")
+        if not self.nk:
+            raise ValueError(f"{self.name} has no cost terms (sc.minimize)")
+        self._check_arrays(("x", x, self.nx), ("theta", theta, self.np), ("c", c, self.nk * self.nu),
+                           ("d", d, self.nk))
+        if self.backend == "c":
+            fn = getattr(self._lib, f"{self.name}_cost_terms")
+            px, pt, pc, pd = (self._ptr(a) for a in (x, theta, c, d))
+            return lambda: fn(px, pt, pc, pd)
+        module, c2 = self._py, c.reshape(self.nk, self.nu)
+
+        def cost() -> int:
+            try:
+                c2[:], d[:] = module.cost_terms(x, theta)
+            except module.StateError as exc:
+                return exc.code
+            return 0
+
+        return cost
 
     def qp_setup_batch(self, X, theta=None, return_status: bool = False):
         """A (N, NC, NU) and b (N, NC) for states X (N, NX); failed rows are NaN."""

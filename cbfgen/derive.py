@@ -13,6 +13,10 @@ For each constraint ψ ≥ 0 of an objective:
    else ḟ_i = (f_i − a_i)/Δt (discrete rule for humans);
 5. g must be affine in u: A = ∂g/∂u, b = −g|_{u=0}.
 
+A cost term e of ``sc.minimize`` (DESIGN §4) goes through the same steps, as a constraint whose
+ψ is e: the same order, D, α and rules, the same errors (naming it a cost term), and the same
+affine extraction, read as e = cᵀu + d with c = A and d = −b.
+
 Expressions keep f_i and ∂f_i/∂(·) as symbols, as the paper writes them (that is what
 ``derivation.md`` shows); :meth:`Derivation.concrete` substitutes the models for code generation.
 """
@@ -82,6 +86,8 @@ class Derivation:
     constraints: tuple[DerivedConstraint, ...]
     partials: dict[sympy.Symbol, sympy.Expr] = field(default_factory=dict)
     partial_latex: dict[sympy.Symbol, str] = field(default_factory=dict)
+    #: The cost terms, derived as constraints (e = g): c = ∂e/∂u is their ``A``, d = −``b_entry``.
+    costs: tuple[DerivedConstraint, ...] = ()
 
     def concrete(self, expr: sympy.Expr) -> sympy.Expr:
         """Substitute ∂f/∂(·) and then every f_i by the models: an expression of x and θ only."""
@@ -95,6 +101,14 @@ class Derivation:
     def b_vector(self) -> list[sympy.Expr]:
         return [self.concrete(dc.b_entry) for dc in self.constraints]
 
+    def cost_matrix(self) -> list[list[sympy.Expr]]:
+        """c (NK × NU): row k is ∂e_k/∂u of cost term k, as expressions of x and θ."""
+        return [[self.concrete(a) for a in dc.A] for dc in self.costs]
+
+    def cost_offsets(self) -> list[sympy.Expr]:
+        """d (NK): e_k at u = 0, so that e_k = c_kᵀu + d_k."""
+        return [self.concrete(-dc.b_entry) for dc in self.costs]
+
     def psi_values(self) -> list[sympy.Expr]:
         """ψ_i as expressions of x and θ. A jerk in ψ is evaluated by the discrete rule
         (f_i − a_i)/Δt, which needs no u: the jerk the human shows if it applies f now."""
@@ -103,10 +117,12 @@ class Derivation:
                  for h in self.objective.models}
         return [self.concrete(dc.constraint.psi.xreplace(jerks)) for dc in self.constraints]
 
-    def guarded_gaps(self) -> list[tuple[str, sympy.Expr]]:
-        """Bumper gaps that the models used by the outputs divide by: (human, gap) pairs."""
+    def guarded_gaps(self, costs: bool = False) -> list[tuple[str, sympy.Expr]]:
+        """Bumper gaps that the models used by the outputs divide by: (human, gap) pairs; those
+        of the constraints (A, b, ψ), or with ``costs`` those of the cost terms (c, d)."""
         used: set[str] = set()
-        exprs = [e for dc in self.constraints for e in (*dc.A, dc.b_entry, dc.constraint.psi)]
+        derived = self.costs if costs else self.constraints
+        exprs = [e for dc in derived for e in (*dc.A, dc.b_entry, dc.constraint.psi)]
         names = {s.name for e in exprs for s in e.free_symbols}
         for h in self.objective.models:
             if f"f_{h}" in names or f"j_{h}" in names or any(n.startswith(f"_df_{h}_") for n in names):
@@ -141,7 +157,7 @@ class _Deriver:
         self.jerk_rules = {h: self._jerk_rule(h) for h in objective.models}
 
     # -- D ---------------------------------------------------------------------------------
-    def D(self, expr: sympy.Expr, dc_name: str, where) -> sympy.Expr:
+    def D(self, expr: sympy.Expr, label: str, where) -> sympy.Expr:
         """The total time derivative along the dynamics, with ḟ and u̇ as placeholders."""
         total = sympy.Integer(0)
         for sym in sorted(expr.free_symbols, key=lambda s: s.name):
@@ -150,18 +166,19 @@ class _Deriver:
             rate = self.rate[sym]
             if rate is None:
                 raise DerivationError(
-                    f"constraint {dc_name!r} needs a derivative past the jerk level (D of "
+                    f"{label} needs a derivative past the jerk level (D of "
                     f"{_pretty(sym)}): lower order= or write ψ at a lower level",
                     where,
                 )
             total += sympy.diff(expr, sym) * rate
         return total
 
-    def order_of(self, c: Constraint) -> int:
+    def order_of(self, c: Constraint, what: str = "constraint") -> int:
         levels = [self.level[s] for s in c.psi.free_symbols if s in self.level]
         if not levels:
+            symbol = "ψ" if what == "constraint" else "the expression"
             raise DerivationError(
-                f"constraint {c.name!r} contains no car state: ψ must involve a position, "
+                f"{what} {c.name!r} contains no car state: {symbol} must involve a position, "
                 "speed, acceleration f or jerk",
                 c.where,
             )
@@ -204,13 +221,15 @@ class _Deriver:
         return JerkRule(human, "direct", robots, lam + with_u, lam)
 
     # -- one constraint --------------------------------------------------------------------
-    def derive(self, c: Constraint) -> DerivedConstraint:
-        level = self.order_of(c)
+    def derive(self, c: Constraint, what: str = "constraint") -> DerivedConstraint:
+        """One constraint through steps 1–5; ``what`` names it in errors ("cost term" for the
+        expression of a cost term, which is derived exactly as a constraint's ψ)."""
+        level = self.order_of(c, what)
         b = c.order if c.order is not None else max(JERK - level, 0)
-        alpha = self._alpha(c, b)
+        alpha = self._alpha(c, b, what)
         derivatives = [c.psi]
         for _ in range(b):
-            derivatives.append(self.D(derivatives[-1], c.name, c.where))
+            derivatives.append(self.D(derivatives[-1], f"{what} {c.name!r}", c.where))
         g = derivatives[b] + sum((a * d for a, d in zip(alpha, derivatives[:b])), sympy.Integer(0))
         names = {s.name for s in g.free_symbols}
         jerk_rules = tuple(r for h, r in self.jerk_rules.items() if f"j_{h}" in names)
@@ -220,41 +239,41 @@ class _Deriver:
         g = sympy.expand(g.xreplace(replace))
         controls = self.obj.control_symbols()
         A = tuple(sympy.diff(g, u) for u in controls)
-        self._check_affine(c, A, controls)
+        self._check_affine(c, A, controls, what)
         b_entry = -g.xreplace({u: 0 for u in controls})
         return DerivedConstraint(c, level, b, alpha, tuple(derivatives), jerk_rules, robot_rules,
                                  g, A, b_entry)
 
-    def _alpha(self, c: Constraint, b: int) -> tuple[sympy.Expr, ...]:
+    def _alpha(self, c: Constraint, b: int, what: str) -> tuple[sympy.Expr, ...]:
         given = c.poles if c.poles is not None else c.alpha
         label = "poles" if c.poles is not None else "alpha"
         if b == 0:
             if given:
                 raise DerivationError(
-                    f"constraint {c.name!r} is used as it is (b = 0): remove its {label}", c.where
+                    f"{what} {c.name!r} is used as it is (b = 0): remove its {label}", c.where
                 )
             return ()
         if given is None:
             raise DerivationError(
-                f"constraint {c.name!r} is differentiated b = {b} times: give poles= ({b} "
+                f"{what} {c.name!r} is differentiated b = {b} times: give poles= ({b} "
                 f"positive numbers) or alpha= ({b} coefficients)",
                 c.where,
             )
         if len(given) != b:
             raise DerivationError(
-                f"constraint {c.name!r} is differentiated b = {b} times, so it needs {b} {label}, "
+                f"{what} {c.name!r} is differentiated b = {b} times, so it needs {b} {label}, "
                 f"got {len(given)}",
                 c.where,
             )
         return alpha_from_poles(c.poles) if c.poles is not None else tuple(_number(a) for a in c.alpha)
 
-    def _check_affine(self, c: Constraint, A, controls) -> None:
+    def _check_affine(self, c: Constraint, A, controls, what: str) -> None:
         concrete = [a.xreplace(self.partials) for a in A]
         for u, a in zip(controls, concrete):
             inside = a.free_symbols & set(controls)
             if inside:
                 raise DerivationError(
-                    f"constraint {c.name!r} is not affine in the robot controls after "
+                    f"{what} {c.name!r} is not affine in the robot controls after "
                     f"differentiation: ∂g/∂{u.name} still depends on "
                     f"{', '.join(sorted(s.name for s in inside))}; rewrite ψ so that it is "
                     "linear in the robots' states at the level the controls enter",
@@ -262,8 +281,10 @@ class _Deriver:
                 )
         if all(_is_zero(a) for a in concrete):
             raise DerivationError(
-                f"no robot can influence constraint {c.name!r}: its CBF row does not depend on "
-                "any robot control (ψ involves no robot and no human whose model depends on one)",
+                f"no robot can influence {what} {c.name!r}: its "
+                + ("CBF row" if what == "constraint" else "derived expression")
+                + " does not depend on any robot control (" + ("ψ" if what == "constraint" else "it")
+                + " involves no robot and no human whose model depends on one)",
                 c.where,
             )
 
@@ -308,4 +329,5 @@ def derive(objective: Objective) -> Derivation:
     """
     deriver = _Deriver(objective)
     constraints = tuple(deriver.derive(c) for c in objective.constraints)
-    return Derivation(objective, constraints, deriver.partials, deriver.partial_latex)
+    costs = tuple(deriver.derive(k.term, "cost term") for k in objective.costs)
+    return Derivation(objective, constraints, deriver.partials, deriver.partial_latex, costs)

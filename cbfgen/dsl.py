@@ -1,5 +1,5 @@
 """What an objective file calls: :class:`Scenario` and its ``robot``, ``human``, ``background``,
-``param`` and ``require``.
+``param``, ``require`` and ``minimize``.
 
 An objective file is a Python module that builds one or more :class:`Scenario` objects. ψ is
 written over the cars' handles (``R1.p``, ``H1.v``, ``H1.f``, ``H1.jerk``) and parameters, in
@@ -28,7 +28,7 @@ from .expressions import (OnDemandSymbols, canonical_numbers, check_identifier, 
                           finite_number, unique_ignoring_case)
 from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Limits, SimulationSpec,
                     UserModel, leaders_of, real_symbol)
-from .objective import Constraint, Cost, HumanModel, Objective, Param
+from .objective import Constraint, Cost, CostTerm, HumanModel, Objective, Param
 from .psi_parser import PsiStringError, parse_psi
 
 __all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
@@ -55,6 +55,7 @@ class _Requirement:
     alpha: Sequence[float] | None
     order: int | None
     where: SourceLocation | None
+    weight: float | None = None  # a cost term's w (sc.minimize); None for a constraint
 
 
 class CarHandle:
@@ -200,6 +201,7 @@ class Scenario:
         self._handles: dict[str, CarHandle] = {}
         self._params: list[Param] = []
         self._requirements: list[_Requirement] = []
+        self._costs: list[_Requirement] = []
         self._sx_cache: dict[str, Any] = {}
         self.simulation: SimulationSpec | None = None
 
@@ -256,6 +258,45 @@ class Scenario:
         check_identifier(name, "constraint", where)
         if any(r.name == name for r in self._requirements):
             raise ObjectiveError(f"constraint {name!r} is declared twice", where)
+        self._check_design("constraint", name, poles, alpha, order, where)
+        self._requirements.append(_Requirement(name, psi, poles, alpha, order, where))
+
+    def minimize(self, expr: Any, weight: float = 1.0, name: str | None = None,
+                 poles: Sequence[float] | None = None, alpha: Sequence[float] | None = None,
+                 order: int | None = None) -> None:
+        """Add w·e² to the QP's cost: J = ‖u − u_nom‖² + Σ w_k e_k² (DESIGN §4).
+
+        e is derived and ruled exactly like a constraint's ψ, into g (so ``H1.jerk`` is used as
+        it is and its ḟ replaced by the direct-influence rule), which must be affine in u:
+        e = c(x)ᵀu + d(x).
+
+        Parameters
+        ----------
+        expr : expression or str
+            e, a scalar over the same names as a constraint's ψ (not a comparison).
+        weight : float
+            w, finite and > 0.
+        name : str, optional
+            A C identifier; default ``cost1``, ``cost2``, … in declaration order.
+        poles, alpha, order
+            As in :meth:`require`, for an e below the jerk level (default b = 3 − c).
+        """
+        where = caller_location()
+        name = f"cost{len(self._costs) + 1}" if name is None else name
+        check_identifier(name, "cost term", where)
+        if any(k.name == name for k in self._costs):
+            raise ObjectiveError(f"cost term {name!r} is declared twice", where)
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)):
+            raise ObjectiveError(f"the weight of cost term {name!r} must be a number, got {weight!r}", where)
+        weight = finite_number(weight, f"weight of cost term {name!r}", where)
+        if weight <= 0:
+            raise ObjectiveError(f"the weight of cost term {name!r} must be > 0, got {weight}", where)
+        self._check_design("cost term", name, poles, alpha, order, where)
+        self._costs.append(_Requirement(name, expr, poles, alpha, order, where, weight))
+
+    @staticmethod
+    def _check_design(what: str, name: str, poles, alpha, order, where) -> None:
+        """poles= / alpha= / order= of a constraint or a cost term, checked as given."""
         if poles is not None and alpha is not None:
             raise ObjectiveError("give poles= or alpha=, not both", where)
         if order is not None and (isinstance(order, bool) or not isinstance(order, int) or order < 0):
@@ -266,9 +307,8 @@ class Scenario:
         if poles is not None and any(float(p) <= 0 for p in poles):
             bad = next(p for p in poles if float(p) <= 0)
             raise ObjectiveError(
-                f"pole {bad} of constraint {name!r} is not positive: CBF poles must be > 0", where
+                f"pole {bad} of {what} {name!r} is not positive: CBF poles must be > 0", where
             )
-        self._requirements.append(_Requirement(name, psi, poles, alpha, order, where))
 
     def simulate(self, horizon: float, targets: dict | None = None, incentive: bool = True,
                  after: str = "hold") -> None:
@@ -351,12 +391,14 @@ class Scenario:
         unique_ignoring_case("car", [(c.name, c.where) for c in self._cars])
         unique_ignoring_case("parameter", [(p.name, p.where) for p in params])
         unique_ignoring_case("constraint", [(r.name, r.where) for r in self._requirements])
+        unique_ignoring_case("cost term", [(k.name, k.where) for k in self._costs])
         known = self._known_symbols(params)
         constraints = tuple(self._resolve_requirement(r, known) for r in self._requirements)
+        costs = tuple(CostTerm(self._resolve_requirement(k, known, "cost term"), k.weight) for k in self._costs)
         return Objective(
             name=self.name, lanes=self.lanes, dt=self.dt, ell=self.ell, limits=self.limits,
             cost=self.cost, cars=cars, leaders=leaders, params=tuple(params),
-            models=models, constraints=constraints, where=self.where,
+            models=models, constraints=constraints, where=self.where, costs=costs,
             resolver=self._resolve_models,
         )
 
@@ -407,7 +449,7 @@ class Scenario:
         return {n: real_symbol(n) for n in names}
 
     def _to_sympy(self, value: Any, known: dict[str, sympy.Symbol], what: str,
-                  where: SourceLocation | None) -> sympy.Expr:
+                  where: SourceLocation | None, comparison: bool = True) -> sympy.Expr:
         """Any spelling of an expression, into SymPy, with unknown names reported."""
         if isinstance(value, str):  # data, never run: see cbfgen.psi_parser
             def unknown(name: str) -> sympy.Symbol:  # refused with the scenario's hints
@@ -432,6 +474,8 @@ class Scenario:
             expr = value
         else:
             raise ObjectiveError(f"{what}: expected a SymPy or CasADi expression, got {value!r}", where)
+        if isinstance(expr, sympy.core.relational.Relational) and not comparison:
+            raise ObjectiveError(f"{what}: minimize an expression, not a comparison", where)
         if isinstance(expr, sympy.core.relational.Relational):
             if isinstance(expr, (sympy.GreaterThan, sympy.StrictGreaterThan)):
                 expr = expr.lhs - expr.rhs
@@ -510,8 +554,8 @@ class Scenario:
             raise ObjectiveError(f"unsupported model for {car.name}", car.where)
         return HumanModel(car.name, model.type_name, names, expr, gap)
 
-    def _resolve_requirement(self, req: _Requirement, known) -> Constraint:
-        psi = self._to_sympy(req.psi, known, f"constraint {req.name!r}", req.where)
+    def _resolve_requirement(self, req: _Requirement, known, what: str = "constraint") -> Constraint:
+        psi = self._to_sympy(req.psi, known, f"{what} {req.name!r}", req.where, comparison=what == "constraint")
         return Constraint(
             name=req.name,
             psi=psi,

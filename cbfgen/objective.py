@@ -25,7 +25,8 @@ import sympy
 from .errors import ObjectiveError, SourceLocation
 from .model import Car, CarSymbols, Kind, Limits, leaders_of
 
-__all__ = ["Objective", "Constraint", "Param", "HumanModel", "Cost", "ModelResolver", "MODELS_SUFFIX"]
+__all__ = ["Objective", "Constraint", "CostTerm", "Param", "HumanModel", "Cost", "ModelResolver",
+           "MODELS_SUFFIX"]
 
 #: ``effort``: J = ‖u‖² (the paper); ``nominal``: J = ‖u − u_nom‖² for a caller's nominal u.
 Cost = Literal["effort", "nominal"]
@@ -78,6 +79,27 @@ class Constraint:
 
 
 @dataclass(frozen=True)
+class CostTerm:
+    """One term w·e² of the QP's cost (``sc.minimize(e, weight=w)``).
+
+    ``term`` carries e exactly as a constraint carries ψ (its ``psi`` is e, with the same
+    ``alpha``, ``poles`` and ``order``), because e is derived and ruled like a constraint's g
+    (DESIGN §4): after the rules e = c(x)ᵀu + d(x), affine in u.
+    """
+
+    term: Constraint
+    weight: float  # w > 0, finite
+
+    @property
+    def name(self) -> str:
+        return self.term.name
+
+    @property
+    def where(self) -> SourceLocation | None:
+        return self.term.where
+
+
+@dataclass(frozen=True)
 class Objective:
     """A compiled-to-be objective: the situation, its parameters, models and constraints."""
 
@@ -93,6 +115,8 @@ class Objective:
     models: dict[str, HumanModel]
     constraints: tuple[Constraint, ...]
     where: SourceLocation | None = None
+    #: Terms Σ w e² added to the QP's cost (DESIGN §4); empty for the plain ‖u − u_nom‖².
+    costs: tuple[CostTerm, ...] = ()
     # How the models are re-resolved for another topology; not part of the identity (it is
     # how the models were made, not what they are), so excluded from ==, repr and the digest.
     resolver: ModelResolver | None = field(default=None, compare=False, repr=False)
@@ -175,12 +199,15 @@ class Objective:
         θ keeps its layout, so the same x and θ serve both. Idempotent."""
         if not self.constraints:
             return self
-        return dataclasses.replace(self, name=self.name + MODELS_SUFFIX, constraints=())
+        return dataclasses.replace(self, name=self.name + MODELS_SUFFIX, constraints=(), costs=())
 
     # -- identity --------------------------------------------------------------------------
     def describe(self) -> dict:
-        """Everything the generated code depends on, as plain data (initial positions are not)."""
-        return {
+        """Everything the generated code depends on, as plain data (initial positions are not).
+
+        Cost terms appear only when there are some, so that the digest (and the generated code)
+        of an objective without them is what it was before they existed."""
+        described = {
             "name": self.name,
             "dt": self.dt,
             "ell": self.ell,
@@ -198,6 +225,10 @@ class Objective:
                 [c.name, sympy.srepr(c.psi), c.alpha, c.poles, c.order] for c in self.constraints
             ],
         }
+        if self.costs:
+            described["costs"] = [[k.name, sympy.srepr(k.term.psi), k.term.alpha, k.term.poles, k.term.order,
+                                   k.weight] for k in self.costs]
+        return described
 
     def digest(self, salt: str = "") -> str:
         """SHA-256 of :meth:`describe` (and ``salt``: the generator's version and templates)."""

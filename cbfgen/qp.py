@@ -1,8 +1,15 @@
 """The QP of DESIGN §4, solved with Clarabel on solvers created once and updated every step.
 
-    u* = argmin ‖u − u_nom‖²  s.t.  A u ≥ b,  a_min ≤ u ≤ a_max,  v_min ≤ v_R + u Δt ≤ v_max
+    u* = argmin ‖u − u_nom‖² + Σ_k w_k (c_kᵀu + d_k)²
+         s.t.  A u ≥ b,  a_min ≤ u ≤ a_max,  v_min ≤ v_R + u Δt ≤ v_max
 
-(u_nom = 0 for the paper's ‖u‖²). Clarabel's form is G z + s = h, s ≥ 0, so the CBF rows are
+(u_nom = 0 for the paper's ‖u‖²; the cost terms are those of ``sc.minimize``, none by default).
+As a QP in u, ½ uᵀPu + qᵀu, the cost has P = 2M with M = I + Σ w_k c_k c_kᵀ and
+q = −2 u_nom + 2 Σ w_k d_k c_k (M = I without cost terms). Clarabel is given it in the variables
+z = Lᵀu (M = LLᵀ), where J = ‖z − z0‖² + const with z0 = L⁻¹(u_nom − Σ w_k d_k c_k): its P stays
+2I, as the slack scaling below wants (a P of 2M, whose entries reach 1e8 where a human's jerk is
+very sensitive to u, leaves Clarabel with false infeasibility certificates), and only G's
+control columns (G L⁻ᵀ) and q change with the state. Clarabel's form is G z + s = h, s ≥ 0, so the CBF rows are
 −A u ≤ −b and the two boxes merge into lo ≤ u ≤ hi. The paper assumes feasibility; we do not:
 when the hard QP is infeasible, the relaxed QP (one slack s_i ≥ 0 per CBF row, −A u − s ≤ −b,
 penalty ρ‖s‖²) is solved instead, and if even that fails the controller falls back to the
@@ -63,15 +70,16 @@ def _settings(relaxed: bool = False) -> clarabel.DefaultSettings:
 
 
 class _Problem:
-    """One Clarabel solver and the index maps that fill its G and h in place."""
+    """One Clarabel solver and the index maps that fill its P, q, G and h in place."""
 
-    def __init__(self, nu: int, nc: int, relaxed: bool):
+    def __init__(self, nu: int, nc: int, relaxed: bool, weights: np.ndarray | None = None):
         self.nu, self.nc, self.relaxed = nu, nc, relaxed
+        self.weights = np.zeros(0) if weights is None else np.asarray(weights, dtype=float)
         ns = nc if relaxed else 0
         # Rows: [CBF (nc); −σ ≤ 0 (relaxed only); u ≤ hi (nu); −u ≤ −lo (nu)]; columns [u, σ].
         # The slack is s = σ / √ρ, so that the cost ‖u − u_nom‖² + ρ‖s‖² = ‖u − u_nom‖² + ‖σ‖²
-        # has a Hessian of 2I: with ρ itself in P the problem is badly scaled and Clarabel fails
-        # on states with large b.
+        # has a Hessian of 2I (2M on u with cost terms, still 2I on σ): with ρ itself in P the
+        # problem is badly scaled and Clarabel fails on states with large b.
         self.base = nc + ns
         self.root = float(np.sqrt(SLACK_WEIGHT))
         rows = self.base + 2 * nu
@@ -83,6 +91,8 @@ class _Problem:
         constant[self.base + nu:, :nu] = -np.eye(nu)
         mask = constant != 0
         mask[:nc, :nu] = True  # the A block: dense, whatever its values
+        if self.weights.size:
+            mask[:, :nu] = True  # u = L⁻ᵀz mixes the controls in every row, the box rows too
         cols, rws = np.nonzero(mask.T)  # column-major order = CSC order
         indptr = np.r_[0, np.cumsum(np.bincount(cols, minlength=nu + ns))]
         self.g_data = constant[rws, cols].copy()
@@ -90,6 +100,8 @@ class _Problem:
         position = {(r, c): k for k, (r, c) in enumerate(zip(rws, cols))}
         self.a_index = np.array([[position[r, c] for c in range(nu)] for r in range(nc)],
                                 dtype=np.intp).reshape(nc, nu)
+        self.u_index = np.array([[position[r, c] for c in range(nu)] for r in range(rows)],
+                                dtype=np.intp).reshape(rows, nu) if self.weights.size else None
         self.h = np.zeros(rows)
         self.dense = constant.copy()  # G as a dense array, for polish()
         self.dense_a = (slice(0, nc), slice(0, nu))
@@ -97,6 +109,8 @@ class _Problem:
         P = np.full(nu + ns, 2.0)
         self.P = sparse.csc_matrix((P, np.arange(nu + ns), np.arange(nu + ns + 1)),
                                    shape=(nu + ns, nu + ns))
+        self.T = np.eye(nu)  # u = T z: L⁻ᵀ with cost terms (at the last solve), else I
+        self.z0 = np.zeros(nu)  # the unconstrained minimum in Clarabel's variables
         self._cones = [clarabel.NonnegativeConeT(rows)]
         # Created on the first solve, from real data: Clarabel equilibrates the problem when
         # it is created and keeps that scaling through updates, so a solver made from
@@ -111,15 +125,12 @@ class _Problem:
                                              _settings(self.relaxed))
 
     def solve(self, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              u_nom: np.ndarray | None):
-        data = self.g_data
-        data[self.a_index] = -A
-        self._A = A
-        nc, nu, base = self.nc, self.nu, self.base
-        h = self.h
-        h[:nc] = -b
-        h[base:base + nu] = hi
-        h[base + nu:base + 2 * nu] = -lo
+              u_nom: np.ndarray | None, cost: tuple[np.ndarray, np.ndarray] | None = None):
+        if self.weights.size:
+            return self._solve_with_cost(A, b, lo, hi, u_nom, *cost)
+        self.z0 = np.zeros(self.nu) if u_nom is None else np.asarray(u_nom, dtype=float)
+        self._fill(A, b, lo, hi)
+        data, h, nu = self.g_data, self.h, self.nu
         if self.solver is None:
             self.q[:nu] = 0.0 if u_nom is None else -2.0 * u_nom
             self._q_set = u_nom is not None
@@ -133,6 +144,38 @@ class _Problem:
             self.solver.update(q=q, A=data, b=h)
         return self.solver.solve()
 
+    def _fill(self, A, b, lo, hi) -> None:
+        """G's A block and h, in place."""
+        self.g_data[self.a_index] = -A
+        self._A = A
+        nc, nu, base = self.nc, self.nu, self.base
+        self.h[:nc] = -b
+        self.h[base:base + nu] = hi
+        self.h[base + nu:base + 2 * nu] = -lo
+
+    def _solve_with_cost(self, A, b, lo, hi, u_nom, c: np.ndarray, d: np.ndarray):
+        """The QP with cost terms, in z = Lᵀu (see the module's docstring): q and G's control
+        columns change every step, P stays 2I."""
+        self._fill(A, b, lo, hi)
+        nu = self.nu
+        wc = self.weights[:, None] * c  # (NK, NU): w_k c_k
+        lower = np.linalg.cholesky(np.eye(nu) + c.T @ wc)  # M = L Lᵀ, L_jj ≥ 1
+        self.T = scipy.linalg.solve_triangular(lower, np.eye(nu), lower=True).T  # L⁻ᵀ
+        linear = (np.zeros(nu) if u_nom is None else np.asarray(u_nom, dtype=float)) - wc.T @ d
+        self.z0 = scipy.linalg.solve_triangular(lower, linear, lower=True)
+        G = self.dense.copy()
+        G[self.dense_a] = -A
+        self.g_data[self.u_index] = G[:, :nu] @ self.T
+        self.q[:nu] = -2.0 * self.z0
+        if self.solver is None:
+            self.rebuild()
+        else:
+            self.solver.update(q=self.q, A=self.g_data, b=self.h)
+        return self.solver.solve()
+
+    def controls(self, y: np.ndarray) -> np.ndarray:
+        """u from a solution y = (z, σ) in Clarabel's variables."""
+        return self.T @ y[:self.nu] if self.weights.size else y[:self.nu]
 
     @staticmethod
     def _snap(y: np.ndarray, G: np.ndarray, h: np.ndarray, rows) -> np.ndarray:
@@ -146,29 +189,49 @@ class _Problem:
                 snapped[nonzero[0]] = h[row] / G[row, nonzero[0]]
         return snapped
 
-    def polish(self, y: np.ndarray, z: np.ndarray, u_nom: np.ndarray | None) -> np.ndarray:
+    def polish(self, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Find the exact active set of an interior-point solution and put the variables it
         pins exactly on their bounds.
 
         An interior point stops short of its bounds by a margin that its relative tolerance
         allows, and the relaxed QP's objective, dominated by ρ‖s‖², allows a lot: u can sit
         1e-6…1e-4 off a bound it should be on. With the Hessian 2I the solution for an active
-        set a is the projection y = y0 − G_aᵀλ onto G_a y = h_a; starting from the rows that
+        set a is the projection y = y0 − G_aᵀλ onto G_a y = h_a (y0 the unconstrained minimum);
+        with cost terms this holds in Clarabel's variables y = (z, σ), z = Lᵀu, whose Hessian is
+        2I too (G there is G·diag(L⁻ᵀ, I)): in u it is the projection in the metric of M, as
+        the Hessian 2·diag(M, I) asks. Starting from the rows that
         Clarabel's solution and duals mark, rows with λ < 0 are dropped and violated rows added
         until the KKT conditions hold, and the projection is returned with the variables of
         the active bounds snapped (see :meth:`_snap`); if no active set is found, Clarabel's
         answer stands. The projection itself still carries rounding of order ρ·s·ε, about 1e-6
-        at a slack of 100.
+        at a slack of 100. With cost terms Clarabel's answers are rougher (an "almost solved"
+        with duals of 1e-4 on inactive rows, the equilibration it keeps from its first data
+        suiting data whose scale the cost terms change by orders of magnitude), so when the
+        marked rows lead nowhere the search starts again from the rows Clarabel's solution
+        meets, and then from none.
         """
         G = self.dense
         G[self.dense_a] = -self._A  # the current A block in the dense copy
+        if self.weights.size:
+            G = G.copy()
+            G[:, :self.nu] = G[:, :self.nu] @ self.T  # in the variables z = Lᵀu
         h = self.h
         residual = h - G @ y
         scale = 1.0 + np.abs(h)
-        active = set(np.flatnonzero((residual <= 1e-7 * scale) | (z > 1e-7 * (1.0 + z.max(initial=0.0)))))
+        met = residual <= 1e-7 * scale
+        starts = [set(np.flatnonzero(met | (z > 1e-7 * (1.0 + z.max(initial=0.0)))))]
+        if self.weights.size:
+            starts += [set(np.flatnonzero(met)), set()]
         y0 = np.zeros(G.shape[1])
-        if u_nom is not None:
-            y0[:self.nu] = u_nom
+        y0[:self.nu] = self.z0  # u_nom (or 0) without cost terms
+        for active in starts:
+            found = self._active_set(G, h, y0, active)
+            if found is not None:
+                return found
+        return y
+
+    def _active_set(self, G: np.ndarray, h: np.ndarray, y0: np.ndarray, active: set) -> np.ndarray | None:
+        """The KKT point from the rows ``active`` (see :meth:`polish`), or None if not found."""
         for _ in range(2 * G.shape[0]):
             rows = sorted(active)
             Ga, ha = G[rows], h[rows]
@@ -184,7 +247,7 @@ class _Problem:
                 return self._snap(refined, G, h, rows)
             else:
                 break
-        return y
+        return None
 
 
 def _project(y0: np.ndarray, Ga: np.ndarray, ha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,19 +288,22 @@ class CbfQp:
         Time step (s) of the speed limits v_R + u Δt.
     """
 
-    def __init__(self, nu: int, nc: int, limits: Limits, dt: float):
+    def __init__(self, nu: int, nc: int, limits: Limits, dt: float, weights=None):
         self.nu, self.nc, self.limits, self.dt = nu, nc, limits, dt
-        self._hard = _Problem(nu, nc, relaxed=False)
-        self._relaxed = _Problem(nu, nc, relaxed=True)
+        self.weights = np.zeros(0) if weights is None else np.asarray(weights, dtype=float)
+        if not (np.isfinite(self.weights).all() and (self.weights > 0).all()):
+            raise ValueError(f"cost weights must be finite and > 0, got {self.weights}")
+        self._hard = _Problem(nu, nc, relaxed=False, weights=self.weights)
+        self._relaxed = _Problem(nu, nc, relaxed=True, weights=self.weights)
 
     @staticmethod
-    def _solve(problem: "_Problem", A, b, lo, hi, u_nom):
+    def _solve(problem: "_Problem", A, b, lo, hi, u_nom, cost=None):
         """Solve. The relaxed QP is always feasible, so before accepting its failure the solve
         is tried once more on a solver fitted to this data (the scaling Clarabel keeps from
         earlier data may suit it badly). For the hard QP this never changed an outcome over the
         nine scenarios (0 of 1218 infeasible steps) and would double the cost of every one."""
-        sol = problem.solve(A, b, lo, hi, u_nom)
-        if problem.relaxed and sol.status not in _SOLVED:
+        sol = problem.solve(A, b, lo, hi, u_nom, cost)
+        if (problem.relaxed or problem.weights.size) and sol.status not in _SOLVED:
             problem.rebuild()
             sol = problem.solver.solve()
         return sol
@@ -255,22 +321,33 @@ class CbfQp:
         return lo, hi
 
     def solve(self, A: np.ndarray, b: np.ndarray, v_robots: np.ndarray,
-              u_nom: np.ndarray | None = None, finite: bool = False) -> QpResult:
+              u_nom: np.ndarray | None = None, finite: bool = False,
+              cost: tuple[np.ndarray, np.ndarray] | None = None) -> QpResult:
         """Solve the hard QP, else the relaxed one, else fall back to the clipped nominal u.
 
-        ``finite=True`` says A and b are known to be finite (the generated code checks them),
-        which skips the check here.
+        ``finite=True`` says A, b (and the cost terms) are known to be finite (the generated
+        code checks them), which skips the check here. ``cost`` is (c (NK, NU), d (NK)) of the
+        cost terms, required exactly when the QP was made with ``weights``.
         """
+        if bool(self.weights.size) != (cost is not None):
+            raise ValueError(f"this QP has {self.weights.size} cost terms: pass cost=(c, d) exactly when it has some")
+        if cost is not None:
+            cost = (np.asarray(cost[0], dtype=float).reshape(self.weights.size, self.nu),
+                    np.asarray(cost[1], dtype=float).reshape(self.weights.size))
         lo, hi = self.box(v_robots)
-        if finite or (np.isfinite(A).all() and np.isfinite(b).all()):
-            sol = self._solve(self._hard, A, b, lo, hi, u_nom)
+        if finite or (np.isfinite(A).all() and np.isfinite(b).all()
+                      and (cost is None or (np.isfinite(cost[0]).all() and np.isfinite(cost[1]).all()))):
+            sol = self._solve(self._hard, A, b, lo, hi, u_nom, cost)
             if sol.status in _SOLVED:
-                return QpResult(np.clip(np.asarray(sol.x), lo, hi), "hard", 0.0, sol.iterations)
-            sol = self._solve(self._relaxed, A, b, lo, hi, u_nom)
+                x = np.asarray(sol.x)
+                if self.weights.size:  # its curvature varies by orders of magnitude: see polish()
+                    x = self._hard.polish(x, np.asarray(sol.z))
+                return QpResult(np.clip(self._hard.controls(x), lo, hi), "hard", 0.0, sol.iterations)
+            sol = self._solve(self._relaxed, A, b, lo, hi, u_nom, cost)
             if sol.status in _SOLVED:
-                x = self._relaxed.polish(np.asarray(sol.x), np.asarray(sol.z), u_nom)
+                x = self._relaxed.polish(np.asarray(sol.x), np.asarray(sol.z))
                 slack = x[self.nu:] / self._relaxed.root
-                return QpResult(np.clip(x[:self.nu], lo, hi), "relaxed",
+                return QpResult(np.clip(self._relaxed.controls(x), lo, hi), "relaxed",
                                 float(max(slack.max(initial=0.0), 0.0)), sol.iterations)
         nominal = np.zeros(self.nu) if u_nom is None else np.asarray(u_nom, dtype=float)
         return QpResult(np.clip(nominal, lo, hi), "fallback", float("nan"), 0)

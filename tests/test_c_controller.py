@@ -13,22 +13,33 @@ stops with status "unknown" (its 1e-12 feasibility tolerance is not reached on s
 1e4); its point, clipped to the box, is still a feasible u whose cost bounds the optimum from
 above, so the check holds either way and is tight where cvxopt reports "optimal" (at least
 THIRD_SOLVER_OPTIMAL of them).
+
+The same holds for objectives with cost terms (``sc.minimize``, tests/data/*_jerk.py), whose
+Hessian 2(I + Σ w c cᵀ) is a general positive-definite matrix (dense for m1_jerk): C, Clarabel
+and cvxopt are all given the cost with its terms, J = ‖u − u_nom‖² + Σ w (cᵀu + d)².
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+import cbfgen
 from cbfgen.build import CompiledObjective, StateError
+from cbfgen.loader import load_objective_file
 from cbfgen.model import SLACK_WEIGHT, Limits
 from cbfgen.qp import CbfQp
-from conftest import OBJECTIVES, random_states
+from conftest import OBJECTIVES, REPO, random_states
 
 STATES = 10_000
 TOL = 1e-6
 CLARABEL_ACCURATE_SLACK = 50.0
 THIRD_SOLVER_CASES = 60  # large-slack relaxed QPs checked against cvxopt, per objective
 THIRD_SOLVER_OPTIMAL = 5  # of which cvxopt solved at least this many to "optimal" (9 to 38 do)
+# With cost terms, the large-slack states reach J ~ 1e13 (a predicted jerk of 1e6 m/s³ squared),
+# where cvxopt reaches "optimal" on only 1 or 2 of 60 (in u or in z = Lᵀu alike); its "unknown"
+# iterates still bound the optimum from above, so the check stands, less tight.
+THIRD_SOLVER_OPTIMAL_WITH_COST = 1
+COST_OBJECTIVES = [REPO / "tests" / "data" / "aggressive_jerk.py", REPO / "tests" / "data" / "m1_jerk.py"]
 
 
 def _cvxopt():
@@ -39,8 +50,9 @@ def _cvxopt():
     return cvxopt
 
 
-def _cvxopt_relaxed(A, b, lo, hi, u_nom):
-    """The relaxed QP by cvxopt, in the slack σ = √ρ s (Hessian 2I): (u, status) when cvxopt
+def _cvxopt_relaxed(A, b, lo, hi, u_nom, cost):
+    """The relaxed QP by cvxopt, in the slack σ = √ρ s (Hessian 2I on σ; on u 2(I + cᵀWc) with
+    the cost terms (c, d, w), J's own form, no change of variables): (u, status) when cvxopt
     ends "optimal" or "unknown" (its last iterate), None if it fails."""
     cvxopt = _cvxopt()
     matrix, solvers = cvxopt.matrix, cvxopt.solvers
@@ -48,8 +60,10 @@ def _cvxopt_relaxed(A, b, lo, hi, u_nom):
     solvers.options.update(show_progress=False, abstol=1e-12, reltol=1e-12, feastol=1e-12, maxiters=500)
     nc, nu = A.shape
     root = np.sqrt(SLACK_WEIGHT)
+    c, d, w = cost
     P = 2.0 * np.eye(nu + nc)
-    q = np.r_[-2.0 * u_nom, np.zeros(nc)]
+    P[:nu, :nu] += 2.0 * c.T @ (w[:, None] * c)
+    q = np.r_[-2.0 * u_nom + 2.0 * c.T @ (w * d), np.zeros(nc)]
     G = np.block([[-A, -np.eye(nc) / root], [np.zeros((nc, nu)), -np.eye(nc)],
                   [np.eye(nu), np.zeros((nu, nc))], [-np.eye(nu), np.zeros((nu, nc))]])
     h = np.r_[-b, np.zeros(nc), hi, -lo]
@@ -62,17 +76,31 @@ def _cvxopt_relaxed(A, b, lo, hi, u_nom):
     return np.array(solution["x"]).ravel()[:nu], solution["status"]
 
 
-def _relaxed_cost(u, A, b, u_nom):
-    """‖u − u_nom‖² + ρ‖s‖² with the smallest slack s = max(0, b − A u) for this u."""
-    return float((u - u_nom) @ (u - u_nom) + SLACK_WEIGHT * np.sum(np.maximum(b - A @ u, 0.0) ** 2))
+def _relaxed_cost(u, A, b, u_nom, cost):
+    """‖u − u_nom‖² + Σ w (cᵀu + d)² + ρ‖s‖² with the smallest slack s = max(0, b − A u) for u."""
+    c, d, w = cost
+    return float((u - u_nom) @ (u - u_nom) + np.sum(w * (c @ u + d) ** 2)
+                 + SLACK_WEIGHT * np.sum(np.maximum(b - A @ u, 0.0) ** 2))
 
 
 @pytest.mark.parametrize("path", OBJECTIVES, ids=lambda p: p.stem)
 def test_c_solver_equals_clarabel(path, generated_copy, rng):
+    _check_c_against_clarabel(CompiledObjective(generated_copy(path.stem), "c"), rng)
+
+
+@pytest.mark.parametrize("path", COST_OBJECTIVES, ids=lambda p: p.stem)
+def test_c_solver_equals_clarabel_with_cost_terms(path, cache_dir, rng):
+    """A general positive-definite Hessian: the jerk cost terms of sc.minimize."""
+    (scenario,) = load_objective_file(str(path)).scenarios
+    c = cbfgen.compile(scenario, backend="c", cache_dir=cache_dir)
+    assert c.nk >= 1 and (c.cost_weights > 0).all()
+    _check_c_against_clarabel(c, rng, THIRD_SOLVER_OPTIMAL_WITH_COST)
+
+
+def _check_c_against_clarabel(c: CompiledObjective, rng, optimal: int = THIRD_SOLVER_OPTIMAL) -> None:
     _cvxopt()  # before the long loop: its branch must be able to run
-    c = CompiledObjective(generated_copy(path.stem), "c")
     m = c.manifest
-    qp = CbfQp(c.nu, c.nc, Limits(**m["limits"]), m["dt"])
+    qp = CbfQp(c.nu, c.nc, Limits(**m["limits"]), m["dt"], weights=c.cost_weights if c.nk else None)
     X = random_states(m, STATES, rng)
     speed = [m["state"].index(f"v_{u[2:]}") for u in m["controls"]]
     X[:, speed] = rng.uniform(0.0, 35.0, (STATES, len(speed)))  # also at the speed limits
@@ -83,7 +111,9 @@ def test_c_solver_equals_clarabel(path, generated_copy, rng):
             "third solver optimal": 0, "third solver failed": 0}
     for k in range(STATES):
         A, b = c.qp_setup(X[k])
-        ref = qp.solve(A, b, X[k, speed], U_nom[k])
+        terms = c.cost_terms(X[k])
+        ref = qp.solve(A, b, X[k, speed], U_nom[k], cost=terms if c.nk else None)
+        cost = (*terms, c.cost_weights)
         lo, hi = qp.box(X[k, speed])
         at_bound = np.isclose(U[k], lo, atol=1e-9) | np.isclose(U[k], hi, atol=1e-9)
         seen["bound active" if at_bound.any() else "bound inactive"] += 1
@@ -95,7 +125,7 @@ def test_c_solver_equals_clarabel(path, generated_copy, rng):
             assert np.abs(U[k] - ref.u).max() <= TOL, (k, U[k], ref.u, ref.max_slack)
         elif status[k] != 0 and ref.mode != "hard":
             if seen["third solver"] < THIRD_SOLVER_CASES:  # the large-slack relaxed QPs: against cvxopt
-                other = _cvxopt_relaxed(A, b, lo, hi, U_nom[k])
+                other = _cvxopt_relaxed(A, b, lo, hi, U_nom[k], cost)
                 seen["third solver failed"] += other is None
                 if other is not None:
                     other, how = other
@@ -104,15 +134,15 @@ def test_c_solver_equals_clarabel(path, generated_copy, rng):
                     # Within the box, the C solution's cost (with the best slack for its u) is
                     # no higher than cvxopt's: it is at least as close to the unique optimum.
                     assert (lo - 1e-12 <= U[k]).all() and (U[k] <= hi + 1e-12).all()
-                    mine = _relaxed_cost(U[k], A, b, U_nom[k])
-                    assert mine <= _relaxed_cost(np.clip(other, lo, hi), A, b, U_nom[k]) * (1 + 1e-9) + 1e-9
+                    mine = _relaxed_cost(U[k], A, b, U_nom[k], cost)
+                    assert mine <= _relaxed_cost(np.clip(other, lo, hi), A, b, U_nom[k], cost) * (1 + 1e-9) + 1e-9
         else:  # one said hard, the other relaxed: only at the boundary of feasibility
             violation = np.maximum(b - A @ (U[k] if status[k] == 0 else ref.u), 0.0).max()
             assert violation <= 1e-6 * (1.0 + np.abs(b).max()), (k, status[k], ref.mode, violation)
     assert seen["hard"] >= 100 and seen["relaxed"] >= 20, seen
     # cvxopt's own failures (a singular KKT system, ...) are skipped and counted in the message
     assert seen["third solver"] == THIRD_SOLVER_CASES, str(seen)
-    assert seen["third solver optimal"] >= THIRD_SOLVER_OPTIMAL, str(seen)
+    assert seen["third solver optimal"] >= optimal, str(seen)
     assert seen["bound active"] >= 100 and seen["bound inactive"] >= 100, seen
 
 

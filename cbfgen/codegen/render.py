@@ -103,19 +103,23 @@ def _functions(spec: CodeSpec) -> list[_Function]:
                       (("f", f"{P}_NH", spec.nh),), (("f", "(NH,)"),), "f", 0)
     if not spec.controller:
         return [accel]
+    cost = [_Function("cost_terms", "cost_c (NK, NU) and cost_d (NK): each cost term e_k = cost_c[k] . u + cost_d[k]",
+                      spec.cost, (("cost_c", f"{P}_NK * {P}_NU", spec.nk * spec.nu), ("cost_d", f"{P}_NK", spec.nk)),
+                      (("cost_c", "(NK, NU)"), ("cost_d", "(NK,)")), "cost_c, cost_d", spec.nu)] if spec.nk else []
     return [
         _Function("qp_setup", "A (NC, NU) and b (NC) of the CBF constraints A u >= b", spec.qp_setup,
                   (("A", f"{P}_NC * {P}_NU", spec.nc * spec.nu), ("b", f"{P}_NC", spec.nc)),
                   (("A", "(NC, NU)"), ("b", "(NC,)")), "A, b", spec.nu),
         _Function("psi", "psi (NC): the value of each objective, which holds when >= 0", spec.psi,
                   (("psi", f"{P}_NC", spec.nc),), (("psi", "(NC,)"),), "psi", 0),
+        *cost,
         accel,
     ]
 
 
 def _python_target(fn: _Function, arr: str, i: int, batch: bool) -> str:
     lead = ":, " if batch else ""
-    if arr == "A":
+    if arr in ("A", "cost_c"):  # the 2-D outputs, row-major in C
         r, c = divmod(i, fn.cols)
         return f"{arr}[{lead}{r}, {c}]"
     return f"{arr}[{lead}{i}]"
@@ -186,6 +190,12 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
                               "gap": None if m.gap is None else sympy.sstr(m.gap)}
         cars.append(entry)
     functions = [fn.name for fn in _functions(spec)]
+    costs = {"costs": [
+        {"name": dc.name, "expr": sympy.sstr(dc.constraint.psi), "weight": w, "level": dc.level, "order": dc.b,
+         "alpha": [float(a) for a in dc.alpha],
+         "poles": None if dc.constraint.poles is None else list(dc.constraint.poles),
+         "line": dc.constraint.where.line if dc.constraint.where else None}
+        for dc, w in zip(derivation.costs, spec.cost_weights)]} if spec.nk else {}
     return {
         "generated_by": f"cbfgen {__version__}; do not edit, regenerate with `cbfgen compile`",
         "name": obj.name,
@@ -208,6 +218,7 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
              "line": dc.constraint.where.line if dc.constraint.where else None}
             for dc in derivation.constraints
         ],
+        **costs,  # only with cost terms: the manifest of an objective without them is unchanged
         "ops": {fn.name: fn.block.total_ops for fn in _functions(spec)},
         "source": source,
         "hash": {"objective": objective_hash(obj), "source_sha256": source_sha256},
@@ -227,8 +238,8 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
         return sympy.latex(expr, symbol_names=names)
 
     rules_text = {"direct": "Direct-influence rule for", "discrete": "Discrete rule for"}
-    constraints = []
-    for dc in derivation.constraints:
+
+    def entry(dc) -> dict:  # a constraint, or a cost term (derived the same way)
         rules = []
         for r in dc.jerk_rules:
             what = (f"{rules_text[r.rule]} {r.human}" + (f" (its model depends on {', '.join(r.robots)})"
@@ -241,24 +252,28 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
             rules.append({"text": f"Discrete rule for robot {robot}:",
                           "latex": rf"\dot{{u}}_{{{robot}}} = \frac{{u_{{{robot}}} - a_{{{robot}}}}}{{\Delta t}}"})
         c = dc.constraint
-        constraints.append({
+        return {
             "name": dc.name, "line": c.where.line if c.where else None, "psi": tex(c.psi),
             "level": dc.level, "b": dc.b,
             "poles": ", ".join(float_literal(p) for p in c.poles) if c.poles else "",
             "alpha": ", ".join(tex(a) for a in dc.alpha),
             "derivatives": [tex(d) for d in dc.derivatives], "rules": rules, "g": tex(dc.g),
-            "A": [tex(a) for a in dc.A], "b_entry": tex(dc.b_entry),
-        })
+            "A": [tex(a) for a in dc.A], "b_entry": tex(dc.b_entry), "d_entry": tex(-dc.b_entry),
+        }
+
+    constraints = [entry(dc) for dc in derivation.constraints]
+    costs = [{**entry(dc), "weight": float_literal(w)} for dc, w in zip(derivation.costs, spec.cost_weights)]
     cars = [{"name": c.name, "kind": c.kind.value, "lane": c.lane, "leader": obj.leaders[c.name],
              "model": obj.models[c.name].type_name if c.name in obj.models else None} for c in obj.cars]
     models = [{"car": h, "latex": tex(m.expr), "gap": None if m.gap is None else tex(m.gap)}
               for h, m in obj.models.items()]
-    used = {s for dc in derivation.constraints for e in (*dc.A, dc.b_entry) for s in e.free_symbols}
+    used = {s for dc in (*derivation.constraints, *derivation.costs) for e in (*dc.A, dc.b_entry)
+            for s in e.free_symbols}
     partials = [(names[s], tex(v)) for s, v in derivation.partials.items() if s in used]
     return render_template("markdown/derivation.md.j2", spec=spec, version=__version__,
                    source=f"`{source}`" if source else "an objective built in code",
                    dt=float_literal(obj.dt), ell=float_literal(obj.ell), cars=cars, models=models,
-                   constraints=constraints, controls=[f"${sympy.latex(u)}$" for u in obj.control_symbols()],
+                   constraints=constraints, costs=costs, controls=[f"${sympy.latex(u)}$" for u in obj.control_symbols()],
                    partials=partials)
 
 

@@ -7,7 +7,9 @@ of its outputs (temporaries ``_tmp0``, ``_tmp1``, …) and the gaps it must chec
 Every objective gets ``human_accel`` (each human's model f_i); one with constraints also gets
 ``qp_setup`` and ``psi`` and the controller. An objective without constraints (the models-only
 variant, :meth:`cbfgen.objective.Objective.models_only`) gets ``human_accel`` alone, so that
-the models of a topology whose constraints do not derive can still be evaluated.
+the models of a topology whose constraints do not derive can still be evaluated. One with cost
+terms (``sc.minimize``) also gets ``cost_terms`` (c and d of e = cᵀu + d per term), which its
+controller uses; without them nothing of it is emitted, so the code is what it was before.
 
 The C ABI (every exported function's name, arguments with their C types and return type, the
 ``<name>_info`` struct and the controller's workspace) is described once, by :func:`c_abi`:
@@ -121,14 +123,17 @@ class WorkArray:
     offset: int  # entries of the same type before it
 
 
-def workspace(nc: int, nu: int) -> tuple[WorkArray, ...]:
+def workspace(nc: int, nu: int, nk: int = 0) -> tuple[WorkArray, ...]:
     """Every array of the controller and of its QP solver, in the order they are carved out of
     the caller's workspace; each function's arrays of one type are contiguous, the controller's
-    first (the solver gets ``work + <controller's doubles>``)."""
+    first (the solver gets ``work + <controller's doubles>``). With ``nk`` cost terms the
+    controller also holds their c (K) and d (k0), the Cholesky factor L of the Hessian's u block
+    and the solver's starting J0 = L⁻ᵀ (over the relaxed QP's variables)."""
     n, m = solver_sizes(nc, nu)
+    cost = (("K", nk * nu), ("k0", nk), ("L", nu * nu), ("J0", n * n)) if nk else ()
     sizes = [
         ("control", "double", (("A", nc * nu), ("b", nc), ("lo", nu), ("hi", nu), ("C", m * n), ("c0", m),
-                               ("y0", n), ("y", n))),
+                               ("y0", n), ("y", n), *cost)),
         ("control", "int", (("active", m + 1),)),
         ("solver", "double", (("J", n * n), ("R", n * n), ("d", n), ("z", n), ("r", n + 1), ("y_old", n),
                               ("s", m), ("u", m + 1), ("u_old", m + 1))),
@@ -142,8 +147,9 @@ def workspace(nc: int, nu: int) -> tuple[WorkArray, ...]:
     return tuple(arrays)
 
 
-def c_abi(name: str, nc: int, nu: int, controller: bool) -> CAbi:
-    """The C ABI of objective ``name`` with ``nc`` constraints and ``nu`` controls.
+def c_abi(name: str, nc: int, nu: int, controller: bool, nk: int = 0) -> CAbi:
+    """The C ABI of objective ``name`` with ``nc`` constraints, ``nu`` controls and ``nk`` cost
+    terms (``<name>_cost_terms`` exists only when nk > 0).
 
     Only these sizes enter, so a loader can rebuild it from ``manifest.json`` alone.
     """
@@ -159,6 +165,8 @@ def c_abi(name: str, nc: int, nu: int, controller: bool) -> CAbi:
             ("qp_setup", "const double *x, const double *theta, double *A, double *b"),
             ("qp_setup_batch", "int n, const double *x, const double *theta, double *A, double *b, int *status"),
             ("psi", "const double *x, const double *theta, double *psi"),
+            *([("cost_terms", "const double *x, const double *theta, double *cost_c, double *cost_d")]
+              if nk else []),
             *signatures,
             ("control", "const double *x, const double *theta, const double *u_nom, double *u, INFO *info"),
             ("control_work", "const double *x, const double *theta, const double *u_nom, double *u, "
@@ -170,7 +178,7 @@ def c_abi(name: str, nc: int, nu: int, controller: bool) -> CAbi:
         info = (CField("iterations", "int"), CField("n_active", "int"),
                 CField("active", "int", nc + 2 * nu, f"{prefix}_NC + 2 * {prefix}_NU"),
                 CField("max_slack", "double"))
-        work = workspace(nc, nu)
+        work = workspace(nc, nu, nk)
     functions = tuple(CFunction(short, "int", _args(text, name)) for short, text in signatures)
     return CAbi(name, functions, info, work)
 
@@ -195,19 +203,23 @@ class CodeSpec:
     slack_weight: float
     cars: tuple[str, ...]  # every car, in declaration order (the car indices of the header)
     leaders: tuple[int, ...]  # per car: the index of the leader the objective assumed, or -1
+    costs: tuple[str, ...] = ()  # the cost terms (rows of c, entries of d)
+    cost_weights: tuple[float, ...] = ()
+    cost: Block | None = None  # c (NK × NU) and d (NK); None without cost terms
 
     nx = property(lambda self: len(self.states))
     np_ = property(lambda self: len(self.params))
     nu = property(lambda self: len(self.controls))
     nc = property(lambda self: len(self.constraints))
     nh = property(lambda self: len(self.humans))
+    nk = property(lambda self: len(self.costs))
     #: Whether the QP set-up and the controller are generated (the objective has constraints).
     controller = property(lambda self: self.qp_setup is not None)
 
     @property
     def abi(self) -> CAbi:
         """The exported C interface (:func:`c_abi`)."""
-        return c_abi(self.name, self.nc, self.nu, self.controller)
+        return c_abi(self.name, self.nc, self.nu, self.controller, self.nk)
 
 
 def _block(outputs: list[tuple[str, int, sympy.Expr]], guards, index: dict[str, tuple[str, int]]) -> Block:
@@ -245,6 +257,9 @@ def build_spec(derivation: Derivation) -> CodeSpec:
                    [(h, obj.models[h].gap) for h in humans if obj.models[h].gap is not None], index)
     guards = derivation.guarded_gaps()
     psi_outputs = [("psi", r, e) for r, e in enumerate(derivation.psi_values())]
+    cost_outputs = [("cost_c", r * nu + c, e) for r, row in enumerate(derivation.cost_matrix())
+                    for c, e in enumerate(row)]
+    cost_outputs += [("cost_d", r, e) for r, e in enumerate(derivation.cost_offsets())]
     psi_guards = [(h, g) for h, g in guards if any(
         s.name.startswith(("f_", "j_")) for c in obj.constraints for s in c.psi.free_symbols
         if s.name[2:] == h)]
@@ -266,4 +281,8 @@ def build_spec(derivation: Derivation) -> CodeSpec:
         cars=tuple(c.name for c in obj.cars),
         leaders=tuple(-1 if obj.leaders[c.name] is None else [k.name for k in obj.cars].index(obj.leaders[c.name])
                       for c in obj.cars),
+        costs=tuple(k.name for k in obj.costs),
+        cost_weights=tuple(k.weight for k in obj.costs),
+        cost=_block(cost_outputs, derivation.guarded_gaps(costs=True), index) if obj.costs and obj.constraints
+        else None,
     )

@@ -109,7 +109,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "c9691c6673c151d8fdc07c1347a241422fe76d8a05cc3d032ff8f5ee05c83eaa"
+#define AGGRESSIVE_OBJECTIVE_HASH "f3628330604f067481ed8f18b0f67513438396f9114c6224e7f9ba468cfed9c4"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when

@@ -111,7 +111,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "698faae73b49357ebc54dc8bcb6b85135031470e3a0bceaa9631fc1dab5ecca1"
+#define M1_OBJECTIVE_HASH "6627922c2ebb4f55c68262f9088e53454a5ea8254b519d35910a1eac2b5f67bb"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when

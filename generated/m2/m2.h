@@ -124,7 +124,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "0afc6f8731679a4b422c5187fe52567a8bdbbf9447345ffd3a03d4011ae241c4"
+#define M2_OBJECTIVE_HASH "055d7e835d2b6523dcb379c09314c98eed1f1daa6eadc2ae03fd63423b4b2140"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when

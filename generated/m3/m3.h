@@ -118,7 +118,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "ad18117c4fb99958a6a6b103167365e7be54ced6328c4930f5dc5d5870b59e15"
+#define M3_OBJECTIVE_HASH "a5975c139de26cf84fbf03a2b3e344747875b5d63358e21d15456a332a54908d"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when

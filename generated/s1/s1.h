@@ -93,7 +93,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "f7d263fcdcb9fdafc413a542f2524a57cc92b2488de9585a17bf5ca70f7aed79"
+#define S1_OBJECTIVE_HASH "cd87f056398ede8f2d7558915bb74ace19f22466fbeae843cd60db4f3dfc46f8"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when

@@ -93,7 +93,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "c90a7a4a766d7d11a4dae71ded2ca0ed3e388f6546b1fbe9acf79a67758dfee9"
+#define S2_OBJECTIVE_HASH "19abceb9f2fb85620824e04a980941e1f9137fda9f9eda99d2d659ede8c346e0"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when

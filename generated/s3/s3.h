@@ -98,7 +98,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "81bd6996f3db531f538a40a88390fab4304983c93100952430ccd2ae315887cf"
+#define S3_OBJECTIVE_HASH "55dc23af1e3c5a14493637565a01df452aeef7143dd9d47e0704411c543c65ea"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when

@@ -106,7 +106,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "18bd1a9e52d1b00062e95ddb03d20b07e3a1f5e8ee098c589767918b280fc913"
+#define SM1_OBJECTIVE_HASH "2a76af32f5fda242be23d7c6e07ada7730a75ec3891590f8eb9e1b76082fab83"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when

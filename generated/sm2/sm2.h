@@ -108,7 +108,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "358aedc3f955a501b704b24d9f7b0b8e4c9dab31dab83ae9d943e0883e2cd81e"
+#define SM2_OBJECTIVE_HASH "b99c4eb532878004133e002b5aaf433ebbac773eacd5c1ef43020fa6d832d6e6"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when

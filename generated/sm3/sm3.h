@@ -118,7 +118,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "91991a79364226aa90c1c0317ea878d35cf6204f0fb0db7b00947a39093e3db7"
+#define SM3_OBJECTIVE_HASH "681ac195486fe000222554fdcafc5b1918bdbcd01d3d191e9fed92f104fc5b82"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
