@@ -1,4 +1,5 @@
-"""The robots' controller: generated A(x), b(x) of the current topology + the Clarabel QP.
+"""The robots' controller: generated A(x), b(x) (and, with ``sc.minimize``, the cost terms'
+c(x), d(x)) of the current topology + the Clarabel QP.
 
 The derivation depends on who follows whom, so the controller keeps one compiled objective per
 leader relation (compiled on demand through cbfgen's cache) and always uses the one matching
@@ -84,6 +85,10 @@ class CbfController:
         base = self.objective = self.topologies.objective
         self.nu = len(base.control_symbols())
         self.nc = len(base.constraints)
+        self.weights = np.array([k.weight for k in base.costs], dtype=float)  # the same in every topology
+        self.cost_c = np.zeros(len(self.weights) * self.nu)
+        self.cost_d = np.zeros(len(self.weights))
+        self._cost_terms = (self.cost_c.reshape(len(self.weights), self.nu), self.cost_d)
         self.u = np.zeros(self.nu)
         self._qp: CbfQp | None = None  # Clarabel's, made on first use
         # x may be a row of a batch's state matrix, which the core fills for every trial at once.
@@ -97,7 +102,7 @@ class CbfController:
         self.compiles = 0  # topologies this controller has used
         self.current: CompiledObjective | None = None
         self._setup = self._values = None
-        self._control = None
+        self._control = self._cost = None
         self._base = self._compiled_for(None, None)  # ψ of the declared topology, always there
         self._use(self._base)
 
@@ -108,7 +113,9 @@ class CbfController:
             if compiled is not None:
                 self.compiles += 1
                 entry = (compiled, *compiled.bind(self.x, self.theta, self.A, self.b, self.psi_values),
-                         compiled.bind_control(self.x, self.theta, self.u) if self.qp_solver == "c" else None)
+                         compiled.bind_control(self.x, self.theta, self.u) if self.qp_solver == "c" else None,
+                         compiled.bind_cost(self.x, self.theta, self.cost_c, self.cost_d)
+                         if compiled.nk and self.qp_solver == "clarabel" else None)
             self._by_topology[key] = entry
         return self._by_topology[key]
 
@@ -116,11 +123,12 @@ class CbfController:
     def qp(self) -> CbfQp:
         """The Clarabel QP (DESIGN §4), created once, on first use."""
         if self._qp is None:
-            self._qp = CbfQp(self.nu, self.nc, self.objective.limits, self.objective.dt)
+            self._qp = CbfQp(self.nu, self.nc, self.objective.limits, self.objective.dt,
+                             weights=self.weights if self.weights.size else None)
         return self._qp
 
     def _use(self, entry) -> None:
-        self.current, self._setup, self._values, self._control = entry if entry else (None,) * 4
+        self.current, self._setup, self._values, self._control, self._cost = entry if entry else (None,) * 5
 
     def update_topology(self, world: World, leaders: np.ndarray) -> None:
         """Switch to the derivation for the world's leader relations."""
@@ -149,9 +157,10 @@ class CbfController:
                 return None
             mode = ("hard", "relaxed", "fallback")[status]
             return QpResult(self.u.copy(), mode, slack if mode == "relaxed" else 0.0, 0)
-        if self._setup() != 0:
+        if self._setup() != 0 or (self._cost is not None and self._cost() != 0):
             return None
-        return self.qp.solve(self._A2, self.b, v_robots, u_nom, finite=True)  # checked in C
+        return self.qp.solve(self._A2, self.b, v_robots, u_nom, finite=True,  # checked in C
+                             cost=self._cost_terms if self._cost is not None else None)
 
     def psi(self) -> np.ndarray:
         """ψ at the loaded state (with the current topology's models; NaN where it cannot be
