@@ -176,9 +176,8 @@ class _Deriver:
     def order_of(self, c: Constraint, what: str = "constraint") -> int:
         levels = [self.level[s] for s in c.psi.free_symbols if s in self.level]
         if not levels:
-            symbol = "ψ" if what == "constraint" else "the expression"
             raise DerivationError(
-                f"{what} {c.name!r} contains no car state: {symbol} must involve a position, "
+                f"{what} {c.name!r} contains no car state: {_subject(what)} must involve a position, "
                 "speed, acceleration f or jerk",
                 c.where,
             )
@@ -269,24 +268,28 @@ class _Deriver:
 
     def _check_affine(self, c: Constraint, A, controls, what: str) -> None:
         concrete = [a.xreplace(self.partials) for a in A]
+        subject, row = _subject(what), "CBF row" if what == "constraint" else "derived expression"
         for u, a in zip(controls, concrete):
             inside = a.free_symbols & set(controls)
             if inside:
                 raise DerivationError(
                     f"{what} {c.name!r} is not affine in the robot controls after "
                     f"differentiation: ∂g/∂{u.name} still depends on "
-                    f"{', '.join(sorted(s.name for s in inside))}; rewrite ψ so that it is "
+                    f"{', '.join(sorted(s.name for s in inside))}; rewrite {subject} so that it is "
                     "linear in the robots' states at the level the controls enter",
                     c.where,
                 )
         if all(_is_zero(a) for a in concrete):
             raise DerivationError(
-                f"no robot can influence {what} {c.name!r}: its "
-                + ("CBF row" if what == "constraint" else "derived expression")
-                + " does not depend on any robot control (" + ("ψ" if what == "constraint" else "it")
-                + " involves no robot and no human whose model depends on one)",
+                f"no robot can influence {what} {c.name!r}: its {row} does not depend on any robot "
+                f"control ({subject} involves no robot and no human whose model depends on one)",
                 c.where,
             )
+
+
+def _subject(what: str) -> str:
+    """How an error names the expression: ψ of a constraint, the expression of a cost term."""
+    return "ψ" if what == "constraint" else "the expression"
 
 
 def _is_zero(expr: sympy.Expr) -> bool:

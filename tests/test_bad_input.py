@@ -254,6 +254,107 @@ CASES = [
         R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
         raise ValueError("first line\\nsecond line")  # <-- error
         """, "ValueError"),
+    # sc.minimize (a cost term w e^2, e derived like a constraint's g): bad weights and expressions
+    Case("minimize_weight_zero", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.jerk, weight=0.0)  # <-- error
+        """, "> 0"),
+    Case("minimize_weight_negative", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.jerk, weight=-2.0)  # <-- error
+        """, "> 0"),
+    Case("minimize_weight_nan", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.jerk, weight=float("nan"))  # <-- error
+        """, "weight"),
+    Case("minimize_weight_inf", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.jerk, weight=float("inf"))  # <-- error
+        """, "weight"),
+    Case("minimize_weight_not_a_number", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.jerk, weight="1")  # <-- error
+        """, "weight"),
+    Case("minimize_comparison", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.jerk >= 1.0)  # <-- error
+        """, "comparison"),
+    Case("minimize_not_scalar", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(sympy.Matrix([H1.jerk, H1.f]))  # <-- error
+        """, "expression"),
+    Case("minimize_not_affine", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(R1.v**2 - 100, poles=[1.0, 2.0])  # <-- error
+        """, "affine"),
+    Case("minimize_no_influence", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(B1.p - B2.p, poles=[1.0, 2.0, 3.0])  # <-- error
+        """, "influence"),
+    Case("minimize_needs_poles", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.v - 25.0)  # <-- error
+        """, "poles"),
+    Case("minimize_twice", """
+        sc = Scenario("bad", lanes=2)
+        R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+        H1 = sc.human("H1", lane=1, p=-25.0, v=15.0)
+        B1 = sc.background("B1", lane=2, p=20.0, v=15.0)
+        B2 = sc.background("B2", lane=2, p=0.0, v=15.0)
+        sc.require("gap", R1.p - H1.p - 10, poles=[1.0, 2.0, 3.0])
+        sc.minimize(H1.f, name="calm", poles=[1.0])
+        sc.minimize(H1.jerk, name="calm")  # <-- error
+        """, "twice"),
 ]
 
 GOOD = _source("""
