@@ -166,3 +166,24 @@ def test_simulation_with_a_cost_term_clarabel_equals_c(tmp_path):
     (plain,) = load_objective_file(str(REPO / "objectives" / "aggressive.py")).scenarios
     without = simulate(plain, RunOptions(horizon_s=5.0, qp="c")).a[:, robot]
     assert np.abs(a["c"] - without).max() > 1e-3  # the cost term changes what R1 does
+
+
+def test_cost_controller_under_sanitizers_with_adversarial_states(tmp_path, cache_dir):
+    """The C controller with a dense cost Hessian (m1_jerk), through the harness the M1
+    controller passes: random and NaN/inf/huge states, every call a status code, finite u."""
+    import shutil
+
+    from cbfgen.build import C_FLAGS
+    from test_c_controller import HARNESS, SANITIZED, _run
+
+    (scenario,) = load_objective_file(str(DATA / "m1_jerk.py")).scenarios
+    folder = shutil.copytree(cbfgen.compile(scenario, backend="python", cache_dir=cache_dir).folder,
+                             tmp_path / "m1_jerk")
+    (tmp_path / "harness.c").write_text(HARNESS.replace("m1", "m1_jerk").replace("M1_", "M1_JERK_"))
+    exe = tmp_path / "harness"
+    _run(["gcc", *C_FLAGS, *SANITIZED, "-I", str(folder), str(tmp_path / "harness.c"),
+          str(folder / "m1_jerk.c"), "-lm", "-o", str(exe)])
+    out = _run([str(exe)])
+    counts = [int(c) for c in out.stdout.split()]
+    assert counts[4 - 1] > 0 and counts[4 - 2] > 0 and counts[4] + counts[5] > 0
+    assert "runtime error" not in out.stderr
