@@ -64,7 +64,9 @@ def _summary(name: str, derivation, folder: Path) -> str:
     cars = ", ".join(_plural(n, k) for k, n in kinds.items())
     rows = ", ".join(f"{dc.name} (b={dc.b})" for dc in derivation.constraints)
     ops = json.loads((folder / "manifest.json").read_text())["ops"]["qp_setup"]
-    return (f"{name}: {cars}; {_plural(len(obj.control_symbols()), 'control')}; constraints {rows}; "
+    costs = "".join(f"; cost term {k.name} (w={k.weight:g}, b={dc.b})"
+                    for k, dc in zip(obj.costs, derivation.costs))  # nothing without sc.minimize
+    return (f"{name}: {cars}; {_plural(len(obj.control_symbols()), 'control')}; constraints {rows}{costs}; "
             f"qp_setup {ops} ops -> {folder}/")
 
 
