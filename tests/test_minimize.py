@@ -9,6 +9,8 @@ command line in tests/test_bad_input.py.
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -186,4 +188,38 @@ def test_cost_controller_under_sanitizers_with_adversarial_states(tmp_path, cach
     out = _run([str(exe)])
     counts = [int(c) for c in out.stdout.split()]
     assert counts[4 - 1] > 0 and counts[4 - 2] > 0 and counts[4] + counts[5] > 0
+    assert "runtime error" not in out.stderr
+
+
+def _compiled_folder(name: str, cache_dir, tmp_path):
+    """A copy of the generated folder of tests/data/<name>.py (as generated_copy gives one of
+    generated/), so that building the C in it leaves the cache alone."""
+    import shutil
+
+    (scenario,) = load_objective_file(str(DATA / f"{name}.py")).scenarios
+    return shutil.copytree(cbfgen.compile(scenario, backend="python", cache_dir=cache_dir).folder, tmp_path / name)
+
+
+@pytest.mark.parametrize("name", ["aggressive_jerk", "m1_jerk"])
+def test_cost_abi_equals_the_c_layout_and_the_header(name, cache_dir, tmp_path):
+    """test_embedding's ABI check on objectives with cost terms: the workspace sizes (with the
+    cost arrays), the info struct and every declared function (cost_terms too) match build.py."""
+    from test_embedding import test_ctypes_bindings_equal_the_c_layout_and_the_header as check
+
+    folder = _compiled_folder(name, cache_dir, tmp_path / "src")
+    check(name, lambda _: folder, tmp_path)
+
+
+def test_cost_control_work_in_an_exact_workspace_equals_control(cache_dir, tmp_path, rng):
+    """test_embedding's exact-workspace check (ASan/UBSan, garbage-filled heap buffers of exactly
+    WORK_DOUBLES and WORK_INTS) on the controller with a dense cost Hessian."""
+    from test_embedding import SANITIZED, WORKSPACE, _program, _run
+
+    folder = _compiled_folder("m1_jerk", cache_dir, tmp_path)
+    exe = _program(tmp_path, folder, "m1_jerk", WORKSPACE.replace("m3", "m1_jerk").replace("M3_", "M1_JERK_"),
+                   *SANITIZED)
+    X = random_states(json.loads((folder / "manifest.json").read_text()), 400, rng)
+    out = _run([str(exe)], input="\n".join(" ".join(repr(float(v)) for v in x) for x in X))
+    count, same, solved, relaxed, _ = (int(v) for v in out.stdout.split())
+    assert count == 400 and same == 400 and solved > 0 and relaxed > 0
     assert "runtime error" not in out.stderr
