@@ -7,13 +7,15 @@
 As a QP in u, ½ uᵀPu + qᵀu, the cost has P = 2M with M = I + Σ w_k c_k c_kᵀ and
 q = −2 u_nom + 2 Σ w_k d_k c_k (M = I without cost terms). Clarabel is given it in the variables
 z = Lᵀu (M = LLᵀ), where J = ‖z − z0‖² + const with z0 = L⁻¹(u_nom − Σ w_k d_k c_k): its P stays
-2I, as the slack scaling below wants (a P of 2M, whose entries reach 1e8 where a human's jerk is
-very sensitive to u, leaves Clarabel with false infeasibility certificates), and only G's
-control columns (G L⁻ᵀ) and q change with the state. Clarabel's form is G z + s = h, s ≥ 0, so the CBF rows are
-−A u ≤ −b and the two boxes merge into lo ≤ u ≤ hi. The paper assumes feasibility; we do not:
-when the hard QP is infeasible, the relaxed QP (one slack s_i ≥ 0 per CBF row, −A u − s ≤ −b,
-penalty ρ‖s‖²) is solved instead, and if even that fails the controller falls back to the
-nominal control clipped to the box. Nothing here raises because a solve failed.
+2I, as with the slack scaling below (M's entries reach 1e8 where a human's jerk is very
+sensitive to u), so P is never updated and the polish step stays a plain projection; only q and
+G's control columns (G L⁻ᵀ) change with the state.
+
+Clarabel's form is G z + s = h, s ≥ 0, so the CBF rows are −A u ≤ −b and the two boxes merge into
+lo ≤ u ≤ hi. The paper assumes feasibility; we do not: when the hard QP is infeasible, the
+relaxed QP (one slack s_i ≥ 0 per CBF row, −A u − s ≤ −b, penalty ρ‖s‖²) is solved instead, and
+if even that fails the controller falls back to the nominal control clipped to the box. Nothing
+here raises because a solve failed.
 
 Both solvers keep their sparsity pattern for their whole life (presolve off, explicit zeros
 kept), so each step only copies numbers into preallocated arrays: no scipy matrix is built in
@@ -301,7 +303,10 @@ class CbfQp:
         """Solve. The relaxed QP is always feasible, so before accepting its failure the solve
         is tried once more on a solver fitted to this data (the scaling Clarabel keeps from
         earlier data may suit it badly). For the hard QP this never changed an outcome over the
-        nine scenarios (0 of 1218 infeasible steps) and would double the cost of every one."""
+        nine scenarios (0 of 1218 infeasible steps) and would double the cost of every one; with
+        cost terms, whose c and d change the data's scale by orders of magnitude from state to
+        state, it does (Clarabel failed both QPs of mild states otherwise), so there it is tried
+        for both."""
         sol = problem.solve(A, b, lo, hi, u_nom, cost)
         if (problem.relaxed or problem.weights.size) and sol.status not in _SOLVED:
             problem.rebuild()
@@ -330,7 +335,8 @@ class CbfQp:
         cost terms, required exactly when the QP was made with ``weights``.
         """
         if bool(self.weights.size) != (cost is not None):
-            raise ValueError(f"this QP has {self.weights.size} cost terms: pass cost=(c, d) exactly when it has some")
+            raise ValueError(f"this QP has {self.weights.size} cost terms: pass cost=(c, d) exactly "
+                             "when it has some")
         if cost is not None:
             cost = (np.asarray(cost[0], dtype=float).reshape(self.weights.size, self.nu),
                     np.asarray(cost[1], dtype=float).reshape(self.weights.size))

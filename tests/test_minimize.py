@@ -197,7 +197,8 @@ def _compiled_folder(name: str, cache_dir, tmp_path):
     import shutil
 
     (scenario,) = load_objective_file(str(DATA / f"{name}.py")).scenarios
-    return shutil.copytree(cbfgen.compile(scenario, backend="python", cache_dir=cache_dir).folder, tmp_path / name)
+    compiled = cbfgen.compile(scenario, backend="python", cache_dir=cache_dir)
+    return shutil.copytree(compiled.folder, tmp_path / name)
 
 
 @pytest.mark.parametrize("name", ["aggressive_jerk", "m1_jerk"])

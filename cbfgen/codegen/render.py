@@ -103,8 +103,9 @@ def _functions(spec: CodeSpec) -> list[_Function]:
                       (("f", f"{P}_NH", spec.nh),), (("f", "(NH,)"),), "f", 0)
     if not spec.controller:
         return [accel]
-    cost = [_Function("cost_terms", "cost_c (NK, NU) and cost_d (NK): each cost term e_k = cost_c[k] . u + cost_d[k]",
-                      spec.cost, (("cost_c", f"{P}_NK * {P}_NU", spec.nk * spec.nu), ("cost_d", f"{P}_NK", spec.nk)),
+    cost = [_Function("cost_terms",
+                      "cost_c (NK, NU) and cost_d (NK): each cost term e_k = cost_c[k] . u + cost_d[k]", spec.cost,
+                      (("cost_c", f"{P}_NK * {P}_NU", spec.nk * spec.nu), ("cost_d", f"{P}_NK", spec.nk)),
                       (("cost_c", "(NK, NU)"), ("cost_d", "(NK,)")), "cost_c, cost_d", spec.nu)] if spec.nk else []
     return [
         _Function("qp_setup", "A (NC, NU) and b (NC) of the CBF constraints A u >= b", spec.qp_setup,
