@@ -65,8 +65,9 @@ _C_HEADERS = frozenset(
     "assert complex ctype errno fenv float inttypes iso646 limits locale math setjmp signal "
     "stdarg stdbool stddef stdint stdio stdlib string tgmath time wchar wctype".split())
 #: The arguments of the generated functions, which codegen writes into the templates' signatures
-#: (``const double *x, const double *theta, double *A, double *b`` and the psi and f outputs).
-_ABI_ARGUMENTS = frozenset({"x", "theta", "A", "b", "psi", "f"})
+#: (``const double *x, const double *theta, double *A, double *b``, the psi and f outputs and the
+#: cost terms' cost_c and cost_d).
+_ABI_ARGUMENTS = frozenset({"x", "theta", "A", "b", "psi", "f", "cost_c", "cost_d"})
 
 
 def _printer_names() -> set[str]:

@@ -29,7 +29,8 @@ NAME = "rn"  # the objective's name in every scenario here
 
 
 def _scenario(params: list[str], name: str = NAME, accepted: list[str] | None = None) -> Scenario:
-    """R1 → H1; H1 follows a user model and ψ is a gap; every parameter enters both.
+    """R1 → H1; H1 follows a user model, ψ is a gap and a cost term H1's jerk; every parameter
+    enters all three.
 
     ``accepted`` receives the names :meth:`Scenario.param` took; a refusal is checked here.
     """
@@ -54,6 +55,7 @@ def _scenario(params: list[str], name: str = NAME, accepted: list[str] | None = 
     H = sc.human("H1", lane=1, p=-30.0, v=20.0, model=UserModel(model))
     sc.require("gap", R.p - H.p - 10.0 + extra,
                poles=[1.0, 2.0, 3.0])
+    sc.minimize(H.jerk + extra, weight=2.0)  # so that <name>_cost_terms has every parameter too
     return sc
 
 
@@ -124,7 +126,7 @@ def test_every_derived_or_generated_name_is_refused_or_builds_and_runs(cache_dir
     _scenario(candidates, accepted=accepted)  # every refusal checked inside
     # The names of the issue are refused; names only other functions use are not.
     for name in ("sqrt", "theta_default", "count", "defaults", "DEFAULTS", "float", "numpy", "NX", "isfinite",
-                 "rn_qp_setup", "RN_NX", "M_PI", "exp", "tanh", "psi", "f"):
+                 "rn_qp_setup", "RN_NX", "M_PI", "exp", "tanh", "psi", "f", "cost_c", "cost_d", "NK"):
         assert name not in accepted, name
     for name in ("u", "n", "k", "y0", "lo", "d", "R1", "gap"):
         assert name in accepted, name
@@ -153,6 +155,10 @@ def test_every_derived_or_generated_name_is_refused_or_builds_and_runs(cache_dir
         np.testing.assert_allclose(compiled._py.psi_batch(X, theta), reference.psi_batch(X, theta), rtol=1e-12)
         np.testing.assert_allclose(compiled.human_accel_batch(X, theta), reference.human_accel_batch(X, theta),
                                    rtol=1e-12, atol=1e-12)
+        for got, want in zip(compiled.cost_terms(X[0], theta), reference.cost_terms(X[0], theta)):  # C
+            np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-9)
+        for got, want in zip(compiled._py.cost_terms_batch(X, theta), reference._py.cost_terms_batch(X, theta)):
+            np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-9)
         A1, b1 = compiled._py.qp_setup(X[0], theta)
         np.testing.assert_allclose(b1, b_ref[0], rtol=1e-10, atol=1e-9)
         np.testing.assert_allclose(compiled.psi(X[0], theta), reference.psi(X[0], theta), rtol=1e-12)
@@ -185,7 +191,8 @@ def test_derived_list_covers_what_the_generated_code_really_uses(cache_dir):
         return {n for n in names if n not in user and not re.fullmatch(r"_tmp\d+", n)
                 and not n.upper().startswith(NAME.upper() + "_")}
 
-    body = _function_bodies_c(files[f"{NAME}.c"], [f"{NAME}_qp_setup", f"{NAME}_psi", f"{NAME}_human_accel"])
+    body = _function_bodies_c(files[f"{NAME}.c"], [f"{NAME}_qp_setup", f"{NAME}_psi", f"{NAME}_cost_terms",
+                                                   f"{NAME}_human_accel"])
     assert "theta_default" in body and "s_min" in body
     assert foreign(_identifiers_c(body)) <= RESERVED_NAMES, foreign(_identifiers_c(body)) - RESERVED_NAMES
     tree = ast.parse(files[f"{NAME}.py"])
