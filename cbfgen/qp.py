@@ -161,10 +161,13 @@ class _Problem:
         self._fill(A, b, lo, hi)
         nu = self.nu
         wc = self.weights[:, None] * c  # (NK, NU): w_k c_k
-        lower = np.linalg.cholesky(np.eye(nu) + c.T @ wc)  # M = L Lᵀ, L_jj ≥ 1
-        self.T = scipy.linalg.solve_triangular(lower, np.eye(nu), lower=True).T  # L⁻ᵀ
+        # NU is small (≤ 3 or so): an explicit inverse of the Cholesky factor (M = L Lᵀ ⪰ I, so
+        # ‖L⁻¹‖ ≤ 1) costs microseconds; scipy's triangular solves took milliseconds per call in a
+        # profiled m1_jerk run.
+        inverse = np.linalg.inv(np.linalg.cholesky(np.eye(nu) + c.T @ wc))  # L⁻¹
+        self.T = inverse.T  # L⁻ᵀ
         linear = (np.zeros(nu) if u_nom is None else np.asarray(u_nom, dtype=float)) - wc.T @ d
-        self.z0 = scipy.linalg.solve_triangular(lower, linear, lower=True)
+        self.z0 = inverse @ linear
         G = self.dense.copy()
         G[self.dense_a] = -A
         self.g_data[self.u_index] = G[:, :nu] @ self.T
