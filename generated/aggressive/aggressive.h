@@ -109,7 +109,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "c6ee35340187ade10ba5c4719093eed08a9c41a68c19566cd4da9d6e08e6477b"
+#define AGGRESSIVE_OBJECTIVE_HASH "28d8794eae151681e96e65f6f6e13b9dfd5918223a50b0e692da3153aa601f58"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when

@@ -106,7 +106,7 @@ extern "C" {
 #define HARMONIZE_LEADER_H 0 /* H follows R */
 #define HARMONIZE_LEADER_L (-1) /* L follows no car */
 #define HARMONIZE_LEADERS { 2, 0, -1 } /* every car's leader, by car */
-#define HARMONIZE_OBJECTIVE_HASH "8cc32fac886c6803d68bf0267e8070af983483ecdfeab216d2df5627b459aecd"
+#define HARMONIZE_OBJECTIVE_HASH "1f120c81e3d08438ef19600578b235fd2f9558885293c02124f92b328a7501d1"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, HARMONIZE_ERR_NULL when

@@ -111,7 +111,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "9211397112c6423974a4409ed4df54263dfdd106d43dcc440799e451f892330b"
+#define M1_OBJECTIVE_HASH "03153bde9882be724ab0e5cf04958a6de332762a5499f759cd3d5d371dee0171"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when

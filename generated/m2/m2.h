@@ -124,7 +124,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "4c6c7245ec013ff38c08db701e5e74c71a0497151827705739daee213d5efda5"
+#define M2_OBJECTIVE_HASH "18aba12450cfc355700b58740d8cab1baa3f7ca4eae7fa559b130387a14e9803"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when

@@ -118,7 +118,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "e4ff5e88c7b15b2280a4f9c9b8a13852591f8308001645837b243cff39dc96a3"
+#define M3_OBJECTIVE_HASH "55e644b249d52fe8bb9278744ebef3a1d0065437d2715f298d4b8d1be9b91354"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when

@@ -93,7 +93,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "f8c687f18508b4d9fc7f707411108fa6258bbcba6184f0e57041d4622670354f"
+#define S1_OBJECTIVE_HASH "c8508ff9be69ca877252e7c5ff61fd93f05072e02414539e9ece05fd77ed0c99"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when

@@ -93,7 +93,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "0314707e3b0833af14f31df561e23167197b07db46e3f378c1f75dc1ce62547c"
+#define S2_OBJECTIVE_HASH "43627424d3941779064c38ee1c3877ae208f5e9b1a76a1091b12267d64691d08"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when

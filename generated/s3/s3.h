@@ -98,7 +98,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "32c80f9744afea2069881d6a9160e45f78f8090cac9d4b865ebf9c77582ef8fc"
+#define S3_OBJECTIVE_HASH "71798a4e0e27f9e5b46766988cc53a80fa430b329e52c29bb4a3ffed847f883d"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when

@@ -106,7 +106,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "40e5de41a8014c64cbe6c3a702d977a77255edee723f1586993aa253d7cf2d0a"
+#define SM1_OBJECTIVE_HASH "0578a174242c8a9d99626a81c4a9b633abed21e62eef197aaf1994d57194d93e"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when

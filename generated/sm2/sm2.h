@@ -108,7 +108,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "c306187a65276fca2d84c276277ebfa1b832dfe4081a18fc6e437b97f9ac431b"
+#define SM2_OBJECTIVE_HASH "35567079f394f7972fb4a9ed029052eae00fe9e179df5b56fba35e3a445c08c4"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when

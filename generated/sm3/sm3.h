@@ -118,7 +118,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "a2ca2a8ff4487e73d2d063676889efe02ae7ffac92132485cc229f152b798595"
+#define SM3_OBJECTIVE_HASH "9af492151335516c81dea42bdc9593b281dc3e660800e88d6cef849cab50ba23"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
