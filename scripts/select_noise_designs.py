@@ -25,6 +25,8 @@ CANDIDATES = {
     "est_ema": [NoiseDesign(f"est_ema_a{a:g}", "", EstimatorSpec("ema", alpha=a)) for a in (0.1, 0.3, 0.6)],
     "est_kalman": [NoiseDesign(f"est_kalman_q{q:g}", "", EstimatorSpec("kalman", q=q)) for q in (0.3, 1.0, 3.0)],
     "robust_margin": [NoiseDesign(f"robust_margin_{m:g}", "", margin_s2=m) for m in (10.0, 25.0, 50.0)],
+    # the jerk-aware cost w·(ḟ_H1)², a grid over two decades fixed before its run
+    "jerk_cost": [NoiseDesign(f"jerk_cost_w{w:g}", "", jerk_weight=w) for w in (0.3, 1.0, 3.0, 10.0)],
 }
 
 

@@ -30,6 +30,7 @@ class Design:
     jerk_bound: bool = True  # the |ḟ_H1| ≤ j_max rows (b = 0)
     j_max: float = 1.0  # m/s³
     s_min: float = 10.0  # m, H1's gap bound
+    jerk_weight: float = 0.0  # w of the cost term w·(ḟ_H1)² (0: no cost term, the paper's ‖u‖² alone)
 
 
 DESIGNS = (
@@ -68,6 +69,8 @@ def aggressive_scenario(design: Design = DESIGNS[0], dt: float = 0.1) -> Scenari
         sc.require("jerk_min", H1.jerk + j_max)
         sc.require("jerk_max", j_max - H1.jerk)
     sc.require("own_gap", B1.p - R1.p - sc.ell - gap_R1, poles=poles(1.0, 2.0, 3.0))
+    if design.jerk_weight > 0:  # only then: every other design's objective (and digest) stays the same
+        sc.minimize(H1.jerk, weight=design.jerk_weight, name="jerk_H1")  # ḟ_H1 by the direct-influence rule
     sc.simulate(horizon=60.0, after="continue")
     return sc
 
@@ -80,7 +83,8 @@ class DesignUnavailable(ValueError):
 class NoiseDesign:
     """A design of issue 12: the paper's objective, with what the controller sees of H1's
     acceleration (``estimator``), and/or H1's gap bound grown with the noise:
-    s_min = 10 m + ``margin_s2`` · σ_a (a margin of ``margin_s2`` seconds² per m/s² of noise).
+    s_min = 10 m + ``margin_s2`` · σ_a (a margin of ``margin_s2`` seconds² per m/s² of noise),
+    and/or the cost term ``jerk_weight`` · (ḟ_H1)² (``sc.minimize(H1.jerk, weight=w)``).
 
     ``needs`` names a feature the design needs that this branch lacks: running it raises
     :class:`DesignUnavailable` with that reason (the sweep records it and goes on).
@@ -90,15 +94,18 @@ class NoiseDesign:
     description: str
     estimator: EstimatorSpec = EstimatorSpec()
     margin_s2: float = 0.0
+    jerk_weight: float = 0.0
     needs: str | None = None
 
     def objective_design(self, sigma_a: float) -> Design:
-        """The objective of this design at the noise σ_a (the paper's unless it has a margin)."""
+        """The objective of this design at the noise σ_a (the paper's unless it has a margin or
+        a jerk cost)."""
         if self.needs:
             raise DesignUnavailable(f"design {self.name!r} needs {self.needs}")
-        if self.margin_s2 == 0.0:
+        if self.margin_s2 == 0.0 and self.jerk_weight == 0.0:
             return DESIGNS[0]
-        return Design(self.name, self.description, s_min=10.0 + self.margin_s2 * sigma_a)
+        return Design(self.name, self.description, s_min=10.0 + self.margin_s2 * sigma_a,
+                      jerk_weight=self.jerk_weight)
 
 
 #: Issue 12's designs. The settings (α, q, the margin) were chosen by scripts/select_noise_designs.py
