@@ -47,6 +47,11 @@ def main() -> None:
         print(f"{row['cell'].design_name:20s} sigma={row['cell'].accel_sd:<4g} intended diff {c['diff']:+.4f} "
               f"[{c['ci_low']:+.4f}, {c['ci_high']:+.4f}] t={c['t']:.2f}  relaxed {row['stats']['relaxed_steps']} "
               f"collisions {row['stats']['collisions_influence']}")
+        a, st = row["stats"]["applied"], row["stats"]
+        print(f"{'':20s} applied diff {a['diff']:+.4f} [{a['ci_low']:+.4f}, {a['ci_high']:+.4f}] t={a['t']:.2f}  "
+              f"floor {st['floor_intended_influence']:.4f} / {st['floor_intended_control']:.4f}  "
+              f"H1 {st['speed_influence']:.1f} / {st['speed_control']:.1f} m/s, gap {st['gap_influence']:.1f} / "
+              f"{st['gap_control']:.1f} m")
     for design, group in chosen.items():
         best = min(group, key=lambda d: sum(by_name[d.name]) / len(by_name[d.name]))
         print(f"chosen for {design}: {best.name} (mean diff {sum(by_name[best.name]) / 2:+.4f})")

@@ -19,7 +19,12 @@ from idm_closed_form import IDMParams, idm
 
 from cbfgen.studies import sweep
 from cbfgen.studies.aggressive import AggressiveConfig, noise_floor, run_study
+from cbfgen.studies.designs import NoiseDesign
 from cbfgen.studies.estimators import EstimatorSpec, ExponentialFilter, KalmanFilter
+
+
+#: A design whose feature is missing: the sweep records its cells as skipped, with the reason.
+UNAVAILABLE = NoiseDesign("needs_magic", "", needs="a feature this branch lacks")
 
 
 def _csv(text: str) -> list[dict]:
@@ -30,7 +35,7 @@ def _csv(text: str) -> list[dict]:
 def small_sweep():
     cells = [sweep.Cell("sigma_a", 0.2, 1.0, "nominal"), sweep.Cell("sigma_a", 0.05, 1.0, "oracle"),
              sweep.Cell("design", 0.2, 1.0, "nominal", "est_kalman"),
-             sweep.Cell("design", 0.2, 1.0, "nominal", "jerk_cost")]
+             sweep.Cell("design", 0.2, 1.0, "nominal", UNAVAILABLE)]
     return sweep.run_sweep(cells, trials=4, seed=1001, jobs=1, horizon_s=6.0)
 
 
@@ -41,7 +46,7 @@ def test_sweep_statistics_recompute_from_the_trials_csv(small_sweep):
         trials[row["cell"]].append(row)
     assert set(trials) == {k for k, r in cells.items() if r["status"] == "ok"} and len(trials) == 3
     skipped = [r for r in cells.values() if r["status"] != "ok"]
-    assert len(skipped) == 1 and "sc.minimize" in skipped[0]["status"]  # recorded, with its reason
+    assert len(skipped) == 1 and "a feature this branch lacks" in skipped[0]["status"]  # recorded, with its reason
     for key, rows in trials.items():
         cell = cells[key]
         assert len(rows) == 4 and sorted(int(r["trial"]) for r in rows) == [0, 1, 2, 3]
@@ -73,7 +78,7 @@ def test_the_rows_rebuild_from_the_csv_files(small_sweep):
 def test_the_sweep_writes_findings_and_a_figure(small_sweep):
     meta = {"trials": 4, "seed": 1001, "jobs": 1, "wall_s": 0.0}
     text = sweep.sweep_markdown(small_sweep, meta)
-    assert "sigma_a" in text and "skipped: design 'jerk_cost' needs sc.minimize" in text
+    assert "sigma_a" in text and "skipped: design 'needs_magic' needs a feature" in text
     assert sweep.sweep_figure(small_sweep)[:8] == b"\x89PNG\r\n\x1a\n"
     # two σ_a on different models: one curve each, no crossing to report on a single point
     assert len(sweep.findings(small_sweep)) == 4
@@ -234,3 +239,26 @@ def test_a_shared_control_gives_the_same_pairs_as_each_cell_alone():
                     np.testing.assert_array_equal(series_a[condition][key], series_b[condition][key])
     with pytest.raises(ValueError, match="share a control|sharing a control"):
         run_trials_shared(((base, AggressiveConfig(trials=2, seed=1003, horizon_s=4.0, accel_sd=0.1)), [0]))
+
+
+def test_the_jerk_cost_design_is_the_paper_objective_with_one_cost_term():
+    import dataclasses
+
+    from cbfgen.codegen import generator_salt
+    from cbfgen.loader import load_objective_file
+    from cbfgen.studies.designs import DESIGNS, Design, aggressive_scenario, noise_design
+
+    salt = generator_salt()
+    (paper,) = load_objective_file(str(REPO / "objectives" / "aggressive.py")).objectives
+    (jerk,) = load_objective_file(str(REPO / "tests" / "data" / "aggressive_jerk.py")).objectives
+    # w = 0: no cost term, the paper's objective to the digest
+    assert aggressive_scenario(Design("w0", "", jerk_weight=0.0)).build().digest(salt) == paper.digest(salt)
+    # w > 0: the file's one extra line, sc.minimize(H1.jerk, weight=4.0, name="jerk_H1"), and nothing else
+    built = aggressive_scenario(Design("w4", "", jerk_weight=4.0)).build()
+    assert built.digest(salt) == dataclasses.replace(jerk, name=paper.name).digest(salt)
+    design = noise_design("jerk_cost")
+    assert design.needs is None and design.jerk_weight > 0
+    for sigma in (0.1, 0.2):  # the weight does not depend on σ_a; the constraints are the paper's
+        objective = aggressive_scenario(design.objective_design(sigma)).build()
+        assert [k.weight for k in objective.costs] == [design.jerk_weight]
+        assert objective.constraints == aggressive_scenario(DESIGNS[0]).build().constraints

@@ -108,7 +108,7 @@ class NoiseDesign:
                       jerk_weight=self.jerk_weight)
 
 
-#: Issue 12's designs. The settings (α, q, the margin) were chosen by scripts/select_noise_designs.py
+#: Issue 12's designs. The settings (α, q, the margin, w) were chosen by scripts/select_noise_designs.py
 #: (seed 1000, 60 pairs, σ_a = 0.1 and 0.2; the candidates and their numbers are in
 #: docs/studies-aggressive.md) before the seed-0 run, and not changed after it.
 NOISE_DESIGNS = (
@@ -119,13 +119,9 @@ NOISE_DESIGNS = (
     NoiseDesign("est_kalman", "λ uses a Kalman filter on (v_H, a_H) (white jerk q = 0.3 m/s³/√s, r_v = 0.01 m/s)",
                 EstimatorSpec("kalman", q=0.3)),
     NoiseDesign("robust_margin", "H1's gap bound grown with the noise: s_min = 10 m + 25 s² · σ_a", margin_s2=25.0),
-    # Design (2) of issue 12, the jerk-aware cost sc.minimize(H1.jerk, weight=w): built on branch
-    # issue12-minimize (a DSL feature and a general Hessian in both QPs). Until it is merged this
-    # entry is recorded as skipped, with the reason, in sweep.csv and report.md. To wire it:
-    # give aggressive_scenario a jerk-cost weight, build sc.minimize(H1.jerk, weight=w) there,
-    # return that Design from objective_design, and drop `needs`.
-    NoiseDesign("jerk_cost", "cost ‖u‖² + w·(ḟ_H1)² (sc.minimize(H1.jerk, weight=w))",
-                needs="sc.minimize (DSL cost terms, branch issue12-minimize, not merged here)"),
+    # Design (2) of issue 12: w·(ḟ_H1)² added to R1's cost, ḟ_H1 by the direct-influence rule.
+    # w = 0.3 is the smallest weight of the grid 0.3, 1, 3, 10, and every larger one did worse.
+    NoiseDesign("jerk_cost", "cost ‖u‖² + w·(ḟ_H1)², w = 0.3 (sc.minimize(H1.jerk, weight=w))", jerk_weight=0.3),
 )
 
 
