@@ -6,9 +6,9 @@ the design choices as arguments; with the defaults it is that objective exactly 
 compares their digests). The variants change one thing each.
 
 :data:`NOISE_DESIGNS` are the designs of issue 12 that attack the way the noise of the measured
-acceleration reaches u (what the controller sees, :mod:`.estimators`, or a margin grown with
-σ_a); :func:`noise_design` looks one up by name. Their settings were chosen on seeds ≥ 1000
-(``docs/studies-aggressive.md``) and fixed before the confirmation at seed 0.
+acceleration reaches u (what the controller sees, :mod:`.estimators`, a margin grown with σ_a,
+or a cost on H1's predicted jerk); :func:`noise_design` looks one up by name. Their settings were
+chosen on seeds ≥ 1000 (``docs/studies-aggressive.md``) and fixed before the confirmation at seed 0.
 """
 from __future__ import annotations
 
