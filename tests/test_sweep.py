@@ -258,7 +258,9 @@ def test_the_jerk_cost_design_is_the_paper_objective_with_one_cost_term():
     assert built.digest(salt) == dataclasses.replace(jerk, name=paper.name).digest(salt)
     design = noise_design("jerk_cost")
     assert design.needs is None and design.jerk_weight > 0
-    for sigma in (0.1, 0.2):  # the weight does not depend on σ_a; the constraints are the paper's
+    for sigma in (0.1, 0.2):  # the weight does not depend on σ_a; without the term it is the paper's
         objective = aggressive_scenario(design.objective_design(sigma)).build()
-        assert [k.weight for k in objective.costs] == [design.jerk_weight]
-        assert objective.constraints == aggressive_scenario(DESIGNS[0]).build().constraints
+        assert [(k.name, k.weight) for k in objective.costs] == [("jerk_H1", design.jerk_weight)]
+        assert objective.costs[0].term.psi == jerk.costs[0].term.psi  # H1.jerk
+        assert dataclasses.replace(objective, costs=()).digest(salt) == paper.digest(salt)
+    assert aggressive_scenario(DESIGNS[0]).build().digest(salt) == paper.digest(salt)
