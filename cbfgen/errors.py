@@ -7,6 +7,7 @@ one line asking for a bug report (exit status 70 on the command line).
 """
 from __future__ import annotations
 
+import functools
 import inspect
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,6 +92,13 @@ def _is_ours(frame) -> bool:
         owner = frame.f_locals.get("self")
         return owner is not None and any(cls.__module__.partition(".")[0] == __package__
                                          for cls in type(owner).__mro__)
+    return _file_is_ours(filename)
+
+
+@functools.lru_cache(maxsize=None)
+def _file_is_ours(filename: str) -> bool:
+    # Cached: resolving a path costs tens of µs, and the flow study builds objectives in code
+    # thousands of times, each walking a deep stack.
     try:
         return Path(filename).resolve().is_relative_to(_PACKAGE_DIR)
     except (OSError, ValueError):
