@@ -304,24 +304,26 @@ def _reproduce_sweep(args: argparse.Namespace, out: Path, cells: list) -> None:
 
 def _reproduce_traffic(args: argparse.Namespace, out: Path) -> None:
     from .atomic import write_folder
-    from .studies.traffic_study import SHARES, run_traffic_study, trials_csv
+    from .studies.traffic_study import DENSITIES, FORMS, SHARES, run_traffic_grid, trials_csv
 
     folder = out / "traffic"
     writable_folder(folder)
     objective = Path(args.objectives) / "harmonize.py"
     if not objective.is_file():
         raise ObjectiveError(f"{objective}: no such file (the study runs harmonize.py of --objectives)")
-    bar = progress_bar(args.seeds * len(SHARES), "traffic")
-    rows, summary = run_traffic_study(str(objective), args.seeds, args.seed, cars=args.cars,
-                                      horizon_s=args.horizon if args.horizon is not None else 60.0,
-                                      jobs=args.jobs or os.cpu_count() or 1, progress=bar.update, **_executor(args))
+    bar = progress_bar(args.seeds * len(SHARES) * len(DENSITIES) * len(FORMS), "traffic")
+    rows, summary = run_traffic_grid(str(objective), args.seeds, args.seed, cars=args.cars,
+                                     horizon_s=args.horizon if args.horizon is not None else 60.0,
+                                     jobs=args.jobs or os.cpu_count() or 1, progress=bar.update, **_executor(args))
     bar.close()
     write_folder(folder, {"traffic.json": json.dumps(summary, indent=2) + "\n", "traffic_trials.csv": trials_csv(rows)})
-    for share, block in summary["against_share_0"].items():
-        v, j = block["human_mean_speed"], block["human_jerk_intended"]
-        print(f"traffic share {share}: humans' mean speed {v['mean_diff']:+.3f} m/s [{v['ci95'][0]:+.3f}, "
-              f"{v['ci95'][1]:+.3f}] vs share 0; intended jerk {j['mean_diff']:+.4f} [{j['ci95'][0]:+.4f}, "
-              f"{j['ci95'][1]:+.4f}]; collisions {summary['collisions'][share]}")
+    for condition in summary["conditions"]:
+        label = f"{condition['density_per_km_per_lane']:g}/km/lane, IDM {condition['idm']}"
+        for share, block in condition["against_share_0"].items():
+            v, j = block["human_speed_std"], block["human_jerk_intended"]
+            print(f"traffic {label}, share {share}: humans' speed sd {v['mean_diff']:+.4f} m/s [{v['ci95'][0]:+.4f}, "
+                  f"{v['ci95'][1]:+.4f}] vs share 0; intended jerk {j['mean_diff']:+.4f} [{j['ci95'][0]:+.4f}, "
+                  f"{j['ci95'][1]:+.4f}]; collisions {condition['collisions'][share]}")
     print(f"-> {folder}/traffic.json")
 
 

@@ -193,8 +193,11 @@ def test_reproduce_traffic_writes_its_table_and_the_report(tmp_path, capsys):
                  "--out", str(tmp_path / "out")])
     assert code == 0, capsys.readouterr().err
     summary = json.loads((tmp_path / "out" / "traffic" / "traffic.json").read_text())
-    assert summary["seeds"] == 2 and set(summary["against_share_0"]) == {"0.1", "0.3", "0.5"}
-    assert (tmp_path / "out" / "traffic" / "traffic_trials.csv").read_text().count("\n") == 9  # header + 8 runs
+    conditions = summary["conditions"]
+    assert [(c["density_per_km_per_lane"], c["idm"]) for c in conditions] == [
+        (25, "standard"), (25, "paper"), (55, "standard"), (55, "paper")]
+    assert all(c["seeds"] == 2 and set(c["against_share_0"]) == {"0.1", "0.3", "0.5"} for c in conditions)
+    assert (tmp_path / "out" / "traffic" / "traffic_trials.csv").read_text().count("\n") == 33  # 1 + 4 x 8 runs
     assert "harmonization at traffic scale" in (tmp_path / "out" / "report.md").read_text()
 
 

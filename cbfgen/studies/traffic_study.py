@@ -16,14 +16,23 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..traffic.draws import TrafficSpec
+from ..errors import ObjectiveError
+from ..traffic.draws import CARS_PER_KM_PER_LANE, TrafficSpec
 from .executor import map_trials
 from .stats import paired_test
 
-__all__ = ["run_traffic_study", "METRICS", "SHARES", "trials_csv"]
+__all__ = ["run_traffic_study", "run_traffic_grid", "METRICS", "SHARES", "DENSITIES", "FORMS", "trials_csv"]
 
 #: The robot shares of the study.
 SHARES = (0.0, 0.1, 0.3, 0.5)
+#: The densities of the study, cars per km per lane: ``cbfgen traffic``'s default (free flow,
+#: about 20 m/s) and a congested ring (about 7.5 m/s). Fixed on development seeds 1000-1001
+#: before the reported run: no density tried there (25, 40, 55, 70) formed waves or lane changes
+#: in 60 s or 300 s; 70 leaves harmonize.py's QP relaxed on most robot-steps (its speed band
+#: cannot hold), so 55 is the densest with a well-posed objective.
+DENSITIES = (25.0, 55.0)
+#: Both IDM forms, as issue 13 asks: the standard one (``cbfgen traffic``'s default) and DESIGN's.
+FORMS = ("standard", "paper")
 #: Per run: name -> how to read it from a summary.
 METRICS = {
     "human_mean_speed": lambda s: s["speed"]["humans"]["mean"],
@@ -45,28 +54,25 @@ def _run(task: tuple[str, dict]) -> dict:
     objectives = [sc for sc in load_objective_file(path).scenarios if isinstance(sc, RoleScenario)]
     spec = TrafficSpec(**fields)
     s = run_traffic(spec, objectives, progress=False).summary
-    return {"seed": spec.seed, "share": spec.robot_share, "robots": s["robots"],
+    return {"density": spec.cars / (spec.lanes * spec.ring_m / 1000.0), "idm": spec.idm_form,
+            "seed": spec.seed, "share": spec.robot_share, "robots": s["robots"],
             "instances_mean": s["instances"]["mean"], "relaxed_robot_steps": s["relaxed_robot_steps"],
-            "wall_s": s["wall_s"], **{name: float(read(s)) for name, read in METRICS.items()}}
+            "lane_changes": s["lane_changes"], "wall_s": s["wall_s"],
+            **{name: float(read(s)) for name, read in METRICS.items()}}
 
 
-def run_traffic_study(objective: str, seeds: int, seed: int = 0, cars: int = 90, lanes: int = 3,
-                      horizon_s: float = 60.0, idm_form: str = "standard", shares=SHARES, jobs: int = 1,
-                      executor: str = "local", scheduler: str | None = None, progress=None) -> tuple[list, dict]:
-    """Run every (seed, share) and compare each share with share 0 by seed.
-
-    Returns
-    -------
-    rows : list of dict
-        One per run, seeds ``seed … seed + seeds − 1`` for each share.
-    summary : dict
-        The settings and, per share > 0, per metric: the paired test against share 0.
-    """
-    base = TrafficSpec(cars=cars, lanes=lanes, horizon_s=horizon_s, noise=True, idm_form=idm_form)
+def _base(cars: int, lanes: int, horizon_s: float, density: float, idm_form: str) -> TrafficSpec:
+    if not (np.isfinite(density) and density > 0):
+        raise ObjectiveError(f"the density must be positive cars per km per lane, got {density}")
+    base = TrafficSpec(cars=cars, lanes=lanes, horizon_s=horizon_s, noise=True, idm_form=idm_form,
+                       length_m=1000.0 * cars / (density * lanes))
     base.validate()
-    tasks = [(str(objective), {**asdict(base), "seed": seed + k, "robot_share": float(share)})
-             for share in shares for k in range(seeds)]
-    rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
+    return base
+
+
+def _summarize(objective: str, base: TrafficSpec, density: float, rows: list, seeds: int, seed: int,
+               shares) -> dict:
+    """The paired comparison of every share with share 0, for the rows of one condition."""
     by = {(r["share"], r["seed"]): r for r in rows}
     order = [seed + k for k in range(seeds)]
     compare = {}
@@ -76,11 +82,55 @@ def run_traffic_study(objective: str, seeds: int, seed: int = 0, cars: int = 90,
             for name in METRICS}
     means = {f"{share:g}": {name: float(np.mean([by[(share, s)][name] for s in order])) for name in METRICS}
              for share in shares}
-    summary = {"objective": str(objective), "seeds": seeds, "first_seed": seed, "cars": cars, "lanes": lanes,
-               "ring_m": base.ring_m, "horizon_s": horizon_s, "dt": base.dt, "idm": idm_form, "noise": True,
-               "shares": list(shares), "means": means, "against_share_0": compare,
-               "collisions": {f"{share:g}": int(sum(by[(share, s)]["collisions"] for s in order)) for share in shares}}
-    return rows, summary
+    return {"objective": str(objective), "seeds": seeds, "first_seed": seed, "cars": base.cars, "lanes": base.lanes,
+            "density_per_km_per_lane": float(density), "ring_m": base.ring_m, "horizon_s": base.horizon_s,
+            "dt": base.dt, "idm": base.idm_form, "noise": True, "shares": list(shares), "means": means,
+            "against_share_0": compare,
+            "collisions": {f"{share:g}": int(sum(by[(share, s)]["collisions"] for s in order)) for share in shares},
+            "lane_changes": {f"{share:g}": int(sum(by[(share, s)]["lane_changes"] for s in order)) for share in shares},
+            "relaxed_robot_steps": {f"{share:g}": int(sum(by[(share, s)]["relaxed_robot_steps"] for s in order))
+                                    for share in shares}}
+
+
+def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, lanes: int = 3,
+                     horizon_s: float = 60.0, densities=DENSITIES, forms=FORMS, shares=SHARES, jobs: int = 1,
+                     executor: str = "local", scheduler: str | None = None, progress=None) -> tuple[list, dict]:
+    """Run every (density, IDM form, share, seed) in one pool and compare the shares per condition.
+
+    Returns
+    -------
+    rows : list of dict
+        One per run, in the order (density, form, share, seed).
+    summary : dict
+        ``{"conditions": [...]}``, one :func:`run_traffic_study` summary per (density, form).
+    """
+    conditions = [(float(d), form, _base(cars, lanes, horizon_s, float(d), form)) for d in densities for form in forms]
+    tasks = [(str(objective), {**asdict(base), "seed": seed + k, "robot_share": float(share)})
+             for _, _, base in conditions for share in shares for k in range(seeds)]
+    rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
+    per = seeds * len(shares)
+    summaries = [_summarize(objective, base, d, rows[c * per:(c + 1) * per], seeds, seed, shares)
+                 for c, (d, _, base) in enumerate(conditions)]
+    return rows, {"conditions": summaries}
+
+
+def run_traffic_study(objective: str, seeds: int, seed: int = 0, cars: int = 90, lanes: int = 3,
+                      horizon_s: float = 60.0, idm_form: str = "standard", density: float = CARS_PER_KM_PER_LANE,
+                      shares=SHARES, jobs: int = 1, executor: str = "local", scheduler: str | None = None,
+                      progress=None) -> tuple[list, dict]:
+    """Run every (seed, share) of one condition and compare each share with share 0 by seed.
+
+    Returns
+    -------
+    rows : list of dict
+        One per run, seeds ``seed … seed + seeds − 1`` for each share.
+    summary : dict
+        The settings and, per share > 0, per metric: the paired test against share 0.
+    """
+    rows, grid = run_traffic_grid(objective, seeds, seed, cars, lanes, horizon_s, densities=(density,),
+                                  forms=(idm_form,), shares=shares, jobs=jobs, executor=executor,
+                                  scheduler=scheduler, progress=progress)
+    return rows, grid["conditions"][0]
 
 
 def trials_csv(rows: list) -> str:
