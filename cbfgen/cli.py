@@ -228,7 +228,7 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--batch", type=int, metavar="N",
                            help="trials run in lockstep per process (default: the trials split evenly over "
                                 "the jobs, at most 50 each); the results do not depend on it")
-    reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials (default: all cores)")
+    reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials, and for the scenarios of `scenarios` and `all` (default: all cores)")
     reproduce.add_argument("--executor", choices=("local", "dask"), default="local",
                            help="run the trials on local processes (default) or a Dask cluster")
     reproduce.add_argument("--scheduler", metavar="ADDRESS",

@@ -66,7 +66,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
 
         writable_folder(out / "scenarios")
         with atomic_folder(out / "scenarios") as staging:  # replaced whole once all eighteen runs are done
-            rows = reproduce_scenarios(Path(args.objectives), staging, run_options(args), plots=not args.no_plots)
+            rows = reproduce_scenarios(Path(args.objectives), staging, run_options(args), plots=not args.no_plots,
+                                      jobs=args.jobs or os.cpu_count() or 1)
         bad = [r["scenario"] for r in rows if not r["as_required"]]
         print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
         code = 1 if bad else 0

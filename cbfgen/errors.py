@@ -42,6 +42,10 @@ class ObjectiveError(ValueError):
         self.message = message
         self.where = where
 
+    def __reduce__(self):
+        # keep the location when the error crosses a process boundary (a study's worker)
+        return (self.__class__, (self.message, self.where))
+
     def __str__(self) -> str:
         message = " ".join(self.message.split())  # always one line
         return f"{self.where}: {message}" if self.where else message

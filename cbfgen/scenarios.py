@@ -33,22 +33,33 @@ def _verdict(name: str, influenced: dict, alone: dict) -> bool:
     return ok
 
 
+def _scenario(task: tuple) -> dict:
+    """One scenario with and without influence, its two folders written: its row (picklable)."""
+    objectives_dir, name, out, options, plots, cache_dir = task
+    (scenario,) = load_objective_file(str(Path(objectives_dir) / f"{name}.py")).scenarios
+    runs = {}
+    for influence in (True, False):
+        result = simulate(scenario, replace(options, influence=influence), cache_dir=cache_dir)
+        folder = Path(out) / (name if influence else f"{name}_no_influence")
+        write_run(result, folder, plots=plots)
+        runs[influence] = result.summary
+    return {"scenario": name, "influence": runs[True], "no_influence": runs[False],
+            "as_required": _verdict(name, runs[True], runs[False])}
+
+
 def reproduce_scenarios(objectives_dir: Path, out: Path, options: RunOptions = RunOptions(),
-                        plots: bool = True, cache_dir=None, names=SCENARIOS, log=print) -> list[dict]:
+                        plots: bool = True, cache_dir=None, names=SCENARIOS, log=print, jobs: int = 1) -> list[dict]:
     """Run every scenario with and without influence; write ``out/<name>/``,
-    ``out/<name>_no_influence/``, ``out/scenarios.json`` and ``out/scenarios.md``."""
-    rows = []
-    for name in names:
-        (scenario,) = load_objective_file(str(Path(objectives_dir) / f"{name}.py")).scenarios
-        runs = {}
-        for influence in (True, False):
-            result = simulate(scenario, replace(options, influence=influence), cache_dir=cache_dir)
-            folder = out / (name if influence else f"{name}_no_influence")
-            write_run(result, folder, plots=plots)
-            runs[influence] = result.summary
-        row = {"scenario": name, "influence": runs[True], "no_influence": runs[False],
-               "as_required": _verdict(name, runs[True], runs[False])}
-        rows.append(row)
+    ``out/<name>_no_influence/``, ``out/scenarios.json`` and ``out/scenarios.md``.
+
+    ``jobs`` processes run the scenarios (each one both of its runs and its figures); every run
+    is a pure function of its scenario and options, so the files do not depend on ``jobs``.
+    """
+    from .studies.executor import map_trials
+
+    tasks = [(str(objectives_dir), name, str(out), options, plots, cache_dir) for name in names]
+    rows = map_trials(_scenario, tasks, jobs=min(max(1, jobs), len(tasks)) if tasks else 1)
+    for row in rows:
         log(_line(row))
     write_file_atomically(out / "scenarios.json", json.dumps(rows, indent=2) + "\n")
     write_file_atomically(out / "scenarios.md", scenario_table(rows))

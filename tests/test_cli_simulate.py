@@ -173,3 +173,48 @@ def test_reproduce_checks_its_options_before_running_anything(tmp_path, args, ex
     proc = run("reproduce", *args, "--out", tmp_path / "o", "--objectives", REPO / "objectives", cwd=tmp_path)
     assert expected in one_line_error(proc)
     assert proc.stdout == "" and not (tmp_path / "o").exists()  # no scenario ran, nothing written
+
+
+def test_scenarios_on_two_processes_write_the_same_files(tmp_path):
+    from dataclasses import replace
+
+    from cbfgen.scenarios import reproduce_scenarios
+    from cbfgen.sim import RunOptions
+
+    options = replace(RunOptions(), horizon_s=4.0)
+
+    def table(jobs):
+        out = tmp_path / f"jobs{jobs}"
+        out.mkdir()
+        rows = reproduce_scenarios(REPO / "objectives", out, options, plots=False, names=("s1", "sm3", "m1"),
+                                   log=lambda line: None, jobs=jobs)
+        files = {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+        return [r["scenario"] for r in rows], files
+
+    names, one = table(1)
+    assert names == ["s1", "sm3", "m1"]
+    _, two = table(2)
+    assert set(two) == set(one)
+    timing = ("wall_s", "controller_s", "engine_s")  # the only fields that may differ: measured time
+
+    def untimed(value):
+        if isinstance(value, dict):
+            return {k: untimed(v) for k, v in value.items() if k not in timing}
+        return [untimed(v) for v in value] if isinstance(value, list) else value
+
+    for name, data in one.items():
+        if name.endswith(".json"):
+            assert untimed(json.loads(two[name])) == untimed(json.loads(data)), name
+        else:
+            assert two[name] == data, name
+
+
+def test_an_objective_error_keeps_its_location_across_processes():
+    import pickle
+
+    from cbfgen.errors import ObjectiveError, SourceLocation
+    from cbfgen.sim.run import SimulationError
+
+    for cls in (ObjectiveError, SimulationError):
+        error = pickle.loads(pickle.dumps(cls("H1 has a non-finite acceleration", SourceLocation("m.py", 7))))
+        assert type(error) is cls and str(error) == "m.py:7: H1 has a non-finite acceleration"
