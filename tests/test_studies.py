@@ -21,6 +21,12 @@ def test_paired_test_against_a_hand_checked_example():
     assert paired_test([1.0], [2.0]).t != paired_test([1.0], [2.0]).t  # n < 2: NaN, not an error
 
 
+def _idm(m, v, v_lead, gap):
+    """DESIGN §2's IDM, written out (the independent expectation)."""
+    s_star = m.s0 + v * m.T + v * (v - v_lead) / (2 * np.sqrt(m.a_max * m.b_max))
+    return m.a_max * (1 - (v / m.v0) ** m.delta - (s_star / gap) ** 2)
+
+
 def test_safe_protocol_never_starts_in_a_collision_or_a_hard_brake():
     rng = np.random.default_rng(3)
     aggressive, normal = IDM.aggressive(), IDM.normal()
@@ -30,8 +36,11 @@ def test_safe_protocol_never_starts_in_a_collision_or_a_hard_brake():
         redrawn += k
         gap_h1, gap_r1 = p["R1"] - p["H1"] - ELL, p["B1"] - p["R1"] - ELL
         assert ELL <= gap_h1 <= 3 * ELL and ELL <= gap_r1 <= 3 * ELL
-        assert _braking_needed(v["H1"], v["R1"], gap_h1, aggressive) <= 1.5 * aggressive.b_max
-        assert _braking_needed(v["R1"], v["B1"], gap_r1, normal) <= 1.5 * normal.b_max
+        assert -_idm(aggressive, v["H1"], v["R1"], gap_h1) <= 1.5 * aggressive.b_max
+        assert -_idm(normal, v["R1"], v["B1"], gap_r1) <= 1.5 * normal.b_max
+        both = _braking_needed((v["H1"], v["R1"]), (v["R1"], v["B1"]), (gap_h1, gap_r1), (aggressive, normal))
+        expected = [-_idm(aggressive, v["H1"], v["R1"], gap_h1), -_idm(normal, v["R1"], v["B1"], gap_r1)]
+        assert both == pytest.approx(np.maximum(expected, 0.0), abs=1e-12)
     assert redrawn > 0  # the literal ranges do produce such starts: they are redrawn and counted
     p, _, k = draw_initial_state("paper", rng)
     assert k == 0 and -3 * ELL <= p["H1"] <= -ELL
@@ -245,3 +254,39 @@ def test_dask_executor_gives_the_local_results():
         remote, summary_remote = run_study(config, executor="dask", scheduler=cluster.scheduler_address)
     assert [t.jerk_intended_influence for t in remote] == [t.jerk_intended_influence for t in local]
     assert summary_remote["jerk"] == summary_local["jerk"]
+
+
+def test_the_figure_band_equals_nanpercentile():
+    from cbfgen.studies.aggressive import _band
+
+    data = np.random.default_rng(0).normal(size=(30, 50))
+    data[3, 10:] = np.nan  # a trial that ended early
+    data[:, 40] = np.nan  # a step no trial reached
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        expected = np.nanpercentile(data, [10, 90], axis=0)
+    lo, hi = _band(data)
+    np.testing.assert_array_equal(np.vstack([lo, hi]), expected)
+
+
+def _draw_one_at_a_time(protocol, rng):
+    """The protocol's draws one candidate at a time (the reference for the blocked draw)."""
+    aggressive, normal = IDM.aggressive(), IDM.normal()
+    for redrawn in range(1000):
+        if protocol == "paper":
+            p_h1, p_b1 = rng.uniform(-3 * ELL, -ELL), rng.uniform(ELL, 3 * ELL)
+        else:
+            p_h1, p_b1 = -ELL - rng.uniform(ELL, 3 * ELL), ELL + rng.uniform(ELL, 3 * ELL)
+        v_b1, v_r1, v_h1 = rng.uniform(25.0, 35.0, 3)
+        state = ({"B1": float(p_b1), "R1": 0.0, "H1": float(p_h1)}, {"B1": float(v_b1), "R1": float(v_r1),
+                                                                    "H1": float(v_h1)})
+        if protocol == "paper" or (-_idm(aggressive, v_h1, v_r1, -p_h1 - ELL) <= 1.5 * aggressive.b_max
+                                   and -_idm(normal, v_r1, v_b1, p_b1 - ELL) <= 1.5 * normal.b_max):
+            return (*state, redrawn)
+
+
+@pytest.mark.parametrize("protocol", ["safe", "paper"])
+def test_blocked_draws_equal_draws_one_at_a_time(protocol):
+    fast, slow = np.random.default_rng(11), np.random.default_rng(11)
+    for _ in range(150):
+        assert draw_initial_state(protocol, fast) == _draw_one_at_a_time(protocol, slow)
+    assert fast.random() == slow.random()  # and the generator is left where it would be

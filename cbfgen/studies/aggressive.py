@@ -87,32 +87,64 @@ class TrialResult:
     floor_applied_control: float = float("nan")
 
 
-def _braking_needed(v_follower, v_leader, gap, idm: IDM) -> float:
-    """The deceleration the follower's IDM asks for at this start (m/s², positive)."""
-    f = idm_acceleration(np.array([v_follower]), idm.v0, idm.T, idm.s0, idm.a_max, idm.b_max, idm.delta,
-                         np.array([gap]), np.array([v_leader]), form=idm.form)[0]
-    return max(-f, 0.0)
+def _braking_needed(v_followers, v_leaders, gaps, models: tuple) -> np.ndarray:
+    """The decelerations the followers' IDMs ask for at a start (m/s², positive): arrays whose
+    last axis runs over ``models``, in one core call."""
+    (delta,) = {m.delta for m in models}
+    (form,) = {m.form for m in models}
+    params = [np.array([getattr(m, name) for m in models]) for name in ("v0", "T", "s0", "a_max", "b_max")]
+    f = idm_acceleration(np.asarray(v_followers, dtype=float), *params, delta, np.asarray(gaps, dtype=float),
+                         np.asarray(v_leaders, dtype=float), form=form)
+    return np.maximum(-f, 0.0)
+
+
+def _candidates(protocol: str, u: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Candidate starts from rows of 5 uniform draws: p_H1, p_B1, v_B1, v_R1, v_H1 (m, m/s).
+
+    ``lo + (hi − lo) u`` is exactly what ``Generator.uniform(lo, hi)`` computes from the same
+    double, so a row is the candidate that five scalar draws in this order would give."""
+    if protocol == "paper":  # the literal draws: centre positions
+        p_h1, p_b1 = -3 * ELL + (-ELL - -3 * ELL) * u[:, 0], ELL + (3 * ELL - ELL) * u[:, 1]
+    else:  # the same ranges as bumper gaps
+        p_h1, p_b1 = -ELL - (ELL + (3 * ELL - ELL) * u[:, 0]), ELL + (ELL + (3 * ELL - ELL) * u[:, 1])
+    v_b1, v_r1, v_h1 = (25.0 + (35.0 - 25.0) * u[:, k] for k in (2, 3, 4))
+    return p_h1, p_b1, v_b1, v_r1, v_h1
+
+
+#: Candidates drawn and checked at once by the safe protocol (it rejects about 60 per trial).
+_BLOCK = 64
 
 
 def draw_initial_state(protocol: str, rng: np.random.Generator) -> tuple[dict, dict, int]:
-    """Positions and speeds of B1, R1, H1, and how many draws were rejected (safe protocol)."""
+    """Positions and speeds of B1, R1, H1, and how many draws were rejected (safe protocol).
+
+    The safe protocol redraws a candidate until neither H1 nor R1 (as the control drives it)
+    would brake harder than 1.5 b_max at the start. Candidates are checked in blocks; the
+    generator is then left exactly where drawing them one at a time would leave it."""
     if protocol not in ("safe", "paper"):
         raise ValueError(f"protocol must be 'safe' or 'paper', got {protocol!r}")
-    for redrawn in range(MAX_REDRAWS):
-        if protocol == "paper":  # the literal draws: centre positions
-            p_h1, p_b1 = rng.uniform(-3 * ELL, -ELL), rng.uniform(ELL, 3 * ELL)
-        else:  # the same ranges as bumper gaps
-            p_h1, p_b1 = -ELL - rng.uniform(ELL, 3 * ELL), ELL + rng.uniform(ELL, 3 * ELL)
-        v_b1, v_r1, v_h1 = rng.uniform(25.0, 35.0, 3)
-        positions = {"B1": float(p_b1), "R1": 0.0, "H1": float(p_h1)}
-        speeds = {"B1": float(v_b1), "R1": float(v_r1), "H1": float(v_h1)}
+    aggressive, normal = IDM.aggressive(), IDM.normal()  # H1's model; R1's as the control drives it
+    limits = np.array([1.5 * aggressive.b_max, 1.5 * normal.b_max])
+    redrawn = 0
+    while redrawn < MAX_REDRAWS:
+        block = 1 if protocol == "paper" else min(_BLOCK, MAX_REDRAWS - redrawn)
+        state = rng.bit_generator.state
+        p_h1, p_b1, v_b1, v_r1, v_h1 = _candidates(protocol, rng.random((block, 5)))
         if protocol == "paper":
-            return positions, speeds, 0
-        aggressive, normal = IDM.aggressive(), IDM.normal()
-        h1 = _braking_needed(v_h1, v_r1, -p_h1 - ELL, aggressive)
-        r1 = _braking_needed(v_r1, v_b1, p_b1 - ELL, normal)  # R1 as the control drives it
-        if h1 <= 1.5 * aggressive.b_max and r1 <= 1.5 * normal.b_max:
-            return positions, speeds, redrawn
+            first = 0
+        else:
+            braking = _braking_needed(np.column_stack([v_h1, v_r1]), np.column_stack([v_r1, v_b1]),
+                                      np.column_stack([-p_h1 - ELL, p_b1 - ELL]), (aggressive, normal))
+            safe = np.all(braking <= limits, axis=1)
+            if not safe.any():
+                redrawn += block
+                continue
+            first = int(np.argmax(safe))
+            rng.bit_generator.state = state
+            rng.random(5 * (first + 1))  # consume exactly the candidates up to the accepted one
+        positions = {"B1": float(p_b1[first]), "R1": 0.0, "H1": float(p_h1[first])}
+        speeds = {"B1": float(v_b1[first]), "R1": float(v_r1[first]), "H1": float(v_h1[first])}
+        return positions, speeds, redrawn + first
     raise RuntimeError("no safe initial state in 1000 draws")
 
 
@@ -313,6 +345,20 @@ def trials_csv(trials: list[TrialResult]) -> str:
     return "\n".join(rows) + "\n"
 
 
+def _band(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 10 and 90 % percentiles of each column, ignoring NaN (a trial that ended early).
+
+    ``np.nanpercentile`` along an axis loops in Python over the columns (seconds for the
+    thousands of time steps here); columns without NaN go through the vectorised
+    ``np.percentile`` instead, which gives the same numbers there."""
+    band = np.empty((2, data.shape[1]))
+    gaps = np.isnan(data).any(axis=0)
+    band[:, ~gaps] = np.percentile(data[:, ~gaps], [10, 90], axis=0)
+    if gaps.any():
+        band[:, gaps] = np.nanpercentile(data[:, gaps], [10, 90], axis=0)
+    return band[0], band[1]
+
+
 def figure(trials: list[TrialResult], dt: float) -> bytes:
     """H1's following distance, velocity and acceleration vs time, both conditions: the mean
     over trials with the 10–90 % band (the paper's three figures, in one)."""
@@ -330,7 +376,7 @@ def figure(trials: list[TrialResult], dt: float) -> bytes:
             data = np.array([t.series[condition][key] for t in trials])
             time_s = np.arange(data.shape[1]) * dt
             ax.plot(time_s, np.nanmean(data, axis=0), color=color, lw=1.3, label=condition)
-            lo, hi = np.nanpercentile(data, [10, 90], axis=0)
+            lo, hi = _band(data)
             ax.fill_between(time_s, lo, hi, color=color, alpha=0.15, lw=0)
         ax.set_xlabel("t (s)")
         ax.set_ylabel(labels[key])
