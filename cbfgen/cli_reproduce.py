@@ -312,7 +312,7 @@ def _reproduce_traffic(args: argparse.Namespace, out: Path) -> None:
     objective = Path(args.objectives) / "harmonize.py"
     if not objective.is_file():
         raise ObjectiveError(f"{objective}: no such file (the study runs harmonize.py of --objectives)")
-    bar = progress_bar(args.seeds * len(SHARES) * len(DENSITIES) * len(FORMS), "traffic")
+    bar = progress_bar(args.seeds * (2 * len(SHARES) - 1) * len(DENSITIES) * len(FORMS), "traffic")
     rows, summary = run_traffic_grid(str(objective), args.seeds, args.seed, cars=args.cars,
                                      horizon_s=args.horizon if args.horizon is not None else 60.0,
                                      jobs=args.jobs or os.cpu_count() or 1, progress=bar.update, **_executor(args))
@@ -320,11 +320,11 @@ def _reproduce_traffic(args: argparse.Namespace, out: Path) -> None:
     write_folder(folder, {"traffic.json": json.dumps(summary, indent=2) + "\n", "traffic_trials.csv": trials_csv(rows)})
     for condition in summary["conditions"]:
         label = f"{condition['density_per_km_per_lane']:g}/km/lane, IDM {condition['idm']}"
-        for share, block in condition["against_share_0"].items():
+        for share, block in condition["against_idm_robots"].items():
             v, j = block["human_speed_std"], block["human_jerk_intended"]
-            print(f"traffic {label}, share {share}: humans' speed sd {v['mean_diff']:+.4f} m/s [{v['ci95'][0]:+.4f}, "
-                  f"{v['ci95'][1]:+.4f}] vs share 0; intended jerk {j['mean_diff']:+.4f} [{j['ci95'][0]:+.4f}, "
-                  f"{j['ci95'][1]:+.4f}]; collisions {condition['collisions'][share]}")
+            print(f"traffic {label}, share {share}, vs the same robots on IDM: humans' speed sd {v['mean_diff']:+.4f} "
+                  f"m/s [{v['ci95'][0]:+.4f}, {v['ci95'][1]:+.4f}]; intended jerk {j['mean_diff']:+.4f} "
+                  f"[{j['ci95'][0]:+.4f}, {j['ci95'][1]:+.4f}]; collisions {condition['collisions'][share]}")
     print(f"-> {folder}/traffic.json")
 
 

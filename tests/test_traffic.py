@@ -181,11 +181,18 @@ def test_the_study_pairs_by_seed_and_does_not_depend_on_the_executor(tmp_path):
     (rows, summary), (rows2, _) = study(1), study(2)
     drop = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
     assert drop(rows) == drop(rows2)  # two processes: the same numbers
-    assert [(r["share"], r["seed"]) for r in rows] == [(0.0, 5), (0.0, 6), (0.5, 5), (0.5, 6)]
+    assert [(r["robots_run"], r["share"], r["seed"]) for r in rows] == [
+        ("objective", 0.0, 5), ("objective", 0.0, 6), ("objective", 0.5, 5), ("objective", 0.5, 6),
+        ("idm", 0.5, 5), ("idm", 0.5, 6)]
     test = summary["against_share_0"]["0.5"]["human_mean_speed"]
-    by = {(r["share"], r["seed"]): r["human_mean_speed"] for r in rows}
-    diffs = [by[(0.5, s)] - by[(0.0, s)] for s in (5, 6)]
+    by = {(r["robots_run"], r["share"], r["seed"]): r["human_mean_speed"] for r in rows}
+    diffs = [by[("objective", 0.5, s)] - by[("objective", 0.0, s)] for s in (5, 6)]
     assert test["mean_diff"] == pytest.approx(np.mean(diffs), abs=1e-12) and test["n"] == 2
+    test = summary["against_idm_robots"]["0.5"]["human_mean_speed"]
+    diffs = [by[("objective", 0.5, s)] - by[("idm", 0.5, s)] for s in (5, 6)]
+    assert test["mean_diff"] == pytest.approx(np.mean(diffs), abs=1e-12)
+    idm = [r for r in rows if r["robots_run"] == "idm"]
+    assert all(r["instances_mean"] == 0 and r["robots"] == 6 for r in idm)  # robots there, no instance
 
 
 def test_reproduce_traffic_writes_its_table_and_the_report(tmp_path, capsys):
@@ -197,7 +204,7 @@ def test_reproduce_traffic_writes_its_table_and_the_report(tmp_path, capsys):
     assert [(c["density_per_km_per_lane"], c["idm"]) for c in conditions] == [
         (25, "standard"), (25, "paper"), (55, "standard"), (55, "paper")]
     assert all(c["seeds"] == 2 and set(c["against_share_0"]) == {"0.1", "0.3", "0.5"} for c in conditions)
-    assert (tmp_path / "out" / "traffic" / "traffic_trials.csv").read_text().count("\n") == 33  # 1 + 4 x 8 runs
+    assert (tmp_path / "out" / "traffic" / "traffic_trials.csv").read_text().count("\n") == 57  # 1 + 4 x 7 x 2 runs
     assert "harmonization at traffic scale" in (tmp_path / "out" / "report.md").read_text()
 
 

@@ -2,12 +2,18 @@
 running a role objective change the humans' speeds, their jerk, the collisions and the
 throughput?
 
-Every (seed, share) pair is one ``cbfgen traffic`` run (:func:`cbfgen.traffic.run_traffic`) with
-DESIGN §7's noise; runs of one seed are on the same draws whatever the share (the draws do not
-depend on it, :mod:`cbfgen.traffic.draws`), so each share > 0 is compared with share 0 paired by
-seed (:func:`.stats.paired_test`: mean difference, 95 % CI, t, p, d_z). A run is a pure function
-of its task, so the results do not depend on the executor (:mod:`.executor`) or the order runs
-finish in.
+Every run is one ``cbfgen traffic`` run (:func:`cbfgen.traffic.run_traffic`) with DESIGN §7's
+noise, at each of a fixed grid of densities and IDM forms (:data:`DENSITIES`, :data:`FORMS`).
+Runs of one seed are on the same draws whatever the share (the draws do not depend on it,
+:mod:`cbfgen.traffic.draws`). Each share > 0 with the objective is compared, paired by seed
+(:func:`.stats.paired_test`: mean difference, 95 % CI, t, p, d_z), with two baselines:
+
+- the same robots driving IDM: the objective's own effect;
+- share 0: the objective together with having noise-free robots instead of noisy humans (robots
+  have no acceleration noise, so some smoothing comes from them being on the road at all).
+
+A run is a pure function of its task, so the results do not depend on the executor
+(:mod:`.executor`) or the order runs finish in.
 """
 from __future__ import annotations
 
@@ -44,18 +50,21 @@ METRICS = {
 }
 
 
-def _run(task: tuple[str, dict]) -> dict:
-    """One run: (objective file, TrafficSpec fields) -> its row (picklable both ways)."""
+def _run(task: tuple[str, dict, bool]) -> dict:
+    """One run: (objective file, TrafficSpec fields, whether the robots run it) -> its row
+    (picklable both ways). Without the objective the robots drive IDM: the counterfactual that
+    isolates the objective from merely having noise-free robots on the road."""
     from ..loader import load_objective_file
     from ..roles import RoleScenario
     from ..traffic.run import run_traffic
 
-    path, fields = task
-    objectives = [sc for sc in load_objective_file(path).scenarios if isinstance(sc, RoleScenario)]
+    path, fields, influence = task
+    objectives = [sc for sc in load_objective_file(path).scenarios if isinstance(sc, RoleScenario)] if influence else []
     spec = TrafficSpec(**fields)
     s = run_traffic(spec, objectives, progress=False).summary
     return {"density": spec.cars / (spec.lanes * spec.ring_m / 1000.0), "idm": spec.idm_form,
-            "seed": spec.seed, "share": spec.robot_share, "robots": s["robots"],
+            "seed": spec.seed, "share": spec.robot_share, "robots_run": "objective" if influence else "idm",
+            "robots": s["robots"],
             "instances_mean": s["instances"]["mean"], "relaxed_robot_steps": s["relaxed_robot_steps"],
             "lane_changes": s["lane_changes"], "wall_s": s["wall_s"],
             **{name: float(read(s)) for name, read in METRICS.items()}}
@@ -70,26 +79,32 @@ def _base(cars: int, lanes: int, horizon_s: float, density: float, idm_form: str
     return base
 
 
+def _paired(rows: dict, a, b, order) -> dict:
+    return {name: paired_test([rows[a + (s,)][name] for s in order], [rows[b + (s,)][name] for s in order]).as_dict()
+            for name in METRICS}
+
+
 def _summarize(objective: str, base: TrafficSpec, density: float, rows: list, seeds: int, seed: int,
                shares) -> dict:
-    """The paired comparison of every share with share 0, for the rows of one condition."""
-    by = {(r["share"], r["seed"]): r for r in rows}
+    """For the rows of one condition: every share with the objective against share 0, and
+    against the same share of robots driving IDM (paired by seed)."""
+    by = {(r["robots_run"], r["share"], r["seed"]): r for r in rows}
     order = [seed + k for k in range(seeds)]
-    compare = {}
-    for share in shares[1:]:
-        compare[f"{share:g}"] = {
-            name: paired_test([by[(share, s)][name] for s in order], [by[(shares[0], s)][name] for s in order]).as_dict()
-            for name in METRICS}
-    means = {f"{share:g}": {name: float(np.mean([by[(share, s)][name] for s in order])) for name in METRICS}
-             for share in shares}
+    zero = ("objective", shares[0])  # share 0: no robot, nothing runs the objective
+    keys = [("objective", share) for share in shares] + [("idm", share) for share in shares[1:]]
+    label = lambda key: f"{key[1]:g}" if key[0] == "objective" else f"{key[1]:g} idm"  # noqa: E731
+    total = lambda key, name: int(sum(by[key + (s,)][name] for s in order))  # noqa: E731
     return {"objective": str(objective), "seeds": seeds, "first_seed": seed, "cars": base.cars, "lanes": base.lanes,
             "density_per_km_per_lane": float(density), "ring_m": base.ring_m, "horizon_s": base.horizon_s,
-            "dt": base.dt, "idm": base.idm_form, "noise": True, "shares": list(shares), "means": means,
-            "against_share_0": compare,
-            "collisions": {f"{share:g}": int(sum(by[(share, s)]["collisions"] for s in order)) for share in shares},
-            "lane_changes": {f"{share:g}": int(sum(by[(share, s)]["lane_changes"] for s in order)) for share in shares},
-            "relaxed_robot_steps": {f"{share:g}": int(sum(by[(share, s)]["relaxed_robot_steps"] for s in order))
-                                    for share in shares}}
+            "dt": base.dt, "idm": base.idm_form, "noise": True, "shares": list(shares),
+            "means": {label(key): {name: float(np.mean([by[key + (s,)][name] for s in order])) for name in METRICS}
+                      for key in keys},
+            "against_share_0": {f"{share:g}": _paired(by, ("objective", share), zero, order) for share in shares[1:]},
+            "against_idm_robots": {f"{share:g}": _paired(by, ("objective", share), ("idm", share), order)
+                                   for share in shares[1:]},
+            "collisions": {label(key): total(key, "collisions") for key in keys},
+            "lane_changes": {label(key): total(key, "lane_changes") for key in keys},
+            "relaxed_robot_steps": {label(key): total(key, "relaxed_robot_steps") for key in keys}}
 
 
 def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, lanes: int = 3,
@@ -100,15 +115,16 @@ def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, 
     Returns
     -------
     rows : list of dict
-        One per run, in the order (density, form, share, seed).
+        One per run, in the order (density, form, robots run the objective or IDM, share, seed).
     summary : dict
         ``{"conditions": [...]}``, one :func:`run_traffic_study` summary per (density, form).
     """
     conditions = [(float(d), form, _base(cars, lanes, horizon_s, float(d), form)) for d in densities for form in forms]
-    tasks = [(str(objective), {**asdict(base), "seed": seed + k, "robot_share": float(share)})
-             for _, _, base in conditions for share in shares for k in range(seeds)]
+    runs = [(True, share) for share in shares] + [(False, share) for share in shares[1:]]  # + IDM robots
+    tasks = [(str(objective), {**asdict(base), "seed": seed + k, "robot_share": float(share)}, influence)
+             for _, _, base in conditions for influence, share in runs for k in range(seeds)]
     rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
-    per = seeds * len(shares)
+    per = seeds * len(runs)
     summaries = [_summarize(objective, base, d, rows[c * per:(c + 1) * per], seeds, seed, shares)
                  for c, (d, _, base) in enumerate(conditions)]
     return rows, {"conditions": summaries}
