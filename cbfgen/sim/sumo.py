@@ -20,24 +20,18 @@ built-in engine's rule). Lanes: cbfgen's lane 1 is the leftmost, SUMO's lane 0 t
 """
 from __future__ import annotations
 
-import contextlib
-import io
-import shutil
-import subprocess
-import tempfile
-from pathlib import Path
-
 import numpy as np
 
 from .engine import stop_not_reverse
 from .lanes import apply_lane_changes
 from .sumo_inputs import (HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, SUMO_PIN, SumoError, build_network,
-                          first_error, sumo_api, sumo_binary, sumo_inputs, sumo_lane, sumo_version)
+                          first_error, sumo_inputs, sumo_lane, sumo_version)
+from .sumo_session import SumoSession
 from .world import HUMAN, LaneChangeEvent, World
 
 __all__ = ["SumoEngine", "SumoError", "sumo_version", "SUMO_PIN", "SPEED_LIMIT_M_S", "HUMAN_EMERGENCY_DECEL_M_S2"]
 
-class SumoEngine:
+class SumoEngine(SumoSession):
     """SUMO stepping the world; see the module docstring.
 
     Parameters
@@ -72,10 +66,10 @@ class SumoEngine:
         self.lane_change = lane_change
         self.rule_lane_changes = lane_change == "rule"
         self.robot_accel, self.robot_decel = float(robot_accel), float(robot_decel)
-        self.traci, self.api = sumo_api(api)
+        SumoSession.__init__(self, scenario, api)
+        tc = self.traci.constants
+        self._vars = (tc.VAR_LANEPOSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_INDEX)
         self._files: dict[str, str] = {}
-        self._open = False
-        self._process = None  # the SUMO process, with TraCI
         self.targets = dict(targets or {})
         self.lane_change_blocked: dict[str, dict] = {}
         self._colliding: set = set()
@@ -88,7 +82,7 @@ class SumoEngine:
     def start(self, world: World) -> None:
         """Build the road, insert the cars at the world's state and check that SUMO has them
         exactly there (a :class:`SumoError` naming the car otherwise)."""
-        self._folder = Path(tempfile.mkdtemp(prefix="cbfgen-sumo-"))
+        self.make_folder()
         try:
             made = sumo_inputs(world, self.scenario, self.dt, self.horizon_s, self.seed, self.rule_lane_changes,
                                self.robot_accel, self.robot_decel)
@@ -114,46 +108,6 @@ class SumoEngine:
         except BaseException:
             self.close()
             raise
-
-    def _launch(self) -> None:
-        tc = self.traci.constants
-        self._vars = (tc.VAR_LANEPOSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_INDEX)
-        command = [sumo_binary("sumo"), "-c", str(self._folder / "run.sumocfg"),
-                   "--error-log", str(self._folder / "sumo.log")]
-        try:
-            if self.api == "libsumo":
-                self.traci.start(command)
-            else:  # our own SUMO process, so that its console stays quiet (messages go to the log)
-                from sumolib.miscutils import getFreeSocketPort
-
-                port = getFreeSocketPort()
-                process = subprocess.Popen(command + ["--remote-port", str(port)],
-                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                self._process = process
-                with contextlib.redirect_stdout(io.StringIO()):  # TraCI's "Retrying in 1 seconds"
-                    self.traci.init(port, proc=process)
-        except Exception:
-            raise SumoError(f"SUMO could not start scenario {self.scenario}: {first_error(self._log())}") from None
-        self._open = True
-
-    def _advance(self, doing: str) -> None:
-        try:
-            self.traci.simulationStep()
-        except Exception as exc:  # libsumo's message is SUMO's; TraCI's is in the error log
-            message = str(exc).strip()
-            if self._process is not None:  # let the SUMO process finish writing its error log
-                try:
-                    self._process.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    self._process.kill()
-            if not message or "connection" in message.lower() or message == "Process Error":
-                message = first_error(self._log())
-            self._open = False
-            raise SumoError(f"SUMO could not {doing} scenario {self.scenario}: {message.rstrip('.')}") from None
-
-    def _log(self) -> str:
-        path = self._folder / "sumo.log"
-        return path.read_text() if path.exists() else ""
 
     def _prepare_vehicles(self, world: World) -> None:
         v = self.traci.vehicle
@@ -277,15 +231,3 @@ class SumoEngine:
 
     def files(self) -> dict[str, str]:
         return {f"sumo/{name}": text for name, text in self._files.items()}
-
-    def close(self) -> None:
-        if self._open:
-            self._open = False
-            try:
-                self.traci.close()
-            except Exception:  # a SUMO that already ended; nothing left to release
-                pass
-        folder = getattr(self, "_folder", None)
-        if folder is not None:
-            shutil.rmtree(folder, ignore_errors=True)
-            self._folder = None

@@ -61,6 +61,7 @@ class _VehicleType:
     delta: float = 4.0
     overtake_right: bool = False
     speed_factor: float = 1.0
+    lane_change_model: str | None = None  # None: SUMO's default (LC2013)
 
 
 @dataclass(frozen=True)
@@ -177,17 +178,18 @@ def sumo_inputs(world: World, scenario: str, dt: float, horizon_s: float, seed: 
                              float(world.p[i]) + offset, speed, enter))
     context = dict(scenario=scenario, lanes=world.lanes, length_m=length, speed_limit=SPEED_LIMIT_M_S,
                    types=types, cars=cars, offset=offset, dt=dt, end_s=horizon_s + 10 * dt,
-                   processing=SUMO_OPTIONS, seed=seed, rule=rule)
+                   processing=SUMO_OPTIONS, seed=seed, rule=rule,
+                   command="cbfgen simulate FILE, engine sumo")
     files = {name: render_template(f"sumo/{name}.j2", **context)
              for name in ("road.nod.xml", "road.edg.xml", "cars.rou.xml", "run.sumocfg")}
     return SumoInputs(files, offset, tuple(cars))
 
 
-def build_network(folder: Path, scenario: str) -> None:
+def build_network(folder: Path, scenario: str, options: tuple[str, ...] = ()) -> None:
     """``netconvert`` the road files in ``folder`` into ``road.net.xml`` (a :class:`SumoError`,
-    one line, if it cannot)."""
+    one line, if it cannot); ``options``: more netconvert options."""
     command = [sumo_binary("netconvert"), "--node-files", "road.nod.xml", "--edge-files", "road.edg.xml",
-               "--output-file", "road.net.xml", "--no-turnarounds", "true", "--no-warnings", "true"]
+               "--output-file", "road.net.xml", "--no-turnarounds", "true", "--no-warnings", "true", *options]
     done = subprocess.run(command, cwd=folder, capture_output=True, text=True, check=False)
     if done.returncode != 0 or not (Path(folder) / "road.net.xml").exists():
         raise SumoError(f"netconvert could not build the road of scenario {scenario}: "
