@@ -15,7 +15,8 @@ from .errors import ObjectiveError
 __all__ = ["add_traffic_parser", "traffic_command"]
 
 DESCRIPTION = """\
-Run N cars on a ring road of K lanes and M metres on the built-in simulator: a share F of them
+Run N cars on a ring road of K lanes and M metres on the built-in simulator (or, with --engine
+sumo, on a SUMO ring network through libsumo): a share F of them
 robots that run the role objective(s) of OBJECTIVE (a file with cbfgen.RoleScenario, e.g.
 objectives/harmonize.py) wherever they match and IDM elsewhere; the humans drive IDM with
 DESIGN §7's draws (desired speeds U(25, 40) m/s, with --noise the noise on their parameters and
@@ -53,7 +54,8 @@ def add_traffic_parser(sub) -> None:
                    help="IDM's form for every car: standard (default; s* = s0 + max(0, ...), as SUMO) or "
                         "paper (DESIGN §2's, s* not clipped)")
     p.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
-                   help="who steps the world (only builtin is implemented for traffic)")
+                   help="who steps the world: builtin (default) or sumo (the same draws on a SUMO ring "
+                        "through libsumo: SUMO's IDM and LC2013 humans; docs/traffic.md)")
     p.add_argument("--record-every", type=float, default=0.1, metavar="S",
                    help="interval of the recorded trajectory (default 0.1 s)")
     p.add_argument("--compare", action="store_true",
@@ -78,8 +80,10 @@ def _role_objectives(path: str) -> list:
 def _line(label: str, s: dict) -> str:
     inst = s["instances"]
     lanes = f"{s['lanes']} lane{'' if s['lanes'] == 1 else 's'}"
-    return (f"{label}: {s['cars']} cars ({s['robots']} robots) on {lanes} of a {s['ring_m']:g} m ring, "
-            f"{s['horizon_s']:g} s; instances {inst['mean']:.1f} on average; {s['collisions']} collisions; "
+    engine = " in SUMO" if s.get("engine") == "sumo" else ""
+    counted = f" (SUMO counted {s['sumo_collisions']})" if "sumo_collisions" in s else ""
+    return (f"{label}{engine}: {s['cars']} cars ({s['robots']} robots) on {lanes} of a {s['ring_m']:g} m ring, "
+            f"{s['horizon_s']:g} s; instances {inst['mean']:.1f} on average; {s['collisions']} collisions{counted}; "
             f"relaxed QP {s['relaxed_robot_steps']}/{s['robot_qp_steps']} robot-steps, fallback "
             f"{s['fallback_robot_steps']}; mean speed {s['speed']['all']['mean']:.2f} m/s (sd "
             f"{s['speed']['all']['std']:.2f}); {s['wall_s']:.2f} s wall, {s['real_time_factor']:.1f}x real time")
@@ -89,20 +93,23 @@ def traffic_command(args: argparse.Namespace) -> int:
     from .traffic import TrafficSpec, run_traffic
     from .traffic.output import compare_summaries, write_traffic
 
-    if args.engine != "builtin":
-        raise ObjectiveError("cbfgen traffic runs on the built-in engine only for now (--engine sumo is not "
-                             "implemented)")
     spec = TrafficSpec(cars=args.cars, lanes=args.lanes, robot_share=args.robot_share, length_m=args.length,
                        horizon_s=args.horizon, dt=args.dt, seed=args.seed, noise=args.noise, idm_form=args.idm,
                        record_every_s=args.record_every)
     spec.validate()
     if not (args.record_every > 0):
         raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
+    run = run_traffic
+    if args.engine == "sumo":
+        from .traffic.sumo_run import check_sumo_spec, run_traffic_sumo
+
+        check_sumo_spec(spec)  # and that SUMO is there, before anything is compiled or written
+        run = run_traffic_sumo
     objectives = _role_objectives(args.objective)
     folder = Path(args.out or "out/traffic")
     writable_folder(folder)
-    result = run_traffic(spec, objectives)
-    without = run_traffic(TrafficSpec(**{**spec.__dict__, "robot_share": 0.0})) if args.compare else None
+    result = run(spec, objectives)
+    without = run(TrafficSpec(**{**spec.__dict__, "robot_share": 0.0})) if args.compare else None
     write_traffic(folder, result, plots=not args.no_plots, without=without)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)

@@ -8,7 +8,9 @@ written, and nothing at all when the run fails.
 - ``space_time_lane<l>.png``: position on the ring against time for every car in lane l,
   coloured by speed, the robots' points marked black — the way traffic engineers look at waves;
 - ``speeds.png``: the humans' speed distribution over the run, with robots and, with
-  ``--compare``, without them (the counterfactual's humans on the same draws).
+  ``--compare``, without them (the counterfactual's humans on the same draws);
+- with ``--engine sumo``, ``sumo/``: SUMO's inputs (nodes, edges, the built network, the routes
+  and vehicle types, the configuration), so that the ring can be looked at in sumo-gui.
 """
 from __future__ import annotations
 
@@ -83,7 +85,7 @@ def speed_figure(result: TrafficResult, without: TrafficResult | None = None) ->
 def traffic_files(result: TrafficResult, plots: bool = True, without: TrafficResult | None = None) -> dict:
     """The files of one run (name -> content)."""
     files: dict[str, str | bytes] = {"summary.json": json.dumps(result.summary, indent=2) + "\n",
-                                     "trajectory.npz": trajectory_npz(result)}
+                                     "trajectory.npz": trajectory_npz(result), **result.files}
     if plots:
         for lane in range(1, result.spec.lanes + 1):
             files[f"space_time_lane{lane}.png"] = space_time(result, lane)

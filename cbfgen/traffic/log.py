@@ -1,0 +1,213 @@
+"""What a ``cbfgen traffic`` run records, whichever engine steps it: the trajectory every
+``record_every_s``, the counts and sums of the summary (numpy reductions per step, no car loop),
+ψ of every instance every :data:`PSI_EVERY_S`, and the :class:`TrafficResult` they make.
+
+An engine's loop calls :meth:`RunLog.before` once it has the step's controls (the state at t)
+and :meth:`RunLog.after` once the world has moved to t + Δt; :meth:`RunLog.finish` makes the
+result. :mod:`.run` (the built-in core) and :mod:`.sumo_run` (SUMO) are the two loops.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .control import RoleRobots
+from .draws import TrafficSpec
+
+__all__ = ["TrafficResult", "RunLog", "PSI_EVERY_S"]
+
+#: ψ of every instance (the violation statistics) is evaluated at this interval: the batched ψ
+#: runs in the generated Python module, which would cost more than the rest of a step if it ran
+#: every step.
+PSI_EVERY_S = 0.5
+
+
+@dataclass
+class TrafficResult:
+    """A run's recorded trajectory (every ``record_every_s``) and its summary.
+
+    Attributes
+    ----------
+    t : (S,) array
+    p, v : (S, N) float32 arrays
+    lane : (S, N) int8 array
+    controlled : (S, N) bool array
+        The robots a role objective controlled in the step starting at that sample.
+    kind : (N,) int array (the core's ROBOT / HUMAN codes)
+    summary : dict
+        What ``summary.json`` holds.
+    warnings : list of str
+    files : dict
+        Further files of the run (name -> text), e.g. SUMO's inputs under ``sumo/``.
+    """
+
+    spec: TrafficSpec
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    lane: np.ndarray
+    controlled: np.ndarray
+    kind: np.ndarray
+    summary: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    files: dict = field(default_factory=dict)
+
+
+class RunLog:
+    """The recording and statistics of one run of ``spec`` (``traffic``: the core's arrays the
+    engine keeps current; ``robots``, ``humans``: car indices)."""
+
+    def __init__(self, spec: TrafficSpec, objectives, traffic, robots: np.ndarray, humans: np.ndarray):
+        self.spec, self.robots, self.humans = spec, robots, humans
+        dt, n = spec.dt, spec.cars
+        self.every = max(1, int(round(spec.record_every_s / dt)))
+        self.psi_every = max(1, int(round(PSI_EVERY_S / dt)))
+        self.samples = spec.steps // self.every + 1
+        S = self.samples
+        self.rec = {"p": np.empty((S, n), np.float32), "v": np.empty((S, n), np.float32),
+                    "lane": np.empty((S, n), np.int8), "controlled": np.zeros((S, n), bool)}
+        self.stats = _Stats(objectives, humans, spec.steps)
+        # the humans' applied and intended accelerations of the last step, for their jerk
+        self._a_prev, self._a_now = traffic.a[0, humans], np.empty(humans.size)
+        self._f_prev, self._f_now = None, np.empty(humans.size)
+
+    def before(self, k: int, traffic, controller, info) -> None:
+        """Step k's controls are known (``info``), the state is at t = k Δt."""
+        if k % self.every == 0:
+            self._record(k // self.every, traffic, info)
+        if k % self.psi_every == 0 and isinstance(controller, RoleRobots):
+            self.stats.psi(controller.values(traffic))
+        np.take(traffic.f[0], self.humans, out=self._f_now)
+        self.stats.step(k, info, self._f_now, self._f_prev)
+        self._f_prev, self._f_now = self._f_now, (np.empty(self.humans.size) if self._f_prev is None
+                                                  else self._f_prev)
+
+    def after(self, t_next: float, traffic, lane_changes: int, touching: int) -> None:
+        """The world moved to ``t_next``: ``lane_changes`` cars changed lanes, ``touching`` new
+        pairs touch (:meth:`Traffic.new_collisions` names them)."""
+        self.stats.lane_changes += lane_changes
+        if touching:
+            self.stats.collided(t_next, traffic.new_collisions(0))
+        np.take(traffic.a[0], self.humans, out=self._a_now)
+        self.stats.applied_jerk += float(np.abs(self._a_now - self._a_prev).sum())
+        self._a_prev, self._a_now = self._a_now, self._a_prev
+
+    def finish(self, traffic, kind: np.ndarray, wall: float, controller, objectives, engine: dict) -> TrafficResult:
+        """The result: the last sample recorded, the summary (with ``engine``'s entries)."""
+        spec, samples = self.spec, self.samples
+        if spec.steps % self.every == 0:
+            self._record(samples - 1, traffic, None)
+        else:
+            samples -= 1
+        rec = {k: v[:samples] for k, v in self.rec.items()}
+        result = TrafficResult(spec, np.arange(samples) * self.every * spec.dt, rec["p"], rec["v"], rec["lane"],
+                               rec["controlled"], kind)
+        result.summary = {**self.stats.summary(spec, result, wall, self.robots, self.humans, controller), **engine}
+        result.warnings = self.stats.warnings(objectives, self.robots)
+        return result
+
+    def _record(self, r: int, traffic, info) -> None:
+        rec = self.rec
+        rec["p"][r], rec["v"][r], rec["lane"][r] = traffic.p[0], traffic.v[0], traffic.lane[0]
+        if info is not None and info.mask is not None:
+            rec["controlled"][r, self.robots] = info.mask[0]
+
+
+class _Stats:
+    """The counts and sums a run's summary reports, accumulated per step (numpy, no car loop)."""
+
+    def __init__(self, objectives, humans: np.ndarray, steps: int):
+        self.names = [sc.name for sc in objectives]
+        self.instances = np.zeros(steps, dtype=np.int64)  # matched, all objectives
+        self.controlled = 0  # robot-steps whose u was a QP's
+        self.per_objective = np.zeros((steps, len(objectives)), dtype=np.int64)
+        self.relaxed = self.fallback = self.unevaluable = self.steps_relaxed = 0
+        self.lane_changes, self.events = 0, []
+        self.applied_jerk = self.intended_jerk = 0.0
+        self.humans = humans
+        self.violations: dict[str, dict] = {}
+
+    def step(self, k: int, info, f_now: np.ndarray, f_prev) -> None:
+        self.controlled += info.controlled
+        if info.per_objective:
+            self.per_objective[k] = info.per_objective
+            self.instances[k] = sum(info.per_objective)
+        self.relaxed += info.relaxed
+        self.fallback += info.fallback
+        self.unevaluable += info.unevaluable
+        self.steps_relaxed += info.relaxed > 0
+        if f_prev is not None:
+            self.intended_jerk += float(np.abs(f_now - f_prev).sum())
+
+    def collided(self, t: float, pairs) -> None:
+        self.events.extend((round(t, 6), int(i), int(j)) for i, j in pairs)
+
+    def psi(self, groups) -> None:
+        for names, psi in groups:
+            for c, name in enumerate(names):
+                col = psi[:, c]
+                entry = self.violations.setdefault(name, {"samples": 0, "violated": 0, "unevaluable": 0,
+                                                          "min_psi": None})
+                finite = col[np.isfinite(col)]
+                entry["samples"] += int(col.size)
+                entry["violated"] += int(np.sum(finite < 0.0))
+                entry["unevaluable"] += int(col.size - finite.size)
+                if finite.size:
+                    low = float(finite.min())
+                    entry["min_psi"] = low if entry["min_psi"] is None else min(entry["min_psi"], low)
+
+    def summary(self, spec: TrafficSpec, result: TrafficResult, wall: float, robots, humans, controller) -> dict:
+        v = result.v[1:].astype(float) if len(result.v) > 1 else result.v.astype(float)
+
+        def speeds(cols):
+            x = v[:, cols]
+            return {"mean": _r(x.mean()), "std": _r(x.std())} if x.size else None
+
+        steps, dt, ring = spec.steps, spec.dt, spec.ring_m
+        jerk_terms = max(1, (steps - 1) * humans.size)
+        violations = {name: {**e, "share": _r(e["violated"] / e["samples"]) if e["samples"] else None,
+                             "min_psi": None if e["min_psi"] is None else _r(e["min_psi"])}
+                      for name, e in self.violations.items()}
+        rematches = controller.control.matcher.rematches if isinstance(controller, RoleRobots) else 0
+        return {
+            "cars": spec.cars, "robots": int(robots.size), "humans": int(humans.size), "lanes": spec.lanes,
+            "ring_m": _r(ring), "robot_share": spec.robot_share, "objectives": self.names,
+            "idm": spec.idm_form, "noise": spec.noise, "seed": spec.seed, "dt": dt, "steps": steps,
+            "horizon_s": spec.horizon_s, "wall_s": round(wall, 3),
+            "real_time_factor": _r(spec.horizon_s / wall) if wall > 0 else None,
+            "instances": {"mean": _r(self.instances.mean()), "min": int(self.instances.min()),
+                          "max": int(self.instances.max()),
+                          "per_objective_mean": {name: _r(self.per_objective[:, j].mean())
+                                                 for j, name in enumerate(self.names)},
+                          "rematches": int(rematches)},
+            "robot_qp_steps": int(self.controlled),
+            "relaxed_robot_steps": int(self.relaxed), "steps_with_relaxed": int(self.steps_relaxed),
+            "fallback_robot_steps": int(self.fallback), "unevaluable_robot_steps": int(self.unevaluable),
+            "violations": violations, "violations_every_s": max(dt, PSI_EVERY_S),
+            "collisions": len(self.events),
+            "collision_events": [{"t": t, "cars": [i, j]} for t, i, j in self.events[:100]],
+            "lane_changes": int(self.lane_changes),
+            "speed": {"all": speeds(slice(None)), "humans": speeds(humans), "robots": speeds(robots)},
+            "final_speed": {"mean": _r(result.v[-1].mean()), "std": _r(result.v[-1].std())},
+            # flow on a ring: density times speed, all lanes, averaged over the recorded samples
+            "throughput_veh_per_h": _r(float(v.sum(axis=1).mean()) / ring * 3600.0),
+            "human_mean_abs_jerk": {"applied": _r(self.applied_jerk / dt / jerk_terms),
+                                    "intended": _r(self.intended_jerk / dt / jerk_terms)},
+        }
+
+    def warnings(self, objectives, robots) -> list[str]:
+        out = []
+        if not objectives or not robots.size:
+            return out
+        for j, name in enumerate(self.names):
+            total = int(self.per_objective[:, j].sum())
+            if total == 0:
+                out.append(f"role objective {name} matched nothing: 0 instances in {self.instances.size} steps "
+                           f"of {robots.size} robots (every robot drove IDM)")
+        return out
+
+
+def _r(x: float) -> float:
+    return round(float(x), 6)
+
