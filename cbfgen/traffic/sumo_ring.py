@@ -26,6 +26,7 @@ lane 0 the rightmost.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -113,6 +114,7 @@ class SumoRing(SumoSession):
         self.files: dict[str, str] = {}
         self.sumo_collisions = 0
         self._colliding: set = set()
+        self.step_wall_s = 0.0  # inside SUMO's simulationStep, of the run's wall time
 
     def start(self, traffic) -> None:
         """Build the ring, insert the cars and read them back into ``traffic`` (the core's
@@ -180,7 +182,9 @@ class SumoRing(SumoSession):
         vehicle, dt = self.traci.vehicle, self.spec.dt
         for name, a in zip(self.robot_names, robot_acc.tolist()):
             vehicle.setAcceleration(name, a, dt)
+        started = time.perf_counter()
         self._advance("step")
+        self.step_wall_s += time.perf_counter() - started
         now = {frozenset((c.collider, c.victim)) for c in self.traci.simulation.getCollisions()}
         self.sumo_collisions += len(now - self._colliding)  # SUMO lists a pair every step it overlaps
         self._colliding = now
@@ -197,4 +201,4 @@ class SumoRing(SumoSession):
         """The summary's SUMO entries."""
         return {"engine": "sumo", "sumo_version": getattr(self, "version", None), "sumo_api": self.api,
                 "lane_change_model": LANE_CHANGE_MODEL, "sumo_collisions": self.sumo_collisions,
-                "ring_edges": RING_EDGES}
+                "ring_edges": RING_EDGES, "sumo_step_wall_s": round(self.step_wall_s, 3)}

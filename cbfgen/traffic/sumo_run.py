@@ -49,8 +49,10 @@ def run_traffic_sumo(spec: TrafficSpec, objectives=(), cache_dir=None, progress=
     ----------
     api : {"auto", "libsumo", "traci"}
     probe : callable, optional
-        Called as ``probe(k, traffic, robot_acc, info)`` once step k's robot accelerations are
-        set (``traffic`` at t = k Δt), for tests that look inside a run.
+        Called as ``probe(k, run, robot_acc, info, sumo)`` once step k's robot accelerations
+        are known, before SUMO steps (``run.traffic`` at t = k Δt; ``run``: the
+        :class:`~.run.PreparedRun`; ``sumo``: the libsumo/TraCI module, SUMO open), for tests
+        that look inside a run.
 
     Raises
     ------
@@ -81,7 +83,7 @@ def run_traffic_sumo(spec: TrafficSpec, objectives=(), cache_dir=None, progress=
                 record.before(k, traffic, controller, info)
                 acc = stop_not_reverse(traffic.v[0, robots], U[0], dt)
                 if probe is not None:
-                    probe(k, traffic, acc, info)
+                    probe(k, run, acc, info, ring.traci)
                 ring.step(traffic, acc, None if noise is None else noise.row(k), humans)
                 if not (np.isfinite(traffic.p).all() and np.isfinite(traffic.v).all()):
                     raise SimulationError(f"step {k + 1} (t = {t + dt:.2f} s): a car's state is NaN or infinite")
