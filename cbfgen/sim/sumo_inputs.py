@@ -14,7 +14,7 @@ from ..codegen.render import render_template
 from ..errors import ObjectiveError
 from .world import HUMAN, ROBOT, World
 
-__all__ = ["SumoError", "SumoInputs", "sumo_inputs", "build_network", "sumo_api", "sumo_binary",
+__all__ = ["SumoError", "SumoInputs", "VehicleType", "sumo_inputs", "build_network", "sumo_api", "sumo_binary",
            "sumo_version", "first_error", "sumo_lane", "SUMO_PIN", "INSTALL_HINT", "SPEED_LIMIT_M_S",
            "HUMAN_EMERGENCY_DECEL_M_S2", "SUMO_OPTIONS"]
 
@@ -48,7 +48,7 @@ class SumoError(ObjectiveError):
 
 
 @dataclass(frozen=True)
-class _VehicleType:
+class VehicleType:
     id: str
     length: float
     min_gap: float
@@ -145,12 +145,12 @@ def sumo_inputs(world: World, scenario: str, dt: float, horizon_s: float, seed: 
     top_speed = max(float(world.v.max()), float(np.nanmax(world.humans.v0[world.idm_humans], initial=0.0)), 40.0)
     length = offset + float(world.p.max()) + horizon_s * (top_speed + 10.0) + ROAD_MARGIN_M
     types = [
-        _VehicleType("robot", ell, 0.0, robot_accel, robot_decel,
+        VehicleType("robot", ell, 0.0, robot_accel, robot_decel,
                      max(robot_decel, HUMAN_EMERGENCY_DECEL_M_S2), SPEED_LIMIT_M_S, idm=False),
-        _VehicleType("background", ell, 0.0, 2.0, 4.0, HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, idm=False),
+        VehicleType("background", ell, 0.0, 2.0, 4.0, HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, idm=False),
         # A human whose model is not IDM: cbfgen evaluates its model and sets its acceleration,
         # like a robot's, so SUMO must not cap it.
-        _VehicleType("human_model", ell, 0.0, HUMAN_EMERGENCY_DECEL_M_S2, HUMAN_EMERGENCY_DECEL_M_S2,
+        VehicleType("human_model", ell, 0.0, HUMAN_EMERGENCY_DECEL_M_S2, HUMAN_EMERGENCY_DECEL_M_S2,
                      HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, idm=False),
     ]
     idm_humans = set(world.idm_humans.tolist())
@@ -167,7 +167,7 @@ def sumo_inputs(world: World, scenario: str, dt: float, horizon_s: float, seed: 
             # SUMO's IDM uses as v0 — and, like maxSpeed, as a cap it brakes down to (README).
             kind, v0 = f"human_{name}", float(H.v0[i])
             faster = speed > v0
-            types.append(_VehicleType(kind, ell, float(H.s0[i]), float(H.a_max[i]), float(H.b_max[i]),
+            types.append(VehicleType(kind, ell, float(H.s0[i]), float(H.a_max[i]), float(H.b_max[i]),
                                       HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S if faster else v0,
                                       idm=True, tau=float(H.T[i]), delta=float(H.delta[i]),
                                       overtake_right=rule, speed_factor=v0 / SPEED_LIMIT_M_S if faster else 1.0))

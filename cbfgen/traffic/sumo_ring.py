@@ -33,7 +33,7 @@ import numpy as np
 from ..codegen.render import render_template
 from ..model import Limits
 from ..sim.core import ROBOT
-from ..sim.sumo_inputs import (HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, SUMO_OPTIONS, SumoError, _VehicleType,
+from ..sim.sumo_inputs import (HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, SUMO_OPTIONS, SumoError, VehicleType,
                                build_network, first_error, sumo_lane)
 from ..sim.sumo_session import SumoSession
 from .draws import TrafficDraw, TrafficSpec
@@ -66,7 +66,7 @@ def ring_inputs(spec: TrafficSpec, draw: TrafficDraw, ell: float, limits: Limits
     routes = [{"id": f"from_e{j}", "edges": [f"e{(j + i) % RING_EDGES}" for i in range(RING_EDGES)]}
               for j in range(RING_EDGES)]
     laps = math.ceil(spec.horizon_s * TOP_SPEED_M_S / ring) + 2
-    types = [_VehicleType("robot", ell, 0.0, limits.a_max, -limits.a_min,
+    types = [VehicleType("robot", ell, 0.0, limits.a_max, -limits.a_min,
                           max(-limits.a_min, HUMAN_EMERGENCY_DECEL_M_S2), SPEED_LIMIT_M_S, idm=False)]
     cars = []
     T = draw.true
@@ -75,12 +75,13 @@ def ring_inputs(spec: TrafficSpec, draw: TrafficDraw, ell: float, limits: Limits
             kind = "robot"
         else:
             kind = f"human_{name}"
-            types.append(_VehicleType(kind, ell, float(T["s0"][i]), float(T["a_max"][i]), float(T["b_max"][i]),
+            types.append(VehicleType(kind, ell, float(T["s0"][i]), float(T["a_max"][i]), float(T["b_max"][i]),
                                       HUMAN_EMERGENCY_DECEL_M_S2, float(T["v0"][i]), idm=True, tau=float(T["T"][i]),
                                       delta=float(T["delta"][i]), lane_change_model=LANE_CHANGE_MODEL))
         edge = min(int(draw.p[i] // edge_m), RING_EDGES - 1)
-        cars.append({"id": name, "type": kind, "route": f"from_e{edge}", "lane_index": sumo_lane(lanes, int(draw.lane[i])),
-                     "pos": float(draw.p[i]) - edge * edge_m, "speed": float(draw.v[i])})
+        cars.append({"id": name, "type": kind, "route": f"from_e{edge}",
+                     "lane_index": sumo_lane(lanes, int(draw.lane[i])), "pos": float(draw.p[i]) - edge * edge_m,
+                     "speed": float(draw.v[i])})
     scenario = f"cbfgen traffic, {n} cars on {lanes} lane(s) of a {ring:g} m ring"
     context = dict(scenario=scenario, command=COMMAND, lanes=lanes, edge_m=edge_m, nodes=nodes, edges=edges,
                    routes=routes, laps=laps, types=types, cars=cars, speed_limit=SPEED_LIMIT_M_S, dt=spec.dt,
