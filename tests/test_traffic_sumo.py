@@ -50,9 +50,9 @@ def _ahead(p, lane, ring):
 
 @pytest.fixture(scope="module")
 def probed(harmonize, cache):
-    """12 cars on 2 lanes of a 600 m ring for 3 s with harmonize (acting: the humans have room to
-    close in) and noise, looked at every step."""
-    spec = TrafficSpec(cars=12, lanes=2, robot_share=1 / 3, length_m=600.0, horizon_s=3.0, seed=0, noise=True)
+    """12 cars on 2 lanes of a 1500 m ring for 3 s with harmonize (acting: the humans have room to
+    close in) and noise, looked at every step; SUMO's LC2013 moves some humans."""
+    spec = TrafficSpec(cars=12, lanes=2, robot_share=1 / 3, length_m=1500.0, horizon_s=3.0, seed=1, noise=True)
     seen = []
 
     def probe(k, run, acc, info, sumo):
@@ -60,8 +60,9 @@ def probed(harmonize, cache):
         row = {"p": t.p[0].copy(), "v": t.v[0].copy(), "a": t.a[0].copy(), "lane": t.lane[0].copy(),
                "leader": t.leader[0].copy(), "acc": acc.copy(), "mask": info.mask[0].copy(),
                "u_idm": run.controller.u_idm[0].copy()}
-        if k % 10 == 0:  # SUMO's own view of who leads whom, at what bumper gap
-            row["sumo_leader"] = [sumo.vehicle.getLeader(f"c{i}", 1000.0) for i in range(spec.cars)]
+        if k % 10 == 0:  # SUMO's own view of who leads whom, at what bumper gap, and of its cars
+            row["sumo_leader"] = [sumo.vehicle.getLeader(f"c{i}", 1500.0) for i in range(spec.cars)]
+            row["count"] = sumo.vehicle.getIDCount()
         if k == 0:
             row["robots"], row["ids"] = run.robots.copy(), sumo.vehicle.getIDList()
         seen.append(row)
@@ -84,12 +85,17 @@ def test_every_car_stays_on_the_ring_and_leads_across_the_seam_as_sumo_says(prob
         np.testing.assert_array_equal(row["leader"], leader)  # the core's leaders on SUMO's state
         across += int(np.sum((leader >= 0) & (row["p"][leader] < row["p"])))
         if "sumo_leader" in row:
+            assert row["count"] == spec.cars
             for i, (name, distance) in enumerate(row["sumo_leader"]):
                 assert name == f"c{leader[i]}"
                 # SUMO's distance leaves out the follower's minGap (0 for robots, s0 for humans)
                 min_gap = 0.0 if i in seen[0]["robots"] else result_min_gap(result, i)
                 assert distance + min_gap == pytest.approx(gap[i], abs=1e-6)
     assert across >= spec.steps * 2  # each lane's front car follows its rear car, across the seam
+    lanes = np.array([row["lane"] for row in seen])
+    robots = seen[0]["robots"]
+    assert result.summary["lane_changes"] == int(np.count_nonzero(np.diff(lanes, axis=0))) > 0  # by LC2013
+    assert (lanes[:, robots] == lanes[0, robots]).all()  # robots keep their lanes (lane-change mode 0)
     # the whole run, as recorded: every car, always on the ring
     assert result.p.shape == (31, 12) and ((result.p >= 0) & (result.p < ring)).all()
 
