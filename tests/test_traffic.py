@@ -174,13 +174,18 @@ def test_a_file_without_role_objectives_is_one_line(tmp_path, capsys):
 def test_the_study_pairs_by_seed_and_does_not_depend_on_the_executor(tmp_path):
     from cbfgen.studies.traffic_study import run_traffic_study
 
-    def study(jobs):
+    import distributed
+
+    def study(jobs, **executor):
         return run_traffic_study(HARMONIZE, seeds=2, seed=5, cars=12, lanes=2, horizon_s=0.3, shares=(0.0, 0.5),
-                                 jobs=jobs)
+                                 jobs=jobs, **executor)
 
     (rows, summary), (rows2, _) = study(1), study(2)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=40) as cluster:
+        rows3, _ = study(1, executor="dask", scheduler=cluster.scheduler_address)
     drop = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
-    assert drop(rows) == drop(rows2)  # two processes: the same numbers
+    assert drop(rows) == drop(rows2) == drop(rows3)  # two processes, a Dask cluster: the same numbers
     assert [(r["robots_run"], r["share"], r["seed"]) for r in rows] == [
         ("objective", 0.0, 5), ("objective", 0.0, 6), ("objective", 0.5, 5), ("objective", 0.5, 6),
         ("idm", 0.5, 5), ("idm", 0.5, 6)]
