@@ -187,7 +187,7 @@ def test_ctypes_bindings_equal_the_c_layout_and_the_header(name, generated_copy,
     assert rows[:-1] == [(getattr(Info, f.name).offset, getattr(Info, f.name).size) for f in abi.info]
     assert rows[-1] == (ctypes.sizeof(Info), abi.work_size("double"), abi.work_size("int"))
     assert c._Info is not None and ctypes.sizeof(c._Info) == rows[-1][0]
-    # Every function the header declares is one of the ABI's, bound by build.py with its arity.
+    # Every function the header declares is one of the ABI's, bound by cbfgen.shared_library with its arity.
     header = (folder / f"{name}.h").read_text()
     declared = re.findall(rf"^int {name}_(\w+)\(([^;]*)\);", header, re.M | re.S)
     assert sorted(short for short, _ in declared) == sorted(f.short for f in abi.functions)

@@ -204,7 +204,8 @@ def _compiled_folder(name: str, cache_dir, tmp_path):
 @pytest.mark.parametrize("name", ["aggressive_jerk", "m1_jerk"])
 def test_cost_abi_equals_the_c_layout_and_the_header(name, cache_dir, tmp_path):
     """test_embedding's ABI check on objectives with cost terms: the workspace sizes (with the
-    cost arrays), the info struct and every declared function (cost_terms too) match build.py."""
+    cost arrays), the info struct and every declared function (cost_terms too) match the ctypes binding
+    (cbfgen.shared_library)."""
     from test_embedding import test_ctypes_bindings_equal_the_c_layout_and_the_header as check
 
     folder = _compiled_folder(name, cache_dir, tmp_path / "src")
