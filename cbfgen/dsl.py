@@ -9,12 +9,12 @@ errors point at what the user wrote.
 
 The scenario's own cars are never changed after they are declared: a model is resolved for a
 topology (the declared one, or another from :meth:`Objective.for_topology`) with that topology
-bound to the resolving context (a :class:`contextvars.ContextVar`), which is where the handles'
-``leader`` and ``lane`` look first.
+bound to the resolving context (:func:`cbfgen.handles.resolving`), which is where the handles'
+``leader`` and ``lane`` look first. The handles are :mod:`cbfgen.handles`; turning any spelling
+of an expression into SymPy is :mod:`cbfgen.spelling`.
 """
 from __future__ import annotations
 
-import contextvars
 import copy
 import re
 from dataclasses import dataclass
@@ -22,33 +22,21 @@ from typing import Any, Literal, Mapping, Sequence
 
 import sympy
 
-from .casadi_bridge import UnsupportedCasadiOp, is_casadi, sx_to_sympy
 from .errors import ObjectiveError, SourceLocation, caller_location
-from .expressions import (OnDemandSymbols, canonical_numbers, check_identifier, check_smooth,
-                          finite_number, unique_ignoring_case)
+from .expressions import canonical_numbers, check_identifier, finite_number, unique_ignoring_case
+from .handles import CarHandle, ParamView, resolving
 from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Limits, SimulationSpec,
                     UserModel, leaders_of, real_symbol)
 from .objective import Constraint, Cost, CostTerm, HumanModel, Objective, Param
-from .psi_parser import PsiStringError, parse_psi
+from .spelling import to_sympy
 
 __all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
-
-@dataclass(frozen=True)
-class _Topology:
-    """The cars and leaders a model is being resolved for."""
-
-    cars: Mapping[str, Car]
-    leaders: Mapping[str, str | None]
-
-
-# Bound only while :meth:`Scenario._resolve_models` runs a user's model function, so that every
-# handle it reaches (``me``, ``me.leader`` and the handles the objective file captured) reports
-# the topology being resolved; context-local, so concurrent resolutions do not see each other's.
-_RESOLVING: contextvars.ContextVar[_Topology | None] = contextvars.ContextVar("cbfgen_topology", default=None)
 
 
 @dataclass
 class _Requirement:
+    """A constraint or cost term as declared, resolved by :meth:`Scenario.build`."""
+
     name: str
     psi: Any
     poles: Sequence[float] | None
@@ -56,97 +44,6 @@ class _Requirement:
     order: int | None
     where: SourceLocation | None
     weight: float | None = None  # a cost term's w (sc.minimize); None for a constraint
-
-
-class CarHandle:
-    """A car as an objective file sees it: symbols ``p``, ``v`` and, for humans, ``f`` and ``jerk``.
-
-    The symbols are SymPy or CasADi SX, as the scenario's spelling.
-    """
-
-    def __init__(self, scenario: "Scenario", car: Car):
-        self._scenario = scenario
-        self._car = car
-
-    name = property(lambda self: self._car.name)
-    kind = property(lambda self: self._car.kind)
-
-    def _topology(self) -> _Topology | None:
-        # By name, not by scenario: a model function of a Scenario.variant (a deep copy) still
-        # holds the original's handles, which name the same cars.
-        topology = _RESOLVING.get()
-        return topology if topology is not None and self.name in topology.cars else None
-
-    @property
-    def lane(self) -> int:
-        """The car's lane: the declared one, or inside a model the topology being resolved."""
-        topology = self._topology()
-        return self._car.lane if topology is None else topology.cars[self.name].lane
-
-    @property
-    def p(self):
-        """Position along the lane (m)."""
-        return self._scenario._symbol(f"p_{self.name}")
-
-    @property
-    def v(self):
-        """Speed (m/s)."""
-        return self._scenario._symbol(f"v_{self.name}")
-
-    @property
-    def f(self):
-        """A human's model acceleration f(x) (m/s²); level 2 in the order of ψ."""
-        self._only_human("f")
-        return self._scenario._symbol(f"f_{self.name}")
-
-    @property
-    def jerk(self):
-        """A human's jerk ḟ (m/s³); a ψ containing it is its own constraint (b = 0)."""
-        self._only_human("jerk")
-        return self._scenario._symbol(f"j_{self.name}")
-
-    j = jerk
-
-    @property
-    def a(self):
-        raise ObjectiveError(
-            f"{self.name}.a is the measured acceleration, which only the derivation rules use: "
-            f"write a human's acceleration as {self.name}.f",
-            caller_location(),
-        )
-
-    @property
-    def leader(self) -> "CarHandle | None":
-        """The nearest car ahead in the same lane, from the lanes and positions declared (inside
-        a model: those of the topology the model is resolved for)."""
-        topology = self._topology()
-        name = (self._scenario._leaders() if topology is None else topology.leaders)[self.name]
-        return None if name is None else self._scenario._handles[name]
-
-    def _only_human(self, attr: str) -> None:
-        if self.kind is not Kind.HUMAN:
-            raise ObjectiveError(
-                f"{self.name} is a {self.kind.value} car: only humans have .{attr}",
-                caller_location(),
-            )
-
-    def __repr__(self) -> str:
-        return f"<{self.kind.value} {self.name} lane {self.lane}>"
-
-
-class _ParamView:
-    """``P.k`` inside a user model: the parameter ``k_<car>`` in the scenario's spelling."""
-
-    def __init__(self, scenario: "Scenario", car: str, names: Sequence[str]):
-        self._scenario, self._car, self._names = scenario, car, tuple(names)
-
-    def __getattr__(self, base: str):
-        if base.startswith("_") or base not in self._names:
-            raise ObjectiveError(
-                f"the model of {self._car} has no parameter {base!r} (it has {list(self._names)})",
-                caller_location(),
-            )
-        return self._scenario._symbol(f"{base}_{self._car}")
 
 
 class Scenario:
@@ -450,63 +347,8 @@ class Scenario:
 
     def _to_sympy(self, value: Any, known: dict[str, sympy.Symbol], what: str,
                   where: SourceLocation | None, comparison: bool = True) -> sympy.Expr:
-        """Any spelling of an expression, into SymPy, with unknown names reported."""
-        if isinstance(value, str):  # data, never run: see cbfgen.psi_parser
-            def unknown(name: str) -> sympy.Symbol:  # refused with the scenario's hints
-                self._check_names(real_symbol(name), known, what, where)
-                return real_symbol(name)  # pragma: no cover - _check_names raised
-
-            try:
-                expr = parse_psi(value, known, unknown)
-            except PsiStringError as exc:
-                raise ObjectiveError(f"{what}: {exc}", where) from None
-        elif is_casadi(value):
-            table = OnDemandSymbols()
-            try:
-                expr = sx_to_sympy(value, table)
-            except UnsupportedCasadiOp as exc:
-                raise ObjectiveError(f"{what}: {exc}", where) from None
-            except TypeError as exc:  # e.g. a comparison nested inside arithmetic
-                raise ObjectiveError(f"{what}: cannot use this CasADi expression ({exc})", where) from None
-        elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            expr = sympy.sympify(value)
-        elif isinstance(value, (sympy.Basic,)):
-            expr = value
-        else:
-            raise ObjectiveError(f"{what}: expected a SymPy or CasADi expression, got {value!r}", where)
-        if isinstance(expr, sympy.core.relational.Relational) and not comparison:
-            raise ObjectiveError(f"{what}: minimize an expression, not a comparison", where)
-        if isinstance(expr, sympy.core.relational.Relational):
-            if isinstance(expr, (sympy.GreaterThan, sympy.StrictGreaterThan)):
-                expr = expr.lhs - expr.rhs
-            elif isinstance(expr, (sympy.LessThan, sympy.StrictLessThan)):
-                expr = expr.rhs - expr.lhs
-            else:
-                raise ObjectiveError(f"{what}: only >= and <= comparisons can express ψ ≥ 0", where)
-        if not isinstance(expr, sympy.Expr):
-            raise ObjectiveError(f"{what}: {expr!r} is not a scalar expression", where)
-        check_smooth(expr, what, where)
-        # Canonical symbols: a user's own sympy.Symbol("p_R1") is the same as R1.p.
-        expr = canonical_numbers(expr.xreplace({s: real_symbol(s.name) for s in expr.free_symbols}))
-        self._check_names(expr, known, what, where)
-        return expr
-
-    def _check_names(self, expr, known, what, where) -> None:
-        for sym in sorted(expr.free_symbols, key=lambda s: s.name):
-            if sym.name in known:
-                continue
-            head, _, car = sym.name.partition("_")
-            if head == "a" and car in self._handles:
-                hint = f"measured accelerations cannot appear here: use {car}.f for a human's"
-            elif head == "u" and car in self._handles:
-                hint = "robot controls cannot appear in ψ: constrain the robot's state instead"
-            elif head in ("f", "j") and car in self._handles:
-                hint = f"{car} is not a human, so it has no {head}_{car}"
-            else:
-                cars = ", ".join(self._handles) or "none"
-                prm = ", ".join(p for p in known if not re.match(r"^[pvfj]_", p)) or "none"
-                hint = f"declare it first (cars: {cars}; parameters: {prm})"
-            raise ObjectiveError(f"{what}: unknown car or parameter {sym.name!r}; {hint}", where)
+        """:func:`cbfgen.spelling.to_sympy`, with this scenario's cars for the hints."""
+        return to_sympy(value, known, what, where, self._handles, comparison)
 
     def _model_params(self, car: Car) -> list[Param]:
         """The entries of θ a human's model adds: ``<param>_<car>`` with the model's defaults."""
@@ -520,11 +362,8 @@ class Scenario:
     def _resolve_models(self, cars: tuple[Car, ...], leaders: Mapping[str, str | None]) -> dict[str, HumanModel]:
         """Every human's model as an expression, for the topology of ``cars`` and ``leaders``:
         the :data:`~cbfgen.objective.ModelResolver` every built :class:`Objective` carries."""
-        token = _RESOLVING.set(_Topology({c.name: c for c in cars}, dict(leaders)))
-        try:
+        with resolving(cars, leaders):
             return {c.name: self._resolve_model(c, leaders) for c in cars if c.kind is Kind.HUMAN}
-        finally:
-            _RESOLVING.reset(token)
 
     def _resolve_model(self, car: Car, leaders) -> HumanModel:
         model = car.model
@@ -538,7 +377,7 @@ class Scenario:
             gap = model.gap(car.symbols, leader_symbols, self.ell)
             gap = None if gap is None else canonical_numbers(gap)
         elif isinstance(model, UserModel):
-            view = _ParamView(self, car.name, list(defaults))
+            view = ParamView(self, car.name, list(defaults))
             try:
                 raw = model.fn(self._handles[car.name], view)
             except ObjectiveError:

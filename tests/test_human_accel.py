@@ -13,7 +13,7 @@ import pytest
 from cbfgen import Scenario, UserModel
 from cbfgen.build import C_FLAGS, StateError, compile_human_models, compile_objective
 from cbfgen.derive import derive
-from cbfgen.dsl import _RESOLVING
+from cbfgen.handles import _RESOLVING
 from cbfgen.errors import DerivationError, ObjectiveError
 from cbfgen.loader import load_objective_file
 from cbfgen.objective import Objective
