@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..csvtext import csv_text
 from ..loader import load_objective_file
 from ..model import CAR_LENGTH_M, IDM
 from ..sim import NoiseConfig, RunOptions
@@ -306,11 +307,8 @@ CSV_COLUMNS = ["trial", "seed", "jerk_influence", "jerk_control", "jerk_intended
 
 
 def trials_csv(trials: list[TrialResult]) -> str:
-    rows = [",".join(CSV_COLUMNS)]
-    for t in trials:
-        rows.append(",".join(repr(getattr(t, c)) if isinstance(getattr(t, c), float) else str(getattr(t, c))
-                             for c in CSV_COLUMNS))
-    return "\n".join(rows) + "\n"
+    """``aggressive_trials.csv``: one line per pair, :data:`CSV_COLUMNS` (exact floats)."""
+    return csv_text(CSV_COLUMNS, ([getattr(t, c) for c in CSV_COLUMNS] for t in trials))
 
 
 def figure(trials: list[TrialResult], dt: float) -> bytes:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..csvtext import csv_text
 from .aggressive import AggressiveConfig, MAX_BATCH, TrialResult, control_key, run_trials_shared
 from .designs import DesignUnavailable, NOISE_DESIGNS, noise_design
 from .executor import batches, map_trials
@@ -189,22 +190,6 @@ def _cell_fields(cell: Cell) -> list:
     return [cell.key, cell.factor, cell.accel_sd, cell.param_scale, cell.model, cell.design_name]
 
 
-def _text(value) -> str:
-    if isinstance(value, (float, np.floating)):
-        return repr(float(value))  # exact: the statistics recompute to the last bit
-    return str(value)
-
-
-def _csv_text(header: list[str], records) -> str:
-    import csv
-
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")  # quotes a reason that holds a comma
-    writer.writerow(header)
-    writer.writerows([_text(v) for v in values] for values in records)
-    return buffer.getvalue()
-
-
 def sweep_csv(rows: list[dict]) -> str:
     """``sweep.csv``: one row per cell (a skipped cell: its reason under ``status``)."""
     records = []
@@ -217,7 +202,7 @@ def sweep_csv(rows: list[dict]) -> str:
             values = [*_cell_fields(row["cell"]), "ok", *(flat[c] for c in _STAT_COLUMNS),
                       *(stats[c] for c in SWEEP_COLUMNS[7 + len(_STAT_COLUMNS):])]
         records.append(values)
-    return _csv_text(SWEEP_COLUMNS, records)
+    return csv_text(SWEEP_COLUMNS, records)  # exact floats: the statistics recompute to the last bit
 
 
 def sweep_trials_csv(rows: list[dict]) -> str:
@@ -225,8 +210,8 @@ def sweep_trials_csv(rows: list[dict]) -> str:
     def value(t, c):
         return t[c] if isinstance(t, dict) else getattr(t, c)
 
-    return _csv_text(TRIAL_COLUMNS, (_cell_fields(row["cell"]) + [value(t, c) for c in TRIAL_COLUMNS[6:]]
-                                     for row in rows for t in row["trials"]))
+    return csv_text(TRIAL_COLUMNS, (_cell_fields(row["cell"]) + [value(t, c) for c in TRIAL_COLUMNS[6:]]
+                                    for row in rows for t in row["trials"]))
 
 
 def _sigma_curves(rows: list[dict], what: str) -> dict[str, list[tuple[float, dict]]]:

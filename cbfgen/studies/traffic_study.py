@@ -11,11 +11,11 @@ finish in.
 """
 from __future__ import annotations
 
-import io
 from dataclasses import asdict
 
 import numpy as np
 
+from ..csvtext import csv_text, significant
 from ..traffic.draws import TrafficSpec
 from .executor import map_trials
 from .stats import paired_test
@@ -84,10 +84,6 @@ def run_traffic_study(objective: str, seeds: int, seed: int = 0, cars: int = 90,
 
 
 def trials_csv(rows: list) -> str:
-    """One line per run."""
+    """One line per run (floats to 10 significant digits)."""
     columns = list(rows[0])
-    buffer = io.StringIO()
-    buffer.write(",".join(columns) + "\n")
-    for r in rows:
-        buffer.write(",".join(f"{r[c]:.10g}" if isinstance(r[c], float) else str(r[c]) for c in columns) + "\n")
-    return buffer.getvalue()
+    return csv_text(columns, ([r[c] for c in columns] for r in rows), number=significant(10))
