@@ -200,6 +200,27 @@ def test_engine_comparison_explains_s3_from_the_run_data():
     assert "SUMO beside the built-in engine" not in text  # no SUMO runs in this comparison
 
 
+def test_engine_comparison_quotes_the_scenarios_own_lane_change_rule(tmp_path):
+    """The explanation quotes the mover's s_min and Δv_th from its scenario, not DESIGN's defaults:
+    S3 with H1's rule at s_min = 12 m and Δv_th = 4 m/s (and the incentive's dv_th with it)."""
+    from cbfgen.studies.engines import compare_engines
+
+    source = (REPO / "objectives" / "s3.py").read_text()
+    changed = source.replace("from cbfgen import IDM, Scenario", "from cbfgen import IDM, LaneChange, Scenario")
+    changed = changed.replace("model=IDM.normal())", "model=IDM.normal(), lane_change=LaneChange(s_min=12.0, dv_th=4.0))")
+    changed = changed.replace('sc.param("dv_th", 3.0)', 'sc.param("dv_th", 4.0)')
+    assert changed.count("4.0") == 2 and "s_min=12.0" in changed  # the file still declares what it did
+    (tmp_path / "s3.py").write_text(changed)
+    short = (("builtin", RunOptions(horizon_s=4.0)), ("highway_env", RunOptions(engine="highway-env", horizon_s=4.0)))
+    (row,) = compare_engines(tmp_path, names=("s3",), engines=short)
+    (change,) = row["runs"]["highway_env"]["highway_changes"]
+    assert (change["s_min"], change["dv_th"]) == (12.0, 4.0)
+    assert change["at_decision"]["dv_leader"] < 4.0  # the scenario's Δv_th does not hold yet
+    note = next(n for n in row["highway_differences"] if n.startswith("H1 1→2"))
+    assert "s_min = 12 m in §6" in note and "Δv_th = 4 m/s faster" in note
+    assert "s_min = 10 m" not in note and "Δv_th = 3 m/s" not in note
+
+
 def test_mobil_sees_a_robot_follower_as_a_driver_content_with_its_speed():
     """MOBIL's safety test evaluates the new follower's IDM toward its target_speed. A plain
     highway-env Vehicle has none (read as 0 m/s: braking of order 1e13 m/s²), which would veto

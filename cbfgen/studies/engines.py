@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..loader import load_objective_file
+from ..model import Kind, LaneChange
 from ..scenarios import SCENARIOS, lane_change_text
 from ..sim import NoiseConfig, RunOptions, simulate
 from ..sim.sumo import HUMAN_EMERGENCY_DECEL_M_S2
@@ -49,7 +50,8 @@ def _scenario(objectives: str, name: str):
 
 
 def _run(task: _Task) -> dict:
-    result = simulate(_scenario(task.objectives, task.name), task.options)
+    scenario = _scenario(task.objectives, task.name)
+    result = simulate(scenario, task.options)
     humans = [j for j, k in enumerate(result.kinds) if k == "human"]
     s = result.summary
     return {
@@ -65,8 +67,13 @@ def _run(task: _Task) -> dict:
         "step_ms": 1e3 * s["wall_s"] / s["steps"], "engine_ms": 1e3 * s["engine_s"] / s["steps"],
         "controller_ms": 1e3 * s["controller_s"] / s["steps"],
         "success": bool(s["objective_met"] and s["collisions"] == 0),
-        **({} if s["engine"] != "highway-env" else highway_facts(result)),
+        **({} if s["engine"] != "highway-env" else highway_facts(result, _lane_change_rules(scenario))),
     }
+
+
+def _lane_change_rules(scenario) -> dict:
+    """Each human's lane-change rule, as the scenario declares it."""
+    return {car.name: car.lane_change or LaneChange() for car in scenario.build().cars if car.kind is Kind.HUMAN}
 
 
 def _min_gap(result) -> float:

@@ -11,7 +11,11 @@ whose lane index changes only as the car crosses the line between the lanes.
 """
 from __future__ import annotations
 
+from typing import Mapping
+
 import numpy as np
+
+from ..model import LaneChange
 
 __all__ = ["highway_facts", "highway_differences", "engines_report", "ENGINE_NAMES"]
 
@@ -35,10 +39,20 @@ def _neighbours(result, k: int, car: int, lane: int) -> dict:
             "gap_back": None if back is None else float(p[car] - p[back])}
 
 
-def highway_facts(result) -> dict:
+def highway_facts(result, lane_changes: Mapping[str, LaneChange]) -> dict:
     """What a highway-env run's report needs beyond the common columns: MOBIL's diagnostics, the
     humans' accelerations against DESIGN's IDM on the same states, and the situation at each
-    human's MOBIL decision and lane change."""
+    human's MOBIL decision and lane change.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The highway-env run.
+    lane_changes : mapping of str to LaneChange
+        Each human's lane-change rule in the scenario (DESIGN §2's s_min and Δv_th), which the
+        built-in engine applies and highway-env's MOBIL does not: every change records its
+        mover's, for the explanation of :func:`highway_differences`.
+    """
     s, dt = result.summary, result.summary["dt"]
     humans = [j for j, k in enumerate(result.kinds) if k == "human"]
     acc_max = (s["highway_env_mobil"] or {}).get("acc_max", 6.0)
@@ -62,7 +76,9 @@ def highway_facts(result) -> dict:
         decided = [d for d in blocked.get(e["car"], {}).get("decisions", []) if d["t"] <= e["t"]]
         k_decided = int(round(decided[-1]["t"] / dt)) if decided else None
         psi_after = result.psi[k_change:].min(axis=1).max() if result.psi.size else None
-        changes.append({**e, "decided_at": decided[-1]["t"] if decided else None,
+        rule = lane_changes[e["car"]]
+        changes.append({**e, "s_min": rule.s_min, "dv_th": rule.dv_th,
+                        "decided_at": decided[-1]["t"] if decided else None,
                         "mobil": decided[-1] if decided else None,
                         "at_decision": None if k_decided is None else _neighbours(result, k_decided, car, e["to"]),
                         "own_lane_at_decision": None if k_decided is None else _neighbours(result, k_decided, car,
@@ -117,7 +133,7 @@ def highway_differences(runs: dict) -> list[str]:
         if d:
             slot = [f"its new leader was {d['gap_front']:.1f} m ahead" if d["gap_front"] is not None else "it had no new leader",
                     f"its new follower {d['gap_back']:.1f} m behind" if d["gap_back"] is not None else "no new follower"]
-            when += "; at the decision (centre distances; s_min = 10 m in §6) " + ", ".join(slot)
+            when += f"; at the decision (centre distances; s_min = {e['s_min']:g} m in §6) " + ", ".join(slot)
         if d and d["dv_leader"] is not None:
             dv = d["dv_leader"]
             current = "" if not own or own["gap_front"] is None else f" (its current leader {own['gap_front']:.1f} m ahead)"
@@ -130,9 +146,9 @@ def highway_differences(runs: dict) -> list[str]:
                      + (" (not tested: the target lane is its route)"
                         if he["highway_blocked"].get(e["car"], {}).get("route") else ""))
         if d and d["dv_leader"] is not None and (other is None or e["t"] < other["t"] - 0.05) \
-                and d["dv_leader"] < 3.0:
-            when += (f"; DESIGN's rule waits for the new leader to be Δv_th = 3 m/s faster (§6), MOBIL only for "
-                     f"a gain of {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s²")
+                and d["dv_leader"] < e["dv_th"]:
+            when += (f"; DESIGN's rule waits for the new leader to be Δv_th = {e['dv_th']:g} m/s faster (§6), "
+                     f"MOBIL only for a gain of {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s²")
         if e["best_psi_after"] is not None and e["best_psi_after"] < 0 and not he["objective_met"]:
             when += (f"; after it the objective's constraints never all held again (best min ψ "
                      f"{e['best_psi_after']:.2f}): the human left the robots' reach too early")
