@@ -93,6 +93,7 @@ def _worker_cached(args) -> dict:
     counts = {"derive": 0, "generate": 0, "subprocess": 0}
     if not args.lazy_imports:
         import cbfgen.build as build
+        import cbfgen.shared_library as shared_library  # where the compiler runs
 
         def counted(name, fn):
             def wrapper(*a, **k):
@@ -102,7 +103,7 @@ def _worker_cached(args) -> dict:
 
         build.derive = counted("derive", build.derive)
         build.generate = counted("generate", build.generate)
-        build.subprocess.run = counted("subprocess", build.subprocess.run)
+        shared_library.subprocess.run = counted("subprocess", shared_library.subprocess.run)
 
     sc = _scenario(Path(args.objective))
     before = _snapshot(Path(args.cache_dir))
