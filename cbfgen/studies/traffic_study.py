@@ -17,11 +17,11 @@ A run is a pure function of its task, so the results do not depend on the execut
 """
 from __future__ import annotations
 
-import io
 from dataclasses import asdict
 
 import numpy as np
 
+from ..csvtext import csv_text, significant
 from ..errors import ObjectiveError
 from ..traffic.draws import CARS_PER_KM_PER_LANE, TrafficSpec
 from .executor import map_trials
@@ -150,10 +150,6 @@ def run_traffic_study(objective: str, seeds: int, seed: int = 0, cars: int = 90,
 
 
 def trials_csv(rows: list) -> str:
-    """One line per run."""
+    """One line per run (floats to 10 significant digits)."""
     columns = list(rows[0])
-    buffer = io.StringIO()
-    buffer.write(",".join(columns) + "\n")
-    for r in rows:
-        buffer.write(",".join(f"{r[c]:.10g}" if isinstance(r[c], float) else str(r[c]) for c in columns) + "\n")
-    return buffer.getvalue()
+    return csv_text(columns, ([r[c] for c in columns] for r in rows), number=significant(10))
