@@ -114,35 +114,51 @@ class CompiledObjective:
         return x
 
     # -- the generated functions -----------------------------------------------------------
-    def qp_setup(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
-        """A (NC, NU) and b (NC) at state x; raises :class:`StateError` where it cannot."""
-        self._need("qp_setup")
+    def _call(self, function: str, x, theta, *shapes):
+        """``function`` at state x: the Python module's, or the C one into new arrays of
+        ``shapes``; a status other than 0 is a :class:`StateError`."""
         if self.backend == "python":
             try:
-                return self._py.qp_setup(x, theta)
+                return getattr(self._py, function)(x, theta)
             except self._py.StateError as exc:
                 raise StateError(exc.code, str(exc)) from None
         x, theta = self._state(x), self._theta(theta)
-        A, b = np.empty((self.nc, self.nu)), np.empty(self.nc)
-        code = getattr(self._lib, f"{self.name}_qp_setup")(self._ptr(x), self._ptr(theta), self._ptr(A), self._ptr(b))
+        outs = [np.empty(shape) for shape in shapes]
+        code = getattr(self._lib, f"{self.name}_{function}")(self._ptr(x), self._ptr(theta),
+                                                             *(self._ptr(out) for out in outs))
         if code:
             raise StateError(code, _MESSAGES.get(code, f"status {code}"))
-        return A, b
+        return outs[0] if len(outs) == 1 else tuple(outs)
+
+    def _call_batch(self, function: str, X, theta, return_status: bool, *shapes):
+        """``function`` for states X (N, NX): the Python module's, or the C batch one; rows of
+        states that cannot be evaluated are NaN (their codes with ``return_status``)."""
+        if self.backend == "python":
+            return getattr(self._py, function)(X, theta, return_status=return_status)
+        X = np.ascontiguousarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.nx:
+            raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
+        n = X.shape[0]
+        theta = self._theta(theta)
+        outs = [np.empty((n, *shape)) for shape in shapes]
+        status = np.zeros(n, dtype=np.intc)
+        getattr(self._lib, f"{self.name}_{function}")(
+            n, self._ptr(X), self._ptr(theta), *(self._ptr(out) for out in outs),
+            status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        for out in outs:
+            out[status != 0] = np.nan
+        outs = outs[0] if len(outs) == 1 else tuple(outs)
+        return (*(outs if isinstance(outs, tuple) else (outs,)), status.astype(int)) if return_status else outs
+
+    def qp_setup(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
+        """A (NC, NU) and b (NC) at state x; raises :class:`StateError` where it cannot."""
+        self._need("qp_setup")
+        return self._call("qp_setup", x, theta, (self.nc, self.nu), (self.nc,))
 
     def psi(self, x, theta=None) -> np.ndarray:
         """The value of every ψ_i at state x."""
         self._need("psi")
-        if self.backend == "python":
-            try:
-                return self._py.psi(x, theta)
-            except self._py.StateError as exc:
-                raise StateError(exc.code, str(exc)) from None
-        x, theta = self._state(x), self._theta(theta)
-        out = np.empty(self.nc)
-        code = getattr(self._lib, f"{self.name}_psi")(self._ptr(x), self._ptr(theta), self._ptr(out))
-        if code:
-            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
-        return out
+        return self._call("psi", x, theta, (self.nc,))
 
     def cost_terms(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
         """c (NK, NU) and d (NK) of the cost terms at state x, e_k = c_k·u + d_k; raises
@@ -150,18 +166,7 @@ class CompiledObjective:
         self._need("qp_setup")
         if not self.nk:
             return np.zeros((0, self.nu)), np.zeros(0)
-        if self.backend == "python":
-            try:
-                return self._py.cost_terms(x, theta)
-            except self._py.StateError as exc:
-                raise StateError(exc.code, str(exc)) from None
-        x, theta = self._state(x), self._theta(theta)
-        c, d = np.empty((self.nk, self.nu)), np.empty(self.nk)
-        code = getattr(self._lib, f"{self.name}_cost_terms")(self._ptr(x), self._ptr(theta), self._ptr(c),
-                                                             self._ptr(d))
-        if code:
-            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
-        return c, d
+        return self._call("cost_terms", x, theta, (self.nk, self.nu), (self.nk,))
 
     def bind_cost(self, x: np.ndarray, theta: np.ndarray, c: np.ndarray, d: np.ndarray):
         """A zero-argument callable that evaluates the cost terms' c (NK·NU, row-major) and d
@@ -190,21 +195,7 @@ class CompiledObjective:
     def qp_setup_batch(self, X, theta=None, return_status: bool = False):
         """A (N, NC, NU) and b (N, NC) for states X (N, NX); failed rows are NaN."""
         self._need("qp_setup")
-        if self.backend == "python":
-            return self._py.qp_setup_batch(X, theta, return_status=return_status)
-        X = np.ascontiguousarray(X, dtype=float)
-        if X.ndim != 2 or X.shape[1] != self.nx:
-            raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
-        n = X.shape[0]
-        theta = self._theta(theta)
-        A, b = np.empty((n, self.nc, self.nu)), np.empty((n, self.nc))
-        status = np.zeros(n, dtype=np.intc)
-        getattr(self._lib, f"{self.name}_qp_setup_batch")(
-            n, self._ptr(X), self._ptr(theta), self._ptr(A), self._ptr(b),
-            status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
-        bad = status != 0
-        A[bad], b[bad] = np.nan, np.nan
-        return (A, b, status.astype(int)) if return_status else (A, b)
+        return self._call_batch("qp_setup_batch", X, theta, return_status, (self.nc, self.nu), (self.nc,))
 
     def psi_batch(self, X, theta=None, return_status: bool = False):
         """ψ (N, NC) for states X (N, NX) (computed by the Python module for both backends)."""
@@ -363,35 +354,12 @@ class CompiledObjective:
 
         Raises :class:`StateError` where it cannot (non-finite x or θ, a human's bumper gap
         to its leader ≤ 0, non-finite f)."""
-        if self.backend == "python":
-            try:
-                return self._py.human_accel(x, theta)
-            except self._py.StateError as exc:
-                raise StateError(exc.code, str(exc)) from None
-        x, theta = self._state(x), self._theta(theta)
-        f = np.empty(self.nh)
-        code = getattr(self._lib, f"{self.name}_human_accel")(self._ptr(x), self._ptr(theta), self._ptr(f))
-        if code:
-            raise StateError(code, _MESSAGES.get(code, f"status {code}"))
-        return f
+        return self._call("human_accel", x, theta, (self.nh,))
 
     def human_accel_batch(self, X, theta=None, return_status: bool = False):
         """f (N, NH) for states X (N, NX); rows of states that cannot be evaluated are NaN, and
         with ``return_status`` the code of every state (0 or an ERR_* code) is returned too."""
-        if self.backend == "python":
-            return self._py.human_accel_batch(X, theta, return_status=return_status)
-        X = np.ascontiguousarray(X, dtype=float)
-        if X.ndim != 2 or X.shape[1] != self.nx:
-            raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
-        n = X.shape[0]
-        theta = self._theta(theta)
-        f = np.empty((n, self.nh))
-        status = np.zeros(n, dtype=np.intc)
-        getattr(self._lib, f"{self.name}_human_accel_batch")(
-            n, self._ptr(X), self._ptr(theta), self._ptr(f),
-            status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
-        f[status != 0] = np.nan
-        return (f, status.astype(int)) if return_status else f
+        return self._call_batch("human_accel_batch", X, theta, return_status, (self.nh,))
 
     def bind_human_accel(self, x: np.ndarray, theta: np.ndarray, f: np.ndarray):
         """A zero-argument callable that evaluates f at the current contents of ``x`` and
