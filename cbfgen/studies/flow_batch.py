@@ -70,14 +70,19 @@ class FlowView:
         self.k, self.t = 0, 0.0
 
     def refresh(self) -> None:
+        """Read this trial's state (alone; :meth:`FlowBatch.refresh_views` does every trial)."""
         batch, b, n = self.batch, self.b, self.n
         traffic = batch.traffic
-        self.k, self.t = batch.k, batch.k * batch.dt
-        self.p, self.v, self.a = traffic.p[b, :n].tolist(), traffic.v[b, :n].tolist(), traffic.a[b, :n].tolist()
-        self.lane, self.leader = traffic.lane[b, :n].tolist(), traffic.leader[b, :n].tolist()
-        order, start = traffic.order[b].tolist(), traffic.lane_start[b].tolist()
-        self.order = {lane: order[start[lane]:start[lane + 1]] for lane in range(1, LANES + 1)}
+        self._read(batch, traffic.p[b, :n].tolist(), traffic.v[b, :n].tolist(), traffic.a[b, :n].tolist(),
+                   traffic.lane[b, :n].tolist(), traffic.leader[b, :n].tolist(), traffic.order[b].tolist(),
+                   traffic.lane_start[b].tolist())
         self.nominal = batch.nominal[b, :n].tolist()
+
+    def _read(self, batch: "FlowBatch", p, v, a, lane, leader, order, start) -> None:
+        # The rows may be the batch's full width N (slots past n are never indexed).
+        self.k, self.t = batch.k, batch.k * batch.dt
+        self.p, self.v, self.a, self.lane, self.leader = p, v, a, lane, leader
+        self.order = {lane: order[start[lane]:start[lane + 1]] for lane in range(1, LANES + 1)}
 
     @property
     def collisions(self) -> int:
@@ -164,31 +169,43 @@ class FlowBatch:
             size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
             block = np.zeros((size, *self.human.shape))
             for b, humans in enumerate(self._humans):
-                for row in range(size):
-                    block[row, b, humans] = self._noise[b].row(k + row)
+                block[:, b, humans] = self._noise[b].rows(k, size)  # the draws of row(k), row(k + 1), …
             self._noise_block, self._noise_first = block, k
         return self._noise_block[k - self._noise_first]
 
-    def step(self, drives=None) -> None:
+    def refresh_views(self) -> None:
+        """Every trial's :class:`FlowView` at the current state: one list conversion per array for
+        the whole batch (each view reads its row), not one per trial."""
+        t = self.traffic
+        rows = (t.p.tolist(), t.v.tolist(), t.a.tolist(), t.lane.tolist(), t.leader.tolist(), t.order.tolist(),
+                t.lane_start.tolist())
+        for view, *row in zip(self.views, *rows):
+            view._read(self, *row)
+
+    def step(self, drives=None, settle=None) -> None:
         """One tick: every car decides on the state at t, then the world steps.
 
         ``drives`` (one planner per trial, or None) is called as ``drive.prepare(view)`` and
         ``drive(view, u)``; ``u`` holds the robots' IDM at their nominal speed (clipped), which
-        the planner may override. Without drives the robots drive that IDM.
+        the planner may override. Without drives the robots drive that IDM. ``settle(batch, u)``,
+        if given, runs after every drive, on the (B, N) array ``u`` of this step's commands (the
+        planners' deferred QPs, solved for all trials at once), before the world steps.
         """
         traffic, k = self.traffic, self.k
         if drives is not None:
+            self.refresh_views()
             for drive, view in zip(drives, self.views):
-                view.refresh()
                 drive.prepare(view)
         self.nominal = self._nominal()
         u = np.clip(self.nominal, ROBOT_A_MIN, ROBOT_A_MAX)
         if drives is not None:
-            for b, (drive, view) in enumerate(zip(drives, self.views)):
-                view.nominal = self.nominal[b, :view.n].tolist()
-                row = u[b, :view.n].tolist()
+            rows, nominal = u.tolist(), self.nominal.tolist()
+            for drive, view, row, nominal_row in zip(drives, self.views, rows, nominal):
+                view.nominal = nominal_row
                 drive(view, row)
-                u[b, :view.n] = row
+            u = np.array(rows)
+            if settle is not None:
+                settle(self, u)
         f = traffic.human_idm()
         np.multiply(u, self._robot_f, out=traffic.acc)  # background cars: 0
         np.add(f, self._noise_row(k), out=self._human_acc)
@@ -215,9 +232,10 @@ def _metrics(batch: FlowBatch) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_flow_batch(trials: list[FlowTrial], noise_seeds: list[int], planners=None, horizon_s: float = 120.0,
-                   dt: float = 0.01, record_every_s: float = 1.0) -> tuple[FlowBatch, list[dict]]:
+                   dt: float = 0.01, record_every_s: float = 1.0, settle=None) -> tuple[FlowBatch, list[dict]]:
     """Run trials in lockstep, the robots driven by ``planners`` (one per trial, built as
-    ``planner(trial, view)``) or, with None, by their IDM at their own desired speeds.
+    ``planner(trial, view)``) or, with None, by their IDM at their own desired speeds;
+    ``settle`` is :meth:`FlowBatch.step`'s.
 
     Returns the batch and, per trial, the common results: the metrics at t = 0 and at the end,
     the mean-speed curve (every ``record_every_s``), the collisions, the lane changes and the
@@ -240,7 +258,7 @@ def run_flow_batch(trials: list[FlowTrial], noise_seeds: list[int], planners=Non
     speed0, gap0 = _metrics(batch)
     curves, shares = [speed0], [share()]
     for k in range(batch.steps):
-        batch.step(drives)
+        batch.step(drives, settle)
         if (k + 1) % every == 0:
             curves.append(_metrics(batch)[0])
             shares.append(share())

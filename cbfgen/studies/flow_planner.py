@@ -40,7 +40,10 @@ acting robot's acceleration is also capped by a guard IDM toward its own leader,
 returns (a relaxed QP may trade a robot's own gap for the others).
 
 The controller is given the robots' applied accelerations and, for the humans, their model
-acceleration with the nominal parameters rather than the noisy measured one (see ``_acc``).
+acceleration with the nominal parameters rather than the noisy measured one (see
+:class:`~.flow_qps.PlannerQPs`).
+The acting robots' QPs of a step are solved for all trials at once, one generated
+``<name>_control_batch_theta`` call per configuration shape (:mod:`.flow_qps`).
 """
 from __future__ import annotations
 
@@ -48,13 +51,11 @@ import math
 
 import numpy as np
 
-from ..build import StateError
-from ..model import Limits
-from ..qp import CbfQp
-from ..sim.shapes import CompiledShapes, theta_rows
+from ..sim.shapes import theta_rows
 from .flow_draws import ELL, FlowTrial
 from .flow_objectives import Shape, build_objective, theta_values
 from .flow_batch import ROBOT_A_MAX, FlowView, run_flow_batch
+from .flow_qps import Bound, PlannerQPs, shared_shapes
 
 __all__ = ["InfluencePlanner", "run_influence", "GAP_M", "STEP_BUDGET_S", "INCENTIVE_MARGIN",
            "SKIP_REASONS"]
@@ -92,11 +93,6 @@ GUARD_T = 0.8
 SKIP_REASONS = ("no_robot", "timeout")
 
 
-def nominal_human_acceleration(sim: FlowView, i: int) -> float:
-    """Human i's IDM acceleration with the nominal parameters (the controller's model of it)."""
-    return sim.nominal[i]
-
-
 def _guard(sim: FlowView, r: int) -> float:
     """The upper bound on robot r's acceleration: IDM toward its leader, headway GUARD_T."""
     j = sim.leader[r]
@@ -117,18 +113,15 @@ class InfluencePlanner:
     trial : FlowTrial
     sim : FlowView
         The trial it drives (for the car indices).
+    qps : PlannerQPs
+        Where its acting robots' QPs go (shared by the batch's planners; it calls
+        :meth:`settle` with each result).
     cache_dir : path, optional
         The compile cache (see :func:`cbfgen.build.compile_objective`).
-    qp : {"c", "clarabel"}
-        Who solves the acting robots' QP: the generated C controller (the study's default), or
-        Clarabel on the generated A, b (DESIGN §4's reference).
     """
 
-    def __init__(self, trial: FlowTrial, sim: FlowView, cache_dir=None, qp: str = "c"):
-        if qp not in ("c", "clarabel"):
-            raise ValueError(f"qp must be 'c' or 'clarabel', got {qp!r}")
-        self.trial, self.cache_dir, self.dt, self.qp = trial, cache_dir, sim.dt, qp
-        self._qps: dict[tuple[int, int], CbfQp] = {}  # Clarabel, one solver per problem size
+    def __init__(self, trial: FlowTrial, sim: FlowView, qps: PlannerQPs, cache_dir=None):
+        self.trial, self.dt, self.qps = trial, sim.dt, qps
         self.target = {i: trial.assigned[sim.names[i]] for i in sim.humans}
         self._order = sorted(sim.humans, key=lambda i: int(sim.names[i][1:]))  # H1, H2, …
         self.queue = list(self._order)
@@ -138,7 +131,7 @@ class InfluencePlanner:
         self.turns, self.turn_lanes = 0, 0  # first-pass turns begun (the human outside its lane)
         self.done_at, self.relaxed_steps, self.qp_steps = None, 0, 0
         self.modes: dict[str, int] = {}
-        self._compiled = CompiledShapes(self._objective, backend="c", cache_dir=cache_dir)
+        self._compiled = shared_shapes(shape_objective, sim.dt, cache_dir)
         self._key, self._bound = None, None
         self._lane_v0 = None
         self.no_lever_since = None
@@ -308,50 +301,20 @@ class InfluencePlanner:
         key = (h, tuple(ids[r] for r in order), shape)
         if key != self._key:
             self._key, self._bound = key, self._bind(sim, shape, ids, order, h)
-        if self._bound is None:
-            return
-        compiled, members, theta, controls = self._bound
-        x = np.array([q for j in members for q in (sim.p[j], sim.v[j], self._acc(sim, j))])
-        u_nom = np.array([u[j] for j in controls])
-        try:
-            out, status = self._solve(sim, compiled, x, theta, u_nom, controls)
-        except StateError:  # a state the set-up cannot evaluate (cars touching): their IDM
-            return
+        if self._bound is not None:
+            # Its u_nom is u at the end of this step's planning: the acting robots' entries are
+            # the ones set above and nothing else writes them before the QP is solved.
+            self.qps.add(self, sim, self._bound)
+
+    def settle(self, sim: FlowView, bound: Bound, out: list, status: int, u) -> None:
+        """Apply a deferred QP's result (``status`` 0 hard, 1 relaxed, 2 fallback) to this
+        trial's row ``u``: each acting robot's u, capped by its guard."""
         self.qp_steps += 1
         self.relaxed_steps += status != 0
-        for j, value in zip(controls, out):
-            u[j] = min(float(value), _guard(sim, j))
+        for j, value in zip(bound.controls, out):
+            u[j] = min(value, _guard(sim, j))
 
-    def _solve(self, sim: FlowView, compiled, x, theta, u_nom, controls) -> tuple[np.ndarray, int]:
-        """u and the status (0 hard, 1 relaxed, 2 fallback) of the acting robots' QP."""
-        if self.qp == "c":
-            out, status, _ = compiled.control(x, theta, u_nom)
-            return out, status
-        A, b = compiled.qp_setup(x, theta)
-        size = (compiled.nu, compiled.nc)
-        if size not in self._qps:
-            self._qps[size] = CbfQp(compiled.nu, compiled.nc, Limits(), self.dt)
-        result = self._qps[size].solve(A, b, np.array([sim.v[j] for j in controls]), u_nom, finite=True)
-        return result.u, ("hard", "relaxed", "fallback").index(result.mode)
-
-    @staticmethod
-    def _acc(sim: FlowView, j: int) -> float:
-        """The acceleration the controller is given for car j: a robot's applied one; for a human
-        its model acceleration with the nominal parameters (normal set, drawn desired speed).
-        The measured acceleration of a human carries the N(0, 0.2) noise, and the discrete rule
-        D f = (f − a)/Δt divides it by Δt = 0.01 s: ±20 m/s³ of jerk that is not there, which
-        left the robots' u jittering around instead of acting."""
-        if not sim.is_human[j]:
-            return sim.a[j]
-        return nominal_human_acceleration(sim, j)
-
-    def _objective(self, shape: Shape):
-        # Positions only fix who follows whom in the objective; these give the relations the
-        # roles mean (LL ahead of L ahead of H; FL ahead of F ahead of B).
-        canonical = {"H": 0.0, "L": 30.0, "LL": 60.0, "F": 20.0, "FL": 50.0, "B": -20.0}
-        return build_objective(shape, canonical, self.dt).build()
-
-    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int):
+    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int) -> Bound | None:
         compiled = self._compiled.get(shape)  # None: no robot can influence a constraint here
         if compiled is None:
             return None
@@ -360,21 +323,31 @@ class InfluencePlanner:
                               s_own=ELL + OWN_GAP_M, v_free=sim.desired[h])
         theta = theta_rows(compiled, values)[0]
         by_role = {f"u_{r}": ids[r] for r in order}
-        controls = [by_role[name] for name in compiled.manifest["controls"]]
-        return compiled, [ids[r] for r in order], theta, controls
+        controls = tuple(by_role[name] for name in compiled.manifest["controls"])
+        return Bound(compiled, np.array([ids[r] for r in order]), theta, controls)
+
+
+def shape_objective(dt: float, shape: Shape):
+    """The objective of a configuration shape at step ``dt``."""
+    # Positions only fix who follows whom in the objective; these give the relations the
+    # roles mean (LL ahead of L ahead of H; FL ahead of F ahead of B).
+    canonical = {"H": 0.0, "L": 30.0, "LL": 60.0, "F": 20.0, "FL": 50.0, "B": -20.0}
+    return build_objective(shape, canonical, dt).build()
 
 
 def run_influence(trials: list[FlowTrial], seeds: list[int], horizon_s: float = 120.0, dt: float = 0.01,
                   cache_dir=None, qp: str = "c") -> list[dict]:
     """The trials with influence (the planner of this module, one per trial, in lockstep on
-    the core); each trial's noise stream is its counterfactual's for the same seed."""
-    planners = []
+    the core; their QPs solved together, :mod:`.flow_qps`); each trial's noise stream is its
+    counterfactual's for the same seed. ``qp`` is ``"c"`` (the generated C controller, the
+    study's default) or ``"clarabel"`` (Clarabel on the generated A, b, DESIGN §4's reference)."""
+    planners, qps = [], PlannerQPs(qp, dt)
 
     def planner(trial: FlowTrial, view: FlowView) -> InfluencePlanner:
-        planners.append(InfluencePlanner(trial, view, cache_dir, qp))
+        planners.append(InfluencePlanner(trial, view, qps, cache_dir))
         return planners[-1]
 
-    batch, results = run_flow_batch(trials, seeds, planner, horizon_s, dt)
+    batch, results = run_flow_batch(trials, seeds, planner, horizon_s, dt, settle=qps)
     for view, planner_, result in zip(batch.views, planners, results):
         view.refresh()
         result.update(_planner_counts(planner_, view))
