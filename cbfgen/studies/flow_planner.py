@@ -132,7 +132,7 @@ class InfluencePlanner:
         self.done_at, self.relaxed_steps, self.qp_steps = None, 0, 0
         self.modes: dict[str, int] = {}
         self._compiled = shared_shapes(shape_objective, sim.dt, cache_dir)
-        self._key, self._bound = None, None
+        self._bounds: dict[tuple, Bound | None] = {}  # configuration -> its QP (see _act)
         self._lane_v0 = None
         self.no_lever_since = None
 
@@ -269,12 +269,29 @@ class InfluencePlanner:
 
     def _act(self, sim: FlowView, u: list, h: int, L: int, F: int, B: int) -> None:
         robot = (lambda j: j >= 0 and not sim.is_human[j])
-        ids = {"H": h, "L": L, "F": F, "B": B}
-        if robot(L) and sim.leader[L] >= 0:
-            ids["LL"] = sim.leader[L]
-        if F >= 0 and sim.leader[F] >= 0:
-            ids["FL"] = sim.leader[F]
-        ids = {role: j for role, j in ids.items() if j >= 0}
+        LL = sim.leader[L] if robot(L) else -1
+        FL = sim.leader[F] if F >= 0 else -1
+        front_on = F >= 0 and (robot(F) or robot(L))
+        back_on = B >= 0 and (robot(B) or (robot(F) and sim.is_human[B]))
+        s_gap = ELL + GAP_M
+        opened = ((not front_on or sim.p[F] - sim.p[h] >= s_gap)
+                  and (not back_on or sim.p[h] - sim.p[B] >= s_gap))
+        # The configuration (its shape, cars, θ) is a function of these cars and of ``opened``
+        # alone (the kinds and the humans' parameters are fixed): bound once per trial, not per step.
+        key = (h, L, F, B, LL, FL, opened)
+        if key not in self._bounds:
+            self._bounds[key] = self._configure(sim, h, L, F, B, LL, FL, front_on, back_on, opened)
+        bound = self._bounds[key]
+        if bound is not None:
+            # Its u_nom is u at the end of this step's planning: the acting robots' entries are
+            # the ones set above and nothing else writes them before the QP is solved.
+            self.qps.add(self, sim, bound)
+
+    def _configure(self, sim: FlowView, h: int, L: int, F: int, B: int, LL: int, FL: int, front_on: bool,
+                   back_on: bool, opened: bool) -> Bound | None:
+        """The QP of this configuration (None: no constraint on, no acting robot or no code)."""
+        robot = (lambda j: j >= 0 and not sim.is_human[j])
+        ids = {role: j for role, j in (("H", h), ("L", L), ("LL", LL), ("F", F), ("FL", FL), ("B", B)) if j >= 0}
         kinds = {}
         for role, j in ids.items():
             if robot(j) and role in ("L", "F", "B"):
@@ -283,11 +300,6 @@ class InfluencePlanner:
                 kinds[role] = "human"
             else:
                 kinds[role] = "background"
-        s_gap = ELL + GAP_M
-        front_on = F >= 0 and (robot(F) or robot(L))
-        back_on = B >= 0 and (robot(B) or (robot(F) and sim.is_human[B]))
-        opened = ((not front_on or sim.p[F] - sim.p[h] >= s_gap)
-                  and (not back_on or sim.p[h] - sim.p[B] >= s_gap))
         cons = [c for c, on in (("front", front_on), ("back", back_on),
                                 ("incentive", opened and (robot(F) or robot(L))),
                                 ("own_L", "LL" in ids and kinds.get("L") == "robot"),
@@ -295,16 +307,10 @@ class InfluencePlanner:
                                 ("own_B", F >= 0 and kinds.get("B") == "robot")) if on]
         acting = [ids[r] for r in ("L", "F", "B") if kinds.get(r) == "robot"]
         if not cons or not acting:
-            return
+            return None
         order = tuple(r for r in ("H", "L", "LL", "F", "FL", "B") if r in ids)
         shape = Shape(tuple((r, kinds[r]) for r in order), tuple(cons))
-        key = (h, tuple(ids[r] for r in order), shape)
-        if key != self._key:
-            self._key, self._bound = key, self._bind(sim, shape, ids, order, h)
-        if self._bound is not None:
-            # Its u_nom is u at the end of this step's planning: the acting robots' entries are
-            # the ones set above and nothing else writes them before the QP is solved.
-            self.qps.add(self, sim, self._bound)
+        return self._bind(sim, shape, ids, order, h)
 
     def settle(self, sim: FlowView, bound: Bound, out: list, status: int, u) -> None:
         """Apply a deferred QP's result (``status`` 0 hard, 1 relaxed, 2 fallback) to this
@@ -324,7 +330,7 @@ class InfluencePlanner:
         theta = theta_rows(compiled, values)[0]
         by_role = {f"u_{r}": ids[r] for r in order}
         controls = tuple(by_role[name] for name in compiled.manifest["controls"])
-        return Bound(compiled, np.array([ids[r] for r in order]), theta, controls)
+        return Bound.at(compiled, [ids[r] for r in order], theta, controls, sim.b, sim.batch.traffic.p.shape)
 
 
 def shape_objective(dt: float, shape: Shape):

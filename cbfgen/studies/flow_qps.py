@@ -40,7 +40,7 @@ def shared_shapes(build: Callable[[float, Hashable], object], dt: float, cache_d
     return _SHARED[key]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # compared by identity: a group's cache keys on its bounds
 class Bound:
     """One configuration's QP as a planner bound it (fixed while its cars and shape are).
 
@@ -52,12 +52,43 @@ class Bound:
     theta : (NP,) array
     controls : tuple of int
         The trial's car of each control, in the objective's control order.
+    state : (NX,) int array
+        Where x is in the step's stacked state (p, v, a of the batch's B·N slots, see
+        :meth:`PlannerQPs.__call__`): x = stacked[state].
+    nominal : (NU,) int array
+        Where each control's u_nom is in the batch's u (B·N, flat).
     """
 
     compiled: CompiledObjective
     members: np.ndarray
     theta: np.ndarray
     controls: tuple[int, ...]
+    state: np.ndarray
+    nominal: np.ndarray
+
+    @classmethod
+    def at(cls, compiled: CompiledObjective, members, theta: np.ndarray, controls, trial: int,
+           shape: tuple[int, int]) -> "Bound":
+        """The bound of trial ``trial``'s cars ``members`` in a batch of (B, N) = ``shape`` slots."""
+        members = np.asarray(members, dtype=np.intp)
+        slots = trial * shape[1] + members
+        size = shape[0] * shape[1]
+        state = (np.arange(3)[None, :] * size + slots[:, None]).ravel()  # p, v, a per member
+        return cls(compiled, members, theta, tuple(controls), state, trial * shape[1] + np.array(controls, dtype=np.intp))
+
+
+class _Group:
+    """The buffers and bound ``<name>_control_batch_theta`` of one set of bounds of one shape:
+    kept while the same planners act on the same configurations (usually for many steps)."""
+
+    def __init__(self, bounds: tuple[Bound, ...]):
+        compiled, m = bounds[0].compiled, len(bounds)
+        self.state = np.array([b.state for b in bounds])
+        self.nominal_index = np.array([b.nominal for b in bounds])
+        self.theta = np.array([b.theta for b in bounds])
+        self.X, self.U_nom = np.zeros((m, compiled.nx)), np.zeros((m, compiled.nu))
+        self.U, self.status = np.zeros((m, compiled.nu)), np.zeros(m, dtype=np.intc)
+        self.solve = compiled.bind_control_batch(self.X, self.theta, self.U_nom, self.U, self.status)
 
 
 class PlannerQPs:
@@ -77,6 +108,7 @@ class PlannerQPs:
         self.qp, self.dt = qp, dt
         self._pending: list[tuple] = []  # (planner, view, bound)
         self._clarabel: dict[tuple[int, int], CbfQp] = {}  # one solver per problem size
+        self._groups: dict[int, tuple[tuple, _Group]] = {}  # per shape: the last step's bounds, group
 
     def add(self, planner, view, bound: Bound) -> None:
         """Defer ``bound``'s QP at this step's state; its result goes to ``planner.settle``."""
@@ -87,30 +119,32 @@ class PlannerQPs:
         if not self._pending:
             return
         traffic = batch.traffic
-        width = traffic.p.shape[1]
         # The acceleration the controller is given: a robot's applied one; for a human its model
         # acceleration with the nominal parameters (normal set, drawn desired speed). The measured
         # acceleration of a human carries the N(0, 0.2) noise, and the discrete rule
         # D f = (f − a)/Δt divides it by Δt = 0.01 s: ±20 m/s³ of jerk that is not there, which
         # left the robots' u jittering around instead of acting.
-        acc = np.where(batch.human, batch.nominal, traffic.a).ravel()
-        p, v, nominal = traffic.p.ravel(), traffic.v.ravel(), u.ravel()
+        acc = np.where(batch.human, batch.nominal, traffic.a)
+        stacked = np.concatenate([traffic.p.ravel(), traffic.v.ravel(), acc.ravel()])
+        nominal = u.ravel()
         groups: dict[int, list[tuple]] = {}
         for item in self._pending:
             groups.setdefault(id(item[2].compiled), []).append(item)
         self._pending = []
-        for items in groups.values():
-            compiled = items[0][2].compiled
-            base = np.array([view.b * width for _, view, _ in items])[:, None]
-            cars = base + np.array([bound.members for _, _, bound in items])
-            controls = base + np.array([bound.controls for _, _, bound in items])
-            X = np.stack([p[cars], v[cars], acc[cars]], axis=2).reshape(len(items), -1)
-            theta = np.array([bound.theta for _, _, bound in items])
-            U_nom = nominal[controls]
+        for key, items in groups.items():
+            bounds = tuple(bound for _, _, bound in items)
+            last = self._groups.get(key)
+            if last is None or last[0] != bounds:  # tuples of identity-compared bounds
+                last = self._groups[key] = (bounds, _Group(bounds))
+            group = last[1]
+            np.take(stacked, group.state, out=group.X)
+            np.take(nominal, group.nominal_index, out=group.U_nom)
             if self.qp == "c":
-                U, status = compiled.control_batch(X, theta, U_nom)
+                group.solve()  # <name>_control_batch_theta on every row
+                U, status = group.U, group.status
             else:
-                U, status = self._clarabel_rows(compiled, X, theta, U_nom, v[controls])
+                U, status = self._clarabel_rows(bounds[0].compiled, group.X, group.theta, group.U_nom,
+                                                traffic.v.ravel()[group.nominal_index])
             for (planner, view, bound), row, code in zip(items, U.tolist(), status.tolist()):
                 if code >= 0:  # negative: a state the set-up cannot evaluate, the robots keep their IDM
                     planner.settle(view, bound, row, code, u[view.b])
