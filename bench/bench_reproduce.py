@@ -11,9 +11,13 @@ Three runs of the whole command, as a user would start it, each into a temporary
 * ``new, cold``: this tree with an empty compile cache (a fresh clone's first run).
 
 Wall and CPU time (the command's and its worker processes') are printed per run, with the ratio
-old / new. Usage: ``python bench/bench_reproduce.py [--trials N] [--baseline REV]
-[--baseline-cache DIR] [--skip-old] [--keep DIR]``; with ``--keep`` the timed runs' outputs are
-kept in DIR/old-warm, DIR/new-warm, DIR/new-cold, for ``bench/compare_runs.py``.
+old / new. Usage: ``python bench/bench_reproduce.py [--what all|flow|aggressive|scenarios]
+[--trials N] [--baseline REV] [--baseline-cache DIR] [--cache DIR] [--skip-old] [--skip-cold]
+[--keep DIR]``; with ``--keep`` the timed runs' outputs are kept in DIR/old-warm, DIR/new-warm,
+DIR/new-cold, for ``bench/compare_runs.py``. ``--what`` times one part of ``reproduce`` alone
+(``reproduce flow``: the flow study). ``--cache DIR`` is one compile cache, already warm, for
+both trees, and no untimed warm-up runs: valid when the two trees generate the same code (the
+cache keys on the generated content, so where they do not, the run compiles and shows it).
 """
 from __future__ import annotations
 
@@ -41,18 +45,21 @@ def timed(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def reproduce(tree: Path, cache: Path, out: Path, trials: int) -> list[str]:
+def reproduce(tree: Path, cache: Path, out: Path, trials: int, what: str = "all") -> list[str]:
     code = "import sys; from cbfgen.cli import main; sys.exit(main(sys.argv[1:]))"
-    return [sys.executable, "-c", code, "reproduce", "--trials", str(trials), "--out", str(out),
+    return [sys.executable, "-c", code, "reproduce", what, "--trials", str(trials), "--out", str(out),
             "--objectives", str(tree / "objectives")]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--what", choices=("all", "flow", "aggressive", "scenarios"), default="all")
     parser.add_argument("--trials", type=int, default=100)
     parser.add_argument("--baseline", default="a683314")
     parser.add_argument("--baseline-cache", type=Path)
+    parser.add_argument("--cache", type=Path, help="one warm compile cache for both trees, no warm-up runs")
     parser.add_argument("--skip-old", action="store_true", help="time only this tree")
+    parser.add_argument("--skip-cold", action="store_true", help="no run with an empty cache")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the timed runs' outputs in DIR")
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="cbfgen-bench-reproduce-"))
@@ -64,16 +71,17 @@ def main() -> None:
             subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(tree), args.baseline],
                            check=True, capture_output=True)
             (tree / "cbfgen" / "templates").symlink_to(tree / "templates")
-            cache = args.baseline_cache or tmp / "old-cache"
-            runs.append(("old, warm", tree, cache, args.baseline_cache is None))
-        runs.append(("new, warm", REPO, tmp / "new-cache", True))
-        runs.append(("new, cold", REPO, tmp / "cold-cache", False))
+            cache = args.cache or args.baseline_cache or tmp / "old-cache"
+            runs.append(("old, warm", tree, cache, args.cache is None and args.baseline_cache is None))
+        runs.append(("new, warm", REPO, args.cache or tmp / "new-cache", args.cache is None))
+        if not args.skip_cold:
+            runs.append(("new, cold", REPO, tmp / "cold-cache", False))
         for label, tree, cache, warm_first in runs:
             env = {**os.environ, "PYTHONPATH": str(tree), "CBFGEN_CACHE": str(cache)}
             if warm_first:
-                timed(reproduce(tree, cache, tmp / "warmup", args.trials), env, tree)
+                timed(reproduce(tree, cache, tmp / "warmup", args.trials, args.what), env, tree)
                 shutil.rmtree(tmp / "warmup", ignore_errors=True)
-            wall, cpu = timed(reproduce(tree, cache, tmp / label.replace(", ", "-"), args.trials), env, tree)
+            wall, cpu = timed(reproduce(tree, cache, tmp / label.replace(", ", "-"), args.trials, args.what), env, tree)
             rows.append((label, wall, cpu))
             if args.keep:
                 args.keep.mkdir(parents=True, exist_ok=True)
@@ -85,9 +93,10 @@ def main() -> None:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp / "old")],
                            capture_output=True)
         shutil.rmtree(tmp, ignore_errors=True)
-    by = dict((label, wall) for label, wall, _ in rows)
+    by = {label: (wall, cpu) for label, wall, cpu in rows}
     if "old, warm" in by:
-        print(f"old / new (warm): {by['old, warm'] / by['new, warm']:.1f}x")
+        (old_wall, old_cpu), (new_wall, new_cpu) = by["old, warm"], by["new, warm"]
+        print(f"old / new (warm): {old_wall / new_wall:.2f}x wall, {old_cpu / new_cpu:.2f}x CPU")
 
 
 if __name__ == "__main__":
