@@ -40,7 +40,10 @@ acting robot's acceleration is also capped by a guard IDM toward its own leader,
 returns (a relaxed QP may trade a robot's own gap for the others).
 
 The controller is given the robots' applied accelerations and, for the humans, their model
-acceleration with the nominal parameters rather than the noisy measured one (see ``_acc``).
+acceleration with the nominal parameters rather than the noisy measured one (see
+:class:`~.flow_qps.PlannerQPs`).
+The acting robots' QPs of a step are solved for all trials at once, one generated
+``<name>_control_batch_theta`` call per configuration shape (:mod:`.flow_qps`).
 """
 from __future__ import annotations
 
@@ -48,13 +51,11 @@ import math
 
 import numpy as np
 
-from ..build import StateError
-from ..model import Limits
-from ..qp import CbfQp
-from ..sim.shapes import CompiledShapes, theta_rows
+from ..sim.shapes import theta_rows
 from .flow_draws import ELL, FlowTrial
 from .flow_objectives import Shape, build_objective, theta_values
 from .flow_batch import ROBOT_A_MAX, FlowView, run_flow_batch
+from .flow_qps import Bound, PlannerQPs, shared_shapes
 
 __all__ = ["InfluencePlanner", "run_influence", "GAP_M", "STEP_BUDGET_S", "INCENTIVE_MARGIN",
            "SKIP_REASONS"]
@@ -92,11 +93,6 @@ GUARD_T = 0.8
 SKIP_REASONS = ("no_robot", "timeout")
 
 
-def nominal_human_acceleration(sim: FlowView, i: int) -> float:
-    """Human i's IDM acceleration with the nominal parameters (the controller's model of it)."""
-    return sim.nominal[i]
-
-
 def _guard(sim: FlowView, r: int) -> float:
     """The upper bound on robot r's acceleration: IDM toward its leader, headway GUARD_T."""
     j = sim.leader[r]
@@ -117,18 +113,15 @@ class InfluencePlanner:
     trial : FlowTrial
     sim : FlowView
         The trial it drives (for the car indices).
+    qps : PlannerQPs
+        Where its acting robots' QPs go (shared by the batch's planners; it calls
+        :meth:`settle` with each result).
     cache_dir : path, optional
         The compile cache (see :func:`cbfgen.build.compile_objective`).
-    qp : {"c", "clarabel"}
-        Who solves the acting robots' QP: the generated C controller (the study's default), or
-        Clarabel on the generated A, b (DESIGN §4's reference).
     """
 
-    def __init__(self, trial: FlowTrial, sim: FlowView, cache_dir=None, qp: str = "c"):
-        if qp not in ("c", "clarabel"):
-            raise ValueError(f"qp must be 'c' or 'clarabel', got {qp!r}")
-        self.trial, self.cache_dir, self.dt, self.qp = trial, cache_dir, sim.dt, qp
-        self._qps: dict[tuple[int, int], CbfQp] = {}  # Clarabel, one solver per problem size
+    def __init__(self, trial: FlowTrial, sim: FlowView, qps: PlannerQPs, cache_dir=None):
+        self.trial, self.dt, self.qps = trial, sim.dt, qps
         self.target = {i: trial.assigned[sim.names[i]] for i in sim.humans}
         self._order = sorted(sim.humans, key=lambda i: int(sim.names[i][1:]))  # H1, H2, …
         self.queue = list(self._order)
@@ -138,8 +131,8 @@ class InfluencePlanner:
         self.turns, self.turn_lanes = 0, 0  # first-pass turns begun (the human outside its lane)
         self.done_at, self.relaxed_steps, self.qp_steps = None, 0, 0
         self.modes: dict[str, int] = {}
-        self._compiled = CompiledShapes(self._objective, backend="c", cache_dir=cache_dir)
-        self._key, self._bound = None, None
+        self._compiled = shared_shapes(shape_objective, sim.dt, cache_dir)
+        self._bounds: dict[tuple, Bound | None] = {}  # configuration -> its QP (see _act)
         self._lane_v0 = None
         self.no_lever_since = None
 
@@ -276,12 +269,29 @@ class InfluencePlanner:
 
     def _act(self, sim: FlowView, u: list, h: int, L: int, F: int, B: int) -> None:
         robot = (lambda j: j >= 0 and not sim.is_human[j])
-        ids = {"H": h, "L": L, "F": F, "B": B}
-        if robot(L) and sim.leader[L] >= 0:
-            ids["LL"] = sim.leader[L]
-        if F >= 0 and sim.leader[F] >= 0:
-            ids["FL"] = sim.leader[F]
-        ids = {role: j for role, j in ids.items() if j >= 0}
+        LL = sim.leader[L] if robot(L) else -1
+        FL = sim.leader[F] if F >= 0 else -1
+        front_on = F >= 0 and (robot(F) or robot(L))
+        back_on = B >= 0 and (robot(B) or (robot(F) and sim.is_human[B]))
+        s_gap = ELL + GAP_M
+        opened = ((not front_on or sim.p[F] - sim.p[h] >= s_gap)
+                  and (not back_on or sim.p[h] - sim.p[B] >= s_gap))
+        # The configuration (its shape, cars, θ) is a function of these cars and of ``opened``
+        # alone (the kinds and the humans' parameters are fixed): bound once per trial, not per step.
+        key = (h, L, F, B, LL, FL, opened)
+        if key not in self._bounds:
+            self._bounds[key] = self._configure(sim, h, L, F, B, LL, FL, front_on, back_on, opened)
+        bound = self._bounds[key]
+        if bound is not None:
+            # Its u_nom is u at the end of this step's planning: the acting robots' entries are
+            # the ones set above and nothing else writes them before the QP is solved.
+            self.qps.add(self, sim, bound)
+
+    def _configure(self, sim: FlowView, h: int, L: int, F: int, B: int, LL: int, FL: int, front_on: bool,
+                   back_on: bool, opened: bool) -> Bound | None:
+        """The QP of this configuration (None: no constraint on, no acting robot or no code)."""
+        robot = (lambda j: j >= 0 and not sim.is_human[j])
+        ids = {role: j for role, j in (("H", h), ("L", L), ("LL", LL), ("F", F), ("FL", FL), ("B", B)) if j >= 0}
         kinds = {}
         for role, j in ids.items():
             if robot(j) and role in ("L", "F", "B"):
@@ -290,11 +300,6 @@ class InfluencePlanner:
                 kinds[role] = "human"
             else:
                 kinds[role] = "background"
-        s_gap = ELL + GAP_M
-        front_on = F >= 0 and (robot(F) or robot(L))
-        back_on = B >= 0 and (robot(B) or (robot(F) and sim.is_human[B]))
-        opened = ((not front_on or sim.p[F] - sim.p[h] >= s_gap)
-                  and (not back_on or sim.p[h] - sim.p[B] >= s_gap))
         cons = [c for c, on in (("front", front_on), ("back", back_on),
                                 ("incentive", opened and (robot(F) or robot(L))),
                                 ("own_L", "LL" in ids and kinds.get("L") == "robot"),
@@ -302,56 +307,20 @@ class InfluencePlanner:
                                 ("own_B", F >= 0 and kinds.get("B") == "robot")) if on]
         acting = [ids[r] for r in ("L", "F", "B") if kinds.get(r) == "robot"]
         if not cons or not acting:
-            return
+            return None
         order = tuple(r for r in ("H", "L", "LL", "F", "FL", "B") if r in ids)
         shape = Shape(tuple((r, kinds[r]) for r in order), tuple(cons))
-        key = (h, tuple(ids[r] for r in order), shape)
-        if key != self._key:
-            self._key, self._bound = key, self._bind(sim, shape, ids, order, h)
-        if self._bound is None:
-            return
-        compiled, members, theta, controls = self._bound
-        x = np.array([q for j in members for q in (sim.p[j], sim.v[j], self._acc(sim, j))])
-        u_nom = np.array([u[j] for j in controls])
-        try:
-            out, status = self._solve(sim, compiled, x, theta, u_nom, controls)
-        except StateError:  # a state the set-up cannot evaluate (cars touching): their IDM
-            return
+        return self._bind(sim, shape, ids, order, h)
+
+    def settle(self, sim: FlowView, bound: Bound, out: list, status: int, u) -> None:
+        """Apply a deferred QP's result (``status`` 0 hard, 1 relaxed, 2 fallback) to this
+        trial's row ``u``: each acting robot's u, capped by its guard."""
         self.qp_steps += 1
         self.relaxed_steps += status != 0
-        for j, value in zip(controls, out):
-            u[j] = min(float(value), _guard(sim, j))
+        for j, value in zip(bound.controls, out):
+            u[j] = min(value, _guard(sim, j))
 
-    def _solve(self, sim: FlowView, compiled, x, theta, u_nom, controls) -> tuple[np.ndarray, int]:
-        """u and the status (0 hard, 1 relaxed, 2 fallback) of the acting robots' QP."""
-        if self.qp == "c":
-            out, status, _ = compiled.control(x, theta, u_nom)
-            return out, status
-        A, b = compiled.qp_setup(x, theta)
-        size = (compiled.nu, compiled.nc)
-        if size not in self._qps:
-            self._qps[size] = CbfQp(compiled.nu, compiled.nc, Limits(), self.dt)
-        result = self._qps[size].solve(A, b, np.array([sim.v[j] for j in controls]), u_nom, finite=True)
-        return result.u, ("hard", "relaxed", "fallback").index(result.mode)
-
-    @staticmethod
-    def _acc(sim: FlowView, j: int) -> float:
-        """The acceleration the controller is given for car j: a robot's applied one; for a human
-        its model acceleration with the nominal parameters (normal set, drawn desired speed).
-        The measured acceleration of a human carries the N(0, 0.2) noise, and the discrete rule
-        D f = (f − a)/Δt divides it by Δt = 0.01 s: ±20 m/s³ of jerk that is not there, which
-        left the robots' u jittering around instead of acting."""
-        if not sim.is_human[j]:
-            return sim.a[j]
-        return nominal_human_acceleration(sim, j)
-
-    def _objective(self, shape: Shape):
-        # Positions only fix who follows whom in the objective; these give the relations the
-        # roles mean (LL ahead of L ahead of H; FL ahead of F ahead of B).
-        canonical = {"H": 0.0, "L": 30.0, "LL": 60.0, "F": 20.0, "FL": 50.0, "B": -20.0}
-        return build_objective(shape, canonical, self.dt).build()
-
-    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int):
+    def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int) -> Bound | None:
         compiled = self._compiled.get(shape)  # None: no robot can influence a constraint here
         if compiled is None:
             return None
@@ -360,21 +329,31 @@ class InfluencePlanner:
                               s_own=ELL + OWN_GAP_M, v_free=sim.desired[h])
         theta = theta_rows(compiled, values)[0]
         by_role = {f"u_{r}": ids[r] for r in order}
-        controls = [by_role[name] for name in compiled.manifest["controls"]]
-        return compiled, [ids[r] for r in order], theta, controls
+        controls = tuple(by_role[name] for name in compiled.manifest["controls"])
+        return Bound.at(compiled, [ids[r] for r in order], theta, controls, sim.b, sim.batch.traffic.p.shape)
+
+
+def shape_objective(dt: float, shape: Shape):
+    """The objective of a configuration shape at step ``dt``."""
+    # Positions only fix who follows whom in the objective; these give the relations the
+    # roles mean (LL ahead of L ahead of H; FL ahead of F ahead of B).
+    canonical = {"H": 0.0, "L": 30.0, "LL": 60.0, "F": 20.0, "FL": 50.0, "B": -20.0}
+    return build_objective(shape, canonical, dt).build()
 
 
 def run_influence(trials: list[FlowTrial], seeds: list[int], horizon_s: float = 120.0, dt: float = 0.01,
                   cache_dir=None, qp: str = "c") -> list[dict]:
     """The trials with influence (the planner of this module, one per trial, in lockstep on
-    the core); each trial's noise stream is its counterfactual's for the same seed."""
-    planners = []
+    the core; their QPs solved together, :mod:`.flow_qps`); each trial's noise stream is its
+    counterfactual's for the same seed. ``qp`` is ``"c"`` (the generated C controller, the
+    study's default) or ``"clarabel"`` (Clarabel on the generated A, b, DESIGN §4's reference)."""
+    planners, qps = [], PlannerQPs(qp, dt)
 
     def planner(trial: FlowTrial, view: FlowView) -> InfluencePlanner:
-        planners.append(InfluencePlanner(trial, view, cache_dir, qp))
+        planners.append(InfluencePlanner(trial, view, qps, cache_dir))
         return planners[-1]
 
-    batch, results = run_flow_batch(trials, seeds, planner, horizon_s, dt)
+    batch, results = run_flow_batch(trials, seeds, planner, horizon_s, dt, settle=qps)
     for view, planner_, result in zip(batch.views, planners, results):
         view.refresh()
         result.update(_planner_counts(planner_, view))
