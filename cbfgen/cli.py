@@ -218,7 +218,8 @@ def _parser() -> argparse.ArgumentParser:
                                 "engines and the model-mismatch study in SUMO; engines: the nine "
                                 "scenarios on the built-in engine, SUMO and highway-env; sweep: the "
                                 "aggressive study over noise and model mismatch; traffic: "
-                                "harmonize.py at robot shares 0/10/30/50 %% at two densities and both IDM forms over --seeds seeds, paired by seed "
+                                "harmonize.py at robot shares 0/10/30/50 %% at two densities and both IDM "
+                                "forms over --seeds seeds, paired by seed "
                                 "(none of these four is part of all)")
     reproduce.add_argument("--seeds", type=int, default=20,
                            help="seeds per scenario of the SUMO model-mismatch study, and per robot share of "
