@@ -150,6 +150,28 @@ class CompiledObjective:
         outs = outs[0] if len(outs) == 1 else tuple(outs)
         return (*(outs if isinstance(outs, tuple) else (outs,)), status.astype(int)) if return_status else outs
 
+    def _bound(self, function: str, x: np.ndarray, theta: np.ndarray, *outs: np.ndarray):
+        """A zero-argument callable that evaluates ``function`` at the current contents of x
+        and θ into ``outs`` (views shaped as the Python module returns them) and returns the
+        status code: the C function on the arrays' memory, or the Python module's."""
+        if self.backend == "c":
+            fn = getattr(self._lib, f"{self.name}_{function}")
+            pointers = tuple(self._ptr(a) for a in (x, theta, *outs))
+            return lambda: fn(*pointers)
+        module = self._py
+        evaluate = getattr(module, function)
+
+        def call() -> int:
+            try:
+                values = evaluate(x, theta)
+            except module.StateError as exc:
+                return exc.code
+            for out, value in zip(outs, values if len(outs) > 1 else (values,)):
+                out[:] = value
+            return 0
+
+        return call
+
     def qp_setup(self, x, theta=None) -> tuple[np.ndarray, np.ndarray]:
         """A (NC, NU) and b (NC) at state x; raises :class:`StateError` where it cannot."""
         self._need("qp_setup")
@@ -177,20 +199,7 @@ class CompiledObjective:
             raise ValueError(f"{self.name} has no cost terms (sc.minimize)")
         self._check_arrays(("x", x, self.nx), ("theta", theta, self.np), ("c", c, self.nk * self.nu),
                            ("d", d, self.nk))
-        if self.backend == "c":
-            fn = getattr(self._lib, f"{self.name}_cost_terms")
-            px, pt, pc, pd = (self._ptr(a) for a in (x, theta, c, d))
-            return lambda: fn(px, pt, pc, pd)
-        module, c2 = self._py, c.reshape(self.nk, self.nu)
-
-        def cost() -> int:
-            try:
-                c2[:], d[:] = module.cost_terms(x, theta)
-            except module.StateError as exc:
-                return exc.code
-            return 0
-
-        return cost
+        return self._bound("cost_terms", x, theta, c.reshape(self.nk, self.nu), d)
 
     def qp_setup_batch(self, X, theta=None, return_status: bool = False):
         """A (N, NC, NU) and b (N, NC) for states X (N, NX); failed rows are NaN."""
@@ -325,28 +334,8 @@ class CompiledObjective:
         self._need("qp_setup")
         self._check_arrays(("x", x, self.nx), ("theta", theta, self.np), ("A", A, self.nc * self.nu),
                            ("b", b, self.nc), ("psi", psi, self.nc))
-        if self.backend == "c":
-            setup_fn = getattr(self._lib, f"{self.name}_qp_setup")
-            psi_fn = getattr(self._lib, f"{self.name}_psi")
-            px, pt, pA, pb, pp = (self._ptr(a) for a in (x, theta, A, b, psi))
-            return (lambda: setup_fn(px, pt, pA, pb)), (lambda: psi_fn(px, pt, pp))
-        module, A2 = self._py, A.reshape(self.nc, self.nu)
-
-        def setup() -> int:
-            try:
-                A2[:], b[:] = module.qp_setup(x, theta)
-            except module.StateError as exc:
-                return exc.code
-            return 0
-
-        def values() -> int:
-            try:
-                psi[:] = module.psi(x, theta)
-            except module.StateError as exc:
-                return exc.code
-            return 0
-
-        return setup, values
+        return (self._bound("qp_setup", x, theta, A.reshape(self.nc, self.nu), b),
+                self._bound("psi", x, theta, psi))
 
     # -- the human models ------------------------------------------------------------------
     def human_accel(self, x, theta=None) -> np.ndarray:
@@ -370,20 +359,7 @@ class CompiledObjective:
         place) as long as the callable is used.
         """
         self._check_arrays(("x", x, self.nx), ("theta", theta, self.np), ("f", f, self.nh))
-        if self.backend == "c":
-            fn = getattr(self._lib, f"{self.name}_human_accel")
-            px, pt, pf = self._ptr(x), self._ptr(theta), self._ptr(f)
-            return lambda: fn(px, pt, pf)
-        module = self._py
-
-        def accel() -> int:
-            try:
-                f[:] = module.human_accel(x, theta)
-            except module.StateError as exc:
-                return exc.code
-            return 0
-
-        return accel
+        return self._bound("human_accel", x, theta, f)
 
     def __repr__(self) -> str:
         return (f"<CompiledObjective {self.name} ({self.backend}) nx={self.nx} nu={self.nu} "
