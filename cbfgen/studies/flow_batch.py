@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import IDM, Kind
-from ..sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, core_library
+from ..sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
 from ..sim.noise import NoiseStream
 from .flow_draws import ELL, LANES, FlowTrial
 
@@ -45,6 +45,8 @@ class FlowView:
         The trial's state by car (m, m/s, m/s², lane, leader or −1).
     order : dict
         Lane → its cars, front to back.
+    is_robot : list of bool
+        Per car, whether a planner drives it (not a human), and False at index −1 (no car).
     nominal : list
         Every car's normal IDM acceleration toward its leader at its nominal desired speed
         (:attr:`v0_nominal`), unclipped: for a human the controller's model of it.
@@ -63,9 +65,12 @@ class FlowView:
         self.is_human = [c.kind is Kind.HUMAN for c in cars]
         self.humans = [i for i in range(self.n) if self.is_human[i]]
         self.robots = [i for i in range(self.n) if not self.is_human[i]]
+        # Indexed by a car or −1 (no car: the last entry), so a role's test needs no j >= 0.
+        self.is_robot = [not human for human in self.is_human] + [False]
         self.desired = [c.desired for c in cars]
         self.dv_th = [c.dv_th if c.kind is Kind.HUMAN else 0.0 for c in cars]
         self.v0_nominal = batch.v0_nominal[b]
+        self._drive_v0 = batch._drive_v0[b]  # this trial's row of the step's drive_idm speeds
         self.changes: list[tuple[float, int, int, int]] = []
         self.k, self.t = 0, 0.0
 
@@ -100,16 +105,14 @@ class FlowView:
                 return front, j
         return front, -1
 
-    def idm(self, i: int, v0: float, clip: bool = True) -> float:
-        """Car i's normal IDM toward its leader at desired speed ``v0`` (the core's formula),
-        clipped to the robot limits unless ``clip`` is false."""
-        j = self.leader[i]
-        f = self.batch.idm_scalar(self.v[i], v0, ROBOT_IDM.T, ROBOT_IDM.s0, ROBOT_IDM.a_max, self.batch.robot_root,
-                                  4.0, j >= 0, self.p[j] - self.p[i] - ELL if j >= 0 else 0.0,
-                                  self.v[j] if j >= 0 else 0.0)
-        if not clip:
-            return f
-        return ROBOT_A_MIN if f < ROBOT_A_MIN else ROBOT_A_MAX if f > ROBOT_A_MAX else f
+    def drive_idm(self, i: int, v0: float) -> None:
+        """Command robot i, this step, to drive its normal IDM toward its leader at desired speed
+        ``v0`` (the core's formula), clipped to the robot limits. The value is written into the
+        step's u after every planner of the batch has run, by one core call for all of them
+        (:meth:`FlowBatch.step`), before ``settle`` reads u."""
+        self._drive_v0[i] = v0
+        self.batch._drive_cars[0].append(self.b)
+        self.batch._drive_cars[1].append(i)
 
 
 class FlowBatch:
@@ -155,9 +158,14 @@ class FlowBatch:
         i = ROBOT_IDM
         self._nominal = self.traffic.bind_idm_cars(self._all, self.v0_nominal, i.T, i.s0, i.a_max, i.b_max, i.delta)
         self._robot_f = self.robot.astype(float)
+        # FlowView.drive_idm: the cars' IDM at the speeds the planners ask for this step (written
+        # in place into _drive_v0; every car is evaluated, the ones that asked are used), and the
+        # (trials, cars) that asked.
+        self._drive_v0 = np.ones((B, N))
+        self._drive = self.traffic.bind_idm_cars(self._all, self._drive_v0, i.T, i.s0, i.a_max, i.b_max, i.delta,
+                                                 clip=(ROBOT_A_MIN, ROBOT_A_MAX), form=i.form)
+        self._drive_cars: tuple[list[int], list[int]] = ([], [])
         self._human_acc = np.zeros((B, N))
-        self.idm_scalar = core_library().cbf_idm_scalar
-        self.robot_root = 2.0 * np.sqrt(ROBOT_IDM.a_max * ROBOT_IDM.b_max)
         self.collisions = np.zeros(B, dtype=int)
         self.views = [FlowView(self, b, t) for b, t in enumerate(trials)]
         self.nominal = np.zeros((B, N))
@@ -182,6 +190,13 @@ class FlowBatch:
         for view, *row in zip(self.views, *rows):
             view._read(self, *row)
 
+    def _drive_idm(self, u: np.ndarray) -> None:
+        """Write this step's :meth:`FlowView.drive_idm` commands into ``u`` (B, N): one core call
+        (cbf_idm_cars: the single-car call's cbf_idm_value and clip on the same doubles) for the
+        batch's robots at the requested speeds, of which the requested cars' are taken."""
+        cars, self._drive_cars = self._drive_cars, ([], [])
+        u[cars] = self._drive()[cars]
+
     def step(self, drives=None, settle=None) -> None:
         """One tick: every car decides on the state at t, then the world steps.
 
@@ -204,6 +219,8 @@ class FlowBatch:
                 view.nominal = nominal_row
                 drive(view, row)
             u = np.array(rows)
+            if self._drive_cars[0]:
+                self._drive_idm(u)
             if settle is not None:
                 settle(self, u)
         f = traffic.human_idm()

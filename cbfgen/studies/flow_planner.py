@@ -215,7 +215,7 @@ class InfluencePlanner:
         nxt = lane + (1 if self.target[h] > lane else -1)
         L = sim.leader[h]
         F, B = sim.neighbours(h, nxt)
-        robot = (lambda j: j >= 0 and not sim.is_human[j])
+        robot = sim.is_robot.__getitem__  # False for −1 (no car)
         dv = sim.dv_th[h] + INCENTIVE_MARGIN  # the human's true threshold: the model's Δv_th
         v_h = sim.v[h]
         natural = F >= 0 and sim.v[F] - v_h - dv >= 0.0  # the incentive holds already
@@ -227,9 +227,9 @@ class InfluencePlanner:
             # it down), F at the speed that gives it.
             v_goal = (sim.v[F] if F >= 0 else sim.desired[h]) - dv - INCENTIVE_MARGIN
             if robot(L):
-                u[L] = sim.idm(L, max(min(v_goal, sim.desired[L]), 5.0))
+                sim.drive_idm(L, max(min(v_goal, sim.desired[L]), 5.0))
             if robot(F):
-                u[F] = sim.idm(F, min(V_MAX_ROBOT, max(sim.desired[F], v_h + dv + INCENTIVE_MARGIN)))
+                sim.drive_idm(F, min(V_MAX_ROBOT, max(sim.desired[F], v_h + dv + INCENTIVE_MARGIN)))
             self._act(sim, u, h, L, F, B)
             return True
         if robot(B) and v_h + dv <= V_MAX_ROBOT:
@@ -246,7 +246,7 @@ class InfluencePlanner:
         if near and sim.p[near[0]] - sim.p[h] <= APPROACH_RANGE_M and v_h + dv <= V_MAX_ROBOT:
             self._mode("approach")
             self.no_lever_since = None
-            u[near[0]] = sim.idm(near[0], max(v_h - APPROACH_DV, 5.0))
+            sim.drive_idm(near[0], max(v_h - APPROACH_DV, 5.0))
             return True
         behind = [j for j in sim.order[nxt] if sim.p[j] <= sim.p[h] and robot(j)
                   and sim.p[h] - sim.p[j] <= WAIT_RANGE_M]
@@ -268,7 +268,7 @@ class InfluencePlanner:
         self.modes[name] = self.modes.get(name, 0) + 1
 
     def _act(self, sim: FlowView, u: list, h: int, L: int, F: int, B: int) -> None:
-        robot = (lambda j: j >= 0 and not sim.is_human[j])
+        robot = sim.is_robot.__getitem__  # False for −1 (no car)
         LL = sim.leader[L] if robot(L) else -1
         FL = sim.leader[F] if F >= 0 else -1
         front_on = F >= 0 and (robot(F) or robot(L))
@@ -290,7 +290,7 @@ class InfluencePlanner:
     def _configure(self, sim: FlowView, h: int, L: int, F: int, B: int, LL: int, FL: int, front_on: bool,
                    back_on: bool, opened: bool) -> Bound | None:
         """The QP of this configuration (None: no constraint on, no acting robot or no code)."""
-        robot = (lambda j: j >= 0 and not sim.is_human[j])
+        robot = sim.is_robot.__getitem__  # False for −1 (no car)
         ids = {role: j for role, j in (("H", h), ("L", L), ("LL", LL), ("F", F), ("FL", FL), ("B", B)) if j >= 0}
         kinds = {}
         for role, j in ids.items():

@@ -137,8 +137,8 @@ class PlannerQPs:
             if last is None or last[0] != bounds:  # tuples of identity-compared bounds
                 last = self._groups[key] = (bounds, _Group(bounds))
             group = last[1]
-            np.take(stacked, group.state, out=group.X)
-            np.take(nominal, group.nominal_index, out=group.U_nom)
+            stacked.take(group.state, out=group.X)  # the method: np.take's dispatch costs as much
+            nominal.take(group.nominal_index, out=group.U_nom)
             if self.qp == "c":
                 group.solve()  # <name>_control_batch_theta on every row
                 U, status = group.U, group.status
