@@ -87,7 +87,15 @@ class FlowView:
         # The rows may be the batch's full width N (slots past n are never indexed).
         self.k, self.t = batch.k, batch.k * batch.dt
         self.p, self.v, self.a, self.lane, self.leader = p, v, a, lane, leader
-        self.order = {lane: order[start[lane]:start[lane + 1]] for lane in range(1, LANES + 1)}
+        self._order, self._start = order, start  # sliced per lane on demand (lane_cars)
+
+    @property
+    def order(self) -> dict[int, list[int]]:
+        return {lane: self.lane_cars(lane) for lane in range(1, LANES + 1)}
+
+    def lane_cars(self, lane: int) -> list[int]:
+        """The cars of ``lane``, front to back."""
+        return self._order[self._start[lane]:self._start[lane + 1]]
 
     @property
     def collisions(self) -> int:
@@ -96,7 +104,7 @@ class FlowView:
     def neighbours(self, i: int, lane: int) -> tuple[int, int]:
         """The nearest cars ahead of (p > p_i) and behind (p ≤ p_i) car i in ``lane``, −1 for none."""
         front, pi, p = -1, self.p[i], self.p
-        for j in self.order[lane]:
+        for j in self.lane_cars(lane):
             if j == i:
                 continue
             if p[j] > pi:

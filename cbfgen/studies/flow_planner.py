@@ -241,14 +241,14 @@ class InfluencePlanner:
             cmd = max(-COMFORT_BRAKE, min(ROBOT_A_MAX, K_V * (v_ref - sim.v[B])))
             u[B] = min(cmd, _guard(sim, B))
             return True
-        ahead = [j for j in sim.order[nxt] if sim.p[j] > sim.p[h]]  # front to back
+        ahead = [j for j in sim.lane_cars(nxt) if sim.p[j] > sim.p[h]]  # front to back
         near = [j for j in reversed(ahead) if robot(j)]
         if near and sim.p[near[0]] - sim.p[h] <= APPROACH_RANGE_M and v_h + dv <= V_MAX_ROBOT:
             self._mode("approach")
             self.no_lever_since = None
             sim.drive_idm(near[0], max(v_h - APPROACH_DV, 5.0))
             return True
-        behind = [j for j in sim.order[nxt] if sim.p[j] <= sim.p[h] and robot(j)
+        behind = [j for j in sim.lane_cars(nxt) if sim.p[j] <= sim.p[h] and robot(j)
                   and sim.p[h] - sim.p[j] <= WAIT_RANGE_M]
         if B >= 0 and behind and sim.v[B] > v_h + WAIT_DV:
             self._mode("wait")
