@@ -284,7 +284,8 @@ class InfluencePlanner:
         bound = self._bounds[key]
         if bound is not None:
             # Its u_nom is u at the end of this step's planning: the acting robots' entries are
-            # the ones set above and nothing else writes them before the QP is solved.
+            # the drive_idm commands set above (written into u before the QPs are solved) and
+            # nothing else writes them.
             self.qps.add(self, sim, bound)
 
     def _configure(self, sim: FlowView, h: int, L: int, F: int, B: int, LL: int, FL: int, front_on: bool,

@@ -106,13 +106,13 @@ class PlannerQPs:
         if qp not in QP_CHOICES:
             raise ValueError(f"qp must be 'c' or 'clarabel', got {qp!r}")
         self.qp, self.dt = qp, dt
-        self._pending: list[tuple] = []  # (planner, view, bound)
+        self._pending: dict[int, list[tuple]] = {}  # per compiled shape: (planner, view, bound), in order
         self._clarabel: dict[tuple[int, int], CbfQp] = {}  # one solver per problem size
         self._groups: dict[int, tuple[tuple, _Group]] = {}  # per shape: the last step's bounds, group
 
     def add(self, planner, view, bound: Bound) -> None:
         """Defer ``bound``'s QP at this step's state; its result goes to ``planner.settle``."""
-        self._pending.append((planner, view, bound))
+        self._pending.setdefault(id(bound.compiled), []).append((planner, view, bound))
 
     def __call__(self, batch, u: np.ndarray) -> None:
         """Solve this step's deferred QPs and let each planner apply its u to ``u`` (B, N)."""
@@ -127,10 +127,7 @@ class PlannerQPs:
         acc = np.where(batch.human, batch.nominal, traffic.a)
         stacked = np.concatenate([traffic.p.ravel(), traffic.v.ravel(), acc.ravel()])
         nominal = u.ravel()
-        groups: dict[int, list[tuple]] = {}
-        for item in self._pending:
-            groups.setdefault(id(item[2].compiled), []).append(item)
-        self._pending = []
+        groups, self._pending = self._pending, {}
         for key, items in groups.items():
             bounds = tuple(bound for _, _, bound in items)
             last = self._groups.get(key)
