@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..csvtext import csv_text
 from .flow_batch import run_flow_batch
 from .flow_draws import ELL, LANES, FlowCar, FlowTrial, assign_lanes, draw_trial, equilibrium_gap
 from .flow_planner import run_influence
@@ -123,10 +124,8 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
 
 
 def flow_trials_csv(rows: list[dict]) -> str:
-    lines = [",".join(CSV_COLUMNS)]
-    for r in rows:
-        lines.append(",".join(repr(float(r[c])) if isinstance(r[c], float) else str(r[c]) for c in CSV_COLUMNS))
-    return "\n".join(lines) + "\n"
+    """``flow_trials.csv``: one line per trial, floats printed exactly."""
+    return csv_text(CSV_COLUMNS, ([r[c] for c in CSV_COLUMNS] for r in rows))
 
 
 def flow_figure(rows: list[dict], record_dt: float = 1.0) -> bytes:
