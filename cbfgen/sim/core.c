@@ -520,12 +520,6 @@ void cbf_idm_array(int n, const double *v, const double *v0, const double *T, co
     }
 }
 
-/* One car's IDM (the paper's form), for callers that need a single value. */
-double cbf_idm_scalar(double v, double v0, double T, double s0, double a_max, double root, double delta,
-                      int has_leader, double gap, double v_lead) {
-    return cbf_idm_value(v, v0, T, s0, a_max, root, delta, 0, has_leader, gap, v_lead);
-}
-
 /* Phase 1's accelerations of step k: the humans' f (logged as their intended acceleration),
  * the robots' u (w->u, (B, R)), 0 for background cars, plus the noise ((B, W), may be NULL) on the
  * noisy cars. */

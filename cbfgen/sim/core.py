@@ -84,8 +84,6 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
                             ("cbf_tick_step", [ref, ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_int,
                                                ctypes.c_int, _int], None),
                             ("cbf_check", [ref, ctypes.c_int], ctypes.c_int),
-                            ("cbf_idm_scalar", [ctypes.c_double] * 7 + [ctypes.c_int, ctypes.c_double,
-                                                                          ctypes.c_double], ctypes.c_double),
                             ("cbf_idm_array", [ctypes.c_int, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl, ctypes.c_double,
                                                _dbl, _dbl, ctypes.c_int, _dbl], None)):
         fn = getattr(lib, name)

@@ -200,9 +200,8 @@ class FlowBatch:
 
     def _drive_idm(self, u: np.ndarray) -> None:
         """Write this step's :meth:`FlowView.drive_idm` commands into ``u`` (B, N): one core call
-        (cbf_idm_cars: cbf_idm_value and the clip on the same doubles a cbf_idm_scalar call per
-        robot would use) for every car at the requested speeds, of which the requesting cars' are
-        taken."""
+        (cbf_idm_cars: cbf_idm_value and the clip) for every car at the requested speeds, of which
+        the requesting cars' are taken."""
         cars, self._drive_cars = self._drive_cars, ([], [])
         u[cars] = self._drive()[cars]
 
