@@ -22,7 +22,7 @@ from typing import Any, Literal, Mapping, Sequence
 
 import sympy
 
-from .errors import ObjectiveError, SourceLocation, caller_location
+from .errors import ModelError, ObjectiveError, SourceLocation, caller_location
 from .expressions import canonical_numbers, check_identifier, finite_number, unique_ignoring_case
 from .handles import CarHandle, ParamView, resolving
 from .model import (CAR_LENGTH_M, IDM, BehaviourModel, Car, Kind, LaneChange, Limits, SimulationSpec,
@@ -363,7 +363,17 @@ class Scenario:
         """Every human's model as an expression, for the topology of ``cars`` and ``leaders``:
         the :data:`~cbfgen.objective.ModelResolver` every built :class:`Objective` carries."""
         with resolving(cars, leaders):
-            return {c.name: self._resolve_model(c, leaders) for c in cars if c.kind is Kind.HUMAN}
+            models = {}
+            for car in cars:
+                if car.kind is not Kind.HUMAN:
+                    continue
+                try:
+                    models[car.name] = self._resolve_model(car, leaders)
+                except ModelError:
+                    raise
+                except ObjectiveError as exc:  # the same error, now naming whose model it is
+                    raise ModelError(exc.message, exc.where, car.name, car.model.type_name) from None
+            return models
 
     def _resolve_model(self, car: Car, leaders) -> HumanModel:
         model = car.model

@@ -12,7 +12,7 @@ import inspect
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ObjectiveError", "DerivationError", "InternalError", "SourceLocation", "caller_location"]
+__all__ = ["ObjectiveError", "ModelError", "DerivationError", "InternalError", "SourceLocation", "caller_location"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,28 @@ class ObjectiveError(ValueError):
     def __str__(self) -> str:
         message = " ".join(self.message.split())  # always one line
         return f"{self.where}: {message}" if self.where else message
+
+
+class ModelError(ObjectiveError):
+    """A human's declared model that cannot be resolved for a topology: names the car and the
+    model's type, so a run can say which of several modelled humans failed.
+
+    Parameters
+    ----------
+    message : str
+    where : SourceLocation, optional
+    car : str
+        The human whose model failed.
+    model : str
+        Its model's type name (``UserModel(name=...)``, or ``idm``).
+    """
+
+    def __init__(self, message: str, where: SourceLocation | None = None, car: str = "", model: str = ""):
+        super().__init__(message, where)
+        self.car, self.model = car, model
+
+    def __reduce__(self):
+        return (self.__class__, (self.message, self.where, self.car, self.model))
 
 
 class DerivationError(ObjectiveError):

@@ -218,3 +218,7 @@ def test_an_objective_error_keeps_its_location_across_processes():
     for cls in (ObjectiveError, SimulationError):
         error = pickle.loads(pickle.dumps(cls("H1 has a non-finite acceleration", SourceLocation("m.py", 7))))
         assert type(error) is cls and str(error) == "m.py:7: H1 has a non-finite acceleration"
+    from cbfgen.errors import ModelError
+
+    error = pickle.loads(pickle.dumps(ModelError("the model of H2 failed", SourceLocation("m.py", 9), "H2", "ovm")))
+    assert (type(error), str(error), error.car, error.model) == (ModelError, "m.py:9: the model of H2 failed", "H2", "ovm")

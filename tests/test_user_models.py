@@ -85,8 +85,25 @@ def test_a_model_that_cannot_be_resolved_for_the_new_topology_is_one_line(cache_
 
     # The model needs a leader; H1 is sent to the empty lane 2, where it has none.
     sc = _bad(lambda me, P: P.k * (me.leader.v - me.v), targets={"H1": 2}, lanes=2)
-    with pytest.raises(HumanModelError, match=r"^step 1 \(t = 0\.01 s\): the model of human H1 cannot be evaluated "
-                                              r"for the topology the run reached: .*failed"):
+    with pytest.raises(HumanModelError, match=r"^step 1 \(t = 0\.01 s\): human H1's fragile model cannot be "
+                                              r"evaluated for the topology the run reached: .*the model of H1 failed"):
+        simulate(sc, RunOptions(influence=False), cache_dir=cache_dir, progress=False)
+
+
+def test_of_two_modelled_humans_the_line_names_the_one_whose_model_failed(cache_dir):
+    from cbfgen.sim.humans import HumanModelError
+
+    # H1's model needs no leader; H2's does, and H2 is sent to the empty lane 2.
+    sc = Scenario("two_models", lanes=2, dt=0.01)
+    R1 = sc.robot("R1", lane=1, p=0.0, v=20.0)
+    H1 = sc.human("H1", lane=1, p=-30.0, v=20.0, model=UserModel(lambda me, P: P.k * (20.0 - me.v),
+                                                                  params={"k": 0.5}, name="cruise"))
+    sc.human("H2", lane=1, p=-60.0, v=20.0, model=UserModel(lambda me, P: P.k * (me.leader.v - me.v),
+                                                             params={"k": 0.5}, name="fragile"))
+    sc.require("gap", R1.p - H1.p - 40.0, poles=[1.0, 2.0, 3.0])
+    sc.simulate(horizon=10.0, targets={"H2": 2}, incentive=False)
+    with pytest.raises(HumanModelError, match=r"^step 1 \(t = 0\.01 s\): human H2's fragile model cannot be "
+                                              r"evaluated for the topology the run reached: .*the model of H2 failed"):
         simulate(sc, RunOptions(influence=False), cache_dir=cache_dir, progress=False)
 
 

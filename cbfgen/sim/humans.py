@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..build import compile_human_models
-from ..errors import ObjectiveError
+from ..errors import ModelError, ObjectiveError
 from .world import World
 
 __all__ = ["HumanModels", "HumanModelError"]
@@ -70,9 +70,8 @@ class HumanModels:
             try:
                 compiled = compile_human_models(self.objective.for_topology(lanes=lanes, positions=positions),
                                                 backend=self.backend, cache_dir=self.cache_dir)
-            except ObjectiveError as exc:
-                car = world.names[int(self.cars[0])]
-                raise HumanModelError(f"step {step} (t = {t:.2f} s): the model of human {car} cannot be "
+            except ModelError as exc:
+                raise HumanModelError(f"step {step} (t = {t:.2f} s): human {exc.car}'s {exc.model} model cannot be "
                                       f"evaluated for the topology the run reached: {exc}") from None
             self.compiles += 1
             self._by_topology[key] = compiled.bind_human_accel(self.x, self.theta, self.f)
