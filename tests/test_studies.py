@@ -159,6 +159,28 @@ def test_flow_batches_do_not_change_a_trials_numbers(cache_dir):
     assert together[0] != together[1]
 
 
+def test_the_noise_draws_do_not_depend_on_the_batch_size():
+    """The draws themselves, not only their effect: trial 1's noise rows (every human, 1500
+    steps, across a block boundary) are the same numbers in a batch of 3 as alone, and they are
+    N(0, 0.2) draws of its own generator in car order, step by step."""
+    from cbfgen.studies.flow import draw_trial
+    from cbfgen.studies.flow_batch import NOISE_SD, FlowBatch
+
+    seeds = [np.random.SeedSequence([2, k]).generate_state(2) for k in range(3)]
+    trials = [draw_trial(np.random.default_rng(draw)) for draw, _ in seeds]
+    noise = [int(n) for _, n in seeds]
+    steps = 1500
+    together, alone = FlowBatch(trials, noise, steps * 0.01, 0.01), FlowBatch(trials[1:2], noise[1:2], steps * 0.01, 0.01)
+    humans = np.flatnonzero(together.human[1])
+    rows = [together._noise_row(k) for k in range(steps)]  # steps are read in order, once
+    rows_together = np.array([row[1, humans] for row in rows])
+    rows_alone = np.array([alone._noise_row(k)[0, humans] for k in range(steps)])
+    np.testing.assert_array_equal(rows_together, rows_alone)
+    rng = np.random.default_rng(noise[1])
+    np.testing.assert_array_equal(rows_alone, np.array([rng.normal(0.0, NOISE_SD, humans.size) for _ in range(steps)]))
+    assert not np.array_equal(rows_together, np.array([row[0, humans] for row in rows]))
+
+
 def _car(name, lane, p, v, desired, dv_th=3.0):
     """A car of a constructed flow trial (noise-free IDM for humans)."""
     from cbfgen.model import Kind
