@@ -247,8 +247,9 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--protocol", choices=("safe", "paper"), default="safe",
                            help="initial-state draws of the aggressive study (default safe; all runs both)")
     reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")
-    reproduce.add_argument("--objectives", metavar="DIR", default="objectives",
-                           help="folder of the scenario files (default objectives)")
+    reproduce.add_argument("--objectives", metavar="DIR",
+                           help="folder of the nine scenario files and harmonize.py (default: objectives of "
+                                "the working directory if there is one, else the copy installed with cbfgen)")
     _add_run_arguments(reproduce, studies=True)
     reproduce.set_defaults(handler=_reproduce_command)
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .errors import ObjectiveError
 
-__all__ = ["OneLineParser", "progress_bar", "run_options", "writable_folder"]
+__all__ = ["OneLineParser", "objectives_folder", "progress_bar", "run_options", "writable_folder"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -25,6 +25,40 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse's hook
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def objectives_folder(given: str | None = None) -> Path:
+    """The folder of the scenario files that ``cbfgen reproduce`` reads (``--objectives``).
+
+    Parameters
+    ----------
+    given : str, optional
+        The folder given with ``--objectives``; returned as it is (a folder that does not exist
+        is reported by the caller, naming the first missing file).
+
+    Returns
+    -------
+    pathlib.Path
+        ``given``; else ``objectives`` (relative, so paths written in outputs read
+        ``objectives/s1.py``) when the working directory has that folder; else the copy of the
+        repository's ``objectives/`` installed with cbfgen (the package ``cbfgen.objectives``,
+        data only); else ``objectives``, for the caller's error message.
+    """
+    if given is not None:
+        return Path(given)
+    here = Path("objectives")
+    if here.is_dir():
+        return here
+    import importlib.util
+
+    # find_spec, not importlib.resources.files: cbfgen.objectives has no __init__.py (so that
+    # `cbfgen compile objectives/*.py` sees only objective files), and on Python 3.11
+    # resources.files of such a namespace package has no usable path. Nothing is imported.
+    spec = importlib.util.find_spec("cbfgen.objectives")
+    for location in (spec.submodule_search_locations or []) if spec is not None else []:
+        if Path(location).is_dir():
+            return Path(location)
+    return here
 
 
 def writable_folder(folder: Path) -> None:

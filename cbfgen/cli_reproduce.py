@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from .cli_common import progress_bar, run_options, writable_folder
+from .cli_common import objectives_folder, progress_bar, run_options, writable_folder
 from .errors import ObjectiveError
 
 __all__ = ["reproduce_command"]
@@ -21,6 +21,7 @@ _SCENARIO_RUN_OPTIONS = {"noise": False, "generated": "c", "engine": "builtin",
 def reproduce_command(args: argparse.Namespace) -> int:
     """``cbfgen reproduce``: see ``cbfgen reproduce --help``."""
     out = Path(args.out)
+    objectives = objectives_folder(args.objectives)
     code = 0
     _check_sweep_options(args)
     if args.what in ("flow", "aggressive", "sumo", "engines", "sweep", "traffic"):  # never ignore an option silently
@@ -56,9 +57,9 @@ def reproduce_command(args: argparse.Namespace) -> int:
     if args.what in ("scenarios", "all", "sumo", "engines"):
         from .scenarios import SCENARIOS
 
-        missing = [n for n in SCENARIOS if not (Path(args.objectives) / f"{n}.py").is_file()]
+        missing = [n for n in SCENARIOS if not (objectives / f"{n}.py").is_file()]
         if missing:
-            raise ObjectiveError(f"{Path(args.objectives) / (missing[0] + '.py')}: no such scenario file "
+            raise ObjectiveError(f"{objectives / (missing[0] + '.py')}: no such scenario file "
                                  f"(give the folder of the nine scenario files with --objectives)")
     if args.what in ("scenarios", "all"):
         from .atomic import atomic_folder
@@ -66,19 +67,19 @@ def reproduce_command(args: argparse.Namespace) -> int:
 
         writable_folder(out / "scenarios")
         with atomic_folder(out / "scenarios") as staging:  # replaced whole once all eighteen runs are done
-            rows = reproduce_scenarios(Path(args.objectives), staging, run_options(args), plots=not args.no_plots,
+            rows = reproduce_scenarios(objectives, staging, run_options(args), plots=not args.no_plots,
                                       jobs=args.jobs or os.cpu_count() or 1)
         bad = [r["scenario"] for r in rows if not r["as_required"]]
         print(f"{len(rows) - len(bad)}/{len(rows)} scenarios as required -> {out / 'scenarios'}/scenarios.md")
         code = 1 if bad else 0
     if args.what == "sumo":
-        _reproduce_sumo(args, out)
+        _reproduce_sumo(args, out, objectives)
     if args.what == "engines":
-        _reproduce_engines(args, out)
+        _reproduce_engines(args, out, objectives)
     if args.what == "sweep":
         _reproduce_sweep(args, out, cells)
     if args.what == "traffic":
-        _reproduce_traffic(args, out)
+        _reproduce_traffic(args, out, objectives)
     if args.what in ("flow", "all"):
         _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
@@ -93,7 +94,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
     return code
 
 
-def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
+def _reproduce_sumo(args: argparse.Namespace, out: Path, objectives: Path) -> None:
     from .atomic import write_folder
     from .sim.sumo import SumoEngine
     from .studies.engines import compare_engines, mismatch_study, sumo_report
@@ -102,7 +103,6 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
     folder = out / "sumo"
     writable_folder(folder)
     jobs = args.jobs or os.cpu_count() or 1
-    objectives = Path(args.objectives)
     bar = progress_bar(9 * 3, "engines")
     rows = compare_engines(objectives, jobs=jobs, progress=bar.update)
     bar.close()
@@ -122,7 +122,7 @@ def _reproduce_sumo(args: argparse.Namespace, out: Path) -> None:
           f"{sum(r['sumo_lc']['success'] for r in mismatch)}/{sum(r['seeds'] for r in mismatch)} -> {folder}/sumo.md")
 
 
-def _reproduce_engines(args: argparse.Namespace, out: Path) -> None:
+def _reproduce_engines(args: argparse.Namespace, out: Path, objectives: Path) -> None:
     from .atomic import write_folder
     from .sim.highway import highway_env_version
     from .sim.sumo import SumoEngine, sumo_version
@@ -135,7 +135,7 @@ def _reproduce_engines(args: argparse.Namespace, out: Path) -> None:
     folder = out / "engines"
     writable_folder(folder)
     bar = progress_bar(9 * len(ALL_ENGINES), "engines")
-    rows = compare_engines(Path(args.objectives), jobs=args.jobs or os.cpu_count() or 1, progress=bar.update,
+    rows = compare_engines(objectives, jobs=args.jobs or os.cpu_count() or 1, progress=bar.update,
                            engines=ALL_ENGINES)
     bar.close()
     write_folder(folder, {"engines.json": json.dumps(rows, indent=2) + "\n", "engines.md": engines_report(rows, versions)})
@@ -303,15 +303,15 @@ def _reproduce_sweep(args: argparse.Namespace, out: Path, cells: list) -> None:
     print(f"sweep: {len(cells)} cells ({len(meta['skipped'])} skipped), {args.trials} pairs each, {wall:.0f} s -> {folder}/")
 
 
-def _reproduce_traffic(args: argparse.Namespace, out: Path) -> None:
+def _reproduce_traffic(args: argparse.Namespace, out: Path, objectives: Path) -> None:
     from .atomic import write_folder
     from .studies.traffic_study import DENSITIES, FORMS, SHARES, run_traffic_grid, trials_csv
 
+    objective = objectives / "harmonize.py"
+    if not objective.is_file():  # before anything is written
+        raise ObjectiveError(f"{objective}: no such file (the study runs harmonize.py of --objectives)")
     folder = out / "traffic"
     writable_folder(folder)
-    objective = Path(args.objectives) / "harmonize.py"
-    if not objective.is_file():
-        raise ObjectiveError(f"{objective}: no such file (the study runs harmonize.py of --objectives)")
     bar = progress_bar(args.seeds * (2 * len(SHARES) - 1) * len(DENSITIES) * len(FORMS), "traffic")
     rows, summary = run_traffic_grid(str(objective), args.seeds, args.seed, cars=args.cars,
                                      horizon_s=args.horizon if args.horizon is not None else 60.0,

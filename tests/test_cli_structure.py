@@ -61,7 +61,9 @@ def test_the_commands_share_one_set_of_helpers():
     import cbfgen.cli_common as common
     import cbfgen.cli_reproduce as reproduce
 
-    assert set(common.__all__) == {"OneLineParser", "progress_bar", "run_options", "writable_folder"}
+    assert set(common.__all__) == {"OneLineParser", "objectives_folder", "progress_bar", "run_options",
+                                   "writable_folder"}
+    assert reproduce.objectives_folder is common.objectives_folder
     assert cli.writable_folder is common.writable_folder
     assert cli.run_options is common.run_options
     assert reproduce.writable_folder is common.writable_folder
