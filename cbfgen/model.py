@@ -238,17 +238,26 @@ class UserModel(BehaviourModel):
         Parameter names and defaults; they become ``<name>_<car>`` in the compiled objective.
     name : str
         The model type recorded in the manifest: letters, digits, ``_`` and ``-``.
+    noise : mapping of str to float or (float, float), optional
+        The noise of the humans' true parameters under ``--noise`` (DESIGN §7): for some of
+        ``params``, the standard deviation σ of a normal draw (the parameter's units), or
+        ``(σ, floor)``. Each such human's true value is ``max(default + N(0, σ), floor)``
+        (no floor: unclipped), drawn once per trial (:func:`cbfgen.sim.noise.draw_model_params`);
+        the controller keeps the default. Parameters not named here are not drawn.
 
     Raises
     ------
     ObjectiveError
         At the line that declares it, if ``fn`` is not callable, a default is not a finite
-        number or ``name`` is not a plain name.
+        number, ``name`` is not a plain name, or ``noise`` names a parameter the model does not
+        declare, gives a σ that is not a finite number ``>= 0`` or a floor that is not a finite
+        number at most the default.
     """
 
     fn: Callable = field(compare=False)
     params: Mapping[str, float] = field(default_factory=dict)
     name: str = "user"
+    noise: Mapping[str, "float | tuple[float, float]"] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from .expressions import finite_number  # expressions imports this module
@@ -265,6 +274,33 @@ class UserModel(BehaviourModel):
         if not isinstance(self.name, str) or not _MODEL_NAME.match(self.name):
             raise ObjectiveError(f"UserModel name {self.name!r} must be letters, digits, _ and - "
                                  "(starting with a letter)", where)
+        self._check_noise(where)
+
+    def _check_noise(self, where: SourceLocation | None) -> None:
+        from .expressions import finite_number  # expressions imports this module
+
+        if not isinstance(self.noise, Mapping):
+            raise ObjectiveError(f"UserModel noise must map parameter names to standard deviations, "
+                                 f"got {self.noise!r}", where)
+        for base, entry in self.noise.items():
+            if base not in self.params:
+                declared = ", ".join(map(repr, self.params)) or "none"
+                raise ObjectiveError(f"UserModel noise names {base!r}, which is not one of its parameters "
+                                     f"(declared: {declared})", where)
+            pair = isinstance(entry, (tuple, list))
+            if pair and len(entry) != 2:
+                raise ObjectiveError(f"UserModel noise of {base!r} must be a standard deviation or "
+                                     f"(standard deviation, floor), got {entry!r}", where)
+            sd = finite_number(entry[0] if pair else entry, f"noise standard deviation of UserModel parameter "
+                                                             f"{base!r}", where)
+            if not sd >= 0:
+                raise ObjectiveError(f"noise standard deviation of UserModel parameter {base!r} must be >= 0, "
+                                     f"got {sd!r}", where)
+            if pair:
+                floor = finite_number(entry[1], f"noise floor of UserModel parameter {base!r}", where)
+                if floor > float(self.params[base]):
+                    raise ObjectiveError(f"noise floor of UserModel parameter {base!r} must be at most its "
+                                         f"default {float(self.params[base])!r}, got {floor!r}", where)
 
     @property
     def type_name(self) -> str:  # type: ignore[override]
@@ -272,6 +308,17 @@ class UserModel(BehaviourModel):
 
     def parameter_defaults(self) -> dict[str, float]:
         return {k: float(v) for k, v in self.params.items()}
+
+    def parameter_noise(self) -> dict[str, tuple[float, float]]:
+        """``{parameter: (σ, floor)}`` of the noisy parameters, in the order of ``params``
+        (floor ``-inf`` where none is given)."""
+        out = {}
+        for base in self.params:
+            if base in self.noise:
+                entry = self.noise[base]
+                pair = isinstance(entry, (tuple, list))
+                out[base] = (float(entry[0]), float(entry[1])) if pair else (float(entry), -float("inf"))
+        return out
 
 
 @dataclass(frozen=True)

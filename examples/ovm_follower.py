@@ -13,6 +13,10 @@ uses the same expression (the direct-influence rule: f depends on its leader R1)
 
     cbfgen simulate examples/ovm_follower.py --out out/ovm_follower
     cbfgen simulate examples/ovm_follower.py --no-influence --out out/ovm_follower_alone
+
+With ``--noise`` the driver's true relaxation rate is drawn once per run, k + N(0, 0.05) and
+at least 0.3 (``noise=``), and its speed v_max + N(0, 2) m/s; the controller keeps the declared
+values. Without ``--noise`` nothing is drawn.
 """
 import sympy
 
@@ -30,7 +34,8 @@ def optimal_velocity(me, P):
 
 
 H1 = sc.human("H1", lane=1, p=-25.8, v=15.0,
-              model=UserModel(optimal_velocity, params={"k": 0.6, "v_max": 33.0, "s_c": 20.0}, name="ovm"))
+              model=UserModel(optimal_velocity, params={"k": 0.6, "v_max": 33.0, "s_c": 20.0}, name="ovm",
+                              noise={"k": (0.05, 0.3), "v_max": 2.0}))
 
 d_min = sc.param("d_min", 30.0)  # following distance (bumper gap), m
 sc.require("follow_gap", R1.p - H1.p - sc.ell - d_min, poles=[1.0, 2.0, 3.0])

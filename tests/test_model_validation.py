@@ -1,7 +1,8 @@
 """Nonsense model parameters are refused where the model is declared (issue 11, item 2).
 
 The rules (cbfgen/model.py): IDM's v0, T, a_max, b_max and δ are > 0 and s0 ≥ 0; a UserModel's
-defaults are finite; LaneChange's s_min and Δv_th are ≥ 0; robot Limits have a_min < 0 < a_max
+defaults are finite, its noise names declared parameters with σ ≥ 0 and a floor at most
+the default; LaneChange's s_min and Δv_th are ≥ 0; robot Limits have a_min < 0 < a_max
 and 0 ≤ v_min < v_max; every value is a finite number. Each rule is checked twice: through the
 command line on a real objective file (exit 2, one line ``bad.py:LINE: ...`` with the line of
 the declaration, no traceback, nothing written) and through the Python API (ObjectiveError at
@@ -40,6 +41,24 @@ BAD = [
     ("user_params_list", "UserModel(lambda me, P: me.v, params=[0.5])", "map parameter names"),
     ("user_fn_not_callable", "UserModel(0.5)", "needs a function"),
     ("user_name_table_breaking", "UserModel(lambda me, P: -me.v, name='a|b')", "UserModel name"),
+    ("user_noise_unknown", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'c': 0.1})",
+     "noise names 'c', which is not one of its parameters (declared: 'k')"),
+    ("user_noise_negative", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': -0.1})",
+     "standard deviation of UserModel parameter 'k' must be >= 0"),
+    ("user_noise_nan", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': float('nan')})",
+     "standard deviation of UserModel parameter 'k' must be a finite number"),
+    ("user_noise_inf", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': (float('inf'), 0)})",
+     "standard deviation of UserModel parameter 'k' must be a finite number"),
+    ("user_noise_text", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': 'some'})",
+     "must be a finite number"),
+    ("user_noise_floor_above", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': (0.1, 0.6)})",
+     "floor of UserModel parameter 'k' must be at most its default 0.5"),
+    ("user_noise_floor_nan", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': (0.1, float('nan'))})",
+     "floor of UserModel parameter 'k' must be a finite number"),
+    ("user_noise_triple", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise={'k': (0.1, 0, 1)})",
+     "(standard deviation, floor)"),
+    ("user_noise_list", "UserModel(lambda me, P: P.k * me.v, params={'k': 0.5}, noise=[0.1])",
+     "noise must map parameter names"),
 ]
 BAD_LANE_CHANGE = [
     ("lane_change_s_min_negative", "LaneChange(s_min=-10.0)", "s_min must be >= 0"),
@@ -59,6 +78,8 @@ GOOD = [
     ("idm_s0_zero", "IDM(s0=0.0)"),
     ("idm_small_positive", "IDM(v0=1e-3, T=1e-3, a_max=1e-3, b_max=1e-3, delta=1)"),
     ("user_defaults", "UserModel(lambda me, P: P.k * (me.leader.v - me.v), params={'k': 0})"),
+    ("user_noise_edges", "UserModel(lambda me, P: P.k * (me.leader.v - me.v) + P.c, params={'k': 0.5, 'c': 0}, "
+                         "noise={'k': (0, 0.5), 'c': 0.0})"),
 ]
 GOOD_LANE_CHANGE = [("lane_change_zero", "LaneChange(s_min=0.0, dv_th=0.0)")]
 GOOD_LIMITS = [("limits_v_min_zero", "Limits(a_min=-0.5, a_max=0.5, v_min=0.0, v_max=0.1)")]

@@ -14,10 +14,10 @@ from conftest import REPO
 TANH1 = np.tanh(1.0)
 
 
-def ovm_formula(result, h: int, lead: int) -> np.ndarray:
+def ovm_formula(result, h: int, lead: int, k: float = 0.6, v_max: float = 33.0, s_c: float = 20.0) -> np.ndarray:
     """examples/ovm_follower.py's model, written out here, on the logged states of every step."""
     s = result.p[:-1, lead] - result.p[:-1, h] - 5.0
-    return 0.6 * (33.0 * (np.tanh(s / 20.0 - 1.0) + TANH1) / (1.0 + TANH1) - result.v[:-1, h])
+    return k * (v_max * (np.tanh(s / s_c - 1.0) + TANH1) / (1.0 + TANH1) - result.v[:-1, h])
 
 
 def ovm():
@@ -39,8 +39,111 @@ def test_an_ovm_driver_moves_by_its_model_and_the_robot_meets_the_objective(cach
 def test_with_noise_the_model_gives_the_intended_and_the_noise_is_added(cache_dir):
     result = simulate(ovm(), RunOptions(noise=NoiseConfig(), seed=4), cache_dir=cache_dir, progress=False)
     h, r = result.names.index("H1"), result.names.index("R1")
-    np.testing.assert_allclose(result.f[:-1, h], ovm_formula(result, h, r), rtol=0, atol=1e-9)
+    rng = np.random.default_rng(4)
+    rng.standard_normal(5)  # the IDM draws, then the example's noise= (k, v_max)
+    k, v_max = max(0.6 + 0.05 * rng.standard_normal(), 0.3), 33.0 + 2.0 * rng.standard_normal()
+    np.testing.assert_allclose(result.f[:-1, h], ovm_formula(result, h, r, k=k, v_max=v_max), rtol=0, atol=1e-9)
     assert np.std(result.a[1:, h] - result.f[:-1, h]) == pytest.approx(0.2, rel=0.1)
+
+
+def noisy_ovm(noise: dict | None, horizon: float = 30.0) -> Scenario:
+    """examples/ovm_follower.py's scenario, its driver's model declared with ``noise``."""
+    import sympy
+
+    sc = Scenario("ovm_noisy", lanes=1, dt=0.01)
+    R1 = sc.robot("R1", lane=1, p=0.0, v=15.0)
+
+    def optimal_velocity(me, P):
+        s = me.leader.p - me.p - sc.ell
+        return P.k * (P.v_max * (sympy.tanh(s / P.s_c - 1) + sympy.tanh(1)) / (1 + sympy.tanh(1)) - me.v)
+
+    extra = {} if noise is None else {"noise": noise}
+    H1 = sc.human("H1", lane=1, p=-25.8, v=15.0, model=UserModel(
+        optimal_velocity, params={"k": 0.6, "v_max": 33.0, "s_c": 20.0}, name="ovm", **extra))
+    sc.require("follow_gap", R1.p - H1.p - sc.ell - 30.0, poles=[1.0, 2.0, 3.0])
+    sc.simulate(horizon=horizon)
+    return sc
+
+
+# declared out of the parameters' order: the draws follow the model's (k, then v_max), not this dict's
+NOISY = {"v_max": (2.0, 31.0), "k": 0.05}
+
+
+def expected_draws(seed: int, steps: int) -> tuple[float, float, np.ndarray]:
+    """The true k and v_max of H1 and its acceleration noise, drawn here from the seed as DESIGN §7
+    and cbfgen/sim/noise.py say: the five IDM draws of each human (s0, v0, a_max, b_max, T; H1 has
+    no IDM, but the draws are made), then the user model's k and v_max, then N(0, 0.2) per step."""
+    rng = np.random.default_rng(seed)
+    rng.standard_normal(5)
+    k = 0.6 + 0.05 * rng.standard_normal()
+    v_max = max(33.0 + 2.0 * rng.standard_normal(), 31.0)
+    return k, v_max, 0.2 * rng.standard_normal(steps)
+
+
+def test_with_noise_a_user_model_runs_with_its_drawn_true_parameters(cache_dir):
+    for seed in (2, 3):  # seed 3 draws v_max below its floor of 31 (28.96)
+        result = simulate(noisy_ovm(NOISY), RunOptions(noise=NoiseConfig(), seed=seed), cache_dir=cache_dir,
+                          progress=False)
+        h, r = result.names.index("H1"), result.names.index("R1")
+        k, v_max, eps = expected_draws(seed, result.summary["steps"])
+        assert abs(k - 0.6) > 1e-3
+        np.testing.assert_allclose(result.f[:-1, h], ovm_formula(result, h, r, k=k, v_max=v_max), rtol=0, atol=1e-9)
+        assert np.abs(result.f[:-1, h] - ovm_formula(result, h, r)).max() > 1e-3  # not the defaults
+        np.testing.assert_allclose(result.a[1:, h] - result.f[:-1, h], eps, rtol=0, atol=1e-9)
+        assert (v_max == 31.0) is (seed == 3)
+
+
+def test_a_batch_with_a_noisy_user_model_equals_the_single_runs(cache_dir):
+    from cbfgen.sim.run import simulate_batch
+
+    sc, seeds = noisy_ovm(NOISY, horizon=8.0), [4, 5, 6]
+    seen = []
+    batch = simulate_batch(sc, RunOptions(noise=NoiseConfig()), seeds, cache_dir=cache_dir,
+                           observer=lambda run: seen.append(run))
+    (run,) = seen
+    names = [p.name for p in run.objective.params]
+    for b, seed in enumerate(seeds):  # the humans' models run with the draws, the controllers with θ's defaults
+        k, v_max, _ = expected_draws(seed, 0)
+        assert run.models[b].theta[names.index("k_H1")] == k and run.models[b].theta[names.index("v_max_H1")] == v_max
+        assert run.controllers[b].theta[names.index("k_H1")] == 0.6
+        assert run.controllers[b].theta[names.index("v_max_H1")] == 33.0
+    for seed, got in zip(seeds, batch):
+        alone = simulate(sc, RunOptions(noise=NoiseConfig(), seed=seed), cache_dir=cache_dir, progress=False)
+        for what in ("p", "v", "a", "f", "lane", "psi", "u"):
+            np.testing.assert_array_equal(getattr(got, what), getattr(alone, what), err_msg=what)
+    assert not np.array_equal(batch[0].f, batch[1].f)
+
+
+def test_a_gym_trial_that_carries_on_keeps_its_drawn_user_model_parameters(cache_dir):
+    """cbfgen.gym's Trials: restarting trial 1 draws its parameters anew from its new generator;
+    trial 0 drives on with the ones it drew."""
+    from cbfgen.gym.trials import Trials
+
+    trials = Trials(noisy_ovm(NOISY, 5.0), B=2, noise=NoiseConfig(), cache_dir=cache_dir)
+    trials.start(np.array([True, True]), [np.random.default_rng(2), np.random.default_rng(3)], [None, None])
+    for _ in range(10):
+        trials.step(np.zeros((2, 1)))
+    trials.start(np.array([False, True]), [None, np.random.default_rng(5)], [None, None])
+    k = [p.name for p in trials.objective.params].index("k_H1")
+    assert [m.theta[k] for m in trials.run.models] == [expected_draws(2, 0)[0], expected_draws(5, 0)[0]]
+    assert [c.theta[k] for c in trials.run.controllers] == [0.6, 0.6]
+
+
+def test_without_noise_declared_or_asked_for_nothing_changes(cache_dir):
+    """Declared noise without ``--noise`` draws nothing (the run is the noise-free one of the
+    defaults); ``--noise`` on a model that declares none draws only what it drew before."""
+    plain = simulate(noisy_ovm(None, 8.0), RunOptions(), cache_dir=cache_dir, progress=False)
+    declared = simulate(noisy_ovm(NOISY, 8.0), RunOptions(), cache_dir=cache_dir, progress=False)
+    for what in ("p", "v", "a", "f", "psi", "u"):
+        np.testing.assert_array_equal(getattr(declared, what), getattr(plain, what), err_msg=what)
+    result = simulate(noisy_ovm(None, 8.0), RunOptions(noise=NoiseConfig(), seed=4), cache_dir=cache_dir,
+                      progress=False)
+    h, r = result.names.index("H1"), result.names.index("R1")
+    np.testing.assert_allclose(result.f[:-1, h], ovm_formula(result, h, r), rtol=0, atol=1e-9)
+    rng = np.random.default_rng(4)
+    rng.standard_normal(5)  # the IDM draws, and then at once the acceleration noise
+    np.testing.assert_allclose(result.a[1:, h] - result.f[:-1, h], 0.2 * rng.standard_normal(800), rtol=0,
+                               atol=1e-9)
 
 
 def test_a_model_of_several_cars_is_re_resolved_when_the_leaders_change(cache_dir):

@@ -207,6 +207,8 @@ class Trials:
             traffic.last_change[carried] -= self._j * self.dt
             for name in _PARAMS:
                 traffic.params[name][carried] = src.params[name][carried]
+            for b in carried:  # and their user models' drawn parameters
+                worlds[b].model_theta = old.worlds[b].model_theta
         for b in np.flatnonzero(fresh):
             self.k[b] = 0
             for what, values in (initial[b] or {}).items():

@@ -6,8 +6,9 @@ A model is an expression of the cars it reads, resolved for the leader relations
 moment, so the code is per topology: when the leaders change, the objective is re-resolved for
 the new topology (:meth:`cbfgen.objective.Objective.for_topology`) and its models-only code
 compiled through the cache (:func:`cbfgen.build.compile_human_models`), as the controller does
-for its derivation. The models run with the humans' true parameters (a user model's declared
-ones; the noise of DESIGN §7 is on IDM's parameters); the controller keeps its nominal θ.
+for its derivation. The models run with the humans' true parameters: a user model's declared
+defaults, except those it declares ``noise=`` for, which under ``--noise`` are the trial's draws
+(:attr:`cbfgen.sim.world.World.model_theta`, DESIGN §7); the controller keeps its nominal θ.
 """
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ class HumanModels:
     objective : Objective
         The scenario's objective (its θ layout and the declared models).
     world : World
-        The trial; its non-IDM humans are ``world.human_idx`` minus ``world.idm_humans``.
+        The trial; its non-IDM humans are ``world.human_idx`` minus ``world.idm_humans``, their
+        true parameters θ's defaults overridden by ``world.model_theta``.
     x : (3N,) array
         The trial's state vector, filled by the core before every step.
     backend : {"c", "python"}
@@ -48,7 +50,8 @@ class HumanModels:
         humans = list(world.human_idx)
         self.cars = np.array([i for i in humans if i not in set(world.idm_humans)], dtype=int)
         self.slots = np.array([humans.index(i) for i in self.cars], dtype=int)  # their entries of f
-        self.theta = np.array([p.default for p in objective.params], dtype=float)
+        # the true θ: the defaults, with the trial's drawn user-model parameters (the controller's is its own)
+        self.theta = np.array([world.model_theta.get(p.name, p.default) for p in objective.params], dtype=float)
         self.f = np.zeros(len(humans))
         self._by_topology: dict[tuple, object] = {}
         self._evaluate = None

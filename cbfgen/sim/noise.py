@@ -1,12 +1,18 @@
 """The noise of DESIGN §7 in a run: each human's true parameters drawn once, and N(0, σ) on every
-applied acceleration, every draw from the trial's own ``numpy.random.Generator``."""
+applied acceleration, every draw from the trial's own ``numpy.random.Generator``.
+
+A trial's draws come in this order: the IDM parameters of every human (:func:`draw_human_params`),
+then the parameters a :class:`cbfgen.UserModel` declares ``noise=`` for
+(:func:`draw_model_params`), then the acceleration noise (:class:`NoiseStream`). A user model
+without ``noise=`` draws nothing, so it leaves every other draw where it was.
+"""
 from __future__ import annotations
 
 import numpy as np
 
 from .config import NoiseConfig
 
-__all__ = ["draw_human_params", "NoiseStream", "NoiseBlocks"]
+__all__ = ["draw_human_params", "draw_model_params", "NoiseStream", "NoiseBlocks"]
 
 
 def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> None:
@@ -19,6 +25,26 @@ def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng:
         params["b_max"][i] = max(params["b_max"][i] + rng.normal(0.0, noise.b_max), 0.1)
         params["T"][i] = max(params["T"][i] + rng.normal(0.0, noise.T), 0.1)
         params["s0"][i] = max(params["s0"][i], 0.0)
+
+
+def draw_model_params(noisy, rng: np.random.Generator) -> dict[str, float]:
+    """The true values of the user-model parameters with declared noise (the controller keeps
+    the defaults).
+
+    Parameters
+    ----------
+    noisy : sequence of (str, float, float, float)
+        ``(θ name, default, σ, floor)`` per noisy parameter, in car order and, within a car, in
+        the order its model declares its parameters (:attr:`cbfgen.sim.world.World.model_noise`).
+    rng : numpy.random.Generator
+        The trial's generator, after :func:`draw_human_params`.
+
+    Returns
+    -------
+    dict of str to float
+        θ name → ``max(default + N(0, σ), floor)``, one draw each, in the order given.
+    """
+    return {name: float(max(default + rng.normal(0.0, sd), floor)) for name, default, sd, floor in noisy}
 
 
 class NoiseStream:

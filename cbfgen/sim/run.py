@@ -20,7 +20,7 @@ from ..errors import ObjectiveError
 from .config import NoiseConfig, RunOptions
 from .engine import BuiltinEngine, Engine
 from .batch import BatchRun
-from .noise import NoiseStream, draw_human_params  # noqa: F401 (draw_human_params: public here)
+from .noise import NoiseStream, draw_human_params, draw_model_params  # noqa: F401 (draw_human_params: public here)
 from .policy import MODE_CODES
 from .world import BACKGROUND, HUMAN, LaneChangeEvent, World
 
@@ -140,6 +140,7 @@ def _noise(worlds: list[World], rngs, options: RunOptions, steps: int):
     streams = []
     for world, rng in zip(worlds, rngs):
         draw_human_params(world.params, world.human_idx, options.noise, rng)
+        world.model_theta = draw_model_params(world.model_noise, rng)  # after IDM's: theirs unchanged
         width = world.human_idx.size + (int(np.sum(world.kind == BACKGROUND)) if options.noise.background else 0)
         streams.append(NoiseStream(rng, options.noise.accel, width, steps))
     worlds[0].prepare()

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model import IDM, Kind, LaneChange
+from ..model import IDM, Kind, LaneChange, UserModel
 from ..objective import Objective
 from .core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, idm_acceleration
 
@@ -74,6 +74,14 @@ class World:
     p, v, a, last_change : (N,) float arrays (views of :attr:`traffic`'s arrays)
     traffic : Traffic
         The core, with one trial.
+    model_noise : tuple of (str, float, float, float)
+        ``(θ name, default, σ, floor)`` of every user-model parameter declared with noise, in
+        car order (:func:`cbfgen.sim.noise.draw_model_params`); empty for cars of
+        :meth:`of_cars`.
+    model_theta : dict of str to float
+        The true values drawn for those parameters (θ name → value; empty without ``--noise``):
+        the non-IDM humans' models run with them (:class:`cbfgen.sim.humans.HumanModels`), the
+        controller with the defaults.
     """
 
     def __init__(self, names: list[str], traffic: Traffic, b: int = 0):
@@ -85,6 +93,8 @@ class World:
         self.human_idx = np.flatnonzero(self.kind == HUMAN)
         #: the humans the core drives by IDM; the others take their f from generated code
         self.idm_humans = np.flatnonzero(t.idm[b].astype(bool) & (self.kind == HUMAN))
+        self.model_noise: tuple[tuple[str, float, float, float], ...] = ()
+        self.model_theta: dict[str, float] = {}
 
     @classmethod
     def of_cars(cls, cars, lanes: int, ell: float, dt: float = 0.01, incentive: bool = True,
@@ -112,6 +122,11 @@ class World:
         options = {} if spec is None else dict(incentive=spec.incentive, targets=dict(spec.targets),
                                                lane_change_interval_s=spec.lane_change_interval_s)
         worlds = cls.of_cars(cars, objective.lanes, objective.ell, objective.dt, trials=trials, **options)
+        noisy = tuple((f"{base}_{car.name}", car.model.parameter_defaults()[base], sd, floor)
+                      for car in objective.cars if car.kind is Kind.HUMAN and isinstance(car.model, UserModel)
+                      for base, (sd, floor) in car.model.parameter_noise().items())
+        for world in worlds:
+            world.model_noise = noisy
         return worlds[0] if trials == 1 else worlds
 
     @property
