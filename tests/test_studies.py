@@ -149,12 +149,15 @@ def test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results(cache_dir):
                 assert row[key] == value, key
 
 
-def test_flow_batches_do_not_change_a_trials_numbers(cache_dir):
-    """Trials in lockstep on one core give each trial what it gives alone, exactly."""
+@pytest.mark.parametrize("qp", ["c", "clarabel"])
+def test_flow_batches_do_not_change_a_trials_numbers(cache_dir, qp):
+    """Trials in lockstep on one core give each trial what it gives alone, exactly (with
+    Clarabel too: each trial has its own solvers, whose results depend on what they solved
+    before)."""
     from cbfgen.studies.flow import run_flow_trials
 
-    together = run_flow_trials((2, [0, 1, 2], 15.0, cache_dir, "c"))
-    alone = run_flow_trials((2, [1], 15.0, cache_dir, "c"))
+    together = run_flow_trials((2, [0, 1, 2], 15.0, cache_dir, qp))
+    alone = run_flow_trials((2, [1], 15.0, cache_dir, qp))
     assert together[1] == alone[0]
     assert together[0] != together[1]
 

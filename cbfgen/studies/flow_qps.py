@@ -8,7 +8,7 @@ compiled shape — x (p, v, a of the configuration's cars in its state order), �
 robots' nominal u — with numpy from the batch's (B, N) arrays and solves them in one
 ``<name>_control_batch_theta`` call (the generated C QP, as :class:`cbfgen.sim.role_control.RoleControl`
 does), or, with ``qp="clarabel"``, row by row with Clarabel on the generated A, b (DESIGN §4's
-reference). ``<name>_control_batch_theta`` runs ``<name>_control`` on each row, so u is the
+reference), each trial on its own solvers. ``<name>_control_batch_theta`` runs ``<name>_control`` on each row, so u is the
 single-instance controller's, bit for bit; a planner's u does not depend on the other trials.
 
 The compiled shapes are shared by every planner of the process (:func:`shared_shapes`): a shape's
@@ -107,7 +107,10 @@ class PlannerQPs:
             raise ValueError(f"qp must be 'c' or 'clarabel', got {qp!r}")
         self.qp, self.dt = qp, dt
         self._pending: dict[int, list[tuple]] = {}  # per compiled shape: (planner, view, bound), in order
-        self._clarabel: dict[tuple[int, int], CbfQp] = {}  # one solver per problem size
+        # Clarabel: one solver per trial (its planner) and problem size. A solver's result depends
+        # slightly on the problems it solved before (the data are updated into it), so a solver
+        # shared by the batch's trials would make a trial's numbers depend on the other trials.
+        self._clarabel: dict[tuple[int, tuple[int, int]], CbfQp] = {}
         self._groups: dict[int, tuple[tuple, _Group]] = {}  # per shape: the last step's bounds, group
 
     def add(self, planner, view, bound: Bound) -> None:
@@ -140,24 +143,27 @@ class PlannerQPs:
                 group.solve()  # <name>_control_batch_theta on every row
                 U, status = group.U, group.status
             else:
-                U, status = self._clarabel_rows(bounds[0].compiled, group.X, group.theta, group.U_nom,
-                                                traffic.v.ravel()[group.nominal_index])
+                U, status = self._clarabel_rows([planner for planner, _, _ in items], bounds[0].compiled, group.X,
+                                                group.theta, group.U_nom, traffic.v.ravel()[group.nominal_index])
             for (planner, view, bound), row, code in zip(items, U.tolist(), status.tolist()):
                 if code >= 0:  # negative: a state the set-up cannot evaluate, the robots keep their IDM
                     planner.settle(view, bound, row, code, u[view.b])
 
-    def _clarabel_rows(self, compiled: CompiledObjective, X, theta, U_nom, V) -> tuple[np.ndarray, np.ndarray]:
-        """u and the status (0 hard, 1 relaxed, 2 fallback; negative: no set-up) of each row."""
+    def _clarabel_rows(self, planners: list, compiled: CompiledObjective, X, theta, U_nom,
+                       V) -> tuple[np.ndarray, np.ndarray]:
+        """u and the status (0 hard, 1 relaxed, 2 fallback; negative: no set-up) of each row, row
+        k solved by ``planners[k]``'s own solver of this size."""
         U, status = np.zeros((len(X), compiled.nu)), np.zeros(len(X), dtype=int)
         size = (compiled.nu, compiled.nc)
-        if size not in self._clarabel:
-            self._clarabel[size] = CbfQp(compiled.nu, compiled.nc, Limits(), self.dt)
         for k in range(len(X)):
+            key = (id(planners[k]), size)
+            if key not in self._clarabel:
+                self._clarabel[key] = CbfQp(compiled.nu, compiled.nc, Limits(), self.dt)
             try:
                 A, b = compiled.qp_setup(X[k], theta[k])
             except StateError as exc:
                 status[k] = exc.code
                 continue
-            result = self._clarabel[size].solve(A, b, V[k], U_nom[k], finite=True)
+            result = self._clarabel[key].solve(A, b, V[k], U_nom[k], finite=True)
             U[k], status[k] = result.u, ("hard", "relaxed", "fallback").index(result.mode)
         return U, status
