@@ -47,8 +47,10 @@ def timed(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float]:
 
 def reproduce(tree: Path, cache: Path, out: Path, trials: int, what: str = "all") -> list[str]:
     code = "import sys; from cbfgen.cli import main; sys.exit(main(sys.argv[1:]))"
-    return [sys.executable, "-c", code, "reproduce", what, "--trials", str(trials), "--out", str(out),
-            "--objectives", str(tree / "objectives")]
+    # each option only where it applies (`reproduce` refuses the others): the scenarios have no
+    # trials, the studies build their objectives in code
+    return [sys.executable, "-c", code, "reproduce", what, *(["--trials", str(trials)] if what != "scenarios" else []),
+            "--out", str(out), *(["--objectives", str(tree / "objectives")] if what in ("all", "scenarios") else [])]
 
 
 def main() -> None:

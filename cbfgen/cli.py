@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .cli_common import OneLineParser, run_options, writable_folder
+from .cli_common import OPTION_DEFAULTS, OneLineParser, run_options, writable_folder
 from .errors import InternalError, ObjectiveError
 
 __all__ = ["main"]
@@ -124,14 +124,18 @@ def _reproduce_command(args: argparse.Namespace) -> int:
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -> None:
-    parser.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
+    # reproduce (studies=True): None, so that it can tell which options were given
+    # (OPTION_DEFAULTS has the values it fills in)
+    default = (lambda name: None) if studies else OPTION_DEFAULTS.get
+    parser.add_argument("--seed", type=int, default=default("seed"),
+                        help=f"seed of the run's random generator (default {OPTION_DEFAULTS['seed']})")
     parser.add_argument("--horizon", type=float, metavar="S",
                         help="simulated seconds (default: the scenario's; 60 s in the aggressive study)")
     parser.add_argument("--noise", action="store_true",
                         help="noise of DESIGN §7 on the humans' IDM parameters and accelerations")
     parser.add_argument("--no-plots", action="store_true", help="write no figures")
-    parser.add_argument("--generated", choices=("c", "python"), default="c",
-                        help="which generated code evaluates A, b and psi (default c)")
+    parser.add_argument("--generated", choices=("c", "python"), default=default("generated"),
+                        help=f"which generated code evaluates A, b and psi (default {OPTION_DEFAULTS['generated']})")
     if studies:
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default=None,
                             help="who solves the robots' QP everywhere: Clarabel (DESIGN §4's reference) or "
@@ -141,14 +145,14 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
                             help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
                                  "C controller (the same QP, an exact active-set solver)")
-    parser.add_argument("--engine", choices=("builtin", "sumo", "highway-env"), default="builtin",
+    parser.add_argument("--engine", choices=("builtin", "sumo", "highway-env"), default=default("engine"),
                         help="who steps the world: the built-in simulator (default), SUMO, its "
                              "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo), or "
                              "highway-env, its humans its IDMVehicles with IDM and MOBIL (needs highway-env)")
-    parser.add_argument("--lane-change", choices=("rule", "sumo"), default="rule",
+    parser.add_argument("--lane-change", choices=("rule", "sumo"), default=default("lane_change"),
                         help="with --engine sumo: humans change lanes by DESIGN's rule through TraCI "
                              "(default, comparable with the built-in engine) or by SUMO's own model")
-    parser.add_argument("--sumo-api", choices=("auto", "libsumo", "traci"), default="auto",
+    parser.add_argument("--sumo-api", choices=("auto", "libsumo", "traci"), default=default("sumo_api"),
                         help="with --engine sumo: in-process libsumo, or TraCI over a socket "
                              "(default auto: libsumo when installed)")
 
@@ -221,17 +225,19 @@ def _parser() -> argparse.ArgumentParser:
                                 "harmonize.py at robot shares 0/10/30/50 %% at two densities and both IDM "
                                 "forms over --seeds seeds, paired by seed "
                                 "(none of these four is part of all)")
-    reproduce.add_argument("--seeds", type=int, default=20,
+    # None where not every target takes the option: see OPTION_DEFAULTS
+    defaults = OPTION_DEFAULTS
+    reproduce.add_argument("--seeds", type=int,
                            help="seeds per scenario of the SUMO model-mismatch study, and per robot share of "
-                                "the traffic study, from --seed on (default 20)")
-    reproduce.add_argument("--cars", type=int, default=90, help="cars of the traffic study (default 90)")
-    reproduce.add_argument("--trials", type=int, default=100, help="trials of a case study (default 100)")
+                                f"the traffic study, from --seed on (default {defaults['seeds']})")
+    reproduce.add_argument("--cars", type=int, help=f"cars of the traffic study (default {defaults['cars']})")
+    reproduce.add_argument("--trials", type=int, help=f"trials of a case study (default {defaults['trials']})")
     reproduce.add_argument("--batch", type=int, metavar="N",
                            help="trials run in lockstep per process (default: the trials split evenly over "
                                 "the jobs, at most 50 each); the results do not depend on it")
     reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials, and for the scenarios of `scenarios` and `all` (default: all cores)")
-    reproduce.add_argument("--executor", choices=("local", "dask"), default="local",
-                           help="run the trials on local processes (default) or a Dask cluster")
+    reproduce.add_argument("--executor", choices=("local", "dask"),
+                           help=f"run the trials on local processes or a Dask cluster (default {defaults['executor']})")
     reproduce.add_argument("--scheduler", metavar="ADDRESS",
                            help="the Dask scheduler's address, with --executor dask")
     reproduce.add_argument("--designs", action="store_true",
@@ -244,11 +250,12 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--noise-designs", metavar="LIST",
                        help="designs of cbfgen/studies/designs.py NOISE_DESIGNS to try at σ_a = 0.1 and 0.2 "
                             "(default all; 'measured' alone: no design cells)")
-    reproduce.add_argument("--protocol", choices=("safe", "paper"), default="safe",
-                           help="initial-state draws of the aggressive study (default safe; all runs both)")
+    reproduce.add_argument("--protocol", choices=("safe", "paper"),
+                           help=f"initial-state draws of the aggressive study (default {defaults['protocol']}; all "
+                                "runs both)")
     reproduce.add_argument("--out", metavar="DIR", default="out", help="output folder (default out)")
-    reproduce.add_argument("--objectives", metavar="DIR", default="objectives",
-                           help="folder of the scenario files (default objectives)")
+    reproduce.add_argument("--objectives", metavar="DIR",
+                           help=f"folder of the scenario files (default {defaults['objectives']})")
     _add_run_arguments(reproduce, studies=True)
     reproduce.set_defaults(handler=_reproduce_command)
 

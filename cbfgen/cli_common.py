@@ -13,7 +13,15 @@ from pathlib import Path
 
 from .errors import ObjectiveError
 
-__all__ = ["OneLineParser", "progress_bar", "run_options", "writable_folder"]
+__all__ = ["OneLineParser", "OPTION_DEFAULTS", "check_horizon", "progress_bar", "run_options", "writable_folder"]
+
+#: The defaults of the ``cbfgen reproduce`` options that not every target takes (and of the run
+#: options ``cbfgen simulate`` shares with it). In ``reproduce`` their parser defaults are None,
+#: so that an option the user gave is told from one left out (a target refuses an option it does
+#: not apply to); it fills these in once it has checked, and ``--help`` shows them.
+OPTION_DEFAULTS = {"trials": 100, "seeds": 20, "cars": 90, "executor": "local", "protocol": "safe",
+                      "objectives": "objectives", "seed": 0, "generated": "c", "engine": "builtin",
+                      "lane_change": "rule", "sumo_api": "auto"}
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -82,14 +90,19 @@ def run_options(args: argparse.Namespace, influence: bool = True):
     """
     from .sim import NoiseConfig, RunOptions
 
-    if args.horizon is not None and not args.horizon > 0:
-        raise ObjectiveError(f"--horizon must be positive, got {args.horizon}")
+    check_horizon(args.horizon)
     if args.qp == "c" and args.generated != "c":
         raise ObjectiveError("--qp c is the generated C controller: it needs --generated c")
     return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
                       influence=influence, horizon_s=args.horizon, generated=args.generated,
                       qp=args.qp or "clarabel", engine=args.engine, lane_change=args.lane_change,
                       sumo_api=args.sumo_api)
+
+
+def check_horizon(horizon: float | None) -> None:
+    """Raise :class:`ObjectiveError` unless ``--horizon`` is left out (None) or positive."""
+    if horizon is not None and not horizon > 0:
+        raise ObjectiveError(f"--horizon must be positive, got {horizon}")
 
 
 def progress_bar(total: int, label: str):

@@ -7,52 +7,101 @@ import json
 import os
 from pathlib import Path
 
-from .cli_common import progress_bar, run_options, writable_folder
+from .cli_common import OPTION_DEFAULTS, check_horizon, progress_bar, run_options, writable_folder
 from .errors import ObjectiveError
 
 __all__ = ["reproduce_command"]
 
 
-#: Options of a single run that only the nine scenarios use (the studies fix their own settings).
-_SCENARIO_RUN_OPTIONS = {"noise": False, "generated": "c", "engine": "builtin",
-                         "lane_change": "rule", "sumo_api": "auto"}
+_STUDIES = ("flow", "aggressive", "all")
+_ALL_BUT_ENGINES = ("scenarios", *_STUDIES, "sumo", "sweep", "traffic")
+
+#: The targets each option applies to; every other target refuses it (never ignore an option
+#: silently). Checked in this order, so the first option named is the first one refused.
+#: ``--jobs`` and ``--out`` apply to every target. The sweep takes --executor, --qp and
+#: --protocol only at the values it fixes (:func:`_check_sweep_options`).
+_APPLIES = {
+    # the options of a single run that only the nine scenarios use (the studies fix their own)
+    "noise": ("scenarios", "all"), "generated": ("scenarios", "all"), "engine": ("scenarios", "all"),
+    "lane_change": ("scenarios", "all"), "sumo_api": ("scenarios", "all"),
+    "qp": ("scenarios", *_STUDIES, "sweep"),
+    "horizon": ("scenarios", *_STUDIES, "traffic"),
+    "seed": _ALL_BUT_ENGINES,
+    "no_plots": ("scenarios", *_STUDIES, "sweep"),
+    "trials": (*_STUDIES, "sweep"),
+    "batch": _STUDIES,
+    "executor": (*_STUDIES, "sweep", "traffic"),
+    "scheduler": (*_STUDIES, "traffic"),
+    "designs": ("aggressive", "all"),
+    "protocol": ("aggressive", "sweep"),
+    "seeds": ("sumo", "traffic"),
+    "cars": ("traffic",),
+    "objectives": ("scenarios", "all", "sumo", "engines", "traffic"),
+    "sigmas": ("sweep",), "scales": ("sweep",), "models": ("sweep",), "noise_designs": ("sweep",),
+}
+
+
+def _refusal(name: str, what: str) -> str:
+    """Why ``cbfgen reproduce WHAT`` refuses the option ``name``: one line."""
+    option = f"--{name.replace('_', '-')}"
+    targets = _APPLIES[name]
+    if targets == ("scenarios", "all"):
+        return (f"{option} applies to `cbfgen reproduce scenarios` (and the scenarios of `all`) only; the {what} study "
+                "fixes its own settings")
+    if targets == ("sweep",):
+        return f"{option} applies to `cbfgen reproduce sweep` only"
+    if name == "qp" and what in ("sumo", "engines"):
+        return f"{option} does not apply to `cbfgen reproduce {what}`: it compares the engines with Clarabel"
+    if name == "horizon" and what in ("sumo", "engines"):
+        return f"{option} does not apply to `cbfgen reproduce {what}`: each scenario runs its own horizon"
+    if name == "protocol" and what == "all":
+        return f"{option} does not apply to `cbfgen reproduce all`: it runs the aggressive study under both protocols"
+    names = [f"`{t}`" for t in targets]
+    where = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    return f"{option} does not apply to `cbfgen reproduce {what}`, only to {where}"
+
+
+def _check_options_apply(args: argparse.Namespace) -> None:
+    """A one-line error for the first option given that ``args.what`` does not apply; then the
+    defaults of the options left out (:data:`cbfgen.cli_common.OPTION_DEFAULTS`) filled in."""
+    _check_sweep_options(args)
+    for name, targets in _APPLIES.items():
+        value = getattr(args, name, None)
+        if args.what not in targets and value is not None and value is not False:  # (0 is given)
+            raise ObjectiveError(_refusal(name, args.what))
+    for name, default in OPTION_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
 
 
 def reproduce_command(args: argparse.Namespace) -> int:
     """``cbfgen reproduce``: see ``cbfgen reproduce --help``."""
+    from .studies.executor import check_batch, check_count, check_trials
+
     out = Path(args.out)
     code = 0
-    _check_sweep_options(args)
-    if args.what in ("flow", "aggressive", "sumo", "engines", "sweep", "traffic"):  # never ignore an option silently
-        for name, default in _SCENARIO_RUN_OPTIONS.items():
-            if getattr(args, name) != default:
-                raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce scenarios` (and the "
-                                     f"scenarios of `all`) only; the {args.what} study fixes its own settings")
-        if args.what in ("sumo", "engines") and args.qp is not None:
-            raise ObjectiveError(f"--qp does not apply to `cbfgen reproduce {args.what}`: it compares the engines "
-                                 "with Clarabel")
-        if args.what in ("sumo", "engines") and args.horizon is not None:
-            raise ObjectiveError(f"--horizon does not apply to `cbfgen reproduce {args.what}`: each scenario runs its "
-                                 "own horizon")
+    _check_options_apply(args)
     # Every check before anything is written or run (a bad --trials must not surface only after
     # the scenarios have run).
+    if args.jobs < 0:
+        raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
+    check_horizon(args.horizon)
     cells = _sweep_cells(args) if args.what == "sweep" else None
-    if args.what in ("flow", "aggressive", "all", "sweep"):
-        if args.trials < 2:
-            raise ObjectiveError(f"--trials must be at least 2 for a paired test, got {args.trials}")
-        if args.batch is not None and args.batch < 1:
-            raise ObjectiveError(f"--batch must be at least 1 trial, got {args.batch}")
-        if args.jobs < 0:
-            raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
+    if args.what in (*_STUDIES, "sweep"):
+        check_trials(args.trials, "--trials")
+        check_batch(args.batch, "--batch", hint="")
+    if args.what in (*_STUDIES, "traffic"):
         _executor(args)
     if args.what == "traffic":
-        if args.seeds < 2:
-            raise ObjectiveError(f"--seeds must be at least 2 for a paired test, got {args.seeds}")
-        if args.jobs < 0:
-            raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
-        _executor(args)
-    if args.what == "sumo" and args.seeds < 1:
-        raise ObjectiveError(f"--seeds must be at least 1, got {args.seeds}")
+        from .studies.traffic_study import grid_conditions
+
+        check_trials(args.seeds, "--seeds")
+        grid_conditions(args.cars, horizon_s=args.horizon if args.horizon is not None else 60.0)  # --cars, --horizon
+        if not (Path(args.objectives) / "harmonize.py").is_file():
+            raise ObjectiveError(f"{Path(args.objectives) / 'harmonize.py'}: no such file (the study runs harmonize.py "
+                                 "of --objectives)")
+    if args.what == "sumo":
+        check_count(args.seeds, "--seeds", 1)
     if args.what in ("scenarios", "all", "sumo", "engines"):
         from .scenarios import SCENARIOS
 
@@ -221,17 +270,12 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
               f"-> {folder}/")
 
 
-_SWEEP_OPTIONS = ("sigmas", "scales", "models", "noise_designs")
-
-
 def _check_sweep_options(args: argparse.Namespace) -> None:
+    """The settings the sweep fixes: given at another value, a one-line error."""
     if args.what != "sweep":
-        for name in _SWEEP_OPTIONS:
-            if getattr(args, name, None) is not None:
-                raise ObjectiveError(f"--{name.replace('_', '-')} applies to `cbfgen reproduce sweep` only")
         return
-    if args.executor != "local" or args.batch is not None or args.qp not in (None, "c") or args.horizon is not None \
-            or args.protocol != "safe" or args.designs:
+    if args.executor not in (None, "local") or args.batch is not None or args.qp not in (None, "c") \
+            or args.horizon is not None or args.protocol not in (None, "safe") or args.designs:
         raise ObjectiveError("`cbfgen reproduce sweep` fixes its own settings (safe protocol, Δt = 0.1 s, 60 s, the C "
                              "QP, local processes): only --trials, --seed, --jobs, --out and the sweep's lists apply")
 
@@ -309,9 +353,7 @@ def _reproduce_traffic(args: argparse.Namespace, out: Path) -> None:
 
     folder = out / "traffic"
     writable_folder(folder)
-    objective = Path(args.objectives) / "harmonize.py"
-    if not objective.is_file():
-        raise ObjectiveError(f"{objective}: no such file (the study runs harmonize.py of --objectives)")
+    objective = Path(args.objectives) / "harmonize.py"  # there: checked up front
     bar = progress_bar(args.seeds * (2 * len(SHARES) - 1) * len(DENSITIES) * len(FORMS), "traffic")
     rows, summary = run_traffic_grid(str(objective), args.seeds, args.seed, cars=args.cars,
                                      horizon_s=args.horizon if args.horizon is not None else 60.0,

@@ -170,9 +170,73 @@ def test_reproduce_never_ignores_an_option_silently(tmp_path, what, args):
                                             (["all", "--qp", "gurobi"], "invalid choice: 'gurobi'"),
                                             (["flow", "--trials", "many"], "invalid int value")])
 def test_reproduce_checks_its_options_before_running_anything(tmp_path, args, expected):
-    proc = run("reproduce", *args, "--out", tmp_path / "o", "--objectives", REPO / "objectives", cwd=tmp_path)
+    proc = run("reproduce", *args, "--out", tmp_path / "o", *_objectives(args[0]), cwd=tmp_path)
     assert expected in one_line_error(proc)
     assert proc.stdout == "" and not (tmp_path / "o").exists()  # no scenario ran, nothing written
+
+
+def _objectives(what):
+    """``--objectives`` for the targets that read it (the others refuse it)."""
+    return ["--objectives", REPO / "objectives"] if what in ("scenarios", "all", "sumo", "engines", "traffic") else []
+
+
+# issue 10: an option a target does not take is refused, whatever its value (0 included), and
+# one that makes no sense is refused before anything runs or is written
+@pytest.mark.parametrize("args, expected", [
+    (["scenarios", "--trials", "0"], "--trials does not apply to `cbfgen reproduce scenarios`"),
+    (["scenarios", "--trials", "20"], "--trials does not apply to `cbfgen reproduce scenarios`"),
+    (["scenarios", "--batch", "0"], "--batch does not apply to `cbfgen reproduce scenarios`"),
+    (["scenarios", "--batch", "5"], "--batch does not apply to `cbfgen reproduce scenarios`"),
+    (["scenarios", "--cars", "10"], "--cars does not apply to `cbfgen reproduce scenarios`, only to `traffic`"),
+    (["scenarios", "--executor", "local"], "--executor does not apply to `cbfgen reproduce scenarios`"),
+    (["scenarios", "--sigmas", "0.1"], "--sigmas applies to `cbfgen reproduce sweep` only"),
+    (["traffic", "--batch", "0"], "--batch does not apply to `cbfgen reproduce traffic`"),
+    (["traffic", "--trials", "5"], "--trials does not apply to `cbfgen reproduce traffic`"),
+    (["traffic", "--qp", "c"], "--qp does not apply to `cbfgen reproduce traffic`"),
+    (["traffic", "--qp", "clarabel"], "--qp does not apply to `cbfgen reproduce traffic`"),
+    (["traffic", "--no-plots"], "--no-plots does not apply to `cbfgen reproduce traffic`"),
+    (["traffic", "--protocol", "safe"], "--protocol does not apply to `cbfgen reproduce traffic`"),
+    (["sumo", "--trials", "0"], "--trials does not apply to `cbfgen reproduce sumo`"),
+    (["sumo", "--batch", "3"], "--batch does not apply to `cbfgen reproduce sumo`"),
+    (["sumo", "--executor", "local"], "--executor does not apply to `cbfgen reproduce sumo`"),
+    (["engines", "--seed", "3"], "--seed does not apply to `cbfgen reproduce engines`"),
+    (["engines", "--seeds", "3"], "--seeds does not apply to `cbfgen reproduce engines`"),
+    (["flow", "--designs"], "--designs does not apply to `cbfgen reproduce flow`, only to `aggressive` and `all`"),
+    (["flow", "--protocol", "paper"], "--protocol does not apply to `cbfgen reproduce flow`"),
+    (["flow", "--seeds", "3"], "--seeds does not apply to `cbfgen reproduce flow`"),
+    (["flow", "--objectives", "objectives"], "--objectives does not apply to `cbfgen reproduce flow`"),
+    (["aggressive", "--cars", "12"], "--cars does not apply to `cbfgen reproduce aggressive`"),
+    (["all", "--protocol", "paper"], "--protocol does not apply to `cbfgen reproduce all`: it runs the aggressive "
+                                     "study under both protocols"),
+    (["sweep", "--scheduler", "tcp://127.0.0.1:8786"], "--scheduler does not apply to `cbfgen reproduce sweep`"),
+    (["sweep", "--seeds", "3"], "--seeds does not apply to `cbfgen reproduce sweep`"),
+    # values that make no sense, for targets that take the option
+    (["all", "--trials", "0"], "--trials must be at least 2 for a paired test, got 0"),
+    (["sweep", "--trials", "1"], "--trials must be at least 2 for a paired test, got 1"),
+    (["aggressive", "--batch", "-1"], "--batch must be at least 1 trial, got -1"),
+    (["all", "--batch", "0"], "--batch must be at least 1 trial, got 0"),
+    (["traffic", "--seeds", "1"], "--seeds must be at least 2 for a paired test, got 1"),
+    (["traffic", "--cars", "0"], "--cars must be a whole number >= 1, got 0"),
+    (["traffic", "--horizon", "-1"], "--horizon must be positive, got -1.0"),
+    (["flow", "--horizon", "0"], "--horizon must be positive, got 0.0"),
+    (["scenarios", "--jobs", "-2"], "--jobs must be 0 (all cores) or more, got -2"),
+    (["engines", "--jobs", "-1"], "--jobs must be 0 (all cores) or more, got -1"),
+])
+def test_reproduce_refuses_options_its_target_does_not_take_or_that_make_no_sense(tmp_path, args, expected):
+    out = tmp_path / "o"
+    proc = run("reproduce", *args, "--out", out, *_objectives(args[0]), cwd=tmp_path)
+    assert expected in one_line_error(proc)
+    assert proc.stdout == "" and not out.exists()  # nothing ran, nothing written
+
+
+def test_reproduce_help_still_shows_the_defaults(tmp_path):
+    proc = run("reproduce", "--help", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    text = " ".join(proc.stdout.split())
+    for shown in ("trials of a case study (default 100)", "cars of the traffic study (default 90)",
+                  "from --seed on (default 20)", "a Dask cluster (default local)", "aggressive study (default safe;",
+                  "scenario files (default objectives)", "random generator (default 0)", "psi (default c)"):
+        assert shown in text, shown
 
 
 def test_scenarios_on_two_processes_write_the_same_files(tmp_path):

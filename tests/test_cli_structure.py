@@ -37,7 +37,7 @@ def test_cli_common_imports_without_the_commands(blocked):
         sys.modules[{blocked!r}] = None
         import cbfgen.cli_common
         for name in cbfgen.cli_common.__all__:
-            assert callable(getattr(cbfgen.cli_common, name)), name
+            assert hasattr(cbfgen.cli_common, name), name
         print("ok")
     """)
     assert proc.returncode == 0, proc.stderr
@@ -61,7 +61,8 @@ def test_the_commands_share_one_set_of_helpers():
     import cbfgen.cli_common as common
     import cbfgen.cli_reproduce as reproduce
 
-    assert set(common.__all__) == {"OneLineParser", "progress_bar", "run_options", "writable_folder"}
+    assert set(common.__all__) == {"OneLineParser", "OPTION_DEFAULTS", "check_horizon", "progress_bar", "run_options",
+                                   "writable_folder"}
     assert cli.writable_folder is common.writable_folder
     assert cli.run_options is common.run_options
     assert reproduce.writable_folder is common.writable_folder

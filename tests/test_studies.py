@@ -290,3 +290,72 @@ def test_blocked_draws_equal_draws_one_at_a_time(protocol):
     for _ in range(150):
         assert draw_initial_state(protocol, fast) == _draw_one_at_a_time(protocol, slow)
     assert fast.random() == slow.random()  # and the generator is left where it would be
+
+
+# issue 10: the study APIs refuse counts that make no sense before anything runs, with the
+# rule and words of `cbfgen reproduce` (one check, cbfgen.studies.executor)
+def _never(_):
+    raise AssertionError("a trial ran")
+
+
+@pytest.mark.parametrize("config, words", [
+    (AggressiveConfig(trials=3, batch=-1), "batch must be at least 1 trial, got -1 (or None"),
+    (AggressiveConfig(trials=3, batch=0), "batch must be at least 1 trial, got 0"),
+    (AggressiveConfig(trials=3, batch=1.5), "batch must be at least 1 trial, got 1.5"),
+    (AggressiveConfig(trials=3, batch=True), "batch must be at least 1 trial, got True"),
+    (AggressiveConfig(trials=0), "trials must be at least 2 for a paired test, got 0"),
+    (AggressiveConfig(trials=1), "trials must be at least 2 for a paired test, got 1"),
+    (AggressiveConfig(trials=-4), "trials must be at least 2 for a paired test, got -4"),
+    (AggressiveConfig(trials=2.5), "trials must be at least 2 for a paired test, got 2.5"),
+    (AggressiveConfig(trials=3, qp="gurobi"), "qp must be one of"),
+])
+def test_run_study_refuses_nonsense_before_any_trial(config, words):
+    with pytest.raises(ValueError) as error:
+        run_study(config, progress=_never)
+    assert words in str(error.value) and "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("trials, batch, qp, words", [
+    (3, -1, "c", "batch must be at least 1 trial, got -1"),
+    (3, 0, "c", "batch must be at least 1 trial, got 0"),
+    (1, None, "c", "trials must be at least 2 for a paired test, got 1"),
+    (0, None, "c", "trials must be at least 2 for a paired test, got 0"),
+    (3, None, "gurobi", "qp must be one of"),
+])
+def test_run_flow_study_refuses_nonsense_before_any_trial(trials, batch, qp, words):
+    from cbfgen.studies.flow import run_flow_study
+
+    with pytest.raises(ValueError, match=words):
+        run_flow_study(trials, seed=0, jobs=1, batch=batch, qp=qp, progress=_never)
+
+
+def test_batches_split_by_the_batch_given_and_refuse_nonsense():
+    from cbfgen.studies.executor import batches
+
+    assert batches(5, 1, 2) == [range(0, 2), range(2, 4), range(4, 5)]
+    assert batches(5, 2, None) == [range(0, 3), range(3, 5)]  # the even split over 2 jobs
+    assert batches(120, 1, None) == [range(0, 50), range(50, 100), range(100, 120)]  # at most 50 each
+    for bad in (0, -1, 2.0, "3"):
+        with pytest.raises(ValueError, match="batch must be at least 1 trial"):
+            batches(5, 1, bad)
+
+
+def test_the_sweep_traffic_and_mismatch_studies_refuse_too_few_trials_or_seeds():
+    from conftest import REPO
+
+    from cbfgen.studies import sweep
+    from cbfgen.studies.engines import mismatch_study
+    from cbfgen.studies.traffic_study import run_traffic_grid, run_traffic_study
+
+    cell = sweep.Cell("sigma_a", 0.1, 1.0, "nominal")
+    for trials in (1, 0, -1):
+        with pytest.raises(ValueError, match=f"trials must be at least 2 for a paired test, got {trials}"):
+            sweep.run_sweep([cell], trials=trials, seed=0, progress=_never)
+    harmonize = str(REPO / "objectives" / "harmonize.py")
+    for seeds in (1, 0):
+        with pytest.raises(ValueError, match=f"seeds must be at least 2 for a paired test, got {seeds}"):
+            run_traffic_grid(harmonize, seeds=seeds, progress=_never)
+        with pytest.raises(ValueError, match=f"seeds must be at least 2 for a paired test, got {seeds}"):
+            run_traffic_study(harmonize, seeds=seeds, progress=_never)
+    with pytest.raises(ValueError, match="seeds must be at least 1, got 0"):
+        mismatch_study(REPO / "objectives", seeds=0, progress=_never)

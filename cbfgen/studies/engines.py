@@ -184,8 +184,9 @@ def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=No
     deciding too (``sumo_lc``): the drivers then differ from the controller's model in their lane
     changes as well.
     """
-    from .executor import map_trials
+    from .executor import check_count, map_trials
 
+    check_count(seeds, "seeds", 1)
     params_only, full = NoiseConfig(accel=0.0), NoiseConfig()
     variants = (("sumo", RunOptions(engine="sumo", noise=params_only)),
                 ("builtin_params", RunOptions(noise=params_only)),

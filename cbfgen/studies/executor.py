@@ -6,10 +6,14 @@ both executors return them in task order.
 """
 from __future__ import annotations
 
+import numbers
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-__all__ = ["map_trials", "batches", "EXECUTORS", "QP_SOLVERS", "MAX_BATCH"]
+from ..errors import ObjectiveError
+
+__all__ = ["map_trials", "batches", "check_count", "check_trials", "check_batch", "check_qp", "EXECUTORS",
+           "QP_SOLVERS", "MAX_BATCH"]
 
 EXECUTORS = ("local", "dask")
 #: Who solves the robots' QP in a study: the generated C controller (the studies' default, equal
@@ -19,11 +23,71 @@ QP_SOLVERS = {"c": "the generated C controller (dual active-set QP)", "clarabel"
 MAX_BATCH = 50
 
 
+def check_count(value, name: str, least: int, unit: str = "") -> int:
+    """``value`` as an ``int`` if it is a whole number of at least ``least``.
+
+    The one rule for the counts of a study (trials, seeds, batch sizes), used by the Python API
+    and by ``cbfgen reproduce`` alike (which passes the option's name, e.g. ``"--trials"``).
+
+    Parameters
+    ----------
+    value : int
+        The count to check.
+    name : str
+        What it is called where the user wrote it (``"trials"``, ``"--trials"``).
+    least : int
+        The smallest count that makes sense.
+    unit : str, optional
+        Words after the bound in the message (``" for a paired test"``, ``" trial"``).
+
+    Raises
+    ------
+    ObjectiveError
+        (a ``ValueError``) If ``value`` is not a whole number or is below ``least``; the message
+        names it and the bound, in one line.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < least:
+        shown = int(value) if isinstance(value, numbers.Integral) and not isinstance(value, bool) else repr(value)
+        raise ObjectiveError(f"{name} must be at least {least}{unit}, got {shown}")
+    return int(value)
+
+
+def check_trials(trials, name: str = "trials") -> int:
+    """``trials`` if a paired test can be run on them (at least 2), else :class:`ObjectiveError`
+    (see :func:`check_count`)."""
+    return check_count(trials, name, 2, " for a paired test")
+
+
+def check_batch(batch, name: str = "batch", hint: str = " (or None: the trials split evenly over the jobs)"):
+    """``batch`` if it is None (the default split) or at least 1 trial, else
+    :class:`ObjectiveError` (see :func:`check_count`; ``hint`` ends its message)."""
+    if batch is None:
+        return None
+    try:
+        return check_count(batch, name, 1, " trial")
+    except ObjectiveError as error:
+        raise ObjectiveError(error.message + hint) from None
+
+
+def check_qp(qp: str) -> str:
+    """``qp`` if it is a key of :data:`QP_SOLVERS`, else ``ValueError``."""
+    if qp not in QP_SOLVERS:
+        raise ValueError(f"qp must be one of {sorted(QP_SOLVERS)}, got {qp!r}")
+    return qp
+
+
 def batches(trials: int, jobs: int, batch: int | None, largest: int | None = None) -> list[range]:
     """Trial indices split into batches: ``batch`` trials each, or (None) an even split over the
     jobs of at most ``largest`` (default :data:`MAX_BATCH`) each. The results do not depend on
-    the split."""
-    size = batch or max(1, min(largest or MAX_BATCH, -(-trials // max(jobs, 1))))
+    the split.
+
+    Raises
+    ------
+    ObjectiveError
+        If ``batch`` is neither None nor at least 1 (:func:`check_batch`).
+    """
+    batch = check_batch(batch)
+    size = batch if batch is not None else max(1, min(largest or MAX_BATCH, -(-trials // max(jobs, 1))))
     return [range(k, min(k + size, trials)) for k in range(0, trials, size)]
 
 

@@ -73,9 +73,20 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
                    progress=None, executor: str = "local", scheduler: str | None = None,
                    batch: int | None = None, qp: str = "c") -> tuple[list[dict], dict]:
     """All trials (in batches, in parallel; results independent of ``jobs``, ``batch`` and the
-    executor) and the statistics of flow.json."""
-    from .executor import QP_SOLVERS, batches, map_trials
+    executor) and the statistics of flow.json.
+
+    Raises
+    ------
+    ValueError
+        Before any trial runs, if ``trials`` is below 2 (no paired test), ``batch`` is neither
+        None nor at least 1, or ``qp`` is not a key of ``QP_SOLVERS``.
+    """
+    from .executor import QP_SOLVERS, batches, check_batch, check_qp, check_trials, map_trials
     from .stats import paired_test
+
+    check_trials(trials)
+    check_batch(batch)
+    check_qp(qp)
 
     tasks = [(seed, list(indices), horizon_s, cache_dir, qp) for indices in batches(trials, jobs, batch)]
     rows = [row for rows in map_trials(run_flow_trials, tasks, jobs=jobs, executor=executor, scheduler=scheduler,

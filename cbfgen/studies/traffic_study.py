@@ -24,10 +24,10 @@ import numpy as np
 from ..csvtext import csv_text, significant
 from ..errors import ObjectiveError
 from ..traffic.draws import CARS_PER_KM_PER_LANE, TrafficSpec
-from .executor import map_trials
+from .executor import check_trials, map_trials
 from .stats import paired_test
 
-__all__ = ["run_traffic_study", "run_traffic_grid", "METRICS", "SHARES", "DENSITIES", "FORMS", "trials_csv"]
+__all__ = ["run_traffic_study", "run_traffic_grid", "grid_conditions", "METRICS", "SHARES", "DENSITIES", "FORMS", "trials_csv"]
 
 #: The robot shares of the study.
 SHARES = (0.0, 0.1, 0.3, 0.5)
@@ -107,6 +107,20 @@ def _summarize(objective: str, base: TrafficSpec, density: float, rows: list, se
             "relaxed_robot_steps": {label(key): total(key, "relaxed_robot_steps") for key in keys}}
 
 
+def grid_conditions(cars: int, lanes: int = 3, horizon_s: float = 60.0, densities=DENSITIES,
+                    forms=FORMS) -> list[tuple[float, str, TrafficSpec]]:
+    """The (density, IDM form, base traffic) of every condition of :func:`run_traffic_grid`.
+
+    Raises
+    ------
+    ObjectiveError
+        If a condition cannot make a traffic (:meth:`TrafficSpec.validate`: e.g. ``cars`` < 1,
+        a horizon that is not positive); ``cbfgen reproduce traffic`` calls it before it writes
+        anything.
+    """
+    return [(float(d), form, _base(cars, lanes, horizon_s, float(d), form)) for d in densities for form in forms]
+
+
 def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, lanes: int = 3,
                      horizon_s: float = 60.0, densities=DENSITIES, forms=FORMS, shares=SHARES, jobs: int = 1,
                      executor: str = "local", scheduler: str | None = None, progress=None) -> tuple[list, dict]:
@@ -118,8 +132,14 @@ def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, 
         One per run, in the order (density, form, robots run the objective or IDM, share, seed).
     summary : dict
         ``{"conditions": [...]}``, one :func:`run_traffic_study` summary per (density, form).
+
+    Raises
+    ------
+    ValueError
+        Before any run, if ``seeds`` is below 2 (no paired test).
     """
-    conditions = [(float(d), form, _base(cars, lanes, horizon_s, float(d), form)) for d in densities for form in forms]
+    check_trials(seeds, "seeds")
+    conditions = grid_conditions(cars, lanes, horizon_s, densities, forms)
     runs = [(True, share) for share in shares] + [(False, share) for share in shares[1:]]  # + IDM robots
     tasks = [(str(objective), {**asdict(base), "seed": seed + k, "robot_share": float(share)}, influence)
              for _, _, base in conditions for influence, share in runs for k in range(seeds)]
