@@ -136,8 +136,10 @@ def run_options(args: argparse.Namespace, influence: bool = True):
 
 def check_horizon(horizon: float | None) -> None:
     """Raise :class:`ObjectiveError` unless ``--horizon`` is left out (None) or positive."""
-    if horizon is not None and not horizon > 0:
-        raise ObjectiveError(f"--horizon must be positive, got {horizon}")
+    from .studies.executor import check_positive  # the one rule, shared with the studies' API
+
+    if horizon is not None:
+        check_positive(horizon, "--horizon")
 
 
 def progress_bar(total: int, label: str):

@@ -373,5 +373,8 @@ def _reproduce_traffic(args: argparse.Namespace, out: Path, objectives: Path) ->
 def _executor(args: argparse.Namespace) -> dict:
     if args.executor == "dask" and not args.scheduler:
         raise ObjectiveError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    if args.scheduler and args.executor != "dask":
+        raise ObjectiveError("--scheduler applies only with --executor dask (the local executor starts its own "
+                             "processes)")
     return {"executor": args.executor, "scheduler": args.scheduler}
 

@@ -163,6 +163,8 @@ def test_reproduce_never_ignores_an_option_silently(tmp_path, what, args):
 
 @pytest.mark.parametrize("args, expected", [(["all", "--trials", "1"], "--trials must be at least 2"),
                                             (["flow", "--executor", "dask"], "needs --scheduler"),
+                                            (["flow", "--scheduler", "tcp://127.0.0.1:8786"],
+                                             "--scheduler applies only with --executor dask"),
                                             (["sumo", "--seeds", "0"], "--seeds must be at least 1"),
                                             (["flow", "--batch", "0"], "--batch must be at least 1"),
                                             (["aggressive", "--jobs", "-1"], "--jobs must be 0"),

@@ -333,6 +333,8 @@ def _never(_):
     (AggressiveConfig(trials=-4), "trials must be at least 2 for a paired test, got -4"),
     (AggressiveConfig(trials=2.5), "trials must be at least 2 for a paired test, got 2.5"),
     (AggressiveConfig(trials=3, qp="gurobi"), "qp must be one of"),
+    (AggressiveConfig(trials=3, horizon_s=-1.0), "horizon_s must be positive, got -1.0"),
+    (AggressiveConfig(trials=3, horizon_s=float("nan")), "horizon_s must be positive, got nan"),
 ])
 def test_run_study_refuses_nonsense_before_any_trial(config, words):
     with pytest.raises(ValueError) as error:
@@ -346,12 +348,14 @@ def test_run_study_refuses_nonsense_before_any_trial(config, words):
     (1, None, "c", "trials must be at least 2 for a paired test, got 1"),
     (0, None, "c", "trials must be at least 2 for a paired test, got 0"),
     (3, None, "gurobi", "qp must be one of"),
+    (3, None, "c", "horizon_s must be positive, got 0.0"),
 ])
 def test_run_flow_study_refuses_nonsense_before_any_trial(trials, batch, qp, words):
     from cbfgen.studies.flow import run_flow_study
 
+    horizon_s = 0.0 if "horizon" in words else 120.0
     with pytest.raises(ValueError, match=words):
-        run_flow_study(trials, seed=0, jobs=1, batch=batch, qp=qp, progress=_never)
+        run_flow_study(trials, seed=0, jobs=1, batch=batch, qp=qp, progress=_never, horizon_s=horizon_s)
 
 
 def test_batches_split_by_the_batch_given_and_refuse_nonsense():

@@ -24,7 +24,7 @@ from ..model import CAR_LENGTH_M, IDM
 from ..sim import NoiseConfig, RunOptions
 from ..sim.run import simulate_batch
 from ..sim.world import idm_acceleration
-from .executor import MAX_BATCH, QP_SOLVERS, batches, check_batch, check_qp, check_trials, map_trials
+from .executor import MAX_BATCH, QP_SOLVERS, batches, check_batch, check_positive, check_qp, check_trials, map_trials
 from .stats import paired_test
 
 __all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study",
@@ -296,11 +296,13 @@ def run_study(config: AggressiveConfig, jobs: int = 1, progress=None, executor: 
     ------
     ValueError
         Before any trial runs, if ``config.trials`` is below 2 (no paired test), ``config.batch``
-        is neither None nor at least 1, or ``config.qp`` is not a key of ``QP_SOLVERS``.
+        is neither None nor at least 1, ``config.qp`` is not a key of ``QP_SOLVERS`` or
+        ``config.horizon_s`` is not positive.
     """
     check_trials(config.trials)
     check_batch(config.batch)
     check_qp(config.qp)
+    check_positive(config.horizon_s, "horizon_s")
     tasks = [(config, list(indices)) for indices in batches(config.trials, jobs, config.batch, MAX_BATCH)]
     trials = [t for batch in map_trials(run_trials, tasks, jobs=jobs, executor=executor, scheduler=scheduler,
                                         progress=progress, weight=len) for t in batch]

@@ -12,7 +12,8 @@ from typing import Callable, Sequence
 
 from ..errors import ObjectiveError
 
-__all__ = ["map_trials", "batches", "check_count", "check_trials", "check_batch", "check_qp", "EXECUTORS",
+__all__ = ["map_trials", "batches", "check_count", "check_trials", "check_batch", "check_qp", "check_positive",
+           "EXECUTORS",
            "QP_SOLVERS", "MAX_BATCH"]
 
 EXECUTORS = ("local", "dask")
@@ -67,6 +68,14 @@ def check_batch(batch, name: str = "batch", hint: str = " (or None: the trials s
         return check_count(batch, name, 1, " trial")
     except ObjectiveError as error:
         raise ObjectiveError(error.message + hint) from None
+
+
+def check_positive(value, name: str) -> float:
+    """``value`` as a ``float`` if it is a finite number above 0 (a horizon, in s), else
+    :class:`ObjectiveError` naming it (``"horizon_s"``, ``"--horizon"``) in one line."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 < value < float("inf"):
+        raise ObjectiveError(f"{name} must be positive, got {value!r}")
+    return float(value)
 
 
 def check_qp(qp: str) -> str:

@@ -79,14 +79,16 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
     ------
     ValueError
         Before any trial runs, if ``trials`` is below 2 (no paired test), ``batch`` is neither
-        None nor at least 1, or ``qp`` is not a key of ``QP_SOLVERS``.
+        None nor at least 1, ``qp`` is not a key of ``QP_SOLVERS`` or ``horizon_s`` is not
+        positive.
     """
-    from .executor import QP_SOLVERS, batches, check_batch, check_qp, check_trials, map_trials
+    from .executor import QP_SOLVERS, batches, check_batch, check_positive, check_qp, check_trials, map_trials
     from .stats import paired_test
 
     check_trials(trials)
     check_batch(batch)
     check_qp(qp)
+    check_positive(horizon_s, "horizon_s")
 
     tasks = [(seed, list(indices), horizon_s, cache_dir, qp) for indices in batches(trials, jobs, batch)]
     rows = [row for rows in map_trials(run_flow_trials, tasks, jobs=jobs, executor=executor, scheduler=scheduler,

@@ -24,7 +24,7 @@ import numpy as np
 from ..csvtext import csv_text
 from .aggressive import AggressiveConfig, MAX_BATCH, TrialResult, control_key, run_trials_shared
 from .designs import DesignUnavailable, NOISE_DESIGNS, noise_design
-from .executor import batches, check_trials, map_trials
+from .executor import batches, check_positive, check_trials, map_trials
 from .stats import paired_test
 
 __all__ = ["Cell", "SIGMAS", "SCALES", "MODELS", "DESIGN_SIGMAS", "default_cells", "check_cells", "run_sweep",
@@ -95,8 +95,10 @@ def run_sweep(cells: list[Cell], trials: int, seed: int, jobs: int = 1, progress
     """Run every cell (all cells' batches in one pool) and return one row per cell: the cell,
     its trials (:class:`TrialResult`) and statistics, or ``skipped`` with the reason.
     ``horizon_s`` is the study's 60 s (shorter only in tests). ``trials`` below 2 (no paired
-    test) is a ``ValueError`` before any run, as is a bad cell (:func:`check_cells`)."""
+    test) is a ``ValueError`` before any run, as are a horizon that is not positive and a bad cell
+    (:func:`check_cells`)."""
     check_trials(trials)
+    check_positive(horizon_s, "horizon_s")
     check_cells(cells)
     rows, groups = [], {}
     for index, cell in enumerate(cells):
