@@ -267,3 +267,33 @@ def test_psi_evaluated_in_the_core_equals_the_python_backend_and_meets_at_the_sa
     for key in ("met_at_s", "objective_met_at_s", "handed_over_at_s", "lane_changes", "infeasible_steps"):
         assert core.summary[key] == python.summary[key], key
     np.testing.assert_allclose(core.u, python.u, rtol=0, atol=1e-7)
+
+
+def test_with_noise_the_humans_drive_their_drawn_parameters_and_the_summary_records_them(cache_dir):
+    """m1 under --noise: each human's s0, v0, a_max, b_max, T drawn once, in car order, from the
+    run's generator (DESIGN §7, recomputed here); H1's intended acceleration is the paper's IDM
+    (written out here) with those values, and summary.json records them."""
+    from cbfgen.loader import load_objective_file
+    from conftest import REPO
+
+    (sc,) = load_objective_file(str(REPO / "objectives" / "m1.py")).scenarios
+    noise, seed = NoiseConfig(), 7
+    result = simulate(sc, RunOptions(noise=noise, seed=seed, horizon_s=2.0), cache_dir=cache_dir, progress=False)
+    rng, nominal, expected = np.random.default_rng(seed), IDM.normal(), {}
+    for name in ("H1", "H2"):  # the humans, in car order
+        s0 = nominal.s0 + rng.normal(0.0, noise.s0)
+        v0 = nominal.v0 + rng.normal(0.0, noise.v0)
+        a_max = max(nominal.a_max + rng.normal(0.0, noise.a_max), 0.1)
+        b_max = max(nominal.b_max + rng.normal(0.0, noise.b_max), 0.1)
+        T = max(nominal.T + rng.normal(0.0, noise.T), 0.1)
+        expected[name] = {"v0": v0, "T": T, "s0": max(s0, 0.0), "a_max": a_max, "b_max": b_max}
+    recorded = result.summary["human_parameters"]
+    assert recorded.keys() == expected.keys()
+    for name, values in expected.items():
+        assert recorded[name] == pytest.approx(values, rel=0, abs=1e-12), name
+    h, r = result.names.index("H1"), result.names.index("R1")  # R1 leads H1 all along
+    P = expected["H1"]
+    v, dv, gap = result.v[:-1, h], result.v[:-1, h] - result.v[:-1, r], result.p[:-1, r] - result.p[:-1, h] - sc.ell
+    s_star = P["s0"] + v * P["T"] + v * dv / (2.0 * np.sqrt(P["a_max"] * P["b_max"]))
+    f = P["a_max"] * (1.0 - (v / P["v0"]) ** nominal.delta - (s_star / gap) ** 2)
+    np.testing.assert_allclose(result.f[:-1, h], f, rtol=0, atol=1e-9)

@@ -91,6 +91,7 @@ def test_with_noise_a_user_model_runs_with_its_drawn_true_parameters(cache_dir):
         assert np.abs(result.f[:-1, h] - ovm_formula(result, h, r)).max() > 1e-3  # not the defaults
         np.testing.assert_allclose(result.a[1:, h] - result.f[:-1, h], eps, rtol=0, atol=1e-9)
         assert (v_max == 31.0) is (seed == 3)
+        assert result.summary["human_parameters"] == {"H1": {"k": k, "v_max": v_max, "s_c": 20.0}}  # recorded
 
 
 def test_a_batch_with_a_noisy_user_model_equals_the_single_runs(cache_dir):

@@ -231,6 +231,7 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
         "generated": options.generated,
         "qp": options.qp,
         "compiled_topologies": controller.compiles,
+        "human_parameters": _true_parameters(objective, world),
         "wall_s": round(wall, 3),
         "controller_s": round(float(run.controller_s[b]), 4),  # A, b and the QP, every step
         "engine_s": round(run.engine_s / run.B, 4),  # phase 2: the built-in integrator, or SUMO through its API
@@ -238,6 +239,23 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
         **engine.info(),
     }
     return result
+
+
+def _true_parameters(objective, world: World) -> dict[str, dict[str, float]]:
+    """The parameters every human drove with (drawn under ``--noise``, else the declared ones):
+    IDM's five from the core, a user model's from its θ (the controller kept the declared ones)."""
+    from ..model import IDM, Kind
+
+    humans = {}
+    for i, car in enumerate(objective.cars):  # the world's cars are the objective's, in order
+        if car.kind is not Kind.HUMAN:
+            continue
+        if isinstance(car.model, IDM):
+            humans[car.name] = {k: float(world.params[k][i]) for k in ("v0", "T", "s0", "a_max", "b_max")}
+        else:
+            humans[car.name] = {base: float(world.model_theta.get(f"{base}_{car.name}", default))
+                                for base, default in car.model.parameter_defaults().items()}
+    return humans
 
 
 def _psi_with_defaults(objective) -> list:
