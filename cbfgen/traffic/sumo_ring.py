@@ -21,7 +21,10 @@ edges along it, so the leader of a lane's front-most car is its rear-most one, a
 After each step the state (x, v, the acceleration SUMO measured, the lane) is read back into the
 core's arrays (:class:`cbfgen.sim.core.Traffic`), which give the controller its leaders and the
 run its collisions exactly as on the built-in engine. cbfgen's lane 1 is the leftmost, SUMO's
-lane 0 the rightmost.
+lane 0 the rightmost. Through libsumo the state is read by one getter per variable mapped over the
+cars (in-process C++ calls, cheaper than subscriptions, which SUMO would fill inside every
+``simulationStep`` and hand back as a dict per car: BENCHMARKS.md §10); over TraCI, where every
+call is a round trip to the SUMO process, from one subscription per car (the same values).
 """
 from __future__ import annotations
 
@@ -110,12 +113,16 @@ class SumoRing(SumoSession):
         self.robot_names = [self.names[i] for i in np.flatnonzero(draw.kind == ROBOT)]
         self.edge_m = spec.ring_m / RING_EDGES
         self._edge_start = {f"e{j}": j * self.edge_m for j in range(RING_EDGES)}
-        tc = self.traci.constants
+        tc, vehicle = self.traci.constants, self.traci.vehicle
+        # what read() takes of every car, in this order: TraCI's variables, libsumo's getters
         self._vars = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_INDEX)
+        self._getters = (vehicle.getRoadID, vehicle.getLanePosition, vehicle.getSpeed, vehicle.getAcceleration,
+                         vehicle.getLaneIndex)
         self.files: dict[str, str] = {}
         self.sumo_collisions = 0
         self._colliding: set = set()
         self.step_wall_s = 0.0  # inside SUMO's simulationStep, of the run's wall time
+        self._humans, self._human_names = None, []  # step()'s humans and their SUMO names
 
     def start(self, traffic) -> None:
         """Build the ring, insert the cars and read them back into ``traffic`` (the core's
@@ -135,8 +142,9 @@ class SumoRing(SumoSession):
             if missing:
                 raise SumoError(f"SUMO did not insert car {missing[0]} of {self.scenario}: {first_error(self._log())}")
             vehicle = self.traci.vehicle
-            for name in self.names:
-                vehicle.subscribe(name, self._vars)
+            if self.api == "traci":
+                for name in self.names:
+                    vehicle.subscribe(name, self._vars)
             for name in self.robot_names:
                 vehicle.setSpeedMode(name, 0)  # no SUMO safety checks: the acceleration is the command
                 vehicle.setLaneChangeMode(name, 0)
@@ -159,21 +167,35 @@ class SumoRing(SumoSession):
                             f"v = {v[i]:.3f} m/s, lane {lane[i]} instead of x = {d.p[i]:.3f}, v = {d.v[i]:.3f}, "
                             f"lane {d.lane[i]}")
 
-    def read(self, traffic) -> None:
-        """SUMO's state into ``traffic.p``, ``v``, ``a``, ``lane`` (trial 0)."""
+    def _columns(self) -> list[list]:
+        """Every car's road, lane position, speed, acceleration and SUMO lane index (a list each,
+        in the order of ``names``); a one-line :class:`SumoError` for a car SUMO no longer has."""
+        names = self.names
+        if self.api == "libsumo":
+            try:
+                return [list(map(get, names)) for get in self._getters]
+            except self.traci.TraCIException:
+                present = set(self.traci.vehicle.getIDList())
+                gone = next((name for name in names if name not in present), None)
+                if gone is None:
+                    raise
+                raise SumoError(f"car {gone} left SUMO's ring of {self.scenario}") from None
         results = self.traci.vehicle.getAllSubscriptionResults()
-        road, pos, speed, acc, lane = self._vars
         try:
-            rows = [results[name] for name in self.names]
+            rows = list(map(results.__getitem__, names))
         except KeyError as exc:
             raise SumoError(f"car {exc.args[0]} left SUMO's ring of {self.scenario}") from None
-        start = self._edge_start
-        x = np.fromiter((start[r[road]] + r[pos] for r in rows), float, len(rows))
+        return [[row[var] for row in rows] for var in self._vars]
+
+    def read(self, traffic) -> None:
+        """SUMO's state into ``traffic.p``, ``v``, ``a``, ``lane`` (trial 0)."""
+        road, pos, speed, acc, lane = self._columns()
+        x = np.array(list(map(self._edge_start.__getitem__, road))) + np.array(pos)
         ring = self.spec.ring_m
         traffic.p[0] = np.where(x >= ring, x - ring, x)
-        traffic.v[0] = np.fromiter((r[speed] for r in rows), float, len(rows))
-        traffic.a[0] = np.fromiter((r[acc] for r in rows), float, len(rows))
-        traffic.lane[0] = self.spec.lanes - np.fromiter((r[lane] for r in rows), np.intc, len(rows))
+        traffic.v[0] = speed
+        traffic.a[0] = acc
+        traffic.lane[0] = self.spec.lanes - np.array(lane, np.intc)
 
     def step(self, traffic, robot_acc: np.ndarray, noise: np.ndarray | None, humans: np.ndarray) -> None:
         """Set the robots' accelerations ``robot_acc`` (already stopping rather than reversing),
@@ -181,8 +203,9 @@ class SumoRing(SumoSession):
         ((H,), or None) as :meth:`cbfgen.sim.sumo.SumoEngine` does: the speed v + n Δt (never
         below 0) set with ``setPreviousSpeed``, its n Δt²/2 of position left out."""
         vehicle, dt = self.traci.vehicle, self.spec.dt
+        set_acceleration = vehicle.setAcceleration
         for name, a in zip(self.robot_names, robot_acc.tolist()):
-            vehicle.setAcceleration(name, a, dt)
+            set_acceleration(name, a, dt)
         started = time.perf_counter()
         self._advance("step")
         self.step_wall_s += time.perf_counter() - started
@@ -195,8 +218,11 @@ class SumoRing(SumoSession):
             new = np.maximum(v + noise * dt, 0.0)
             a = traffic.a[0, humans] + (new - v) / dt
             traffic.v[0, humans], traffic.a[0, humans] = new, a
-            for i, speed, acc in zip(humans.tolist(), new.tolist(), a.tolist()):
-                vehicle.setPreviousSpeed(self.names[i], speed, acc)
+            if self._humans is not humans:
+                self._humans, self._human_names = humans, [self.names[i] for i in humans.tolist()]
+            set_speed = vehicle.setPreviousSpeed
+            for name, speed, acc in zip(self._human_names, new.tolist(), a.tolist()):
+                set_speed(name, speed, acc)
 
     def info(self) -> dict:
         """The summary's SUMO entries."""
