@@ -10,15 +10,16 @@ import builtins
 import keyword
 import math
 import re
+from collections.abc import Mapping
 from typing import Any
 
 import sympy
 
 from .errors import ObjectiveError, SourceLocation
-from .model import real_symbol
+from .symbols import real_symbol
 
 __all__ = ["check_identifier", "unique_ignoring_case", "canonical_numbers", "check_smooth",
-           "non_smooth_hint", "unsupported_hint", "finite_number", "SMOOTH_FUNCTIONS",
+           "non_smooth_hint", "unsupported_hint", "finite_number", "check_values", "SMOOTH_FUNCTIONS",
            "OnDemandSymbols", "RESERVED_NAMES", "RESERVED_UPPER", "RESERVED_OBJECTIVE_NAMES"]
 
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -266,6 +267,16 @@ def finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ObjectiveError(f"{what} must be a finite number, got {value!r}", where)
     return float(value)
+
+
+def check_values(owner: object, what: str, rules: Mapping[str, str],
+                  where: SourceLocation | None) -> None:
+    """Check the named fields of ``owner``: each a finite number, and ``> 0`` or ``>= 0`` as
+    ``rules`` says (``""``: any finite value), raising the user's one-line error at ``where``."""
+    for name, rule in rules.items():
+        value = finite_number(getattr(owner, name), f"{what} {name}", where)
+        if (rule == ">" and not value > 0) or (rule == ">=" and not value >= 0):
+            raise ObjectiveError(f"{what} {name} must be {rule} 0, got {value!r}", where)
 
 
 
