@@ -260,9 +260,11 @@ def _parser() -> argparse.ArgumentParser:
     _add_run_arguments(reproduce, studies=True)
     reproduce.set_defaults(handler=_reproduce_command)
 
+    from .cli_compare import add_compare_parser
     from .cli_traffic import add_traffic_parser
 
     add_traffic_parser(sub)
+    add_compare_parser(sub)
     return parser
 
 
