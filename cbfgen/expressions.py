@@ -269,16 +269,13 @@ def finite_number(value: Any, what: str, where: SourceLocation | None) -> float:
     return float(value)
 
 
-def check_values(owner: object, what: str, rules: Mapping[str, str],
-                  where: SourceLocation | None) -> None:
+def check_values(owner: object, what: str, rules: Mapping[str, str], where: SourceLocation | None) -> None:
     """Check the named fields of ``owner``: each a finite number, and ``> 0`` or ``>= 0`` as
     ``rules`` says (``""``: any finite value), raising the user's one-line error at ``where``."""
     for name, rule in rules.items():
         value = finite_number(getattr(owner, name), f"{what} {name}", where)
         if (rule == ">" and not value > 0) or (rule == ">=" and not value >= 0):
             raise ObjectiveError(f"{what} {name} must be {rule} 0, got {value!r}", where)
-
-
 
 
 class OnDemandSymbols(dict):

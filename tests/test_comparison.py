@@ -58,7 +58,11 @@ def test_a_text_column_that_differs_is_an_infinite_difference(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     _study(a, [(1.0, "x")], {})
     _study(b, [(1.0, "w")], {})
-    assert compare_folders(a, b).csv["aggressive_safe/aggressive_trials.csv"]["label"] == float("inf")
+    found = compare_folders(a, b)
+    assert found.csv["aggressive_safe/aggressive_trials.csv"]["label"] == float("inf")
+    # no paired test and no scenario table: nothing is claimed about the conclusions
+    assert found.conclusions_same is None
+    assert found.lines()[-1] == "no conclusions to compare (no study JSON or scenario table in both folders)"
 
 
 def test_bad_folders_are_one_line_errors(tmp_path):

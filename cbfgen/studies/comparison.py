@@ -69,7 +69,10 @@ class Comparison:
     scenarios: list[bool] | None = None
 
     @property
-    def conclusions_same(self) -> bool:
+    def conclusions_same(self) -> bool | None:
+        """Whether every paired test and scenario row agrees (None: neither was in both folders)."""
+        if not self.tests and self.scenarios is None:
+            return None
         return all(t.same for t in self.tests) and (self.scenarios is None or all(self.scenarios))
 
     def lines(self) -> list[str]:
@@ -86,7 +89,10 @@ class Comparison:
         if self.scenarios is not None:
             out.append(f"{SCENARIO_TABLE}: {sum(self.scenarios)}/{len(self.scenarios)} rows equal")
         differ = sum(not t.same for t in self.tests) + (0 if self.scenarios is None else self.scenarios.count(False))
-        out.append("every conclusion is the same" if not differ else f"{differ} conclusion(s) differ")
+        if not self.tests and self.scenarios is None:
+            out.append("no conclusions to compare (no study JSON or scenario table in both folders)")
+        else:
+            out.append("every conclusion is the same" if not differ else f"{differ} conclusion(s) differ")
         return out
 
     def as_json(self) -> dict:

@@ -13,8 +13,7 @@ from typing import Callable, Sequence
 from ..errors import ObjectiveError
 
 __all__ = ["map_trials", "batches", "check_count", "check_trials", "check_batch", "check_qp", "check_positive",
-           "EXECUTORS",
-           "QP_SOLVERS", "MAX_BATCH"]
+           "EXECUTORS", "QP_SOLVERS", "MAX_BATCH"]
 
 EXECUTORS = ("local", "dask")
 #: Who solves the robots' QP in a study: the generated C controller (the studies' default, equal
@@ -79,9 +78,10 @@ def check_positive(value, name: str) -> float:
 
 
 def check_qp(qp: str) -> str:
-    """``qp`` if it is a key of :data:`QP_SOLVERS`, else ``ValueError``."""
+    """``qp`` if it is a key of :data:`QP_SOLVERS`, else :class:`ObjectiveError` (a
+    ``ValueError``), one line like the other checks."""
     if qp not in QP_SOLVERS:
-        raise ValueError(f"qp must be one of {sorted(QP_SOLVERS)}, got {qp!r}")
+        raise ObjectiveError(f"qp must be one of {sorted(QP_SOLVERS)}, got {qp!r}")
     return qp
 
 

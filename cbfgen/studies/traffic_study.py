@@ -27,7 +27,8 @@ from ..traffic.draws import CARS_PER_KM_PER_LANE, TrafficSpec
 from .executor import check_trials, map_trials
 from .stats import paired_test
 
-__all__ = ["run_traffic_study", "run_traffic_grid", "grid_conditions", "METRICS", "SHARES", "DENSITIES", "FORMS", "trials_csv"]
+__all__ = ["run_traffic_study", "run_traffic_grid", "grid_conditions", "METRICS", "SHARES", "DENSITIES", "FORMS",
+           "trials_csv"]
 
 #: The robot shares of the study.
 SHARES = (0.0, 0.1, 0.3, 0.5)
