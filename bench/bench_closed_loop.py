@@ -36,9 +36,9 @@ from scipy import sparse
 
 from cbfgen.derive import derive
 from cbfgen.model import SimulationSpec
-from cbfgen.qp import SLACK_WEIGHT, CbfQp
 from cbfgen.sim import RunOptions, simulate
 from cbfgen.sim.controller import CbfController
+from cbfgen.sim.qp import SLACK_WEIGHT, CbfQp
 from cbfgen.sim.world import World
 
 REPO = Path(__file__).resolve().parent.parent

@@ -51,10 +51,10 @@ def _scenario(path: Path):
 def _worker_pipeline(args) -> dict:
     """load + derive + generate (+ write) in process; imports are done before the clock starts."""
     t0 = time.perf_counter()
+    from cbfgen.authoring.loader import load_objective_file
     from cbfgen.build import write_atomically
     from cbfgen.codegen import generate
     from cbfgen.derive import derive
-    from cbfgen.loader import load_objective_file
     t_import = time.perf_counter() - t0
 
     runs = []
@@ -93,7 +93,7 @@ def _worker_cached(args) -> dict:
     counts = {"derive": 0, "generate": 0, "subprocess": 0}
     if not args.lazy_imports:
         import cbfgen.build as build
-        import cbfgen.shared_library as shared_library  # where the compiler runs
+        import cbfgen.build.shared_library as shared_library  # where the compiler runs
 
         def counted(name, fn):
             def wrapper(*a, **k):
@@ -218,7 +218,7 @@ def main() -> int:
         cli = [wall([CBFGEN, "compile", objective, "-o", str(tmp / f"cli{i}")]) for i in range(runs)]
         py_bare = [wall([PYTHON, "-c", "pass"]) for _ in range(runs)]
         py_imports = [wall([PYTHON, "-c", "import cbfgen.cli, cbfgen.derive, cbfgen.codegen, "
-                                          "cbfgen.loader, cbfgen.build"]) for _ in range(runs)]
+                                          "cbfgen.authoring.loader, cbfgen.build"]) for _ in range(runs)]
         results["cli_wall"] = stats(cli)
         results["python_startup_wall"] = stats(py_bare)
         results["python_startup_and_imports_wall"] = stats(py_imports)

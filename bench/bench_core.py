@@ -84,7 +84,7 @@ def baseline(rev: str, rounds: int) -> dict:
 def trials_scaling(sizes, horizon_s: float) -> list[dict]:
     from cbfgen.sim import NoiseConfig, RunOptions
     from cbfgen.sim.run import simulate_batch
-    from cbfgen.studies.designs import aggressive_scenario
+    from cbfgen.studies.aggressive.designs import aggressive_scenario
 
     sc = aggressive_scenario()
     options = RunOptions(noise=NoiseConfig(background=True), horizon_s=horizon_s, qp="c")

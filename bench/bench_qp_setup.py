@@ -363,9 +363,9 @@ VARIANTS = [
 def bench_objective(stem: str, work: Path, args) -> dict:
     import casadi as ca
 
+    from cbfgen.authoring.loader import load_objective_file
     from cbfgen.codegen import generate
     from cbfgen.derive import derive
-    from cbfgen.loader import load_objective_file
 
     src = REPO / "objectives" / f"{stem}.py"
     loaded = load_objective_file(str(src))

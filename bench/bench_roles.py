@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cbfgen.loader import load_objective_file
+from cbfgen.authoring.loader import load_objective_file
+from cbfgen.roles.control import RoleControl
+from cbfgen.roles.matching import match_roles
 from cbfgen.sim.core import HUMAN, ROBOT, Traffic
-from cbfgen.sim.matching import match_roles
-from cbfgen.sim.role_control import RoleControl
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -27,7 +27,7 @@ import argparse
 import os
 from pathlib import Path
 
-from cbfgen.loader import load_objective_file
+from cbfgen.authoring.loader import load_objective_file
 from cbfgen.traffic import TrafficSpec, run_traffic
 
 REPO = Path(__file__).resolve().parent.parent

@@ -5,7 +5,7 @@
   ``test_blocked_draws_equal_draws_one_at_a_time`` holds it equal to);
 * the aggressive figure's 10-90 % band: ``_band`` against ``np.nanpercentile(axis=0)`` on the
   shape of one figure's data (100 trials x 6001 steps, a few trials ending early);
-* one scenario run's five figures (``cbfgen.plots.run_figures`` on M1), which ``reproduce
+* one scenario run's five figures (``cbfgen.output.plots.run_figures`` on M1), which ``reproduce
   scenarios`` now spreads over ``--jobs`` processes.
 
 Usage: ``python bench/bench_study_parts.py [--trials 100]``.
@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from cbfgen.model import IDM  # noqa: E402
 from cbfgen.sim.core import idm_acceleration  # noqa: E402
-from cbfgen.studies.aggressive import ELL, _band, draw_initial_state  # noqa: E402
+from cbfgen.studies.aggressive import draw_initial_state  # noqa: E402
+from cbfgen.studies.aggressive.study import ELL, _band
 
 
 def one_at_a_time(rng, models_per_candidate: bool):
@@ -76,8 +77,8 @@ def main() -> None:
     new = cpu(lambda: _band(data))
     print(f"figure band, 100 x 6001: nanpercentile {old:.3f} s CPU, _band {new:.3f} s ({old / new:.1f}x)")
 
-    from cbfgen.loader import load_objective_file
-    from cbfgen.plots import run_figures
+    from cbfgen.authoring.loader import load_objective_file
+    from cbfgen.output.plots import run_figures
     from cbfgen.sim import RunOptions, simulate
 
     (scenario,) = load_objective_file(str(Path(__file__).resolve().parent.parent / "objectives" / "m1.py")).scenarios

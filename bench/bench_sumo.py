@@ -15,7 +15,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from cbfgen.loader import load_objective_file
+from cbfgen.authoring.loader import load_objective_file
 from cbfgen.sim import RunOptions, simulate
 
 REPO = Path(__file__).resolve().parent.parent

@@ -4,19 +4,21 @@ An objective file declares a :class:`Scenario` of cars and its constraints ψ �
 :func:`compile` derives the affine constraint A(x) u ≥ b(x) on the robot accelerations
 (DESIGN §3) and returns callable generated code, cached on disk.
 """
-__version__ = "0.1.0"
-
-from .dsl import IDM, LaneChange, Limits, Scenario, UserModel  # noqa: E402
-from .errors import DerivationError, ObjectiveError  # noqa: E402
-from .roles import RoleScenario  # noqa: E402
+from cbfgen import moved
+from cbfgen.authoring.dsl import IDM, LaneChange, Limits, Scenario, UserModel
+from cbfgen.authoring.loader import load_objective_file
+from cbfgen.authoring.roles import RoleScenario
+from cbfgen.build import compile_objective
+from cbfgen.errors import DerivationError, ObjectiveError
+from cbfgen.version import __version__
 
 __all__ = ["Scenario", "RoleScenario", "IDM", "UserModel", "Limits", "LaneChange", "ObjectiveError", "DerivationError",
-           "compile", "__version__"]
+           "compile", "load_objective_file", "__version__"]
+
+moved.install()
 
 
 def compile(objective, backend="python", cache_dir=None):  # noqa: A001 - the product's verb
     """Compile an objective (a :class:`Scenario` or its built ``Objective``); see
     :func:`cbfgen.build.compile_objective`."""
-    from .build import compile_objective
-
     return compile_objective(objective, backend=backend, cache_dir=cache_dir)

@@ -28,10 +28,10 @@ from operator import mul
 
 import sympy
 
-from .casadi_bridge import _number
-from .errors import DerivationError
-from .model import CarSymbols, Kind, real_symbol
-from .objective import Constraint, Objective
+from cbfgen.authoring.casadi_bridge import _number
+from cbfgen.errors import DerivationError
+from cbfgen.model import CarSymbols, Kind, real_symbol
+from cbfgen.model.objective import Constraint, Objective
 
 __all__ = ["derive", "Derivation", "DerivedConstraint", "JerkRule", "alpha_from_poles", "order_of"]
 

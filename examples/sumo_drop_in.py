@@ -19,7 +19,7 @@ import sys
 import libsumo as traci
 
 import cbfgen
-from cbfgen.loader import load_objective_file
+from cbfgen.authoring.loader import load_objective_file
 
 
 def main(objective_file: str, sumocfg: str, seconds: float = 30.0) -> float | None:

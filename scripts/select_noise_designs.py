@@ -4,7 +4,7 @@ Candidates, the seeds and the rule are fixed here before the run: each candidate
 ``CANDIDATES`` runs the aggressive study (safe protocol, Δt = 0.1 s, nominal model) with
 ``PAIRS`` pairs at seed ``SEED`` and σ_a = 0.1 and 0.2; for each design the candidate with the
 smallest mean paired difference in H1's intended mean |jerk|, averaged over the two σ_a, wins
-(an effect size, not a p-value). The winners go into ``cbfgen/studies/designs.py`` by hand; the
+(an effect size, not a p-value). The winners go into ``cbfgen/studies/aggressive/designs.py`` by hand; the
 output of this script is quoted in docs/studies-aggressive.md.
 
     PYTHONPATH=. python scripts/select_noise_designs.py [--jobs 2]
@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from cbfgen.studies.designs import NoiseDesign
-from cbfgen.studies.estimators import EstimatorSpec
-from cbfgen.studies.sweep import Cell, run_sweep
+from cbfgen.studies.aggressive.designs import NoiseDesign
+from cbfgen.studies.aggressive.estimators import EstimatorSpec
+from cbfgen.studies.aggressive.sweep import Cell, run_sweep
 
 SEED, PAIRS, SIGMAS = 1000, 60, (0.1, 0.2)
 CANDIDATES = {

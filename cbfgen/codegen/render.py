@@ -15,11 +15,11 @@ from pathlib import Path
 import jinja2
 import sympy
 
-from .. import __version__
-from ..derive import Derivation
-from ..model import Kind
-from .printers import CPrinter, PythonBatchPrinter, PythonScalarPrinter, float_literal
-from .spec import Block, CFunction, CodeSpec, build_spec
+from cbfgen.codegen.printers import CPrinter, PythonBatchPrinter, PythonScalarPrinter, float_literal
+from cbfgen.codegen.spec import Block, CFunction, CodeSpec, build_spec
+from cbfgen.derive import Derivation
+from cbfgen.model import Kind
+from cbfgen.version import __version__
 
 __all__ = ["generate", "templates_root", "generator_salt", "GeneratedFiles"]
 

@@ -7,7 +7,7 @@ kink: :func:`_selectors`) and the gaps it must check first.
 
 Every objective gets ``human_accel`` (each human's model f_i); one with constraints also gets
 ``qp_setup`` and ``psi`` and the controller. An objective without constraints (the models-only
-variant, :meth:`cbfgen.objective.Objective.models_only`) gets ``human_accel`` alone, so that
+variant, :meth:`cbfgen.model.objective.Objective.models_only`) gets ``human_accel`` alone, so that
 the models of a topology whose constraints do not derive can still be evaluated. One with cost
 terms (``sc.minimize``) also gets ``cost_terms`` (c and d of e = cᵀu + d per term), which its
 controller uses; without them nothing of it is emitted, so the code is what it was before.
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import sympy
 
-from ..derive import Derivation
-from ..model import SLACK_WEIGHT, real_symbol
+from cbfgen.derive import Derivation
+from cbfgen.model import SLACK_WEIGHT, real_symbol
 
 __all__ = ["Block", "CodeSpec", "build_spec", "CArg", "CFunction", "CField", "CAbi", "WorkArray", "c_abi",
            "workspace", "solver_sizes"]

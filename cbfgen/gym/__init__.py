@@ -16,8 +16,8 @@ try:
 except ImportError as exc:  # pragma: no cover - only without the extra
     raise ImportError("cbfgen.gym needs gymnasium: pip install 'cbfgen[gym]'") from exc
 
-from .env import InfluenceEnv, default_reward
-from .vector import InfluenceVectorEnv
+from cbfgen.gym.env import InfluenceEnv, default_reward
+from cbfgen.gym.vector import InfluenceVectorEnv
 
 __all__ = ["InfluenceEnv", "InfluenceVectorEnv", "default_reward", "ENV_ID"]
 

@@ -7,13 +7,13 @@ infeasible, the relaxed QP's). The world then steps by the simulator's own tick 
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Callable
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from .trials import StepResult, Trials, load_scenario
+from cbfgen.gym.trials import StepResult, Trials, load_scenario
 
 __all__ = ["InfluenceEnv", "default_reward", "spaces_of"]
 

@@ -22,16 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dsl import Scenario
-from ..build import compile_objective
-from ..errors import InternalError
-from ..sim.batch import BatchRun
-from ..sim.config import NoiseConfig, RunOptions
-from ..sim.engine import BuiltinEngine
-from ..sim.noise import NoiseStream
-from ..sim.policy import MODE_CODES
-from ..sim.run import _checked, _noise
-from ..sim.world import World
+from cbfgen.authoring.dsl import Scenario
+from cbfgen.build import compile_objective
+from cbfgen.errors import InternalError
+from cbfgen.sim.batch import BatchRun
+from cbfgen.sim.config import NoiseConfig, RunOptions
+from cbfgen.sim.engine import BuiltinEngine
+from cbfgen.sim.noise import NoiseStream
+from cbfgen.sim.policy import MODE_CODES
+from cbfgen.sim.run import _checked, _noise
+from cbfgen.sim.world import World
 
 __all__ = ["Trials", "StepResult", "load_scenario", "MODES"]
 
@@ -61,7 +61,7 @@ def load_scenario(objective, scenario: str | None = None) -> Scenario:
         return objective
     if not isinstance(objective, (str, Path)):
         raise ValueError(f"objective must be an objective file or a cbfgen.Scenario, got {type(objective).__name__}")
-    from ..loader import load_objective_file
+    from cbfgen.authoring.loader import load_objective_file
 
     scenarios = {s.name: s for s in load_objective_file(str(objective)).scenarios}
     if scenario is not None:

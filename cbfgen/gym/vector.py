@@ -15,8 +15,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import default_reward, reset_infos, row, spaces_of, step_infos
-from .trials import Trials, load_scenario
+from cbfgen.gym.env import default_reward, reset_infos, row, spaces_of, step_infos
+from cbfgen.gym.trials import Trials, load_scenario
 
 __all__ = ["InfluenceVectorEnv"]
 

@@ -1,6 +1,6 @@
 """The closed-loop highway simulator (DESIGN §2, §4, §6): a two-phase tick (every car decides,
 then the world steps), human IDM and lane changes, the CBF-QP controller, logging and output."""
-from .config import NoiseConfig, RunOptions
-from .run import SimulationResult, simulate
+from cbfgen.sim.config import NoiseConfig, RunOptions
+from cbfgen.sim.run import SimulationResult, simulate
 
 __all__ = ["simulate", "SimulationResult", "NoiseConfig", "RunOptions"]

@@ -15,12 +15,12 @@ import time
 
 import numpy as np
 
-from .controller import CbfController, TopologyCache
-from .humans import HumanModels
-from .log import BatchLog, RunLog
-from .policy import NominalDriver, RobotPolicies
-from .noise import NoiseBlocks
-from .world import BACKGROUND, World
+from cbfgen.sim.controller import CbfController, TopologyCache
+from cbfgen.sim.humans import HumanModels
+from cbfgen.sim.log import BatchLog, RunLog
+from cbfgen.sim.noise import NoiseBlocks
+from cbfgen.sim.policy import NominalDriver, RobotPolicies
+from cbfgen.sim.world import BACKGROUND, World
 
 __all__ = ["BatchRun", "RunLog"]
 
@@ -45,7 +45,7 @@ class BatchRun:
         ``observer(run)``, called once at :meth:`start`, may return ``hook(k)``, which is called
         every step just before the robots' QP, with the state of t = k Δt in :attr:`X`: what the
         controllers see of that state (e.g. an estimate of the humans' accelerations instead of
-        the measured ones, :mod:`cbfgen.studies.estimators`). The hook may overwrite rows of
+        the measured ones, :mod:`cbfgen.studies.aggressive.estimators`). The hook may overwrite rows of
         :attr:`X` (the core refills them when it records the next state; the logged state and ψ
         are the true ones) and the controllers' ``theta``.
     """
@@ -225,7 +225,7 @@ class BatchRun:
             u[rows], mode[rows] = policy.from_batch(rows, U, status)
 
     def _lane_changes(self, t: float) -> None:
-        from .world import LaneChangeEvent
+        from cbfgen.sim.world import LaneChangeEvent
 
         traffic = self.traffic
         for b, i in zip(*np.nonzero(traffic.changed)):
@@ -234,7 +234,7 @@ class BatchRun:
                                                        int(traffic.lane[b, i])))
 
     def _non_finite(self, step: int, t: float) -> None:
-        from .run import SimulationError
+        from cbfgen.sim.run import SimulationError
 
         traffic = self.traffic
         bad = ~(np.isfinite(traffic.p) & np.isfinite(traffic.v))

@@ -47,8 +47,8 @@ class RunOptions:
         Who solves the QP: Clarabel (DESIGN §4), or the generated C controller's dual
         active-set solver (needs ``generated="c"``).
     engine : {"builtin", "sumo", "highway-env"}
-        Who steps the world: cbfgen's integrator, SUMO (:mod:`cbfgen.sim.sumo`) or highway-env
-        (:mod:`cbfgen.sim.highway`, its humans driven by its IDM and MOBIL).
+        Who steps the world: cbfgen's integrator, SUMO (:mod:`cbfgen.engines.sumo`) or highway-env
+        (:mod:`cbfgen.engines.highway`, its humans driven by its IDM and MOBIL).
     lane_change : {"rule", "sumo"}
         With SUMO: the humans change lanes by DESIGN §2's rule (applied through TraCI) or by
         SUMO's own lane-change model. The built-in engine always uses the rule.

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..build import CompiledObjective, StateError, compile_objective
-from ..dsl import Scenario
-from ..errors import DerivationError, ObjectiveError
-from ..qp import CbfQp, QpResult
-from .world import World
+from cbfgen.authoring.dsl import Scenario
+from cbfgen.build import CompiledObjective, StateError, compile_objective
+from cbfgen.errors import DerivationError, ObjectiveError
+from cbfgen.sim.qp import CbfQp, QpResult
+from cbfgen.sim.world import World
 
 __all__ = ["CbfController", "TopologyCache"]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build import build_shared_library, cache_root
+from cbfgen.build import build_shared_library, cache_root
 
 __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library",
            "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES"]

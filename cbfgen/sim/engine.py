@@ -1,6 +1,6 @@
 """Phase 2 of the tick — the world steps — behind one small interface, so that one controller
 runs on three engines: cbfgen's own integrator (:class:`BuiltinEngine`), SUMO
-(:class:`cbfgen.sim.sumo.SumoEngine`) and highway-env (:class:`cbfgen.sim.highway.HighwayEnvEngine`).
+(:class:`cbfgen.engines.sumo.SumoEngine`) and highway-env (:class:`cbfgen.engines.highway.HighwayEnvEngine`).
 
 An engine receives every car's acceleration decided in phase 1 and the humans' lane changes
 decided by the DESIGN §2 rule, moves the world to t + Δt and leaves the new state (p, v, the
@@ -12,8 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
-from .lanes import apply_lane_changes
-from .world import LaneChangeEvent, World
+from cbfgen.sim.lanes import apply_lane_changes
+from cbfgen.sim.world import LaneChangeEvent, World
 
 __all__ = ["Engine", "BuiltinEngine", "stop_not_reverse"]
 

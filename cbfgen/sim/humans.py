@@ -4,7 +4,7 @@ its own declared model").
 
 A model is an expression of the cars it reads, resolved for the leader relations of the
 moment, so the code is per topology: when the leaders change, the objective is re-resolved for
-the new topology (:meth:`cbfgen.objective.Objective.for_topology`) and its models-only code
+the new topology (:meth:`cbfgen.model.objective.Objective.for_topology`) and its models-only code
 compiled through the cache (:func:`cbfgen.build.compile_human_models`), as the controller does
 for its derivation. The models run with the humans' true parameters: a user model's declared
 defaults, except those it declares ``noise=`` for, which under ``--noise`` are the trial's draws
@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..build import compile_human_models
-from ..errors import ModelError, ObjectiveError
-from .world import World
+from cbfgen.build import compile_human_models
+from cbfgen.errors import ModelError, ObjectiveError
+from cbfgen.sim.world import World
 
 __all__ = ["HumanModels", "HumanModelError"]
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .world import LaneChangeEvent, World
+from cbfgen.sim.world import LaneChangeEvent, World
 
 __all__ = ["decide_lane_changes", "apply_lane_changes"]
 

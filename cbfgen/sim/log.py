@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .world import LaneChangeEvent, World
+from cbfgen.sim.world import LaneChangeEvent, World
 
 __all__ = ["RunLog", "BatchLog"]
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import NoiseConfig
+from cbfgen.sim.config import NoiseConfig
 
 __all__ = ["draw_human_params", "draw_model_params", "NoiseStream", "NoiseBlocks"]
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build import write_atomically
-from ..csvtext import csv_text, significant
-from .run import SimulationResult
+from cbfgen.build import write_atomically
+from cbfgen.output.csvtext import csv_text, significant
+from cbfgen.sim.run import SimulationResult
 
 __all__ = ["trajectory_csv", "write_run"]
 
@@ -39,7 +39,7 @@ def write_run(result: SimulationResult, folder: Path, plots: bool = True) -> Non
         **result.files,  # with SUMO: the road, the cars and the configuration it ran
     }
     if plots:
-        from ..plots import run_figures
+        from cbfgen.output.plots import run_figures
 
         files.update(run_figures(result))
     write_atomically(Path(folder), files)

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import IDM, Limits
-from ..qp import QpResult
-from .core import Traffic
-from .world import ROBOT
+from cbfgen.model import IDM, Limits
+from cbfgen.sim.core import Traffic
+from cbfgen.sim.qp import QpResult
 
 __all__ = ["RobotPolicies", "NominalDriver", "MODE_CODES"]
 

@@ -15,14 +15,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..dsl import Scenario
-from ..errors import ObjectiveError
-from .config import NoiseConfig, RunOptions
-from .engine import BuiltinEngine, Engine
-from .batch import BatchRun
-from .noise import NoiseStream, draw_human_params, draw_model_params  # noqa: F401 (draw_human_params: public here)
-from .policy import MODE_CODES
-from .world import BACKGROUND, HUMAN, LaneChangeEvent, World
+from cbfgen.authoring.dsl import Scenario
+from cbfgen.errors import ObjectiveError
+from cbfgen.sim.batch import BatchRun
+from cbfgen.sim.config import RunOptions
+from cbfgen.sim.engine import BuiltinEngine, Engine
+from cbfgen.sim.noise import NoiseStream, draw_human_params, draw_model_params  # noqa: F401 (draw_human_params: public here)
+from cbfgen.sim.policy import MODE_CODES
+from cbfgen.sim.world import BACKGROUND, LaneChangeEvent, World
 
 __all__ = ["simulate", "simulate_batch", "SimulationResult", "SimulationError", "MODE_CODES", "draw_human_params", "NoiseStream"]
 
@@ -157,7 +157,7 @@ def _engine(options: RunOptions, objective, name: str, horizon: float, objective
             raise ObjectiveError(f"--sumo-api {options.sumo_api} needs --engine sumo")
         return BuiltinEngine()
     if options.engine == "sumo":
-        from .sumo import SumoEngine
+        from cbfgen.engines.sumo import SumoEngine
 
         return SumoEngine(name, objective.dt, horizon, seed=options.seed, lane_change=options.lane_change,
                           api=options.sumo_api, robot_accel=objective.limits.a_max,
@@ -166,7 +166,7 @@ def _engine(options: RunOptions, objective, name: str, horizon: float, objective
         if options.lane_change != "rule" or options.sumo_api != "auto":
             raise ObjectiveError("--lane-change and --sumo-api need --engine sumo: on highway-env the humans "
                                  "change lanes by highway-env's MOBIL")
-        from .highway import HighwayEnvEngine
+        from cbfgen.engines.highway import HighwayEnvEngine
 
         return HighwayEnvEngine(name, objective.dt, horizon, targets=objective_targets, incentive=incentive,
                                 v_max=objective.limits.v_max, seed=options.seed)
@@ -244,7 +244,7 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
 def _true_parameters(objective, world: World) -> dict[str, dict[str, float]]:
     """The parameters every human drove with (drawn under ``--noise``, else the declared ones):
     IDM's five from the core, a user model's from its θ (the controller kept the declared ones)."""
-    from ..model import IDM, Kind
+    from cbfgen.model import IDM, Kind
 
     humans = {}
     for i, car in enumerate(objective.cars):  # the world's cars are the objective's, in order
@@ -259,7 +259,7 @@ def _true_parameters(objective, world: World) -> dict[str, dict[str, float]]:
 
 
 def _psi_with_defaults(objective) -> list:
-    from ..model import real_symbol
+    from cbfgen.model import real_symbol
 
     defaults = {real_symbol(p.name): p.default for p in objective.params}
     return [c.psi.xreplace(defaults) for c in objective.constraints]

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model import IDM, Kind, LaneChange, UserModel
-from ..objective import Objective
-from .core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, idm_acceleration
+from cbfgen.model import IDM, Kind, LaneChange, UserModel
+from cbfgen.model.objective import Objective
+from cbfgen.sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, idm_acceleration
 
 __all__ = ["World", "CarSpec", "LaneChangeEvent", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT"]
 

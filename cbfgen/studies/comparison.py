@@ -15,7 +15,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ObjectiveError
+from cbfgen.errors import ObjectiveError
 
 __all__ = ["TRIAL_CSVS", "STUDY_JSONS", "Comparison", "TestPair", "compare_folders", "csv_differences",
            "paired_tests"]

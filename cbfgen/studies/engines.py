@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..loader import load_objective_file
-from ..model import Kind, LaneChange
-from ..scenarios import SCENARIOS, lane_change_text
-from ..sim import NoiseConfig, RunOptions, simulate
-from ..sim.sumo import HUMAN_EMERGENCY_DECEL_M_S2
-from .engines_highway import highway_differences, highway_facts
+from cbfgen.authoring.loader import load_objective_file
+from cbfgen.engines.sumo import HUMAN_EMERGENCY_DECEL_M_S2
+from cbfgen.model import Kind, LaneChange
+from cbfgen.sim import NoiseConfig, RunOptions, simulate
+from cbfgen.studies.engines_highway import highway_differences, highway_facts
+from cbfgen.studies.scenarios import SCENARIOS, lane_change_text
 
 __all__ = ["ENGINES", "ALL_ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome", "sumo_report"]
 
@@ -91,7 +91,7 @@ def _min_gap(result) -> float:
 def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENARIOS, engines=ENGINES) -> list[dict]:
     """One row per scenario: its run on each of ``engines`` (:data:`ENGINES`, or
     :data:`ALL_ENGINES` with highway-env) and the differences found."""
-    from .executor import map_trials
+    from cbfgen.studies.executor import map_trials
 
     tasks = [_Task(str(objectives), name, label, options) for name in names for label, options in engines]
     runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
@@ -184,7 +184,7 @@ def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=No
     deciding too (``sumo_lc``): the drivers then differ from the controller's model in their lane
     changes as well.
     """
-    from .executor import check_count, map_trials
+    from cbfgen.studies.executor import check_count, map_trials
 
     check_count(seeds, "seeds", 1)
     params_only, full = NoiseConfig(accel=0.0), NoiseConfig()
@@ -215,7 +215,7 @@ _ENGINE_NAMES = {"builtin": "built-in", "sumo_rule": "SUMO, rule", "sumo_lc": "S
 
 def sumo_report(rows: list[dict], mismatch: list[dict], sumo_version: str, api: str) -> str:
     """``sumo.md``: the engine comparison and the mismatch study, from their rows."""
-    from ..codegen.render import render_template
+    from cbfgen.codegen.render import render_template
 
     def changes(run):
         return lane_change_text(run["lane_changes"])

@@ -10,7 +10,7 @@ import numbers
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-from ..errors import ObjectiveError
+from cbfgen.errors import ObjectiveError
 
 __all__ = ["map_trials", "batches", "check_count", "check_trials", "check_batch", "check_qp", "check_positive",
            "EXECUTORS", "QP_SOLVERS", "MAX_BATCH"]

@@ -6,11 +6,11 @@ import json
 import math
 from pathlib import Path
 
-from .. import __version__
-from ..atomic import atomic_write_text
-from ..scenarios import lane_change_text
-from ..codegen.render import render_template
-from .engines_highway import ENGINE_NAMES
+from cbfgen.codegen.render import render_template
+from cbfgen.output.atomic import atomic_write_text
+from cbfgen.studies.engines_highway import ENGINE_NAMES
+from cbfgen.studies.scenarios import lane_change_text
+from cbfgen.version import __version__
 
 __all__ = ["write_report"]
 

@@ -21,11 +21,11 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..csvtext import csv_text, significant
-from ..errors import ObjectiveError
-from ..traffic.draws import CARS_PER_KM_PER_LANE, TrafficSpec
-from .executor import check_trials, map_trials
-from .stats import paired_test
+from cbfgen.errors import ObjectiveError
+from cbfgen.output.csvtext import csv_text, significant
+from cbfgen.studies.executor import check_trials, map_trials
+from cbfgen.studies.stats import paired_test
+from cbfgen.traffic.draws import CARS_PER_KM_PER_LANE, TrafficSpec
 
 __all__ = ["run_traffic_study", "run_traffic_grid", "grid_conditions", "METRICS", "SHARES", "DENSITIES", "FORMS",
            "trials_csv"]
@@ -55,9 +55,9 @@ def _run(task: tuple[str, dict, bool]) -> dict:
     """One run: (objective file, TrafficSpec fields, whether the robots run it) -> its row
     (picklable both ways). Without the objective the robots drive IDM: the counterfactual that
     isolates the objective from merely having noise-free robots on the road."""
-    from ..loader import load_objective_file
-    from ..roles import RoleScenario
-    from ..traffic.run import run_traffic
+    from cbfgen.authoring.loader import load_objective_file
+    from cbfgen.authoring.roles import RoleScenario
+    from cbfgen.traffic.run import run_traffic
 
     path, fields, influence = task
     objectives = [sc for sc in load_objective_file(path).scenarios if isinstance(sc, RoleScenario)] if influence else []

@@ -7,7 +7,7 @@ and the robots' IDM (an IDM job of the core, :meth:`Traffic.idm_each_step`):
 
 - :class:`IdmRobots`: every robot drives IDM (normal set at its desired speed, in the run's IDM
   form) within the robot limits;
-- :class:`RoleRobots`: the role objectives (:class:`cbfgen.sim.role_control.RoleControl`, one
+- :class:`RoleRobots`: the role objectives (:class:`cbfgen.roles.control.RoleControl`, one
   batched generated-C QP call per shape, re-matched when leaders change) wherever they match,
   IDM elsewhere and wherever an instance's state cannot be evaluated. On the ring, the matched
   rows are unwrapped around each robot (RoleControl's ``ring_length``), since the generated
@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model import IDM, Limits
-from ..sim.core import HUMAN, Traffic
-from ..sim.role_control import NOT_CONTROLLED, RoleControl
+from cbfgen.model import IDM, Limits
+from cbfgen.roles.control import NOT_CONTROLLED, RoleControl
+from cbfgen.sim.core import HUMAN, Traffic
 
 __all__ = ["ControlInfo", "IdmRobots", "RoleRobots"]
 

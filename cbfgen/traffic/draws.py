@@ -28,11 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ObjectiveError
-from ..model import CAR_LENGTH_M, IDM, IDM_FORMS, Limits
-from ..sim.config import NoiseConfig
-from ..sim.core import HUMAN, ROBOT
-from ..sim.noise import draw_human_params
+from cbfgen.errors import ObjectiveError
+from cbfgen.model import CAR_LENGTH_M, IDM, IDM_FORMS, Limits
+from cbfgen.sim.config import NoiseConfig
+from cbfgen.sim.core import HUMAN, ROBOT
+from cbfgen.sim.noise import draw_human_params
 
 __all__ = ["TrafficSpec", "TrafficDraw", "draw_traffic", "equilibrium_gaps", "CARS_PER_KM_PER_LANE"]
 

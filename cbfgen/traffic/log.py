@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import RoleRobots
-from .draws import TrafficSpec
+from cbfgen.traffic.control import RoleRobots
+from cbfgen.traffic.draws import TrafficSpec
 
 __all__ = ["TrafficResult", "RunLog", "PSI_EVERY_S"]
 

@@ -1,4 +1,4 @@
-"""The files of a ``cbfgen traffic`` run, written atomically (:mod:`cbfgen.atomic`): nothing half
+"""The files of a ``cbfgen traffic`` run, written atomically (:mod:`cbfgen.output.atomic`): nothing half
 written, and nothing at all when the run fails.
 
 - ``summary.json``: :attr:`TrafficResult.summary`;
@@ -19,10 +19,10 @@ import json
 
 import numpy as np
 
-from ..atomic import write_folder
-from ..plots import _png, plt  # Agg, one way of writing a figure
-from ..sim.core import HUMAN, ROBOT
-from .run import TrafficResult
+from cbfgen.output.atomic import write_folder
+from cbfgen.output.plots import _png, plt  # Agg, one way of writing a figure
+from cbfgen.sim.core import HUMAN, ROBOT
+from cbfgen.traffic.run import TrafficResult
 
 __all__ = ["trajectory_npz", "traffic_files", "write_traffic", "compare_summaries"]
 

@@ -16,13 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model import CAR_LENGTH_M
-from ..sim.config import NoiseConfig
-from ..sim.core import HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
-from ..sim.run import SimulationError, _progress
-from .control import IdmRobots, RoleRobots
-from .draws import TrafficDraw, TrafficSpec, draw_traffic
-from .log import PSI_EVERY_S, RunLog, TrafficResult
+from cbfgen.model import CAR_LENGTH_M
+from cbfgen.sim.config import NoiseConfig
+from cbfgen.sim.core import HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
+from cbfgen.sim.run import SimulationError, _progress
+from cbfgen.traffic.control import IdmRobots, RoleRobots
+from cbfgen.traffic.draws import TrafficDraw, TrafficSpec, draw_traffic
+from cbfgen.traffic.log import PSI_EVERY_S, RunLog, TrafficResult
 
 __all__ = ["TrafficResult", "run_traffic", "AccelerationNoise", "PSI_EVERY_S", "prepare_run", "PreparedRun"]
 

@@ -13,9 +13,9 @@ edges along it, so the leader of a lane's front-most car is its rear-most one, a
   deviation, SUMO's lane-change model :data:`LANE_CHANGE_MODEL` in its default mode;
 - robots: speed mode 0 and lane-change mode 0 (SUMO neither checks nor changes what they are
   told), their accelerations set every step with ``setAcceleration`` — as
-  :class:`cbfgen.sim.sumo.SumoEngine` drives its robots;
+  :class:`cbfgen.engines.sumo.SumoEngine` drives its robots;
 - SUMO integrates with its ballistic update (``step-method.ballistic``, the core's rule) at the
-  run's Δt, with the options :data:`cbfgen.sim.sumo_inputs.SUMO_OPTIONS` (collisions counted,
+  run's Δt, with the options :data:`cbfgen.engines.sumo_inputs.SUMO_OPTIONS` (collisions counted,
   never teleported away).
 
 After each step the state (x, v, the acceleration SUMO measured, the lane) is read back into the
@@ -33,13 +33,21 @@ import time
 
 import numpy as np
 
-from ..codegen.render import render_template
-from ..model import Limits
-from ..sim.core import ROBOT
-from ..sim.sumo_inputs import (HUMAN_EMERGENCY_DECEL_M_S2, SPEED_LIMIT_M_S, SUMO_OPTIONS, SumoError, VehicleType,
-                               build_network, first_error, sumo_lane)
-from ..sim.sumo_session import SumoSession
-from .draws import TrafficDraw, TrafficSpec
+from cbfgen.codegen.render import render_template
+from cbfgen.engines.sumo_inputs import (
+    HUMAN_EMERGENCY_DECEL_M_S2,
+    SPEED_LIMIT_M_S,
+    SUMO_OPTIONS,
+    SumoError,
+    VehicleType,
+    build_network,
+    first_error,
+    sumo_lane,
+)
+from cbfgen.engines.sumo_session import SumoSession
+from cbfgen.model import Limits
+from cbfgen.sim.core import ROBOT
+from cbfgen.traffic.draws import TrafficDraw, TrafficSpec
 
 __all__ = ["SumoRing", "ring_inputs", "RING_EDGES", "LANE_CHANGE_MODEL", "NETCONVERT_OPTIONS"]
 
@@ -200,7 +208,7 @@ class SumoRing(SumoSession):
     def step(self, traffic, robot_acc: np.ndarray, noise: np.ndarray | None, humans: np.ndarray) -> None:
         """Set the robots' accelerations ``robot_acc`` (already stopping rather than reversing),
         step SUMO, read its state into ``traffic``, then add the humans' acceleration ``noise``
-        ((H,), or None) as :meth:`cbfgen.sim.sumo.SumoEngine` does: the speed v + n Δt (never
+        ((H,), or None) as :meth:`cbfgen.engines.sumo.SumoEngine` does: the speed v + n Δt (never
         below 0) set with ``setPreviousSpeed``, its n Δt²/2 of position left out."""
         vehicle, dt = self.traci.vehicle, self.spec.dt
         set_acceleration = vehicle.setAcceleration

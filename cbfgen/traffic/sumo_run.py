@@ -20,14 +20,14 @@ import time
 
 import numpy as np
 
-from ..errors import ObjectiveError
-from ..sim.engine import stop_not_reverse
-from ..sim.sumo_inputs import sumo_api, sumo_binary
-from ..sim.run import SimulationError, _progress
-from .draws import TrafficSpec
-from .log import RunLog, TrafficResult
-from .run import prepare_run
-from .sumo_ring import SumoRing
+from cbfgen.engines.sumo_inputs import sumo_api, sumo_binary
+from cbfgen.errors import ObjectiveError
+from cbfgen.sim.engine import stop_not_reverse
+from cbfgen.sim.run import SimulationError, _progress
+from cbfgen.traffic.draws import TrafficSpec
+from cbfgen.traffic.log import RunLog, TrafficResult
+from cbfgen.traffic.run import prepare_run
+from cbfgen.traffic.sumo_ring import SumoRing
 
 __all__ = ["run_traffic_sumo", "check_sumo_spec"]
 

@@ -3,7 +3,7 @@
 The constraints are those of objectives/aggressive.py (B1 -> R1 -> H1, H1 aggressive, Δt = 0.1 s);
 ``sc.minimize(H1.jerk, weight=...)`` adds w·ḟ_H1² to the QP's cost, with ḟ_H1 replaced by the
 direct-influence rule (R1 leads H1), so it is affine in u_R1. A test objective for the cost
-term's derivation and its QP (tests/test_minimize.py, tests/test_c_controller.py).
+term's derivation and its QP (tests/derive/test_minimize.py, tests/build/test_c_controller.py).
 """
 from cbfgen import IDM, Scenario
 

@@ -2,7 +2,7 @@
 
 ``H1.jerk + H2.jerk`` involves both controls (R1 leads H1, R2 leads H2), so the QP's Hessian
 2(I + Σ w c cᵀ) is dense; ``H2.jerk`` alone is a second term. A test objective for the general
-positive-definite Hessian of the Clarabel and the generated C QP (tests/test_c_controller.py).
+positive-definite Hessian of the Clarabel and the generated C QP (tests/build/test_c_controller.py).
 """
 from cbfgen import IDM, Scenario
 

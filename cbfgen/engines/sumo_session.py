@@ -1,0 +1,91 @@
+"""One SUMO run's process: its input folder, starting SUMO (libsumo in-process, or a SUMO process
+over TraCI), stepping it with SUMO's own error as one line, and closing it — what the scenarios'
+:class:`cbfgen.engines.sumo.SumoEngine` and the traffic ring's :class:`cbfgen.traffic.sumo_ring.SumoRing`
+share. What goes into the folder and what is read back each step is theirs.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from cbfgen.engines.sumo_inputs import SumoError, first_error, sumo_api, sumo_binary
+
+__all__ = ["SumoSession"]
+
+
+class SumoSession:
+    """A SUMO run named ``scenario`` (in error messages) through ``api`` ("auto": libsumo if it
+    is installed, else TraCI; a :class:`SumoError` saying how to install SUMO if neither is).
+
+    Attributes
+    ----------
+    traci : module
+        ``libsumo`` or ``traci`` (the same API).
+    api : {"libsumo", "traci"}
+    """
+
+    def __init__(self, scenario: str, api: str = "auto"):
+        self.scenario = scenario
+        self.traci, self.api = sumo_api(api)
+        self._open = False
+        self._process = None  # the SUMO process, with TraCI
+        self._folder: Path | None = None
+
+    def make_folder(self) -> Path:
+        """A fresh temporary folder for SUMO's inputs and log (removed by :meth:`close`)."""
+        self._folder = Path(tempfile.mkdtemp(prefix="cbfgen-sumo-"))
+        return self._folder
+
+    def _launch(self) -> None:
+        command = [sumo_binary("sumo"), "-c", str(self._folder / "run.sumocfg"),
+                   "--error-log", str(self._folder / "sumo.log")]
+        try:
+            if self.api == "libsumo":
+                self.traci.start(command)
+            else:  # our own SUMO process, so that its console stays quiet (messages go to the log)
+                from sumolib.miscutils import getFreeSocketPort
+
+                port = getFreeSocketPort()
+                process = subprocess.Popen(command + ["--remote-port", str(port)],
+                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                self._process = process
+                with contextlib.redirect_stdout(io.StringIO()):  # TraCI's "Retrying in 1 seconds"
+                    self.traci.init(port, proc=process)
+        except Exception:
+            raise SumoError(f"SUMO could not start scenario {self.scenario}: {first_error(self._log())}") from None
+        self._open = True
+
+    def _advance(self, doing: str) -> None:
+        try:
+            self.traci.simulationStep()
+        except Exception as exc:  # libsumo's message is SUMO's; TraCI's is in the error log
+            message = str(exc).strip()
+            if self._process is not None:  # let the SUMO process finish writing its error log
+                try:
+                    self._process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    self._process.kill()
+            if not message or "connection" in message.lower() or message == "Process Error":
+                message = first_error(self._log())
+            self._open = False
+            raise SumoError(f"SUMO could not {doing} scenario {self.scenario}: {message.rstrip('.')}") from None
+
+    def _log(self) -> str:
+        path = None if self._folder is None else self._folder / "sumo.log"
+        return path.read_text() if path is not None and path.exists() else ""
+
+    def close(self) -> None:
+        """End SUMO (if it runs) and remove the input folder."""
+        if self._open:
+            self._open = False
+            try:
+                self.traci.close()
+            except Exception:  # a SUMO that already ended; nothing left to release
+                pass
+        if self._folder is not None:
+            shutil.rmtree(self._folder, ignore_errors=True)
+            self._folder = None

@@ -1,0 +1,100 @@
+"""Traffic-flow trials (paper §V-A, DESIGN §7): the draws, the starting state and the lane
+assignment.
+
+A trial is three lanes, each with 1–3 robots and 1–3 humans in random order. Every car draws a
+desired speed U(25, 40); humans also a lane-change threshold Δv_th U(2, 5) and the IDM noise of
+DESIGN §7 (their lane-change space threshold is their s0, a bumper gap, so s_min = s0 + ℓ).
+At the start, each lane's cars are spaced at their IDM equilibrium gaps and all drive at the
+lowest desired speed among the cars at or ahead of them. One-dimensional k-means (k = 3) on the
+humans' desired speeds assigns lanes, the fastest cluster to lane 1 (the leftmost).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.cluster.vq import kmeans2
+
+from cbfgen.model import CAR_LENGTH_M, IDM, Kind
+
+__all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_gap", "LANES", "ELL"]
+
+LANES = 3
+ELL = CAR_LENGTH_M
+
+
+@dataclass(frozen=True)
+class FlowCar:
+    name: str
+    kind: Kind
+    lane: int
+    p: float
+    v: float
+    desired: float  # the desired speed drawn for the car (m/s)
+    dv_th: float = float("nan")  # humans: lane-change speed threshold (m/s)
+    idm: IDM = field(default_factory=IDM.normal)  # humans: the true, noisy parameters
+
+    @property
+    def s_min(self) -> float:
+        """The lane-change space threshold: s0 as a bumper gap, in centre distance (DESIGN §7)."""
+        return self.idm.s0 + ELL
+
+
+@dataclass(frozen=True)
+class FlowTrial:
+    cars: tuple[FlowCar, ...]
+    assigned: dict  # human name -> assigned lane
+
+
+#: The speed ratio v/v0 at which the equilibrium gap is capped. The gap grows without bound as v
+#: approaches v0 (a car at its own desired speed follows no one); at 0.95 it is 2.3 s*.
+EQUILIBRIUM_RATIO_CAP = 0.95
+
+
+def equilibrium_gap(v: float, idm: IDM) -> float:
+    """The bumper gap at which this IDM driver keeps speed v behind a leader at the same speed
+    (capped at the ratio :data:`EQUILIBRIUM_RATIO_CAP`)."""
+    ratio = min(v / idm.v0, EQUILIBRIUM_RATIO_CAP)
+    return (idm.s0 + v * idm.T) / np.sqrt(1.0 - ratio**idm.delta)
+
+
+def _noisy_idm(desired: float, rng: np.random.Generator) -> IDM:
+    n = IDM.normal()
+    return IDM(v0=desired + rng.normal(0.0, 2.0), T=max(n.T + rng.normal(0.0, 0.1), 0.1),
+               s0=max(n.s0 + rng.normal(0.0, 0.2), 0.0), a_max=max(n.a_max + rng.normal(0.0, 0.1), 0.1),
+               b_max=max(n.b_max + rng.normal(0.0, 0.1), 0.1))
+
+
+def draw_trial(rng: np.random.Generator) -> FlowTrial:
+    """One trial's cars (draws in a fixed order from ``rng``) and its lane assignment."""
+    cars: list[FlowCar] = []
+    counts = {"robot": 0, "human": 0}
+    for lane in range(1, LANES + 1):
+        kinds = ["robot"] * int(rng.integers(1, 4)) + ["human"] * int(rng.integers(1, 4))
+        order = rng.permutation(len(kinds))
+        p, v_lane = 0.0, np.inf
+        for position, index in enumerate(order):
+            kind = kinds[index]
+            counts[kind] += 1
+            name = f"{'R' if kind == 'robot' else 'H'}{counts[kind]}"
+            desired = float(rng.uniform(25.0, 40.0))
+            if kind == "human":
+                idm, dv_th = _noisy_idm(desired, rng), float(rng.uniform(2.0, 5.0))
+            else:
+                idm, dv_th = IDM.normal(v0=desired), float("nan")
+            v_lane = min(v_lane, desired)  # stuck behind the slowest car at or ahead of it
+            if position > 0:
+                p -= ELL + equilibrium_gap(v_lane, idm)
+            cars.append(FlowCar(name, Kind.HUMAN if kind == "human" else Kind.ROBOT, lane, float(p),
+                                float(v_lane), desired, dv_th, idm))
+    return FlowTrial(tuple(cars), assign_lanes(cars, rng))
+
+
+def assign_lanes(cars, rng: np.random.Generator) -> dict:
+    """k-means (k = 3) on the humans' desired speeds; the fastest cluster goes to lane 1."""
+    humans = [c for c in cars if c.kind is Kind.HUMAN]
+    speeds = np.array([c.desired for c in humans])
+    k = min(LANES, len(np.unique(speeds)))
+    centroids, labels = kmeans2(speeds, k, minit="++", seed=rng)
+    rank = {int(cluster): lane for lane, cluster in enumerate(np.argsort(-centroids), start=1)}
+    return {c.name: rank[int(label)] for c, label in zip(humans, labels)}

@@ -1,0 +1,44 @@
+"""The package's layout: its layers and the absence of cycles (import-linter's contracts in
+pyproject.toml), and the old module names that still import (cbfgen.moved)."""
+from __future__ import annotations
+
+import ast
+import importlib
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+
+from cbfgen.moved import MOVED
+
+
+def test_the_layers_and_acyclic_contracts_hold():
+    lint = shutil.which("lint-imports", path=str(Path(sys.executable).parent))
+    if lint is None:
+        pytest.skip("import-linter is not installed (bash scripts/setup.sh installs it)")
+    proc = subprocess.run([lint, "--no-cache"], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    assert "0 broken" in proc.stdout
+
+
+@pytest.mark.parametrize("old", sorted(MOVED))
+def test_an_old_module_name_imports_the_module_at_its_new_home(old):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sys.modules.pop(old, None)
+        module = importlib.import_module(old)
+    assert module is importlib.import_module(MOVED[old])
+    assert any(issubclass(w.category, DeprecationWarning) and MOVED[old] in str(w.message) for w in caught)
+
+
+def test_no_module_of_cbfgen_imports_an_old_name():
+    for path in sorted((REPO / "cbfgen").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [node.module] if isinstance(node, ast.ImportFrom) and node.module else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            for name in names:
+                assert name not in MOVED, f"{path.relative_to(REPO)}:{node.lineno}: imports {name}, now {MOVED[name]}"
