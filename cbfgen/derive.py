@@ -28,9 +28,9 @@ from operator import mul
 
 import sympy
 
-from cbfgen.authoring.casadi_bridge import _number
 from cbfgen.errors import DerivationError
 from cbfgen.model import CarSymbols, Kind, real_symbol
+from cbfgen.model.expressions import sympy_number
 from cbfgen.model.objective import Constraint, Objective
 
 __all__ = ["derive", "Derivation", "DerivedConstraint", "JerkRule", "alpha_from_poles", "order_of"]
@@ -42,9 +42,9 @@ POSITION, VELOCITY, ACCELERATION, JERK = 0, 1, 2, 3
 def alpha_from_poles(poles: tuple[float, ...]) -> tuple[sympy.Expr, ...]:
     """[α0 … α_{b−1}] with (s+p_1)…(s+p_b) = s^b + α_{b−1} s^{b−1} + … + α_0."""
     s = sympy.Symbol("s")
-    poly = sympy.Poly(reduce(mul, (s + _number(p) for p in poles), sympy.Integer(1)), s)
+    poly = sympy.Poly(reduce(mul, (s + sympy_number(p) for p in poles), sympy.Integer(1)), s)
     coeffs = list(reversed(poly.all_coeffs()))  # α0, α1, …, 1
-    return tuple(_number(float(c)) for c in coeffs[:-1])
+    return tuple(sympy_number(float(c)) for c in coeffs[:-1])
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,7 @@ class _Deriver:
                 f"got {len(given)}",
                 c.where,
             )
-        return alpha_from_poles(c.poles) if c.poles is not None else tuple(_number(a) for a in c.alpha)
+        return alpha_from_poles(c.poles) if c.poles is not None else tuple(sympy_number(a) for a in c.alpha)
 
     def _check_affine(self, c: Constraint, A, controls, what: str) -> None:
         concrete = [a.xreplace(self.partials) for a in A]

@@ -13,12 +13,11 @@ unsupported, and ``tests/authoring/test_casadi_nonsmooth.py`` fails until it is 
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Callable, Mapping
 
 import sympy
 
-from cbfgen.model.expressions import non_smooth_hint, unsupported_hint
+from cbfgen.model.expressions import non_smooth_hint, sympy_number, unsupported_hint
 
 __all__ = ["is_casadi", "sx_to_sympy", "UnsupportedCasadiOp", "NonSmoothCasadiOp", "op_names",
            "SMOOTH", "LEAVES", "NON_SMOOTH", "UNSUPPORTED"]
@@ -35,14 +34,6 @@ class NonSmoothCasadiOp(UnsupportedCasadiOp):
 def is_casadi(value: Any) -> bool:
     """True for a CasADi SX (or DM) value, without importing CasADi when it is not in use."""
     return (getattr(type(value), "__module__", None) or "").startswith("casadi")
-
-
-def _number(value: float) -> sympy.Expr:
-    if not math.isfinite(value):  # ca.inf or nan: refused by check_smooth as infinite/undefined
-        return sympy.nan if math.isnan(value) else (sympy.oo if value > 0 else -sympy.oo)
-    if value == int(value) and abs(value) < 2**53:
-        return sympy.Integer(int(value))
-    return sympy.Float(value)
 
 
 #: Operations rebuilt in SymPy: arithmetic, powers and the functions of
@@ -166,7 +157,7 @@ def sx_to_sympy(expr: Any, symbols: Mapping[str, sympy.Symbol]) -> sympy.Expr | 
         if node.is_symbolic():
             result = symbols[node.name()]
         elif node.is_constant():
-            result = _number(float(node))
+            result = sympy_number(float(node))
         else:
             op = node.op()
             if op not in table:

@@ -18,7 +18,7 @@ import sympy
 from cbfgen.errors import ObjectiveError, SourceLocation
 from cbfgen.model.symbols import real_symbol
 
-__all__ = ["check_identifier", "unique_ignoring_case", "canonical_numbers", "check_smooth",
+__all__ = ["check_identifier", "unique_ignoring_case", "sympy_number", "canonical_numbers", "check_smooth",
            "non_smooth_hint", "unsupported_hint", "finite_number", "check_values", "SMOOTH_FUNCTIONS",
            "OnDemandSymbols", "RESERVED_NAMES", "RESERVED_UPPER", "RESERVED_OBJECTIVE_NAMES"]
 
@@ -198,6 +198,17 @@ def check_identifier(name: Any, what: str, where: SourceLocation | None, bare: b
         raise ObjectiveError(f"{what} name {name!r} is reserved: the generated {name}.h or {name}.py "
                              "would shadow the system's: choose another name", where)
     return name
+
+
+def sympy_number(value: float) -> sympy.Expr:
+    """A float as SymPy: an integer-valued one as an Integer (as if the user had typed it into a
+    SymPy expression), a non-finite one as ``nan`` or ``±oo`` (which :func:`check_smooth`
+    refuses), any other as a Float."""
+    if not math.isfinite(value):
+        return sympy.nan if math.isnan(value) else (sympy.oo if value > 0 else -sympy.oo)
+    if value == int(value) and abs(value) < 2**53:
+        return sympy.Integer(int(value))
+    return sympy.Float(value)
 
 
 def canonical_numbers(expr: sympy.Expr) -> sympy.Expr:
