@@ -25,6 +25,7 @@ import numpy as np
 from cbfgen.authoring.dsl import Scenario
 from cbfgen.build import compile_objective
 from cbfgen.errors import InternalError
+from cbfgen.model import HUMAN_PARAMS
 from cbfgen.sim.batch import BatchRun
 from cbfgen.sim.config import NoiseConfig, RunOptions
 from cbfgen.sim.engine import BuiltinEngine
@@ -37,9 +38,6 @@ __all__ = ["Trials", "StepResult", "load_scenario", "MODES"]
 
 #: The filter's modes, by the log's codes.
 MODES = {MODE_CODES["hard"]: "hard", MODE_CODES["relaxed"]: "relaxed", MODE_CODES["fallback"]: "fallback"}
-#: The human parameters a carried-on trial keeps (its noisy draws); ``root`` follows from them.
-_PARAMS = ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")
-
 
 def load_scenario(objective, scenario: str | None = None) -> Scenario:
     """The scenario an environment runs.
@@ -205,7 +203,7 @@ class Trials:
             for name in ("p", "v", "a", "lane", "last_change"):
                 getattr(traffic, name)[carried] = getattr(src, name)[carried]
             traffic.last_change[carried] -= self._j * self.dt
-            for name in _PARAMS:
+            for name in HUMAN_PARAMS:  # a carried-on trial keeps its noisy draws (root follows from them)
                 traffic.params[name][carried] = src.params[name][carried]
             for b in carried:  # and their user models' drawn parameters
                 worlds[b].model_theta = old.worlds[b].model_theta

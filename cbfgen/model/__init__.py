@@ -5,9 +5,27 @@ behaviour models, lanes and leaders, the robots' limits, and the resolved object
 :mod:`.situation` (cars, limits, lane changes, how a scenario is run), :mod:`.expressions`
 (names, numbers, smooth functions) and :mod:`.objective` (what the derivation consumes).
 """
-from cbfgen.model.behaviour import IDM, IDM_FORMS, BehaviourModel, UserModel
-from cbfgen.model.situation import CAR_LENGTH_M, SLACK_WEIGHT, Car, LaneChange, Limits, SimulationSpec, leaders_of
+from cbfgen.model.behaviour import (
+    EQUILIBRIUM_RATIO_CAP,
+    IDM,
+    IDM_FORMS,
+    IDM_PARAMS,
+    BehaviourModel,
+    UserModel,
+    equilibrium_gap,
+)
+from cbfgen.model.situation import (
+    CAR_LENGTH_M,
+    HUMAN_PARAMS,
+    SLACK_WEIGHT,
+    Car,
+    LaneChange,
+    Limits,
+    SimulationSpec,
+    leaders_of,
+)
 from cbfgen.model.symbols import CarSymbols, Kind, real_symbol
 
 __all__ = ["Kind", "CarSymbols", "Car", "Limits", "IDM", "IDM_FORMS", "UserModel", "BehaviourModel", "leaders_of",
-           "LaneChange", "SimulationSpec", "real_symbol", "CAR_LENGTH_M", "SLACK_WEIGHT"]
+           "LaneChange", "SimulationSpec", "real_symbol", "CAR_LENGTH_M", "SLACK_WEIGHT", "IDM_PARAMS", "HUMAN_PARAMS",
+           "equilibrium_gap", "EQUILIBRIUM_RATIO_CAP"]

@@ -8,13 +8,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
 import sympy
 
-from cbfgen.errors import ObjectiveError, caller_location
+from cbfgen.errors import ObjectiveError, SourceLocation, caller_location
 from cbfgen.model.expressions import check_values
 from cbfgen.model.symbols import CarSymbols
 
-__all__ = ["BehaviourModel", "IDM", "IDM_FORMS", "UserModel"]
+__all__ = ["BehaviourModel", "IDM", "IDM_FORMS", "IDM_PARAMS", "UserModel", "equilibrium_gap", "EQUILIBRIUM_RATIO_CAP"]
 
 # The type name of a user model, as the manifest and derivation.md record it.
 _MODEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
@@ -22,8 +23,45 @@ _MODEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
 #: The forms of :class:`IDM`: DESIGN §2's (the paper's) and IDM's standard form.
 IDM_FORMS = ("paper", "standard")
 
-#: The forms of :class:`IDM`: DESIGN §2's (the paper's) and IDM's standard form.
-IDM_FORMS = ("paper", "standard")
+#: The parameters of :class:`IDM`, in this order wherever they are listed: the compiled objective's
+#: ``<name>_<car>`` parameters (δ is structural) and the keys of :meth:`IDM.parameter_defaults`.
+IDM_PARAMS = ("v0", "T", "s0", "a_max", "b_max")
+
+#: The speed ratio v/v0 at which :func:`equilibrium_gap` is capped. The gap grows without bound as
+#: v approaches v0 (a car at its own desired speed follows no one); at 0.95 it is 2.3 (s0 + v T).
+EQUILIBRIUM_RATIO_CAP = 0.95
+
+
+def equilibrium_gap(v, v0, T, s0, delta=4.0):
+    """The bumper gap at which an IDM driver keeps speed v behind a leader at the same speed.
+
+    With Δv = 0 both forms of :class:`IDM` give ``f = 0`` at ``s = (s0 + v T) / sqrt(1 − (v/v0)^δ)``,
+    here with v/v0 capped at :data:`EQUILIBRIUM_RATIO_CAP`. The studies start their lanes at it
+    (DESIGN §7: "spaced at their IDM equilibrium gaps").
+
+    Parameters
+    ----------
+    v : float or ndarray
+        The speed (m/s).
+    v0, T, s0 : float or ndarray
+        The drivers' parameters (broadcast against ``v``).
+    delta : float
+        The acceleration exponent δ.
+
+    Returns
+    -------
+    float or ndarray
+        The gap (m); a NumPy scalar for scalar arguments.
+    """
+    ratio = v / v0
+    # Capped elementwise; a Python float stays one, so that ``**`` is Python's (the C library's
+    # pow), which rounds differently from NumPy's array power in the last bit: the flow draws
+    # (scalars) and the traffic draws (arrays) keep the numbers they always had.
+    if isinstance(ratio, np.ndarray):
+        ratio = np.minimum(ratio, EQUILIBRIUM_RATIO_CAP)
+    else:
+        ratio = min(ratio, EQUILIBRIUM_RATIO_CAP)
+    return (s0 + v * T) / np.sqrt(1.0 - ratio**delta)
 
 
 class BehaviourModel:
@@ -92,7 +130,7 @@ class IDM(BehaviourModel):
         return cls(v0=v0, T=1.0, s0=1.0, a_max=2.0, b_max=3.0, form=form)
 
     def parameter_defaults(self) -> dict[str, float]:
-        return {"v0": self.v0, "T": self.T, "s0": self.s0, "a_max": self.a_max, "b_max": self.b_max}
+        return {name: getattr(self, name) for name in IDM_PARAMS}
 
     def acceleration(
         self,
@@ -117,6 +155,11 @@ class IDM(BehaviourModel):
         # itself included, so that both forms agree wherever the paper's s* ≥ s0), s* = s0 below.
         z = s_star - P["s0"]
         return sympy.Piecewise((paper, z >= 0), (free_road - P["a_max"] * (P["s0"] / gap) ** 2, True))
+
+    def equilibrium_gap(self, v: float) -> float:
+        """This driver's bumper gap at speed v behind a leader at the same speed
+        (:func:`equilibrium_gap`, capped at :data:`EQUILIBRIUM_RATIO_CAP`)."""
+        return equilibrium_gap(v, self.v0, self.T, self.s0, self.delta)
 
     def gap(self, me: CarSymbols, leader: CarSymbols | None, ell: float) -> sympy.Expr | None:
         """The bumper gap the model divides by (must stay positive), or None without a leader."""

@@ -7,12 +7,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from cbfgen.errors import ObjectiveError, SourceLocation, caller_location
-from cbfgen.model.behaviour import BehaviourModel
+from cbfgen.model.behaviour import IDM_PARAMS, BehaviourModel
 from cbfgen.model.expressions import check_values
 from cbfgen.model.symbols import CarSymbols, Kind
 
-__all__ = ["Car", "Limits", "LaneChange", "SimulationSpec", "leaders_of", "CAR_LENGTH_M", "SLACK_WEIGHT"]
+__all__ = ["Car", "Limits", "LaneChange", "SimulationSpec", "leaders_of", "CAR_LENGTH_M", "SLACK_WEIGHT",
+           "HUMAN_PARAMS"]
 
 #: Car length ℓ (m), DESIGN §2.
 CAR_LENGTH_M = 5.0
@@ -47,6 +50,39 @@ class Limits:
                 f"robot speed limits need v_min < v_max, got [{self.v_min}, {self.v_max}]", where
             )
 
+    def acceleration_bounds(self, v, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The box ``lo ≤ u ≤ hi`` of DESIGN §4 for robots at speeds ``v``: the acceleration
+        limits and ``v_min ≤ v + u Δt ≤ v_max``.
+
+        This is the generated C controller's ``<name>_box`` (templates/c/source.c.j2) operation
+        for operation, so that the Python QP and the C one bound u by the same doubles:
+        ``(v_min − v)/Δt`` and ``(v_max − v)/Δt`` (not ``v_min/Δt − v/Δt``, which rounds
+        differently), taken over the acceleration limit only when strictly tighter. A robot
+        already outside its speed range gets the acceleration limit that returns it (a_min above
+        v_max, a_max below v_min), with ``hi`` raised to ``lo`` if need be.
+
+        Parameters
+        ----------
+        v : array_like
+            The robots' speeds (m/s).
+        dt : float
+            The time step of the speed limits (s): the objective's Δt, the C code's ``DT``.
+
+        Returns
+        -------
+        lo, hi : ndarray
+            Float arrays of ``v``'s shape (m/s²).
+        """
+        v = np.asarray(v, dtype=float)
+        down, up = (self.v_min - v) / dt, (self.v_max - v) / dt
+        lo = np.where(down > self.a_min, down, self.a_min)
+        hi = np.where(up < self.a_max, up, self.a_max)
+        outside = lo > hi
+        if outside.any():
+            lo = np.where(outside, np.where(v > self.v_max, self.a_min, self.a_max), lo)
+            hi = np.where(outside, np.where(hi > lo, hi, lo), hi)
+        return lo, hi
+
 
 @dataclass(frozen=True)
 class LaneChange:
@@ -58,6 +94,12 @@ class LaneChange:
 
     def __post_init__(self) -> None:
         check_values(self, "LaneChange", {"s_min": ">=", "dv_th": ">="}, caller_location())
+
+
+#: The true-parameter names of a human in the simulator, in this order wherever they are listed
+#: (the core's per-car arrays): its IDM's (:data:`~cbfgen.model.behaviour.IDM_PARAMS`, then δ),
+#: then its lane-change rule's (:class:`LaneChange`), DESIGN §2.
+HUMAN_PARAMS = (*IDM_PARAMS, "delta", "s_min", "dv_th")
 
 
 @dataclass(frozen=True)

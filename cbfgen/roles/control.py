@@ -15,6 +15,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from cbfgen.model import IDM_PARAMS as MODEL_PARAMS  # θ takes them from the match (<base>_<role>)
 from cbfgen.roles.matching import Instances, Match, RoleMatcher
 from cbfgen.roles.shapes import CompiledShapes, theta_rows
 
@@ -22,8 +23,6 @@ __all__ = ["RoleControl", "RoleStep", "NOT_CONTROLLED", "MODEL_PARAMS"]
 
 #: The status of a car no instance controls.
 NOT_CONTROLLED = -100
-#: The human model parameters θ takes from the match (``<base>_<role>``).
-MODEL_PARAMS = ("v0", "T", "s0", "a_max", "b_max")
 
 
 @dataclass

@@ -1,30 +1,66 @@
 """The noise of DESIGN §7 in a run: each human's true parameters drawn once, and N(0, σ) on every
 applied acceleration, every draw from the trial's own ``numpy.random.Generator``.
 
-A trial's draws come in this order: the IDM parameters of every human (:func:`draw_human_params`),
+A trial's draws come in this order: the IDM parameters of every human (:func:`draw_human_params`,
+each human's by :func:`draw_idm_params`, the one draw of a human's true IDM parameters),
 then the parameters a :class:`cbfgen.UserModel` declares ``noise=`` for
 (:func:`draw_model_params`), then the acceleration noise (:class:`NoiseStream`). A user model
 without ``noise=`` draws nothing, so it leaves every other draw where it was.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 
+from cbfgen.model import IDM_PARAMS
 from cbfgen.sim.config import NoiseConfig
 
-__all__ = ["draw_human_params", "draw_model_params", "NoiseStream", "NoiseBlocks"]
+__all__ = ["draw_human_params", "draw_idm_params", "draw_model_params", "NoiseStream", "NoiseBlocks",
+           "PARAM_FLOORS", "SIMULATOR_DRAW_ORDER"]
+
+#: The lowest true value of each IDM parameter (a draw below it is raised to it): positive
+#: T, a_max, b_max, s0 ≥ 0; v0 is not clipped.
+PARAM_FLOORS = {"v0": -np.inf, "T": 0.1, "s0": 0.0, "a_max": 0.1, "b_max": 0.1}
+#: The order in which :func:`draw_human_params` draws a human's parameters (part of every seeded
+#: run's numbers, so it stays as it is).
+SIMULATOR_DRAW_ORDER = ("s0", "v0", "a_max", "b_max", "T")
+
+
+def draw_idm_params(nominal: Mapping[str, float], noise: NoiseConfig, rng: np.random.Generator,
+                    order: Sequence[str] = SIMULATOR_DRAW_ORDER) -> dict[str, float]:
+    """One human's true IDM parameters: DESIGN §7's ``nominal + N(0, σ)`` per parameter.
+
+    Parameters
+    ----------
+    nominal : mapping of str to float
+        The nominal value of each of :data:`~cbfgen.model.IDM_PARAMS`.
+    noise : NoiseConfig
+        σ of each parameter (its attribute of that name).
+    rng : numpy.random.Generator
+        One normal draw per parameter, in ``order``.
+    order : sequence of str
+        The order of the draws, a permutation of IDM_PARAMS: each caller keeps its own, which
+        its seeded numbers depend on (the simulator's :data:`SIMULATOR_DRAW_ORDER`; the flow
+        study draws in IDM_PARAMS order).
+
+    Returns
+    -------
+    dict of str to float
+        Every parameter's ``max(nominal + draw, floor)`` (:data:`PARAM_FLOORS`), in IDM_PARAMS order.
+    """
+    if sorted(order) != sorted(IDM_PARAMS):
+        raise ValueError(f"the draw order must be a permutation of {IDM_PARAMS}, got {tuple(order)}")
+    drawn = {name: nominal[name] + rng.normal(0.0, getattr(noise, name)) for name in order}
+    return {name: max(drawn[name], PARAM_FLOORS[name]) for name in IDM_PARAMS}
 
 
 def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> None:
     """Perturb each human's true IDM parameters once, in place (the controller keeps the
-    nominal ones): s0, v0, a_max, b_max, T per human in car order, then clipped."""
+    nominal ones): :func:`draw_idm_params` per human in car order (s0, v0, a_max, b_max, T)."""
     for i in humans:
-        params["s0"][i] += rng.normal(0.0, noise.s0)
-        params["v0"][i] += rng.normal(0.0, noise.v0)
-        params["a_max"][i] = max(params["a_max"][i] + rng.normal(0.0, noise.a_max), 0.1)
-        params["b_max"][i] = max(params["b_max"][i] + rng.normal(0.0, noise.b_max), 0.1)
-        params["T"][i] = max(params["T"][i] + rng.normal(0.0, noise.T), 0.1)
-        params["s0"][i] = max(params["s0"][i], 0.0)
+        for name, value in draw_idm_params({k: params[k][i] for k in IDM_PARAMS}, noise, rng).items():
+            params[name][i] = value
 
 
 def draw_model_params(noisy, rng: np.random.Generator) -> dict[str, float]:

@@ -317,16 +317,9 @@ class CbfQp:
         return sol
 
     def box(self, v_robots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """lo ≤ u ≤ hi from the acceleration limits and v_min ≤ v + u Δt ≤ v_max."""
-        L = self.limits
-        step = v_robots / self.dt
-        lo = np.maximum(L.a_min, L.v_min / self.dt - step)
-        hi = np.minimum(L.a_max, L.v_max / self.dt - step)
-        if np.less(hi, lo).any():
-            # A robot already outside its speed range: the acceleration limit that returns it wins.
-            lo = np.where(lo > hi, np.where(v_robots > L.v_max, L.a_min, L.a_max), lo)
-            hi = np.maximum(hi, lo)
-        return lo, hi
+        """lo ≤ u ≤ hi from the acceleration limits and v_min ≤ v + u Δt ≤ v_max: the limits'
+        :meth:`~cbfgen.model.Limits.acceleration_bounds`, bit for bit the generated C's."""
+        return self.limits.acceleration_bounds(v_robots, self.dt)
 
     def solve(self, A: np.ndarray, b: np.ndarray, v_robots: np.ndarray,
               u_nom: np.ndarray | None = None, finite: bool = False,

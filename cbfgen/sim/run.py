@@ -17,6 +17,7 @@ import numpy as np
 
 from cbfgen.authoring.dsl import Scenario
 from cbfgen.errors import ObjectiveError
+from cbfgen.model import IDM_PARAMS
 from cbfgen.sim.batch import BatchRun
 from cbfgen.sim.config import RunOptions
 from cbfgen.sim.engine import BuiltinEngine, Engine
@@ -251,7 +252,7 @@ def _true_parameters(objective, world: World) -> dict[str, dict[str, float]]:
         if car.kind is not Kind.HUMAN:
             continue
         if isinstance(car.model, IDM):
-            humans[car.name] = {k: float(world.params[k][i]) for k in ("v0", "T", "s0", "a_max", "b_max")}
+            humans[car.name] = {k: float(world.params[k][i]) for k in IDM_PARAMS}
         else:
             humans[car.name] = {base: float(world.model_theta.get(f"{base}_{car.name}", default))
                                 for base, default in car.model.parameter_defaults().items()}

@@ -11,15 +11,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from cbfgen.model import IDM, Kind, LaneChange, UserModel
+from cbfgen.model import HUMAN_PARAMS, IDM, Kind, LaneChange, UserModel
 from cbfgen.model.objective import Objective
 from cbfgen.sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic, idm_acceleration
 
 __all__ = ["World", "CarSpec", "LaneChangeEvent", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT"]
 
 _KIND_CODE = {Kind.ROBOT: ROBOT, Kind.HUMAN: HUMAN, Kind.BACKGROUND: BACKGROUND}
-#: The true-parameter names of a human (DESIGN §2 IDM, then its lane-change rule).
-HUMAN_PARAMS = ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")
 
 
 @dataclass(frozen=True)

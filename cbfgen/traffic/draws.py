@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cbfgen.errors import ObjectiveError
-from cbfgen.model import CAR_LENGTH_M, IDM, IDM_FORMS, Limits
+from cbfgen.model import CAR_LENGTH_M, IDM, IDM_FORMS, IDM_PARAMS, Limits, equilibrium_gap
 from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import HUMAN, ROBOT
 from cbfgen.sim.noise import draw_human_params
@@ -38,9 +38,6 @@ __all__ = ["TrafficSpec", "TrafficDraw", "draw_traffic", "equilibrium_gaps", "CA
 
 #: The default density: the ring is long enough for about this many cars per km per lane.
 CARS_PER_KM_PER_LANE = 25.0
-#: v/v0 at which an equilibrium gap is capped (as in the flow study: the gap grows without
-#: bound as v approaches v0).
-RATIO_CAP = 0.95
 NORMAL = IDM.normal()
 
 
@@ -146,11 +143,9 @@ class TrafficDraw:
     robot_v0: np.ndarray
 
 
-def equilibrium_gaps(v: float, v0: np.ndarray, T: np.ndarray, s0: np.ndarray, delta: float = 4.0) -> np.ndarray:
-    """Bumper gaps at which IDM drivers keep speed v behind a leader at the same speed (both
-    forms agree there), with v/v0 capped at :data:`RATIO_CAP`."""
-    ratio = np.minimum(v / v0, RATIO_CAP)
-    return (s0 + v * T) / np.sqrt(1.0 - ratio**delta)
+#: Bumper gaps at which IDM drivers keep speed v behind a leader at the same speed (both forms
+#: agree there): :func:`cbfgen.model.equilibrium_gap` on arrays, under this module's old name.
+equilibrium_gaps = equilibrium_gap
 
 
 def _lane_start(gaps_at, slowest: float, length: float, n: int) -> tuple[float, np.ndarray]:
@@ -191,7 +186,7 @@ def draw_traffic(spec: TrafficSpec) -> TrafficDraw:
     if spec.noise:
         draw_human_params(true, np.arange(n), NoiseConfig(), rng)  # every car, for the same draws
         robots = kind == ROBOT
-        for name in ("v0", "T", "s0", "a_max", "b_max"):
+        for name in IDM_PARAMS:
             true[name][robots] = nominal[name][robots]
     for params in (true, nominal):
         params["s_min"] = params["s0"] + CAR_LENGTH_M  # DESIGN §7: s0 as a bumper gap
@@ -206,7 +201,7 @@ def draw_traffic(spec: TrafficSpec) -> TrafficDraw:
         T, s0 = true["T"][cars], true["s0"][cars]
 
         def gaps_at(speed, cars=cars, T=T, s0=s0):
-            return equilibrium_gaps(speed, v0_driven[cars], T, s0)
+            return equilibrium_gap(speed, v0_driven[cars], T, s0)
 
         speed, gaps = _lane_start(gaps_at, float(v0_driven[cars].min()), ring, cars.size)
         # car m stands behind car m - 1 at its own gap; the first car's gap is to the last (the seam)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cbfgen.model import CAR_LENGTH_M
+from cbfgen.model import CAR_LENGTH_M, HUMAN_PARAMS
 from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
 from cbfgen.sim.run import SimulationError, _progress
@@ -52,7 +52,7 @@ class AccelerationNoise:
 
 def _traffic(spec: TrafficSpec, draw) -> Traffic:
     n = spec.cars
-    params = {k: draw.true[k][None, :] for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
+    params = {k: draw.true[k][None, :] for k in HUMAN_PARAMS}
     params["idm"] = np.where(draw.kind == HUMAN, IDM_FORM_CODES[spec.idm_form], IDM_NONE)[None, :]
     return Traffic(draw.kind[None, :], draw.lane[None, :], draw.p[None, :], draw.v[None, :], spec.lanes,
                    CAR_LENGTH_M, spec.dt, params, incentive=True, ring=spec.ring_m)

@@ -25,13 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cbfgen.model import IDM_PARAMS
 from cbfgen.sim.core import idm_acceleration
 
 __all__ = ["ESTIMATORS", "EstimatorSpec", "ExponentialFilter", "KalmanFilter", "ControllerView", "IDM_PARAMS"]
 
 ESTIMATORS = ("measured", "model", "ema", "kalman")
-#: The IDM parameters of a human as the objective names them (``v0_H1`` ...), in idm_acceleration's order.
-IDM_PARAMS = ("v0", "T", "s0", "a_max", "b_max")
 
 
 @dataclass(frozen=True)

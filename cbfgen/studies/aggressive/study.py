@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cbfgen.authoring.loader import load_objective_file
-from cbfgen.model import CAR_LENGTH_M, IDM
+from cbfgen.model import CAR_LENGTH_M, IDM, IDM_PARAMS
 from cbfgen.output.csvtext import csv_text
 from cbfgen.sim import NoiseConfig, RunOptions
 from cbfgen.sim.run import simulate_batch
@@ -102,7 +102,7 @@ def _braking_needed(v_followers, v_leaders, gaps, models: tuple) -> np.ndarray:
     last axis runs over ``models``, in one core call."""
     (delta,) = {m.delta for m in models}
     (form,) = {m.form for m in models}
-    params = [np.array([getattr(m, name) for m in models]) for name in ("v0", "T", "s0", "a_max", "b_max")]
+    params = [np.array([getattr(m, name) for m in models]) for name in IDM_PARAMS]
     f = idm_acceleration(np.asarray(v_followers, dtype=float), *params, delta, np.asarray(gaps, dtype=float),
                          np.asarray(v_leaders, dtype=float), form=form)
     return np.maximum(-f, 0.0)
@@ -183,7 +183,7 @@ def noise_floor(p_h, v_h, a_h, f_h, p_lead, v_lead, params: dict, dt: float) -> 
     eps = a_h[1:] - f_h[:-1]  # ε_k, k = 0 .. steps − 1
     # x_{k+1} without ε_k: the integrator's p += v Δt + a Δt²/2, v += a Δt
     v_clean, p_clean = v_h[1:] - eps * dt, p_h[1:] - 0.5 * eps * dt * dt
-    args = [params[k] for k in ("v0", "T", "s0", "a_max", "b_max")]
+    args = [params[k] for k in IDM_PARAMS]
     f_clean = idm_acceleration(v_clean, *args, params["delta"], p_lead[1:] - p_clean - ELL, v_lead[1:])
     n = f_h[1:] - f_clean  # n_k, the noise's part of f_{k+1}
     n = n[:-1]  # f has steps + 1 rows; the intended jerk uses f_0 .. f_{steps−1}: n_0 .. n_{steps−2}

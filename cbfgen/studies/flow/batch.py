@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cbfgen.model import IDM, Kind
+from cbfgen.model import HUMAN_PARAMS, IDM, Kind
 from cbfgen.sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
 from cbfgen.sim.noise import NoiseStream
 from cbfgen.studies.flow.draws import ELL, LANES, FlowTrial
@@ -141,7 +141,7 @@ class FlowBatch:
         B, N = len(trials), max(len(t.cars) for t in trials)
         kind = np.full((B, N), ABSENT)
         lane, p, v = np.ones((B, N), dtype=int), np.zeros((B, N)), np.zeros((B, N))
-        params = {k: np.zeros((B, N)) for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
+        params = {k: np.zeros((B, N)) for k in HUMAN_PARAMS}
         params["b_max"][:] = params["a_max"][:] = params["v0"][:] = params["T"][:] = 1.0  # unused slots stay finite
         params["idm"] = np.full((B, N), IDM_NONE, dtype=np.intc)
         self.v0_nominal = np.ones((B, N))

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.cluster.vq import kmeans2
 
-from cbfgen.model import CAR_LENGTH_M, IDM, Kind
+from cbfgen.model import CAR_LENGTH_M, IDM, IDM_PARAMS, Kind
+from cbfgen.sim.config import NoiseConfig
+from cbfgen.sim.noise import draw_idm_params
 
 __all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_gap", "LANES", "ELL"]
 
@@ -46,23 +48,17 @@ class FlowTrial:
     assigned: dict  # human name -> assigned lane
 
 
-#: The speed ratio v/v0 at which the equilibrium gap is capped. The gap grows without bound as v
-#: approaches v0 (a car at its own desired speed follows no one); at 0.95 it is 2.3 s*.
-EQUILIBRIUM_RATIO_CAP = 0.95
-
-
 def equilibrium_gap(v: float, idm: IDM) -> float:
-    """The bumper gap at which this IDM driver keeps speed v behind a leader at the same speed
-    (capped at the ratio :data:`EQUILIBRIUM_RATIO_CAP`)."""
-    ratio = min(v / idm.v0, EQUILIBRIUM_RATIO_CAP)
-    return (idm.s0 + v * idm.T) / np.sqrt(1.0 - ratio**idm.delta)
+    """The bumper gap at which this IDM driver keeps speed v behind a leader at the same speed:
+    :meth:`cbfgen.model.IDM.equilibrium_gap` (kept under this name for its callers)."""
+    return idm.equilibrium_gap(v)
 
 
 def _noisy_idm(desired: float, rng: np.random.Generator) -> IDM:
-    n = IDM.normal()
-    return IDM(v0=desired + rng.normal(0.0, 2.0), T=max(n.T + rng.normal(0.0, 0.1), 0.1),
-               s0=max(n.s0 + rng.normal(0.0, 0.2), 0.0), a_max=max(n.a_max + rng.normal(0.0, 0.1), 0.1),
-               b_max=max(n.b_max + rng.normal(0.0, 0.1), 0.1))
+    """A human's true IDM: the normal set at its desired speed with DESIGN §7's noise, drawn in
+    IDM_PARAMS order (v0, T, s0, a_max, b_max; the simulator draws in another, each keeps its own)."""
+    nominal = IDM.normal(v0=desired).parameter_defaults()
+    return IDM(**draw_idm_params(nominal, NoiseConfig(), rng, order=IDM_PARAMS))
 
 
 def draw_trial(rng: np.random.Generator) -> FlowTrial:
@@ -84,7 +80,7 @@ def draw_trial(rng: np.random.Generator) -> FlowTrial:
                 idm, dv_th = IDM.normal(v0=desired), float("nan")
             v_lane = min(v_lane, desired)  # stuck behind the slowest car at or ahead of it
             if position > 0:
-                p -= ELL + equilibrium_gap(v_lane, idm)
+                p -= ELL + idm.equilibrium_gap(v_lane)
             cars.append(FlowCar(name, Kind.HUMAN if kind == "human" else Kind.ROBOT, lane, float(p),
                                 float(v_lane), desired, dv_th, idm))
     return FlowTrial(tuple(cars), assign_lanes(cars, rng))
