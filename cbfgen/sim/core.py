@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from cbfgen.build import build_shared_library, cache_root
+from cbfgen.model import HUMAN_PARAMS
 
 __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library",
-           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES"]
+           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES", "NO_FREE_ROAD"]
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
 #: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
@@ -26,6 +27,10 @@ ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
 IDM_NONE, IDM_PAPER, IDM_STANDARD = 0, 1, 2
 #: The flag of each :data:`cbfgen.model.IDM_FORMS` entry.
 IDM_FORM_CODES = {"paper": IDM_PAPER, "standard": IDM_STANDARD}
+#: A desired speed v0 that leaves only IDM's interaction term: v/v0 = 0 exactly, so the core's IDM
+#: is a_max (1 − (s*/s)²) behind a leader and a_max without one (for a cap that must not depend
+#: on a desired speed, such as the flow planner's guard).
+NO_FREE_ROAD = float("inf")
 _SOURCE = Path(__file__).with_name("core.c")
 _lib = None
 
@@ -100,7 +105,7 @@ def _ptr(array: np.ndarray):
 def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None, form="paper") -> np.ndarray:
     """DESIGN §2's IDM for arrays of cars (the core's formula), in the ``form`` of
     :class:`cbfgen.model.IDM` ("paper" or "standard"); ``gap=None`` or NaN entries mean no
-    leader. Parameters broadcast against ``v``."""
+    leader. Parameters broadcast against ``v``; ``v0=NO_FREE_ROAD`` drops the free-road term."""
     standard = IDM_FORM_CODES[form] == IDM_STANDARD  # KeyError for an unknown form
     v = np.ascontiguousarray(v, dtype=float)
     shape = v.shape
@@ -180,7 +185,7 @@ class Traffic:
         self.a = np.zeros(shape)
         self.last_change = np.full(shape, -np.inf)
         self.params = {k: np.ascontiguousarray(np.broadcast_to(human[k], shape), dtype=float).copy()
-                       for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
+                       for k in HUMAN_PARAMS}
         self.idm = np.ascontiguousarray(np.broadcast_to(human["idm"], shape), dtype=i32).copy()
         self.target = np.zeros(shape, dtype=i32) if target is None else np.ascontiguousarray(target, dtype=i32)
         self.order = np.ascontiguousarray(np.tile(np.arange(self.N, dtype=i32), (self.B, 1)))

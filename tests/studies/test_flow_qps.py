@@ -38,7 +38,7 @@ class _Recording(PlannerQPs):
         self.steps = []
 
     def add(self, planner, view, bound):
-        # The view's lists are replaced every step: keep this step's (what _guard reads, too).
+        # The view's lists are replaced every step: keep this step's (what guard_at reads, too).
         state = SimpleNamespace(b=view.b, p=view.p, v=view.v, a=view.a, nominal=view.nominal, leader=view.leader,
                                 is_human=view.is_human)
         self.steps[-1][0].append((state, bound))
@@ -83,7 +83,7 @@ def test_batched_planner_decisions_equal_the_single_instance_controller(cache_di
             out, status, _ = bound.compiled.control(x, bound.theta, u_nom)
             assert status >= 0
             for j, value in zip(bound.controls, out):
-                assert after[view.b, j] == min(float(value), flow_planner._guard(view, j))  # exact
+                assert after[view.b, j] == min(float(value), flow_planner.guard_at(view, j))  # exact
         shared += sum(len(b) > 1 for b in by_shape.values())
         # Everything no QP controls keeps the command it had.
         untouched = np.ones(before.shape, dtype=bool)

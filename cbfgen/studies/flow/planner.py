@@ -37,7 +37,9 @@ highest desired speed of the humans in its lane. Humans leave their assigned lan
 own rule, so with :data:`FURTHER_PASSES` the planner then makes further passes, in index order,
 over the humans not in their assigned lane (their moves and skips are counted apart). Every
 acting robot's acceleration is also capped by a guard IDM toward its own leader, whatever the QP
-returns (a relaxed QP may trade a robot's own gap for the others).
+returns (a relaxed QP may trade a robot's own gap for the others): the core's IDM
+(:class:`RobotGuard`) with the robot's a_max and the headway :data:`GUARD_T`, in IDM's standard
+form and without the free-road term, a cap on braking need and not a driver.
 
 The controller is given the robots' applied accelerations and, for the humans, their model
 acceleration with the nominal parameters rather than the noisy measured one (see
@@ -49,14 +51,17 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from cbfgen.roles.shapes import theta_rows
-from cbfgen.studies.flow.batch import ROBOT_A_MAX, FlowView, run_flow_batch
+from cbfgen.sim.core import NO_FREE_ROAD, idm_acceleration
+from cbfgen.studies.flow.batch import ROBOT_A_MAX, ROBOT_A_MIN, ROBOT_IDM, FlowView, run_flow_batch
 from cbfgen.studies.flow.draws import ELL, FlowTrial
 from cbfgen.studies.flow.objectives import Shape, build_objective, theta_values
 from cbfgen.studies.flow.qps import Bound, PlannerQPs, shared_shapes
 
-__all__ = ["InfluencePlanner", "run_influence", "GAP_M", "STEP_BUDGET_S", "INCENTIVE_MARGIN",
-           "SKIP_REASONS"]
+__all__ = ["InfluencePlanner", "RobotGuard", "guard_at", "run_influence", "GAP_M", "STEP_BUDGET_S",
+           "INCENTIVE_MARGIN", "SKIP_REASONS", "GUARD_T", "GUARD_FORM"]
 
 #: The planner's bumper gap ahead of and behind the human in the next lane (m); s_gap = ℓ + GAP_M.
 GAP_M = 10.0
@@ -85,21 +90,52 @@ WAIT_DV = 1.0
 FURTHER_PASSES = True
 #: How long a human with no lever at all waits for its neighbours to change before it is skipped (s).
 NO_LEVER_GRACE_S = 2.0
-#: The guard on every acting robot: IDM toward its own leader with this headway (s).
+#: The guard on every acting robot: IDM toward its own leader with this headway (s), ...
 GUARD_T = 0.8
+#: ... in IDM's standard form (s* ≥ s0): a leader pulling away never makes s* negative, which in
+#: the paper's form would make the guard brake the robot hard for no reason.
+GUARD_FORM = "standard"
 
 SKIP_REASONS = ("no_robot", "timeout")
 
 
-def _guard(sim: FlowView, r: int) -> float:
-    """The upper bound on robot r's acceleration: IDM toward its leader, headway GUARD_T."""
+def _guard_idm():
+    """The guard's IDM parameters after v: v0 (none: only the interaction term), T, s0, a_max,
+    b_max, δ. The robots' normal set with their own a_max, so that free road gives ROBOT_A_MAX."""
+    return NO_FREE_ROAD, GUARD_T, ROBOT_IDM.s0, ROBOT_A_MAX, ROBOT_IDM.b_max, ROBOT_IDM.delta
+
+
+def guard_at(sim: FlowView, r: int) -> float:
+    """The upper bound on robot r's acceleration at the state of ``sim`` (anything with ``p``,
+    ``v`` and ``leader`` lists), one core call: what :class:`RobotGuard` gives, for checks."""
     j = sim.leader[r]
-    if j < 0:
-        return ROBOT_A_MAX
-    v = sim.v[r]
-    gap = sim.p[j] - sim.p[r] - ELL
-    s_star = 2.0 + v * GUARD_T + v * (v - sim.v[j]) / (2.0 * math.sqrt(2.0 * 2.0))
-    return 2.0 * (1.0 - (max(s_star, 0.0) / gap) ** 2) if gap > 0.0 else -4.0
+    gap = sim.p[j] - sim.p[r] - ELL if j >= 0 else math.nan  # NaN: no leader
+    if gap <= 0.0:  # touching: IDM divides by the gap
+        return ROBOT_A_MIN
+    v_lead = sim.v[j] if j >= 0 else 0.0
+    return float(idm_acceleration([sim.v[r]], *_guard_idm(), gap=[gap], v_lead=[v_lead], form=GUARD_FORM)[0])
+
+
+class RobotGuard:
+    """The guard of one trial's robots: the core's IDM toward each robot's leader (v0 =
+    :data:`~cbfgen.sim.core.NO_FREE_ROAD`, headway :data:`GUARD_T`, :data:`GUARD_FORM`), for
+    all of them in one bound core call per step, made when the step first asks for one; a
+    robot touching its leader gets ROBOT_A_MIN (IDM divides by the gap)."""
+
+    def __init__(self, sim: FlowView):
+        traffic = sim.batch.traffic
+        cars = np.full((traffic.B, traffic.N), -1, dtype=np.intc)  # the other trials' rows: skipped
+        cars[sim.b, sim.robots] = sim.robots
+        self._idm = traffic.bind_idm_cars(cars, *_guard_idm(), form=GUARD_FORM)
+        self._b, self._k, self._row = sim.b, -1, []
+
+    def __call__(self, sim: FlowView, r: int) -> float:
+        j = sim.leader[r]
+        if j >= 0 and sim.p[j] - sim.p[r] - ELL <= 0.0:
+            return ROBOT_A_MIN
+        if self._k != sim.k:  # the state of this step (the core's leaders are the view's)
+            self._row, self._k = self._idm()[self._b].tolist(), sim.k
+        return self._row[r]
 
 
 class InfluencePlanner:
@@ -133,6 +169,7 @@ class InfluencePlanner:
         self._bounds: dict[tuple, Bound | None] = {}  # configuration -> its QP (see _act)
         self._lane_v0 = None
         self.no_lever_since = None
+        self.guard = RobotGuard(sim)
 
     # -- whose turn ------------------------------------------------------------------------
     def _advance(self, sim: FlowView, t: float) -> None:
@@ -237,7 +274,7 @@ class InfluencePlanner:
             rel = max(-REL_MAX, min(REL_MAX, K_P * (target - sim.p[B])))
             v_ref = min(V_MAX_ROBOT, v_h + rel)
             cmd = max(-COMFORT_BRAKE, min(ROBOT_A_MAX, K_V * (v_ref - sim.v[B])))
-            u[B] = min(cmd, _guard(sim, B))
+            u[B] = min(cmd, self.guard(sim, B))
             return True
         ahead = [j for j in sim.lane_cars(nxt) if sim.p[j] > sim.p[h]]  # front to back
         near = [j for j in reversed(ahead) if robot(j)]
@@ -317,7 +354,7 @@ class InfluencePlanner:
         self.qp_steps += 1
         self.relaxed_steps += status != 0
         for j, value in zip(bound.controls, out):
-            u[j] = min(value, _guard(sim, j))
+            u[j] = min(value, self.guard(sim, j))
 
     def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int) -> Bound | None:
         compiled = self._compiled.get(shape)  # None: no robot can influence a constraint here
