@@ -1,8 +1,9 @@
 """The simulator core: the state of B trials of N cars and DESIGN §2's tick, run in C.
 
 :class:`Traffic` holds every array of the world as (trials, cars) numpy arrays and one
-``cbf_world`` struct of pointers to them; the per-car loops of a step (leaders, IDM, lane
-changes, motion, collisions) are the C functions of ``core.c``, built once into cbfgen's cache.
+``cbf_world`` struct of pointers to them (declared once, in ``core.h``; the ctypes side is
+generated from it); the per-car loops of a step (leaders, IDM, lane changes, motion, collisions)
+are the C functions of ``core.c``, built once into cbfgen's cache.
 A step is a handful of calls whatever the number of trials, so Monte-Carlo trials run in
 lockstep at the cost of one. Single runs are B = 1 (:class:`cbfgen.sim.world.World`).
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import os
 import shutil
 from pathlib import Path
 
@@ -17,9 +19,11 @@ import numpy as np
 
 from cbfgen.build import build_shared_library, cache_root
 from cbfgen.model import HUMAN_PARAMS
+from cbfgen.sim.core_struct import structures
 
 __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library",
-           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES", "NO_FREE_ROAD"]
+           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES", "NO_FREE_ROAD",
+           "CORE_HEADER", "CORE_STRUCTS"]
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
 #: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
@@ -32,35 +36,16 @@ IDM_FORM_CODES = {"paper": IDM_PAPER, "standard": IDM_STANDARD}
 #: on a desired speed, such as the flow planner's guard).
 NO_FREE_ROAD = float("inf")
 _SOURCE = Path(__file__).with_name("core.c")
+#: The structs of core.c, declared once, in this header; their ctypes Structures are generated
+#: from it (:mod:`cbfgen.sim.core_struct`), so the two sides cannot drift apart.
+CORE_HEADER = Path(__file__).with_name("core.h")
 _lib = None
 
 _dbl = ctypes.POINTER(ctypes.c_double)
 _int = ctypes.POINTER(ctypes.c_int)
-#: cbf_world of core.c, field for field.
-_FIELDS = [("B", ctypes.c_int), ("N", ctypes.c_int), ("lanes", ctypes.c_int), ("ell", ctypes.c_double),
-           ("dt", ctypes.c_double), ("lc_interval", ctypes.c_double), ("incentive", ctypes.c_int),
-           ("kind", _int), ("idm", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
-           ("root", _dbl), ("delta", _dbl), ("s_min", _dbl), ("dv_th", _dbl), ("target", _int),
-           ("p", _dbl), ("v", _dbl), ("a", _dbl), ("last_change", _dbl), ("lane", _int),
-           ("order", _int), ("lane_start", _int), ("leader", _int), ("topology", _int), ("f", _dbl),
-           ("acc", _dbl), ("proposal", _int), ("changed", _int), ("touching", _int), ("n_touching", _int),
-           ("new_pairs", _int), ("n_new", _int), ("scratch", _int), ("events", ctypes.c_int),
-           ("R", ctypes.c_int), ("robots", _int), ("W", ctypes.c_int), ("noise_cars", _int), ("x", _dbl), ("u", _dbl),
-           ("log_p", _dbl), ("log_v", _dbl), ("log_a", _dbl), ("log_lane", _dbl), ("log_f", _dbl)]
-
-
-class _IdmJob(ctypes.Structure):
-    """cbf_idm_job of core.c."""
-
-    _fields_ = [("M", ctypes.c_int), ("cars", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
-                ("root", _dbl), ("delta", ctypes.c_double), ("lo", ctypes.c_double), ("hi", ctypes.c_double),
-                ("out", _dbl), ("standard", ctypes.c_int)]
-
-
-class _World(ctypes.Structure):
-    _fields_ = _FIELDS + [("n_jobs", ctypes.c_int), ("jobs", ctypes.POINTER(_IdmJob)), ("nc", ctypes.c_int),
-                          ("psi_fn", ctypes.POINTER(ctypes.c_size_t)), ("psi_theta", ctypes.POINTER(ctypes.c_size_t)),
-                          ("log_psi", _dbl), ("met", _int), ("holds", _int), ("ring", ctypes.c_double)]
+#: The ctypes Structure of every struct of core.h, by its C name.
+CORE_STRUCTS = structures(CORE_HEADER)
+_World, _IdmJob = CORE_STRUCTS["cbf_world"], CORE_STRUCTS["cbf_idm_job"]
 
 
 def core_library(cache_dir=None) -> ctypes.CDLL:
@@ -68,13 +53,19 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
     global _lib
     if _lib is not None:
         return _lib
-    source = _SOURCE.read_bytes()
-    folder = cache_root(cache_dir) / f"simcore-{hashlib.sha256(source).hexdigest()[:16]}"
+    # The cache key covers both files the build reads (core.c includes core.h).
+    digest = hashlib.sha256()
+    for path in (_SOURCE, CORE_HEADER):
+        data = path.read_bytes()
+        digest.update(f"{path.name}\0{len(data)}\0".encode())
+        digest.update(data)
+    folder = cache_root(cache_dir) / f"simcore-{digest.hexdigest()[:16]}"
     if not (folder / "libcore.so").exists():
         folder.mkdir(parents=True, exist_ok=True)
-        staging = folder / f".core.c.{id(source)}"
-        shutil.copyfile(_SOURCE, staging)
-        staging.replace(folder / "core.c")
+        for path in (CORE_HEADER, _SOURCE):  # the header first: core.c is never there without it
+            staging = folder / f".{path.name}.{os.getpid()}"
+            shutil.copyfile(path, staging)
+            staging.replace(folder / path.name)
     lib = ctypes.CDLL(str(build_shared_library(folder, "core")))
     ref = ctypes.POINTER(_World)
     for name, args, res in (("cbf_observe", [ref], ctypes.c_int), ("cbf_human_idm", [ref], None),
