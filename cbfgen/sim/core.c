@@ -28,11 +28,14 @@
 #define CBF_BACKGROUND 2
 #define CBF_ABSENT (-1)
 
-/* What the idm flag of a car says: not driven by the core's IDM, DESIGN section 2's (the
- * paper's) form, or IDM's standard form, whose s* = s0 + max(0, v T + v dv / root). */
+/* What the idm flag of a car (and the form of an IDM job) says: not driven by the core's IDM,
+ * DESIGN section 2's (the paper's) form, IDM's standard form, whose s* = s0 + max(0, v T + v dv /
+ * root), or the paper's s* floored at 0, s* = max(0, s0 + v T + v dv / root) (no model declares it:
+ * a cap that must not brake behind a leader pulling away, such as the flow planner's guard). */
 #define CBF_IDM_NONE 0
 #define CBF_IDM_PAPER 1
 #define CBF_IDM_STANDARD 2
+#define CBF_IDM_NONNEGATIVE 3
 
 #include "core.h"
 
@@ -265,18 +268,21 @@ static double cbf_power(double x, double delta) {
     return pow(x, delta);
 }
 
-/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader;
- * with standard != 0 IDM's standard form, whose s_star is s0 where v T + v dv / root < 0. */
+/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader, in the
+ * form of a CBF_IDM_* code: CBF_IDM_STANDARD's s_star is s0 where v T + v dv / root < 0, and
+ * CBF_IDM_NONNEGATIVE's is 0 where the paper's is negative. */
 static double cbf_idm_value(double v, double v0, double T, double s0, double a_max, double root, double delta,
-                            int standard, int has_leader, double gap, double v_lead) {
+                            int form, int has_leader, double gap, double v_lead) {
     const double free_road = a_max * (1.0 - cbf_power(v / v0, delta));
     double s_star, q;
     if (!has_leader) {
         return free_road;
     }
     s_star = s0 + v * T + v * (v - v_lead) / root;
-    if (standard && v * T + v * (v - v_lead) / root < 0.0) {
+    if (form == CBF_IDM_STANDARD && v * T + v * (v - v_lead) / root < 0.0) {
         s_star = s0;
+    } else if (form == CBF_IDM_NONNEGATIVE && s_star < 0.0) {
+        s_star = 0.0;
     }
     q = s_star / gap;
     return free_road - a_max * (q * q);
@@ -295,7 +301,7 @@ void cbf_human_idm(cbf_world *w) {
                 continue;
             }
             w->f[e] = cbf_idm_value(w->v[e], w->v0[e], w->T[e], w->s0[e], w->a_max[e], w->root[e], w->delta[e],
-                                    w->idm[e] == CBF_IDM_STANDARD, j >= 0,
+                                    w->idm[e], j >= 0,
                                     j >= 0 ? cbf_ahead(w, w->p[e], w->p[o + j]) - w->ell : 0.0,
                                     j >= 0 ? w->v[o + j] : 0.0);
         }
@@ -319,7 +325,7 @@ void cbf_idm_cars(const cbf_world *w, const cbf_idm_job *job) {
             }
             j = w->leader[o + i];
             value = cbf_idm_value(w->v[o + i], job->v0[e], job->T[e], job->s0[e], job->a_max[e], job->root[e],
-                                  job->delta, job->standard, j >= 0,
+                                  job->delta, job->form, j >= 0,
                                   j >= 0 ? cbf_ahead(w, w->p[o + i], w->p[o + j]) - w->ell : 0.0,
                                   j >= 0 ? w->v[o + j] : 0.0);
             /* comparisons, not fmin/fmax, so that NaN passes through as in numpy's clip */
@@ -445,16 +451,16 @@ void cbf_state_vector(const cbf_world *w, double *x) {
     }
 }
 
-/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader; standard != 0: the
- * standard form): the same formula for callers outside a world, such as a study's check of its
+/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader; form: a CBF_IDM_*
+ * code): the same formula for callers outside a world, such as a study's check of its
  * initial states. */
 void cbf_idm_array(int n, const double *v, const double *v0, const double *T, const double *s0,
                    const double *a_max, const double *root, double delta, const double *gap,
-                   const double *v_lead, int standard, double *out) {
+                   const double *v_lead, int form, double *out) {
     int k;
     for (k = 0; k < n; ++k) {
         const int has = !isnan(gap[k]);
-        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, standard, has,
+        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, form, has,
                                has ? gap[k] : 0.0, has ? v_lead[k] : 0.0);
     }
 }

@@ -75,7 +75,7 @@ typedef struct cbf_idm_job {
     const double *v0, *T, *s0, *a_max, *root;
     double delta, lo, hi;
     double *out;
-    int standard;        /* 1: IDM's standard form, 0: the paper's */
+    int form;            /* a CBF_IDM_* code other than CBF_IDM_NONE (core.c) */
 } cbf_idm_job;
 
 #endif /* CBFGEN_SIM_CORE_H */

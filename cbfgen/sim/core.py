@@ -22,15 +22,21 @@ from cbfgen.model import HUMAN_PARAMS
 from cbfgen.sim.core_struct import structures
 
 __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library",
-           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES", "NO_FREE_ROAD",
+           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_NONNEGATIVE", "IDM_FORM_CODES", "CORE_IDM_FORMS",
+           "NO_FREE_ROAD",
            "CORE_HEADER", "CORE_STRUCTS"]
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
 #: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
 #: DESIGN §2's (the paper's) form or in IDM's standard form (s* = s0 + max(0, v T + v Δv/root)).
-IDM_NONE, IDM_PAPER, IDM_STANDARD = 0, 1, 2
+#: IDM_NONNEGATIVE is the paper's s* floored at 0, s* = max(0, s0 + v T + v Δv/root): a form of the
+#: core's alone (no model declares it, nothing derives it), for a cap that must not brake behind
+#: a leader pulling away (the flow planner's guard).
+IDM_NONE, IDM_PAPER, IDM_STANDARD, IDM_NONNEGATIVE = 0, 1, 2, 3
 #: The flag of each :data:`cbfgen.model.IDM_FORMS` entry.
 IDM_FORM_CODES = {"paper": IDM_PAPER, "standard": IDM_STANDARD}
+#: The forms the core's IDM evaluates (``form=`` of :func:`idm_acceleration` and the IDM jobs).
+CORE_IDM_FORMS = {**IDM_FORM_CODES, "nonnegative": IDM_NONNEGATIVE}
 #: A desired speed v0 that leaves only IDM's interaction term: v/v0 = 0 exactly, so the core's IDM
 #: is a_max (1 − (s*/s)²) behind a leader and a_max without one (for a cap that must not depend
 #: on a desired speed, such as the flow planner's guard).
@@ -95,9 +101,10 @@ def _ptr(array: np.ndarray):
 
 def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None, form="paper") -> np.ndarray:
     """DESIGN §2's IDM for arrays of cars (the core's formula), in the ``form`` of
-    :class:`cbfgen.model.IDM` ("paper" or "standard"); ``gap=None`` or NaN entries mean no
-    leader. Parameters broadcast against ``v``; ``v0=NO_FREE_ROAD`` drops the free-road term."""
-    standard = IDM_FORM_CODES[form] == IDM_STANDARD  # KeyError for an unknown form
+    :class:`cbfgen.model.IDM` ("paper" or "standard", or the core's "nonnegative":
+    :data:`CORE_IDM_FORMS`); ``gap=None`` or NaN entries mean no leader. Parameters broadcast
+    against ``v``; ``v0=NO_FREE_ROAD`` drops the free-road term."""
+    code = CORE_IDM_FORMS[form]  # KeyError for an unknown form
     v = np.ascontiguousarray(v, dtype=float)
     shape = v.shape
     gap = np.full(shape, np.nan) if gap is None else gap
@@ -107,7 +114,7 @@ def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None,
     gap, v_lead = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape)) for x in (gap, v_lead))
     out = np.empty(shape)
     core_library().cbf_idm_array(v.size, *(_ptr(x) for x in args), float(delta), _ptr(gap), _ptr(v_lead),
-                                 int(standard), _ptr(out))
+                                 code, _ptr(out))
     return out
 
 
@@ -263,7 +270,7 @@ class Traffic:
                  clip: tuple[float, float] = (-np.inf, np.inf), form: str = "paper") -> np.ndarray:
         """IDM of the cars ``cars`` ((B, M), −1 to skip) with (B, M) parameters, behind their
         leaders, clipped to ``clip`` (the robots' nominal driver within their limits), in the
-        IDM ``form`` ("paper" or "standard")."""
+        IDM ``form`` (a key of :data:`CORE_IDM_FORMS`)."""
         return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta, clip, form)()
 
     def bind_idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
@@ -291,7 +298,7 @@ class Traffic:
         return keep[-1]
 
     def _idm_job(self, cars, v0, T, s0, a_max, b_max, delta, clip, form="paper"):
-        standard = int(IDM_FORM_CODES[form] == IDM_STANDARD)  # KeyError for an unknown form
+        code = CORE_IDM_FORMS[form]  # KeyError for an unknown form
         cars = np.ascontiguousarray(cars, dtype=np.intc)
         shape = cars.shape
         v0 = v0 if isinstance(v0, np.ndarray) and v0.shape == shape and v0.dtype == np.float64 \
@@ -302,7 +309,7 @@ class Traffic:
         out = np.full(shape, np.nan)
         keep = (cars, v0, T, s0, a_max, root, out)
         job = _IdmJob(shape[1], _ptr(cars), _ptr(v0), _ptr(T), _ptr(s0), _ptr(a_max), _ptr(root), float(delta),
-                      float(clip[0]), float(clip[1]), _ptr(out), standard)
+                      float(clip[0]), float(clip[1]), _ptr(out), code)
         return job, keep
 
     def _bind_jobs(self) -> None:

@@ -9,7 +9,7 @@ once, and each caller's numbers are the ones it had.
 - the parameter noise: ``draw_idm_params`` in each caller's draw order reproduces the old draw
   sequences, written out here;
 - the human parameter names: one tuple each in ``cbfgen.model``, spelled out nowhere else;
-- the flow planner's guard: the core's IDM in the standard form without the free-road term.
+- the flow planner's guard: the core's IDM without the free-road term, s* floored at 0.
 """
 from __future__ import annotations
 
@@ -237,7 +237,18 @@ def test_the_parameter_names_have_one_home():
 
 # -- the flow planner's guard ----------------------------------------------------------------------
 
-def test_the_guard_is_the_cores_idm_without_free_road_in_the_standard_form():
+def _old_guard(state, r, square):
+    """The flow planner's guard before it called the core (cbfgen/studies/flow/planner.py)."""
+    j = state.leader[r]
+    if j < 0:
+        return 2.0
+    v = state.v[r]
+    gap = state.p[j] - state.p[r] - 5.0
+    s_star = 2.0 + v * 0.8 + v * (v - state.v[j]) / (2.0 * np.sqrt(2.0 * 2.0))
+    return 2.0 * (1.0 - square(max(s_star, 0.0) / gap)) if gap > 0.0 else -4.0
+
+
+def test_the_guard_is_the_cores_idm_without_free_road_with_s_star_floored_at_0(rng):
     from types import SimpleNamespace
 
     from cbfgen.studies.flow.batch import ROBOT_A_MAX, ROBOT_A_MIN
@@ -247,9 +258,23 @@ def test_the_guard_is_the_cores_idm_without_free_road_in_the_standard_form():
     state = SimpleNamespace(p=[0.0, 25.0, 100.0, 20.0], v=[20.0, 30.0, 10.0, 20.0], leader=[1, -1, -1, 1])
     assert guard_at(state, 2) == ROBOT_A_MAX  # free road: a_max, whatever the speed
     assert guard_at(state, 3) == ROBOT_A_MIN
-    # the leader pulls away at 10 m/s: z = v T + v Δv / 4 = 16 − 50 < 0, so s* = s0 (standard form)
-    assert guard_at(state, 0) == ROBOT_A_MAX - ROBOT_A_MAX * ((2.0 / 20.0) * (2.0 / 20.0))
-    state.v[1] = 20.0  # the same speed: s* = s0 + v T
-    s_star = 2.0 + 20.0 * GUARD_T + 20.0 * 0.0 / 4.0
-    assert guard_at(state, 0) == ROBOT_A_MAX - ROBOT_A_MAX * ((s_star / 20.0) * (s_star / 20.0))
+    # the leader pulls away at 10 m/s: s* = s0 + v T + v Δv / 4 = 2 + 16 − 50 < 0, floored at 0
+    assert guard_at(state, 0) == ROBOT_A_MAX
+    for v_lead in (23.4, 20.0, 15.0):  # s* between 0 and s0, then above s0: not floored
+        state.v[1] = v_lead
+        s_star = 2.0 + 20.0 * GUARD_T + 20.0 * (20.0 - v_lead) / 4.0
+        assert 0.0 < s_star
+        assert guard_at(state, 0) == ROBOT_A_MAX - ROBOT_A_MAX * ((s_star / 20.0) * (s_star / 20.0))
     assert NO_FREE_ROAD == float("inf")
+    # the old Python guard, on random states: equal, except that it squared with libm's pow
+    # where the core multiplies, which differs in the last bit on about 1 state in 1000
+    n, same, exact = 20000, 0, 0
+    for _ in range(n):
+        gap, v, v_lead = rng.uniform(-1.0, 80.0), rng.uniform(0.0, 35.0), rng.uniform(0.0, 40.0)
+        state = SimpleNamespace(p=[0.0, gap + 5.0], v=[v, v_lead], leader=[1, -1])
+        new = guard_at(state, 0)
+        exact += new == _old_guard(state, 0, lambda q: q * q)
+        old = _old_guard(state, 0, lambda q: q**2)
+        same += new == old
+        assert new == old or abs(new - old) <= 4 * np.spacing(max(abs(old), 2.0)), (gap, v, v_lead)
+    assert exact == n and same >= 0.99 * n

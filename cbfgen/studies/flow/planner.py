@@ -37,9 +37,9 @@ highest desired speed of the humans in its lane. Humans leave their assigned lan
 own rule, so with :data:`FURTHER_PASSES` the planner then makes further passes, in index order,
 over the humans not in their assigned lane (their moves and skips are counted apart). Every
 acting robot's acceleration is also capped by a guard IDM toward its own leader, whatever the QP
-returns (a relaxed QP may trade a robot's own gap for the others): the core's IDM
-(:class:`RobotGuard`) with the robot's a_max and the headway :data:`GUARD_T`, in IDM's standard
-form and without the free-road term, a cap on braking need and not a driver.
+returns (a relaxed QP may trade a robot's own gap for the others). The guard is a cap, not a
+driver: the simulator core's IDM (:class:`RobotGuard`) with only the interaction term (no desired
+speed), the robot's a_max, the headway :data:`GUARD_T` and s* floored at 0 (:data:`GUARD_FORM`).
 
 The controller is given the robots' applied accelerations and, for the humans, their model
 acceleration with the nominal parameters rather than the noisy measured one (see
@@ -92,16 +92,19 @@ FURTHER_PASSES = True
 NO_LEVER_GRACE_S = 2.0
 #: The guard on every acting robot: IDM toward its own leader with this headway (s), ...
 GUARD_T = 0.8
-#: ... in IDM's standard form (s* ≥ s0): a leader pulling away never makes s* negative, which in
-#: the paper's form would make the guard brake the robot hard for no reason.
-GUARD_FORM = "standard"
+#: ... with the paper's s* floored at 0 (the core's "nonnegative" form): behind a leader pulling
+#: away s* = s0 + v T + v Δv/(2√(ab)) turns negative, and its square would make the guard brake
+#: the robot hard for no reason. (IDM's standard form floors s* at s0 instead: a tighter cap that
+#: changes the study's numbers, docs/studies-flow.md.)
+GUARD_FORM = "nonnegative"
 
 SKIP_REASONS = ("no_robot", "timeout")
 
 
 def _guard_idm():
-    """The guard's IDM parameters after v: v0 (none: only the interaction term), T, s0, a_max,
-    b_max, δ. The robots' normal set with their own a_max, so that free road gives ROBOT_A_MAX."""
+    """The guard's IDM parameters after v: v0 (none: only the interaction term, a cap must not
+    depend on a desired speed), T, s0, a_max, b_max, δ: the robots' normal s0 and b_max with
+    their own a_max, so that free road gives ROBOT_A_MAX."""
     return NO_FREE_ROAD, GUARD_T, ROBOT_IDM.s0, ROBOT_A_MAX, ROBOT_IDM.b_max, ROBOT_IDM.delta
 
 
