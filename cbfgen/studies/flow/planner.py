@@ -50,12 +50,13 @@ The acting robots' QPs of a step are solved for all trials at once, one generate
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 
 from cbfgen.roles.shapes import theta_rows
 from cbfgen.sim.core import NO_FREE_ROAD, idm_acceleration
-from cbfgen.studies.flow.batch import ROBOT_A_MAX, ROBOT_A_MIN, ROBOT_IDM, FlowView, run_flow_batch
+from cbfgen.studies.flow.batch import ROBOT_A_MAX, ROBOT_A_MIN, ROBOT_IDM, FlowBatch, FlowView, run_flow_batch
 from cbfgen.studies.flow.draws import ELL, FlowTrial
 from cbfgen.studies.flow.objectives import Shape, build_objective, theta_values
 from cbfgen.studies.flow.qps import Bound, PlannerQPs, shared_shapes
@@ -120,25 +121,37 @@ def guard_at(sim: FlowView, r: int) -> float:
 
 
 class RobotGuard:
-    """The guard of one trial's robots: the core's IDM toward each robot's leader (v0 =
-    :data:`~cbfgen.sim.core.NO_FREE_ROAD`, headway :data:`GUARD_T`, :data:`GUARD_FORM`), for
-    all of them in one bound core call per step, made when the step first asks for one; a
-    robot touching its leader gets ROBOT_A_MIN (IDM divides by the gap)."""
+    """The guard of a batch's robots: the core's IDM toward each robot's leader (v0 =
+    :data:`~cbfgen.sim.core.NO_FREE_ROAD`, headway :data:`GUARD_T`, :data:`GUARD_FORM`), for every
+    robot of every trial in one bound core call per step, made when the step first asks for one
+    (:meth:`of` gives the batch's one instance, shared by its planners); a robot touching its
+    leader gets ROBOT_A_MIN (IDM divides by the gap)."""
 
-    def __init__(self, sim: FlowView):
-        traffic = sim.batch.traffic
-        cars = np.full((traffic.B, traffic.N), -1, dtype=np.intc)  # the other trials' rows: skipped
-        cars[sim.b, sim.robots] = sim.robots
+    _shared: "weakref.WeakKeyDictionary[FlowBatch, RobotGuard]" = weakref.WeakKeyDictionary()
+
+    def __init__(self, batch: FlowBatch):
+        traffic = batch.traffic
+        cars = np.where(batch.robot, np.arange(traffic.N)[None, :], -1).astype(np.intc)  # humans: skipped
+        # (nothing here refers to the batch itself, so that :meth:`of`'s entry goes with it)
         self._idm = traffic.bind_idm_cars(cars, *_guard_idm(), form=GUARD_FORM)
-        self._b, self._k, self._row = sim.b, -1, []
+        self._k, self._rows = -1, []
+
+    @classmethod
+    def of(cls, batch: FlowBatch) -> "RobotGuard":
+        """The batch's guard, made on first use."""
+        guard = cls._shared.get(batch)
+        if guard is None:
+            guard = cls._shared[batch] = cls(batch)
+        return guard
 
     def __call__(self, sim: FlowView, r: int) -> float:
+        """Robot r's guard in the trial of ``sim`` at its step."""
         j = sim.leader[r]
         if j >= 0 and sim.p[j] - sim.p[r] - ELL <= 0.0:
             return ROBOT_A_MIN
-        if self._k != sim.k:  # the state of this step (the core's leaders are the view's)
-            self._row, self._k = self._idm()[self._b].tolist(), sim.k
-        return self._row[r]
+        if self._k != sim.k:  # this step's state (the core's leaders are the views')
+            self._rows, self._k = self._idm().tolist(), sim.k
+        return self._rows[sim.b][r]
 
 
 class InfluencePlanner:
@@ -172,7 +185,7 @@ class InfluencePlanner:
         self._bounds: dict[tuple, Bound | None] = {}  # configuration -> its QP (see _act)
         self._lane_v0 = None
         self.no_lever_since = None
-        self.guard = RobotGuard(sim)
+        self.guard = RobotGuard.of(sim.batch)
 
     # -- whose turn ------------------------------------------------------------------------
     def _advance(self, sim: FlowView, t: float) -> None:
