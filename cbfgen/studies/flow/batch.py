@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from cbfgen.model import HUMAN_PARAMS, IDM, Kind
+from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
 from cbfgen.sim.noise import NoiseStream
 from cbfgen.studies.flow.draws import ELL, LANES, FlowTrial
@@ -23,8 +24,8 @@ from cbfgen.studies.flow.draws import ELL, LANES, FlowTrial
 __all__ = ["FlowBatch", "FlowView", "NOISE_SD", "ROBOT_A_MIN", "ROBOT_A_MAX", "LANE_CHANGE_INTERVAL_S",
            "ROBOT_IDM"]
 
-#: Standard deviation of the noise on the humans' accelerations (m/s², DESIGN §7).
-NOISE_SD = 0.2
+#: Standard deviation of the noise on the humans' accelerations (m/s², DESIGN §7's, as NoiseConfig has it).
+NOISE_SD = NoiseConfig().accel
 #: Robot acceleration limits (m/s², DESIGN §4); the robots' IDM is clipped to them.
 ROBOT_A_MIN, ROBOT_A_MAX = -4.0, 2.0
 #: A human changes lanes at most once per this interval (s, DESIGN §2).
