@@ -28,76 +28,18 @@
 #define CBF_BACKGROUND 2
 #define CBF_ABSENT (-1)
 
-/* What the idm flag of a car says: not driven by the core's IDM, DESIGN section 2's (the
- * paper's) form, or IDM's standard form, whose s* = s0 + max(0, v T + v dv / root). */
+/* What the idm flag of a car (and the form of an IDM job) says: not driven by the core's IDM,
+ * DESIGN section 2's (the paper's) form, IDM's standard form, whose s* = s0 + max(0, v T + v dv /
+ * root), or the paper's s* floored at 0, s* = max(0, s0 + v T + v dv / root) (no model declares it:
+ * a cap that must not brake behind a leader pulling away, such as the flow planner's guard). */
 #define CBF_IDM_NONE 0
 #define CBF_IDM_PAPER 1
 #define CBF_IDM_STANDARD 2
+#define CBF_IDM_NONNEGATIVE 3
 
-typedef struct {
-    int B, N, lanes;
-    double ell;          /* car length, m */
-    double dt;           /* s */
-    double lc_interval;  /* a human changes lanes at most once per this interval, s */
-    int incentive;       /* 1: z^S and z^I decide; 0: only humans with a target move, toward it */
-    /* per (trial, car), constant during a run */
-    const int *kind;
-    const int *idm;      /* CBF_IDM_PAPER or _STANDARD: a human the core drives by IDM, in that form;
-                          * CBF_IDM_NONE: the caller gives its f */
-    const double *v0, *T, *s0, *a_max, *root, *delta; /* root = 2 sqrt(a_max b_max) */
-    const double *s_min, *dv_th;
-    const int *target;   /* incentive off: the lane a human moves toward, 0 none */
-    /* state */
-    double *p, *v, *a, *last_change;
-    int *lane;
-    /* derived, written by the core */
-    int *order;          /* (B, N): cars by lane, then front to back (ties: car order); absent last */
-    int *lane_start;     /* (B, lanes + 2): lane l's cars are order[lane_start[l] .. lane_start[l+1]) */
-    int *leader;         /* (B, N): nearest car ahead in the lane, -1 none */
-    int *topology;       /* (B): 1 when the last cbf_observe changed a leader */
-    double *f;           /* (B, N): IDM acceleration of the idm humans (others untouched) */
-    double *acc;         /* (B, N): the accelerations the step applies (filled by the caller) */
-    int *proposal;       /* (B, N): lane a human decided to move to, 0 none */
-    int *changed;        /* (B, N): the lane a car left in the last cbf_apply, 0 none */
-    int *touching;       /* (B, N): pairs touching after the last observe, as i * N + j, i < j */
-    int *n_touching;     /* (B) */
-    int *new_pairs;      /* (B, N): pairs that started touching in the last observe */
-    int *n_new;          /* (B) */
-    int *scratch;        /* (B, N): work space */
-    int events;          /* new touching pairs in all trials in the last cbf_observe */
-    /* for cbf_compose and cbf_record (a run's loop; NULL where unused) */
-    int R;               /* robots per trial */
-    const int *robots;   /* (R): their car indices */
-    int W;               /* noisy cars per trial */
-    const int *noise_cars; /* (W): their car indices (humans, then background cars if noisy) */
-    double *x;           /* (B, 3N): the generated code's state vector */
-    const double *u;     /* (B, R): the robots' accelerations of the step */
-    double *log_p, *log_v, *log_a, *log_lane, *log_f; /* (steps + 1, B, N) */
-    int n_jobs;          /* IDM of chosen cars that every cbf_tick_decide computes (the robots' */
-    const struct cbf_idm_job *jobs; /* nominal drivers): n_jobs of them, NULL when none */
-    /* for cbf_check: each trial's generated <name>_psi (its current topology's); psi_fn NULL when
-     * the caller evaluates psi itself (the Python backend) */
-    int nc;                       /* constraints */
-    const uintptr_t *psi_fn;      /* (B): addresses of int fn(const double *x, const double *theta, double *psi) */
-    const uintptr_t *psi_theta;   /* (B): addresses of each trial's theta */
-    double *log_psi;              /* (steps + 1, B, nc) */
-    const int *met;               /* (B): 1 once the trial's objective was met (no more checks) */
-    int *holds;                   /* (B): 1 when not met and every psi >= 0 at the last check */
-    double ring;                  /* road length of a ring road (m), 0: a straight road */
-} cbf_world;
+#include "core.h"
 
 typedef int (*cbf_psi_function)(const double *x, const double *theta, double *psi);
-
-/* IDM for M chosen cars per trial with their own parameters ((B, M) arrays; cars[b * M + m] is
- * the car, -1 to skip), behind their leaders, clipped to [lo, hi], into out (B, M). */
-typedef struct cbf_idm_job {
-    int M;
-    const int *cars;
-    const double *v0, *T, *s0, *a_max, *root;
-    double delta, lo, hi;
-    double *out;
-    int standard;        /* 1: IDM's standard form, 0: the paper's */
-} cbf_idm_job;
 
 /* How far `to` is ahead of `from` along the road: to - from on a straight road; on a ring,
  * wrapped into [0, ring) (positions are in [0, ring), so one correction suffices). */
@@ -326,18 +268,21 @@ static double cbf_power(double x, double delta) {
     return pow(x, delta);
 }
 
-/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader;
- * with standard != 0 IDM's standard form, whose s_star is s0 where v T + v dv / root < 0. */
+/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader, in the
+ * form of a CBF_IDM_* code: CBF_IDM_STANDARD's s_star is s0 where v T + v dv / root < 0, and
+ * CBF_IDM_NONNEGATIVE's is 0 where the paper's is negative. */
 static double cbf_idm_value(double v, double v0, double T, double s0, double a_max, double root, double delta,
-                            int standard, int has_leader, double gap, double v_lead) {
+                            int form, int has_leader, double gap, double v_lead) {
     const double free_road = a_max * (1.0 - cbf_power(v / v0, delta));
     double s_star, q;
     if (!has_leader) {
         return free_road;
     }
     s_star = s0 + v * T + v * (v - v_lead) / root;
-    if (standard && v * T + v * (v - v_lead) / root < 0.0) {
+    if (form == CBF_IDM_STANDARD && v * T + v * (v - v_lead) / root < 0.0) {
         s_star = s0;
+    } else if (form == CBF_IDM_NONNEGATIVE && s_star < 0.0) {
+        s_star = 0.0;
     }
     q = s_star / gap;
     return free_road - a_max * (q * q);
@@ -356,7 +301,7 @@ void cbf_human_idm(cbf_world *w) {
                 continue;
             }
             w->f[e] = cbf_idm_value(w->v[e], w->v0[e], w->T[e], w->s0[e], w->a_max[e], w->root[e], w->delta[e],
-                                    w->idm[e] == CBF_IDM_STANDARD, j >= 0,
+                                    w->idm[e], j >= 0,
                                     j >= 0 ? cbf_ahead(w, w->p[e], w->p[o + j]) - w->ell : 0.0,
                                     j >= 0 ? w->v[o + j] : 0.0);
         }
@@ -380,7 +325,7 @@ void cbf_idm_cars(const cbf_world *w, const cbf_idm_job *job) {
             }
             j = w->leader[o + i];
             value = cbf_idm_value(w->v[o + i], job->v0[e], job->T[e], job->s0[e], job->a_max[e], job->root[e],
-                                  job->delta, job->standard, j >= 0,
+                                  job->delta, job->form, j >= 0,
                                   j >= 0 ? cbf_ahead(w, w->p[o + i], w->p[o + j]) - w->ell : 0.0,
                                   j >= 0 ? w->v[o + j] : 0.0);
             /* comparisons, not fmin/fmax, so that NaN passes through as in numpy's clip */
@@ -506,16 +451,16 @@ void cbf_state_vector(const cbf_world *w, double *x) {
     }
 }
 
-/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader; standard != 0: the
- * standard form): the same formula for callers outside a world, such as a study's check of its
+/* IDM for n arbitrary cars (parameters per car; a NaN gap means no leader; form: a CBF_IDM_*
+ * code): the same formula for callers outside a world, such as a study's check of its
  * initial states. */
 void cbf_idm_array(int n, const double *v, const double *v0, const double *T, const double *s0,
                    const double *a_max, const double *root, double delta, const double *gap,
-                   const double *v_lead, int standard, double *out) {
+                   const double *v_lead, int form, double *out) {
     int k;
     for (k = 0; k < n; ++k) {
         const int has = !isnan(gap[k]);
-        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, standard, has,
+        out[k] = cbf_idm_value(v[k], v0[k], T[k], s0[k], a_max[k], root[k], delta, form, has,
                                has ? gap[k] : 0.0, has ? v_lead[k] : 0.0);
     }
 }

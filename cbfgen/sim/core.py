@@ -1,8 +1,9 @@
 """The simulator core: the state of B trials of N cars and DESIGN §2's tick, run in C.
 
 :class:`Traffic` holds every array of the world as (trials, cars) numpy arrays and one
-``cbf_world`` struct of pointers to them; the per-car loops of a step (leaders, IDM, lane
-changes, motion, collisions) are the C functions of ``core.c``, built once into cbfgen's cache.
+``cbf_world`` struct of pointers to them (declared once, in ``core.h``; the ctypes side is
+generated from it); the per-car loops of a step (leaders, IDM, lane changes, motion, collisions)
+are the C functions of ``core.c``, built once into cbfgen's cache.
 A step is a handful of calls whatever the number of trials, so Monte-Carlo trials run in
 lockstep at the cost of one. Single runs are B = 1 (:class:`cbfgen.sim.world.World`).
 """
@@ -10,52 +11,47 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 
 from cbfgen.build import build_shared_library, cache_root
+from cbfgen.model import HUMAN_PARAMS
+from cbfgen.sim.core_struct import structures
 
 __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSENT", "core_library",
-           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_FORM_CODES"]
+           "IDM_NONE", "IDM_PAPER", "IDM_STANDARD", "IDM_NONNEGATIVE", "IDM_FORM_CODES", "CORE_IDM_FORMS",
+           "NO_FREE_ROAD",
+           "CORE_HEADER", "CORE_STRUCTS"]
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
 #: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
 #: DESIGN §2's (the paper's) form or in IDM's standard form (s* = s0 + max(0, v T + v Δv/root)).
-IDM_NONE, IDM_PAPER, IDM_STANDARD = 0, 1, 2
+#: IDM_NONNEGATIVE is the paper's s* floored at 0, s* = max(0, s0 + v T + v Δv/root): a form of the
+#: core's alone (no model declares it, nothing derives it), for a cap that must not brake behind
+#: a leader pulling away (the flow planner's guard).
+IDM_NONE, IDM_PAPER, IDM_STANDARD, IDM_NONNEGATIVE = 0, 1, 2, 3
 #: The flag of each :data:`cbfgen.model.IDM_FORMS` entry.
 IDM_FORM_CODES = {"paper": IDM_PAPER, "standard": IDM_STANDARD}
+#: The forms the core's IDM evaluates (``form=`` of :func:`idm_acceleration` and the IDM jobs).
+CORE_IDM_FORMS = {**IDM_FORM_CODES, "nonnegative": IDM_NONNEGATIVE}
+#: A desired speed v0 that leaves only IDM's interaction term: v/v0 = 0 exactly, so the core's IDM
+#: is a_max (1 − (s*/s)²) behind a leader and a_max without one (for a cap that must not depend
+#: on a desired speed, such as the flow planner's guard).
+NO_FREE_ROAD = float("inf")
 _SOURCE = Path(__file__).with_name("core.c")
+#: The structs of core.c, declared once, in this header; their ctypes Structures are generated
+#: from it (:mod:`cbfgen.sim.core_struct`), so the two sides cannot drift apart.
+CORE_HEADER = Path(__file__).with_name("core.h")
 _lib = None
 
 _dbl = ctypes.POINTER(ctypes.c_double)
 _int = ctypes.POINTER(ctypes.c_int)
-#: cbf_world of core.c, field for field.
-_FIELDS = [("B", ctypes.c_int), ("N", ctypes.c_int), ("lanes", ctypes.c_int), ("ell", ctypes.c_double),
-           ("dt", ctypes.c_double), ("lc_interval", ctypes.c_double), ("incentive", ctypes.c_int),
-           ("kind", _int), ("idm", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
-           ("root", _dbl), ("delta", _dbl), ("s_min", _dbl), ("dv_th", _dbl), ("target", _int),
-           ("p", _dbl), ("v", _dbl), ("a", _dbl), ("last_change", _dbl), ("lane", _int),
-           ("order", _int), ("lane_start", _int), ("leader", _int), ("topology", _int), ("f", _dbl),
-           ("acc", _dbl), ("proposal", _int), ("changed", _int), ("touching", _int), ("n_touching", _int),
-           ("new_pairs", _int), ("n_new", _int), ("scratch", _int), ("events", ctypes.c_int),
-           ("R", ctypes.c_int), ("robots", _int), ("W", ctypes.c_int), ("noise_cars", _int), ("x", _dbl), ("u", _dbl),
-           ("log_p", _dbl), ("log_v", _dbl), ("log_a", _dbl), ("log_lane", _dbl), ("log_f", _dbl)]
-
-
-class _IdmJob(ctypes.Structure):
-    """cbf_idm_job of core.c."""
-
-    _fields_ = [("M", ctypes.c_int), ("cars", _int), ("v0", _dbl), ("T", _dbl), ("s0", _dbl), ("a_max", _dbl),
-                ("root", _dbl), ("delta", ctypes.c_double), ("lo", ctypes.c_double), ("hi", ctypes.c_double),
-                ("out", _dbl), ("standard", ctypes.c_int)]
-
-
-class _World(ctypes.Structure):
-    _fields_ = _FIELDS + [("n_jobs", ctypes.c_int), ("jobs", ctypes.POINTER(_IdmJob)), ("nc", ctypes.c_int),
-                          ("psi_fn", ctypes.POINTER(ctypes.c_size_t)), ("psi_theta", ctypes.POINTER(ctypes.c_size_t)),
-                          ("log_psi", _dbl), ("met", _int), ("holds", _int), ("ring", ctypes.c_double)]
+#: The ctypes Structure of every struct of core.h, by its C name.
+CORE_STRUCTS = structures(CORE_HEADER)
+_World, _IdmJob = CORE_STRUCTS["cbf_world"], CORE_STRUCTS["cbf_idm_job"]
 
 
 def core_library(cache_dir=None) -> ctypes.CDLL:
@@ -63,13 +59,19 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
     global _lib
     if _lib is not None:
         return _lib
-    source = _SOURCE.read_bytes()
-    folder = cache_root(cache_dir) / f"simcore-{hashlib.sha256(source).hexdigest()[:16]}"
+    # The cache key covers both files the build reads (core.c includes core.h).
+    digest = hashlib.sha256()
+    for path in (_SOURCE, CORE_HEADER):
+        data = path.read_bytes()
+        digest.update(f"{path.name}\0{len(data)}\0".encode())
+        digest.update(data)
+    folder = cache_root(cache_dir) / f"simcore-{digest.hexdigest()[:16]}"
     if not (folder / "libcore.so").exists():
         folder.mkdir(parents=True, exist_ok=True)
-        staging = folder / f".core.c.{id(source)}"
-        shutil.copyfile(_SOURCE, staging)
-        staging.replace(folder / "core.c")
+        for path in (CORE_HEADER, _SOURCE):  # the header first: core.c is never there without it
+            staging = folder / f".{path.name}.{os.getpid()}"
+            shutil.copyfile(path, staging)
+            staging.replace(folder / path.name)
     lib = ctypes.CDLL(str(build_shared_library(folder, "core")))
     ref = ctypes.POINTER(_World)
     for name, args, res in (("cbf_observe", [ref], ctypes.c_int), ("cbf_human_idm", [ref], None),
@@ -99,9 +101,10 @@ def _ptr(array: np.ndarray):
 
 def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None, form="paper") -> np.ndarray:
     """DESIGN §2's IDM for arrays of cars (the core's formula), in the ``form`` of
-    :class:`cbfgen.model.IDM` ("paper" or "standard"); ``gap=None`` or NaN entries mean no
-    leader. Parameters broadcast against ``v``."""
-    standard = IDM_FORM_CODES[form] == IDM_STANDARD  # KeyError for an unknown form
+    :class:`cbfgen.model.IDM` ("paper" or "standard", or the core's "nonnegative":
+    :data:`CORE_IDM_FORMS`); ``gap=None`` or NaN entries mean no leader. Parameters broadcast
+    against ``v``; ``v0=NO_FREE_ROAD`` drops the free-road term."""
+    code = CORE_IDM_FORMS[form]  # KeyError for an unknown form
     v = np.ascontiguousarray(v, dtype=float)
     shape = v.shape
     gap = np.full(shape, np.nan) if gap is None else gap
@@ -111,7 +114,7 @@ def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None,
     gap, v_lead = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape)) for x in (gap, v_lead))
     out = np.empty(shape)
     core_library().cbf_idm_array(v.size, *(_ptr(x) for x in args), float(delta), _ptr(gap), _ptr(v_lead),
-                                 int(standard), _ptr(out))
+                                 code, _ptr(out))
     return out
 
 
@@ -180,7 +183,7 @@ class Traffic:
         self.a = np.zeros(shape)
         self.last_change = np.full(shape, -np.inf)
         self.params = {k: np.ascontiguousarray(np.broadcast_to(human[k], shape), dtype=float).copy()
-                       for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
+                       for k in HUMAN_PARAMS}
         self.idm = np.ascontiguousarray(np.broadcast_to(human["idm"], shape), dtype=i32).copy()
         self.target = np.zeros(shape, dtype=i32) if target is None else np.ascontiguousarray(target, dtype=i32)
         self.order = np.ascontiguousarray(np.tile(np.arange(self.N, dtype=i32), (self.B, 1)))
@@ -267,7 +270,7 @@ class Traffic:
                  clip: tuple[float, float] = (-np.inf, np.inf), form: str = "paper") -> np.ndarray:
         """IDM of the cars ``cars`` ((B, M), −1 to skip) with (B, M) parameters, behind their
         leaders, clipped to ``clip`` (the robots' nominal driver within their limits), in the
-        IDM ``form`` ("paper" or "standard")."""
+        IDM ``form`` (a key of :data:`CORE_IDM_FORMS`)."""
         return self.bind_idm_cars(cars, v0, T, s0, a_max, b_max, delta, clip, form)()
 
     def bind_idm_cars(self, cars: np.ndarray, v0, T, s0, a_max, b_max, delta: float = 4.0,
@@ -295,7 +298,7 @@ class Traffic:
         return keep[-1]
 
     def _idm_job(self, cars, v0, T, s0, a_max, b_max, delta, clip, form="paper"):
-        standard = int(IDM_FORM_CODES[form] == IDM_STANDARD)  # KeyError for an unknown form
+        code = CORE_IDM_FORMS[form]  # KeyError for an unknown form
         cars = np.ascontiguousarray(cars, dtype=np.intc)
         shape = cars.shape
         v0 = v0 if isinstance(v0, np.ndarray) and v0.shape == shape and v0.dtype == np.float64 \
@@ -306,7 +309,7 @@ class Traffic:
         out = np.full(shape, np.nan)
         keep = (cars, v0, T, s0, a_max, root, out)
         job = _IdmJob(shape[1], _ptr(cars), _ptr(v0), _ptr(T), _ptr(s0), _ptr(a_max), _ptr(root), float(delta),
-                      float(clip[0]), float(clip[1]), _ptr(out), standard)
+                      float(clip[0]), float(clip[1]), _ptr(out), code)
         return job, keep
 
     def _bind_jobs(self) -> None:

@@ -37,7 +37,9 @@ highest desired speed of the humans in its lane. Humans leave their assigned lan
 own rule, so with :data:`FURTHER_PASSES` the planner then makes further passes, in index order,
 over the humans not in their assigned lane (their moves and skips are counted apart). Every
 acting robot's acceleration is also capped by a guard IDM toward its own leader, whatever the QP
-returns (a relaxed QP may trade a robot's own gap for the others).
+returns (a relaxed QP may trade a robot's own gap for the others). The guard is a cap, not a
+driver: the simulator core's IDM (:class:`RobotGuard`) with only the interaction term (no desired
+speed), the robot's a_max, the headway :data:`GUARD_T` and s* floored at 0 (:data:`GUARD_FORM`).
 
 The controller is given the robots' applied accelerations and, for the humans, their model
 acceleration with the nominal parameters rather than the noisy measured one (see
@@ -48,15 +50,19 @@ The acting robots' QPs of a step are solved for all trials at once, one generate
 from __future__ import annotations
 
 import math
+import weakref
+
+import numpy as np
 
 from cbfgen.roles.shapes import theta_rows
-from cbfgen.studies.flow.batch import ROBOT_A_MAX, FlowView, run_flow_batch
+from cbfgen.sim.core import NO_FREE_ROAD, idm_acceleration
+from cbfgen.studies.flow.batch import ROBOT_A_MAX, ROBOT_A_MIN, ROBOT_IDM, FlowBatch, FlowView, run_flow_batch
 from cbfgen.studies.flow.draws import ELL, FlowTrial
 from cbfgen.studies.flow.objectives import Shape, build_objective, theta_values
 from cbfgen.studies.flow.qps import Bound, PlannerQPs, shared_shapes
 
-__all__ = ["InfluencePlanner", "run_influence", "GAP_M", "STEP_BUDGET_S", "INCENTIVE_MARGIN",
-           "SKIP_REASONS"]
+__all__ = ["InfluencePlanner", "RobotGuard", "guard_at", "run_influence", "GAP_M", "STEP_BUDGET_S",
+           "INCENTIVE_MARGIN", "SKIP_REASONS", "GUARD_T", "GUARD_FORM"]
 
 #: The planner's bumper gap ahead of and behind the human in the next lane (m); s_gap = ℓ + GAP_M.
 GAP_M = 10.0
@@ -85,21 +91,67 @@ WAIT_DV = 1.0
 FURTHER_PASSES = True
 #: How long a human with no lever at all waits for its neighbours to change before it is skipped (s).
 NO_LEVER_GRACE_S = 2.0
-#: The guard on every acting robot: IDM toward its own leader with this headway (s).
+#: The guard on every acting robot: IDM toward its own leader with this headway (s), ...
 GUARD_T = 0.8
+#: ... with the paper's s* floored at 0 (the core's "nonnegative" form): behind a leader pulling
+#: away s* = s0 + v T + v Δv/(2√(ab)) turns negative, and its square would make the guard brake
+#: the robot hard for no reason. (IDM's standard form floors s* at s0 instead: a tighter cap that
+#: changes the study's numbers, docs/studies-flow.md.)
+GUARD_FORM = "nonnegative"
 
 SKIP_REASONS = ("no_robot", "timeout")
 
 
-def _guard(sim: FlowView, r: int) -> float:
-    """The upper bound on robot r's acceleration: IDM toward its leader, headway GUARD_T."""
+def _guard_idm():
+    """The guard's IDM parameters after v: v0 (none: only the interaction term, a cap must not
+    depend on a desired speed), T, s0, a_max, b_max, δ: the robots' normal s0 and b_max with
+    their own a_max, so that free road gives ROBOT_A_MAX."""
+    return NO_FREE_ROAD, GUARD_T, ROBOT_IDM.s0, ROBOT_A_MAX, ROBOT_IDM.b_max, ROBOT_IDM.delta
+
+
+def guard_at(sim: FlowView, r: int) -> float:
+    """The upper bound on robot r's acceleration at the state of ``sim`` (anything with ``p``,
+    ``v`` and ``leader`` lists), one core call: what :class:`RobotGuard` gives, for checks."""
     j = sim.leader[r]
-    if j < 0:
-        return ROBOT_A_MAX
-    v = sim.v[r]
-    gap = sim.p[j] - sim.p[r] - ELL
-    s_star = 2.0 + v * GUARD_T + v * (v - sim.v[j]) / (2.0 * math.sqrt(2.0 * 2.0))
-    return 2.0 * (1.0 - (max(s_star, 0.0) / gap) ** 2) if gap > 0.0 else -4.0
+    gap = sim.p[j] - sim.p[r] - ELL if j >= 0 else math.nan  # NaN: no leader
+    if gap <= 0.0:  # touching: IDM divides by the gap
+        return ROBOT_A_MIN
+    v_lead = sim.v[j] if j >= 0 else 0.0
+    return float(idm_acceleration([sim.v[r]], *_guard_idm(), gap=[gap], v_lead=[v_lead], form=GUARD_FORM)[0])
+
+
+class RobotGuard:
+    """The guard of a batch's robots: the core's IDM toward each robot's leader (v0 =
+    :data:`~cbfgen.sim.core.NO_FREE_ROAD`, headway :data:`GUARD_T`, :data:`GUARD_FORM`), for every
+    robot of every trial in one bound core call per step, made when the step first asks for one
+    (:meth:`of` gives the batch's one instance, shared by its planners); a robot touching its
+    leader gets ROBOT_A_MIN (IDM divides by the gap)."""
+
+    _shared: "weakref.WeakKeyDictionary[FlowBatch, RobotGuard]" = weakref.WeakKeyDictionary()
+
+    def __init__(self, batch: FlowBatch):
+        traffic = batch.traffic
+        cars = np.where(batch.robot, np.arange(traffic.N)[None, :], -1).astype(np.intc)  # humans: skipped
+        # (nothing here refers to the batch itself, so that :meth:`of`'s entry goes with it)
+        self._idm = traffic.bind_idm_cars(cars, *_guard_idm(), form=GUARD_FORM)
+        self._k, self._rows = -1, []
+
+    @classmethod
+    def of(cls, batch: FlowBatch) -> "RobotGuard":
+        """The batch's guard, made on first use."""
+        guard = cls._shared.get(batch)
+        if guard is None:
+            guard = cls._shared[batch] = cls(batch)
+        return guard
+
+    def __call__(self, sim: FlowView, r: int) -> float:
+        """Robot r's guard in the trial of ``sim`` at its step."""
+        j = sim.leader[r]
+        if j >= 0 and sim.p[j] - sim.p[r] - ELL <= 0.0:
+            return ROBOT_A_MIN
+        if self._k != sim.k:  # this step's state (the core's leaders are the views')
+            self._rows, self._k = self._idm().tolist(), sim.k
+        return self._rows[sim.b][r]
 
 
 class InfluencePlanner:
@@ -133,6 +185,7 @@ class InfluencePlanner:
         self._bounds: dict[tuple, Bound | None] = {}  # configuration -> its QP (see _act)
         self._lane_v0 = None
         self.no_lever_since = None
+        self.guard = RobotGuard.of(sim.batch)
 
     # -- whose turn ------------------------------------------------------------------------
     def _advance(self, sim: FlowView, t: float) -> None:
@@ -237,7 +290,7 @@ class InfluencePlanner:
             rel = max(-REL_MAX, min(REL_MAX, K_P * (target - sim.p[B])))
             v_ref = min(V_MAX_ROBOT, v_h + rel)
             cmd = max(-COMFORT_BRAKE, min(ROBOT_A_MAX, K_V * (v_ref - sim.v[B])))
-            u[B] = min(cmd, _guard(sim, B))
+            u[B] = min(cmd, self.guard(sim, B))
             return True
         ahead = [j for j in sim.lane_cars(nxt) if sim.p[j] > sim.p[h]]  # front to back
         near = [j for j in reversed(ahead) if robot(j)]
@@ -317,7 +370,7 @@ class InfluencePlanner:
         self.qp_steps += 1
         self.relaxed_steps += status != 0
         for j, value in zip(bound.controls, out):
-            u[j] = min(value, _guard(sim, j))
+            u[j] = min(value, self.guard(sim, j))
 
     def _bind(self, sim: FlowView, shape: Shape, ids: dict, order: tuple, h: int) -> Bound | None:
         compiled = self._compiled.get(shape)  # None: no robot can influence a constraint here
