@@ -43,7 +43,7 @@ def per_second(spec: TrafficSpec, objectives, repeat: int, run=run_traffic) -> t
 
 def sumo_table(args, harmonize) -> None:
     """Built-in and SUMO, the same traffic, at each N."""
-    from cbfgen.traffic.sumo_run import run_traffic_sumo
+    from cbfgen.traffic import run_traffic_sumo
 
     print(f"{'cars':>5} {'horizon':>7} {'builtin s/s':>11} {'sumo s/s':>9} {'in SUMO':>8} {'factor':>7} "
           f"{'SUMO RT x':>9} {'sumo ms/step':>12} {'lane chg b/s':>12}")

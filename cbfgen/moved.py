@@ -52,6 +52,9 @@ MOVED = {
     "cbfgen.cli_compare": "cbfgen.cli.compare",
     "cbfgen.cli_reproduce": "cbfgen.cli.reproduce",
     "cbfgen.cli_traffic": "cbfgen.cli.traffic",
+    # the one tick (issue 21): SUMO's ring is an engine now, and traffic has one run for every engine
+    "cbfgen.traffic.sumo_ring": "cbfgen.engines.sumo_ring",
+    "cbfgen.traffic.sumo_run": "cbfgen.traffic.run",
 }
 
 

@@ -90,7 +90,7 @@ def _line(label: str, s: dict) -> str:
 
 
 def traffic_command(args: argparse.Namespace) -> int:
-    from cbfgen.traffic import TrafficSpec, run_traffic
+    from cbfgen.traffic import TrafficSpec, check_engine, run_traffic
     from cbfgen.traffic.output import compare_summaries, write_traffic
 
     spec = TrafficSpec(cars=args.cars, lanes=args.lanes, robot_share=args.robot_share, length_m=args.length,
@@ -99,12 +99,11 @@ def traffic_command(args: argparse.Namespace) -> int:
     spec.validate()
     if not (args.record_every > 0):
         raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
-    run = run_traffic
-    if args.engine == "sumo":
-        from cbfgen.traffic.sumo_run import check_sumo_spec, run_traffic_sumo
+    check_engine(spec, args.engine)  # its options, and that it is installed, before anything is compiled or written
 
-        check_sumo_spec(spec)  # and that SUMO is there, before anything is compiled or written
-        run = run_traffic_sumo
+    def run(spec, objectives=()):
+        return run_traffic(spec, objectives, engine=args.engine)
+
     objectives = _role_objectives(args.objective)
     folder = Path(args.out or "out/traffic")
     writable_folder(folder)

@@ -18,18 +18,25 @@ Coordinates: cbfgen's lane l (1 = leftmost) is highway-env's lane id l − 1 (it
 lowers the id; lane id 0 is the leftmost); cbfgen's p (the car's centre, m) is the lane's
 longitudinal coordinate minus :attr:`HighwayEnvEngine.offset` (highway-env's ``position`` is the
 centre of the car too). docs/highway-env.md says why each choice was made.
+
+B trials are B roads (:class:`HighwayRoad`), each with its own vehicles, stepped one after the
+other in every tick; a trial's run is the one it would be alone.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from importlib.metadata import version
+from typing import Sequence
 
 import numpy as np
 
+from cbfgen.engines.external import ExternalEngine, add_speed_noise, noise_columns, stop_not_reverse
 from cbfgen.errors import ObjectiveError
-from cbfgen.sim.engine import stop_not_reverse
-from cbfgen.sim.world import HUMAN, LaneChangeEvent, World
+from cbfgen.sim.core import Traffic
+from cbfgen.sim.engine import EngineSetting
+from cbfgen.sim.world import HUMAN, World
 
-__all__ = ["HighwayEnvEngine", "HighwayEnvError", "HIGHWAY_ENV_PIN", "ROAD_LENGTH_M", "INSTALL_HINT",
+__all__ = ["HighwayEnvEngine", "HighwayRoad", "HighwayEnvError", "HIGHWAY_ENV_PIN", "ROAD_LENGTH_M", "INSTALL_HINT",
            "highway_lane_id", "cbfgen_lane", "highway_env_version"]
 
 #: The highway-env release cbfgen is built and tested against (pyproject's ``highway`` extra).
@@ -64,8 +71,6 @@ def _modules():
 def highway_env_version() -> str:
     """The installed highway-env's version (a :class:`HighwayEnvError` if there is none)."""
     _modules()
-    from importlib.metadata import version
-
     return version("highway-env")
 
 
@@ -100,8 +105,8 @@ class _Blocked:
     last: dict = field(default_factory=dict, repr=False)
 
 
-class HighwayEnvEngine:
-    """highway-env stepping the world; see the module docstring.
+class HighwayEnvEngine(ExternalEngine):
+    """highway-env stepping B trials of a scenario; see the module docstring.
 
     Parameters
     ----------
@@ -118,18 +123,61 @@ class HighwayEnvEngine:
     v_max : float
         The robots' top speed (sizes the road check).
     seed : int
-        Seed of the road's ``np_random`` (nothing random is drawn from it here; recorded).
+        Seed of the road's ``np_random`` (nothing random is drawn from it here; recorded);
+        ``seeds``, one per trial, overrides it.
+    seeds : sequence of int, optional
     """
 
     name = "highway-env"
     rule_lane_changes = False  # MOBIL decides
-    applies_human_accelerations = False  # highway-env's IDM drives the humans
 
     def __init__(self, scenario: str, dt: float, horizon_s: float, targets: dict | None = None,
-                 incentive: bool = True, v_max: float = 35.0, seed: int = 0):
-        self._classes = _modules()
+                 incentive: bool = True, v_max: float = 35.0, seed: int = 0, seeds: Sequence[int] | None = None):
+        self.classes = _modules()
         self.scenario, self.dt, self.horizon_s = scenario, float(dt), float(horizon_s)
-        self.targets, self.incentive, self.v_max, self.seed = dict(targets or {}), bool(incentive), float(v_max), seed
+        self.targets, self.incentive, self.v_max = dict(targets or {}), bool(incentive), float(v_max)
+        self.seeds = [int(seed)] if seeds is None else [int(s) for s in seeds]
+        self.roads: list[HighwayRoad] = []
+
+    @classmethod
+    def from_setting(cls, setting: EngineSetting) -> "HighwayEnvEngine":
+        """The registry's factory: refuses SUMO's options (one line)."""
+        if setting.lane_change != "rule" or setting.sumo_api != "auto":
+            raise ObjectiveError("--lane-change and --sumo-api need --engine sumo: on highway-env the humans "
+                                 "change lanes by highway-env's MOBIL")
+        return cls(setting.scenario, setting.dt, setting.horizon_s, targets=dict(setting.targets),
+                   incentive=setting.incentive, v_max=setting.limits.v_max, seeds=setting.seeds)
+
+    def start(self, traffic: Traffic, names: Sequence[str]) -> None:
+        """Put each trial's cars on a road of their own (:meth:`HighwayRoad.start`)."""
+        if len(self.seeds) != traffic.B:
+            raise ValueError(f"{traffic.B} trials need {traffic.B} seeds, got {len(self.seeds)}")
+        self.roads = [HighwayRoad(self, seed) for seed in self.seeds]
+        for b, road in enumerate(self.roads):
+            road.start(World(names, traffic, b))
+
+    def move(self, traffic: Traffic, t: float, noise: np.ndarray | None) -> int:
+        return sum(road.move(t, None if noise is None else noise[b]) for b, road in enumerate(self.roads))
+
+    def info(self, b: int) -> dict:
+        return self.roads[b].info()
+
+    def files(self, b: int) -> dict[str, str]:
+        return {}
+
+    def close(self) -> None:
+        for road in self.roads:
+            road.road = None
+
+
+class HighwayRoad:
+    """One trial of a :class:`HighwayEnvEngine`: its cars on highway-env's road, on a
+    :class:`World` view of its row of the core's arrays."""
+
+    def __init__(self, engine: HighwayEnvEngine, seed: int):
+        self.engine, self.seed = engine, seed
+        self.scenario, self.dt, self.horizon_s = engine.scenario, engine.dt, engine.horizon_s
+        self.targets, self.incentive, self.v_max = engine.targets, engine.incentive, engine.v_max
         self.crashed: list[dict] = []
         self.blocked: dict[str, _Blocked] = {}
 
@@ -137,7 +185,8 @@ class HighwayEnvEngine:
     def start(self, world: World) -> None:
         """Put the cars on highway-env's road at the world's state and check that highway-env
         reports exactly that state back (a :class:`HighwayEnvError` naming the car otherwise)."""
-        Road, RoadNetwork, IDMVehicle, Vehicle = self._classes
+        Road, RoadNetwork, IDMVehicle, Vehicle = self.engine.classes
+        self.world = world
         self.offset = float(2.0 * world.ell + ROAD_BEHIND_M - world.p.min())
         self._check_fits(world)
         network = RoadNetwork.straight_road_network(world.lanes, start=0.0, length=ROAD_LENGTH_M,
@@ -169,6 +218,8 @@ class HighwayEnvEngine:
             self.vehicles.append(vehicle)
         self._driven = [i for i in range(world.n) if not (world.kind[i] == HUMAN and i in idm)]
         self._idm = sorted(idm)
+        self._idm_cars = np.array(self._idm, dtype=int)
+        self._noise = None  # their entries of a noise row (the run binds the noisy cars after the start)
         before = (world.p.copy(), world.v.copy(), world.lane.copy())
         self._read(world, world.v.copy())
         self._check_start(world, before)
@@ -212,10 +263,11 @@ class HighwayEnvEngine:
             world.lane[i] = cbfgen_lane(vehicle.lane_index[2])
 
     # -- stepping -------------------------------------------------------------------------------
-    def step(self, world: World, acc: np.ndarray, proposals: list[tuple[int, int]], t: float,
-             dt: float, human_noise: np.ndarray | None = None) -> list[LaneChangeEvent]:
+    def move(self, t: float, noise: np.ndarray | None) -> int:
+        """This trial's step from t (:meth:`ExternalEngine.move`): everyone acts, then moves."""
+        world, dt = self.world, self.dt
         lanes_before, v_before = world.lane.copy(), world.v.copy()
-        acc = stop_not_reverse(world.v, acc, dt)
+        acc = stop_not_reverse(world.v, world.acc, dt)
         for i in self._driven:
             vehicle = self.vehicles[i]
             vehicle.action = {"steering": 0.0, "acceleration": float(acc[i])}
@@ -230,8 +282,13 @@ class HighwayEnvEngine:
         self.road.step(dt)
         self._record_decisions(targets_before, t)
         self._read(world, v_before)
-        if human_noise is not None:
-            self._add_noise(world, human_noise, dt)
+        if noise is not None and self._idm_cars.size:
+            # highway-env's IDM drove these humans: their noise on top (the others' have it already)
+            if self._noise is None:
+                self._noise = noise_columns(world.traffic, self._idm_cars)
+            speeds, _ = add_speed_noise(world.traffic, world.b, self._idm_cars, noise[self._noise], dt)
+            for i, speed in zip(self._idm, speeds.tolist()):
+                self.vehicles[i].speed = speed
         for vehicle, i in ((v, i) for i, v in enumerate(self.vehicles) if v.crashed):
             if not any(c["car"] == world.names[i] for c in self.crashed):
                 self.crashed.append({"car": world.names[i], "t": round(t + dt, 6)})
@@ -239,23 +296,10 @@ class HighwayEnvEngine:
         if end.size:
             raise HighwayEnvError(f"car {world.names[end[0]]} reached the end of highway-env's road in scenario "
                                   f"{self.scenario} at t = {t + dt:.2f} s")
-        events = []
-        for i in np.flatnonzero(world.lane != lanes_before):  # a lane change: the lane index changed
-            events.append(LaneChangeEvent(world.names[i], t + dt, int(lanes_before[i]), int(world.lane[i])))
-            world.last_change[i] = t + dt
-        return events
-
-    def _add_noise(self, world: World, noise: np.ndarray, dt: float) -> None:
-        """Each IDM human's acceleration noise of this step, added to what highway-env's IDM did
-        (its speed becomes v + nΔt, never below 0). The other humans' accelerations, set by
-        cbfgen, carry it already."""
-        idm = set(self._idm)
-        for n, i in zip(noise, world.human_idx):
-            if i not in idm:
-                continue
-            v = max(world.v[i] + n * dt, 0.0)
-            world.a[i] += (v - world.v[i]) / dt
-            world.v[i] = self.vehicles[i].speed = v
+        moved = np.flatnonzero(world.lane != lanes_before)  # a lane change: the lane index changed
+        world.traffic.changed[world.b, moved] = lanes_before[moved]
+        world.last_change[moved] = t + dt
+        return int(moved.size)
 
     def _diagnose(self, world: World, t: float) -> None:
         """For each human with a target lane, outside it, at the steps where its MOBIL checks
@@ -298,21 +342,13 @@ class HighwayEnvEngine:
                 b.decisions.append({"t": round(t, 6), "to": cbfgen_lane(after[2]), **b.last})
 
     def info(self) -> dict:
-        from dataclasses import asdict
-
         human = next((v for v in self.vehicles if hasattr(v, "mobil")), None) if hasattr(self, "vehicles") else None
         mobil = None if human is None else {
             "politeness": human.POLITENESS, "lane_change_min_acc_gain": human.LANE_CHANGE_MIN_ACC_GAIN,
             "lane_change_max_braking_imposed": human.LANE_CHANGE_MAX_BRAKING_IMPOSED,
             "lane_change_delay_s": human.LANE_CHANGE_DELAY, "acc_max": human.ACC_MAX}
-        return {"engine": self.name, "highway_env_version": highway_env_version(),
+        return {"engine": self.engine.name, "highway_env_version": highway_env_version(),
                 "highway_env_offset_m": getattr(self, "offset", None), "highway_env_road_m": ROAD_LENGTH_M,
                 "highway_env_crashed": self.crashed, "highway_env_mobil": mobil,
                 "highway_env_lane_change_blocked": {k: {f: x for f, x in asdict(v).items() if f != "last"}
                                                     for k, v in self.blocked.items()}}
-
-    def files(self) -> dict[str, str]:
-        return {}
-
-    def close(self) -> None:
-        self.road = None

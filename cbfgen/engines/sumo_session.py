@@ -1,7 +1,11 @@
 """One SUMO run's process: its input folder, starting SUMO (libsumo in-process, or a SUMO process
-over TraCI), stepping it with SUMO's own error as one line, and closing it — what the scenarios'
-:class:`cbfgen.engines.sumo.SumoEngine` and the traffic ring's :class:`cbfgen.traffic.sumo_ring.SumoRing`
-share. What goes into the folder and what is read back each step is theirs.
+over TraCI), stepping it with SUMO's own error as one line, and closing it — what a trial of the
+scenarios' :class:`cbfgen.engines.sumo.SumoEngine` and of the traffic ring's
+:class:`cbfgen.engines.sumo_ring.SumoRing` share. What goes into the folder and what is read back
+each step is theirs.
+
+libsumo runs one simulation per process; several trials in SUMO at once are several SUMO
+processes, each on its own TraCI connection (:func:`trial_api`).
 """
 from __future__ import annotations
 
@@ -14,7 +18,18 @@ from pathlib import Path
 
 from cbfgen.engines.sumo_inputs import SumoError, first_error, sumo_api, sumo_binary
 
-__all__ = ["SumoSession"]
+__all__ = ["SumoSession", "trial_api"]
+
+
+def trial_api(prefer: str, trials: int) -> str:
+    """The API of each of ``trials`` SUMO runs at once: ``prefer`` for one; for several TraCI
+    ("auto"), since libsumo runs one simulation per process (a :class:`SumoError` for "libsumo")."""
+    if trials == 1 or prefer == "traci":
+        return prefer
+    if prefer == "libsumo":
+        raise SumoError(f"libsumo runs one SUMO simulation per process: {trials} trials at once need "
+                        "--sumo-api traci (or auto)")
+    return "traci"
 
 
 class SumoSession:
@@ -23,14 +38,17 @@ class SumoSession:
 
     Attributes
     ----------
-    traci : module
-        ``libsumo`` or ``traci`` (the same API).
+    traci : module or traci.connection.Connection
+        ``libsumo``, or over TraCI this run's own connection once started (the same API).
+    constants : module
+        The API's constants (``traci.constants``).
     api : {"libsumo", "traci"}
     """
 
     def __init__(self, scenario: str, api: str = "auto"):
         self.scenario = scenario
-        self.traci, self.api = sumo_api(api)
+        self.module, self.api = sumo_api(api)
+        self.traci, self.constants = self.module, self.module.constants
         self._open = False
         self._process = None  # the SUMO process, with TraCI
         self._folder: Path | None = None
@@ -53,8 +71,10 @@ class SumoSession:
                 process = subprocess.Popen(command + ["--remote-port", str(port)],
                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 self._process = process
+                label = f"cbfgen-{id(self)}"  # a connection of its own: several runs may be open at once
                 with contextlib.redirect_stdout(io.StringIO()):  # TraCI's "Retrying in 1 seconds"
-                    self.traci.init(port, proc=process)
+                    self.module.init(port, label=label, proc=process, doSwitch=False)
+                self.traci = self.module.getConnection(label)
         except Exception:
             raise SumoError(f"SUMO could not start scenario {self.scenario}: {first_error(self._log())}") from None
         self._open = True

@@ -23,14 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from cbfgen.authoring.dsl import Scenario
+from cbfgen.authoring.loader import load_objective_file
 from cbfgen.build import compile_objective
+from cbfgen.engines.builtin import BuiltinEngine
 from cbfgen.errors import InternalError
 from cbfgen.sim.batch import BatchRun
 from cbfgen.sim.config import NoiseConfig, RunOptions
-from cbfgen.sim.engine import BuiltinEngine
-from cbfgen.sim.noise import NoiseStream
+from cbfgen.sim.noise import NoiseStream, draw_run_noise
 from cbfgen.sim.policy import MODE_CODES
-from cbfgen.sim.run import _checked, _noise
+from cbfgen.sim.run import checked_scenario
 from cbfgen.sim.world import World
 
 __all__ = ["Trials", "StepResult", "load_scenario", "MODES"]
@@ -61,8 +62,6 @@ def load_scenario(objective, scenario: str | None = None) -> Scenario:
         return objective
     if not isinstance(objective, (str, Path)):
         raise ValueError(f"objective must be an objective file or a cbfgen.Scenario, got {type(objective).__name__}")
-    from cbfgen.authoring.loader import load_objective_file
-
     scenarios = {s.name: s for s in load_objective_file(str(objective)).scenarios}
     if scenario is not None:
         if scenario not in scenarios:
@@ -158,7 +157,7 @@ class Trials:
         self.scenario = scenario
         # The checks of `cbfgen simulate` (a simulate spec, initial states, the horizon), raised
         # as ObjectiveError (a ValueError); building fails for a scenario without robots.
-        spec, objective, horizon = _checked(scenario, RunOptions(horizon_s=horizon_s))
+        spec, objective, horizon = checked_scenario(scenario, RunOptions(horizon_s=horizon_s))
         self.objective = objective
         steps = int(round(horizon / objective.dt))
         # The filter stays on once the objective holds ("continue": no hand-over).
@@ -216,16 +215,17 @@ class Trials:
                     getattr(traffic, what)[b, self.names.index(name)] = float(value)
         if self.noise is not None:  # the draws of `cbfgen simulate --noise` (its own code), in its order
             started = np.flatnonzero(fresh)
-            streams = _noise([worlds[b] for b in started], [rngs[b] for b in started], RunOptions(noise=self.noise),
-                             self.steps)
+            streams = draw_run_noise([worlds[b] for b in started], [rngs[b] for b in started], self.noise, self.steps)
             for b, stream in zip(started, streams):
                 self.streams[b] = stream
         traffic.prepare()
         traffic.observe()
         streams = None if self.noise is None else [_Offset(s, int(k)) for s, k in zip(self.streams, self.k)]
+        engine = BuiltinEngine()  # the core steps every trial (the tick of every run, cbfgen.sim.tick)
+        engine.start(traffic, self.names)
         run = BatchRun(self.scenario, self.objective, worlds, streams, self.noise is not None and self.noise.background,
                        self.filter, "external", self.generated, self.qp, int(self.steps - self.k.min()),
-                       BuiltinEngine(), self.spec, self.cache_dir)
+                       engine, self.spec, self.cache_dir)
         run.policy.external = self.action
         if carried.size:
             run.nominal.v_initial[carried] = old.nominal.v_initial[carried]

@@ -1,13 +1,15 @@
-"""The tick of DESIGN §2 for B trials of one scenario in lockstep: the one run loop.
+"""B trials of one scenario in lockstep on the one tick (:class:`cbfgen.sim.tick.Tick`): the
+scenarios' run.
 
 Every trial has its own initial state, noise stream, controller (its current topology),
 robot policy and log; the world of all of them is one simulator core (:mod:`.core`), so the
 humans' IDM, the lane-change decisions, the motion, leaders and collisions of a step are a few
-C calls for all trials. With the generated C QP (``qp="c"``), the trials whose controllers are
-on the same topology are solved in one ``<name>_control_batch`` call; with Clarabel each
-trial's solver is its own (created once, updated every step, DESIGN §4). Trials are
-independent: a trial's numbers do not depend on the others in its batch. A single run
-(:func:`cbfgen.sim.simulate`) is a batch of one, on either engine.
+C calls for all trials (on the built-in engine; an external engine moves each trial in its own
+simulator). With the generated C QP (``qp="c"``), the trials whose controllers are on the same
+topology are solved in one ``<name>_control_batch`` call; with Clarabel each trial's solver is
+its own (created once, updated every step, DESIGN §4). Trials are independent: a trial's numbers
+do not depend on the others in its batch. A single run (:func:`cbfgen.sim.simulate`) is a batch
+of one, on any engine.
 """
 from __future__ import annotations
 
@@ -16,13 +18,16 @@ import time
 import numpy as np
 
 from cbfgen.sim.controller import CbfController, TopologyCache
+from cbfgen.sim.engine import Engine
 from cbfgen.sim.humans import HumanModels
 from cbfgen.sim.log import BatchLog, RunLog
 from cbfgen.sim.noise import NoiseBlocks
 from cbfgen.sim.policy import NominalDriver, RobotPolicies
-from cbfgen.sim.world import BACKGROUND, World
+from cbfgen.sim.tick import SimulationError, Tick, WholeRun
+from cbfgen.sim.world import BACKGROUND, LaneChangeEvent, World
 
 __all__ = ["BatchRun", "RunLog"]
+
 
 class BatchRun:
     """B trials of one scenario on one core, ready to step.
@@ -40,7 +45,7 @@ class BatchRun:
     influence, baseline, generated, qp : as :class:`cbfgen.sim.RunOptions`
     steps : int
     engine : Engine
-        Phase 2 (B must be 1 for an engine other than the built-in one).
+        Phase 2, started on the worlds' core (:meth:`Engine.start`).
     observer : callable, optional
         ``observer(run)``, called once at :meth:`start`, may return ``hook(k)``, which is called
         every step just before the robots' QP, with the state of t = k Δt in :attr:`X`: what the
@@ -51,9 +56,10 @@ class BatchRun:
     """
 
     def __init__(self, scenario, objective, worlds: list[World], noise, noise_background: bool, influence: bool,
-                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None, observer=None):
+                 baseline: str, generated: str, qp: str, steps: int, engine: Engine, spec, cache_dir=None,
+                 observer=None):
         self.scenario, self.objective, self.worlds, self.spec = scenario, objective, worlds, spec
-        self.observer, self._hook = observer, None
+        self.observer = observer
         self.traffic = traffic = worlds[0].traffic
         self.B, self.steps, self.dt, self.engine = len(worlds), steps, objective.dt, engine
         self.noise, self.qp = noise, qp
@@ -78,8 +84,11 @@ class BatchRun:
         self.noise_rows = None if noise is None else NoiseBlocks(noise, steps)
         self._all = np.arange(self.B)
         log = self.log
-        traffic.bind_run(self.robots, self.noise_cars, self.X, self.policy.u, {"p": log.p, "v": log.v, "a": log.a, "lane": log.lane,
-                                                                 "f": log.f})
+        traffic.bind_run(self.robots, self.noise_cars, self.X, self.policy.u,
+                         {"p": log.p, "v": log.v, "a": log.a, "lane": log.lane, "f": log.f})
+        # DESIGN §2's step order; the log keeps every step (row k: the state at t = k Δt)
+        self.tick = Tick(traffic, engine, self, WholeRun(), self.noise_rows,
+                         humans=self._human_models if self.models else None)
         # ψ in the core (one call for every trial) with the generated C code; else here.
         self._holds = np.zeros(self.B, dtype=np.intc)
         self._group = np.full(self.B, -1)  # each trial's derivation, as a key (-1: none usable)
@@ -88,13 +97,17 @@ class BatchRun:
         if self._core_psi:
             traffic.bind_psi(nc, log.psi, log.met, self._holds)
         self.controller_s = np.zeros(self.B)
-        self.engine_s = 0.0
+
+    @property
+    def engine_s(self) -> float:
+        """Wall time in phase 2 so far (s): the core's step, or the external engine's."""
+        return self.tick.engine_s
 
     # -- the loop -------------------------------------------------------------------------------
     def start(self) -> None:
         self.traffic.observe()
         # the observer first: an oracle's theta is in place before the C QP groups are keyed
-        self._hook = self.observer(self) if self.observer is not None else None
+        self.tick.observer = self.observer(self) if self.observer is not None else None
         for b in range(self.B):
             self._new_topology(b, 0, 0.0)
         self.traffic.record(0)  # p, v, a, lane into the logs, and X
@@ -137,56 +150,31 @@ class BatchRun:
                     self.policy.hand_over(b, t)
 
     def step(self, k: int) -> None:
-        """Step k: every car decides on the state at t = k Δt, then the world steps."""
-        traffic, dt, t = self.traffic, self.dt, k * self.dt
-        builtin = self.engine.name == "builtin"
-        # Phase 1: every car decides on the state at t: the IDM humans and the lane-change
-        # rule in the core, every other model from its generated code (on the state in X),
-        # the robots by their policy.
-        decided = traffic.tick_decide(t, self.engine.rule_lane_changes)
-        if self.models:
-            f = traffic.f
-            for b, models in enumerate(self.models):
-                f[b, models.cars] = models.accelerations(k, t)
-        if self._hook is not None:  # what the controllers see (an estimate, ...)
-            self._hook(k)
-        self._robots(k)
-        # humans' f (+ noise: (B, humans [+ background]) of this step), robots' u, background 0
-        noise = None if self.noise_rows is None else self.noise_rows.address(k)
-        # Phase 2: the world steps (the lane changes decided at t apply in car order, each
-        # re-checked, DESIGN §2, then the motion; with SUMO, SUMO drives the humans).
-        tic = time.perf_counter()
-        if builtin:  # compose, lane changes, motion, leaders, collisions and the log: one call
-            changes, bad, topology, events, holding = traffic.tick_step(k, noise, t + dt, decided)
-            if changes:
-                self._lane_changes(t + dt)
-        else:
-            traffic.compose(k, noise)
-            bad, topology, events = self._engine_step(k, t, decided)
-            holding = -1
-        self.engine_s += time.perf_counter() - tic
-        if topology:  # a lane change, or cars passing through: the new derivation
-            for b in np.flatnonzero(traffic.topology):
-                self._new_topology(b, k + 1, t + dt)
-        if bad:
-            self._non_finite(k + 1, t + dt)
-        if events:
-            for b in np.flatnonzero(traffic.n_new):
-                self.logs[b].collided(self.worlds[b], t + dt)
-        self._check(k + 1, t + dt, holding)
+        """Step k: every car decides on the state at t = k Δt, then the world steps (the tick);
+        then what the step did: new derivations, lane changes and collisions into the logs, ψ."""
+        out = self.tick.step(k)
+        t_next = k * self.dt + self.dt
+        if out.lane_changes:
+            self._lane_changes(t_next)
+        if out.topology:  # a lane change, or cars passing through: the new derivation
+            for b in np.flatnonzero(self.traffic.topology):
+                self._new_topology(b, k + 1, t_next)
+        if out.non_finite:
+            self._non_finite(k + 1, t_next)
+        if out.touching:
+            for b in np.flatnonzero(self.traffic.n_new):
+                self.logs[b].collided(self.worlds[b], t_next)
+        self._check(k + 1, t_next, out.holding)
 
-    def _engine_step(self, k: int, t: float, decided: int) -> tuple[int, int, int]:
-        """Phase 2 on an engine other than the built-in one (B = 1); as :meth:`Traffic.tick_step`
-        (bad cars, trials whose leaders changed, new touching pairs), the state recorded."""
-        traffic, world, humans = self.traffic, self.worlds[0], self.humans
-        proposal = traffic.proposal[0]
-        proposals = [(int(i), int(proposal[i])) for i in np.flatnonzero(proposal)] if decided else []
-        human_noise = None if self.noise_rows is None else self.noise_rows.row(k)[0, :humans.size]
-        self.logs[0].events.extend(self.engine.step(world, traffic.acc[0], proposals, t, self.dt, human_noise))
-        bad = int(not np.isfinite(traffic.p.sum() + traffic.v.sum()))
-        topology = traffic.observe()
-        traffic.record(k + 1)
-        return bad, topology, traffic.events
+    def _human_models(self, k: int, t: float) -> None:
+        """Phase 1 for the humans the core does not drive: their models' f, from generated code."""
+        f = self.traffic.f
+        for b, models in enumerate(self.models):
+            f[b, models.cars] = models.accelerations(k, t)
+
+    def decide(self, k: int, t: float) -> None:
+        """Phase 1 for the robots (:class:`cbfgen.sim.tick.Robots`)."""
+        self._robots(k)
 
     def _robots(self, k: int) -> None:
         """The robots' u (B, R) of every trial, into the policy's buffer and the log: planned,
@@ -225,8 +213,6 @@ class BatchRun:
             u[rows], mode[rows] = policy.from_batch(rows, U, status)
 
     def _lane_changes(self, t: float) -> None:
-        from cbfgen.sim.world import LaneChangeEvent
-
         traffic = self.traffic
         for b, i in zip(*np.nonzero(traffic.changed)):
             world = self.worlds[b]
@@ -234,8 +220,6 @@ class BatchRun:
                                                        int(traffic.lane[b, i])))
 
     def _non_finite(self, step: int, t: float) -> None:
-        from cbfgen.sim.run import SimulationError
-
         traffic = self.traffic
         bad = ~(np.isfinite(traffic.p) & np.isfinite(traffic.v))
         b, i = (int(x[0]) for x in np.nonzero(bad))

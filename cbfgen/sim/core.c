@@ -520,9 +520,9 @@ void cbf_idm_array(int n, const double *v, const double *v0, const double *T, co
     }
 }
 
-/* Phase 1's accelerations of step k: the humans' f (logged as their intended acceleration),
- * the robots' u (w->u, (B, R)), 0 for background cars, plus the noise ((B, W), may be NULL) on the
- * noisy cars. */
+/* Phase 1's accelerations of step k: the humans' f (logged as their intended acceleration, in log
+ * row k), the robots' u (w->u, (B, R)), 0 for background cars, plus the noise ((B, W), may be NULL)
+ * on the noisy cars. */
 void cbf_compose(cbf_world *w, int k, const double *noise) {
     const double *u = w->u;
     const int N = w->N;
@@ -540,12 +540,19 @@ void cbf_compose(cbf_world *w, int k, const double *noise) {
                 w->acc[o + i] = 0.0;
             }
         }
+        /* A bound robot slot that holds no robot in this trial (a batch whose trials have their
+         * robots in different slots binds every slot, as the flow study does) keeps its f or 0,
+         * and a robot is never noisy: the noise of such a batch is 0 in its other slots. */
         for (i = 0; i < w->R; ++i) {
-            w->acc[o + w->robots[i]] = u[(size_t)b * w->R + i];
+            if (w->kind[o + w->robots[i]] == CBF_ROBOT) {
+                w->acc[o + w->robots[i]] = u[(size_t)b * w->R + i];
+            }
         }
         if (noise != NULL) {
             for (i = 0; i < w->W; ++i) {
-                w->acc[o + w->noise_cars[i]] += noise[(size_t)b * w->W + i];
+                if (w->kind[o + w->noise_cars[i]] != CBF_ROBOT) {
+                    w->acc[o + w->noise_cars[i]] += noise[(size_t)b * w->W + i];
+                }
             }
         }
     }

@@ -380,6 +380,16 @@ class Traffic:
         self._lib.cbf_record(self._ref, k)
 
     @property
+    def robots(self) -> np.ndarray:
+        """The robots' car indices bound by :meth:`bind_run` (the order of the u buffer's columns)."""
+        return self._run[0]
+
+    @property
+    def noise_cars(self) -> np.ndarray:
+        """The noisy cars' indices bound by :meth:`bind_run` (the order of a noise row's columns)."""
+        return self._run[1]
+
+    @property
     def events(self) -> int:
         """New touching pairs, all trials, in the last :meth:`observe`."""
         return self._struct.events

@@ -3,16 +3,26 @@ applied acceleration, every draw from the trial's own ``numpy.random.Generator``
 
 A trial's draws come in this order: the IDM parameters of every human (:func:`draw_human_params`),
 then the parameters a :class:`cbfgen.UserModel` declares ``noise=`` for
-(:func:`draw_model_params`), then the acceleration noise (:class:`NoiseStream`). A user model
-without ``noise=`` draws nothing, so it leaves every other draw where it was.
+(:func:`draw_model_params`), then the acceleration noise (:class:`NoiseStream`); :func:`draw_run_noise` makes them for a
+scenario's trials. A user model without ``noise=`` draws nothing, so it leaves every other draw
+where it was. Every run's acceleration noise is a :class:`NoiseStream` per trial, gathered into
+the (trials, cars) rows the core adds by :class:`NoiseBlocks`: scenarios, batches, the gym
+environments, ``cbfgen traffic`` and the flow study. An engine that drives some humans by its own
+model adds their noise to what it did with :func:`cbfgen.engines.external.add_speed_noise`.
 """
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cbfgen.sim.config import NoiseConfig
+from cbfgen.sim.core import BACKGROUND
 
-__all__ = ["draw_human_params", "draw_model_params", "NoiseStream", "NoiseBlocks"]
+if TYPE_CHECKING:  # annotations only
+    from cbfgen.sim.world import World
+
+__all__ = ["draw_human_params", "draw_model_params", "NoiseStream", "NoiseBlocks", "draw_run_noise"]
 
 
 def draw_human_params(params: dict, humans: np.ndarray, noise: NoiseConfig, rng: np.random.Generator) -> None:
@@ -48,21 +58,39 @@ def draw_model_params(noisy, rng: np.random.Generator) -> dict[str, float]:
 
 
 class NoiseStream:
-    """The acceleration noise of a run, N(0, σ) per human (then per background car, with
-    ``background``) per step, drawn from ``rng`` in blocks of steps: the same numbers, in the
-    same order, as drawing step by step."""
+    """One trial's acceleration noise, N(0, σ) per car per step, drawn from ``rng`` in blocks of
+    steps: the same numbers, in the same order, as drawing step by step.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The trial's generator (after its parameter draws).
+    sd : float
+        σ (m/s²).
+    width : int
+        Draws per step: one per human (then per background car, with ``background``) of a
+        scenario, one per human of a flow trial, one per *car* of a ``cbfgen traffic`` run.
+    steps : int
+    keep : int array, optional
+        The columns of each step's ``width`` draws that the run uses (:attr:`width` is then
+        ``keep.size``): ``cbfgen traffic`` draws for every car whatever its kind and keeps the
+        humans', so that runs at different robot shares share the draws.
+    """
 
     BLOCK_STEPS = 1024
 
-    def __init__(self, rng: np.random.Generator, sd: float, width: int, steps: int):
-        self.rng, self.sd, self.width, self.steps = rng, sd, width, steps
-        self._block, self._first = np.empty((0, width)), 0
+    def __init__(self, rng: np.random.Generator, sd: float, width: int, steps: int, keep: np.ndarray | None = None):
+        self.rng, self.sd, self.steps, self.drawn = rng, sd, steps, int(width)
+        self.keep = None if keep is None else np.asarray(keep, dtype=int)
+        self.width = self.drawn if self.keep is None else self.keep.size
+        self._block, self._first = np.empty((0, self.width)), 0
 
     def row(self, k: int) -> np.ndarray:
         """The draws of step k (steps are read in order)."""
         if k - self._first >= len(self._block):
             self._first = k
-            self._block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.width))
+            block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.drawn))
+            self._block = block if self.keep is None else np.ascontiguousarray(block[:, self.keep])
         return self._block[k - self._first]
 
     def rows(self, k: int, size: int) -> np.ndarray:
@@ -79,20 +107,42 @@ class NoiseStream:
 
 
 class NoiseBlocks:
-    """The acceleration noise of B trials as (B, width) rows, one per step: each trial's own
-    :class:`NoiseStream`, gathered in blocks of steps."""
+    """The acceleration noise of B trials as (B, width) rows, one per step, what the core adds to
+    the composed accelerations (:meth:`cbfgen.sim.core.Traffic.compose`): each trial's own
+    :class:`NoiseStream`, gathered in blocks of steps.
 
-    def __init__(self, streams: list[NoiseStream], steps: int):
-        self.streams, self.steps = streams, steps
-        self._block, self._first = np.empty((0, len(streams), streams[0].width)), 0
+    Parameters
+    ----------
+    streams : list of NoiseStream (or objects with its ``row``, ``rows``, ``width``)
+        One per trial.
+    steps : int
+    columns : list of int arrays, optional
+        Where each trial's draws go in its row, when the trials' noisy cars differ (the flow
+        study: its humans' slots); the other entries are 0. Default: the stream's draws are the
+        row.
+    width : int, optional
+        The row's width with ``columns`` (default: the streams' width).
+    """
+
+    def __init__(self, streams: list, steps: int, columns: list[np.ndarray] | None = None,
+                 width: int | None = None):
+        self.streams, self.steps, self.columns = streams, steps, columns
+        self.width = streams[0].width if width is None else int(width)
+        self._block, self._first = np.empty((0, len(streams), self.width)), 0
 
     def row(self, k: int) -> np.ndarray:
         """(B, width): the draws of step k (steps are read in order)."""
         if k - self._first >= len(self._block):
             size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
-            block = np.empty((size, len(self.streams), self.streams[0].width))
-            for b, stream in enumerate(self.streams):
-                block[:, b] = stream.rows(k, size)
+            B = len(self.streams)
+            if self.columns is None:
+                block = np.empty((size, B, self.width))
+                for b, stream in enumerate(self.streams):
+                    block[:, b] = stream.rows(k, size)
+            else:
+                block = np.zeros((size, B, self.width))
+                for b, (stream, columns) in enumerate(zip(self.streams, self.columns)):
+                    block[:, b, columns] = stream.rows(k, size)  # the draws of row(k), row(k + 1), …
             self._block, self._first = block, k
             self._address, self._stride = block.ctypes.data, block.strides[0]
         return self._block[k - self._first]
@@ -101,3 +151,21 @@ class NoiseBlocks:
         """The memory address of :meth:`row` ``(k)`` (for the core, without an array object)."""
         self.row(k)
         return self._address + (k - self._first) * self._stride
+
+
+def draw_run_noise(worlds: list[World], rngs: list[np.random.Generator], noise: NoiseConfig | None,
+                   steps: int) -> list[NoiseStream] | None:
+    """Each scenario trial's noise draws, in DESIGN §7's order: its humans' IDM parameters and its
+    user models' declared ones (made now, in place, into the worlds; the core re-reads them), then
+    its acceleration noise stream of ``steps`` steps (humans, then background cars with
+    ``noise.background``). None without noise (nothing is drawn)."""
+    if noise is None:
+        return None
+    streams = []
+    for world, rng in zip(worlds, rngs):
+        draw_human_params(world.params, world.human_idx, noise, rng)
+        world.model_theta = draw_model_params(world.model_noise, rng)  # after IDM's: theirs unchanged
+        width = world.human_idx.size + (int(np.sum(world.kind == BACKGROUND)) if noise.background else 0)
+        streams.append(NoiseStream(rng, noise.accel, width, steps))
+    worlds[0].prepare()
+    return streams

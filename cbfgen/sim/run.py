@@ -1,11 +1,12 @@
 """One closed-loop run: the two-phase tick of DESIGN §2 with the controller of §4.
 
-Each tick, every car decides on the state at t (humans: their model and the lane-change rule;
-robots: the CBF-QP, or their nominal behaviour, :mod:`.policy`; background: constant speed),
-then the world steps: accelerations are integrated, lane changes applied in car order, leaders
-recomputed and collisions counted (the rules are the simulator core's, :mod:`.core`; the engine
-moves the world, :mod:`.engine`). What the run logs is :mod:`.log`. Every random draw comes
-from one ``numpy.random.Generator(seed)``.
+Each tick (:mod:`.tick`), every car decides on the state at t (humans: their model and the
+lane-change rule; robots: the CBF-QP, or their nominal behaviour, :mod:`.policy`; background:
+constant speed), then the world steps: accelerations are integrated, lane changes applied in car
+order, leaders recomputed and collisions counted (the rules are the simulator core's, :mod:`.core`;
+the engine moves the world, chosen by name from the registry of :mod:`.engine`). What the run logs
+is :mod:`.log`; :mod:`.batch` runs the trials. Every random draw comes from one
+``numpy.random.Generator(seed)`` per trial.
 """
 from __future__ import annotations
 
@@ -17,18 +18,18 @@ import numpy as np
 
 from cbfgen.authoring.dsl import Scenario
 from cbfgen.errors import ObjectiveError
+from cbfgen.model import IDM, Kind, real_symbol
+from cbfgen.output.progress import progress_bar
 from cbfgen.sim.batch import BatchRun
 from cbfgen.sim.config import RunOptions
-from cbfgen.sim.engine import BuiltinEngine, Engine
-from cbfgen.sim.noise import NoiseStream, draw_human_params, draw_model_params  # noqa: F401 (draw_human_params: public here)
+from cbfgen.sim.engine import Engine, EngineSetting, make_engine
+from cbfgen.sim.noise import NoiseStream, draw_human_params, draw_run_noise
 from cbfgen.sim.policy import MODE_CODES
-from cbfgen.sim.world import BACKGROUND, LaneChangeEvent, World
+from cbfgen.sim.tick import SimulationError
+from cbfgen.sim.world import LaneChangeEvent, World
 
-__all__ = ["simulate", "simulate_batch", "SimulationResult", "SimulationError", "MODE_CODES", "draw_human_params", "NoiseStream"]
-
-
-class SimulationError(ObjectiveError):
-    """A run that cannot go on (a non-finite state), with the step and car named."""
+__all__ = ["simulate", "simulate_batch", "SimulationResult", "SimulationError", "MODE_CODES", "draw_human_params",
+           "NoiseStream", "checked_scenario", "engine_setting"]
 
 
 @dataclass
@@ -64,7 +65,10 @@ def _check_initial_state(objective) -> None:
             raise ObjectiveError(f"car {car.name} starts with a negative speed", car.where)
 
 
-def _checked(scenario: Scenario, options: RunOptions):
+def checked_scenario(scenario: Scenario, options: RunOptions):
+    """``(spec, objective, horizon_s)`` of a scenario that can be simulated with ``options``: its
+    ``sc.simulate`` spec, its built objective (every car with an initial state) and the horizon;
+    an :class:`ObjectiveError` (one line) otherwise."""
     spec = scenario.simulation
     if spec is None:
         raise ObjectiveError(f"scenario {scenario.name!r} does not say how to simulate it: add "
@@ -92,13 +96,13 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
     SimulationError
         When a car's state becomes NaN or infinite (the step and car are named).
     """
-    spec, objective, horizon = _checked(scenario, options)
+    spec, objective, horizon = checked_scenario(scenario, options)
     world = World.from_objective(objective, spec)
-    engine = _engine(options, objective, scenario.name, horizon, dict(spec.targets), spec.incentive)
+    engine = make_engine(options.engine, engine_setting(options, objective, scenario.name, horizon, spec))
     rng = np.random.default_rng(options.seed)
     try:
-        streams = _noise([world], [rng], options, int(round(horizon / objective.dt)))
-        engine.start(world)
+        streams = draw_run_noise([world], [rng], options.noise, int(round(horizon / objective.dt)))
+        engine.start(world.traffic, world.names)
         return _run(scenario, objective, spec, [world], streams, options, engine, horizon, progress, cache_dir)[0]
     finally:
         engine.close()
@@ -106,16 +110,14 @@ def simulate(scenario: Scenario, options: RunOptions = RunOptions(), cache_dir=N
 
 def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], positions: list[dict] | None = None,
                    speeds: list[dict] | None = None, cache_dir=None, observer=None) -> list[SimulationResult]:
-    """Run ``len(seeds)`` trials of ``scenario`` in lockstep on the built-in engine: trial k
+    """Run ``len(seeds)`` trials of ``scenario`` in lockstep on ``options.engine``: trial k
     with ``RunOptions(seed=seeds[k])`` (otherwise ``options``) from the initial positions and
     speeds ``positions[k]``, ``speeds[k]`` (by car name; default the declared ones). Each
     result equals ``simulate`` of that trial alone (the same draws from the same seed).
     ``observer``: see :class:`cbfgen.sim.batch.BatchRun` (what the controllers see)."""
-    if options.engine != "builtin":
-        raise ObjectiveError("batched trials run on the built-in engine only")
     if not seeds:
         raise ObjectiveError("a batch needs at least one trial")
-    spec, objective, horizon = _checked(scenario, options)
+    spec, objective, horizon = checked_scenario(scenario, options)
     worlds = World.from_objective(objective, spec, trials=len(seeds))
     worlds = worlds if isinstance(worlds, list) else [worlds]
     traffic = worlds[0].traffic
@@ -125,52 +127,26 @@ def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], po
                 getattr(traffic, what)[b, world.names.index(name)] = float(value)
     if positions:
         traffic.observe()
-    streams = _noise(worlds, [np.random.default_rng(s) for s in seeds], options, int(round(horizon / objective.dt)))
-    results = _run(scenario, objective, spec, worlds, streams, options, BuiltinEngine(), horizon, False, cache_dir,
-                   observer)
+    engine = make_engine(options.engine, engine_setting(options, objective, scenario.name, horizon, spec, seeds))
+    try:
+        streams = draw_run_noise(worlds, [np.random.default_rng(s) for s in seeds], options.noise,
+                                 int(round(horizon / objective.dt)))
+        engine.start(traffic, worlds[0].names)
+        results = _run(scenario, objective, spec, worlds, streams, options, engine, horizon, False, cache_dir,
+                       observer)
+    finally:
+        engine.close()
     for result, seed in zip(results, seeds):
         result.summary["seed"] = int(seed)
     return results
 
 
-def _noise(worlds: list[World], rngs, options: RunOptions, steps: int):
-    """Each trial's parameter draws (made now, in place) and acceleration noise stream."""
-    if options.noise is None:
-        return None
-    streams = []
-    for world, rng in zip(worlds, rngs):
-        draw_human_params(world.params, world.human_idx, options.noise, rng)
-        world.model_theta = draw_model_params(world.model_noise, rng)  # after IDM's: theirs unchanged
-        width = world.human_idx.size + (int(np.sum(world.kind == BACKGROUND)) if options.noise.background else 0)
-        streams.append(NoiseStream(rng, options.noise.accel, width, steps))
-    worlds[0].prepare()
-    return streams
-
-
-def _engine(options: RunOptions, objective, name: str, horizon: float, objective_targets: dict,
-            incentive: bool = True) -> Engine:
-    if options.engine == "builtin":
-        if options.lane_change != "rule":
-            raise ObjectiveError("--lane-change sumo needs --engine sumo: the built-in engine "
-                                 "changes lanes by DESIGN §2's rule")
-        if options.sumo_api != "auto":
-            raise ObjectiveError(f"--sumo-api {options.sumo_api} needs --engine sumo")
-        return BuiltinEngine()
-    if options.engine == "sumo":
-        from cbfgen.engines.sumo import SumoEngine
-
-        return SumoEngine(name, objective.dt, horizon, seed=options.seed, lane_change=options.lane_change,
-                          api=options.sumo_api, robot_accel=objective.limits.a_max,
-                          robot_decel=-objective.limits.a_min, targets=objective_targets)
-    if options.engine == "highway-env":
-        if options.lane_change != "rule" or options.sumo_api != "auto":
-            raise ObjectiveError("--lane-change and --sumo-api need --engine sumo: on highway-env the humans "
-                                 "change lanes by highway-env's MOBIL")
-        from cbfgen.engines.highway import HighwayEnvEngine
-
-        return HighwayEnvEngine(name, objective.dt, horizon, targets=objective_targets, incentive=incentive,
-                                v_max=objective.limits.v_max, seed=options.seed)
-    raise ObjectiveError(f"unknown engine {options.engine!r}: use builtin, sumo or highway-env")
+def engine_setting(options: RunOptions, objective, name: str, horizon: float, spec,
+                   seeds: list[int] | None = None) -> EngineSetting:
+    """What a scenario's engine is made from (:func:`cbfgen.sim.engine.make_engine`)."""
+    return EngineSetting(name, objective.dt, horizon, tuple(int(s) for s in (seeds or [options.seed])),
+                         lane_change=options.lane_change, sumo_api=options.sumo_api, limits=objective.limits,
+                         targets=dict(spec.targets), incentive=spec.incentive)
 
 
 def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, options: RunOptions, engine: Engine,
@@ -181,7 +157,7 @@ def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, opti
                    options.generated, options.qp, steps, engine, spec, cache_dir, observer=observer)
     run.start()
     show = sys.stderr.isatty() if progress is None else progress
-    bar = _progress(steps, show, scenario.name)
+    bar = progress_bar(steps, show, scenario.name)
     started = time.perf_counter()
     # A state that overflows is reported with its step and car, not a warning.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -204,7 +180,7 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
         kinds=[c.kind.value for c in objective.cars], p=log.p, v=log.v, a=log.a, lane=log.lane,
         psi=log.psi, constraint_names=[c.name for c in objective.constraints], mode=log.mode, f=log.f,
         lane_changes=log.events, psi_exprs=psi_exprs, targets=dict(spec.targets),
-        ell=objective.ell, u=log.u, files=engine.files(),
+        ell=objective.ell, u=log.u, files=engine.files(b),
     )
     met_at, objective_met_at = log.met_at, log.objective_met_at
     handed_over_at = None if np.isnan(policy.handed_over_at[b]) else float(policy.handed_over_at[b])
@@ -236,7 +212,7 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
         "controller_s": round(float(run.controller_s[b]), 4),  # A, b and the QP, every step
         "engine_s": round(run.engine_s / run.B, 4),  # phase 2: the built-in integrator, or SUMO through its API
         "trials_in_batch": run.B,
-        **engine.info(),
+        **engine.info(b),
     }
     return result
 
@@ -244,8 +220,6 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
 def _true_parameters(objective, world: World) -> dict[str, dict[str, float]]:
     """The parameters every human drove with (drawn under ``--noise``, else the declared ones):
     IDM's five from the core, a user model's from its θ (the controller kept the declared ones)."""
-    from cbfgen.model import IDM, Kind
-
     humans = {}
     for i, car in enumerate(objective.cars):  # the world's cars are the objective's, in order
         if car.kind is not Kind.HUMAN:
@@ -259,24 +233,5 @@ def _true_parameters(objective, world: World) -> dict[str, dict[str, float]]:
 
 
 def _psi_with_defaults(objective) -> list:
-    from cbfgen.model import real_symbol
-
     defaults = {real_symbol(p.name): p.default for p in objective.params}
     return [c.psi.xreplace(defaults) for c in objective.constraints]
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(steps: int, show: bool, name: str):
-    if not show:
-        return _NoBar()
-    from tqdm import tqdm
-
-    # delay: only runs longer than a couple of seconds show a bar at all.
-    return tqdm(total=steps, desc=name, unit="step", delay=2.0, leave=False, file=sys.stderr)

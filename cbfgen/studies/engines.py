@@ -16,10 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from cbfgen.authoring.loader import load_objective_file
+from cbfgen.codegen.render import render_template
 from cbfgen.engines.sumo import HUMAN_EMERGENCY_DECEL_M_S2
 from cbfgen.model import Kind, LaneChange
 from cbfgen.sim import NoiseConfig, RunOptions, simulate
 from cbfgen.studies.engines_highway import highway_differences, highway_facts
+from cbfgen.studies.executor import check_count, map_trials
+from cbfgen.studies.outcomes import lane_change_moves, same_outcome, same_time
 from cbfgen.studies.scenarios import SCENARIOS, lane_change_text
 
 __all__ = ["ENGINES", "ALL_ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome", "sumo_report"]
@@ -32,8 +35,6 @@ ENGINES = (
 )
 #: ``cbfgen reproduce engines``: the same, and highway-env (its IDMVehicles: IDM and MOBIL).
 ALL_ENGINES = ENGINES + (("highway_env", RunOptions(engine="highway-env")),)
-#: Met times closer than this count as the same (s): one step at Δt = 0.01 s, and a margin.
-SAME_TIME_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -91,8 +92,6 @@ def _min_gap(result) -> float:
 def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENARIOS, engines=ENGINES) -> list[dict]:
     """One row per scenario: its run on each of ``engines`` (:data:`ENGINES`, or
     :data:`ALL_ENGINES` with highway-env) and the differences found."""
-    from cbfgen.studies.executor import map_trials
-
     tasks = [_Task(str(objectives), name, label, options) for name in names for label, options in engines]
     runs = map_trials(_run, tasks, jobs=jobs, progress=progress)
     rows = []
@@ -113,10 +112,6 @@ def compare_engines(objectives: Path, jobs: int = 1, progress=None, names=SCENAR
     return rows
 
 
-def _changes(run: dict) -> list[tuple]:
-    return [(e["car"], e["from"], e["to"]) for e in run["lane_changes"]]
-
-
 def engine_differences(runs: dict, drift: dict) -> list[str]:
     """Where SUMO's runs differ from the built-in one, and why (the known causes, each checked
     on the runs' own numbers).
@@ -135,7 +130,7 @@ def engine_differences(runs: dict, drift: dict) -> list[str]:
                      f"change into a short gap); SUMO clamps braking at the emergency deceleration "
                      f"{HUMAN_EMERGENCY_DECEL_M_S2:g} m/s² ({rule['hardest_human_braking']:.1f} m/s² here), so "
                      f"the cars behind move differently from then on")
-    if _changes(lc) != _changes(rule) or not _same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
+    if lane_change_moves(lc) != lane_change_moves(rule) or not same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
         when = lane_change_text(lc["lane_changes"])
         note = (f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when} (with the "
                 f"rule: {', '.join(f'{e[0]} at {e[1]:.2f} s' for e in _change_times(rule)) or 'none'})")
@@ -160,18 +155,6 @@ def _change_times(run: dict) -> list[tuple]:
     return [(e["car"], e["t"]) for e in run["lane_changes"]]
 
 
-def same_outcome(a: dict, b: dict) -> bool:
-    """The same lane changes (car, from, to), collisions and objective time (±SAME_TIME_S)."""
-    return (_changes(a) == _changes(b) and a["collisions"] == b["collisions"]
-            and _same_time(a["objective_met_at_s"], b["objective_met_at_s"]))
-
-
-def _same_time(a, b) -> bool:
-    if a is None or b is None:
-        return a is None and b is None
-    return abs(a - b) <= SAME_TIME_S
-
-
 def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=None,
                    names=SCENARIOS, first_seed: int = 0) -> list[dict]:
     """Success rate (objective met, no collision) per scenario when the drivers differ from
@@ -184,8 +167,6 @@ def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=No
     deciding too (``sumo_lc``): the drivers then differ from the controller's model in their lane
     changes as well.
     """
-    from cbfgen.studies.executor import check_count, map_trials
-
     check_count(seeds, "seeds", 1)
     params_only, full = NoiseConfig(accel=0.0), NoiseConfig()
     variants = (("sumo", RunOptions(engine="sumo", noise=params_only)),
@@ -215,8 +196,6 @@ _ENGINE_NAMES = {"builtin": "built-in", "sumo_rule": "SUMO, rule", "sumo_lc": "S
 
 def sumo_report(rows: list[dict], mismatch: list[dict], sumo_version: str, api: str) -> str:
     """``sumo.md``: the engine comparison and the mismatch study, from their rows."""
-    from cbfgen.codegen.render import render_template
-
     def changes(run):
         return lane_change_text(run["lane_changes"])
 

@@ -15,7 +15,10 @@ from typing import Mapping
 
 import numpy as np
 
+from cbfgen.codegen.render import render_template
 from cbfgen.model import LaneChange
+from cbfgen.studies.outcomes import same_outcome
+from cbfgen.studies.scenarios import lane_change_text
 
 __all__ = ["highway_facts", "highway_differences", "engines_report", "ENGINE_NAMES"]
 
@@ -100,8 +103,6 @@ def _met(run: dict) -> str:
 def highway_differences(runs: dict) -> list[str]:
     """Where highway-env's run differs from the built-in one, and why (each cause checked on the
     runs' numbers). ``runs``: the runs of a scenario by engine label, with their ``p``."""
-    from cbfgen.studies.engines import same_outcome
-
     base, he = runs["builtin"], runs["highway_env"]
     mobil = he["mobil"] or {}
     notes = []
@@ -179,8 +180,5 @@ def highway_differences(runs: dict) -> list[str]:
 
 def engines_report(rows: list[dict], versions: dict) -> str:
     """``engines.md``: the nine scenarios on every engine, from :func:`compare_engines`' rows."""
-    from cbfgen.codegen.render import render_template
-    from cbfgen.studies.scenarios import lane_change_text
-
     return render_template("report/engines.md.j2", rows=rows, versions=versions, engine_names=ENGINE_NAMES,
                            changes=lambda run: lane_change_text(run["lane_changes"]))

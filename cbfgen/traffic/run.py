@@ -1,12 +1,15 @@
-"""One ``cbfgen traffic`` run on the built-in engine: the drawn cars on a ring, DESIGN §2's tick.
+"""One ``cbfgen traffic`` run: the drawn cars on a ring, DESIGN §2's tick, on any engine.
 
-Each step is three calls into the simulator core plus the robots' controller:
-:meth:`Traffic.tick_decide` (the humans' IDM in the run's form, the robots' IDM, the humans'
-lane-change decisions with the incentive), the robots' controls (:mod:`.control`: the role
-objectives' batched QP wherever they match, IDM elsewhere), then :meth:`Traffic.tick_step`
-(compose with the humans' acceleration noise, apply the lane changes, move, wrap, observe).
-Statistics are numpy reductions over (N,) arrays per step; the trajectory is kept every
-``record_every_s``. Nothing loops over cars in Python.
+The run is the one tick (:class:`cbfgen.sim.tick.Tick`) over the drawn cars' core: phase 1 is the
+core's decide (the humans' IDM in the run's form, the robots' IDM, and with the built-in engine
+the humans' lane-change decisions with the incentive) and the robots' controls (:mod:`.control`:
+the role objectives' batched QP wherever they match, IDM elsewhere), phase 2 the engine's step:
+the core's own (compose with the humans' acceleration noise, apply the lane changes, move, wrap,
+observe), or SUMO's (:class:`cbfgen.engines.sumo_ring.SumoRing`: SUMO's IDM and LC2013 humans on a
+ring network, the robots given the same controls). The run's records (:mod:`.log`) read the
+core's arrays every step, so the core's own log keeps only the latest step
+(:class:`cbfgen.sim.tick.LatestStep`). Statistics are numpy reductions over (N,) arrays per step;
+the trajectory is kept every ``record_every_s``. Nothing loops over cars in Python.
 """
 from __future__ import annotations
 
@@ -16,54 +19,70 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cbfgen.engines.external import stop_not_reverse
 from cbfgen.model import CAR_LENGTH_M
+from cbfgen.output.progress import progress_bar
 from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
-from cbfgen.sim.run import SimulationError, _progress
-from cbfgen.traffic.control import IdmRobots, RoleRobots
+from cbfgen.sim.engine import Engine, EngineSetting, make_engine
+from cbfgen.sim.noise import NoiseBlocks, NoiseStream
+from cbfgen.sim.tick import LatestStep, SimulationError, Tick
+from cbfgen.traffic.control import ControlInfo, IdmRobots, RoleRobots
 from cbfgen.traffic.draws import TrafficDraw, TrafficSpec, draw_traffic
 from cbfgen.traffic.log import PSI_EVERY_S, RunLog, TrafficResult
 
-__all__ = ["TrafficResult", "run_traffic", "AccelerationNoise", "PSI_EVERY_S", "prepare_run", "PreparedRun"]
+__all__ = ["TrafficResult", "run_traffic", "run_traffic_sumo", "check_engine", "check_sumo_spec", "PSI_EVERY_S",
+           "prepare_run", "PreparedRun", "acceleration_noise", "car_names", "traffic_engine"]
 
 
-class AccelerationNoise:
-    """DESIGN §7's N(0, σ) on the humans' accelerations, drawn (steps, N) wide in blocks from
-    ``rng`` whatever the kinds (so runs at different robot shares share the draws), the humans'
-    columns kept; :meth:`address` is what :meth:`Traffic.tick_step` takes."""
+def car_names(n: int) -> list[str]:
+    """The cars' names (in SUMO's files and messages): c0, c1, …"""
+    return [f"c{i}" for i in range(n)]
 
-    BLOCK = 1024
 
-    def __init__(self, rng: np.random.Generator, sd: float, cars: int, humans: np.ndarray, steps: int):
-        self.rng, self.sd, self.cars, self.humans, self.steps = rng, sd, cars, humans, steps
-        self._first, self._block = 0, np.empty((0, humans.size))
-
-    def row(self, k: int) -> np.ndarray:
-        """The humans' noise of step k, (H,) (steps asked for in order)."""
-        if k - self._first >= len(self._block):
-            size = min(self.BLOCK, self.steps - k)
-            self._block = np.ascontiguousarray(self.rng.normal(0.0, self.sd, (size, self.cars))[:, self.humans])
-            self._first = k
-        return self._block[k - self._first]
-
-    def address(self, k: int) -> int:
-        return self.row(k).ctypes.data
+def acceleration_noise(spec: TrafficSpec, humans: np.ndarray) -> NoiseBlocks | None:
+    """DESIGN §7's N(0, σ) on the humans' accelerations, from its own generator seeded (seed, 1),
+    drawn for every car whatever its kind (so runs at different robot shares share the draws),
+    the humans' columns kept; None without ``spec.noise``."""
+    if not spec.noise:
+        return None
+    stream = NoiseStream(np.random.default_rng([spec.seed, 1]), NoiseConfig().accel, spec.cars, spec.steps,
+                         keep=humans)
+    return NoiseBlocks([stream], spec.steps)
 
 
 def _traffic(spec: TrafficSpec, draw) -> Traffic:
-    n = spec.cars
     params = {k: draw.true[k][None, :] for k in ("v0", "T", "s0", "a_max", "b_max", "delta", "s_min", "dv_th")}
     params["idm"] = np.where(draw.kind == HUMAN, IDM_FORM_CODES[spec.idm_form], IDM_NONE)[None, :]
     return Traffic(draw.kind[None, :], draw.lane[None, :], draw.p[None, :], draw.v[None, :], spec.lanes,
                    CAR_LENGTH_M, spec.dt, params, incentive=True, ring=spec.ring_m)
 
 
+def traffic_engine(spec: TrafficSpec, engine: str = "builtin", api: str = "auto") -> Engine:
+    """The engine ``engine`` for the ring of ``spec`` (its one-line checks: ``--idm paper`` with
+    SUMO, SUMO not installed), made before anything is drawn, compiled or written."""
+    setting = EngineSetting(f"traffic ({spec.cars} cars, {spec.lanes} lanes, {spec.ring_m:g} m ring)", spec.dt,
+                            spec.horizon_s, (spec.seed,), sumo_api=api, ring_m=spec.ring_m, idm_form=spec.idm_form)
+    return make_engine(engine, setting)
+
+
+def check_engine(spec: TrafficSpec, engine: str = "builtin", api: str = "auto") -> None:
+    """One-line errors, before anything runs: options the engine does not take, the engine not
+    installed."""
+    traffic_engine(spec, engine, api).close()
+
+
+def check_sumo_spec(spec: TrafficSpec) -> None:
+    """:func:`check_engine` of ``--engine sumo``."""
+    check_engine(spec, "sumo")
+
+
 @dataclass
 class PreparedRun:
-    """What both engines' loops start from: the draws, the core's arrays of them (the built-in
-    engine steps them; with SUMO they mirror SUMO's state for the controller), the robots' and
-    humans' indices, the objectives at the run's Δt, the robots' controller and the humans'
-    acceleration noise (None without ``--noise``)."""
+    """What a run starts from: the draws, the core's arrays of them (the engine steps them, or
+    with SUMO they mirror SUMO's state for the controller), the robots' and humans' indices, the
+    objectives at the run's Δt, the robots' controller and the humans' acceleration noise (None
+    without ``--noise``)."""
 
     draw: TrafficDraw
     traffic: Traffic
@@ -71,7 +90,7 @@ class PreparedRun:
     humans: np.ndarray
     objectives: list
     controller: IdmRobots
-    noise: AccelerationNoise | None
+    noise: NoiseBlocks | None
 
 
 def prepare_run(spec: TrafficSpec, objectives=(), cache_dir=None) -> PreparedRun:
@@ -87,44 +106,91 @@ def prepare_run(spec: TrafficSpec, objectives=(), cache_dir=None) -> PreparedRun
                                 spec.idm_form, cache_dir=cache_dir)
     else:
         controller = IdmRobots(traffic, robots, draw.robot_v0[None, :], spec.idm_form)
-    noise = AccelerationNoise(np.random.default_rng([spec.seed, 1]), NoiseConfig().accel, spec.cars, humans,
-                              spec.steps) if spec.noise else None
-    return PreparedRun(draw, traffic, robots, humans, objectives, controller, noise)
+    return PreparedRun(draw, traffic, robots, humans, objectives, controller, acceleration_noise(spec, humans))
 
 
-def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None) -> TrafficResult:
-    """Run ``spec`` on the built-in engine with the role objectives ``objectives``
-    (RoleScenario, priority order; none: IDM robots).
+class _Robots:
+    """Phase 1 for the robots of a traffic run (:class:`cbfgen.sim.tick.Robots`): the controller's
+    u into the core's buffer, then the step's records (its controls are known, the state is at t)
+    and the probe."""
+
+    def __init__(self, run: PreparedRun, u: np.ndarray, record: RunLog, engine: Engine, probe=None):
+        self.run, self.u, self.record, self.engine, self.probe = run, u, record, engine, probe
+
+    def decide(self, k: int, t: float) -> None:
+        run = self.run
+        U, info = run.controller.controls(run.traffic, k)
+        np.copyto(self.u, U)
+        self.record.before(k, run.traffic, run.controller, info)
+        if self.probe is not None:
+            self._probe(k, U, info)
+
+    def _probe(self, k: int, U: np.ndarray, info: ControlInfo) -> None:
+        run = self.run
+        acc = stop_not_reverse(run.traffic.v[0, run.robots], U[0], run.traffic.dt)  # what the robots are given
+        self.probe(k, run, acc, info, getattr(self.engine, "traci", None))
+
+
+def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None, engine: str = "builtin",
+                api: str = "auto", probe=None) -> TrafficResult:
+    """Run ``spec`` with the role objectives ``objectives`` (RoleScenario, priority order; none:
+    IDM robots) on ``engine`` ("builtin", "sumo", or a registered engine).
+
+    Parameters
+    ----------
+    api : {"auto", "libsumo", "traci"}
+        With SUMO: how to talk to it.
+    probe : callable, optional
+        Called as ``probe(k, run, robot_acc, info, sumo)`` once step k's robot accelerations
+        are known, before the world steps (``run.traffic`` at t = k Δt; ``run``: the
+        :class:`PreparedRun`; ``robot_acc``: the robots' u, stopping rather than reversing;
+        ``sumo``: SUMO's API, SUMO open, or None on an engine without one), for tests that look
+        inside a run.
 
     Raises
     ------
     ObjectiveError
-        For options that cannot make a traffic (one line).
+        For options that cannot make a traffic (one line), and :class:`SumoError` (one line) when
+        SUMO is not installed or cannot run the ring.
     SimulationError
         When a car's state becomes NaN or infinite.
     """
-    run = prepare_run(spec, objectives, cache_dir)
-    traffic, robots, humans, controller, noise = run.traffic, run.robots, run.humans, run.controller, run.noise
-    n, steps, dt = spec.cars, spec.steps, spec.dt
-    u = np.zeros((1, robots.size))
-    log = {name: np.zeros((2, 1, n)) for name in ("p", "v", "a", "lane", "f")}  # rows 0 and 1 reused
-    traffic.bind_run(robots, humans, np.zeros((1, 3 * n)), u, log)
-    record = RunLog(spec, run.objectives, traffic, robots, humans)
-    bar = _progress(steps, sys.stderr.isatty() if progress is None else progress, "traffic")
-    started = time.perf_counter()
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for k in range(steps):
-            t = k * dt
-            decided = traffic.tick_decide(t, True)
-            U, info = controller.controls(traffic, k)
-            np.copyto(u, U)
-            record.before(k, traffic, controller, info)
-            changes, bad, _, events, _ = traffic.tick_step(0, None if noise is None else noise.address(k),
-                                                           t + dt, decided)
-            if bad:
-                raise SimulationError(f"step {k + 1} (t = {t + dt:.2f} s): a car's state is NaN or infinite")
-            record.after(t + dt, traffic, changes, events)
-            bar.update(1)
-    wall = time.perf_counter() - started
-    bar.close()
-    return record.finish(traffic, run.draw.kind, wall, controller, run.objectives, {"engine": "builtin"})
+    spec.validate()
+    stepper = traffic_engine(spec, engine, api)  # its checks, before anything is compiled
+    try:
+        run = prepare_run(spec, objectives, cache_dir)
+        traffic, robots, humans, controller = run.traffic, run.robots, run.humans, run.controller
+        stepper.start(traffic, car_names(spec.cars))
+        # pairs touching at the start count when a step finds them touching, as every new pair
+        traffic.observe()
+        traffic.n_new[:] = 0
+        n, steps, dt, rows = spec.cars, spec.steps, spec.dt, LatestStep()
+        u = np.zeros((1, robots.size))
+        log = {name: np.zeros((rows.rows(steps), 1, n)) for name in ("p", "v", "a", "lane", "f")}
+        traffic.bind_run(robots, humans, np.zeros((1, 3 * n)), u, log)
+        record = RunLog(spec, run.objectives, traffic, robots, humans)
+        tick = Tick(traffic, stepper, _Robots(run, u, record, stepper, probe), rows, run.noise)
+        label = "traffic" if stepper.name == "builtin" else f"traffic ({stepper.name})"
+        bar = progress_bar(steps, sys.stderr.isatty() if progress is None else progress, label)
+        started = time.perf_counter()
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            for k in range(steps):
+                out = tick.step(k)
+                t_next = k * dt + dt
+                if out.non_finite:
+                    raise SimulationError(f"step {k + 1} (t = {t_next:.2f} s): a car's state is NaN or infinite")
+                record.after(t_next, traffic, out.lane_changes, out.touching)
+                bar.update(1)
+        wall = time.perf_counter() - started
+        bar.close()
+        result = record.finish(traffic, run.draw.kind, wall, controller, run.objectives, stepper.info(0))
+        result.files = stepper.files(0)
+        return result
+    finally:
+        stepper.close()
+
+
+def run_traffic_sumo(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None, api: str = "auto",
+                     probe=None) -> TrafficResult:
+    """:func:`run_traffic` on SUMO (``--engine sumo``)."""
+    return run_traffic(spec, objectives, cache_dir, progress, engine="sumo", api=api, probe=probe)

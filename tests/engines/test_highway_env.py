@@ -30,14 +30,36 @@ def scenario(name: str):
 
 
 def started(name: str):
-    """The scenario's world with a started engine (and the objective)."""
+    """The scenario's world with a started engine's road (one trial), its run bound with zero
+    accelerations for every car (:func:`step`)."""
     sc = scenario(name)
     objective = sc.build()
     world = World.from_objective(objective, sc.simulation)
     engine = HighwayEnvEngine(name, objective.dt, sc.simulation.horizon_s, targets=dict(sc.simulation.targets),
                               incentive=sc.simulation.incentive)
-    engine.start(world)
-    return world, engine
+    engine.start(world.traffic, world.names)
+    _bind_zero_controls(world)
+    return world, engine.roads[0]
+
+
+def _bind_zero_controls(world):
+    """Bind a run to the world's core: robots and background at u = 0, the humans' f (the core's
+    IDM; highway-env's own drives them), no noise, a log of the latest step."""
+    traffic, n = world.traffic, world.n
+    robots = np.flatnonzero(world.kind != 1)
+    traffic.bind_run(robots, world.human_idx, np.zeros((1, 3 * n)), np.zeros((1, robots.size)),
+                     {name: np.zeros((2, 1, n)) for name in ("p", "v", "a", "lane", "f")})
+
+
+def step(world, road, k: int) -> list[tuple[str, float, int, int]]:
+    """Step k of the road's engine (the tick's phase 2, the accelerations composed by the core);
+    the lane changes as (car, t, from, to)."""
+    traffic, dt = world.traffic, world.traffic.dt
+    traffic.tick_decide(k * dt, False)  # the humans' f, as phase 1 leaves it
+    out = road.engine.step(traffic, k, k * dt, 0, None, 0)
+    changed = traffic.changed[0]
+    return [(world.names[i], k * dt + dt, int(changed[i]), int(world.lane[i]))
+            for i in np.flatnonzero(changed)] if out.lane_changes else []
 
 
 @pytest.fixture(scope="module")
@@ -83,18 +105,18 @@ def test_the_lane_read_back_is_the_closest_lane_and_a_change_is_counted_once():
     h = world.names.index("H1")
     dt, lanes, ys, events = world.traffic.dt, [], [], []
     for k in range(300):
-        events += engine.step(world, np.zeros(world.n), [], k * dt, dt)
+        events += step(world, engine, k)
         lanes.append(int(world.lane[h]))
         ys.append(float(engine.vehicles[h].position[1]))
     ys = np.array(ys)
     assert lanes == list(1 + np.rint(ys / LANE_WIDTH).astype(int))
-    assert [(e.car, e.from_lane, e.to_lane) for e in events] == [("H1", 1, 2)]
-    k = int(round(events[0].t / dt)) - 1
+    assert [(car, from_lane, to_lane) for car, _, from_lane, to_lane in events] == [("H1", 1, 2)]
+    k = int(round(events[0][1] / dt)) - 1
     assert ys[k - 1] < LANE_WIDTH / 2 <= ys[k]
     # the engine's replay of MOBIL's checks agrees with MOBIL: it recommended the lane at the one
     # check at which highway-env's MOBIL chose it
     b = engine.blocked["H1"]
-    assert b.checks >= 1 and b.mobil_yes == len(b.decided_at) == 1 and b.decided_at[0] < events[0].t
+    assert b.checks >= 1 and b.mobil_yes == len(b.decided_at) == 1 and b.decided_at[0] < events[0][1]
     # the robots and the background car, steered at 0, never leave their lane's centre line
     assert all(engine.vehicles[i].position[1] == LANE_WIDTH * (world.lane[i] - 1) for i in range(world.n) if i != h)
 
@@ -235,9 +257,10 @@ def test_mobil_sees_a_robot_follower_as_a_driver_content_with_its_speed():
     world.p[r2] = -90.0  # R2 behind H1 in the next lane
     engine = HighwayEnvEngine("sm1", objective.dt, 1.0, targets=dict(sc.simulation.targets),
                               incentive=sc.simulation.incentive)
-    engine.start(world)
-    engine.step(world, np.zeros(world.n), [], 0.0, objective.dt)
-    human, robot = engine.vehicles[h1], engine.vehicles[r2]
+    engine.start(world.traffic, world.names)
+    _bind_zero_controls(world)
+    step(world, engine.roads[0], 0)
+    human, robot = engine.roads[0].vehicles[h1], engine.roads[0].vehicles[r2]
     idm, ell = IDM.normal(), world.ell
     v, d = world.v[r2], world.p[h1] - world.p[r2]
     s_star = idm.s0 + ell + v * idm.T + v * (v - world.v[h1]) / (2 * np.sqrt(idm.a_max * idm.b_max))

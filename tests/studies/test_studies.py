@@ -178,9 +178,9 @@ def test_the_noise_draws_do_not_depend_on_the_batch_size():
     steps = 1500
     together, alone = FlowBatch(trials, noise, steps * 0.01, 0.01), FlowBatch(trials[1:2], noise[1:2], steps * 0.01, 0.01)
     humans = np.flatnonzero(together.human[1])
-    rows = [together._noise_row(k) for k in range(steps)]  # steps are read in order, once
+    rows = [together.noise.row(k).copy() for k in range(steps)]  # steps are read in order, once
     rows_together = np.array([row[1, humans] for row in rows])
-    rows_alone = np.array([alone._noise_row(k)[0, humans] for k in range(steps)])
+    rows_alone = np.array([alone.noise.row(k)[0, humans] for k in range(steps)])
     np.testing.assert_array_equal(rows_together, rows_alone)
     rng = np.random.default_rng(noise[1])
     np.testing.assert_array_equal(rows_alone, np.array([rng.normal(0.0, NOISE_SD, humans.size) for _ in range(steps)]))

@@ -20,7 +20,7 @@ from cbfgen.engines.sumo_inputs import SumoError  # noqa: E402
 from cbfgen.model import CAR_LENGTH_M, Limits  # noqa: E402
 from cbfgen.sim.core import HUMAN, ROBOT, idm_acceleration  # noqa: E402
 from cbfgen.traffic import TrafficSpec, draw_traffic, run_traffic  # noqa: E402
-from cbfgen.traffic.sumo_run import run_traffic_sumo  # noqa: E402
+from cbfgen.traffic import run_traffic_sumo  # noqa: E402
 
 HARMONIZE = str(REPO / "objectives" / "harmonize.py")
 

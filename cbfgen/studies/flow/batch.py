@@ -1,12 +1,16 @@
 """The flow study's runs on the simulator core: many trials in lockstep (DESIGN §7).
 
-:class:`FlowBatch` puts B trials (each drawn by :mod:`.flow_draws`) into one
+:class:`FlowBatch` puts B trials (each drawn by :mod:`.draws`) into one
 :class:`cbfgen.sim.core.Traffic` (trials with fewer cars leave slots ABSENT) and steps them
-together: the humans' IDM with their true parameters plus N(0, 0.2) noise from each trial's own
-stream, the lane-change rule with the incentive, the motion, leaders and collisions are the
-core's, one call per step for all trials. The robots either drive IDM (normal set) at a desired
-speed of their own — the counterfactual — or are driven by one planner per trial
-(:mod:`.flow_planner`), which reads its trial through a :class:`FlowView`.
+together on the one tick (:class:`cbfgen.sim.tick.Tick`, the built-in engine): the humans' IDM
+with their true parameters plus N(0, 0.2) noise from each trial's own stream, the lane-change
+rule with the incentive, the motion, leaders and collisions are the core's, a few calls per step
+for all trials. The robots either drive IDM (normal set) at a desired speed of their own — the
+counterfactual — or are driven by one planner per trial (:mod:`.planner`), which reads its trial
+through a :class:`FlowView`; the batch is the tick's :class:`~cbfgen.sim.tick.Robots`. The
+trials' robots stand in different slots, so the run binds every slot as a robot's and as a noisy
+car's (the core gives u only to a slot that holds a robot in that trial, and the noise is 0 where
+no human is).
 
 A trial's numbers depend only on the trial: the core treats every trial on its own and each
 draws from its own seed, so the batch size does not change them (a test checks it).
@@ -15,9 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from cbfgen.engines.builtin import BuiltinEngine
 from cbfgen.model import IDM, Kind
 from cbfgen.sim.core import ABSENT, BACKGROUND, HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
-from cbfgen.sim.noise import NoiseStream
+from cbfgen.sim.noise import NoiseBlocks, NoiseStream
+from cbfgen.sim.tick import LatestStep, Tick
 from cbfgen.studies.flow.draws import ELL, LANES, FlowTrial
 
 __all__ = ["FlowBatch", "FlowView", "NOISE_SD", "ROBOT_A_MIN", "ROBOT_A_MAX", "LANE_CHANGE_INTERVAL_S",
@@ -158,14 +164,13 @@ class FlowBatch:
                                lane_change_interval_s=LANE_CHANGE_INTERVAL_S)
         self.human = kind == HUMAN
         self.robot = kind == ROBOT
-        self._humans = [np.flatnonzero(self.human[b]) for b in range(B)]
-        self._noise = [NoiseStream(np.random.default_rng(s), NOISE_SD, h.size, self.steps)
-                       for s, h in zip(noise_seeds, self._humans)]
-        self._noise_block, self._noise_first = np.zeros((0, B, N)), 0
+        humans = [np.flatnonzero(self.human[b]) for b in range(B)]
+        #: (B, N) rows of step k's noise of every trial's humans (each from its own stream), 0 elsewhere
+        self.noise = NoiseBlocks([NoiseStream(np.random.default_rng(s), NOISE_SD, h.size, self.steps)
+                                  for s, h in zip(noise_seeds, humans)], self.steps, columns=humans, width=N)
         self._all = np.ascontiguousarray(np.where(kind == ABSENT, -1, np.arange(N)[None, :]), dtype=np.intc)
         i = ROBOT_IDM
         self._nominal = self.traffic.bind_idm_cars(self._all, self.v0_nominal, i.T, i.s0, i.a_max, i.b_max, i.delta)
-        self._robot_f = self.robot.astype(float)
         # FlowView.drive_idm: the cars' IDM at the speeds the planners ask for this step (written
         # in place into _drive_v0; every car is evaluated, the ones that asked are used), and the
         # (trials, cars) that asked.
@@ -173,21 +178,17 @@ class FlowBatch:
         self._drive = self.traffic.bind_idm_cars(self._all, self._drive_v0, i.T, i.s0, i.a_max, i.b_max, i.delta,
                                                  clip=(ROBOT_A_MIN, ROBOT_A_MAX), form=i.form)
         self._drive_cars: tuple[list[int], list[int]] = ([], [])
-        self._human_acc = np.zeros((B, N))
         self.collisions = np.zeros(B, dtype=int)
         self.views = [FlowView(self, b, t) for b, t in enumerate(trials)]
         self.nominal = np.zeros((B, N))
-
-    def _noise_row(self, k: int) -> np.ndarray:
-        """(B, N): step k's noise of every trial's humans (each from its own stream), drawn in
-        blocks of steps."""
-        if k - self._noise_first >= len(self._noise_block):
-            size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
-            block = np.zeros((size, *self.human.shape))
-            for b, humans in enumerate(self._humans):
-                block[:, b, humans] = self._noise[b].rows(k, size)  # the draws of row(k), row(k + 1), …
-            self._noise_block, self._noise_first = block, k
-        return self._noise_block[k - self._noise_first]
+        # The tick: every slot bound as a robot's (u, (B, N)) and a noisy car's; the records are
+        # the views' and the statistics', so the core's log keeps the latest step only.
+        slots, rows = np.arange(N), LatestStep()
+        self.u = np.zeros((B, N))
+        log = {name: np.zeros((rows.rows(self.steps), B, N)) for name in ("p", "v", "a", "lane", "f")}
+        self.traffic.bind_run(slots, slots, np.zeros((B, 3 * N)), self.u, log)
+        self.tick = Tick(self.traffic, BuiltinEngine(), self, rows, self.noise)
+        self._drives, self._settle = None, None
 
     def refresh_views(self) -> None:
         """Every trial's :class:`FlowView` at the current state: one list conversion per array for
@@ -215,6 +216,19 @@ class FlowBatch:
         planners' deferred QPs, solved for all trials at once), before the world steps.
         """
         traffic, k = self.traffic, self.k
+        self._drives, self._settle = drives, settle
+        out = self.tick.step(k)
+        if out.lane_changes:
+            for b, i in zip(*np.nonzero(traffic.changed)):
+                self.views[b].changes.append(((k + 1) * self.dt, int(i), int(traffic.changed[b, i]),
+                                              int(traffic.lane[b, i])))
+        self.collisions += traffic.n_new
+        self.k += 1
+
+    def decide(self, k: int, t: float) -> None:
+        """Phase 1 for the robots (:class:`cbfgen.sim.tick.Robots`): the planners of this step's
+        :meth:`step`, or the robots' IDM, into the bound u."""
+        drives, settle = self._drives, self._settle
         if drives is not None:
             self.refresh_views()
             for drive, view in zip(drives, self.views):
@@ -231,19 +245,7 @@ class FlowBatch:
                 self._drive_idm(u)
             if settle is not None:
                 settle(self, u)
-        f = traffic.human_idm()
-        np.multiply(u, self._robot_f, out=traffic.acc)  # background cars: 0
-        np.add(f, self._noise_row(k), out=self._human_acc)
-        np.copyto(traffic.acc, self._human_acc, where=self.human)
-        if traffic.decide(k * self.dt):
-            if traffic.apply((k + 1) * self.dt):
-                for b, i in zip(*np.nonzero(traffic.changed)):
-                    self.views[b].changes.append(((k + 1) * self.dt, int(i), int(traffic.changed[b, i]),
-                                                  int(traffic.lane[b, i])))
-        traffic.integrate()
-        traffic.observe()
-        self.collisions += traffic.n_new
-        self.k += 1
+        np.copyto(self.u, u)  # the robots' slots of it: humans and absent slots keep f or 0
 
 
 def _metrics(batch: FlowBatch) -> tuple[np.ndarray, np.ndarray]:
