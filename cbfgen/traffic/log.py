@@ -2,9 +2,9 @@
 ``record_every_s``, the counts and sums of the summary (numpy reductions per step, no car loop),
 ψ of every instance every :data:`PSI_EVERY_S`, and the :class:`TrafficResult` they make.
 
-An engine's loop calls :meth:`RunLog.before` once it has the step's controls (the state at t)
-and :meth:`RunLog.after` once the world has moved to t + Δt; :meth:`RunLog.finish` makes the
-result. :mod:`.run` (the built-in core) and :mod:`.sumo_run` (SUMO) are the two loops.
+The run (:mod:`.run`, the one tick on any engine) calls :meth:`RunLog.before` once it has the
+step's controls (the state at t) and :meth:`RunLog.after` once the world has moved to t + Δt;
+:meth:`RunLog.finish` makes the result.
 """
 from __future__ import annotations
 

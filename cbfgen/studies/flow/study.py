@@ -1,7 +1,7 @@
 """Traffic-flow optimisation (paper §V-A, DESIGN §7): the study.
 
-Each trial draws its cars (:mod:`.flow_draws`) and runs twice on the same noise stream: with
-influence (:mod:`.flow_planner`: one human at a time in index order, the robots around it running
+Each trial draws its cars (:mod:`.draws`) and runs twice on the same noise stream: with
+influence (:mod:`.planner`: one human at a time in index order, the robots around it running
 CBF objectives built per configuration (:mod:`.flow_objectives`) through the generated C
 controller, their QPs batched per shape by :mod:`.flow_qps`) and the no-influence counterfactual
 (the robots drive IDM at their own desired speeds, the humans change lanes by their own rule).
