@@ -6,6 +6,7 @@ Kept out of :mod:`cbfgen.cli` so that the command line stays thin; it imports
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from pathlib import Path
 
@@ -100,10 +101,7 @@ def traffic_command(args: argparse.Namespace) -> int:
     if not (args.record_every > 0):
         raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
     check_engine(spec, args.engine)  # its options, and that it is installed, before anything is compiled or written
-
-    def run(spec, objectives=()):
-        return run_traffic(spec, objectives, engine=args.engine)
-
+    run = functools.partial(run_traffic, engine=args.engine)
     objectives = _role_objectives(args.objective)
     folder = Path(args.out or "out/traffic")
     writable_folder(folder)

@@ -3,12 +3,14 @@ applied acceleration, every draw from the trial's own ``numpy.random.Generator``
 
 A trial's draws come in this order: the IDM parameters of every human (:func:`draw_human_params`),
 then the parameters a :class:`cbfgen.UserModel` declares ``noise=`` for
-(:func:`draw_model_params`), then the acceleration noise (:class:`NoiseStream`); :func:`draw_run_noise` makes them for a
-scenario's trials. A user model without ``noise=`` draws nothing, so it leaves every other draw
-where it was. Every run's acceleration noise is a :class:`NoiseStream` per trial, gathered into
-the (trials, cars) rows the core adds by :class:`NoiseBlocks`: scenarios, batches, the gym
-environments, ``cbfgen traffic`` and the flow study. An engine that drives some humans by its own
-model adds their noise to what it did with :func:`cbfgen.engines.external.add_speed_noise`.
+(:func:`draw_model_params`), then the acceleration noise (:class:`NoiseStream`);
+:func:`draw_run_noise` makes them for a scenario's trials. A user model without ``noise=`` draws
+nothing, so it leaves every other draw where it was.
+
+Every run's acceleration noise is a :class:`NoiseStream` per trial, gathered into the (trials,
+cars) rows the core adds by :class:`NoiseBlocks`: scenarios, batches, the gym environments,
+``cbfgen traffic`` and the flow study. An engine that drives some humans by its own model adds
+their noise to what it did with :func:`cbfgen.engines.external.add_speed_noise`.
 """
 from __future__ import annotations
 
