@@ -1,48 +1,61 @@
-"""Shared fixtures: the repository layout and random states that respect each manifest."""
+"""The suite's fixtures: a seeded generator, copies of generated/, and the compile caches.
+
+Compiling an objective (derivation, code generation, gcc) is what most tests pay for, so the
+session shares one compile cache: ``cache_dir`` is that cache, and it is also ``$CBFGEN_CACHE``
+for the whole session, so that what runs without a ``cache_dir`` (``simulate`` with its
+defaults, the command line in a subprocess) shares it too, instead of the user's
+``~/.cache/cbfgen``. Its entries are written whole or not at all (cbfgen/output/atomic.py,
+cbfgen/build/cache.py: the first complete writer of an entry wins), so the pytest-xdist workers
+share one folder. Tests of the cache itself (keys, reloading, damaged entries, killed writers)
+take ``private_cache`` instead, an empty folder of their own.
+
+``CBFGEN_TEST_CACHE=<folder>`` keeps the shared cache in that folder across sessions (a warm
+rerun); by default it is a fresh folder under pytest's temporary directory.
+"""
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-REPO = Path(__file__).resolve().parent.parent
-OBJECTIVES = sorted((REPO / "objectives").glob("*.py"))
-GENERATED = REPO / "generated"
+from support.paths import GENERATED
 
 
-def random_states(manifest: dict, n: int, rng: np.random.Generator) -> np.ndarray:
-    """n states in which every car's bumper gap to its leader is positive.
-
-    Cars without a leader are placed anywhere in [-50, 50] m; followers between 0.5 m and 60 m
-    (bumper gap) behind their leader. Speeds U(0, 40) m/s, measured accelerations U(-4, 3).
-    """
-    ell = manifest["ell"]
-    cars = {c["name"]: c for c in manifest["cars"]}
-    index = {name: i for i, name in enumerate(manifest["state"])}
-    X = np.empty((n, len(index)))
-    placed: set[str] = set()
-    while len(placed) < len(cars):
-        for name, car in cars.items():
-            leader = car["leader"]
-            if name in placed or (leader is not None and leader not in placed):
-                continue
-            if leader is None:
-                p = rng.uniform(-50.0, 50.0, n)
-            else:
-                p = X[:, index[f"p_{leader}"]] - ell - rng.uniform(0.5, 60.0, n)
-            X[:, index[f"p_{name}"]] = p
-            X[:, index[f"v_{name}"]] = rng.uniform(0.0, 40.0, n)
-            X[:, index[f"a_{name}"]] = rng.uniform(-4.0, 3.0, n)
-            placed.add(name)
-    return X
+@pytest.fixture(scope="session")
+def shared_cache(tmp_path_factory) -> Path:
+    """The session's compile cache (one folder for every xdist worker of the run)."""
+    if os.environ.get("CBFGEN_TEST_CACHE"):
+        return Path(os.environ["CBFGEN_TEST_CACHE"])
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # gw0, gw1, ...: their basetemps share a parent
+        base = base.parent
+    return base / "cbfgen-cache"
 
 
-def random_theta(manifest: dict, rng: np.random.Generator) -> np.ndarray:
-    """The defaults, each scaled by U(0.8, 1.2)."""
-    defaults = np.array([p["default"] for p in manifest["params"]], dtype=float)
-    return defaults * rng.uniform(0.8, 1.2, defaults.shape)
+@pytest.fixture(scope="session", autouse=True)
+def _default_cache_is_the_shared_one(shared_cache):
+    """``$CBFGEN_CACHE`` is the shared cache for the session (and the subprocesses it starts)."""
+    before = os.environ.get("CBFGEN_CACHE")
+    os.environ["CBFGEN_CACHE"] = str(shared_cache)
+    yield
+    if before is None:
+        os.environ.pop("CBFGEN_CACHE", None)
+    else:
+        os.environ["CBFGEN_CACHE"] = before
+
+
+@pytest.fixture
+def cache_dir(shared_cache) -> Path:
+    """Where a test that does not test the cache compiles: the session's shared cache."""
+    return shared_cache
+
+
+@pytest.fixture
+def private_cache(tmp_path) -> Path:
+    """An empty compile cache of the test's own, for tests of the cache itself."""
+    return tmp_path / "cache"
 
 
 @pytest.fixture
@@ -58,8 +71,3 @@ def generated_copy(tmp_path):
         shutil.copytree(GENERATED / name, target)
         return target
     return copy
-
-
-@pytest.fixture
-def cache_dir(tmp_path) -> Path:
-    return tmp_path / "cache"

@@ -7,7 +7,7 @@ import textwrap
 
 import casadi as ca
 import pytest
-from conftest import OBJECTIVES
+from support.paths import OBJECTIVES
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.codegen import generate

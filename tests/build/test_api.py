@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import random_states
+from support.states import random_states
 
 import cbfgen
 import cbfgen.build.cache as build
@@ -34,17 +34,17 @@ def test_compile_returns_working_code_for_both_backends(cache_dir, rng):
     np.testing.assert_allclose(b_c, b_py, rtol=1e-11, atol=1e-7)
 
 
-def test_cache_is_keyed_by_what_the_code_depends_on(cache_dir):
-    a = cbfgen.compile(merge(), cache_dir=cache_dir)
-    assert cbfgen.compile(merge(), cache_dir=cache_dir) is a  # memory cache
+def test_cache_is_keyed_by_what_the_code_depends_on(private_cache):
+    a = cbfgen.compile(merge(), cache_dir=private_cache)
+    assert cbfgen.compile(merge(), cache_dir=private_cache) is a  # memory cache
     # Initial positions do not change the code (same leaders): same entry.
-    assert cbfgen.compile(merge(p_h2=-40.0), cache_dir=cache_dir).folder == a.folder
+    assert cbfgen.compile(merge(p_h2=-40.0), cache_dir=private_cache).folder == a.folder
     # A different default does.
-    assert cbfgen.compile(merge(s_min=12.0), cache_dir=cache_dir).folder != a.folder
+    assert cbfgen.compile(merge(s_min=12.0), cache_dir=private_cache).folder != a.folder
 
 
-def test_a_cached_objective_is_loaded_without_deriving_again(cache_dir, monkeypatch):
-    first = cbfgen.compile(merge(), backend="c", cache_dir=cache_dir)
+def test_a_cached_objective_is_loaded_without_deriving_again(private_cache, monkeypatch):
+    first = cbfgen.compile(merge(), backend="c", cache_dir=private_cache)
     monkeypatch.setattr(build, "_loaded", {})  # as in a new process
 
     def refuse(*_):
@@ -52,7 +52,7 @@ def test_a_cached_objective_is_loaded_without_deriving_again(cache_dir, monkeypa
 
     monkeypatch.setattr(build, "derive", refuse)
     monkeypatch.setattr(build, "generate", refuse)
-    again = cbfgen.compile(merge(), backend="c", cache_dir=cache_dir)
+    again = cbfgen.compile(merge(), backend="c", cache_dir=private_cache)
     assert again is not first and again.folder == first.folder
     x = random_states(again.manifest, 1, np.random.default_rng(1))[0]
     np.testing.assert_array_equal(again.qp_setup(x)[0], first.qp_setup(x)[0])

@@ -8,37 +8,20 @@ parenthesised macros, THETA_DEFAULTS) and the caller's workspace of <name>_contr
 """
 from __future__ import annotations
 
-import ctypes
 import json
 import re
 import subprocess
 
 import numpy as np
 import pytest
-from conftest import REPO, random_states
+from support.c_build import SANITIZED, WORKSPACE, check_ctypes_bindings, program, run
+from support.paths import REPO
+from support.states import random_states
 
 from cbfgen.authoring.loader import load_objective_file
-from cbfgen.build import C_FLAGS, CompiledObjective, info_structure
+from cbfgen.build import CompiledObjective
 from cbfgen.model import Limits
 from cbfgen.sim.qp import CbfQp
-
-SANITIZED = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1")
-
-
-def _run(cmd, **kw):
-    result = subprocess.run(cmd, capture_output=True, text=True, **kw)
-    assert result.returncode == 0, f"{' '.join(map(str, cmd))}:\n{result.stderr}"
-    return result
-
-
-def _program(tmp_path, folder, name, source, *flags):
-    """Build tmp_path/main.c (``source``) with folder/<name>.c strictly; the executable's path."""
-    (tmp_path / "main.c").write_text(source)
-    exe = tmp_path / "main"
-    _run(["gcc", *C_FLAGS, *flags, "-I", str(folder), str(tmp_path / "main.c"), str(folder / f"{name}.c"),
-          "-lm", "-o", str(exe)])
-    return exe
-
 
 # -- -ffast-math ---------------------------------------------------------------------------------
 
@@ -68,8 +51,8 @@ def test_fast_math_stops_the_build_with_the_reason(flag, generated_copy, tmp_pat
 
 def test_without_fast_math_a_nan_state_is_refused(generated_copy, tmp_path):
     folder = generated_copy("m1")
-    exe = _program(tmp_path, folder, "m1", NAN_STATE, "-O2")
-    assert _run([str(exe)]).stdout.split() == ["-1"]
+    exe = program(tmp_path, folder, "m1", NAN_STATE, "-O2")
+    assert run([str(exe)]).stdout.split() == ["-1"]
 
 
 HOST_CMAKE = """cmake_minimum_required(VERSION 3.13)
@@ -92,10 +75,10 @@ def test_cmake_target_is_prefixed_and_survives_a_fast_math_host(generated_copy, 
     (host / "CMakeLists.txt").write_text(HOST_CMAKE.format(folder=folder.as_posix()))
     (host / "main.c").write_text(NAN_STATE)
     build = tmp_path / "build"
-    _run(["cmake", "-S", str(host), "-B", str(build), "-DCMAKE_C_FLAGS=-ffast-math -Wall -Wextra -Werror"])
-    _run(["cmake", "--build", str(build)])
-    assert _run([str(build / "m1")]).stdout.split() == ["-1"]
-    assert _run([str(build / "old_name")]).stdout.split() == ["-1"]
+    run(["cmake", "-S", str(host), "-B", str(build), "-DCMAKE_C_FLAGS=-ffast-math -Wall -Wextra -Werror"])
+    run(["cmake", "--build", str(build)])
+    assert run([str(build / "m1")]).stdout.split() == ["-1"]
+    assert run([str(build / "old_name")]).stdout.split() == ["-1"]
     assert (build / "cbfgen_m1_build" / "libcbfgen_m1.a").exists()
 
 
@@ -109,9 +92,9 @@ def test_cmake_keeps_the_bare_alias_for_a_host_without_such_a_target(generated_c
         "target_link_libraries(prog PRIVATE m1)\n")
     (host / "main.c").write_text(NAN_STATE)
     build = tmp_path / "build"
-    _run(["cmake", "-S", str(host), "-B", str(build)])
-    _run(["cmake", "--build", str(build)])
-    assert _run([str(build / "prog")]).stdout.split() == ["-1"]
+    run(["cmake", "-S", str(host), "-B", str(build)])
+    run(["cmake", "--build", str(build)])
+    assert run([str(build / "prog")]).stdout.split() == ["-1"]
 
 
 # -- the topology ----------------------------------------------------------------------------------
@@ -156,8 +139,8 @@ def test_topology_macros_and_matches_for_m3(generated_copy, tmp_path):
     for i, row in enumerate(one_off):  # every car's entry alone wrong
         row[i] = (row[i] + 2) % len(names) if row[i] != -1 else 2
     cases = [declared_leaders, _leader_indices(moved), *one_off]
-    exe = _program(tmp_path, folder, "m3", TOPOLOGY, "-O2")
-    out = _run([str(exe)], input="\n".join(" ".join(map(str, c)) for c in cases)).stdout.split()
+    exe = program(tmp_path, folder, "m3", TOPOLOGY, "-O2")
+    out = run([str(exe)], input="\n".join(" ".join(map(str, c)) for c in cases)).stdout.split()
     assert out[:len(cases)] == ["1", "0", *["0"] * len(one_off)]
     assert out[len(cases):] == ["-4", "1", manifest["hash"]["objective"]]
     header = (folder / "m3.h").read_text()
@@ -171,28 +154,7 @@ def test_topology_macros_and_matches_for_m3(generated_copy, tmp_path):
 
 @pytest.mark.parametrize("name", ["m1", "m3", "aggressive"])
 def test_ctypes_bindings_equal_the_c_layout_and_the_header(name, generated_copy, tmp_path):
-    folder = generated_copy(name)
-    c = CompiledObjective(folder, "c")
-    abi = c.abi
-    P = name.upper()
-    lines = [f'printf("%zu %zu\\n", offsetof({name}_info, {f.name}), sizeof(((({name}_info *)0)->{f.name})));'
-             for f in abi.info]
-    source = (f'#include <stddef.h>\n#include <stdio.h>\n#include "{name}.h"\nint main(void) {{\n'
-              + "\n".join(lines) + f'\nprintf("%zu %d %d\\n", sizeof({name}_info), {P}_WORK_DOUBLES, {P}_WORK_INTS);\n'
-              "return 0;\n}\n")
-    exe = _program(tmp_path, folder, name, source)
-    rows = [tuple(int(v) for v in line.split()) for line in _run([str(exe)]).stdout.splitlines()]
-    Info = info_structure(abi)
-    assert rows[:-1] == [(getattr(Info, f.name).offset, getattr(Info, f.name).size) for f in abi.info]
-    assert rows[-1] == (ctypes.sizeof(Info), abi.work_size("double"), abi.work_size("int"))
-    assert c._Info is not None and ctypes.sizeof(c._Info) == rows[-1][0]
-    # Every function the header declares is one of the ABI's, bound by cbfgen.build.shared_library with its arity.
-    header = (folder / f"{name}.h").read_text()
-    declared = re.findall(rf"^int {name}_(\w+)\(([^;]*)\);", header, re.M | re.S)
-    assert sorted(short for short, _ in declared) == sorted(f.short for f in abi.functions)
-    for short, args in declared:
-        bound = getattr(c._lib, f"{name}_{short}")
-        assert bound.restype is ctypes.c_int and len(bound.argtypes) == len(args.split(","))
+    check_ctypes_bindings(name, generated_copy(name), tmp_path)
 
 
 # -- return conventions ----------------------------------------------------------------------------
@@ -224,8 +186,8 @@ int main(void) {
 
 def test_a_batch_with_null_pointers_writes_err_null_for_every_state(generated_copy, tmp_path):
     folder = generated_copy("m1")
-    exe = _program(tmp_path, folder, "m1", NULL_BATCHES, *SANITIZED)
-    out = _run([str(exe)]).stdout.splitlines()
+    exe = program(tmp_path, folder, "m1", NULL_BATCHES, *SANITIZED)
+    out = run([str(exe)]).stdout.splitlines()
     assert out == ["3 -4 -4 -4"] * 4 + ["0 99 99 99"] * 2 + ["3"]
 
 
@@ -247,10 +209,10 @@ int main(void) {
 
 def test_max_slack_is_nan_on_fallback_in_c_and_in_python(generated_copy, tmp_path):
     folder = generated_copy("m1")
-    exe = _program(tmp_path, folder, "m1", FALLBACK, "-DM1_QP_MAX_ITER=1")
-    assert _run([str(exe)]).stdout.split() == ["2", "1"]  # FALLBACK, NaN
-    exe = _program(tmp_path, folder, "m1", FALLBACK)  # the default cap: solved, a number
-    code, nan = _run([str(exe)]).stdout.split()
+    exe = program(tmp_path, folder, "m1", FALLBACK, "-DM1_QP_MAX_ITER=1")
+    assert run([str(exe)]).stdout.split() == ["2", "1"]  # FALLBACK, NaN
+    exe = program(tmp_path, folder, "m1", FALLBACK)  # the default cap: solved, a number
+    code, nan = run([str(exe)]).stdout.split()
     assert code in ("0", "1") and nan == "0"
     qp = CbfQp(2, 2, Limits(), 0.01)
     result = qp.solve(np.full((2, 2), np.nan), np.zeros(2), np.array([30.0, 30.0]))
@@ -271,8 +233,8 @@ def test_every_numeric_macro_is_one_token_or_parenthesised(name, generated_copy,
         assert not value.startswith("-"), macro  # a negative value is parenthesised
     source = (f'#include <stdio.h>\n#include "{name}.h"\nint main(void) {{\n'
               + "".join(f'printf("%.17g\\n", (double)(0-{m}));\n' for m, _ in macros) + "return 0;\n}\n")
-    exe = _program(tmp_path, folder, name, source)
-    values = [float(v) for v in _run([str(exe)]).stdout.split()]
+    exe = program(tmp_path, folder, name, source)
+    values = [float(v) for v in run([str(exe)]).stdout.split()]
     assert values == [-float(v.strip("()")) for _, v in macros]
     manifest = json.loads((folder / "manifest.json").read_text())
     by_name = dict(zip((m for m, _ in macros), values))
@@ -284,10 +246,10 @@ def test_every_numeric_macro_is_one_token_or_parenthesised(name, generated_copy,
 
 def test_theta_defaults_has_one_name_in_c_and_python(generated_copy, tmp_path):
     folder = generated_copy("m1")
-    exe = _program(tmp_path, folder, "m1", '#include <stdio.h>\n#include "m1.h"\nint main(void) {\n'
+    exe = program(tmp_path, folder, "m1", '#include <stdio.h>\n#include "m1.h"\nint main(void) {\n'
                    "const double t[M1_NP] = M1_THETA_DEFAULTS; int i;\n"
                    'for (i = 0; i < M1_NP; ++i) printf("%.17g\\n", t[i]);\nreturn 0;\n}\n')
-    c_values = [float(v) for v in _run([str(exe)]).stdout.split()]
+    c_values = [float(v) for v in run([str(exe)]).stdout.split()]
     module = CompiledObjective(folder, "python")._py
     manifest = json.loads((folder / "manifest.json").read_text())
     assert c_values == list(module.THETA_DEFAULTS) == [p["default"] for p in manifest["params"]]
@@ -297,54 +259,14 @@ def test_theta_defaults_has_one_name_in_c_and_python(generated_copy, tmp_path):
 
 # -- the workspace ---------------------------------------------------------------------------------
 
-WORKSPACE = r"""
-#include <math.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include "m3.h"
-int main(void) {
-    double x[M3_NX] = {0}, u[M3_NU], u_work[M3_NU];
-    double *work = malloc(sizeof(double) * M3_WORK_DOUBLES); /* exactly the stated size */
-    int *iwork = malloc(sizeof(int) * M3_WORK_INTS);
-    m3_info info, info_work;
-    int i, k, same = 0, count = 0, seen[3] = {0, 0, 0};
-    if (m3_control_work(x, NULL, NULL, u, &info, NULL, iwork) != M3_ERR_NULL) return 2;
-    if (m3_control_work(x, NULL, NULL, u, &info, work, NULL) != M3_ERR_NULL) return 3;
-    while (1) {
-        for (i = 0; i < M3_NX; ++i) {
-            if (scanf("%lf", &x[i]) != 1) {
-                printf("%d %d %d %d %d\n", count, same, seen[0], seen[1], seen[2]);
-                free(work);
-                free(iwork);
-                return 0;
-            }
-        }
-        for (i = 0; i < M3_WORK_DOUBLES; ++i) work[i] = NAN; /* garbage the solver must not read */
-        for (i = 0; i < M3_WORK_INTS; ++i) iwork[i] = -12345;
-        memset(&info, 0, sizeof info);
-        memset(&info_work, 0, sizeof info_work);
-        k = m3_control(x, NULL, NULL, u, &info);
-        if (k != m3_control_work(x, NULL, NULL, u_work, &info_work, work, iwork)) continue;
-        count += 1;
-        if (k >= 0 && k <= 2) seen[k] += 1;
-        same += memcmp(u, u_work, sizeof u) == 0 && info.iterations == info_work.iterations
-            && info.n_active == info_work.n_active
-            && memcmp(info.active, info_work.active, sizeof(int) * info.n_active) == 0
-            && (info.max_slack == info_work.max_slack || (k == M3_FALLBACK));
-    }
-}
-"""
-
-
 def test_control_work_in_an_exact_workspace_equals_control(generated_copy, tmp_path, rng):
     """Under ASan/UBSan, with heap buffers of exactly WORK_DOUBLES and WORK_INTS entries filled
     with garbage: the same u, status and info as <name>_control, bit for bit."""
     folder = generated_copy("m3")
-    exe = _program(tmp_path, folder, "m3", WORKSPACE, *SANITIZED)
+    exe = program(tmp_path, folder, "m3", WORKSPACE, *SANITIZED)
     manifest = json.loads((folder / "manifest.json").read_text())
     X = random_states(manifest, 400, rng)
-    out = _run([str(exe)], input="\n".join(" ".join(repr(float(v)) for v in x) for x in X))
+    out = run([str(exe)], input="\n".join(" ".join(repr(float(v)) for v in x) for x in X))
     count, same, solved, relaxed, _ = (int(v) for v in out.stdout.split())
     assert count == 400 and same == 400
     assert solved > 0 and relaxed > 0  # both QPs ran

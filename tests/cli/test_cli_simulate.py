@@ -7,7 +7,7 @@ import sys
 import textwrap
 
 import pytest
-from conftest import REPO
+from support.paths import REPO
 
 
 def run(*args, cwd):

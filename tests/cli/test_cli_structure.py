@@ -9,7 +9,7 @@ import sys
 import textwrap
 
 import pytest
-from conftest import REPO
+from support.paths import REPO
 
 
 def run_python(code: str) -> subprocess.CompletedProcess:

@@ -7,7 +7,8 @@ import subprocess
 import numpy as np
 import pytest
 import sympy
-from conftest import GENERATED, OBJECTIVES, random_states, random_theta
+from support.paths import GENERATED, OBJECTIVES
+from support.states import random_states, random_theta
 
 from cbfgen.build import C_FLAGS, CompiledObjective, StateError
 from cbfgen.model import real_symbol

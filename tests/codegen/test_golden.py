@@ -8,7 +8,7 @@ import os
 import subprocess
 import sys
 
-from conftest import GENERATED, OBJECTIVES, REPO
+from support.paths import GENERATED, OBJECTIVES, REPO
 
 from cbfgen.cli import main
 

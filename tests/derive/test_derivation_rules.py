@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy
-from idm_closed_form import IDMParams, idm, idm_free
+from support.idm_closed_form import IDMParams, idm, idm_free
+from support.user_model import jerk_by_finite_differences, model_value, random_user_state, user_scenario
 
 import cbfgen
 from cbfgen import Scenario, UserModel
@@ -112,75 +113,37 @@ def test_human_not_influenced_discrete_rule(leader, cache_dir, rng):
         assert b[0] == pytest.approx(expected, rel=1e-9, abs=1e-8)
 
 
-def _user_scenario():
-    """A human whose user model reacts to two robots (one ahead in each lane) — and a
-    background car — so the chain rule must sum over several cars."""
-    sc = Scenario("user_model", lanes=2)
-    R1 = sc.robot("R1", lane=1, p=0.0, v=25.0)
-    R2 = sc.robot("R2", lane=2, p=5.0, v=25.0)
-    B = sc.background("B", lane=2, p=40.0, v=25.0)
-
-    def model(me, P):
-        return (P.k1 * (R1.v - me.v) + P.k2 * (R2.v - me.v) ** 2 / 10
-                + P.c * (R1.p - me.p - P.d) + 0.01 * (B.p - me.p) + 0.1 * sympy.sin(me.v / 10))
-
-    H = sc.human("H", lane=1, p=-30.0, v=25.0,
-                 model=UserModel(model, params={"k1": 0.4, "k2": 0.2, "c": 0.05, "d": 25.0}, name="two_robot"))
-    return sc, H
-
-
-def _model_value(s):
-    k1, k2, c, d = 0.4, 0.2, 0.05, 25.0
-    return (k1 * (s["v_R1"] - s["v_H"]) + k2 * (s["v_R2"] - s["v_H"]) ** 2 / 10
-            + c * (s["p_R1"] - s["p_H"] - d) + 0.01 * (s["p_B"] - s["p_H"]) + 0.1 * np.sin(s["v_H"] / 10))
-
-
-def _jerk_by_finite_differences(s, u, h=1e-4):
-    """d/dt f along the dynamics: ṗ = v, v̇ = u (robots), a (humans), 0 (background)."""
-    rate = {"p_R1": s["v_R1"], "p_R2": s["v_R2"], "p_B": s["v_B"], "p_H": s["v_H"],
-            "v_R1": u[0], "v_R2": u[1], "v_B": 0.0, "v_H": s["a_H"]}
-    fwd = {k: s[k] + h * rate.get(k, 0.0) for k in s}
-    bwd = {k: s[k] - h * rate.get(k, 0.0) for k in s}
-    return (_model_value(fwd) - _model_value(bwd)) / (2 * h)
-
-
-def _random_user_state(rng):
-    return dict(p_R1=0.0, v_R1=rng.uniform(10, 30), a_R1=rng.uniform(-2, 2), p_R2=5.0,
-                v_R2=rng.uniform(10, 30), a_R2=rng.uniform(-2, 2), p_B=40.0, v_B=rng.uniform(10, 30),
-                a_B=0.0, p_H=rng.uniform(-40, -10), v_H=rng.uniform(10, 30), a_H=rng.uniform(-2, 2))
-
-
 def test_user_model_of_several_cars_sums_the_chain_rule(cache_dir, rng):
-    sc, H = _user_scenario()
+    sc, H = user_scenario()
     sc.require("accel_floor", H.f + 3.0, poles=[2.0])  # b = 1: g = ḟ + 2 (f + 3)
     compiled = cbfgen.compile(sc, cache_dir=cache_dir)
     assert compiled.manifest["cars"][-1]["model"]["type"] == "two_robot"
     for _ in range(30):
-        s = _random_user_state(rng)
+        s = random_user_state(rng)
         A, b = compiled.qp_setup(state_of(compiled, s))
         for u in rng.uniform(-4, 2, (3, 2)):
-            g = _jerk_by_finite_differences(s, u) + 2.0 * (_model_value(s) + 3.0)
+            g = jerk_by_finite_differences(s, u) + 2.0 * (model_value(s) + 3.0)
             assert A[0] @ u - b[0] == pytest.approx(g, rel=1e-6, abs=1e-6)
 
 
 def test_jerk_level_constraint_is_its_own_g(cache_dir, rng):
     """|ḟ| ≤ j_max as two rows with b = 0: g = j_max ∓ ḟ, ḟ by the direct rule."""
-    sc, H = _user_scenario()
+    sc, H = user_scenario()
     j_max = sc.param("j_max", 1.0)
     sc.require("jerk_max", j_max - H.jerk)
     sc.require("jerk_min", H.jerk + j_max)
     compiled = cbfgen.compile(sc, cache_dir=cache_dir)
     assert [c["order"] for c in compiled.manifest["constraints"]] == [0, 0]
     for _ in range(30):
-        s = _random_user_state(rng)
+        s = random_user_state(rng)
         A, b = compiled.qp_setup(state_of(compiled, s))
         for u in rng.uniform(-4, 2, (3, 2)):
-            jerk = _jerk_by_finite_differences(s, u)
+            jerk = jerk_by_finite_differences(s, u)
             assert A[0] @ u - b[0] == pytest.approx(1.0 - jerk, rel=1e-6, abs=1e-6)
             assert A[1] @ u - b[1] == pytest.approx(1.0 + jerk, rel=1e-6, abs=1e-6)
         # ψ of a jerk-level constraint is evaluated with the discrete rule (f − a)/Δt.
         psi = compiled.psi(state_of(compiled, s))
-        assert psi[0] == pytest.approx(1.0 - (_model_value(s) - s["a_H"]) / DT, rel=1e-9)
+        assert psi[0] == pytest.approx(1.0 - (model_value(s) - s["a_H"]) / DT, rel=1e-9)
 
 
 def test_order_override(cache_dir, rng):

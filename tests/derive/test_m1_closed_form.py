@@ -12,8 +12,9 @@ import json
 
 import numpy as np
 import pytest
-from conftest import GENERATED, random_states, random_theta
-from idm_closed_form import IDMParams, idm
+from support.paths import GENERATED
+from support.states import random_states, random_theta
+from support.idm_closed_form import IDMParams, idm
 
 from cbfgen.build import CompiledObjective
 

@@ -13,9 +13,12 @@ import json
 
 import numpy as np
 import pytest
-from conftest import REPO, random_states
-from idm_closed_form import IDMParams, idm
-from test_derivation_rules import _jerk_by_finite_differences, _model_value, _random_user_state, _user_scenario
+from support.c_build import ADVERSARIAL_HARNESS, SANITIZED, WORKSPACE, check_ctypes_bindings, program, run
+from support.paths import DATA, REPO
+from support.qp import QpCase
+from support.states import random_states
+from support.idm_closed_form import IDMParams, idm
+from support.user_model import jerk_by_finite_differences, model_value, random_user_state, user_scenario
 
 import cbfgen
 from cbfgen import IDM, Scenario
@@ -25,7 +28,6 @@ from cbfgen.model import Limits
 from cbfgen.sim.qp import CbfQp
 
 AGGRESSIVE = IDMParams(38.9, 1.0, 1.0, 2.0, 3.0)
-DATA = REPO / "tests" / "data"
 
 
 def state_of(compiled, values: dict[str, float]) -> np.ndarray:
@@ -35,7 +37,7 @@ def state_of(compiled, values: dict[str, float]) -> np.ndarray:
 @pytest.mark.parametrize("backend", ["python", "c"])
 def test_jerk_term_equals_finite_differences_of_a_user_model(backend, cache_dir, rng):
     """e = ḟ_H (b = 0, direct-influence rule over two robots): cᵀu + d = d/dt f along the dynamics."""
-    sc, H = _user_scenario()
+    sc, H = user_scenario()
     sc.require("accel_floor", H.f + 3.0, poles=[2.0])
     sc.minimize(H.jerk, weight=2.5)
     sc.minimize(H.f + 3.0, weight=0.5, name="soft_floor", poles=[2.0])  # below the jerk level: b = 1
@@ -44,18 +46,18 @@ def test_jerk_term_equals_finite_differences_of_a_user_model(backend, cache_dir,
     assert [k["order"] for k in compiled.manifest["costs"]] == [0, 1]
     worst = 0.0
     for _ in range(30):
-        s = _random_user_state(rng)
+        s = random_user_state(rng)
         c, d = compiled.cost_terms(state_of(compiled, s))
         for u in rng.uniform(-4, 2, (3, 2)):
-            jerk = _jerk_by_finite_differences(s, u)
+            jerk = jerk_by_finite_differences(s, u)
             assert c[0] @ u + d[0] == pytest.approx(jerk, rel=1e-6, abs=1e-6)
-            g = jerk + 2.0 * (_model_value(s) + 3.0)  # ḟ + α0 (f + 3), as the constraint's g
+            g = jerk + 2.0 * (model_value(s) + 3.0)  # ḟ + α0 (f + 3), as the constraint's g
             assert c[1] @ u + d[1] == pytest.approx(g, rel=1e-6, abs=1e-6)
             worst = max(worst, abs(c[0] @ u + d[0] - jerk) / (1.0 + abs(jerk)))
     assert worst < 1e-6
 
 
-def _idm_jerk_by_finite_differences(s, u, h=1e-4):
+def _idmjerk_by_finite_differences(s, u, h=1e-4):
     """d/dt f_H1 of the aggressive IDM behind R1 (ṗ = v, v̇_R1 = u, v̇_H1 = a_H1), by a
     fourth-order central difference: at bumper gaps under a metre f is steep enough that the
     plain one's h² error shows."""
@@ -76,7 +78,7 @@ def test_aggressive_jerk_term_equals_finite_differences_of_idm(cache_dir, rng):
         s = dict(zip(names, x))
         c, d = compiled.cost_terms(x)
         for u in rng.uniform(-4, 2, 3):
-            jerk = _idm_jerk_by_finite_differences(s, u)
+            jerk = _idmjerk_by_finite_differences(s, u)
             errors.append(abs(c[0, 0] * u + d[0] - jerk) / (1.0 + abs(jerk)))
     assert max(errors) < 1e-6, max(errors)
 
@@ -156,15 +158,35 @@ def test_qp_needs_cost_exactly_when_it_has_weights():
         CbfQp(1, 1, Limits(), 0.1, weights=[0.0])
 
 
-def test_simulation_with_a_cost_term_clarabel_equals_c(tmp_path):
-    """cbfgen simulate's controller passes the cost terms to Clarabel as the C controller uses them."""
+def test_simulation_with_a_cost_term_clarabel_equals_c(cache_dir):
+    """cbfgen simulate's controller passes the cost terms to Clarabel as the C controller uses them:
+    at every step of each run, the u it applied is as good an answer to that state's QP (with the
+    cost term) as the other solver's, judged by cost and feasibility (tests/support/qp.py)."""
     from cbfgen.sim import RunOptions, simulate
 
     (scenario,) = load_objective_file(str(DATA / "aggressive_jerk.py")).scenarios
     runs = {qp: simulate(scenario, RunOptions(horizon_s=5.0, qp=qp)) for qp in ("clarabel", "c")}
     robot = runs["c"].names.index("R1")
     a = {qp: run.a[:, robot] for qp, run in runs.items()}
-    assert np.abs(a["clarabel"] - a["c"]).max() < 1e-6
+    compiled = cbfgen.compile(scenario, backend="c", cache_dir=cache_dir)
+    m = compiled.manifest
+    qp = CbfQp(compiled.nu, compiled.nc, Limits(**m["limits"]), m["dt"], weights=compiled.cost_weights)
+    speed = [m["state"].index(f"v_{u[2:]}") for u in m["controls"]]
+    modes = {"hard": 0, "relaxed": 1}
+    for name, run in runs.items():
+        for k in range(len(run.u)):
+            x = np.array([getattr(run, q)[k, run.names.index(car)] for q, car in (n.split("_", 1) for n in m["state"])])
+            A, b = compiled.qp_setup(x)
+            c, d = compiled.cost_terms(x)
+            case = QpCase.of(A, b, *qp.box(x[speed]), None, (c, d, compiled.cost_weights))
+            u_c, status, _ = compiled.control(x)
+            ref = qp.solve(A, b, x[speed], cost=(c, d))
+            other, other_mode = (ref.u, modes[ref.mode]) if name == "c" else (u_c, status)
+            if run.mode[k] != other_mode:  # one hard, the other relaxed: only at the boundary of feasibility
+                assert case.violation(run.u[k] if run.mode[k] == 0 else other) <= 1e-6, (name, k)
+                continue
+            problem = case.check_no_worse(run.u[k], other, relaxed=run.mode[k] == 1)
+            assert problem is None, (name, k, problem)
     (plain,) = load_objective_file(str(REPO / "objectives" / "aggressive.py")).scenarios
     without = simulate(plain, RunOptions(horizon_s=5.0, qp="c")).a[:, robot]
     assert np.abs(a["c"] - without).max() > 1e-3  # the cost term changes what R1 does
@@ -175,18 +197,16 @@ def test_cost_controller_under_sanitizers_with_adversarial_states(tmp_path, cach
     controller passes: random and NaN/inf/huge states, every call a status code, finite u."""
     import shutil
 
-    from test_c_controller import HARNESS, SANITIZED, _run
-
     from cbfgen.build import C_FLAGS
 
     (scenario,) = load_objective_file(str(DATA / "m1_jerk.py")).scenarios
     folder = shutil.copytree(cbfgen.compile(scenario, backend="python", cache_dir=cache_dir).folder,
                              tmp_path / "m1_jerk")
-    (tmp_path / "harness.c").write_text(HARNESS.replace("m1", "m1_jerk").replace("M1_", "M1_JERK_"))
+    (tmp_path / "harness.c").write_text(ADVERSARIAL_HARNESS.replace("m1", "m1_jerk").replace("M1_", "M1_JERK_"))
     exe = tmp_path / "harness"
-    _run(["gcc", *C_FLAGS, *SANITIZED, "-I", str(folder), str(tmp_path / "harness.c"),
+    run(["gcc", *C_FLAGS, *SANITIZED, "-I", str(folder), str(tmp_path / "harness.c"),
           str(folder / "m1_jerk.c"), "-lm", "-o", str(exe)])
-    out = _run([str(exe)])
+    out = run([str(exe)])
     counts = [int(c) for c in out.stdout.split()]
     assert counts[4 - 1] > 0 and counts[4 - 2] > 0 and counts[4] + counts[5] > 0
     assert "runtime error" not in out.stderr
@@ -207,22 +227,18 @@ def test_cost_abi_equals_the_c_layout_and_the_header(name, cache_dir, tmp_path):
     """test_embedding's ABI check on objectives with cost terms: the workspace sizes (with the
     cost arrays), the info struct and every declared function (cost_terms too) match the ctypes binding
     (cbfgen.build.shared_library)."""
-    from test_embedding import test_ctypes_bindings_equal_the_c_layout_and_the_header as check
-
     folder = _compiled_folder(name, cache_dir, tmp_path / "src")
-    check(name, lambda _: folder, tmp_path)
+    check_ctypes_bindings(name, folder, tmp_path)
 
 
 def test_cost_control_work_in_an_exact_workspace_equals_control(cache_dir, tmp_path, rng):
     """test_embedding's exact-workspace check (ASan/UBSan, garbage-filled heap buffers of exactly
     WORK_DOUBLES and WORK_INTS) on the controller with a dense cost Hessian."""
-    from test_embedding import SANITIZED, WORKSPACE, _program, _run
-
     folder = _compiled_folder("m1_jerk", cache_dir, tmp_path)
-    exe = _program(tmp_path, folder, "m1_jerk", WORKSPACE.replace("m3", "m1_jerk").replace("M3_", "M1_JERK_"),
+    exe = program(tmp_path, folder, "m1_jerk", WORKSPACE.replace("m3", "m1_jerk").replace("M3_", "M1_JERK_"),
                    *SANITIZED)
     X = random_states(json.loads((folder / "manifest.json").read_text()), 400, rng)
-    out = _run([str(exe)], input="\n".join(" ".join(repr(float(v)) for v in x) for x in X))
+    out = run([str(exe)], input="\n".join(" ".join(repr(float(v)) for v in x) for x in X))
     count, same, solved, relaxed, _ = (int(v) for v in out.stdout.split())
     assert count == 400 and same == 400 and solved > 0 and relaxed > 0
     assert "runtime error" not in out.stderr

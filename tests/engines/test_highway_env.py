@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("highway_env", reason="the highway extra (highway-env) is not installed")
 
-from conftest import REPO  # noqa: E402
+from support.paths import REPO  # noqa: E402
 
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.cli import main  # noqa: E402

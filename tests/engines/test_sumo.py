@@ -11,7 +11,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from conftest import REPO
+from support.paths import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.engines.sumo import SumoEngine, SumoError

@@ -9,7 +9,7 @@ import pytest
 
 gymnasium = pytest.importorskip("gymnasium", reason="cbfgen.gym needs the gym extra (gymnasium)")
 
-from conftest import OBJECTIVES, REPO  # noqa: E402
+from support.paths import OBJECTIVES, REPO  # noqa: E402
 
 from cbfgen import Scenario  # noqa: E402
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402

@@ -14,8 +14,8 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import random_states, random_theta
-from idm_closed_form import IDMParams, idm_standard
+from support.states import random_states, random_theta
+from support.idm_closed_form import IDMParams, idm_standard
 
 import cbfgen
 from cbfgen import IDM, Scenario

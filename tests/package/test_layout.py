@@ -11,7 +11,7 @@ import warnings
 from pathlib import Path
 
 import pytest
-from conftest import REPO
+from support.paths import REPO
 
 from cbfgen.moved import MOVED
 

@@ -12,7 +12,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import REPO, random_states, random_theta
+from support.paths import REPO
+from support.qp import QpCase
+from support.states import random_states, random_theta
 
 from cbfgen import IDM, ObjectiveError, RoleScenario, Scenario
 from cbfgen.authoring.loader import load_objective_file
@@ -270,12 +272,15 @@ def test_a_batched_instance_gets_the_single_instance_controllers_u(harmonize, rn
         theta.update({f"{base}_H1": t.params[base][b, roles["H"]] for base in ("v0", "T", "s0", "a_max", "b_max")})
         controller.theta[:] = [theta[p.name] for p in controller.objective.params]
         controller.load_state(world)
-        result = controller.control(np.array([t.v[b, roles["R"]]]), np.array([u_nom[b, roles["R"]]]))
+        v_robot, u_nom_robot = np.array([t.v[b, roles["R"]]]), np.array([u_nom[b, roles["R"]]])
+        result = controller.control(v_robot, u_nom_robot)
         status = step.status[b, roles["R"]]
-        if result.mode == "relaxed" and result.max_slack > 50.0:
-            continue  # Clarabel itself is not accurate to 1e-6 there (see test_c_controller)
         assert (status, result.mode) in ((0, "hard"), (1, "relaxed"))
-        assert step.u[b, roles["R"]] == pytest.approx(result.u[0], abs=1e-6)
+        # Judged by cost and feasibility on the instance's QP (tests/support/qp.py), not by u's last digits
+        case = QpCase.of(controller.A.reshape(controller.nc, controller.nu), controller.b, *controller.qp.box(v_robot),
+                         u_nom_robot)
+        problem = case.check_no_worse(np.array([step.u[b, roles["R"]]]), result.u, relaxed=result.mode == "relaxed")
+        assert problem is None, (b, problem)
         compared[result.mode] += 1
     assert compared["hard"] >= 5, compared
 

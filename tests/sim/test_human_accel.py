@@ -9,7 +9,8 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import REPO, random_states, random_theta
+from support.paths import REPO
+from support.states import random_states, random_theta
 
 from cbfgen import Scenario, UserModel
 from cbfgen.authoring.handles import _RESOLVING

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import REPO
+from support.paths import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.sim import RunOptions, simulate

@@ -234,7 +234,7 @@ def test_a_batch_of_trials_equals_the_single_runs_even_when_their_lane_changes_d
     """sm3 from different initial speeds (and noise): the humans change lanes at different
     steps, so the batch's trials leave their shared topology; each must still equal its own
     run (a batch of one; ``simulate`` for the declared start) to 1e-12."""
-    from conftest import REPO
+    from support.paths import REPO
 
     from cbfgen.authoring.loader import load_objective_file
     from cbfgen.sim.run import simulate_batch
@@ -274,7 +274,7 @@ def test_with_noise_the_humans_drive_their_drawn_parameters_and_the_summary_reco
     """m1 under --noise: each human's s0, v0, a_max, b_max, T drawn once, in car order, from the
     run's generator (DESIGN §7, recomputed here); H1's intended acceleration is the paper's IDM
     (written out here) with those values, and summary.json records them."""
-    from conftest import REPO
+    from support.paths import REPO
 
     from cbfgen.authoring.loader import load_objective_file
 

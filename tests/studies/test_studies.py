@@ -79,7 +79,7 @@ def test_results_do_not_depend_on_the_number_of_jobs_or_the_batch_size():
 
 
 def test_the_paper_design_is_the_objective_file():
-    from conftest import REPO
+    from support.paths import REPO
 
     from cbfgen.authoring.loader import load_objective_file
     from cbfgen.codegen import generator_salt
@@ -135,7 +135,7 @@ def test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results(cache_dir):
     the flow study moved onto the simulator core: tests/data/flow_golden_flow_sim.json."""
     import json
 
-    from conftest import REPO
+    from support.paths import REPO
 
     from cbfgen.studies.flow import run_flow_trials
 
@@ -373,7 +373,7 @@ def test_batches_split_by_the_batch_given_and_refuse_nonsense():
 
 
 def test_the_sweep_traffic_and_mismatch_studies_refuse_too_few_trials_or_seeds():
-    from conftest import REPO
+    from support.paths import REPO
 
     from cbfgen.studies.aggressive import sweep
     from cbfgen.studies.engines import mismatch_study

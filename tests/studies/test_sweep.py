@@ -12,8 +12,8 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from conftest import REPO
-from idm_closed_form import IDMParams, idm
+from support.paths import REPO
+from support.idm_closed_form import IDMParams, idm
 from scipy import stats
 
 from cbfgen.studies.aggressive import AggressiveConfig, noise_floor, run_study, sweep

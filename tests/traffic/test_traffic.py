@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import REPO
+from support.paths import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.cli import main

@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("libsumo", reason="SUMO (the sumo extra: bash scripts/setup.sh) is not installed")
 
-from conftest import REPO  # noqa: E402
+from support.paths import REPO  # noqa: E402
 
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.cli import main  # noqa: E402

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import tomllib
 
-from conftest import REPO
+from support.paths import REPO
 
 
 def test_every_package_and_template_folder_is_declared():

@@ -15,7 +15,7 @@ import textwrap
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from test_bad_input import assert_one_line_error, run_compile, snapshot
+from support.cli import assert_one_line_error, run_compile, snapshot
 
 from cbfgen import IDM, LaneChange, Limits, ObjectiveError, Scenario, UserModel
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import GENERATED, REPO
+from support.paths import GENERATED, REPO
 
 from cbfgen.build import C_FLAGS, CompiledObjective
 from cbfgen.cli import main
