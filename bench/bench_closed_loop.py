@@ -151,7 +151,8 @@ def _paper_A_b(world: World, theta_idm, s_min=10.0, alpha=(6.0, 11.0, 6.0)):
         ss = s0 + v[h] * T + v[h] * (v[h] - v[r]) / root
         f = am * (1 - (v[h] / v0) ** 4 - (ss / s) ** 2)
         dfds, dfdss = 2 * am * ss**2 / s**3, -2 * am * ss / s**2
-        return f, -dfds, -4 * am * v[h] ** 3 / v0**4 + dfdss * (T + (2 * v[h] - v[r]) / root), dfds, dfdss * (-v[h] / root)
+        dfdv = -4 * am * v[h] ** 3 / v0**4 + dfdss * (T + (2 * v[h] - v[r]) / root)
+        return f, -dfds, dfdv, dfds, dfdss * (-v[h] / root)
 
     f1, d1p, d1v, d1pr, d1vr = partials(H1, R1)
     f2, d2p, d2v, d2pr, d2vr = partials(H2, R2)
@@ -244,7 +245,8 @@ def loop_core_c(sc, steps):
 
 LOOPS = [("cbfgen simulate objectives/m1.py as shipped", loop_shipped),
          ("cbfgen simulate (whole simulator)", loop_simulate),
-         ("cbfgen simulate --qp c (whole simulator)", loop_simulate_c), ("cbfgen core (set-up + QP + dynamics)", loop_core),
+         ("cbfgen simulate --qp c (whole simulator)", loop_simulate_c),
+         ("cbfgen core (set-up + QP + dynamics)", loop_core),
          ("cbfgen core with the generated C controller", loop_core_c),
          ("researcher (lambdify + new Clarabel per step)", loop_researcher),
          ("paper design (hand partials + cvxopt per step)", loop_paper),
@@ -273,7 +275,8 @@ def main() -> None:
     bare = statistics.median(per_step["bare Clarabel update + solve"])
     for name, values in per_step.items():
         med = statistics.median(values)
-        drift = "" if finals[name] is None else f"   final positions vs core: max |Δp| = {np.abs(finals[name] - core).max():.2e} m"
+        drift = ("" if finals[name] is None
+                 else f"   final positions vs core: max |Δp| = {np.abs(finals[name] - core).max():.2e} m")
         print(f"  {name:50s} {med:8.1f} ({min(values):7.1f})   x{med / bare:5.2f} of bare Clarabel{drift}")
     relaxed = simulate(sc, RunOptions(horizon_s=steps * DT), progress=False).summary["infeasible_steps"]
     print(f"  (the hard QP was infeasible, and the relaxed one solved too, in {relaxed} of {steps} steps)")

@@ -144,7 +144,8 @@ def main() -> None:
               f"{n['rest_us']:.1f}, CPU {n['cpu_rest_us']:.1f}")
         for rev, old in olds.items():
             o = old[name]
-            cpu = f", CPU {o['cpu_rest_us']:.1f} ({o['cpu_rest_us'] / n['cpu_rest_us']:.1f}x)" if "cpu_rest_us" in o else ""
+            cpu = (f", CPU {o['cpu_rest_us']:.1f} ({o['cpu_rest_us'] / n['cpu_rest_us']:.1f}x)"
+                   if "cpu_rest_us" in o else "")
             print(f"      {rev}: {o['total_us']:.1f} / {o['controller_us']:.1f} / {o['rest_us']:.1f}"
                   f"   rest {rev}/this {o['rest_us'] / n['rest_us']:.1f}x{cpu}")
     trials = trials_scaling((1, 10, 100) if args.quick else (1, 10, 100, 1000), 20.0 if args.quick else 60.0)

@@ -136,7 +136,8 @@ def valid_states(manifest: dict, n: int, rng: np.random.Generator) -> np.ndarray
 def strip_isfinite_checks(source: str, name: str) -> tuple[str, int]:
     """A diagnostic copy of cbfgen's .c without the isfinite loops, under other symbol names."""
     # Each check is a block "{ const double sum = ...; if (... _all_finite ...) { return ...; } }".
-    pattern = re.compile(r"\n\s*\{\n\s*const double sum = [^\n]*\n\s*if \([^\n]*%s_all_finite\([^\n]*\{\n[^\n]*\n\s*\}\n\s*\}" % re.escape(name))
+    pattern = re.compile(r"\n\s*\{\n\s*const double sum = [^\n]*\n\s*if \([^\n]*%s_all_finite\([^\n]*\{\n"
+                         r"[^\n]*\n\s*\}\n\s*\}" % re.escape(name))
     stripped, count = pattern.subn("", source)
     stripped = stripped.replace(f"{name}_qp_setup", f"{name}_nochecks_qp_setup")
     stripped = stripped.replace(f"{name}_psi", f"{name}_nochecks_psi")

@@ -3,7 +3,7 @@
 * the aggressive study's safe-protocol starts: :func:`draw_initial_state` (candidates checked in
   blocks) against drawing and checking one candidate at a time (the reference the test
   ``test_blocked_draws_equal_draws_one_at_a_time`` holds it equal to);
-* the aggressive figure's 10-90 % band: ``_band`` against ``np.nanpercentile(axis=0)`` on the
+* the aggressive figure's 10-90 % band: ``percentile_band`` against ``np.nanpercentile(axis=0)`` on the
   shape of one figure's data (100 trials x 6001 steps, a few trials ending early);
 * one scenario run's five figures (``cbfgen.output.plots.run_figures`` on M1), which ``reproduce
   scenarios`` now spreads over ``--jobs`` processes.
@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from cbfgen.model import IDM  # noqa: E402
 from cbfgen.sim.core import idm_acceleration  # noqa: E402
 from cbfgen.studies.aggressive import draw_initial_state  # noqa: E402
-from cbfgen.studies.aggressive.study import ELL, _band
+from cbfgen.studies.aggressive.study import ELL, percentile_band
 
 
 def one_at_a_time(rng, models_per_candidate: bool):
@@ -74,8 +74,8 @@ def main() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         old = cpu(lambda: np.nanpercentile(data, [10, 90], axis=0))
-    new = cpu(lambda: _band(data))
-    print(f"figure band, 100 x 6001: nanpercentile {old:.3f} s CPU, _band {new:.3f} s ({old / new:.1f}x)")
+    new = cpu(lambda: percentile_band(data))
+    print(f"figure band, 100 x 6001: nanpercentile {old:.3f} s CPU, percentile_band {new:.3f} s ({old / new:.1f}x)")
 
     from cbfgen.authoring.loader import load_objective_file
     from cbfgen.output.plots import run_figures

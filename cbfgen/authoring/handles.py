@@ -20,7 +20,7 @@ from cbfgen.model import Car, Kind
 if TYPE_CHECKING:  # for the annotations only: dsl imports this module
     from cbfgen.authoring.dsl import Scenario
 
-__all__ = ["CarHandle", "ParamView", "resolving"]
+__all__ = ["CarHandle", "ParamView", "resolving", "resolving_topology"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,11 @@ def resolving(cars: Iterable[Car], leaders: Mapping[str, str | None]) -> Iterato
         yield
     finally:
         _RESOLVING.reset(token)
+
+
+def resolving_topology() -> _Topology | None:
+    """The topology bound by :func:`resolving` now, or None outside a resolution."""
+    return _RESOLVING.get()
 
 
 class CarHandle:

@@ -13,6 +13,7 @@ handling of files and folders in tests/cli/test_bad_input.py.
 from __future__ import annotations
 
 import pytest
+
 from support.cli import Case, check_bad_file, compile_cases
 
 # A valid two-car setting most cases start from: R1 leads H1 in lane 1 of 2.

@@ -7,11 +7,12 @@ import textwrap
 
 import casadi as ca
 import pytest
-from support.paths import OBJECTIVES
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.codegen import generate
 from cbfgen.derive import derive
+
+from support.paths import OBJECTIVES
 
 
 def _generate(path, source_sha256=None):

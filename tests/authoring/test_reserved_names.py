@@ -90,7 +90,8 @@ def _candidates(cache_dir) -> list[str]:
                       if t.type == tokenize.NAME}
         else:
             names |= _identifiers_c(text)
-    names |= {"Count", "SQRT", "Theta_Default", "defaults", "Defaults", "u", "n", "k", "y0", "lo", "d", "R1", "gap", "entry"}
+    names |= {"Count", "SQRT", "Theta_Default", "defaults", "Defaults", "u", "n", "k", "y0", "lo", "d", "R1", "gap",
+              "entry"}
     return sorted(n for n in names if n)
 
 

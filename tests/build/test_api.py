@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support.states import random_states
 
 import cbfgen
 import cbfgen.build.cache as build
 from cbfgen import IDM, Scenario
+
+from support.states import random_states
 
 
 def merge(p_h2: float = -35.0, s_min: float = 10.0) -> Scenario:

@@ -32,16 +32,17 @@ import shutil
 
 import numpy as np
 import pytest
-from support.c_build import ADVERSARIAL_HARNESS, SANITIZED, run
-from support.paths import DATA, GENERATED, OBJECTIVES, REPO
-from support.qp import COST_RTOL, QpCase
-from support.states import random_states
 
 import cbfgen
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.build import C_FLAGS, CompiledObjective, StateError
 from cbfgen.model import SLACK_WEIGHT, Limits
 from cbfgen.sim.qp import CbfQp
+
+from support.c_build import ADVERSARIAL_HARNESS, SANITIZED, run
+from support.paths import DATA, GENERATED, OBJECTIVES, REPO
+from support.qp import COST_RTOL, QpCase
+from support.states import random_states
 
 STATES = 10_000
 CLARABEL_ACCURATE_SLACK = 50.0
@@ -225,7 +226,8 @@ def test_example_under_sanitizers_and_from_cpp(tmp_path):
     c = CompiledObjective(folder, "c")
     x = np.array([0.0, 30.0, 0.0, -74.3, 30.0, 0.0, -5.0, 30.0, 0.0, -79.3, 30.0, 0.0])
     u, code, _ = c.control(x)
-    assert int(status) == code and float(u0) == pytest.approx(u[0], abs=1e-6) and float(u1) == pytest.approx(u[1], abs=1e-6)
+    assert int(status) == code
+    assert float(u0) == pytest.approx(u[0], abs=1e-6) and float(u1) == pytest.approx(u[1], abs=1e-6)
 
 
 def test_generated_folder_builds_with_plain_cc(tmp_path):

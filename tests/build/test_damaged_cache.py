@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
 from support.crash import cache_is_sound, dead_pid, env, leftover_name
 from support.paths import GENERATED, REPO
 from support.states import random_states

@@ -14,14 +14,15 @@ import subprocess
 
 import numpy as np
 import pytest
-from support.c_build import SANITIZED, WORKSPACE, check_ctypes_bindings, program, run
-from support.paths import REPO
-from support.states import random_states
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.build import CompiledObjective
 from cbfgen.model import Limits
 from cbfgen.sim.qp import CbfQp
+
+from support.c_build import SANITIZED, WORKSPACE, check_ctypes_bindings, program, run
+from support.paths import REPO
+from support.states import random_states
 
 # -- -ffast-math ---------------------------------------------------------------------------------
 

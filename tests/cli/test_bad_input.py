@@ -19,6 +19,7 @@ import subprocess
 import sys
 
 import pytest
+
 from support.cli import assert_one_line_error, cli_env, marked_line, run_compile, snapshot, with_header
 
 GOOD = with_header("""

@@ -7,6 +7,7 @@ import sys
 import textwrap
 
 import pytest
+
 from support.paths import REPO
 
 
@@ -236,7 +237,8 @@ def test_reproduce_help_still_shows_the_defaults(tmp_path):
     text = " ".join(proc.stdout.split())
     for shown in ("trials of a case study (default 100)", "cars of the traffic study (default 90)",
                   "from --seed on (default 20)", "a Dask cluster (default local)", "aggressive study (default safe;",
-                  "harmonize.py (default: objectives of the working directory if there is one, else the copy installed with cbfgen)", "random generator (default 0)", "psi (default c)"):
+                  "harmonize.py (default: objectives of the working directory if there is one, else the copy "
+                  "installed with cbfgen)", "random generator (default 0)", "psi (default c)"):
         assert shown in text, shown
 
 
@@ -286,4 +288,5 @@ def test_an_objective_error_keeps_its_location_across_processes():
     from cbfgen.errors import ModelError
 
     error = pickle.loads(pickle.dumps(ModelError("the model of H2 failed", SourceLocation("m.py", 9), "H2", "ovm")))
-    assert (type(error), str(error), error.car, error.model) == (ModelError, "m.py:9: the model of H2 failed", "H2", "ovm")
+    assert (type(error), str(error), error.car, error.model) == (ModelError, "m.py:9: the model of H2 failed", "H2",
+                                                                  "ovm")

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support.crash import assert_old_or_complete, cache_is_sound, env, run_and_kill, tree
-from support.paths import REPO
 
 from cbfgen.output.atomic import atomic_write_text, write_folder
+
+from support.crash import assert_old_or_complete, cache_is_sound, env, run_and_kill, tree
+from support.paths import REPO
 
 POINTS = int(os.environ.get("CBFGEN_CRASH_POINTS", "2"))
 FILES = ["objectives/s1.py", "objectives/m1.py", "objectives/m3.py"]  # three folders, ~3 s a compile

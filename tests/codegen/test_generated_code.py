@@ -7,11 +7,12 @@ import subprocess
 import numpy as np
 import pytest
 import sympy
-from support.paths import GENERATED, OBJECTIVES
-from support.states import random_states, random_theta
 
 from cbfgen.build import C_FLAGS, CompiledObjective, StateError
 from cbfgen.model import real_symbol
+
+from support.paths import GENERATED, OBJECTIVES
+from support.states import random_states, random_theta
 
 NAMES = [p.stem for p in OBJECTIVES]
 
@@ -142,7 +143,8 @@ int main(void) {
 """
 
 
-@pytest.mark.parametrize("compiler, extra", [("gcc", list(C_FLAGS)), ("g++", ["-x", "c++", "-Wall", "-Wextra", "-Werror"])])
+@pytest.mark.parametrize("compiler, extra", [("gcc", list(C_FLAGS)),
+                                             ("g++", ["-x", "c++", "-Wall", "-Wextra", "-Werror"])])
 @pytest.mark.parametrize("name", ["m1", "aggressive"])
 def test_golden_builds_strictly_and_runs_as_a_program(compiler, extra, name, generated_copy, tmp_path, rng):
     folder = generated_copy(name)
@@ -152,13 +154,15 @@ def test_golden_builds_strictly_and_runs_as_a_program(compiler, extra, name, gen
     sources = [str(main), str(folder / f"{name}.c")]
     if compiler == "g++":  # the header from C++: extern "C" guards, the source stays C
         subprocess.run(["gcc", *C_FLAGS, "-O2", "-c", sources[1], "-o", str(tmp_path / "obj.o")], check=True)
-        cmd = ["g++", *extra, "-I", str(folder), str(main), "-x", "none", str(tmp_path / "obj.o"), "-o", str(exe), "-lm"]
+        cmd = ["g++", *extra, "-I", str(folder), str(main), "-x", "none", str(tmp_path / "obj.o"), "-o", str(exe),
+               "-lm"]
     else:
         cmd = [compiler, *extra, "-O2", "-I", str(folder), *sources, "-o", str(exe), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     manifest = json.loads((folder / "manifest.json").read_text())
     x = random_states(manifest, 1, rng)[0]
-    out = subprocess.run([str(exe)], input=" ".join(repr(float(v)) for v in x), capture_output=True, text=True, check=True)
+    out = subprocess.run([str(exe)], input=" ".join(repr(float(v)) for v in x), capture_output=True, text=True,
+                         check=True)
     values = np.array([float(v) for v in out.stdout.split()])
     py = CompiledObjective(folder, "python")
     A, b = py.qp_setup(x)

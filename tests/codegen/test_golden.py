@@ -8,9 +8,9 @@ import os
 import subprocess
 import sys
 
-from support.paths import GENERATED, OBJECTIVES, REPO
-
 from cbfgen.cli import main
+
+from support.paths import GENERATED, OBJECTIVES, REPO
 
 
 def test_generated_matches_objectives(capsys):

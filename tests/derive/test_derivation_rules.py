@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import sympy
-from support.idm_closed_form import IDMParams, idm, idm_free
-from support.user_model import jerk_by_finite_differences, model_value, random_user_state, user_scenario
 
 import cbfgen
-from cbfgen import Scenario, UserModel
+from cbfgen import Scenario
 from cbfgen.derive import alpha_from_poles, derive
+
+from support.idm_closed_form import IDMParams, idm, idm_free
+from support.user_model import jerk_by_finite_differences, model_value, random_user_state, user_scenario
 
 NORMAL = IDMParams(35.0, 1.5, 2.0, 1.4, 2.0)
 DT = 0.01

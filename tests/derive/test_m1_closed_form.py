@@ -12,11 +12,12 @@ import json
 
 import numpy as np
 import pytest
-from support.paths import GENERATED
-from support.states import random_states, random_theta
-from support.idm_closed_form import IDMParams, idm
 
 from cbfgen.build import CompiledObjective
+
+from support.idm_closed_form import IDMParams, idm
+from support.paths import GENERATED
+from support.states import random_states, random_theta
 
 DT = 0.01
 ALPHA2, ALPHA1, ALPHA0 = 6.0, 11.0, 6.0  # (s+1)(s+2)(s+3) = s³ + 6s² + 11s + 6

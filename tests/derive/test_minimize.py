@@ -13,12 +13,6 @@ import json
 
 import numpy as np
 import pytest
-from support.c_build import ADVERSARIAL_HARNESS, SANITIZED, WORKSPACE, check_ctypes_bindings, program, run
-from support.paths import DATA, REPO
-from support.qp import QpCase
-from support.states import random_states
-from support.idm_closed_form import IDMParams, idm
-from support.user_model import jerk_by_finite_differences, model_value, random_user_state, user_scenario
 
 import cbfgen
 from cbfgen import IDM, Scenario
@@ -26,6 +20,13 @@ from cbfgen.authoring.loader import load_objective_file
 from cbfgen.derive import derive
 from cbfgen.model import Limits
 from cbfgen.sim.qp import CbfQp
+
+from support.c_build import ADVERSARIAL_HARNESS, SANITIZED, WORKSPACE, check_ctypes_bindings, program, run
+from support.idm_closed_form import IDMParams, idm
+from support.paths import DATA, REPO
+from support.qp import QpCase
+from support.states import random_states
+from support.user_model import jerk_by_finite_differences, model_value, random_user_state, user_scenario
 
 AGGRESSIVE = IDMParams(38.9, 1.0, 1.0, 2.0, 3.0)
 
@@ -173,19 +174,20 @@ def test_simulation_with_a_cost_term_clarabel_equals_c(cache_dir):
     qp = CbfQp(compiled.nu, compiled.nc, Limits(**m["limits"]), m["dt"], weights=compiled.cost_weights)
     speed = [m["state"].index(f"v_{u[2:]}") for u in m["controls"]]
     modes = {"hard": 0, "relaxed": 1}
-    for name, run in runs.items():
-        for k in range(len(run.u)):
-            x = np.array([getattr(run, q)[k, run.names.index(car)] for q, car in (n.split("_", 1) for n in m["state"])])
+    for name, result in runs.items():
+        for k in range(len(result.u)):
+            x = np.array([getattr(result, q)[k, result.names.index(car)]
+                          for q, car in (n.split("_", 1) for n in m["state"])])
             A, b = compiled.qp_setup(x)
             c, d = compiled.cost_terms(x)
             case = QpCase.of(A, b, *qp.box(x[speed]), None, (c, d, compiled.cost_weights))
             u_c, status, _ = compiled.control(x)
             ref = qp.solve(A, b, x[speed], cost=(c, d))
             other, other_mode = (ref.u, modes[ref.mode]) if name == "c" else (u_c, status)
-            if run.mode[k] != other_mode:  # one hard, the other relaxed: only at the boundary of feasibility
-                assert case.violation(run.u[k] if run.mode[k] == 0 else other) <= 1e-6, (name, k)
+            if result.mode[k] != other_mode:  # one hard, the other relaxed: only at the boundary of feasibility
+                assert case.violation(result.u[k] if result.mode[k] == 0 else other) <= 1e-6, (name, k)
                 continue
-            problem = case.check_no_worse(run.u[k], other, relaxed=run.mode[k] == 1)
+            problem = case.check_no_worse(result.u[k], other, relaxed=result.mode[k] == 1)
             assert problem is None, (name, k, problem)
     (plain,) = load_objective_file(str(REPO / "objectives" / "aggressive.py")).scenarios
     without = simulate(plain, RunOptions(horizon_s=5.0, qp="c")).a[:, robot]

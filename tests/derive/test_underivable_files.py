@@ -9,6 +9,7 @@ no traceback, nothing written.
 from __future__ import annotations
 
 import pytest
+
 from support.cli import Case, check_bad_file, compile_cases, run_compile, with_header
 
 CASES = [

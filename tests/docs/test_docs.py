@@ -10,6 +10,7 @@ import re
 from pathlib import Path
 
 import pytest
+
 from support.paths import REPO
 
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]

@@ -13,13 +13,13 @@ import pytest
 
 pytest.importorskip("highway_env", reason="the highway extra (highway-env) is not installed")
 
-from support.paths import REPO  # noqa: E402
-
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.cli import main  # noqa: E402
 from cbfgen.engines.highway import ROAD_LENGTH_M, HighwayEnvEngine, HighwayEnvError, cbfgen_lane, highway_lane_id  # noqa: E402
 from cbfgen.sim import RunOptions, simulate  # noqa: E402
 from cbfgen.sim.world import World  # noqa: E402
+
+from support.paths import REPO  # noqa: E402
 
 HIGHWAY = RunOptions(engine="highway-env")
 LANE_WIDTH = 4.0  # highway-env's StraightLane.DEFAULT_WIDTH
@@ -207,7 +207,8 @@ def test_engine_comparison_quotes_the_scenarios_own_lane_change_rule(tmp_path):
 
     source = (REPO / "objectives" / "s3.py").read_text()
     changed = source.replace("from cbfgen import IDM, Scenario", "from cbfgen import IDM, LaneChange, Scenario")
-    changed = changed.replace("model=IDM.normal())", "model=IDM.normal(), lane_change=LaneChange(s_min=12.0, dv_th=4.0))")
+    changed = changed.replace("model=IDM.normal())",
+                              "model=IDM.normal(), lane_change=LaneChange(s_min=12.0, dv_th=4.0))")
     changed = changed.replace('sc.param("dv_th", 3.0)', 'sc.param("dv_th", 4.0)')
     assert changed.count("4.0") == 2 and "s_min=12.0" in changed  # the file still declares what it did
     (tmp_path / "s3.py").write_text(changed)
@@ -247,7 +248,8 @@ def test_mobil_sees_a_robot_follower_as_a_driver_content_with_its_speed():
     assert human.acceleration(ego_vehicle=robot, front_vehicle=human) < -1e10
 
 
-@pytest.mark.parametrize("args, message", [(["--horizon", "3"], "--horizon does not apply to `cbfgen reproduce engines`"),
+@pytest.mark.parametrize("args, message", [(["--horizon", "3"],
+                                            "--horizon does not apply to `cbfgen reproduce engines`"),
                                            (["--noise"], "--noise applies to `cbfgen reproduce scenarios`"),
                                            (["--qp", "c"], "--qp does not apply to `cbfgen reproduce engines`")])
 def test_reproduce_engines_refuses_options_it_would_ignore(tmp_path, capsys, args, message):

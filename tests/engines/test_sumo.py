@@ -11,13 +11,14 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from support.paths import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.engines.sumo import SumoEngine, SumoError
 from cbfgen.model import IDM
 from cbfgen.sim import RunOptions, simulate
 from cbfgen.sim.world import idm_acceleration
+
+from support.paths import REPO
 
 SUMO = RunOptions(engine="sumo")
 

@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support.paths import GENERATED, REPO
 
 from cbfgen.build import C_FLAGS, CompiledObjective
 from cbfgen.cli import main
+
+from support.paths import GENERATED, REPO
 
 EXAMPLES = REPO / "examples"
 

@@ -9,13 +9,13 @@ import pytest
 
 gymnasium = pytest.importorskip("gymnasium", reason="cbfgen.gym needs the gym extra (gymnasium)")
 
-from support.paths import OBJECTIVES, REPO  # noqa: E402
-
 from cbfgen import Scenario  # noqa: E402
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.build import compile_objective  # noqa: E402
 from cbfgen.gym import ENV_ID, InfluenceEnv, InfluenceVectorEnv  # noqa: E402
 from cbfgen.sim import NoiseConfig, RunOptions, simulate  # noqa: E402
+
+from support.paths import OBJECTIVES, REPO  # noqa: E402
 
 M1 = str(REPO / "objectives" / "m1.py")
 S1 = str(REPO / "objectives" / "s1.py")
@@ -72,7 +72,7 @@ def check_random_episode(path, steps: int, qp: str) -> int:
         hard += 1
         key = leaders(lanes, x_before[0::3])
         if key not in compiled:
-            topo = objective.for_topology(lanes={n: int(l) for n, l in zip(names, lanes)},
+            topo = objective.for_topology(lanes={n: int(k) for n, k in zip(names, lanes)},
                                           positions={n: float(p) for n, p in zip(names, x_before[0::3])})
             compiled[key] = compile_objective(topo, backend="python")
         A, b = compiled[key].qp_setup(x_before)

@@ -14,8 +14,6 @@ import sys
 
 import numpy as np
 import pytest
-from support.states import random_states, random_theta
-from support.idm_closed_form import IDMParams, idm_standard
 
 import cbfgen
 from cbfgen import IDM, Scenario
@@ -25,6 +23,9 @@ from cbfgen.cli import main
 from cbfgen.errors import ObjectiveError
 from cbfgen.sim.core import HUMAN, IDM_PAPER, IDM_STANDARD, ROBOT, Traffic
 from cbfgen.sim.world import World, idm_acceleration
+
+from support.idm_closed_form import IDMParams, idm_standard
+from support.states import random_states, random_theta
 
 ELL, DT = 5.0, 0.01
 NORMAL = dict(v0=35.0, T=1.5, s0=2.0, a_max=1.4, b_max=2.0)

@@ -15,9 +15,10 @@ import textwrap
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from support.cli import assert_one_line_error, run_compile, snapshot
 
 from cbfgen import IDM, LaneChange, Limits, ObjectiveError, Scenario, UserModel
+
+from support.cli import assert_one_line_error, run_compile, snapshot
 
 MARK = "# <-- declared here"
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support.paths import REPO
 
 from cbfgen import Scenario, UserModel
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.sim import NoiseConfig, RunOptions, simulate
+
+from support.paths import REPO
 
 TANH1 = np.tanh(1.0)
 

@@ -15,10 +15,11 @@ import time
 from pathlib import Path
 
 import pytest
-from support.crash import dead_pid, leftover_name, tree
 
 import cbfgen.output.atomic as atomic
 from cbfgen.output.atomic import atomic_write_text, clean_leftovers, write_folder
+
+from support.crash import dead_pid, leftover_name, tree
 
 
 @pytest.fixture(params=["exchange", "two renames"])

@@ -11,9 +11,10 @@ import warnings
 from pathlib import Path
 
 import pytest
-from support.paths import REPO
 
 from cbfgen.moved import MOVED
+
+from support.paths import REPO
 
 
 def test_the_layers_and_acyclic_contracts_hold():

@@ -62,7 +62,8 @@ def test_a_wheel_install_runs_the_simulator_core_the_aggressive_study_and_the_pa
             "from cbfgen.cli import main\n"
             "main(['reproduce', 'scenarios', '--horizon', '0.5', '--no-plots', '--jobs', '1'])\n") % str(target)
     done = subprocess.run([sys.executable, "-c", code], cwd=empty, capture_output=True, text=True,
-                          env={"PYTHONPATH": str(target), "CBFGEN_CACHE": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin"})
+                          env={"PYTHONPATH": str(target), "CBFGEN_CACHE": str(tmp_path / "cache"),
+                               "PATH": "/usr/bin:/bin"})
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0].startswith("2 the generated C controller")

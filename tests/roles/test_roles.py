@@ -12,9 +12,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from support.paths import REPO
-from support.qp import QpCase
-from support.states import random_states, random_theta
 
 from cbfgen import IDM, ObjectiveError, RoleScenario, Scenario
 from cbfgen.authoring.loader import load_objective_file
@@ -24,6 +21,10 @@ from cbfgen.roles.matching import RoleMatcher, followers, match_roles
 from cbfgen.sim.controller import CbfController
 from cbfgen.sim.core import BACKGROUND, HUMAN, ROBOT, Traffic
 from cbfgen.sim.world import World
+
+from support.paths import REPO
+from support.qp import QpCase
+from support.states import random_states, random_theta
 
 ELL = 5.0
 
@@ -176,8 +177,8 @@ def random_traffic(rng, B=3, N=90, lanes=3, spacing=25.0):
     lane = rng.integers(1, lanes + 1, (B, N))
     p = np.empty((B, N))
     for b in range(B):  # distinct positions per lane, at least 15 m apart
-        for l in range(1, lanes + 1):
-            cars = np.flatnonzero(lane[b] == l)
+        for ln in range(1, lanes + 1):
+            cars = np.flatnonzero(lane[b] == ln)
             p[b, cars] = -np.cumsum(rng.uniform(spacing - 10.0, spacing + 10.0, cars.size))
     v = rng.uniform(22.0, 32.0, (B, N))
     params = dict(v0=rng.uniform(28.0, 38.0, (B, N)), T=rng.uniform(1.0, 1.8, (B, N)),

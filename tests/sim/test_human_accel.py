@@ -9,16 +9,17 @@ import subprocess
 
 import numpy as np
 import pytest
-from support.paths import REPO
-from support.states import random_states, random_theta
 
 from cbfgen import Scenario, UserModel
-from cbfgen.authoring.handles import _RESOLVING
+from cbfgen.authoring.handles import resolving_topology
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.build import C_FLAGS, StateError, compile_human_models, compile_objective
 from cbfgen.derive import derive
 from cbfgen.errors import DerivationError, ObjectiveError
 from cbfgen.model.objective import Objective
+
+from support.paths import REPO
+from support.states import random_states, random_theta
 
 FILES = {"m1": "objectives/m1.py", "m3": "objectives/m3.py", "aggressive": "objectives/aggressive.py",
          "wary": "examples/custom_model.py"}  # the objectives C and Python are compared on
@@ -255,7 +256,7 @@ def test_for_topology_errors_are_one_line(lanes, positions, message):
     with pytest.raises(ObjectiveError, match=message) as err:
         objective("wary").for_topology(lanes=lanes, positions=positions)
     assert "\n" not in str(err.value)
-    assert _RESOLVING.get() is None  # a failing model leaves no topology bound
+    assert resolving_topology() is None  # a failing model leaves no topology bound
 
 
 def test_an_objective_built_by_hand_cannot_be_reresolved():

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support.paths import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.sim import RunOptions, simulate
 from cbfgen.studies.scenarios import SCENARIOS
+
+from support.paths import REPO
 
 HORIZON_S = 10.0  # every scenario meets its objective within 5 s (see out/scenarios/scenarios.md)
 

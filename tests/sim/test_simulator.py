@@ -135,7 +135,8 @@ def test_the_core_agrees_with_a_plain_python_model_of_design_2_on_random_traffic
 
             def safe(i, ln):
                 front, back = near(i, ln)
-                return ((front < 0 or P[b, front] - P[b, i] - 10.0 >= 0) and (back < 0 or P[b, i] - P[b, back] - 10.0 >= 0))
+                return ((front < 0 or P[b, front] - P[b, i] - 10.0 >= 0)
+                        and (back < 0 or P[b, i] - P[b, back] - 10.0 >= 0))
 
             acc = u[k, b].copy()
             for i in range(N):
@@ -234,10 +235,10 @@ def test_a_batch_of_trials_equals_the_single_runs_even_when_their_lane_changes_d
     """sm3 from different initial speeds (and noise): the humans change lanes at different
     steps, so the batch's trials leave their shared topology; each must still equal its own
     run (a batch of one; ``simulate`` for the declared start) to 1e-12."""
-    from support.paths import REPO
-
     from cbfgen.authoring.loader import load_objective_file
     from cbfgen.sim.run import simulate_batch
+
+    from support.paths import REPO
     (sc,) = load_objective_file(str(REPO / "objectives" / "sm3.py")).scenarios
     seeds, speeds = [11, 12, 13, 14], [{}, {"H1": 24.0}, {}, {"H1": 21.0}]
     options = RunOptions(noise=noise, horizon_s=6.0)
@@ -274,9 +275,9 @@ def test_with_noise_the_humans_drive_their_drawn_parameters_and_the_summary_reco
     """m1 under --noise: each human's s0, v0, a_max, b_max, T drawn once, in car order, from the
     run's generator (DESIGN §7, recomputed here); H1's intended acceleration is the paper's IDM
     (written out here) with those values, and summary.json records them."""
-    from support.paths import REPO
-
     from cbfgen.authoring.loader import load_objective_file
+
+    from support.paths import REPO
 
     (sc,) = load_objective_file(str(REPO / "objectives" / "m1.py")).scenarios
     noise, seed = NoiseConfig(), 7

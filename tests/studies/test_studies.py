@@ -7,7 +7,7 @@ import pytest
 from cbfgen.model import IDM
 from cbfgen.studies import paired_test
 from cbfgen.studies.aggressive import AggressiveConfig, draw_initial_state, run_study, run_trial
-from cbfgen.studies.aggressive.study import ELL, _braking_needed
+from cbfgen.studies.aggressive.study import ELL, braking_needed
 
 
 def test_paired_test_against_a_hand_checked_example():
@@ -39,7 +39,7 @@ def test_safe_protocol_never_starts_in_a_collision_or_a_hard_brake():
         assert ELL <= gap_h1 <= 3 * ELL and ELL <= gap_r1 <= 3 * ELL
         assert -_idm(aggressive, v["H1"], v["R1"], gap_h1) <= 1.5 * aggressive.b_max
         assert -_idm(normal, v["R1"], v["B1"], gap_r1) <= 1.5 * normal.b_max
-        both = _braking_needed((v["H1"], v["R1"]), (v["R1"], v["B1"]), (gap_h1, gap_r1), (aggressive, normal))
+        both = braking_needed((v["H1"], v["R1"]), (v["R1"], v["B1"]), (gap_h1, gap_r1), (aggressive, normal))
         expected = [-_idm(aggressive, v["H1"], v["R1"], gap_h1), -_idm(normal, v["R1"], v["B1"], gap_r1)]
         assert both == pytest.approx(np.maximum(expected, 0.0), abs=1e-12)
     assert redrawn > 0  # the literal ranges do produce such starts: they are redrawn and counted
@@ -79,11 +79,11 @@ def test_results_do_not_depend_on_the_number_of_jobs_or_the_batch_size():
 
 
 def test_the_paper_design_is_the_objective_file():
-    from support.paths import REPO
-
     from cbfgen.authoring.loader import load_objective_file
     from cbfgen.codegen import generator_salt
     from cbfgen.studies.aggressive.designs import DESIGNS, aggressive_scenario
+
+    from support.paths import REPO
 
     (from_file,) = load_objective_file(str(REPO / "objectives" / "aggressive.py")).objectives
     salt = generator_salt()
@@ -135,9 +135,9 @@ def test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results(cache_dir):
     the flow study moved onto the simulator core: tests/data/flow_golden_flow_sim.json."""
     import json
 
-    from support.paths import REPO
-
     from cbfgen.studies.flow import run_flow_trials
+
+    from support.paths import REPO
 
     golden = {row["trial"]: row for row in json.loads((REPO / "tests/data/flow_golden_flow_sim.json").read_text())}
     for row in run_flow_trials((0, [0, 3], 120.0, cache_dir, "c")):
@@ -176,7 +176,8 @@ def test_the_noise_draws_do_not_depend_on_the_batch_size():
     trials = [draw_trial(np.random.default_rng(draw)) for draw, _ in seeds]
     noise = [int(n) for _, n in seeds]
     steps = 1500
-    together, alone = FlowBatch(trials, noise, steps * 0.01, 0.01), FlowBatch(trials[1:2], noise[1:2], steps * 0.01, 0.01)
+    together = FlowBatch(trials, noise, steps * 0.01, 0.01)
+    alone = FlowBatch(trials[1:2], noise[1:2], steps * 0.01, 0.01)
     humans = np.flatnonzero(together.human[1])
     rows = [together._noise_row(k) for k in range(steps)]  # steps are read in order, once
     rows_together = np.array([row[1, humans] for row in rows])
@@ -285,14 +286,14 @@ def test_dask_executor_gives_the_local_results():
 
 
 def test_the_figure_band_equals_nanpercentile():
-    from cbfgen.studies.aggressive.study import _band
+    from cbfgen.studies.aggressive.study import percentile_band
 
     data = np.random.default_rng(0).normal(size=(30, 50))
     data[3, 10:] = np.nan  # a trial that ended early
     data[:, 40] = np.nan  # a step no trial reached
     with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
         expected = np.nanpercentile(data, [10, 90], axis=0)
-    lo, hi = _band(data)
+    lo, hi = percentile_band(data)
     np.testing.assert_array_equal(np.vstack([lo, hi]), expected)
 
 
@@ -373,11 +374,11 @@ def test_batches_split_by_the_batch_given_and_refuse_nonsense():
 
 
 def test_the_sweep_traffic_and_mismatch_studies_refuse_too_few_trials_or_seeds():
-    from support.paths import REPO
-
     from cbfgen.studies.aggressive import sweep
     from cbfgen.studies.engines import mismatch_study
     from cbfgen.studies.traffic_study import run_traffic_grid, run_traffic_study
+
+    from support.paths import REPO
 
     cell = sweep.Cell("sigma_a", 0.1, 1.0, "nominal")
     for trials in (1, 0, -1):

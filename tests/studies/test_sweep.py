@@ -12,13 +12,14 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from support.paths import REPO
-from support.idm_closed_form import IDMParams, idm
 from scipy import stats
 
 from cbfgen.studies.aggressive import AggressiveConfig, noise_floor, run_study, sweep
 from cbfgen.studies.aggressive.designs import NoiseDesign
 from cbfgen.studies.aggressive.estimators import EstimatorSpec, ExponentialFilter, KalmanFilter
+
+from support.idm_closed_form import IDMParams, idm
+from support.paths import REPO
 
 #: A design whose feature is missing: the sweep records its cells as skipped, with the reason.
 UNAVAILABLE = NoiseDesign("needs_magic", "", needs="a feature this branch lacks")

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from cbfgen.output.atomic import temporary_sibling
+
 from support.paths import REPO
 
 

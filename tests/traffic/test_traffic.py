@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-from support.paths import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.cli import main
@@ -14,6 +13,8 @@ from cbfgen.model import CAR_LENGTH_M
 from cbfgen.sim.core import HUMAN, IDM_STANDARD, ROBOT, Traffic, idm_acceleration
 from cbfgen.traffic import TrafficSpec, draw_traffic
 from cbfgen.traffic.control import IdmRobots, RoleRobots
+
+from support.paths import REPO
 
 HARMONIZE = str(REPO / "objectives" / "harmonize.py")
 

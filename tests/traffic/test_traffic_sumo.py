@@ -12,8 +12,6 @@ import pytest
 
 pytest.importorskip("libsumo", reason="SUMO (the sumo extra: bash scripts/setup.sh) is not installed")
 
-from support.paths import REPO  # noqa: E402
-
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.cli import main  # noqa: E402
 from cbfgen.engines.sumo_inputs import SumoError  # noqa: E402
@@ -21,6 +19,8 @@ from cbfgen.model import CAR_LENGTH_M, Limits  # noqa: E402
 from cbfgen.sim.core import HUMAN, ROBOT, idm_acceleration  # noqa: E402
 from cbfgen.traffic import TrafficSpec, draw_traffic, run_traffic  # noqa: E402
 from cbfgen.traffic.sumo_run import run_traffic_sumo  # noqa: E402
+
+from support.paths import REPO  # noqa: E402
 
 HARMONIZE = str(REPO / "objectives" / "harmonize.py")
 

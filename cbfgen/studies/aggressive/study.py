@@ -97,7 +97,7 @@ class TrialResult:
     floor_applied_control: float = float("nan")
 
 
-def _braking_needed(v_followers, v_leaders, gaps, models: tuple) -> np.ndarray:
+def braking_needed(v_followers, v_leaders, gaps, models: tuple) -> np.ndarray:
     """The decelerations the followers' IDMs ask for at a start (m/s², positive): arrays whose
     last axis runs over ``models``, in one core call."""
     (delta,) = {m.delta for m in models}
@@ -143,8 +143,8 @@ def draw_initial_state(protocol: str, rng: np.random.Generator) -> tuple[dict, d
         if protocol == "paper":
             first = 0
         else:
-            braking = _braking_needed(np.column_stack([v_h1, v_r1]), np.column_stack([v_r1, v_b1]),
-                                      np.column_stack([-p_h1 - ELL, p_b1 - ELL]), (aggressive, normal))
+            braking = braking_needed(np.column_stack([v_h1, v_r1]), np.column_stack([v_r1, v_b1]),
+                                     np.column_stack([-p_h1 - ELL, p_b1 - ELL]), (aggressive, normal))
             safe = np.all(braking <= limits, axis=1)
             if not safe.any():
                 redrawn += block
@@ -362,7 +362,7 @@ def trials_csv(trials: list[TrialResult]) -> str:
     return csv_text(CSV_COLUMNS, ([getattr(t, c) for c in CSV_COLUMNS] for t in trials))
 
 
-def _band(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def percentile_band(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The 10 and 90 % percentiles of each column, ignoring NaN (a trial that ended early).
 
     ``np.nanpercentile`` along an axis loops in Python over the columns (seconds for the
@@ -393,7 +393,7 @@ def figure(trials: list[TrialResult], dt: float) -> bytes:
             data = np.array([t.series[condition][key] for t in trials])
             time_s = np.arange(data.shape[1]) * dt
             ax.plot(time_s, np.nanmean(data, axis=0), color=color, lw=1.3, label=condition)
-            lo, hi = _band(data)
+            lo, hi = percentile_band(data)
             ax.fill_between(time_s, lo, hi, color=color, alpha=0.15, lw=0)
         ax.set_xlabel("t (s)")
         ax.set_ylabel(labels[key])
