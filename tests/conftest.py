@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from support.cli_process import close_zygotes
 from support.paths import GENERATED
 
 
@@ -45,6 +46,13 @@ def _default_cache_is_the_shared_one(shared_cache):
         os.environ.pop("CBFGEN_CACHE", None)
     else:
         os.environ["CBFGEN_CACHE"] = before
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cli_zygotes():
+    """The command-line zygotes of tests/support/cli_process.py end with the session."""
+    yield
+    close_zygotes()
 
 
 @pytest.fixture

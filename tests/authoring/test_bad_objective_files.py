@@ -16,6 +16,8 @@ import pytest
 
 from support.cli import Case, check_bad_file, compile_cases
 
+pytestmark = pytest.mark.xdist_group("bad_objective_files")  # its module-scoped fixture runs once, on one worker
+
 # A valid two-car setting most cases start from: R1 leads H1 in lane 1 of 2.
 CASES = [
     # (1) a Python syntax error

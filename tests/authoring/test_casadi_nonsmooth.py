@@ -36,6 +36,8 @@ from cbfgen.errors import InternalError, ObjectiveError
 from cbfgen.model import real_symbol
 
 EXIT_USAGE, EXIT_INTERNAL = 2, 70
+pytestmark = pytest.mark.xdist_group("casadi_nonsmooth")  # its module-scoped fixture runs once, on one worker
+
 LINE = 7  # the line of sc.require in every file below
 
 CASADI_FILE = """\

@@ -13,12 +13,12 @@ from __future__ import annotations
 import json
 import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from support.cli_process import run_cbfgen
 
 REPO = Path(__file__).resolve().parents[2]
 OBJECTIVES = sorted((REPO / "objectives").glob("*.py"))
@@ -91,9 +91,8 @@ def test_mutated_objective_compiles_or_gives_one_line(case, tmp_path):
     _, filename, text = case
     (tmp_path / filename).write_text(text)
     out = tmp_path / "out"
-    env = dict(os.environ, PYTHONPATH=str(REPO), CBFGEN_CACHE=str(tmp_path / "cache"))
-    result = subprocess.run([sys.executable, "-m", "cbfgen.cli", "compile", filename, "-o", "out"],
-                            cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
+    env = dict(os.environ, PYTHONPATH=str(REPO))  # $CBFGEN_CACHE: the session's shared cache
+    result = run_cbfgen(["compile", filename, "-o", "out"], cwd=tmp_path, env=env, timeout=300)
     shown = f"--- {filename} ---\n{text}\n--- exit {result.returncode}; stderr ---\n{result.stderr}"
     assert "Traceback" not in result.stderr + result.stdout, shown
     assert result.returncode in (0, 2), shown

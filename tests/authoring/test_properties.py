@@ -350,14 +350,14 @@ def source(layout: Layout, sc: Scenario) -> str:
 
 @SETTINGS
 @given(problems(), st.integers(0, 2**32 - 1))
-def test_random_objectives_compile_to_the_rules_or_are_refused_with_a_reason(tmp_path_factory, problem, seed):
+def test_random_objectives_compile_to_the_rules_or_are_refused_with_a_reason(shared_cache, problem, seed):
     layout, n_params, psis, orders = problem
     assume(all(level_of(t) >= 0 for t in psis))  # a ψ of constants is another test's case
     note(f"layout: {layout}")
     try:
         sc = build(layout, n_params, psis, orders)
         note("objective file:\n" + source(layout, sc))
-        compiled = cbfgen.compile(sc, backend="python", cache_dir=tmp_path_factory.getbasetemp() / "cache")
+        compiled = cbfgen.compile(sc, backend="python", cache_dir=shared_cache)
     except ObjectiveError as exc:
         text = str(exc)
         assert "\n" not in text

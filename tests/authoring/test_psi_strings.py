@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import inspect
 import os
-import subprocess
-import sys
 import time
 
 import pytest
@@ -21,6 +19,8 @@ from cbfgen import Scenario
 from cbfgen.authoring.psi_parser import FUNCTIONS, MAX_LENGTH, PsiStringError, parse_psi
 from cbfgen.errors import ObjectiveError
 from cbfgen.model import real_symbol
+
+from support.cli_process import run_cbfgen
 
 EXPLOIT = "p_R1 - p_H1 - 10 + 0*len(__import__('os').listdir('/'))"  # issue 11, item 3
 
@@ -51,8 +51,7 @@ SIDE_EFFECTS = [
 def _cli(folder, psi):
     folder.mkdir()
     (folder / "f.py").write_text(FILE.format(psi=psi))
-    return subprocess.run([sys.executable, "-m", "cbfgen.cli", "compile", "f.py", "-o", "out"], cwd=folder,
-                          capture_output=True, text=True, timeout=180, env=dict(os.environ))
+    return run_cbfgen(["compile", "f.py", "-o", "out"], cwd=folder, env=dict(os.environ), timeout=180)
 
 
 def test_the_reported_exploit_is_refused_by_the_cli(tmp_path):

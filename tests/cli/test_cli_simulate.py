@@ -2,18 +2,16 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import textwrap
 
 import pytest
 
+from support.cli_process import run_cbfgen
 from support.paths import REPO
 
 
 def run(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True)
+    return run_cbfgen(args, cwd=cwd)  # python -m cbfgen.cli ARGS, forked from a zygote (support/cli_process.py)
 
 
 def one_line_error(proc):

@@ -27,6 +27,8 @@ from cbfgen.output.atomic import atomic_write_text, write_folder
 from support.crash import assert_old_or_complete, cache_is_sound, env, run_and_kill, tree
 from support.paths import REPO
 
+pytestmark = pytest.mark.xdist_group("compile_reference")  # its module-scoped fixture runs once, on one worker
+
 POINTS = int(os.environ.get("CBFGEN_CRASH_POINTS", "2"))
 FILES = ["objectives/s1.py", "objectives/m1.py", "objectives/m3.py"]  # three folders, ~3 s a compile
 NAMES = ["s1", "m1", "m3"]

@@ -12,6 +12,8 @@ import pytest
 
 from support.cli import Case, check_bad_file, compile_cases, run_compile, with_header
 
+pytestmark = pytest.mark.xdist_group("underivable_files")  # its module-scoped fixture runs once, on one worker
+
 CASES = [
     # (4) not affine in u: psi = v_R1^2 - 100 has level 1, so b = 2 and
     #     D^2 psi = 2 u_R1^2 + 2 v_R1 u̇_R1, quadratic in u_R1.

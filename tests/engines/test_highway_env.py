@@ -21,6 +21,8 @@ from cbfgen.sim.world import World  # noqa: E402
 
 from support.paths import REPO  # noqa: E402
 
+pytestmark = pytest.mark.xdist_group("highway_s1")  # its module-scoped fixture runs once, on one worker
+
 HIGHWAY = RunOptions(engine="highway-env")
 LANE_WIDTH = 4.0  # highway-env's StraightLane.DEFAULT_WIDTH
 
@@ -41,9 +43,8 @@ def started(name: str):
 
 
 @pytest.fixture(scope="module")
-def s1(tmp_path_factory):
-    return simulate(scenario("s1"), RunOptions(engine="highway-env", horizon_s=6.0),
-                    cache_dir=tmp_path_factory.mktemp("cache"))
+def s1(shared_cache):
+    return simulate(scenario("s1"), RunOptions(engine="highway-env", horizon_s=6.0), cache_dir=shared_cache)
 
 
 def test_lane_ids_count_from_the_left_on_both_sides():

@@ -5,7 +5,6 @@ SUMO's netconvert; nothing is mocked.
 """
 from __future__ import annotations
 
-import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
@@ -18,7 +17,10 @@ from cbfgen.model import IDM
 from cbfgen.sim import RunOptions, simulate
 from cbfgen.sim.world import idm_acceleration
 
+from support.cli_process import run_cbfgen
 from support.paths import REPO
+
+pytestmark = pytest.mark.xdist_group("sumo_runs")  # its module-scoped fixture runs once, on one worker
 
 SUMO = RunOptions(engine="sumo")
 
@@ -28,8 +30,8 @@ def scenario(name: str):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
+def runs(shared_cache):
+    cache = shared_cache
     return {name: simulate(scenario(name), SUMO, cache_dir=cache) for name in ("s1", "s2", "m1")}
 
 
@@ -87,17 +89,17 @@ def test_sumo_drives_the_humans_with_the_scenario_idm(runs):
     assert f.min() < -0.5 and f.max() > 0.1  # braking and accelerating phases both checked
 
 
-def test_traci_gives_the_same_run_as_libsumo(runs, tmp_path):
-    over_socket = simulate(scenario("s1"), RunOptions(engine="sumo", sumo_api="traci"), cache_dir=tmp_path)
+def test_traci_gives_the_same_run_as_libsumo(runs, cache_dir):
+    over_socket = simulate(scenario("s1"), RunOptions(engine="sumo", sumo_api="traci"), cache_dir=cache_dir)
     assert over_socket.summary["sumo_api"] == "traci" and runs["s1"].summary["sumo_api"] == "libsumo"
     np.testing.assert_allclose(over_socket.p, runs["s1"].p, rtol=0, atol=1e-9)
 
 
-def test_sumo_lane_change_model_drives_the_humans(tmp_path):
+def test_sumo_lane_change_model_drives_the_humans(cache_dir):
     """With --lane-change sumo, SUMO's LC2013 decides: in S3 it changes lanes for speed gain
     later than DESIGN's rule does (a different model), and never unsafely."""
-    result = simulate(scenario("s3"), RunOptions(engine="sumo", lane_change="sumo"), cache_dir=tmp_path)
-    rule = simulate(scenario("s3"), SUMO, cache_dir=tmp_path)
+    result = simulate(scenario("s3"), RunOptions(engine="sumo", lane_change="sumo"), cache_dir=cache_dir)
+    rule = simulate(scenario("s3"), SUMO, cache_dir=cache_dir)
     assert result.summary["lane_change"] == "sumo" and result.summary["collisions"] == 0
     (change,), (rule_change,) = result.summary["lane_changes"], rule.summary["lane_changes"]
     assert (change["from"], change["to"]) == (rule_change["from"], rule_change["to"])
@@ -105,8 +107,7 @@ def test_sumo_lane_change_model_drives_the_humans(tmp_path):
 
 
 def run_cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True)
+    return run_cbfgen(args, cwd=cwd)  # python -m cbfgen.cli ARGS, forked from a zygote (support/cli_process.py)
 
 
 def s1_variant(tmp_path, old: str, new: str):
@@ -117,14 +118,14 @@ def s1_variant(tmp_path, old: str, new: str):
     return path
 
 
-def test_a_human_faster_than_its_v0_starts_exactly_at_its_state(tmp_path):
+def test_a_human_faster_than_its_v0_starts_exactly_at_its_state(tmp_path, cache_dir):
     """SUMO inserts no car above its desired speed; cbfgen sets the speed through TraCI. SUMO's
     IDM then brakes it as DESIGN's IDM does while that is harder than b_max, and otherwise at
     exactly b_max down to v0: SUMO caps a driver's speed at its desired speed (documented in
     the README as a difference between the engines). Here v = 15 > v0 = 12."""
     path = s1_variant(tmp_path, "model=IDM.normal())", "model=IDM.normal(v0=12.0))")
     (variant,) = load_objective_file(str(path)).scenarios
-    result = simulate(variant, RunOptions(engine="sumo", horizon_s=3.0), cache_dir=tmp_path)
+    result = simulate(variant, RunOptions(engine="sumo", horizon_s=3.0), cache_dir=cache_dir)
     r, h = result.names.index("R1"), result.names.index("H1")
     assert result.v[0, h] == 15.0 and result.p[0, h] == pytest.approx(-25.0, abs=1e-9)
     idm = IDM.normal(v0=12.0)
@@ -212,14 +213,14 @@ def test_mismatch_study_perturbs_the_drivers_not_the_controller():
     assert row["sumo_full"]["met_at_median_s"] == pytest.approx(row["builtin_full"]["met_at_median_s"], abs=0.011)
 
 
-def test_sumo_humans_get_the_same_acceleration_noise_as_on_the_built_in_engine(tmp_path):
+def test_sumo_humans_get_the_same_acceleration_noise_as_on_the_built_in_engine(cache_dir):
     """--noise in SUMO: SUMO's IDM plus the run's N(0, 0.2) draw of each step. The measured
     acceleration minus the model's f at the step's start is exactly the draw, on both engines."""
     from cbfgen.sim import NoiseConfig
 
     noise = NoiseConfig(s0=0.0, v0=0.0, a_max=0.0, b_max=0.0, T=0.0, accel=0.2)  # acceleration noise only
     runs = {engine: simulate(scenario("s1"), RunOptions(engine=engine, noise=noise, seed=4, horizon_s=10.0),
-                             cache_dir=tmp_path) for engine in ("builtin", "sumo")}
+                             cache_dir=cache_dir) for engine in ("builtin", "sumo")}
     h = runs["sumo"].names.index("H1")
     draws = {engine: r.a[1:, h] - r.f[:-1, h] for engine, r in runs.items()}
     np.testing.assert_allclose(draws["sumo"], draws["builtin"], rtol=0, atol=1e-9)
@@ -227,7 +228,7 @@ def test_sumo_humans_get_the_same_acceleration_noise_as_on_the_built_in_engine(t
     assert runs["sumo"].summary["objective_met"]
 
 
-def test_sumo_idm_is_the_standard_form(tmp_path):
+def test_sumo_idm_is_the_standard_form(tmp_path, cache_dir):
     """Behind a robot 10 m/s faster (z = v T + v Δv / (2√(ab)) < 0 throughout), SUMO's IDM human
     accelerates as IDM's standard form does (s* = s0 + max(0, z)), not as the paper's form, and
     the built-in engine with IDM(form="standard") gives the same trajectory."""
@@ -235,8 +236,8 @@ def test_sumo_idm_is_the_standard_form(tmp_path):
     path.write_text(path.read_text().replace("model=IDM.normal())", 'model=IDM.normal(form="standard"))'))
     (variant,) = load_objective_file(str(path)).scenarios
     options = dict(horizon_s=3.0, influence=False)
-    result = simulate(variant, RunOptions(engine="sumo", **options), cache_dir=tmp_path)
-    builtin = simulate(variant, RunOptions(**options), cache_dir=tmp_path)
+    result = simulate(variant, RunOptions(engine="sumo", **options), cache_dir=cache_dir)
+    builtin = simulate(variant, RunOptions(**options), cache_dir=cache_dir)
     r, h = result.names.index("R1"), result.names.index("H1")
     idm = IDM.normal(form="standard")
     gap = result.p[:-1, r] - result.p[:-1, h] - result.ell

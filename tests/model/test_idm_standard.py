@@ -115,8 +115,8 @@ def _scenario(form="standard"):
 
 
 @pytest.fixture(scope="module")
-def compiled(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
+def compiled(shared_cache):
+    cache = shared_cache
     obj = _scenario().build()
     return compile_objective(obj, "c", cache_dir=cache), compile_objective(obj, "python", cache_dir=cache)
 
@@ -214,12 +214,12 @@ def test_c_and_python_agree_and_equal_the_pieces_by_hand_on_random_states(compil
     np.testing.assert_allclose(b_c[:, 1], lam - P["j_max"], rtol=1e-9, atol=1e-8)
 
 
-def test_the_generated_code_shows_the_two_pieces_and_the_paper_form_has_none(compiled, tmp_path):
+def test_the_generated_code_shows_the_two_pieces_and_the_paper_form_has_none(compiled, cache_dir):
     c, _ = compiled
     source = (c.folder / "std_kink.c").read_text()
     assert "const double _kink0 = " in source and "((_kink0 >= 0.0) ? (" in source
     assert c.manifest["cars"][1]["model"]["type"] == "IDM-standard"
-    paper = cbfgen.compile(_scenario("paper"), backend="c", cache_dir=tmp_path)
+    paper = cbfgen.compile(_scenario("paper"), backend="c", cache_dir=cache_dir)
     assert "_kink0" not in (paper.folder / "std_kink.c").read_text()
     assert paper.manifest["cars"][1]["model"]["type"] == "IDM"
 
@@ -254,7 +254,7 @@ sc.require("calm", 1.0 - H1.jerk)
 '''
 
 
-def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path, rng):
+def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path, rng, cache_dir):
     """M1 with both humans on the standard form: one selector per kink, the same files under
     another hash seed (SymPy's sets must not order the output), C = Python = the pieces by hand."""
 
@@ -269,7 +269,7 @@ def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path
     c_source = outs[0]["two_kinks.c"]
     assert "const double _kink0 = " in c_source and "const double _kink1 = " in c_source
     (obj,) = load_objective_file(str(source)).objectives
-    c, py = (compile_objective(obj, backend, cache_dir=tmp_path / "cache") for backend in ("c", "python"))
+    c, py = (compile_objective(obj, backend, cache_dir=cache_dir) for backend in ("c", "python"))
     X = random_states(c.manifest, 3000, rng)
     theta = random_theta(c.manifest, rng)
     (A_c, b_c), (A_p, b_p) = c.qp_setup_batch(X, theta), py.qp_setup_batch(X, theta)

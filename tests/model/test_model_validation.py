@@ -20,6 +20,8 @@ from cbfgen import IDM, LaneChange, Limits, ObjectiveError, Scenario, UserModel
 
 from support.cli import assert_one_line_error, run_compile, snapshot
 
+pytestmark = pytest.mark.xdist_group("model_validation")  # its module-scoped fixture runs once, on one worker
+
 MARK = "# <-- declared here"
 
 # (id, the declaration with one bad value, a word the message must contain)

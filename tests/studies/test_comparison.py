@@ -3,18 +3,17 @@ difference between two paths, and whether every conclusion is the same)."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
 from cbfgen.errors import ObjectiveError
 from cbfgen.studies.comparison import compare_folders
 
+from support.cli_process import run_cbfgen
+
 
 def run(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True)
+    return run_cbfgen(args, cwd=cwd)  # python -m cbfgen.cli ARGS, forked from a zygote (support/cli_process.py)
 
 
 def _study(folder, csv_rows, tests, scenarios=None):

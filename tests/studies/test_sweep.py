@@ -6,8 +6,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import subprocess
-import sys
 from collections import defaultdict
 
 import numpy as np
@@ -18,8 +16,11 @@ from cbfgen.studies.aggressive import AggressiveConfig, noise_floor, run_study, 
 from cbfgen.studies.aggressive.designs import NoiseDesign
 from cbfgen.studies.aggressive.estimators import EstimatorSpec, ExponentialFilter, KalmanFilter
 
+from support.cli_process import run_cbfgen
 from support.idm_closed_form import IDMParams, idm
 from support.paths import REPO
+
+pytestmark = pytest.mark.xdist_group("small_sweep")  # its module-scoped fixture runs once, on one worker
 
 #: A design whose feature is missing: the sweep records its cells as skipped, with the reason.
 UNAVAILABLE = NoiseDesign("needs_magic", "", needs="a feature this branch lacks")
@@ -186,8 +187,7 @@ def test_noise_floor_against_the_closed_form_idm():
 
 
 def _cbfgen(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *args], cwd=cwd, capture_output=True, text=True,
-                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+    return run_cbfgen(args, cwd=cwd, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
 
 
 @pytest.mark.parametrize("args, words", [

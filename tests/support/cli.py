@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import textwrap
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+
+from support.cli_process import run_cbfgen
 
 MARK = "# <-- error"
 EXIT_USAGE = 2
@@ -61,11 +62,9 @@ def cli_env() -> dict[str, str]:
 
 
 def run_compile(files: list[str], out: str, cwd: Path) -> subprocess.CompletedProcess:
-    """``python -m cbfgen.cli compile FILES -o OUT`` in ``cwd``."""
-    return subprocess.run(
-        [sys.executable, "-m", "cbfgen.cli", "compile", *files, "-o", out],
-        cwd=cwd, capture_output=True, text=True, timeout=120, env=cli_env(),
-    )
+    """``python -m cbfgen.cli compile FILES -o OUT`` in ``cwd`` (a process of its own, forked from
+    a zygote that has cbfgen imported: tests/support/cli_process.py)."""
+    return run_cbfgen(["compile", *files, "-o", out], cwd=cwd, env=cli_env(), timeout=120)
 
 
 def snapshot(folder: Path) -> dict[str, bytes] | None:

@@ -22,12 +22,14 @@ from cbfgen.traffic.sumo_run import run_traffic_sumo  # noqa: E402
 
 from support.paths import REPO  # noqa: E402
 
+pytestmark = pytest.mark.xdist_group("traffic_sumo_probed")  # its module-scoped fixture runs once, on one worker
+
 HARMONIZE = str(REPO / "objectives" / "harmonize.py")
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("cache")  # harmonize's shapes compiled once for the module
+def cache(shared_cache):
+    return shared_cache  # harmonize's shapes compiled once for the session
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +150,7 @@ def test_one_lane_sumo_idm_humans_equal_the_built_in_engine(harmonize, cache):
     np.testing.assert_allclose(sumo.v, builtin.v, rtol=0, atol=1e-4)
 
 
-def test_humans_at_equilibrium_spacing_stay_there_in_sumo(tmp_path):
+def test_humans_at_equilibrium_spacing_stay_there_in_sumo(cache_dir):
     """Share 0, no noise, one crowded lane: every car starts at one speed v and its own IDM
     equilibrium gap (the closed form: a (1 − (v/v0)^δ − ((s0 + vT)/s)²) = 0), and SUMO's IDM keeps
     every speed and gap."""
@@ -160,7 +162,7 @@ def test_humans_at_equilibrium_spacing_stay_there_in_sumo(tmp_path):
     closed = T["a_max"] * (1 - (v / T["v0"]) ** 4 - ((T["s0"] + v * T["T"]) / gap) ** 2)
     np.testing.assert_allclose(closed, 0.0, atol=1e-9)
     assert 5.0 < v < T["v0"].min()
-    result = run_traffic_sumo(spec, [], cache_dir=tmp_path, progress=False)
+    result = run_traffic_sumo(spec, [], cache_dir=cache_dir, progress=False)
     np.testing.assert_allclose(result.v, v, rtol=0, atol=1e-5)
     for row in result.p:
         np.testing.assert_allclose(_ahead(row.astype(float), draw.lane, spec.ring_m)[1], gap, rtol=0, atol=2e-3)
