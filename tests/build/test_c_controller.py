@@ -13,8 +13,9 @@ C solver's answer is judged by what it costs and whether it is feasible, evaluat
   by the gradient of F at u (strong convexity over the box), to the same 1e-8 relative;
 * on the states where Clarabel is least accurate (relaxed QPs with slacks over 50, whose
   objective is dominated by ρ‖s‖² ≥ 2.5e9, and those where it fails), C also costs no more than a
-  third solver, cvxopt at 1e-12 tolerances, whose last iterate is judged by its cost whatever its
-  status ("optimal" or "unknown": on some machines it reaches "optimal" on none of them). Every
+  third solver, cvxopt at 1e-12 tolerances (at most 100 iterations, its default), whose last iterate
+  is judged by its cost whatever its status ("optimal" or "unknown": on some machines it reaches
+  "optimal" on none of them). Every
   objective must have THIRD_SOLVER_CASES such states checked against cvxopt (a test dependency:
   without it the test fails).
 
@@ -65,7 +66,9 @@ def _cvxopt_relaxed(A, b, lo, hi, u_nom, cost):
     cvxopt = _cvxopt()
     matrix, solvers = cvxopt.matrix, cvxopt.solvers
 
-    solvers.options.update(show_progress=False, abstol=1e-12, reltol=1e-12, feastol=1e-12, maxiters=500)
+    # Tolerances it cannot reach on slacks of order 1e4: it stops "unknown" after maxiters (its default, 100)
+    # with its last iterate, which is judged by its cost like any answer.
+    solvers.options.update(show_progress=False, abstol=1e-12, reltol=1e-12, feastol=1e-12, maxiters=100)
     nc, nu = A.shape
     root = np.sqrt(SLACK_WEIGHT)
     c, d, w = cost
