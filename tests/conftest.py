@@ -24,6 +24,28 @@ import pytest
 from support.cli_process import close_zygotes
 from support.paths import GENERATED
 
+#: The longest tests (a quiet 2-core machine, 2026-12-20: 10-40 s each), started first so that no
+#: pytest-xdist worker idles at the end while the other finishes one of them. Order only.
+LONGEST_FIRST = (
+    "tests/studies/test_studies.py::test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results",
+    "tests/authoring/test_properties.py::",
+    "tests/cli/test_crash_safety.py::",
+    "tests/model/test_model_validation.py::",
+    "tests/package/test_packaging.py::",
+    "tests/authoring/test_casadi_nonsmooth.py::",
+    "tests/build/test_c_controller.py::test_c_solver_equals_clarabel",
+    "tests/examples/test_examples.py::",
+    "tests/studies/test_studies.py::",
+    "tests/build/test_damaged_cache.py::",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item) -> int:
+        return next((i for i, prefix in enumerate(LONGEST_FIRST) if item.nodeid.startswith(prefix)),
+                    len(LONGEST_FIRST))
+    items.sort(key=rank)  # stable: the collection order otherwise
+
 
 @pytest.fixture(scope="session")
 def shared_cache(tmp_path_factory) -> Path:

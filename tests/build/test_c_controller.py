@@ -42,7 +42,7 @@ from cbfgen.sim.qp import CbfQp
 
 from support.c_build import ADVERSARIAL_HARNESS, SANITIZED, run
 from support.paths import DATA, GENERATED, OBJECTIVES, REPO
-from support.qp import COST_RTOL, QpCase
+from support.qp import COST_RTOL, QpBatch
 from support.states import random_states
 
 STATES = 10_000
@@ -112,45 +112,54 @@ def _check_c_against_clarabel(c: CompiledObjective, rng) -> None:
     U_nom = np.where(rng.random((STATES, 1)) < 0.5, rng.uniform(-4.0, 2.0, (STATES, c.nu)), 0.0)
     U, status = c.control_batch(X, U_nom=U_nom)
     assert (status >= 0).all()
-    A_all, b_all = c.qp_setup_batch(X)
-    LO, HI = qp.box(X[:, speed])  # (STATES, NU) each: the box is elementwise
-    at_bound = (np.isclose(U, LO, atol=1e-9) | np.isclose(U, HI, atol=1e-9)).any(axis=1)
-    seen = {"hard": 0, "relaxed": 0, "bound active": int(at_bound.sum()), "bound inactive": int((~at_bound).sum()),
-            "third solver": 0, "third solver failed": 0, "certified": 0}
-    for k in range(STATES):
-        A, b, lo, hi = A_all[k], b_all[k], LO[k], HI[k]
-        terms = c.cost_terms(X[k])
-        ref = qp.solve(A, b, X[k, speed], U_nom[k], cost=terms if c.nk else None)
-        case = QpCase.of(A, b, lo, hi, U_nom[k], (*terms, c.cost_weights))
-        assert case.in_box(U[k]), (k, U[k], lo, hi)
-        if status[k] == 1:  # C relaxed: its answer certified by F's own gradient, no solver involved
-            gap, F = case.certified_gap(U[k]), case.cost(U[k], relaxed=True)
-            assert gap <= COST_RTOL * (1.0 + F), (k, U[k], gap, F)
-            seen["certified"] += 1
-        if status[k] == 0 and ref.mode == "hard":
-            seen["hard"] += 1
-            problem = case.check_no_worse(U[k], ref.u, relaxed=False)
+    A, b = c.qp_setup_batch(X)
+    lo, hi = qp.box(X[:, speed])  # (STATES, NU) each: the box is elementwise
+    terms = [c.cost_terms(x) for x in X]
+    qps = QpBatch.of(A, b, lo, hi, U_nom, np.array([t[0] for t in terms]), np.array([t[1] for t in terms]),
+                     c.cost_weights)
+    # The product's Clarabel QP on every state (hard, else relaxed, else the clipped nominal u)
+    refs = [qp.solve(A[k], b[k], X[k, speed], U_nom[k], cost=terms[k] if c.nk else None) for k in range(STATES)]
+    ref_u = np.array([r.u for r in refs])
+    mode = np.array([r.mode for r in refs])
+    slack = np.array([r.max_slack for r in refs])
+    at_bound = (np.isclose(U, lo, atol=1e-9) | np.isclose(U, hi, atol=1e-9)).any(axis=1)
+    hard = (status == 0) & (mode == "hard")
+    accurate = (status == 1) & (mode == "relaxed") & (slack <= CLARABEL_ACCURATE_SLACK)
+    rough = (status != 0) & (mode != "hard") & ~accurate  # large slacks, or Clarabel failed
+    mixed = ~(hard | accurate | rough)  # one said hard, the other relaxed
+    seen = {"hard": int(hard.sum()), "relaxed": int(accurate.sum()), "bound active": int(at_bound.sum()),
+            "bound inactive": int((~at_bound).sum()), "third solver": 0, "third solver failed": 0,
+            "certified": int((status == 1).sum())}
+
+    def first(where) -> int:
+        return int(np.flatnonzero(where)[0])
+
+    inside = qps.in_box(U)
+    assert inside.all(), (first(~inside), U[first(~inside)])
+    # C relaxed: its answer certified by F's own gradient, no solver involved
+    gap, F = qps.certified_gap(U), qps.cost(U, relaxed=True)
+    loose = (status == 1) & ~(gap <= COST_RTOL * (1.0 + F))
+    assert not loose.any(), (first(loose), U[first(loose)], gap[first(loose)], F[first(loose)])
+    # C at least as good as Clarabel wherever Clarabel solved the same QP: every hard QP, and every
+    # relaxed one (however rough Clarabel's answer, it is still a bound on the optimum)
+    relaxed = mode == "relaxed"
+    worse = (hard | ((status != 0) & relaxed)) & qps.worse(U, ref_u, relaxed)
+    assert not worse.any(), qps.explain(first(worse), U, ref_u, relaxed)
+    # The large-slack relaxed QPs against cvxopt too
+    for k in np.flatnonzero(rough):
+        if seen["third solver"] == THIRD_SOLVER_CASES:
+            break
+        other = _cvxopt_relaxed(A[k], b[k], lo[k], hi[k], U_nom[k], (qps.c[k], qps.d[k], qps.w))
+        seen["third solver failed"] += other is None
+        if other is not None:
+            seen["third solver"] += 1
+            # Within the box, the C solution's cost (with the best slack for its u) is no higher
+            # than cvxopt's point's: it is at least as close to the unique optimum.
+            problem = qps.state(k).check_no_worse(U[k], np.clip(other, lo[k], hi[k]), relaxed=True)
             assert problem is None, (k, problem)
-        elif status[k] == 1 and ref.mode == "relaxed" and ref.max_slack <= CLARABEL_ACCURATE_SLACK:
-            seen["relaxed"] += 1
-            problem = case.check_no_worse(U[k], ref.u, relaxed=True)
-            assert problem is None, (k, problem, ref.max_slack)
-        elif status[k] != 0 and ref.mode != "hard":
-            if ref.mode == "relaxed":  # Clarabel's answer, however rough, is still a bound on the optimum
-                problem = case.check_no_worse(U[k], ref.u, relaxed=True)
-                assert problem is None, (k, problem, ref.max_slack)
-            if seen["third solver"] < THIRD_SOLVER_CASES:  # the large-slack relaxed QPs: against cvxopt
-                other = _cvxopt_relaxed(A, b, lo, hi, U_nom[k], (case.c, case.d, case.w))
-                seen["third solver failed"] += other is None
-                if other is not None:
-                    seen["third solver"] += 1
-                    # Within the box, the C solution's cost (with the best slack for its u) is no
-                    # higher than cvxopt's point's: it is at least as close to the unique optimum.
-                    problem = case.check_no_worse(U[k], np.clip(other, lo, hi), relaxed=True)
-                    assert problem is None, (k, problem)
-        else:  # one said hard, the other relaxed: only at the boundary of feasibility
-            violation = np.maximum(b - A @ (U[k] if status[k] == 0 else ref.u), 0.0).max()
-            assert violation <= 1e-6 * (1.0 + np.abs(b).max()), (k, status[k], ref.mode, violation)
+    for k in np.flatnonzero(mixed):  # one said hard, the other relaxed: only at the boundary of feasibility
+        violation = np.maximum(b[k] - A[k] @ (U[k] if status[k] == 0 else ref_u[k]), 0.0).max()
+        assert violation <= 1e-6 * (1.0 + np.abs(b[k]).max()), (k, status[k], mode[k], violation)
     assert seen["hard"] >= 100 and seen["relaxed"] >= 20, seen
     # cvxopt's own failures (a singular KKT system, ...) are skipped and counted in the message
     assert seen["third solver"] == THIRD_SOLVER_CASES, str(seen)

@@ -16,9 +16,12 @@ its duality gap is below ``tol_gap_abs + tol_gap_rel·|cost|`` and its primal re
 So an answer may cost more than Clarabel's by at most ``COST_RTOL·(1 + |cost|)`` and violate a CBF
 row by at most ``FEAS_RTOL·(1 + ‖b‖∞)``.
 
-The relaxed QP is also certified without any solver (:meth:`QpCase.certified_gap`): F is convex
+The relaxed QP is also certified without any solver (:meth:`QpBatch.certified_gap`): F is convex
 with F − ‖u − U‖² convex too, so for any U in the box F(u) ≥ F(U) + ∇F(U)ᵀ(u − U) + ‖u − U‖², whose
 minimum over the box, in closed form per control, bounds F(U) − F(u*) from above.
+
+:class:`QpBatch` holds the QPs of many states (every array with a leading state axis) and
+evaluates them at once; :class:`QpCase` is one state's.
 """
 from __future__ import annotations
 
@@ -37,9 +40,9 @@ BOX_ATOL = 1e-12
 
 
 @dataclass(frozen=True)
-class QpCase:
-    """One state's QP: the CBF rows A u ≥ b, the box, the nominal control and the cost terms
-    (c (NK, NU), d (NK), w (NK); NK = 0 without ``sc.minimize``)."""
+class QpBatch:
+    """The QPs of n states: A (n, NC, NU), b (n, NC), lo and hi (n, NU), u_nom (n, NU), the cost
+    terms c (n, NK, NU), d (n, NK) and their weights w (NK,) (NK = 0 without ``sc.minimize``)."""
 
     A: np.ndarray
     b: np.ndarray
@@ -51,54 +54,98 @@ class QpCase:
     w: np.ndarray
 
     @classmethod
-    def of(cls, A, b, lo, hi, u_nom=None, cost=None) -> "QpCase":
-        """``cost`` is (c, d, w) or None (no cost terms); ``u_nom`` None is 0."""
-        A, b = np.asarray(A, dtype=float), np.asarray(b, dtype=float).reshape(-1)
-        nu = A.shape[1]
-        u_nom = np.zeros(nu) if u_nom is None else np.asarray(u_nom, dtype=float).reshape(nu)
-        c, d, w = cost if cost is not None else (np.zeros((0, nu)), np.zeros(0), np.zeros(0))
-        c = np.asarray(c, dtype=float).reshape(-1, nu)
-        return cls(A, b, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), u_nom, c,
-                   np.asarray(d, dtype=float).reshape(-1), np.asarray(w, dtype=float).reshape(-1))
+    def of(cls, A, b, lo, hi, u_nom=None, c=None, d=None, w=None) -> "QpBatch":
+        """``u_nom`` None is 0; ``c``, ``d``, ``w`` None: no cost terms."""
+        A = np.asarray(A, dtype=float)
+        n, _, nu = A.shape
+        u_nom = np.zeros((n, nu)) if u_nom is None else np.asarray(u_nom, dtype=float).reshape(n, nu)
+        if c is None:
+            c, d, w = np.zeros((n, 0, nu)), np.zeros((n, 0)), np.zeros(0)
+        return cls(A, np.asarray(b, dtype=float).reshape(n, -1), np.asarray(lo, dtype=float).reshape(n, nu),
+                   np.asarray(hi, dtype=float).reshape(n, nu), u_nom,
+                   np.asarray(c, dtype=float).reshape(n, -1, nu), np.asarray(d, dtype=float).reshape(n, -1),
+                   np.asarray(w, dtype=float).reshape(-1))
 
-    def slack(self, u) -> np.ndarray:
-        """The smallest slack that makes u feasible for the relaxed QP: max(0, b − A u)."""
-        return np.maximum(self.b - self.A @ u, 0.0)
+    def slack(self, U) -> np.ndarray:
+        """The smallest slack that makes each u feasible for the relaxed QP: max(0, b − A u)."""
+        return np.maximum(self.b - np.einsum("kij,kj->ki", self.A, U), 0.0)
+
+    def cost(self, U, relaxed) -> np.ndarray:
+        """J(u) of each state, or F(u) = J(u) + ρ‖s(u)‖² where ``relaxed`` (a bool or one per state)."""
+        U = np.asarray(U, dtype=float)
+        terms = np.einsum("kij,kj->ki", self.c, U) + self.d
+        value = np.sum((U - self.u_nom) ** 2, axis=1) + np.sum(self.w * terms ** 2, axis=1)
+        return value + np.where(relaxed, SLACK_WEIGHT * np.sum(self.slack(U) ** 2, axis=1), 0.0)
+
+    def violation(self, U) -> np.ndarray:
+        """Each state's largest CBF-row violation, relative to 1 + ‖b‖∞ (as Clarabel scales its residual)."""
+        return self.slack(np.asarray(U, dtype=float)).max(axis=1, initial=0.0) / (
+            1.0 + np.abs(self.b).max(axis=1, initial=0.0))
+
+    def in_box(self, U) -> np.ndarray:
+        U = np.asarray(U, dtype=float)
+        return np.all((self.lo - BOX_ATOL <= U) & (U <= self.hi + BOX_ATOL), axis=1)
+
+    def certified_gap(self, U) -> np.ndarray:
+        """Upper bounds on F(u) − min F over the box, for each u in its box (see the module)."""
+        U = np.asarray(U, dtype=float)
+        terms = np.einsum("kij,kj->ki", self.c, U) + self.d
+        gradient = (2.0 * (U - self.u_nom) + 2.0 * np.einsum("kij,ki->kj", self.c, self.w * terms)
+                    - 2.0 * SLACK_WEIGHT * np.einsum("kij,ki->kj", self.A, self.slack(U)))
+        step = np.clip(-gradient / 2.0, self.lo - U, self.hi - U)  # argmin of g δ + δ² on the box
+        return np.maximum(0.0, -np.sum(gradient * step + step * step, axis=1))
+
+    def worse(self, U, reference, relaxed) -> np.ndarray:
+        """Where ``U`` is not as good an answer as ``reference`` (a third-party solver's, in the box):
+        u outside its box, a CBF row of the hard QP violated by more than FEAS_RTOL, or a cost above
+        the reference's by more than COST_RTOL·(1 + |cost|)."""
+        mine, theirs = self.cost(U, relaxed), self.cost(reference, relaxed)
+        infeasible = ~np.asarray(relaxed) & (self.violation(U) > FEAS_RTOL)
+        return ~self.in_box(U) | infeasible | ~(mine <= theirs + COST_RTOL * (1.0 + np.abs(theirs)))
+
+    def explain(self, k: int, U, reference, relaxed) -> str:
+        """Why state k's answer is worse (:meth:`worse`), in words."""
+        relaxed_k = bool(np.broadcast_to(relaxed, (len(self.b),))[k])
+        one = self.state(k)
+        u, ref = np.asarray(U, dtype=float)[k], np.asarray(reference, dtype=float)[k]
+        mine, theirs = one.cost(u, relaxed_k), one.cost(ref, relaxed_k)
+        return (f"state {k} ({'relaxed' if relaxed_k else 'hard'} QP): u = {u} costs {mine!r}, the reference "
+                f"{ref} {theirs!r} ({(mine - theirs) / (1.0 + abs(theirs)):.3g} relative); in the box: "
+                f"{one.in_box(u)}; CBF violation {one.violation(u):.3g} (relative)")
+
+    def state(self, k: int) -> "QpCase":
+        return QpCase(QpBatch(*(getattr(self, f)[k:k + 1] for f in ("A", "b", "lo", "hi", "u_nom", "c", "d")),
+                              self.w))
+
+
+@dataclass(frozen=True)
+class QpCase:
+    """One state's QP (a batch of one), with scalar answers."""
+
+    batch: QpBatch
+
+    @classmethod
+    def of(cls, A, b, lo, hi, u_nom=None, cost=None) -> "QpCase":
+        """``cost`` is (c (NK, NU), d (NK), w (NK)) or None (no cost terms); ``u_nom`` None is 0."""
+        c, d, w = cost if cost is not None else (None, None, None)
+        def one(v):
+            return None if v is None else np.asarray(v, dtype=float)[None]
+
+        return cls(QpBatch.of(one(A), one(b), one(lo), one(hi), one(u_nom), one(c), one(d), w))
 
     def cost(self, u, relaxed: bool) -> float:
-        """J(u), or F(u) = J(u) + ρ‖s(u)‖² for the relaxed QP."""
-        u = np.asarray(u, dtype=float)
-        value = (u - self.u_nom) @ (u - self.u_nom) + np.sum(self.w * (self.c @ u + self.d) ** 2)
-        if relaxed:
-            value += SLACK_WEIGHT * np.sum(self.slack(u) ** 2)
-        return float(value)
+        return float(self.batch.cost(np.asarray(u, dtype=float)[None], relaxed)[0])
 
     def violation(self, u) -> float:
-        """The largest violation of a CBF row, relative to 1 + ‖b‖∞ (as Clarabel scales its residual)."""
-        return float(self.slack(np.asarray(u, dtype=float)).max(initial=0.0) / (1.0 + np.abs(self.b).max(initial=0.0)))
+        return float(self.batch.violation(np.asarray(u, dtype=float)[None])[0])
 
     def in_box(self, u) -> bool:
-        u = np.asarray(u, dtype=float)
-        return bool(np.all(self.lo - BOX_ATOL <= u) and np.all(u <= self.hi + BOX_ATOL))
+        return bool(self.batch.in_box(np.asarray(u, dtype=float)[None])[0])
 
     def certified_gap(self, u) -> float:
-        """An upper bound on F(u) − min F over the box, for u in the box (see the module's docstring)."""
-        u = np.asarray(u, dtype=float)
-        gradient = (2.0 * (u - self.u_nom) + 2.0 * self.c.T @ (self.w * (self.c @ u + self.d))
-                    - 2.0 * SLACK_WEIGHT * self.A.T @ self.slack(u))
-        step = np.clip(-gradient / 2.0, self.lo - u, self.hi - u)  # argmin of g δ + δ² on the box
-        return float(max(0.0, -np.sum(gradient * step + step * step)))
+        return float(self.batch.certified_gap(np.asarray(u, dtype=float)[None])[0])
 
     def check_no_worse(self, u, reference, relaxed: bool) -> str | None:
-        """Why ``u`` is not as good an answer as ``reference`` (a third-party solver's, in the box),
-        or None: u must be in the box, meet every CBF row to FEAS_RTOL (the hard QP), and cost at
-        most the reference's cost plus COST_RTOL·(1 + |cost|)."""
-        if not self.in_box(u):
-            return f"u = {u} is outside the box [{self.lo}, {self.hi}]"
-        if not relaxed and self.violation(u) > FEAS_RTOL:
-            return f"u = {u} violates a CBF row by {self.violation(u):.3g} (relative)"
-        mine, theirs = self.cost(u, relaxed), self.cost(reference, relaxed)
-        if not mine <= theirs + COST_RTOL * (1.0 + abs(theirs)):
-            return (f"u = {u} costs {mine!r}, more than the reference {reference} ({theirs!r}) by "
-                    f"{(mine - theirs) / (1.0 + abs(theirs)):.3g} (relative)")
-        return None
+        """Why ``u`` is not as good an answer as ``reference``, or None (see :meth:`QpBatch.worse`)."""
+        U, R = np.asarray(u, dtype=float)[None], np.asarray(reference, dtype=float)[None]
+        return self.batch.explain(0, U, R, relaxed) if self.batch.worse(U, R, relaxed)[0] else None
