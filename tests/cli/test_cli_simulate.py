@@ -2,17 +2,16 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import textwrap
 
 import pytest
-from conftest import REPO
+
+from support.cli_process import run_cbfgen
+from support.paths import REPO
 
 
 def run(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "cbfgen.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True)
+    return run_cbfgen(args, cwd=cwd)  # python -m cbfgen.cli ARGS, forked from a zygote (support/cli_process.py)
 
 
 def one_line_error(proc):
@@ -236,7 +235,8 @@ def test_reproduce_help_still_shows_the_defaults(tmp_path):
     text = " ".join(proc.stdout.split())
     for shown in ("trials of a case study (default 100)", "cars of the traffic study (default 90)",
                   "from --seed on (default 20)", "a Dask cluster (default local)", "aggressive study (default safe;",
-                  "harmonize.py (default: objectives of the working directory if there is one, else the copy installed with cbfgen)", "random generator (default 0)", "psi (default c)"):
+                  "harmonize.py (default: objectives of the working directory if there is one, else the copy "
+                  "installed with cbfgen)", "random generator (default 0)", "psi (default c)"):
         assert shown in text, shown
 
 
@@ -286,4 +286,5 @@ def test_an_objective_error_keeps_its_location_across_processes():
     from cbfgen.errors import ModelError
 
     error = pickle.loads(pickle.dumps(ModelError("the model of H2 failed", SourceLocation("m.py", 9), "H2", "ovm")))
-    assert (type(error), str(error), error.car, error.model) == (ModelError, "m.py:9: the model of H2 failed", "H2", "ovm")
+    assert (type(error), str(error), error.car, error.model) == (ModelError, "m.py:9: the model of H2 failed", "H2",
+                                                                  "ovm")

@@ -15,9 +15,12 @@ import textwrap
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from test_bad_input import assert_one_line_error, run_compile, snapshot
 
 from cbfgen import IDM, LaneChange, Limits, ObjectiveError, Scenario, UserModel
+
+from support.cli import assert_one_line_error, run_compile, snapshot
+
+pytestmark = pytest.mark.xdist_group("model_validation")  # its module-scoped fixture runs once, on one worker
 
 MARK = "# <-- declared here"
 
