@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 
-from conftest import REPO
+from support.paths import REPO
 
 MARKER = re.compile(r"^(<{7} |={7}$|>{7} )", re.MULTILINE)
 

@@ -6,11 +6,12 @@ import re
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.sim import NoiseConfig, RunOptions, simulate
 from cbfgen.sim.run import simulate_batch
+
+from support.paths import REPO
 
 #: What may differ between a trial in a batch and the same trial alone: wall times, the batch's
 #: size and, in SUMO, the API (several SUMO runs at once need TraCI; one prefers libsumo).

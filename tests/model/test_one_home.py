@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 import cbfgen
 from cbfgen import Scenario
@@ -39,6 +38,8 @@ from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import NO_FREE_ROAD, Traffic, idm_acceleration
 from cbfgen.sim.noise import SIMULATOR_DRAW_ORDER, draw_human_params, draw_idm_params
 from cbfgen.sim.qp import CbfQp
+
+from support.paths import REPO
 
 # -- the speed limits as acceleration bounds ---------------------------------------------------
 

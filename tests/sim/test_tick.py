@@ -8,7 +8,6 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.engines.builtin import BuiltinEngine
@@ -19,6 +18,8 @@ from cbfgen.sim import engine as registry
 from cbfgen.sim.engine import EngineSetting, make_engine, register_engine
 from cbfgen.sim.noise import NoiseBlocks, NoiseStream
 from cbfgen.sim.tick import LatestStep, Tick, WholeRun
+
+from support.paths import REPO
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,12 @@ from cbfgen.cli import main  # noqa: E402
 from cbfgen.engines.sumo_inputs import SumoError  # noqa: E402
 from cbfgen.model import CAR_LENGTH_M, Limits  # noqa: E402
 from cbfgen.sim.core import HUMAN, ROBOT, idm_acceleration  # noqa: E402
-from cbfgen.traffic import TrafficSpec, draw_traffic, run_traffic  # noqa: E402
-from cbfgen.traffic import run_traffic_sumo  # noqa: E402
+from cbfgen.traffic import (  # noqa: E402
+    TrafficSpec,
+    draw_traffic,
+    run_traffic,
+    run_traffic_sumo,  # noqa: E402
+)
 
 from support.paths import REPO  # noqa: E402
 
