@@ -18,7 +18,8 @@ __all__ = ["Scenario", "RoleScenario", "IDM", "UserModel", "Limits", "LaneChange
 moved.install()
 
 
-def compile(objective, backend="python", cache_dir=None):  # noqa: A001 - the product's verb
+def compile(objective, backend="python", cache_dir=None, precision=None):  # noqa: A001 - the product's verb
     """Compile an objective (a :class:`Scenario` or its built ``Objective``); see
-    :func:`cbfgen.build.compile_objective`."""
-    return compile_objective(objective, backend=backend, cache_dir=cache_dir)
+    :func:`cbfgen.build.compile_objective` (``precision``: "double" or "single", default the
+    objective's own)."""
+    return compile_objective(objective, backend=backend, cache_dir=cache_dir, precision=precision)

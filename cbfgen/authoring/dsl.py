@@ -76,6 +76,10 @@ class Scenario:
         ``effort``: J = ‖u‖²; ``nominal``: J = ‖u − u_nom‖².
     symbols : {"sympy", "casadi"}
         Which library the car and parameter symbols belong to.
+    precision : {"double", "single"}
+        Of the generated code's reals: C ``double`` (the default) or ``float`` (a controller for
+        a core with a single-precision FPU, such as a Cortex-M4F); ``cbfgen compile
+        --precision`` and ``cbfgen.compile(..., precision=)`` override it.
     """
 
     def __init__(
@@ -87,6 +91,7 @@ class Scenario:
         limits: Limits | None = None,
         cost: Cost = "effort",
         symbols: Literal["sympy", "casadi"] = "sympy",
+        precision: Literal["double", "single"] = "double",
     ):
         self.where = caller_location()
         self.name = check_identifier(name, "scenario", self.where)
@@ -105,6 +110,9 @@ class Scenario:
         if symbols not in ("sympy", "casadi"):
             raise ObjectiveError(f"symbols must be 'sympy' or 'casadi', got {symbols!r}", self.where)
         self.spelling = symbols
+        if precision not in ("double", "single"):
+            raise ObjectiveError(f"precision must be 'double' or 'single', got {precision!r}", self.where)
+        self.precision = precision
         self._cars: list[Car] = []
         self._handles: dict[str, CarHandle] = {}
         self._params: list[Param] = []
@@ -307,7 +315,7 @@ class Scenario:
             name=self.name, lanes=self.lanes, dt=self.dt, ell=self.ell, limits=self.limits,
             cost=self.cost, cars=cars, leaders=leaders, params=tuple(params),
             models=models, constraints=constraints, where=self.where, costs=costs,
-            resolver=self._resolve_models,
+            resolver=self._resolve_models, precision=self.precision,
         )
 
     # -- internals -------------------------------------------------------------------------

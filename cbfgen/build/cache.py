@@ -69,7 +69,7 @@ def internal_errors(doing: str):
 
 
 def generate_code(derivation, source: str | None = None,
-                  source_sha256: str | None = None) -> dict[str, str]:
+                  source_sha256: str | None = None, precision: str | None = None) -> dict[str, str]:
     """:func:`cbfgen.codegen.generate` for ``cbfgen.compile`` and ``cbfgen compile``: the one
     place where generated code is printed, so that a printer's failure is a bug-report line.
 
@@ -79,7 +79,7 @@ def generate_code(derivation, source: str | None = None,
         If the printers or templates fail on this (validated) derivation.
     """
     with internal_errors(f"generating the code of {derivation.objective.name}"):
-        return generate(derivation, source=source, source_sha256=source_sha256)
+        return generate(derivation, source=source, source_sha256=source_sha256, precision=precision)
 
 
 def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
@@ -117,7 +117,7 @@ def _objective(objective) -> Objective:
 
 
 def compile_objective(objective, backend: Backend = "python",
-                      cache_dir: str | os.PathLike | None = None) -> CompiledObjective:
+                      cache_dir: str | os.PathLike | None = None, precision: str | None = None) -> CompiledObjective:
     """Derive, generate and load an objective, through the on-disk cache.
 
     Parameters
@@ -128,11 +128,15 @@ def compile_objective(objective, backend: Backend = "python",
         Call the generated Python module, or the generated C built as a shared library.
     cache_dir : path, optional
         Where compiled objectives are kept (see :func:`cache_root`).
+    precision : {"double", "single"}, optional
+        Of the generated code's reals (C double or float, numpy float64 or float32); default
+        the objective's own (``Scenario(..., precision=)``, "double"). A single build is its
+        own cache entry.
 
     Raises
     ------
     ObjectiveError
-        For anything wrong with the objective (with its source line).
+        For anything wrong with the objective (with its source line), or an unknown precision.
 
     Notes
     -----
@@ -145,6 +149,8 @@ def compile_objective(objective, backend: Backend = "python",
     if backend not in ("python", "c"):
         raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
     objective = _objective(objective)
+    if precision is not None:
+        objective = objective.with_precision(precision)
     key = objective.digest(generator_salt())
     folder = cache_root(cache_dir) / f"{objective.name}-{key[:20]}"
     memo = (str(folder), backend)
@@ -192,7 +198,7 @@ def _entry_intact(folder: Path) -> bool:
 
 
 def compile_human_models(objective, backend: Backend = "c",
-                         cache_dir: str | os.PathLike | None = None) -> CompiledObjective:
+                         cache_dir: str | os.PathLike | None = None, precision: str | None = None) -> CompiledObjective:
     """Generate, cache and load only the human models of an objective, whatever its constraints.
 
     The objective's models-only variant (:meth:`~cbfgen.model.objective.Objective.models_only`:
@@ -215,4 +221,5 @@ def compile_human_models(objective, backend: Backend = "c",
     ObjectiveError
         For a Scenario that does not build.
     """
-    return compile_objective(_objective(objective).models_only(), backend=backend, cache_dir=cache_dir)
+    return compile_objective(_objective(objective).models_only(), backend=backend, cache_dir=cache_dir,
+                             precision=precision)

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from cbfgen.build.shared_library import bind_abi, build_shared_library
+from cbfgen.build.shared_library import bind_abi, build_shared_library, real_ctype
 from cbfgen.codegen.spec import CAbi, c_abi
 
 __all__ = ["CompiledObjective", "StateError"]
@@ -63,6 +63,12 @@ class CompiledObjective:
         θ with the objective's defaults.
     cost_weights : ndarray
         The weight w of each cost term (``sc.minimize``), NK entries (none without them).
+    precision : {"double", "single"}
+        Of the generated code (manifest.json's ``precision``). A single build takes and returns
+        float32 arrays (its C computes in float, its Python module in numpy float32); the
+        ``bind*`` callables take the caller's float64 arrays and convert at every call.
+    dtype : numpy dtype
+        float64, or float32 for a single build.
     """
 
     def __init__(self, folder: Path, backend: Backend):
@@ -80,9 +86,12 @@ class CompiledObjective:
         self.nk = len(costs)
         self.cost_weights = np.array([k["weight"] for k in costs], dtype=float)
         self.functions = list(self.manifest["functions"])
-        self.theta_default = np.array([p["default"] for p in self.manifest["params"]], dtype=float)
+        self.precision = self.manifest.get("precision", "double")
+        self.dtype = np.dtype(np.float32 if self.precision == "single" else np.float64)
+        self.theta_default = np.array([p["default"] for p in self.manifest["params"]], dtype=self.dtype)
         digest = self.manifest["hash"]["objective"][:16]
         self._py = _import_module(self.folder / f"{self.name}.py", f"cbfgen_gen_{self.name}_{digest}")
+        self._real = real_ctype(self.abi)
         if backend == "c":
             self._lib = ctypes.CDLL(str(build_shared_library(self.folder, self.name)))
             self._Info = bind_abi(self._lib, self.abi)
@@ -92,23 +101,37 @@ class CompiledObjective:
     @property
     def abi(self) -> CAbi:
         """The C interface of the generated code (:func:`cbfgen.codegen.spec.c_abi`)."""
-        return c_abi(self.name, self.nc, self.nu, "qp_setup" in self.functions, self.nk)
+        return c_abi(self.name, self.nc, self.nu, "qp_setup" in self.functions, self.nk, self.precision)
 
     # -- helpers ---------------------------------------------------------------------------
     def _theta(self, theta) -> np.ndarray:
         if theta is None:
             return self.theta_default
-        theta = np.ascontiguousarray(theta, dtype=float)
+        theta = np.ascontiguousarray(theta, dtype=self.dtype)
         if theta.shape != (self.np,):
             raise ValueError(f"theta must have shape ({self.np},), got {theta.shape}")
         return theta
 
-    @staticmethod
-    def _ptr(array: np.ndarray):
-        return array.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+    def _ptr(self, array: np.ndarray):
+        """A pointer to the reals of ``array`` (which must have the build's dtype)."""
+        assert array.dtype == self.dtype, (array.dtype, self.dtype)
+        return array.ctypes.data_as(ctypes.POINTER(self._real))
+
+    def _stage(self, *arrays: np.ndarray) -> tuple[tuple[np.ndarray, ...], list[tuple[np.ndarray, np.ndarray]]]:
+        """The arrays as the build's dtype: themselves (double build), or float32 copies and the
+        (original, copy) pairs to convert at every call (single build, float64 arrays)."""
+        staged, pairs = [], []
+        for array in arrays:
+            if array.dtype == self.dtype:
+                staged.append(array)
+            else:
+                copy = np.zeros(array.shape, self.dtype)
+                staged.append(copy)
+                pairs.append((array, copy))
+        return tuple(staged), pairs
 
     def _state(self, x) -> np.ndarray:
-        x = np.ascontiguousarray(x, dtype=float)
+        x = np.ascontiguousarray(x, dtype=self.dtype)
         if x.shape != (self.nx,):
             raise ValueError(f"x must have shape ({self.nx},), got {x.shape}")
         return x
@@ -123,7 +146,7 @@ class CompiledObjective:
             except self._py.StateError as exc:
                 raise StateError(exc.code, str(exc)) from None
         x, theta = self._state(x), self._theta(theta)
-        outs = [np.empty(shape) for shape in shapes]
+        outs = [np.empty(shape, self.dtype) for shape in shapes]
         code = getattr(self._lib, f"{self.name}_{function}")(self._ptr(x), self._ptr(theta),
                                                              *(self._ptr(out) for out in outs))
         if code:
@@ -135,12 +158,12 @@ class CompiledObjective:
         states that cannot be evaluated are NaN (their codes with ``return_status``)."""
         if self.backend == "python":
             return getattr(self._py, function)(X, theta, return_status=return_status)
-        X = np.ascontiguousarray(X, dtype=float)
+        X = np.ascontiguousarray(X, dtype=self.dtype)
         if X.ndim != 2 or X.shape[1] != self.nx:
             raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
         n = X.shape[0]
         theta = self._theta(theta)
-        outs = [np.empty((n, *shape)) for shape in shapes]
+        outs = [np.empty((n, *shape), self.dtype) for shape in shapes]
         status = np.zeros(n, dtype=np.intc)
         getattr(self._lib, f"{self.name}_{function}")(
             n, self._ptr(X), self._ptr(theta), *(self._ptr(out) for out in outs),
@@ -156,8 +179,21 @@ class CompiledObjective:
         status code: the C function on the arrays' memory, or the Python module's."""
         if self.backend == "c":
             fn = getattr(self._lib, f"{self.name}_{function}")
-            pointers = tuple(self._ptr(a) for a in (x, theta, *outs))
-            return lambda: fn(*pointers)
+            (x_, theta_), inputs = self._stage(x, theta)
+            staged, outputs = self._stage(*outs)
+            pointers = tuple(self._ptr(a) for a in (x_, theta_, *staged))
+            if not inputs and not outputs:
+                return lambda: fn(*pointers)
+
+            def converted() -> int:  # a single build called with float64 arrays
+                for original, copy in inputs:
+                    copy[...] = original
+                code = fn(*pointers)
+                for original, copy in outputs:
+                    original[...] = copy
+                return code
+
+            return converted
         module = self._py
         evaluate = getattr(module, function)
 
@@ -221,8 +257,8 @@ class CompiledObjective:
         self._need_c("control")
         self._need("qp_setup")
         x, theta = self._state(x), self._theta(theta)
-        u = np.empty(self.nu)
-        keep = None if u_nom is None else np.ascontiguousarray(u_nom, dtype=float)  # alive for the call
+        u = np.empty(self.nu, self.dtype)
+        keep = None if u_nom is None else np.ascontiguousarray(u_nom, dtype=self.dtype)  # alive for the call
         if keep is not None and keep.shape != (self.nu,):
             raise ValueError(f"u_nom must have shape ({self.nu},), got {keep.shape}")
         nominal = None if keep is None else self._ptr(keep)
@@ -241,17 +277,17 @@ class CompiledObjective:
         (N, NP) (``<name>_control_batch_theta``); None: the defaults."""
         self._need_c("control_batch")
         self._need("qp_setup")
-        X = np.ascontiguousarray(X, dtype=float)
+        X = np.ascontiguousarray(X, dtype=self.dtype)
         if X.ndim != 2 or X.shape[1] != self.nx:
             raise ValueError(f"X must have shape (N, {self.nx}), got {X.shape}")
         n = X.shape[0]
-        U = np.empty((n, self.nu))
+        U = np.empty((n, self.nu), self.dtype)
         status = np.zeros(n, dtype=np.intc)
-        keep = None if U_nom is None else np.ascontiguousarray(U_nom, dtype=float).reshape(n, self.nu)
+        keep = None if U_nom is None else np.ascontiguousarray(U_nom, dtype=self.dtype).reshape(n, self.nu)
         nominal = None if keep is None else self._ptr(keep)  # keep: alive for the call
         function = "control_batch"
         if theta is not None and np.ndim(theta) == 2:
-            theta = np.ascontiguousarray(theta, dtype=float)
+            theta = np.ascontiguousarray(theta, dtype=self.dtype)
             if theta.shape != (n, self.np):
                 raise ValueError(f"theta rows must have shape ({n}, {self.np}), got {theta.shape}")
             function = "control_batch_theta"
@@ -278,11 +314,17 @@ class CompiledObjective:
         if U_nom is not None and (U_nom.shape != (n, self.nu) or not U_nom.flags.c_contiguous):
             raise ValueError(f"U_nom must be a C-contiguous array of shape {(n, self.nu)}")
         fn = getattr(self._lib, f"{self.name}_control_batch_theta")
-        args = (n, self._ptr(X), self._ptr(theta), None if U_nom is None else self._ptr(U_nom), self._ptr(U),
+        (X_, theta_, *U_nom_), inputs = self._stage(X, theta, *(() if U_nom is None else (U_nom,)))
+        (U_,), outputs = self._stage(U)
+        args = (n, self._ptr(X_), self._ptr(theta_), self._ptr(U_nom_[0]) if U_nom_ else None, self._ptr(U_),
                 status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
 
         def control() -> None:
+            for original, copy in inputs:  # a single build: float64 in, float32 to C, and back
+                copy[...] = original
             fn(*args)
+            for original, copy in outputs:
+                original[...] = copy
 
         return control
 
@@ -293,12 +335,24 @@ class CompiledObjective:
         self._need("qp_setup")
         fn = getattr(self._lib, f"{self.name}_control")
         info = self._Info()
-        px, pt, pu, pinfo = self._ptr(x), self._ptr(theta), self._ptr(u), ctypes.byref(info)
+        (x_, theta_), inputs = self._stage(x, theta)
+        (u_,), outputs = self._stage(u)
+        px, pt, pu, pinfo = self._ptr(x_), self._ptr(theta_), self._ptr(u_), ctypes.byref(info)
+        if not inputs and not outputs:
+            def control() -> tuple[int, float]:
+                return fn(px, pt, None, pu, pinfo), info.max_slack
 
-        def control() -> tuple[int, float]:
-            return fn(px, pt, None, pu, pinfo), info.max_slack
+            return control
 
-        return control
+        def converted() -> tuple[int, float]:  # a single build: float64 in, float32 to C, and back
+            for original, copy in inputs:
+                copy[...] = original
+            code = fn(px, pt, None, pu, pinfo)
+            for original, copy in outputs:
+                original[...] = copy
+            return code, info.max_slack
+
+        return converted
 
     def _need_c(self, what: str) -> None:
         if self.backend != "c":
@@ -321,6 +375,8 @@ class CompiledObjective:
         if self.backend != "c":
             return None
         self._need("qp_setup")
+        if self.precision != "double":
+            raise ValueError(f"{self.name} is a single-precision build: the simulator core calls a double <name>_psi")
         return ctypes.cast(getattr(self._lib, f"{self.name}_psi"), ctypes.c_void_p).value
 
     def bind(self, x: np.ndarray, theta: np.ndarray, A: np.ndarray, b: np.ndarray, psi: np.ndarray):

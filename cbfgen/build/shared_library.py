@@ -16,7 +16,8 @@ from pathlib import Path
 from cbfgen.codegen.spec import CAbi
 from cbfgen.output.atomic import clean_leftovers, fsync_file, fsync_folder, temporary_sibling
 
-__all__ = ["C_FLAGS", "BuildError", "build_shared_library", "forget_library", "info_structure", "bind_abi"]
+__all__ = ["C_FLAGS", "BuildError", "build_shared_library", "forget_library", "info_structure", "bind_abi",
+           "real_ctype"]
 
 #: Flags every generated C file must build cleanly with (DESIGN §5).
 C_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -75,12 +76,15 @@ def build_shared_library(folder: Path, name: str, opt: str = "-O2") -> Path:
     return lib
 
 
-_SCALARS = {"int": ctypes.c_int, "double": ctypes.c_double}
+def real_ctype(abi: CAbi) -> type:
+    """The ctypes type of the ABI's ``<NAME>_REAL``: c_double, or c_float in single precision."""
+    return ctypes.c_float if abi.precision == "single" else ctypes.c_double
 
 
 def info_structure(abi: CAbi) -> type[ctypes.Structure]:
     """The :class:`ctypes.Structure` of ``<name>_info``, field by field from the ABI."""
-    fields = [(f.name, _SCALARS[f.ctype] * f.length if f.length_c else _SCALARS[f.ctype]) for f in abi.info]
+    scalars = {"int": ctypes.c_int, "real": real_ctype(abi), "double": ctypes.c_double}
+    fields = [(f.name, scalars[f.ctype] * f.length if f.length_c else scalars[f.ctype]) for f in abi.info]
     return type(f"{abi.name}_info", (ctypes.Structure,), {"_fields_": fields})
 
 
@@ -88,8 +92,9 @@ def bind_abi(lib: ctypes.CDLL, abi: CAbi) -> type[ctypes.Structure] | None:
     """Set ``argtypes`` and ``restype`` of every exported function of ``lib`` from the ABI;
     returns the ``<name>_info`` Structure (None without a controller)."""
     info = info_structure(abi) if abi.info else None
-    types = {"int": ctypes.c_int, "double": ctypes.c_double,
-             "const double *": ctypes.POINTER(ctypes.c_double), "double *": ctypes.POINTER(ctypes.c_double),
+    real = real_ctype(abi)
+    types = {"int": ctypes.c_int, f"{abi.real}": real,
+             f"const {abi.real} *": ctypes.POINTER(real), f"{abi.real} *": ctypes.POINTER(real),
              "const int *": ctypes.POINTER(ctypes.c_int), "int *": ctypes.POINTER(ctypes.c_int)}
     if info is not None:
         types[f"{abi.name}_info *"] = ctypes.POINTER(info)

@@ -38,6 +38,8 @@ def _compile_command(args: argparse.Namespace) -> int:
                     f"objective {objective.name!r} is also defined in {results[objective.name][0]}",
                     objective.where,
                 )
+            if args.precision is not None:
+                objective = objective.with_precision(args.precision)
             derivation = derive(objective)
             files = generate_code(derivation, source=Path(path).name, source_sha256=loaded.sha256)
             results[objective.name] = (path, files, derivation)
@@ -145,6 +147,11 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
                             help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
                                  "C controller (the same QP, an exact active-set solver)")
+    if not studies:
+        parser.add_argument("--precision", choices=("double", "single"), default=None,
+                            help="of the robots' generated controller (A, b and, with --qp c, the QP solver): "
+                                 "double, or single (C float, the code of cbfgen compile --precision single); "
+                                 "default: the scenario's own. The world, psi and the objective check stay double")
     parser.add_argument("--engine", choices=("builtin", "sumo", "highway-env"), default=default("engine"),
                         help="who steps the world: the built-in simulator (default), SUMO, its "
                              "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo), or "
@@ -179,6 +186,10 @@ def _parser() -> argparse.ArgumentParser:
                           help="output folder (default: generated)")
     compile_.add_argument("--check", action="store_true",
                           help="write nothing; exit 1 if OUT differs from what would be generated")
+    compile_.add_argument("--precision", choices=("double", "single"), default=None,
+                          help="of every real in the generated C and Python: double (C double, the default) or "
+                               "single (C float: f-suffixed literals, sqrtf and the like, for a single-precision "
+                               "FPU such as a Cortex-M4F); default: each objective's own (Scenario(precision=))")
     compile_.set_defaults(handler=_compile_command)
 
     simulate = sub.add_parser(

@@ -131,7 +131,7 @@ def run_options(args: argparse.Namespace, influence: bool = True):
     return RunOptions(seed=args.seed, noise=NoiseConfig() if args.noise else None,
                       influence=influence, horizon_s=args.horizon, generated=args.generated,
                       qp=args.qp or "clarabel", engine=args.engine, lane_change=args.lane_change,
-                      sumo_api=args.sumo_api)
+                      sumo_api=args.sumo_api, precision=getattr(args, "precision", None))
 
 
 def check_horizon(horizon: float | None) -> None:

@@ -16,9 +16,15 @@ The C ABI (every exported function's name, arguments with their C types and retu
 ``<name>_info`` struct and the controller's workspace) is described once, by :func:`c_abi`:
 the header and source templates print the prototypes from it and :mod:`cbfgen.build` builds its
 :mod:`ctypes` bindings from it.
+
+Every real number of the ABI has the type ``<NAME>_REAL``, a macro of the header that is
+``double`` or ``float``: the spec's :attr:`CodeSpec.precision` (``"double"``, the default, or
+``"single"``), chosen when the code is generated (the literals, the libm calls and the solver's
+tolerances follow it, so it is not a switch of the compiled file).
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import sympy
@@ -27,7 +33,17 @@ from cbfgen.derive import Derivation
 from cbfgen.model import SLACK_WEIGHT, real_symbol
 
 __all__ = ["Block", "CodeSpec", "build_spec", "CArg", "CFunction", "CField", "CAbi", "WorkArray", "c_abi",
-           "workspace", "solver_sizes"]
+           "workspace", "solver_sizes", "PRECISIONS", "check_precision"]
+
+#: The precisions the code can be generated in: C ``double`` (the default) or ``float``.
+PRECISIONS = ("double", "single")
+
+
+def check_precision(precision: str) -> str:
+    """``precision`` if it is one of :data:`PRECISIONS`, else ValueError naming them."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be 'double' or 'single', got {precision!r}")
+    return precision
 
 
 @dataclass(frozen=True)
@@ -46,11 +62,11 @@ class CArg:
     """One argument of an exported C function."""
 
     name: str
-    ctype: str  # e.g. "const double *", "int", "<name>_info *"
+    ctype: str  # e.g. "const M1_REAL *", "int", "<name>_info *"
 
     @property
     def declaration(self) -> str:
-        """``const double *x``, ``int n``."""
+        """``const M1_REAL *x``, ``int n``."""
         return f"{self.ctype}{self.name}" if self.ctype.endswith("*") else f"{self.ctype} {self.name}"
 
 
@@ -69,7 +85,7 @@ class CField:
     declared with the C size expression ``length_c``."""
 
     name: str
-    ctype: str  # "int" or "double"
+    ctype: str  # "int" or "real" (<NAME>_REAL)
     length: int = 0
     length_c: str = ""
 
@@ -82,9 +98,22 @@ class CAbi:
     functions: tuple[CFunction, ...]
     info: tuple[CField, ...]  # empty without a controller
     work: tuple["WorkArray", ...]  # <name>_control_work's workspace, empty without a controller
+    precision: str = "double"  # what <NAME>_REAL is: "double" (C double) or "single" (C float)
+
+    @property
+    def real(self) -> str:
+        """The header's macro for the real type, ``<NAME>_REAL``."""
+        return f"{self.name.upper()}_REAL"
+
+    @property
+    def real_bytes(self) -> int:
+        """sizeof(<NAME>_REAL) on IEEE targets: 8 (double) or 4 (float)."""
+        return 8 if self.precision == "double" else 4
 
     def work_size(self, ctype: str) -> int:
-        """Entries of the workspace of one type: ``"double"`` (work) or ``"int"`` (iwork)."""
+        """Entries of the workspace of one type: ``"real"`` (work, <NAME>_REAL; ``"double"`` is
+        the old name of it) or ``"int"`` (iwork)."""
+        ctype = "real" if ctype == "double" else ctype
         return sum(a.count for a in self.work if a.ctype == ctype)
 
     def work_arrays(self, owner: str) -> tuple["WorkArray", ...]:
@@ -97,10 +126,11 @@ class CAbi:
 
 
 def _args(text: str, name: str) -> tuple[CArg, ...]:
-    """``"const double *x, int n"`` -> the arguments (``INFO`` stands for ``<name>_info``)."""
+    """``"const REAL *x, int n"`` -> the arguments (``INFO`` stands for ``<name>_info``, ``REAL``
+    for ``<NAME>_REAL``)."""
     args = []
     for part in text.split(","):
-        part = part.strip().replace("INFO", f"{name}_info")
+        part = re.sub(r"\bREAL\b", f"{name.upper()}_REAL", re.sub(r"\bINFO\b", f"{name}_info", part.strip()))
         star = part.rfind("*")
         ctype, arg = (part[:star + 1], part[star + 1:]) if star >= 0 else tuple(part.rsplit(" ", 1))
         args.append(CArg(arg.strip(), ctype if star >= 0 else ctype.strip()))
@@ -118,7 +148,7 @@ class WorkArray:
     """One array carved out of ``<name>_control_work``'s workspace."""
 
     owner: str  # "control" or "solver" (the QP solver, called with the rest of the workspace)
-    ctype: str  # "double" (from work) or "int" (from iwork)
+    ctype: str  # "real" (from work, <NAME>_REAL) or "int" (from iwork)
     name: str  # the local name in the template
     count: int
     offset: int  # entries of the same type before it
@@ -127,20 +157,20 @@ class WorkArray:
 def workspace(nc: int, nu: int, nk: int = 0) -> tuple[WorkArray, ...]:
     """Every array of the controller and of its QP solver, in the order they are carved out of
     the caller's workspace; each function's arrays of one type are contiguous, the controller's
-    first (the solver gets ``work + <controller's doubles>``). With ``nk`` cost terms the
+    first (the solver gets ``work + <controller's reals>``). With ``nk`` cost terms the
     controller also holds their c (K) and d (k0), the Cholesky factor L of the Hessian's u block
     and the solver's starting J0 = L⁻ᵀ (over the relaxed QP's variables)."""
     n, m = solver_sizes(nc, nu)
     cost = (("K", nk * nu), ("k0", nk), ("L", nu * nu), ("J0", n * n)) if nk else ()
     sizes = [
-        ("control", "double", (("A", nc * nu), ("b", nc), ("lo", nu), ("hi", nu), ("C", m * n), ("c0", m),
+        ("control", "real", (("A", nc * nu), ("b", nc), ("lo", nu), ("hi", nu), ("C", m * n), ("c0", m),
                                ("y0", n), ("y", n), *cost)),
         ("control", "int", (("active", m + 1),)),
-        ("solver", "double", (("J", n * n), ("R", n * n), ("d", n), ("z", n), ("r", n + 1), ("y_old", n),
+        ("solver", "real", (("J", n * n), ("R", n * n), ("d", n), ("z", n), ("r", n + 1), ("y_old", n),
                               ("s", m), ("u", m + 1), ("u_old", m + 1))),
         ("solver", "int", (("A", m + 1), ("A_old", m + 1), ("iai", m), ("usable", m))),
     ]
-    arrays, offsets = [], {"double": 0, "int": 0}
+    arrays, offsets = [], {"real": 0, "int": 0}
     for owner, ctype, entries in sizes:
         for array, count in entries:
             arrays.append(WorkArray(owner, ctype, array, count, offsets[ctype]))
@@ -148,42 +178,44 @@ def workspace(nc: int, nu: int, nk: int = 0) -> tuple[WorkArray, ...]:
     return tuple(arrays)
 
 
-def c_abi(name: str, nc: int, nu: int, controller: bool, nk: int = 0) -> CAbi:
+def c_abi(name: str, nc: int, nu: int, controller: bool, nk: int = 0, precision: str = "double") -> CAbi:
     """The C ABI of objective ``name`` with ``nc`` constraints, ``nu`` controls and ``nk`` cost
-    terms (``<name>_cost_terms`` exists only when nk > 0).
+    terms (``<name>_cost_terms`` exists only when nk > 0), its reals ``<NAME>_REAL`` of
+    ``precision``.
 
-    Only these sizes enter, so a loader can rebuild it from ``manifest.json`` alone.
+    Only these sizes and the precision enter, so a loader can rebuild it from ``manifest.json``
+    alone.
     """
     signatures = [
-        ("human_accel", "const double *x, const double *theta, double *f"),
-        ("human_accel_batch", "int n, const double *x, const double *theta, double *f, int *status"),
+        ("human_accel", "const REAL *x, const REAL *theta, REAL *f"),
+        ("human_accel_batch", "int n, const REAL *x, const REAL *theta, REAL *f, int *status"),
         ("topology_matches", "const int *leaders"),
     ]
     info: tuple[CField, ...] = ()
     work: tuple[WorkArray, ...] = ()
     if controller:
         signatures = [
-            ("qp_setup", "const double *x, const double *theta, double *A, double *b"),
-            ("qp_setup_batch", "int n, const double *x, const double *theta, double *A, double *b, int *status"),
-            ("psi", "const double *x, const double *theta, double *psi"),
-            *([("cost_terms", "const double *x, const double *theta, double *cost_c, double *cost_d")]
+            ("qp_setup", "const REAL *x, const REAL *theta, REAL *A, REAL *b"),
+            ("qp_setup_batch", "int n, const REAL *x, const REAL *theta, REAL *A, REAL *b, int *status"),
+            ("psi", "const REAL *x, const REAL *theta, REAL *psi"),
+            *([("cost_terms", "const REAL *x, const REAL *theta, REAL *cost_c, REAL *cost_d")]
               if nk else []),
             *signatures,
-            ("control", "const double *x, const double *theta, const double *u_nom, double *u, INFO *info"),
-            ("control_work", "const double *x, const double *theta, const double *u_nom, double *u, "
-                             "INFO *info, double *work, int *iwork"),
-            ("control_batch", "int n, const double *x, const double *theta, const double *u_nom, double *u, "
+            ("control", "const REAL *x, const REAL *theta, const REAL *u_nom, REAL *u, INFO *info"),
+            ("control_work", "const REAL *x, const REAL *theta, const REAL *u_nom, REAL *u, "
+                             "INFO *info, REAL *work, int *iwork"),
+            ("control_batch", "int n, const REAL *x, const REAL *theta, const REAL *u_nom, REAL *u, "
                               "int *status"),
-            ("control_batch_theta", "int n, const double *x, const double *theta, const double *u_nom, "
-                                    "double *u, int *status"),
+            ("control_batch_theta", "int n, const REAL *x, const REAL *theta, const REAL *u_nom, "
+                                    "REAL *u, int *status"),
         ]
         prefix = name.upper()
         info = (CField("iterations", "int"), CField("n_active", "int"),
                 CField("active", "int", nc + 2 * nu, f"{prefix}_NC + 2 * {prefix}_NU"),
-                CField("max_slack", "double"))
+                CField("max_slack", "real"))
         work = workspace(nc, nu, nk)
     functions = tuple(CFunction(short, "int", _args(text, name)) for short, text in signatures)
-    return CAbi(name, functions, info, work)
+    return CAbi(name, functions, info, work, check_precision(precision))
 
 
 @dataclass(frozen=True)
@@ -209,6 +241,7 @@ class CodeSpec:
     costs: tuple[str, ...] = ()  # the cost terms (rows of c, entries of d)
     cost_weights: tuple[float, ...] = ()
     cost: Block | None = None  # c (NK × NU) and d (NK); None without cost terms
+    precision: str = "double"  # of every real: C double, or float ("single")
 
     nx = property(lambda self: len(self.states))
     np_ = property(lambda self: len(self.params))
@@ -222,7 +255,7 @@ class CodeSpec:
     @property
     def abi(self) -> CAbi:
         """The exported C interface (:func:`c_abi`)."""
-        return c_abi(self.name, self.nc, self.nu, self.controller, self.nk)
+        return c_abi(self.name, self.nc, self.nu, self.controller, self.nk, self.precision)
 
 
 def _selectors(exprs: list[sympy.Expr]) -> tuple[list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Expr]],
@@ -267,10 +300,12 @@ def _block(outputs: list[tuple[str, int, sympy.Expr]], guards, index: dict[str, 
     return Block(inputs, tuple(guards), tuple(temporaries), reduced_outputs, int(ops))
 
 
-def build_spec(derivation: Derivation) -> CodeSpec:
+def build_spec(derivation: Derivation, precision: str | None = None) -> CodeSpec:
     """The spec of ``<name>_qp_setup`` (A row-major, then b), ``<name>_psi`` and
-    ``<name>_human_accel`` (f, one entry per human); the first two only with constraints."""
+    ``<name>_human_accel`` (f, one entry per human); the first two only with constraints.
+    ``precision`` (default: the objective's own, ``Objective.precision``) is that of every real."""
     obj = derivation.objective
+    precision = check_precision(precision or getattr(obj, "precision", "double"))
     states = tuple(s.name for s in obj.state_symbols())
     params = tuple((p.name, p.default) for p in obj.params)
     controls = tuple(u.name for u in obj.control_symbols())
@@ -314,4 +349,5 @@ def build_spec(derivation: Derivation) -> CodeSpec:
         cost_weights=tuple(k.weight for k in obj.costs),
         cost=_block(cost_outputs, derivation.guarded_gaps(costs=True), index) if obj.costs and obj.constraints
         else None,
+        precision=precision,
     )

@@ -121,6 +121,10 @@ class Objective:
     # How the models are re-resolved for another topology; not part of the identity (it is
     # how the models were made, not what they are), so excluded from ==, repr and the digest.
     resolver: ModelResolver | None = field(default=None, compare=False, repr=False)
+    #: The precision of the generated code's reals: "double" (C double, the default) or "single"
+    #: (C float, numpy float32). Part of the digest only when single, so that a double
+    #: objective's digest (and cache entry) is what it was before there was a choice.
+    precision: str = "double"
 
     # -- vectors of the generated ABI ------------------------------------------------------
     def car_symbols(self) -> dict[str, CarSymbols]:
@@ -194,6 +198,12 @@ class Objective:
         leaders = leaders_of(list(cars), self.ell)  # ObjectiveError for overlapping cars
         return dataclasses.replace(self, cars=cars, leaders=leaders, models=self.resolver(cars, leaders))
 
+    def with_precision(self, precision: str) -> "Objective":
+        """The same objective with its code generated in ``precision`` ("double" or "single")."""
+        if precision not in ("double", "single"):
+            raise ObjectiveError(f"precision must be 'double' or 'single', got {precision!r}", self.where)
+        return self if precision == self.precision else dataclasses.replace(self, precision=precision)
+
     def models_only(self) -> "Objective":
         """This objective without its constraints, named ``<name>_models``: the code generated
         from it holds only ``<name>_models_human_accel`` (and needs no derivation to succeed).
@@ -229,6 +239,8 @@ class Objective:
         if self.costs:
             described["costs"] = [[k.name, sympy.srepr(k.term.psi), k.term.alpha, k.term.poles, k.term.order,
                                    k.weight] for k in self.costs]
+        if self.precision != "double":
+            described["precision"] = self.precision
         return described
 
     def digest(self, salt: str = "") -> str:

@@ -37,7 +37,7 @@ class BatchRun:
         Each trial's acceleration noise (None: noise-free); width = humans (+ background).
     noise_background : bool
         Whether the noise rows also cover the background cars.
-    influence, baseline, generated, qp : as :class:`cbfgen.sim.RunOptions`
+    influence, baseline, generated, qp, precision : as :class:`cbfgen.sim.RunOptions`
     steps : int
     engine : Engine
         Phase 2 (B must be 1 for an engine other than the built-in one).
@@ -51,7 +51,13 @@ class BatchRun:
     """
 
     def __init__(self, scenario, objective, worlds: list[World], noise, noise_background: bool, influence: bool,
-                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None, observer=None):
+                 baseline: str, generated: str, qp: str, steps: int, engine, spec, cache_dir=None, observer=None,
+                 precision: str | None = None):
+        # The world (ψ, the human models) is double; only the robots' controller has ``precision``
+        # (default: the objective's own, i.e. the scenario's).
+        precision = precision or getattr(objective, "precision", "double")
+        objective = objective.with_precision("double")
+        self.precision = precision
         self.scenario, self.objective, self.worlds, self.spec = scenario, objective, worlds, spec
         self.observer, self._hook = observer, None
         self.traffic = traffic = worlds[0].traffic
@@ -61,7 +67,7 @@ class BatchRun:
         self.humans = np.flatnonzero(kind == 1)
         self.noise_cars = np.r_[self.humans, np.flatnonzero(kind == BACKGROUND)] if noise_background else self.humans
         self.X = np.zeros((self.B, 3 * traffic.N))
-        topologies = TopologyCache(objective, generated, cache_dir)  # compiled once for all trials
+        topologies = TopologyCache(objective, generated, cache_dir, precision)  # compiled once for all trials
         self.controllers = [CbfController(scenario, generated, cache_dir, qp=qp, x=self.X[b], topologies=topologies)
                             for b in range(self.B)]
         # The humans that do not drive by IDM: their generated model code, per trial and topology.

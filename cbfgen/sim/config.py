@@ -49,6 +49,11 @@ class RunOptions:
     engine : {"builtin", "sumo", "highway-env"}
         Who steps the world: cbfgen's integrator, SUMO (:mod:`cbfgen.engines.sumo`) or highway-env
         (:mod:`cbfgen.engines.highway`, its humans driven by its IDM and MOBIL).
+    precision : {"double", "single"} or None
+        Of the robots' generated controller: their A, b (and, with ``qp="c"``, the whole C
+        controller) from the double or the single-precision build; None: the scenario's own
+        (``Scenario(precision=)``, double by default). ψ, the objective check and the humans'
+        models are always evaluated in double.
     lane_change : {"rule", "sumo"}
         With SUMO: the humans change lanes by DESIGN §2's rule (applied through TraCI) or by
         SUMO's own lane-change model. The built-in engine always uses the rule.
@@ -64,5 +69,6 @@ class RunOptions:
     generated: str = "c"
     qp: str = "clarabel"
     engine: str = "builtin"
+    precision: str | None = None
     lane_change: str = "rule"
     sumo_api: str = "auto"

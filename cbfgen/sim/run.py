@@ -69,7 +69,7 @@ def _checked(scenario: Scenario, options: RunOptions):
     if spec is None:
         raise ObjectiveError(f"scenario {scenario.name!r} does not say how to simulate it: add "
                              "sc.simulate(horizon=..., targets=...)", scenario.where)
-    objective = scenario.build()
+    objective = scenario.build().with_precision("double")  # the world's; the controller's precision is the run's
     _check_initial_state(objective)
     horizon = spec.horizon_s if options.horizon_s is None else float(options.horizon_s)
     if not np.isfinite(horizon) or horizon <= 0:
@@ -178,7 +178,8 @@ def _run(scenario: Scenario, objective, spec, worlds: list[World], streams, opti
     steps = int(round(horizon / objective.dt))
     noise_background = options.noise is not None and options.noise.background
     run = BatchRun(scenario, objective, worlds, streams, noise_background, options.influence, options.baseline,
-                   options.generated, options.qp, steps, engine, spec, cache_dir, observer=observer)
+                   options.generated, options.qp, steps, engine, spec, cache_dir, observer=observer,
+                   precision=options.precision or getattr(scenario, "precision", "double"))
     run.start()
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(steps, show, scenario.name)
@@ -230,6 +231,7 @@ def _result(scenario, options, objective, engine, spec, horizon, steps, run, b: 
         "seed": options.seed,
         "generated": options.generated,
         "qp": options.qp,
+        "precision": run.precision,  # of the robots' controller; the world and ψ are double
         "compiled_topologies": controller.compiles,
         "human_parameters": _true_parameters(objective, world),
         "wall_s": round(wall, 3),

@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int aggressive_all_finite(const double *v, int n) {
+static int aggressive_all_finite(const AGGRESSIVE_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,12 @@ static int aggressive_all_finite(const double *v, int n) {
     return 1;
 }
 
-int aggressive_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int aggressive_qp_setup(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta, AGGRESSIVE_REAL *A,
+    AGGRESSIVE_REAL *b) {
     /* Total ops: 106 */
-    double theta_default[AGGRESSIVE_NP];
+    AGGRESSIVE_REAL theta_default[AGGRESSIVE_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
+        const AGGRESSIVE_REAL defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
         int i;
         for (i = 0; i < AGGRESSIVE_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,32 +39,32 @@ int aggressive_qp_setup(const double *x, const double *theta, double *A, double 
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        const AGGRESSIVE_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP))) {
             return AGGRESSIVE_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_B1 = x[0];
-    const double v_B1 = x[1];
-    const double p_R1 = x[3];
-    const double v_R1 = x[4];
-    const double a_R1 = x[5];
-    const double p_H1 = x[6];
-    const double v_H1 = x[7];
-    const double a_H1 = x[8];
-    const double s_min = theta[0];
-    const double v_max = theta[1];
-    const double a_min = theta[2];
-    const double a_max = theta[3];
-    const double j_max = theta[4];
-    const double gap_R1 = theta[5];
-    const double v0_H1 = theta[6];
-    const double T_H1 = theta[7];
-    const double s0_H1 = theta[8];
-    const double a_max_H1 = theta[9];
-    const double b_max_H1 = theta[10];
+    const AGGRESSIVE_REAL p_B1 = x[0];
+    const AGGRESSIVE_REAL v_B1 = x[1];
+    const AGGRESSIVE_REAL p_R1 = x[3];
+    const AGGRESSIVE_REAL v_R1 = x[4];
+    const AGGRESSIVE_REAL a_R1 = x[5];
+    const AGGRESSIVE_REAL p_H1 = x[6];
+    const AGGRESSIVE_REAL v_H1 = x[7];
+    const AGGRESSIVE_REAL a_H1 = x[8];
+    const AGGRESSIVE_REAL s_min = theta[0];
+    const AGGRESSIVE_REAL v_max = theta[1];
+    const AGGRESSIVE_REAL a_min = theta[2];
+    const AGGRESSIVE_REAL a_max = theta[3];
+    const AGGRESSIVE_REAL j_max = theta[4];
+    const AGGRESSIVE_REAL gap_R1 = theta[5];
+    const AGGRESSIVE_REAL v0_H1 = theta[6];
+    const AGGRESSIVE_REAL T_H1 = theta[7];
+    const AGGRESSIVE_REAL s0_H1 = theta[8];
+    const AGGRESSIVE_REAL a_max_H1 = theta[9];
+    const AGGRESSIVE_REAL b_max_H1 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -71,35 +72,35 @@ int aggressive_qp_setup(const double *x, const double *theta, double *A, double 
     }
 
     /* Intermediate terms (29) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R1;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp6 = p_H1 - p_R1 + 5.0;
-    const double _tmp7 = (1.0/(_tmp6*_tmp6));
-    const double _tmp8 = _tmp7*a_max_H1;
-    const double _tmp9 = _tmp3*_tmp8;
-    const double _tmp10 = _tmp9*(_tmp0 + (0.5)*_tmp4 + s0_H1);
-    const double _tmp11 = -_tmp10;
-    const double _tmp12 = 10.0*a_R1;
-    const double _tmp13 = 6.0*p_R1;
-    const double _tmp14 = 11.0*v_R1;
-    const double _tmp15 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp16 = -_tmp15*(v_H1*v_H1*v_H1*v_H1) + 1.0;
-    const double _tmp17 = _tmp16*a_max_H1;
-    const double _tmp18 = (_tmp5*_tmp5);
-    const double _tmp19 = _tmp18*_tmp8;
-    const double _tmp20 = (0.5)*a_max_H1;
-    const double _tmp21 = _tmp18*_tmp20/(_tmp6*_tmp6*_tmp6);
-    const double _tmp22 = _tmp21*v_H1;
-    const double _tmp23 = _tmp21*v_R1;
-    const double _tmp24 = 8.0*_tmp15*(v_H1*v_H1*v_H1);
-    const double _tmp25 = _tmp5*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3);
-    const double _tmp26 = _tmp20*a_H1;
-    const double _tmp27 = -_tmp22 + _tmp23 + _tmp26*(_tmp24 + _tmp25/(_tmp6*_tmp6));
-    const double _tmp28 = -_tmp17 + (0.25)*_tmp19 + _tmp27;
+    const AGGRESSIVE_REAL _tmp0 = T_H1*v_H1;
+    const AGGRESSIVE_REAL _tmp1 = v_H1 - v_R1;
+    const AGGRESSIVE_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const AGGRESSIVE_REAL _tmp3 = _tmp2*v_H1;
+    const AGGRESSIVE_REAL _tmp4 = _tmp1*_tmp3;
+    const AGGRESSIVE_REAL _tmp5 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const AGGRESSIVE_REAL _tmp6 = p_H1 - p_R1 + 5.0;
+    const AGGRESSIVE_REAL _tmp7 = (1.0/(_tmp6*_tmp6));
+    const AGGRESSIVE_REAL _tmp8 = _tmp7*a_max_H1;
+    const AGGRESSIVE_REAL _tmp9 = _tmp3*_tmp8;
+    const AGGRESSIVE_REAL _tmp10 = _tmp9*(_tmp0 + (0.5)*_tmp4 + s0_H1);
+    const AGGRESSIVE_REAL _tmp11 = -_tmp10;
+    const AGGRESSIVE_REAL _tmp12 = 10.0*a_R1;
+    const AGGRESSIVE_REAL _tmp13 = 6.0*p_R1;
+    const AGGRESSIVE_REAL _tmp14 = 11.0*v_R1;
+    const AGGRESSIVE_REAL _tmp15 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const AGGRESSIVE_REAL _tmp16 = -_tmp15*(v_H1*v_H1*v_H1*v_H1) + 1.0;
+    const AGGRESSIVE_REAL _tmp17 = _tmp16*a_max_H1;
+    const AGGRESSIVE_REAL _tmp18 = (_tmp5*_tmp5);
+    const AGGRESSIVE_REAL _tmp19 = _tmp18*_tmp8;
+    const AGGRESSIVE_REAL _tmp20 = (0.5)*a_max_H1;
+    const AGGRESSIVE_REAL _tmp21 = _tmp18*_tmp20/(_tmp6*_tmp6*_tmp6);
+    const AGGRESSIVE_REAL _tmp22 = _tmp21*v_H1;
+    const AGGRESSIVE_REAL _tmp23 = _tmp21*v_R1;
+    const AGGRESSIVE_REAL _tmp24 = 8.0*_tmp15*(v_H1*v_H1*v_H1);
+    const AGGRESSIVE_REAL _tmp25 = _tmp5*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3);
+    const AGGRESSIVE_REAL _tmp26 = _tmp20*a_H1;
+    const AGGRESSIVE_REAL _tmp27 = -_tmp22 + _tmp23 + _tmp26*(_tmp24 + _tmp25/(_tmp6*_tmp6));
+    const AGGRESSIVE_REAL _tmp28 = -_tmp17 + (0.25)*_tmp19 + _tmp27;
 
     /* Output terms */
     A[0] = -0.5*_tmp5*_tmp9 + 16.0;
@@ -118,7 +119,7 @@ int aggressive_qp_setup(const double *x, const double *theta, double *A, double 
     b[6] = -_tmp12 + _tmp13 + _tmp14 + 6.0*gap_R1 - 6.0*p_B1 - 11.0*v_B1 + 30.0;
 
     {
-        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + b[0]))) + (((b[1] + b[2]) + (b[3] + b[4])) + (b[5] + b[6])));
+        const AGGRESSIVE_REAL sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + b[0]))) + (((b[1] + b[2]) + (b[3] + b[4])) + (b[5] + b[6])));
         if (!(sum - sum == 0.0) && (!aggressive_all_finite(A, AGGRESSIVE_NC * AGGRESSIVE_NU) || !aggressive_all_finite(b, AGGRESSIVE_NC))) {
             return AGGRESSIVE_ERR_RESULT;
         }
@@ -126,11 +127,11 @@ int aggressive_qp_setup(const double *x, const double *theta, double *A, double 
     return AGGRESSIVE_OK;
 }
 
-int aggressive_psi(const double *x, const double *theta, double *psi) {
+int aggressive_psi(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta, AGGRESSIVE_REAL *psi) {
     /* Total ops: 40 */
-    double theta_default[AGGRESSIVE_NP];
+    AGGRESSIVE_REAL theta_default[AGGRESSIVE_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
+        const AGGRESSIVE_REAL defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
         int i;
         for (i = 0; i < AGGRESSIVE_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -143,30 +144,30 @@ int aggressive_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        const AGGRESSIVE_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP))) {
             return AGGRESSIVE_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_B1 = x[0];
-    const double p_R1 = x[3];
-    const double v_R1 = x[4];
-    const double p_H1 = x[6];
-    const double v_H1 = x[7];
-    const double a_H1 = x[8];
-    const double s_min = theta[0];
-    const double v_max = theta[1];
-    const double a_min = theta[2];
-    const double a_max = theta[3];
-    const double j_max = theta[4];
-    const double gap_R1 = theta[5];
-    const double v0_H1 = theta[6];
-    const double T_H1 = theta[7];
-    const double s0_H1 = theta[8];
-    const double a_max_H1 = theta[9];
-    const double b_max_H1 = theta[10];
+    const AGGRESSIVE_REAL p_B1 = x[0];
+    const AGGRESSIVE_REAL p_R1 = x[3];
+    const AGGRESSIVE_REAL v_R1 = x[4];
+    const AGGRESSIVE_REAL p_H1 = x[6];
+    const AGGRESSIVE_REAL v_H1 = x[7];
+    const AGGRESSIVE_REAL a_H1 = x[8];
+    const AGGRESSIVE_REAL s_min = theta[0];
+    const AGGRESSIVE_REAL v_max = theta[1];
+    const AGGRESSIVE_REAL a_min = theta[2];
+    const AGGRESSIVE_REAL a_max = theta[3];
+    const AGGRESSIVE_REAL j_max = theta[4];
+    const AGGRESSIVE_REAL gap_R1 = theta[5];
+    const AGGRESSIVE_REAL v0_H1 = theta[6];
+    const AGGRESSIVE_REAL T_H1 = theta[7];
+    const AGGRESSIVE_REAL s0_H1 = theta[8];
+    const AGGRESSIVE_REAL a_max_H1 = theta[9];
+    const AGGRESSIVE_REAL b_max_H1 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -174,11 +175,11 @@ int aggressive_psi(const double *x, const double *theta, double *psi) {
     }
 
     /* Intermediate terms (5) */
-    const double _tmp0 = p_H1 - p_R1 + 5.0;
-    const double _tmp1 = a_max_H1*(1.0 - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp2 = a_max_H1*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/(_tmp0*_tmp0);
-    const double _tmp3 = -_tmp1 + (0.25)*_tmp2;
-    const double _tmp4 = -10.0*_tmp1 + 2.5*_tmp2 + 10.0*a_H1;
+    const AGGRESSIVE_REAL _tmp0 = p_H1 - p_R1 + 5.0;
+    const AGGRESSIVE_REAL _tmp1 = a_max_H1*(1.0 - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const AGGRESSIVE_REAL _tmp2 = a_max_H1*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/(_tmp0*_tmp0);
+    const AGGRESSIVE_REAL _tmp3 = -_tmp1 + (0.25)*_tmp2;
+    const AGGRESSIVE_REAL _tmp4 = -10.0*_tmp1 + 2.5*_tmp2 + 10.0*a_H1;
 
     /* Output terms */
     psi[0] = -_tmp0 - s_min;
@@ -190,7 +191,7 @@ int aggressive_psi(const double *x, const double *theta, double *psi) {
     psi[6] = -gap_R1 + p_B1 - p_R1 - 5.0;
 
     {
-        const double sum = (((psi[0] + psi[1]) + (psi[2] + psi[3])) + ((psi[4] + psi[5]) + psi[6]));
+        const AGGRESSIVE_REAL sum = (((psi[0] + psi[1]) + (psi[2] + psi[3])) + ((psi[4] + psi[5]) + psi[6]));
         if (!(sum - sum == 0.0) && (!aggressive_all_finite(psi, AGGRESSIVE_NC))) {
             return AGGRESSIVE_ERR_RESULT;
         }
@@ -198,11 +199,12 @@ int aggressive_psi(const double *x, const double *theta, double *psi) {
     return AGGRESSIVE_OK;
 }
 
-int aggressive_human_accel(const double *x, const double *theta, double *f) {
+int aggressive_human_accel(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    AGGRESSIVE_REAL *f) {
     /* Total ops: 23 */
-    double theta_default[AGGRESSIVE_NP];
+    AGGRESSIVE_REAL theta_default[AGGRESSIVE_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
+        const AGGRESSIVE_REAL defaults[AGGRESSIVE_NP] = AGGRESSIVE_THETA_DEFAULTS;
         int i;
         for (i = 0; i < AGGRESSIVE_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -215,22 +217,22 @@ int aggressive_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        const AGGRESSIVE_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!aggressive_all_finite(x, AGGRESSIVE_NX) || !aggressive_all_finite(theta, AGGRESSIVE_NP))) {
             return AGGRESSIVE_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[3];
-    const double v_R1 = x[4];
-    const double p_H1 = x[6];
-    const double v_H1 = x[7];
-    const double v0_H1 = theta[6];
-    const double T_H1 = theta[7];
-    const double s0_H1 = theta[8];
-    const double a_max_H1 = theta[9];
-    const double b_max_H1 = theta[10];
+    const AGGRESSIVE_REAL p_R1 = x[3];
+    const AGGRESSIVE_REAL v_R1 = x[4];
+    const AGGRESSIVE_REAL p_H1 = x[6];
+    const AGGRESSIVE_REAL v_H1 = x[7];
+    const AGGRESSIVE_REAL v0_H1 = theta[6];
+    const AGGRESSIVE_REAL T_H1 = theta[7];
+    const AGGRESSIVE_REAL s0_H1 = theta[8];
+    const AGGRESSIVE_REAL a_max_H1 = theta[9];
+    const AGGRESSIVE_REAL b_max_H1 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -241,7 +243,7 @@ int aggressive_human_accel(const double *x, const double *theta, double *f) {
     f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
 
     {
-        const double sum = f[0];
+        const AGGRESSIVE_REAL sum = f[0];
         if (!(sum - sum == 0.0) && (!aggressive_all_finite(f, AGGRESSIVE_NH))) {
             return AGGRESSIVE_ERR_RESULT;
         }
@@ -260,8 +262,8 @@ static int aggressive_batch_null(int n, int *status) {
     return n;
 }
 
-int aggressive_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status) {
+int aggressive_human_accel_batch(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    AGGRESSIVE_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -289,8 +291,8 @@ int aggressive_topology_matches(const int *leaders) {
         && leaders[AGGRESSIVE_CAR_H1] == AGGRESSIVE_LEADER_H1;
 }
 
-int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
-    int *status) {
+int aggressive_qp_setup_batch(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    AGGRESSIVE_REAL *A, AGGRESSIVE_REAL *b, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -332,10 +334,10 @@ int aggressive_qp_setup_batch(int n, const double *x, const double *theta, doubl
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int aggressive_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int aggressive_gi_add(int n, AGGRESSIVE_REAL *J, AGGRESSIVE_REAL *R, AGGRESSIVE_REAL *d, int *iq, AGGRESSIVE_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        AGGRESSIVE_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -351,7 +353,7 @@ static int aggressive_gi_add(int n, double *J, double *R, double *d, int *iq, do
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * AGGRESSIVE_GI_N + j - 1], t2 = J[k * AGGRESSIVE_GI_N + j];
+            const AGGRESSIVE_REAL t1 = J[k * AGGRESSIVE_GI_N + j - 1], t2 = J[k * AGGRESSIVE_GI_N + j];
             J[k * AGGRESSIVE_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * AGGRESSIVE_GI_N + j] = xny * (t1 + J[k * AGGRESSIVE_GI_N + j - 1]) - t2;
         }
@@ -370,7 +372,7 @@ static int aggressive_gi_add(int n, double *J, double *R, double *d, int *iq, do
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void aggressive_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void aggressive_gi_drop(int n, AGGRESSIVE_REAL *J, AGGRESSIVE_REAL *R, int *A, AGGRESSIVE_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -397,7 +399,7 @@ static void aggressive_gi_drop(int n, double *J, double *R, int *A, double *u, i
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * AGGRESSIVE_GI_N + j], ss = R[(j + 1) * AGGRESSIVE_GI_N + j], h = hypot(cc, ss), xny;
+        AGGRESSIVE_REAL cc = R[j * AGGRESSIVE_GI_N + j], ss = R[(j + 1) * AGGRESSIVE_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -413,20 +415,20 @@ static void aggressive_gi_drop(int n, double *J, double *R, int *A, double *u, i
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * AGGRESSIVE_GI_N + k], t2 = R[(j + 1) * AGGRESSIVE_GI_N + k];
+            const AGGRESSIVE_REAL t1 = R[j * AGGRESSIVE_GI_N + k], t2 = R[(j + 1) * AGGRESSIVE_GI_N + k];
             R[j * AGGRESSIVE_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * AGGRESSIVE_GI_N + k] = xny * (t1 + R[j * AGGRESSIVE_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * AGGRESSIVE_GI_N + j], t2 = J[k * AGGRESSIVE_GI_N + j + 1];
+            const AGGRESSIVE_REAL t1 = J[k * AGGRESSIVE_GI_N + j], t2 = J[k * AGGRESSIVE_GI_N + j + 1];
             J[k * AGGRESSIVE_GI_N + j] = t1 * cc + t2 * ss;
             J[k * AGGRESSIVE_GI_N + j + 1] = xny * (J[k * AGGRESSIVE_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double aggressive_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static AGGRESSIVE_REAL aggressive_gi_row(int n, const AGGRESSIVE_REAL *C, int row, const AGGRESSIVE_REAL *y) {
+    AGGRESSIVE_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * AGGRESSIVE_GI_N + k] * y[k];
@@ -437,24 +439,24 @@ static double aggressive_gi_row(int n, const double *C, int row, const double *y
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int aggressive_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 176; /* 64 */
-    double *const R = work + 240; /* 64 */
-    double *const d = work + 304; /* 8 */
-    double *const z = work + 312; /* 8 */
-    double *const r = work + 320; /* 9 */
-    double *const y_old = work + 329; /* 8 */
-    double *const s = work + 337; /* 16 */
-    double *const u = work + 353; /* 17 */
-    double *const u_old = work + 370; /* 17 */
+static int aggressive_gi_solve(int n, int m, const AGGRESSIVE_REAL *C, const AGGRESSIVE_REAL *c0, const AGGRESSIVE_REAL *y0,
+    AGGRESSIVE_REAL *y, int *active, int *n_active, int *iterations, AGGRESSIVE_REAL *work, int *iwork) {
+    AGGRESSIVE_REAL *const J = work + 176; /* 64 */
+    AGGRESSIVE_REAL *const R = work + 240; /* 64 */
+    AGGRESSIVE_REAL *const d = work + 304; /* 8 */
+    AGGRESSIVE_REAL *const z = work + 312; /* 8 */
+    AGGRESSIVE_REAL *const r = work + 320; /* 9 */
+    AGGRESSIVE_REAL *const y_old = work + 329; /* 8 */
+    AGGRESSIVE_REAL *const s = work + 337; /* 16 */
+    AGGRESSIVE_REAL *const u = work + 353; /* 17 */
+    AGGRESSIVE_REAL *const u_old = work + 370; /* 17 */
     int *const A = iwork + 17; /* 17 */
     int *const A_old = iwork + 34; /* 17 */
     int *const iai = iwork + 51; /* 16 */
     int *const usable = iwork + 67; /* 16 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    AGGRESSIVE_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const AGGRESSIVE_REAL tolerance = (AGGRESSIVE_REAL)m * DBL_EPSILON * (AGGRESSIVE_REAL)n * (AGGRESSIVE_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -519,21 +521,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return AGGRESSIVE_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        AGGRESSIVE_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * AGGRESSIVE_GI_N + i] * C[ip * AGGRESSIVE_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        AGGRESSIVE_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * AGGRESSIVE_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        AGGRESSIVE_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * AGGRESSIVE_GI_N + j] * r[j];
         }
@@ -610,11 +612,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void aggressive_box(const double *x, double *lo, double *hi) {
+static void aggressive_box(const AGGRESSIVE_REAL *x, AGGRESSIVE_REAL *lo, AGGRESSIVE_REAL *hi) {
     const int speed[AGGRESSIVE_NU] = AGGRESSIVE_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < AGGRESSIVE_NU; ++j) {
-        const double v = x[speed[j]];
+        const AGGRESSIVE_REAL v = x[speed[j]];
         lo[j] = ((AGGRESSIVE_V_MIN - v) / AGGRESSIVE_DT > AGGRESSIVE_A_MIN) ? (AGGRESSIVE_V_MIN - v) / AGGRESSIVE_DT : AGGRESSIVE_A_MIN;
         hi[j] = ((AGGRESSIVE_V_MAX - v) / AGGRESSIVE_DT < AGGRESSIVE_A_MAX) ? (AGGRESSIVE_V_MAX - v) / AGGRESSIVE_DT : AGGRESSIVE_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -624,23 +626,24 @@ static void aggressive_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double aggressive_clip(double value, double lo, double hi) {
+static AGGRESSIVE_REAL aggressive_clip(AGGRESSIVE_REAL value, AGGRESSIVE_REAL lo, AGGRESSIVE_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int aggressive_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    aggressive_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 7 */
-    double *const b = work + 7; /* 7 */
-    double *const lo = work + 14; /* 1 */
-    double *const hi = work + 15; /* 1 */
-    double *const C = work + 16; /* 128 */
-    double *const c0 = work + 144; /* 16 */
-    double *const y0 = work + 160; /* 8 */
-    double *const y = work + 168; /* 8 */
+int aggressive_control_work(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, aggressive_info *info, AGGRESSIVE_REAL *work,
+    int *iwork) {
+    AGGRESSIVE_REAL *const A = work + 0; /* 7 */
+    AGGRESSIVE_REAL *const b = work + 7; /* 7 */
+    AGGRESSIVE_REAL *const lo = work + 14; /* 1 */
+    AGGRESSIVE_REAL *const hi = work + 15; /* 1 */
+    AGGRESSIVE_REAL *const C = work + 16; /* 128 */
+    AGGRESSIVE_REAL *const c0 = work + 144; /* 16 */
+    AGGRESSIVE_REAL *const y0 = work + 160; /* 8 */
+    AGGRESSIVE_REAL *const y = work + 168; /* 8 */
     int *const active = iwork + 0; /* 17 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(AGGRESSIVE_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const AGGRESSIVE_REAL root = sqrt(AGGRESSIVE_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return AGGRESSIVE_ERR_NULL;
     }
@@ -714,13 +717,13 @@ int aggressive_control_work(const double *x, const double *theta, const double *
         &iterations, work, iwork);
     total += iterations;
     if (status == AGGRESSIVE_GI_OPTIMAL) {
-        double largest = 0.0;
+        AGGRESSIVE_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < AGGRESSIVE_NU; ++j) {
             u[j] = aggressive_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < AGGRESSIVE_NC; ++i) {
-            const double slack = y[AGGRESSIVE_NU + i] / root;
+            const AGGRESSIVE_REAL slack = y[AGGRESSIVE_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -750,15 +753,15 @@ int aggressive_control_work(const double *x, const double *theta, const double *
     return AGGRESSIVE_FALLBACK;
 }
 
-int aggressive_control(const double *x, const double *theta, const double *u_nom, double *u,
-    aggressive_info *info) {
-    double work[AGGRESSIVE_WORK_DOUBLES];
+int aggressive_control(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, aggressive_info *info) {
+    AGGRESSIVE_REAL work[AGGRESSIVE_WORK_REALS];
     int iwork[AGGRESSIVE_WORK_INTS];
     return aggressive_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int aggressive_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int aggressive_control_batch(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -778,8 +781,8 @@ int aggressive_control_batch(int n, const double *x, const double *theta, const 
     return failed;
 }
 
-int aggressive_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int aggressive_control_batch_theta(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

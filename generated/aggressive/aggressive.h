@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define AGGRESSIVE_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define AGGRESSIVE_NX 9 /* entries of the state x */
 #define AGGRESSIVE_NP 11 /* entries of the parameters theta */
 #define AGGRESSIVE_NU 1 /* robot controls u (m/s^2) */
@@ -109,7 +110,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "28d8794eae151681e96e65f6f6e13b9dfd5918223a50b0e692da3153aa601f58"
+#define AGGRESSIVE_OBJECTIVE_HASH "91cafc78fcbf42109732d07413b64040bd7cbcf278ce20ec9e7983ecd6decc8a"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when
@@ -126,40 +127,42 @@ int aggressive_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns AGGRESSIVE_OK or a negative AGGRESSIVE_ERR_* code
  * (AGGRESSIVE_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int aggressive_human_accel(const double *x, const double *theta, double *f);
+int aggressive_human_accel(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    AGGRESSIVE_REAL *f);
 
 /* The same for n states (n x AGGRESSIVE_NX) into f (n x AGGRESSIVE_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int aggressive_human_accel_batch(int n, const double *x, const double *theta, double *f,
-    int *status);
+int aggressive_human_accel_batch(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    AGGRESSIVE_REAL *f, int *status);
 
 /*
  * Fill A (AGGRESSIVE_NC x AGGRESSIVE_NU, row-major) and b (AGGRESSIVE_NC) at the state x.
  * theta may be NULL for the defaults. Returns AGGRESSIVE_OK or a negative AGGRESSIVE_ERR_* code,
  * in which case A and b are unspecified.
  */
-int aggressive_qp_setup(const double *x, const double *theta, double *A, double *b);
+int aggressive_qp_setup(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta, AGGRESSIVE_REAL *A,
+    AGGRESSIVE_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x AGGRESSIVE_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int aggressive_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
-    int *status);
+int aggressive_qp_setup_batch(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    AGGRESSIVE_REAL *A, AGGRESSIVE_REAL *b, int *status);
 
 /*
  * psi (AGGRESSIVE_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int aggressive_psi(const double *x, const double *theta, double *psi);
+int aggressive_psi(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta, AGGRESSIVE_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[AGGRESSIVE_NC + 2 * AGGRESSIVE_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    AGGRESSIVE_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } aggressive_info;
 
 /*
@@ -171,36 +174,38 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches AGGRESSIVE_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling aggressive.c to bound the time of a call.
- * Its arrays live on the stack: AGGRESSIVE_WORK_DOUBLES doubles and AGGRESSIVE_WORK_INTS ints
+ * Its arrays live on the stack: AGGRESSIVE_WORK_REALS AGGRESSIVE_REALs and AGGRESSIVE_WORK_INTS ints
  * (3428 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef AGGRESSIVE_QP_MAX_ITER
 #define AGGRESSIVE_QP_MAX_ITER (10 * (3 * AGGRESSIVE_NU + 3 * AGGRESSIVE_NC))
 #endif
-int aggressive_control(const double *x, const double *theta, const double *u_nom, double *u,
-    aggressive_info *info);
+int aggressive_control(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, aggressive_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has AGGRESSIVE_WORK_DOUBLES doubles and iwork AGGRESSIVE_WORK_INTS ints, neither read before it is
+ * work has AGGRESSIVE_WORK_REALS AGGRESSIVE_REALs and iwork AGGRESSIVE_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define AGGRESSIVE_WORK_DOUBLES 387
+#define AGGRESSIVE_WORK_REALS 387
+#define AGGRESSIVE_WORK_DOUBLES AGGRESSIVE_WORK_REALS /* its name before AGGRESSIVE_REAL */
 #define AGGRESSIVE_WORK_INTS 83
-int aggressive_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    aggressive_info *info, double *work, int *iwork);
+int aggressive_control_work(const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, aggressive_info *info, AGGRESSIVE_REAL *work,
+    int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int aggressive_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int aggressive_control_batch(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int aggressive_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int aggressive_control_batch_theta(int n, const AGGRESSIVE_REAL *x, const AGGRESSIVE_REAL *theta,
+    const AGGRESSIVE_REAL *u_nom, AGGRESSIVE_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

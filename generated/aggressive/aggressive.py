@@ -17,11 +17,13 @@ import math
 import numpy
 
 NAME = "aggressive"
+PRECISION = "double"
+REAL = numpy.float64
 DT = 0.1  # s
 NX, NP, NU, NC, NH = 9, 11, 1, 7, 1
 STATE = ("p_B1", "v_B1", "a_B1", "p_R1", "v_R1", "a_R1", "p_H1", "v_H1", "a_H1", )
 PARAMS = ("s_min", "v_max", "a_min", "a_max", "j_max", "gap_R1", "v0_H1", "T_H1", "s0_H1", "a_max_H1", "b_max_H1", )
-THETA_DEFAULTS = numpy.array([10.0, 30.0, -2.0, 1.4, 1.0, 10.0, 38.9, 1.0, 1.0, 2.0, 3.0], dtype=float)
+THETA_DEFAULTS = numpy.array([10.0, 30.0, -2.0, 1.4, 1.0, 10.0, 38.9, 1.0, 1.0, 2.0, 3.0], dtype=REAL)
 CONTROLS = ("u_R1", )
 CONSTRAINTS = ("gap", "speed", "accel_min", "accel_max", "jerk_min", "jerk_max", "own_gap", )
 HUMANS = ("H1", )
@@ -44,14 +46,14 @@ class StateError(ValueError):
 
 
 def _vector(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.shape != (size,):
         raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
     return array
 
 
 def _batch(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.ndim != 2 or array.shape[1] != size:
         raise ValueError(f"{what} must have shape (N, {size}), got {array.shape}")
     return array
@@ -146,7 +148,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -282,7 +284,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -363,7 +365,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE

@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int harmonize_all_finite(const double *v, int n) {
+static int harmonize_all_finite(const HARMONIZE_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,12 @@ static int harmonize_all_finite(const double *v, int n) {
     return 1;
 }
 
-int harmonize_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int harmonize_qp_setup(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta, HARMONIZE_REAL *A,
+    HARMONIZE_REAL *b) {
     /* Total ops: 103 */
-    double theta_default[HARMONIZE_NP];
+    HARMONIZE_REAL theta_default[HARMONIZE_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[HARMONIZE_NP] = HARMONIZE_THETA_DEFAULTS;
+        const HARMONIZE_REAL defaults[HARMONIZE_NP] = HARMONIZE_THETA_DEFAULTS;
         int i;
         for (i = 0; i < HARMONIZE_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,31 +39,31 @@ int harmonize_qp_setup(const double *x, const double *theta, double *A, double *
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + theta[9]));
+        const HARMONIZE_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + theta[9]));
         if (!(sum - sum == 0.0) && (!harmonize_all_finite(x, HARMONIZE_NX) || !harmonize_all_finite(theta, HARMONIZE_NP))) {
             return HARMONIZE_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R = x[0];
-    const double v_R = x[1];
-    const double a_R = x[2];
-    const double p_H = x[3];
-    const double v_H = x[4];
-    const double a_H = x[5];
-    const double p_L = x[6];
-    const double v_L = x[7];
-    const double s_min = theta[0];
-    const double v_max = theta[1];
-    const double a_min = theta[2];
-    const double a_max = theta[3];
-    const double s_own = theta[4];
-    const double v0_H = theta[5];
-    const double T_H = theta[6];
-    const double s0_H = theta[7];
-    const double a_max_H = theta[8];
-    const double b_max_H = theta[9];
+    const HARMONIZE_REAL p_R = x[0];
+    const HARMONIZE_REAL v_R = x[1];
+    const HARMONIZE_REAL a_R = x[2];
+    const HARMONIZE_REAL p_H = x[3];
+    const HARMONIZE_REAL v_H = x[4];
+    const HARMONIZE_REAL a_H = x[5];
+    const HARMONIZE_REAL p_L = x[6];
+    const HARMONIZE_REAL v_L = x[7];
+    const HARMONIZE_REAL s_min = theta[0];
+    const HARMONIZE_REAL v_max = theta[1];
+    const HARMONIZE_REAL a_min = theta[2];
+    const HARMONIZE_REAL a_max = theta[3];
+    const HARMONIZE_REAL s_own = theta[4];
+    const HARMONIZE_REAL v0_H = theta[5];
+    const HARMONIZE_REAL T_H = theta[6];
+    const HARMONIZE_REAL s0_H = theta[7];
+    const HARMONIZE_REAL a_max_H = theta[8];
+    const HARMONIZE_REAL b_max_H = theta[9];
 
     /* Gaps the models divide by */
     if (!(-p_H + p_R - 5.0 > 0.0)) {
@@ -70,35 +71,35 @@ int harmonize_qp_setup(const double *x, const double *theta, double *A, double *
     }
 
     /* Intermediate terms (29) */
-    const double _tmp0 = T_H*v_H;
-    const double _tmp1 = v_H - v_R;
-    const double _tmp2 = (1.0/sqrt(a_max_H*b_max_H));
-    const double _tmp3 = _tmp2*v_H;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H;
-    const double _tmp6 = p_H - p_R + 5.0;
-    const double _tmp7 = (1.0/(_tmp6*_tmp6));
-    const double _tmp8 = _tmp7*a_max_H;
-    const double _tmp9 = _tmp3*_tmp8;
-    const double _tmp10 = _tmp9*(_tmp0 + (0.5)*_tmp4 + s0_H);
-    const double _tmp11 = -_tmp10;
-    const double _tmp12 = 100.0*a_R;
-    const double _tmp13 = 6.0*p_R;
-    const double _tmp14 = 11.0*v_R;
-    const double _tmp15 = (1.0/(v0_H*v0_H*v0_H*v0_H));
-    const double _tmp16 = -_tmp15*(v_H*v_H*v_H*v_H) + 1.0;
-    const double _tmp17 = _tmp16*a_max_H;
-    const double _tmp18 = (_tmp5*_tmp5);
-    const double _tmp19 = _tmp18*_tmp8;
-    const double _tmp20 = (0.5)*a_max_H;
-    const double _tmp21 = _tmp18*_tmp20/(_tmp6*_tmp6*_tmp6);
-    const double _tmp22 = _tmp21*v_H;
-    const double _tmp23 = _tmp21*v_R;
-    const double _tmp24 = 8.0*_tmp15*(v_H*v_H*v_H);
-    const double _tmp25 = _tmp5*(2.0*T_H + _tmp1*_tmp2 + _tmp3);
-    const double _tmp26 = _tmp20*a_H;
-    const double _tmp27 = -_tmp22 + _tmp23 + _tmp26*(_tmp24 + _tmp25/(_tmp6*_tmp6));
-    const double _tmp28 = -_tmp17 + (0.25)*_tmp19 + _tmp27;
+    const HARMONIZE_REAL _tmp0 = T_H*v_H;
+    const HARMONIZE_REAL _tmp1 = v_H - v_R;
+    const HARMONIZE_REAL _tmp2 = (1.0/sqrt(a_max_H*b_max_H));
+    const HARMONIZE_REAL _tmp3 = _tmp2*v_H;
+    const HARMONIZE_REAL _tmp4 = _tmp1*_tmp3;
+    const HARMONIZE_REAL _tmp5 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H;
+    const HARMONIZE_REAL _tmp6 = p_H - p_R + 5.0;
+    const HARMONIZE_REAL _tmp7 = (1.0/(_tmp6*_tmp6));
+    const HARMONIZE_REAL _tmp8 = _tmp7*a_max_H;
+    const HARMONIZE_REAL _tmp9 = _tmp3*_tmp8;
+    const HARMONIZE_REAL _tmp10 = _tmp9*(_tmp0 + (0.5)*_tmp4 + s0_H);
+    const HARMONIZE_REAL _tmp11 = -_tmp10;
+    const HARMONIZE_REAL _tmp12 = 100.0*a_R;
+    const HARMONIZE_REAL _tmp13 = 6.0*p_R;
+    const HARMONIZE_REAL _tmp14 = 11.0*v_R;
+    const HARMONIZE_REAL _tmp15 = (1.0/(v0_H*v0_H*v0_H*v0_H));
+    const HARMONIZE_REAL _tmp16 = -_tmp15*(v_H*v_H*v_H*v_H) + 1.0;
+    const HARMONIZE_REAL _tmp17 = _tmp16*a_max_H;
+    const HARMONIZE_REAL _tmp18 = (_tmp5*_tmp5);
+    const HARMONIZE_REAL _tmp19 = _tmp18*_tmp8;
+    const HARMONIZE_REAL _tmp20 = (0.5)*a_max_H;
+    const HARMONIZE_REAL _tmp21 = _tmp18*_tmp20/(_tmp6*_tmp6*_tmp6);
+    const HARMONIZE_REAL _tmp22 = _tmp21*v_H;
+    const HARMONIZE_REAL _tmp23 = _tmp21*v_R;
+    const HARMONIZE_REAL _tmp24 = 8.0*_tmp15*(v_H*v_H*v_H);
+    const HARMONIZE_REAL _tmp25 = _tmp5*(2.0*T_H + _tmp1*_tmp2 + _tmp3);
+    const HARMONIZE_REAL _tmp26 = _tmp20*a_H;
+    const HARMONIZE_REAL _tmp27 = -_tmp22 + _tmp23 + _tmp26*(_tmp24 + _tmp25/(_tmp6*_tmp6));
+    const HARMONIZE_REAL _tmp28 = -_tmp17 + (0.25)*_tmp19 + _tmp27;
 
     /* Output terms */
     A[0] = -0.5*_tmp5*_tmp9 + 106.0;
@@ -113,7 +114,7 @@ int harmonize_qp_setup(const double *x, const double *theta, double *A, double *
     b[4] = -_tmp12 + _tmp13 + _tmp14 - 6.0*p_L + 6.0*s_own - 11.0*v_L + 30.0;
 
     {
-        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + b[0]) + (b[1] + b[2]))) + (b[3] + b[4]));
+        const HARMONIZE_REAL sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + b[0]) + (b[1] + b[2]))) + (b[3] + b[4]));
         if (!(sum - sum == 0.0) && (!harmonize_all_finite(A, HARMONIZE_NC * HARMONIZE_NU) || !harmonize_all_finite(b, HARMONIZE_NC))) {
             return HARMONIZE_ERR_RESULT;
         }
@@ -121,11 +122,11 @@ int harmonize_qp_setup(const double *x, const double *theta, double *A, double *
     return HARMONIZE_OK;
 }
 
-int harmonize_psi(const double *x, const double *theta, double *psi) {
+int harmonize_psi(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta, HARMONIZE_REAL *psi) {
     /* Total ops: 33 */
-    double theta_default[HARMONIZE_NP];
+    HARMONIZE_REAL theta_default[HARMONIZE_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[HARMONIZE_NP] = HARMONIZE_THETA_DEFAULTS;
+        const HARMONIZE_REAL defaults[HARMONIZE_NP] = HARMONIZE_THETA_DEFAULTS;
         int i;
         for (i = 0; i < HARMONIZE_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -138,28 +139,28 @@ int harmonize_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + theta[9]));
+        const HARMONIZE_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + theta[9]));
         if (!(sum - sum == 0.0) && (!harmonize_all_finite(x, HARMONIZE_NX) || !harmonize_all_finite(theta, HARMONIZE_NP))) {
             return HARMONIZE_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R = x[0];
-    const double v_R = x[1];
-    const double p_H = x[3];
-    const double v_H = x[4];
-    const double p_L = x[6];
-    const double s_min = theta[0];
-    const double v_max = theta[1];
-    const double a_min = theta[2];
-    const double a_max = theta[3];
-    const double s_own = theta[4];
-    const double v0_H = theta[5];
-    const double T_H = theta[6];
-    const double s0_H = theta[7];
-    const double a_max_H = theta[8];
-    const double b_max_H = theta[9];
+    const HARMONIZE_REAL p_R = x[0];
+    const HARMONIZE_REAL v_R = x[1];
+    const HARMONIZE_REAL p_H = x[3];
+    const HARMONIZE_REAL v_H = x[4];
+    const HARMONIZE_REAL p_L = x[6];
+    const HARMONIZE_REAL s_min = theta[0];
+    const HARMONIZE_REAL v_max = theta[1];
+    const HARMONIZE_REAL a_min = theta[2];
+    const HARMONIZE_REAL a_max = theta[3];
+    const HARMONIZE_REAL s_own = theta[4];
+    const HARMONIZE_REAL v0_H = theta[5];
+    const HARMONIZE_REAL T_H = theta[6];
+    const HARMONIZE_REAL s0_H = theta[7];
+    const HARMONIZE_REAL a_max_H = theta[8];
+    const HARMONIZE_REAL b_max_H = theta[9];
 
     /* Gaps the models divide by */
     if (!(-p_H + p_R - 5.0 > 0.0)) {
@@ -167,8 +168,8 @@ int harmonize_psi(const double *x, const double *theta, double *psi) {
     }
 
     /* Intermediate terms (2) */
-    const double _tmp0 = p_H - p_R + 5.0;
-    const double _tmp1 = -a_max_H*(1.0 - (v_H*v_H*v_H*v_H)/(v0_H*v0_H*v0_H*v0_H)) + (0.25)*a_max_H*((2.0*T_H*v_H + 2.0*s0_H + v_H*(v_H - v_R)/sqrt(a_max_H*b_max_H))*(2.0*T_H*v_H + 2.0*s0_H + v_H*(v_H - v_R)/sqrt(a_max_H*b_max_H)))/(_tmp0*_tmp0);
+    const HARMONIZE_REAL _tmp0 = p_H - p_R + 5.0;
+    const HARMONIZE_REAL _tmp1 = -a_max_H*(1.0 - (v_H*v_H*v_H*v_H)/(v0_H*v0_H*v0_H*v0_H)) + (0.25)*a_max_H*((2.0*T_H*v_H + 2.0*s0_H + v_H*(v_H - v_R)/sqrt(a_max_H*b_max_H))*(2.0*T_H*v_H + 2.0*s0_H + v_H*(v_H - v_R)/sqrt(a_max_H*b_max_H)))/(_tmp0*_tmp0);
 
     /* Output terms */
     psi[0] = -_tmp0 - s_min;
@@ -178,7 +179,7 @@ int harmonize_psi(const double *x, const double *theta, double *psi) {
     psi[4] = p_L - p_R - s_own - 5.0;
 
     {
-        const double sum = (((psi[0] + psi[1]) + (psi[2] + psi[3])) + psi[4]);
+        const HARMONIZE_REAL sum = (((psi[0] + psi[1]) + (psi[2] + psi[3])) + psi[4]);
         if (!(sum - sum == 0.0) && (!harmonize_all_finite(psi, HARMONIZE_NC))) {
             return HARMONIZE_ERR_RESULT;
         }
@@ -186,11 +187,11 @@ int harmonize_psi(const double *x, const double *theta, double *psi) {
     return HARMONIZE_OK;
 }
 
-int harmonize_human_accel(const double *x, const double *theta, double *f) {
+int harmonize_human_accel(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta, HARMONIZE_REAL *f) {
     /* Total ops: 23 */
-    double theta_default[HARMONIZE_NP];
+    HARMONIZE_REAL theta_default[HARMONIZE_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[HARMONIZE_NP] = HARMONIZE_THETA_DEFAULTS;
+        const HARMONIZE_REAL defaults[HARMONIZE_NP] = HARMONIZE_THETA_DEFAULTS;
         int i;
         for (i = 0; i < HARMONIZE_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -203,22 +204,22 @@ int harmonize_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + theta[9]));
+        const HARMONIZE_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + theta[9]));
         if (!(sum - sum == 0.0) && (!harmonize_all_finite(x, HARMONIZE_NX) || !harmonize_all_finite(theta, HARMONIZE_NP))) {
             return HARMONIZE_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R = x[0];
-    const double v_R = x[1];
-    const double p_H = x[3];
-    const double v_H = x[4];
-    const double v0_H = theta[5];
-    const double T_H = theta[6];
-    const double s0_H = theta[7];
-    const double a_max_H = theta[8];
-    const double b_max_H = theta[9];
+    const HARMONIZE_REAL p_R = x[0];
+    const HARMONIZE_REAL v_R = x[1];
+    const HARMONIZE_REAL p_H = x[3];
+    const HARMONIZE_REAL v_H = x[4];
+    const HARMONIZE_REAL v0_H = theta[5];
+    const HARMONIZE_REAL T_H = theta[6];
+    const HARMONIZE_REAL s0_H = theta[7];
+    const HARMONIZE_REAL a_max_H = theta[8];
+    const HARMONIZE_REAL b_max_H = theta[9];
 
     /* Gaps the models divide by */
     if (!(-p_H + p_R - 5.0 > 0.0)) {
@@ -229,7 +230,7 @@ int harmonize_human_accel(const double *x, const double *theta, double *f) {
     f[0] = a_max_H*(1.0 - 0.25*((2.0*T_H*v_H + 2.0*s0_H + v_H*(v_H - v_R)/sqrt(a_max_H*b_max_H))*(2.0*T_H*v_H + 2.0*s0_H + v_H*(v_H - v_R)/sqrt(a_max_H*b_max_H)))/((p_H - p_R + 5.0)*(p_H - p_R + 5.0)) - (v_H*v_H*v_H*v_H)/(v0_H*v0_H*v0_H*v0_H));
 
     {
-        const double sum = f[0];
+        const HARMONIZE_REAL sum = f[0];
         if (!(sum - sum == 0.0) && (!harmonize_all_finite(f, HARMONIZE_NH))) {
             return HARMONIZE_ERR_RESULT;
         }
@@ -248,7 +249,8 @@ static int harmonize_batch_null(int n, int *status) {
     return n;
 }
 
-int harmonize_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int harmonize_human_accel_batch(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    HARMONIZE_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -276,8 +278,8 @@ int harmonize_topology_matches(const int *leaders) {
         && leaders[HARMONIZE_CAR_L] == HARMONIZE_LEADER_L;
 }
 
-int harmonize_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
-    int *status) {
+int harmonize_qp_setup_batch(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    HARMONIZE_REAL *A, HARMONIZE_REAL *b, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -319,10 +321,10 @@ int harmonize_qp_setup_batch(int n, const double *x, const double *theta, double
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int harmonize_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int harmonize_gi_add(int n, HARMONIZE_REAL *J, HARMONIZE_REAL *R, HARMONIZE_REAL *d, int *iq, HARMONIZE_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        HARMONIZE_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -338,7 +340,7 @@ static int harmonize_gi_add(int n, double *J, double *R, double *d, int *iq, dou
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * HARMONIZE_GI_N + j - 1], t2 = J[k * HARMONIZE_GI_N + j];
+            const HARMONIZE_REAL t1 = J[k * HARMONIZE_GI_N + j - 1], t2 = J[k * HARMONIZE_GI_N + j];
             J[k * HARMONIZE_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * HARMONIZE_GI_N + j] = xny * (t1 + J[k * HARMONIZE_GI_N + j - 1]) - t2;
         }
@@ -357,7 +359,7 @@ static int harmonize_gi_add(int n, double *J, double *R, double *d, int *iq, dou
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void harmonize_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void harmonize_gi_drop(int n, HARMONIZE_REAL *J, HARMONIZE_REAL *R, int *A, HARMONIZE_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -384,7 +386,7 @@ static void harmonize_gi_drop(int n, double *J, double *R, int *A, double *u, in
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * HARMONIZE_GI_N + j], ss = R[(j + 1) * HARMONIZE_GI_N + j], h = hypot(cc, ss), xny;
+        HARMONIZE_REAL cc = R[j * HARMONIZE_GI_N + j], ss = R[(j + 1) * HARMONIZE_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -400,20 +402,20 @@ static void harmonize_gi_drop(int n, double *J, double *R, int *A, double *u, in
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * HARMONIZE_GI_N + k], t2 = R[(j + 1) * HARMONIZE_GI_N + k];
+            const HARMONIZE_REAL t1 = R[j * HARMONIZE_GI_N + k], t2 = R[(j + 1) * HARMONIZE_GI_N + k];
             R[j * HARMONIZE_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * HARMONIZE_GI_N + k] = xny * (t1 + R[j * HARMONIZE_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * HARMONIZE_GI_N + j], t2 = J[k * HARMONIZE_GI_N + j + 1];
+            const HARMONIZE_REAL t1 = J[k * HARMONIZE_GI_N + j], t2 = J[k * HARMONIZE_GI_N + j + 1];
             J[k * HARMONIZE_GI_N + j] = t1 * cc + t2 * ss;
             J[k * HARMONIZE_GI_N + j + 1] = xny * (J[k * HARMONIZE_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double harmonize_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static HARMONIZE_REAL harmonize_gi_row(int n, const HARMONIZE_REAL *C, int row, const HARMONIZE_REAL *y) {
+    HARMONIZE_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * HARMONIZE_GI_N + k] * y[k];
@@ -424,24 +426,24 @@ static double harmonize_gi_row(int n, const double *C, int row, const double *y)
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int harmonize_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 108; /* 36 */
-    double *const R = work + 144; /* 36 */
-    double *const d = work + 180; /* 6 */
-    double *const z = work + 186; /* 6 */
-    double *const r = work + 192; /* 7 */
-    double *const y_old = work + 199; /* 6 */
-    double *const s = work + 205; /* 12 */
-    double *const u = work + 217; /* 13 */
-    double *const u_old = work + 230; /* 13 */
+static int harmonize_gi_solve(int n, int m, const HARMONIZE_REAL *C, const HARMONIZE_REAL *c0, const HARMONIZE_REAL *y0,
+    HARMONIZE_REAL *y, int *active, int *n_active, int *iterations, HARMONIZE_REAL *work, int *iwork) {
+    HARMONIZE_REAL *const J = work + 108; /* 36 */
+    HARMONIZE_REAL *const R = work + 144; /* 36 */
+    HARMONIZE_REAL *const d = work + 180; /* 6 */
+    HARMONIZE_REAL *const z = work + 186; /* 6 */
+    HARMONIZE_REAL *const r = work + 192; /* 7 */
+    HARMONIZE_REAL *const y_old = work + 199; /* 6 */
+    HARMONIZE_REAL *const s = work + 205; /* 12 */
+    HARMONIZE_REAL *const u = work + 217; /* 13 */
+    HARMONIZE_REAL *const u_old = work + 230; /* 13 */
     int *const A = iwork + 13; /* 13 */
     int *const A_old = iwork + 26; /* 13 */
     int *const iai = iwork + 39; /* 12 */
     int *const usable = iwork + 51; /* 12 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    HARMONIZE_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const HARMONIZE_REAL tolerance = (HARMONIZE_REAL)m * DBL_EPSILON * (HARMONIZE_REAL)n * (HARMONIZE_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -506,21 +508,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return HARMONIZE_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        HARMONIZE_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * HARMONIZE_GI_N + i] * C[ip * HARMONIZE_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        HARMONIZE_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * HARMONIZE_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        HARMONIZE_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * HARMONIZE_GI_N + j] * r[j];
         }
@@ -597,11 +599,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void harmonize_box(const double *x, double *lo, double *hi) {
+static void harmonize_box(const HARMONIZE_REAL *x, HARMONIZE_REAL *lo, HARMONIZE_REAL *hi) {
     const int speed[HARMONIZE_NU] = HARMONIZE_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < HARMONIZE_NU; ++j) {
-        const double v = x[speed[j]];
+        const HARMONIZE_REAL v = x[speed[j]];
         lo[j] = ((HARMONIZE_V_MIN - v) / HARMONIZE_DT > HARMONIZE_A_MIN) ? (HARMONIZE_V_MIN - v) / HARMONIZE_DT : HARMONIZE_A_MIN;
         hi[j] = ((HARMONIZE_V_MAX - v) / HARMONIZE_DT < HARMONIZE_A_MAX) ? (HARMONIZE_V_MAX - v) / HARMONIZE_DT : HARMONIZE_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -611,23 +613,24 @@ static void harmonize_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double harmonize_clip(double value, double lo, double hi) {
+static HARMONIZE_REAL harmonize_clip(HARMONIZE_REAL value, HARMONIZE_REAL lo, HARMONIZE_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int harmonize_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    harmonize_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 5 */
-    double *const b = work + 5; /* 5 */
-    double *const lo = work + 10; /* 1 */
-    double *const hi = work + 11; /* 1 */
-    double *const C = work + 12; /* 72 */
-    double *const c0 = work + 84; /* 12 */
-    double *const y0 = work + 96; /* 6 */
-    double *const y = work + 102; /* 6 */
+int harmonize_control_work(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, harmonize_info *info, HARMONIZE_REAL *work,
+    int *iwork) {
+    HARMONIZE_REAL *const A = work + 0; /* 5 */
+    HARMONIZE_REAL *const b = work + 5; /* 5 */
+    HARMONIZE_REAL *const lo = work + 10; /* 1 */
+    HARMONIZE_REAL *const hi = work + 11; /* 1 */
+    HARMONIZE_REAL *const C = work + 12; /* 72 */
+    HARMONIZE_REAL *const c0 = work + 84; /* 12 */
+    HARMONIZE_REAL *const y0 = work + 96; /* 6 */
+    HARMONIZE_REAL *const y = work + 102; /* 6 */
     int *const active = iwork + 0; /* 13 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(HARMONIZE_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const HARMONIZE_REAL root = sqrt(HARMONIZE_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return HARMONIZE_ERR_NULL;
     }
@@ -701,13 +704,13 @@ int harmonize_control_work(const double *x, const double *theta, const double *u
         &iterations, work, iwork);
     total += iterations;
     if (status == HARMONIZE_GI_OPTIMAL) {
-        double largest = 0.0;
+        HARMONIZE_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < HARMONIZE_NU; ++j) {
             u[j] = harmonize_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < HARMONIZE_NC; ++i) {
-            const double slack = y[HARMONIZE_NU + i] / root;
+            const HARMONIZE_REAL slack = y[HARMONIZE_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -737,15 +740,15 @@ int harmonize_control_work(const double *x, const double *theta, const double *u
     return HARMONIZE_FALLBACK;
 }
 
-int harmonize_control(const double *x, const double *theta, const double *u_nom, double *u,
-    harmonize_info *info) {
-    double work[HARMONIZE_WORK_DOUBLES];
+int harmonize_control(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, harmonize_info *info) {
+    HARMONIZE_REAL work[HARMONIZE_WORK_REALS];
     int iwork[HARMONIZE_WORK_INTS];
     return harmonize_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int harmonize_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int harmonize_control_batch(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -765,8 +768,8 @@ int harmonize_control_batch(int n, const double *x, const double *theta, const d
     return failed;
 }
 
-int harmonize_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int harmonize_control_batch_theta(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

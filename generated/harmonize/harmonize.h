@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define HARMONIZE_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define HARMONIZE_NX 9 /* entries of the state x */
 #define HARMONIZE_NP 10 /* entries of the parameters theta */
 #define HARMONIZE_NU 1 /* robot controls u (m/s^2) */
@@ -106,7 +107,7 @@ extern "C" {
 #define HARMONIZE_LEADER_H 0 /* H follows R */
 #define HARMONIZE_LEADER_L (-1) /* L follows no car */
 #define HARMONIZE_LEADERS { 2, 0, -1 } /* every car's leader, by car */
-#define HARMONIZE_OBJECTIVE_HASH "1f120c81e3d08438ef19600578b235fd2f9558885293c02124f92b328a7501d1"
+#define HARMONIZE_OBJECTIVE_HASH "c298aa98f0b82147e077528ec48eb544028277b7854796dc77307cb6bf2346c9"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, HARMONIZE_ERR_NULL when
@@ -123,39 +124,41 @@ int harmonize_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns HARMONIZE_OK or a negative HARMONIZE_ERR_* code
  * (HARMONIZE_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int harmonize_human_accel(const double *x, const double *theta, double *f);
+int harmonize_human_accel(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta, HARMONIZE_REAL *f);
 
 /* The same for n states (n x HARMONIZE_NX) into f (n x HARMONIZE_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int harmonize_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int harmonize_human_accel_batch(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    HARMONIZE_REAL *f, int *status);
 
 /*
  * Fill A (HARMONIZE_NC x HARMONIZE_NU, row-major) and b (HARMONIZE_NC) at the state x.
  * theta may be NULL for the defaults. Returns HARMONIZE_OK or a negative HARMONIZE_ERR_* code,
  * in which case A and b are unspecified.
  */
-int harmonize_qp_setup(const double *x, const double *theta, double *A, double *b);
+int harmonize_qp_setup(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta, HARMONIZE_REAL *A,
+    HARMONIZE_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x HARMONIZE_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int harmonize_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
-    int *status);
+int harmonize_qp_setup_batch(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    HARMONIZE_REAL *A, HARMONIZE_REAL *b, int *status);
 
 /*
  * psi (HARMONIZE_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int harmonize_psi(const double *x, const double *theta, double *psi);
+int harmonize_psi(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta, HARMONIZE_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[HARMONIZE_NC + 2 * HARMONIZE_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    HARMONIZE_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } harmonize_info;
 
 /*
@@ -167,36 +170,38 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches HARMONIZE_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling harmonize.c to bound the time of a call.
- * Its arrays live on the stack: HARMONIZE_WORK_DOUBLES doubles and HARMONIZE_WORK_INTS ints
+ * Its arrays live on the stack: HARMONIZE_WORK_REALS HARMONIZE_REALs and HARMONIZE_WORK_INTS ints
  * (2196 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef HARMONIZE_QP_MAX_ITER
 #define HARMONIZE_QP_MAX_ITER (10 * (3 * HARMONIZE_NU + 3 * HARMONIZE_NC))
 #endif
-int harmonize_control(const double *x, const double *theta, const double *u_nom, double *u,
-    harmonize_info *info);
+int harmonize_control(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, harmonize_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has HARMONIZE_WORK_DOUBLES doubles and iwork HARMONIZE_WORK_INTS ints, neither read before it is
+ * work has HARMONIZE_WORK_REALS HARMONIZE_REALs and iwork HARMONIZE_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define HARMONIZE_WORK_DOUBLES 243
+#define HARMONIZE_WORK_REALS 243
+#define HARMONIZE_WORK_DOUBLES HARMONIZE_WORK_REALS /* its name before HARMONIZE_REAL */
 #define HARMONIZE_WORK_INTS 63
-int harmonize_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    harmonize_info *info, double *work, int *iwork);
+int harmonize_control_work(const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, harmonize_info *info, HARMONIZE_REAL *work,
+    int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int harmonize_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int harmonize_control_batch(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int harmonize_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int harmonize_control_batch_theta(int n, const HARMONIZE_REAL *x, const HARMONIZE_REAL *theta,
+    const HARMONIZE_REAL *u_nom, HARMONIZE_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -17,11 +17,13 @@ import math
 import numpy
 
 NAME = "harmonize"
+PRECISION = "double"
+REAL = numpy.float64
 DT = 0.01  # s
 NX, NP, NU, NC, NH = 9, 10, 1, 5, 1
 STATE = ("p_R", "v_R", "a_R", "p_H", "v_H", "a_H", "p_L", "v_L", "a_L", )
 PARAMS = ("s_min", "v_max", "a_min", "a_max", "s_own", "v0_H", "T_H", "s0_H", "a_max_H", "b_max_H", )
-THETA_DEFAULTS = numpy.array([10.0, 30.0, -2.0, 1.4, 10.0, 38.9, 1.0, 1.0, 2.0, 3.0], dtype=float)
+THETA_DEFAULTS = numpy.array([10.0, 30.0, -2.0, 1.4, 10.0, 38.9, 1.0, 1.0, 2.0, 3.0], dtype=REAL)
 CONTROLS = ("u_R", )
 CONSTRAINTS = ("gap", "speed", "accel_min", "accel_max", "own_gap", )
 HUMANS = ("H", )
@@ -44,14 +46,14 @@ class StateError(ValueError):
 
 
 def _vector(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.shape != (size,):
         raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
     return array
 
 
 def _batch(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.ndim != 2 or array.shape[1] != size:
         raise ValueError(f"{what} must have shape (N, {size}), got {array.shape}")
     return array
@@ -141,7 +143,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -265,7 +267,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -339,7 +341,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE

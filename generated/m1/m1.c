@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int m1_all_finite(const double *v, int n) {
+static int m1_all_finite(const M1_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int m1_all_finite(const double *v, int n) {
     return 1;
 }
 
-int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int m1_qp_setup(const M1_REAL *x, const M1_REAL *theta, M1_REAL *A, M1_REAL *b) {
     /* Total ops: 136 */
-    double theta_default[M1_NP];
+    M1_REAL theta_default[M1_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M1_NP] = M1_THETA_DEFAULTS;
+        const M1_REAL defaults[M1_NP] = M1_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M1_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,35 +38,35 @@ int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
+        const M1_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
         if (!(sum - sum == 0.0) && (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP))) {
             return M1_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double a_R1 = x[2];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double p_R2 = x[6];
-    const double v_R2 = x[7];
-    const double p_H2 = x[9];
-    const double v_H2 = x[10];
-    const double a_H2 = x[11];
-    const double s_min = theta[0];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const M1_REAL p_R1 = x[0];
+    const M1_REAL v_R1 = x[1];
+    const M1_REAL a_R1 = x[2];
+    const M1_REAL p_H1 = x[3];
+    const M1_REAL v_H1 = x[4];
+    const M1_REAL a_H1 = x[5];
+    const M1_REAL p_R2 = x[6];
+    const M1_REAL v_R2 = x[7];
+    const M1_REAL p_H2 = x[9];
+    const M1_REAL v_H2 = x[10];
+    const M1_REAL a_H2 = x[11];
+    const M1_REAL s_min = theta[0];
+    const M1_REAL v0_H1 = theta[1];
+    const M1_REAL T_H1 = theta[2];
+    const M1_REAL s0_H1 = theta[3];
+    const M1_REAL a_max_H1 = theta[4];
+    const M1_REAL b_max_H1 = theta[5];
+    const M1_REAL v0_H2 = theta[6];
+    const M1_REAL T_H2 = theta[7];
+    const M1_REAL s0_H2 = theta[8];
+    const M1_REAL a_max_H2 = theta[9];
+    const M1_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -77,41 +77,41 @@ int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (35) */
-    const double _tmp0 = T_H2*v_H2;
-    const double _tmp1 = v_H2 - v_R2;
-    const double _tmp2 = (1.0/sqrt(a_max_H2*b_max_H2));
-    const double _tmp3 = _tmp2*v_H2;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H2 - p_R2 + 5.0;
-    const double _tmp6 = (1.0/(_tmp5*_tmp5));
-    const double _tmp7 = _tmp6*a_max_H2;
-    const double _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H2);
-    const double _tmp9 = T_H1*v_H1;
-    const double _tmp10 = v_H1 - v_R1;
-    const double _tmp11 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp12 = _tmp11*v_H1;
-    const double _tmp13 = _tmp10*_tmp12;
-    const double _tmp14 = p_H1 - p_R1 + 5.0;
-    const double _tmp15 = (1.0/(_tmp14*_tmp14));
-    const double _tmp16 = _tmp15*a_max_H1;
-    const double _tmp17 = 6.0*p_H2;
-    const double _tmp18 = 6.0*s_min;
-    const double _tmp19 = 11.0*v_H2;
-    const double _tmp20 = (1.0/(v0_H2*v0_H2*v0_H2*v0_H2));
-    const double _tmp21 = 6.0*a_max_H2*(-_tmp20*(v_H2*v_H2*v_H2*v_H2) + 1.0);
-    const double _tmp22 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H2;
-    const double _tmp23 = (_tmp22*_tmp22);
-    const double _tmp24 = (1.5)*_tmp23*_tmp7;
-    const double _tmp25 = (0.5)*a_max_H2;
-    const double _tmp26 = _tmp23*_tmp25/(_tmp5*_tmp5*_tmp5);
-    const double _tmp27 = _tmp26*v_H2;
-    const double _tmp28 = _tmp26*v_R2;
-    const double _tmp29 = _tmp25*a_H2*(8.0*_tmp20*(v_H2*v_H2*v_H2) + _tmp22*_tmp6*(2.0*T_H2 + _tmp1*_tmp2 + _tmp3));
-    const double _tmp30 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp31 = _tmp13 + 2.0*_tmp9 + 2.0*s0_H1;
-    const double _tmp32 = (_tmp31*_tmp31);
-    const double _tmp33 = (0.5)*a_max_H1;
-    const double _tmp34 = _tmp32*_tmp33/(_tmp14*_tmp14*_tmp14);
+    const M1_REAL _tmp0 = T_H2*v_H2;
+    const M1_REAL _tmp1 = v_H2 - v_R2;
+    const M1_REAL _tmp2 = (1.0/sqrt(a_max_H2*b_max_H2));
+    const M1_REAL _tmp3 = _tmp2*v_H2;
+    const M1_REAL _tmp4 = _tmp1*_tmp3;
+    const M1_REAL _tmp5 = p_H2 - p_R2 + 5.0;
+    const M1_REAL _tmp6 = (1.0/(_tmp5*_tmp5));
+    const M1_REAL _tmp7 = _tmp6*a_max_H2;
+    const M1_REAL _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H2);
+    const M1_REAL _tmp9 = T_H1*v_H1;
+    const M1_REAL _tmp10 = v_H1 - v_R1;
+    const M1_REAL _tmp11 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const M1_REAL _tmp12 = _tmp11*v_H1;
+    const M1_REAL _tmp13 = _tmp10*_tmp12;
+    const M1_REAL _tmp14 = p_H1 - p_R1 + 5.0;
+    const M1_REAL _tmp15 = (1.0/(_tmp14*_tmp14));
+    const M1_REAL _tmp16 = _tmp15*a_max_H1;
+    const M1_REAL _tmp17 = 6.0*p_H2;
+    const M1_REAL _tmp18 = 6.0*s_min;
+    const M1_REAL _tmp19 = 11.0*v_H2;
+    const M1_REAL _tmp20 = (1.0/(v0_H2*v0_H2*v0_H2*v0_H2));
+    const M1_REAL _tmp21 = 6.0*a_max_H2*(-_tmp20*(v_H2*v_H2*v_H2*v_H2) + 1.0);
+    const M1_REAL _tmp22 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H2;
+    const M1_REAL _tmp23 = (_tmp22*_tmp22);
+    const M1_REAL _tmp24 = (1.5)*_tmp23*_tmp7;
+    const M1_REAL _tmp25 = (0.5)*a_max_H2;
+    const M1_REAL _tmp26 = _tmp23*_tmp25/(_tmp5*_tmp5*_tmp5);
+    const M1_REAL _tmp27 = _tmp26*v_H2;
+    const M1_REAL _tmp28 = _tmp26*v_R2;
+    const M1_REAL _tmp29 = _tmp25*a_H2*(8.0*_tmp20*(v_H2*v_H2*v_H2) + _tmp22*_tmp6*(2.0*T_H2 + _tmp1*_tmp2 + _tmp3));
+    const M1_REAL _tmp30 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const M1_REAL _tmp31 = _tmp13 + 2.0*_tmp9 + 2.0*s0_H1;
+    const M1_REAL _tmp32 = (_tmp31*_tmp31);
+    const M1_REAL _tmp33 = (0.5)*a_max_H1;
+    const M1_REAL _tmp34 = _tmp32*_tmp33/(_tmp14*_tmp14*_tmp14);
 
     /* Output terms */
     A[0] = 106.0;
@@ -122,7 +122,7 @@ int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[1] = -1.5*_tmp16*_tmp32 - _tmp17 + _tmp18 - _tmp19 - _tmp21 + _tmp24 - _tmp27 + _tmp28 + _tmp29 - _tmp33*a_H1*(_tmp15*_tmp31*(2.0*T_H1 + _tmp10*_tmp11 + _tmp12) + 8.0*_tmp30*(v_H1*v_H1*v_H1)) + _tmp34*v_H1 - _tmp34*v_R1 + 6.0*a_max_H1*(-_tmp30*(v_H1*v_H1*v_H1*v_H1) + 1.0) + 6.0*p_H1 + 11.0*v_H1;
 
     {
-        const double sum = (((A[0] + A[1]) + (A[2] + A[3])) + (b[0] + b[1]));
+        const M1_REAL sum = (((A[0] + A[1]) + (A[2] + A[3])) + (b[0] + b[1]));
         if (!(sum - sum == 0.0) && (!m1_all_finite(A, M1_NC * M1_NU) || !m1_all_finite(b, M1_NC))) {
             return M1_ERR_RESULT;
         }
@@ -130,11 +130,11 @@ int m1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return M1_OK;
 }
 
-int m1_psi(const double *x, const double *theta, double *psi) {
+int m1_psi(const M1_REAL *x, const M1_REAL *theta, M1_REAL *psi) {
     /* Total ops: 4 */
-    double theta_default[M1_NP];
+    M1_REAL theta_default[M1_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M1_NP] = M1_THETA_DEFAULTS;
+        const M1_REAL defaults[M1_NP] = M1_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M1_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -147,24 +147,24 @@ int m1_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
+        const M1_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
         if (!(sum - sum == 0.0) && (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP))) {
             return M1_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double p_H1 = x[3];
-    const double p_H2 = x[9];
-    const double s_min = theta[0];
+    const M1_REAL p_R1 = x[0];
+    const M1_REAL p_H1 = x[3];
+    const M1_REAL p_H2 = x[9];
+    const M1_REAL s_min = theta[0];
 
     /* Output terms */
     psi[0] = -p_H2 + p_R1 - s_min;
     psi[1] = -p_H1 + p_H2 - s_min;
 
     {
-        const double sum = (psi[0] + psi[1]);
+        const M1_REAL sum = (psi[0] + psi[1]);
         if (!(sum - sum == 0.0) && (!m1_all_finite(psi, M1_NC))) {
             return M1_ERR_RESULT;
         }
@@ -172,11 +172,11 @@ int m1_psi(const double *x, const double *theta, double *psi) {
     return M1_OK;
 }
 
-int m1_human_accel(const double *x, const double *theta, double *f) {
+int m1_human_accel(const M1_REAL *x, const M1_REAL *theta, M1_REAL *f) {
     /* Total ops: 46 */
-    double theta_default[M1_NP];
+    M1_REAL theta_default[M1_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M1_NP] = M1_THETA_DEFAULTS;
+        const M1_REAL defaults[M1_NP] = M1_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M1_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -189,31 +189,31 @@ int m1_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
+        const M1_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + (((theta[4] + theta[5]) + (theta[6] + theta[7])) + ((theta[8] + theta[9]) + theta[10])));
         if (!(sum - sum == 0.0) && (!m1_all_finite(x, M1_NX) || !m1_all_finite(theta, M1_NP))) {
             return M1_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double p_R2 = x[6];
-    const double v_R2 = x[7];
-    const double p_H2 = x[9];
-    const double v_H2 = x[10];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const M1_REAL p_R1 = x[0];
+    const M1_REAL v_R1 = x[1];
+    const M1_REAL p_H1 = x[3];
+    const M1_REAL v_H1 = x[4];
+    const M1_REAL p_R2 = x[6];
+    const M1_REAL v_R2 = x[7];
+    const M1_REAL p_H2 = x[9];
+    const M1_REAL v_H2 = x[10];
+    const M1_REAL v0_H1 = theta[1];
+    const M1_REAL T_H1 = theta[2];
+    const M1_REAL s0_H1 = theta[3];
+    const M1_REAL a_max_H1 = theta[4];
+    const M1_REAL b_max_H1 = theta[5];
+    const M1_REAL v0_H2 = theta[6];
+    const M1_REAL T_H2 = theta[7];
+    const M1_REAL s0_H2 = theta[8];
+    const M1_REAL a_max_H2 = theta[9];
+    const M1_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -228,7 +228,7 @@ int m1_human_accel(const double *x, const double *theta, double *f) {
     f[1] = a_max_H2*(1.0 - 0.25*((2.0*T_H2*v_H2 + 2.0*s0_H2 + v_H2*(v_H2 - v_R2)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 + v_H2*(v_H2 - v_R2)/sqrt(a_max_H2*b_max_H2)))/((p_H2 - p_R2 + 5.0)*(p_H2 - p_R2 + 5.0)) - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
 
     {
-        const double sum = (f[0] + f[1]);
+        const M1_REAL sum = (f[0] + f[1]);
         if (!(sum - sum == 0.0) && (!m1_all_finite(f, M1_NH))) {
             return M1_ERR_RESULT;
         }
@@ -247,7 +247,7 @@ static int m1_batch_null(int n, int *status) {
     return n;
 }
 
-int m1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int m1_human_accel_batch(int n, const M1_REAL *x, const M1_REAL *theta, M1_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -276,7 +276,7 @@ int m1_topology_matches(const int *leaders) {
         && leaders[M1_CAR_H2] == M1_LEADER_H2;
 }
 
-int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int m1_qp_setup_batch(int n, const M1_REAL *x, const M1_REAL *theta, M1_REAL *A, M1_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -319,10 +319,10 @@ int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A, do
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int m1_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int m1_gi_add(int n, M1_REAL *J, M1_REAL *R, M1_REAL *d, int *iq, M1_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        M1_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -338,7 +338,7 @@ static int m1_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * M1_GI_N + j - 1], t2 = J[k * M1_GI_N + j];
+            const M1_REAL t1 = J[k * M1_GI_N + j - 1], t2 = J[k * M1_GI_N + j];
             J[k * M1_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * M1_GI_N + j] = xny * (t1 + J[k * M1_GI_N + j - 1]) - t2;
         }
@@ -357,7 +357,7 @@ static int m1_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void m1_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void m1_gi_drop(int n, M1_REAL *J, M1_REAL *R, int *A, M1_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -384,7 +384,7 @@ static void m1_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * M1_GI_N + j], ss = R[(j + 1) * M1_GI_N + j], h = hypot(cc, ss), xny;
+        M1_REAL cc = R[j * M1_GI_N + j], ss = R[(j + 1) * M1_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -400,20 +400,20 @@ static void m1_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * M1_GI_N + k], t2 = R[(j + 1) * M1_GI_N + k];
+            const M1_REAL t1 = R[j * M1_GI_N + k], t2 = R[(j + 1) * M1_GI_N + k];
             R[j * M1_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * M1_GI_N + k] = xny * (t1 + R[j * M1_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * M1_GI_N + j], t2 = J[k * M1_GI_N + j + 1];
+            const M1_REAL t1 = J[k * M1_GI_N + j], t2 = J[k * M1_GI_N + j + 1];
             J[k * M1_GI_N + j] = t1 * cc + t2 * ss;
             J[k * M1_GI_N + j + 1] = xny * (J[k * M1_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double m1_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static M1_REAL m1_gi_row(int n, const M1_REAL *C, int row, const M1_REAL *y) {
+    M1_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * M1_GI_N + k] * y[k];
@@ -424,24 +424,24 @@ static double m1_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int m1_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 58; /* 16 */
-    double *const R = work + 74; /* 16 */
-    double *const d = work + 90; /* 4 */
-    double *const z = work + 94; /* 4 */
-    double *const r = work + 98; /* 5 */
-    double *const y_old = work + 103; /* 4 */
-    double *const s = work + 107; /* 8 */
-    double *const u = work + 115; /* 9 */
-    double *const u_old = work + 124; /* 9 */
+static int m1_gi_solve(int n, int m, const M1_REAL *C, const M1_REAL *c0, const M1_REAL *y0,
+    M1_REAL *y, int *active, int *n_active, int *iterations, M1_REAL *work, int *iwork) {
+    M1_REAL *const J = work + 58; /* 16 */
+    M1_REAL *const R = work + 74; /* 16 */
+    M1_REAL *const d = work + 90; /* 4 */
+    M1_REAL *const z = work + 94; /* 4 */
+    M1_REAL *const r = work + 98; /* 5 */
+    M1_REAL *const y_old = work + 103; /* 4 */
+    M1_REAL *const s = work + 107; /* 8 */
+    M1_REAL *const u = work + 115; /* 9 */
+    M1_REAL *const u_old = work + 124; /* 9 */
     int *const A = iwork + 9; /* 9 */
     int *const A_old = iwork + 18; /* 9 */
     int *const iai = iwork + 27; /* 8 */
     int *const usable = iwork + 35; /* 8 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    M1_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const M1_REAL tolerance = (M1_REAL)m * DBL_EPSILON * (M1_REAL)n * (M1_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -506,21 +506,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return M1_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        M1_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * M1_GI_N + i] * C[ip * M1_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        M1_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * M1_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        M1_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * M1_GI_N + j] * r[j];
         }
@@ -597,11 +597,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void m1_box(const double *x, double *lo, double *hi) {
+static void m1_box(const M1_REAL *x, M1_REAL *lo, M1_REAL *hi) {
     const int speed[M1_NU] = M1_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < M1_NU; ++j) {
-        const double v = x[speed[j]];
+        const M1_REAL v = x[speed[j]];
         lo[j] = ((M1_V_MIN - v) / M1_DT > M1_A_MIN) ? (M1_V_MIN - v) / M1_DT : M1_A_MIN;
         hi[j] = ((M1_V_MAX - v) / M1_DT < M1_A_MAX) ? (M1_V_MAX - v) / M1_DT : M1_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -611,23 +611,23 @@ static void m1_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double m1_clip(double value, double lo, double hi) {
+static M1_REAL m1_clip(M1_REAL value, M1_REAL lo, M1_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int m1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    m1_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 4 */
-    double *const b = work + 4; /* 2 */
-    double *const lo = work + 6; /* 2 */
-    double *const hi = work + 8; /* 2 */
-    double *const C = work + 10; /* 32 */
-    double *const c0 = work + 42; /* 8 */
-    double *const y0 = work + 50; /* 4 */
-    double *const y = work + 54; /* 4 */
+int m1_control_work(const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom, M1_REAL *u,
+    m1_info *info, M1_REAL *work, int *iwork) {
+    M1_REAL *const A = work + 0; /* 4 */
+    M1_REAL *const b = work + 4; /* 2 */
+    M1_REAL *const lo = work + 6; /* 2 */
+    M1_REAL *const hi = work + 8; /* 2 */
+    M1_REAL *const C = work + 10; /* 32 */
+    M1_REAL *const c0 = work + 42; /* 8 */
+    M1_REAL *const y0 = work + 50; /* 4 */
+    M1_REAL *const y = work + 54; /* 4 */
     int *const active = iwork + 0; /* 9 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(M1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const M1_REAL root = sqrt(M1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return M1_ERR_NULL;
     }
@@ -701,13 +701,13 @@ int m1_control_work(const double *x, const double *theta, const double *u_nom, d
         &iterations, work, iwork);
     total += iterations;
     if (status == M1_GI_OPTIMAL) {
-        double largest = 0.0;
+        M1_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < M1_NU; ++j) {
             u[j] = m1_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < M1_NC; ++i) {
-            const double slack = y[M1_NU + i] / root;
+            const M1_REAL slack = y[M1_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -737,14 +737,15 @@ int m1_control_work(const double *x, const double *theta, const double *u_nom, d
     return M1_FALLBACK;
 }
 
-int m1_control(const double *x, const double *theta, const double *u_nom, double *u, m1_info *info) {
-    double work[M1_WORK_DOUBLES];
+int m1_control(const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom, M1_REAL *u,
+    m1_info *info) {
+    M1_REAL work[M1_WORK_REALS];
     int iwork[M1_WORK_INTS];
     return m1_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int m1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int m1_control_batch(int n, const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom,
+    M1_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -764,8 +765,8 @@ int m1_control_batch(int n, const double *x, const double *theta, const double *
     return failed;
 }
 
-int m1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int m1_control_batch_theta(int n, const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom,
+    M1_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

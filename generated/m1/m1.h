@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define M1_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define M1_NX 12 /* entries of the state x */
 #define M1_NP 11 /* entries of the parameters theta */
 #define M1_NU 2 /* robot controls u (m/s^2) */
@@ -111,7 +112,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "03153bde9882be724ab0e5cf04958a6de332762a5499f759cd3d5d371dee0171"
+#define M1_OBJECTIVE_HASH "d07e4ca21e9b244dade6e82839dbe06f1701fbf7dd023ef27c1d9a2ac7179fdd"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when
@@ -128,39 +129,39 @@ int m1_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns M1_OK or a negative M1_ERR_* code
  * (M1_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int m1_human_accel(const double *x, const double *theta, double *f);
+int m1_human_accel(const M1_REAL *x, const M1_REAL *theta, M1_REAL *f);
 
 /* The same for n states (n x M1_NX) into f (n x M1_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int m1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int m1_human_accel_batch(int n, const M1_REAL *x, const M1_REAL *theta, M1_REAL *f, int *status);
 
 /*
  * Fill A (M1_NC x M1_NU, row-major) and b (M1_NC) at the state x.
  * theta may be NULL for the defaults. Returns M1_OK or a negative M1_ERR_* code,
  * in which case A and b are unspecified.
  */
-int m1_qp_setup(const double *x, const double *theta, double *A, double *b);
+int m1_qp_setup(const M1_REAL *x, const M1_REAL *theta, M1_REAL *A, M1_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x M1_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int m1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int m1_qp_setup_batch(int n, const M1_REAL *x, const M1_REAL *theta, M1_REAL *A, M1_REAL *b,
     int *status);
 
 /*
  * psi (M1_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int m1_psi(const double *x, const double *theta, double *psi);
+int m1_psi(const M1_REAL *x, const M1_REAL *theta, M1_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[M1_NC + 2 * M1_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    M1_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } m1_info;
 
 /*
@@ -172,35 +173,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches M1_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling m1.c to bound the time of a call.
- * Its arrays live on the stack: M1_WORK_DOUBLES doubles and M1_WORK_INTS ints
+ * Its arrays live on the stack: M1_WORK_REALS M1_REALs and M1_WORK_INTS ints
  * (1236 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef M1_QP_MAX_ITER
 #define M1_QP_MAX_ITER (10 * (3 * M1_NU + 3 * M1_NC))
 #endif
-int m1_control(const double *x, const double *theta, const double *u_nom, double *u, m1_info *info);
+int m1_control(const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom, M1_REAL *u,
+    m1_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has M1_WORK_DOUBLES doubles and iwork M1_WORK_INTS ints, neither read before it is
+ * work has M1_WORK_REALS M1_REALs and iwork M1_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define M1_WORK_DOUBLES 133
+#define M1_WORK_REALS 133
+#define M1_WORK_DOUBLES M1_WORK_REALS /* its name before M1_REAL */
 #define M1_WORK_INTS 43
-int m1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    m1_info *info, double *work, int *iwork);
+int m1_control_work(const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom, M1_REAL *u,
+    m1_info *info, M1_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int m1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int m1_control_batch(int n, const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom,
+    M1_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int m1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int m1_control_batch_theta(int n, const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom,
+    M1_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

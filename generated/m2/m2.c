@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int m2_all_finite(const double *v, int n) {
+static int m2_all_finite(const M2_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int m2_all_finite(const double *v, int n) {
     return 1;
 }
 
-int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int m2_qp_setup(const M2_REAL *x, const M2_REAL *theta, M2_REAL *A, M2_REAL *b) {
     /* Total ops: 153 */
-    double theta_default[M2_NP];
+    M2_REAL theta_default[M2_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M2_NP] = M2_THETA_DEFAULTS;
+        const M2_REAL defaults[M2_NP] = M2_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M2_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,40 +38,40 @@ int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
+        const M2_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
         if (!(sum - sum == 0.0) && (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP))) {
             return M2_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double a_R1 = x[2];
-    const double p_R2 = x[3];
-    const double v_R2 = x[4];
-    const double a_R2 = x[5];
-    const double p_R3 = x[6];
-    const double v_R3 = x[7];
-    const double p_H1 = x[9];
-    const double v_H1 = x[10];
-    const double a_H1 = x[11];
-    const double p_R4 = x[12];
-    const double v_R4 = x[13];
-    const double p_H2 = x[15];
-    const double v_H2 = x[16];
-    const double a_H2 = x[17];
-    const double s_min = theta[0];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const M2_REAL p_R1 = x[0];
+    const M2_REAL v_R1 = x[1];
+    const M2_REAL a_R1 = x[2];
+    const M2_REAL p_R2 = x[3];
+    const M2_REAL v_R2 = x[4];
+    const M2_REAL a_R2 = x[5];
+    const M2_REAL p_R3 = x[6];
+    const M2_REAL v_R3 = x[7];
+    const M2_REAL p_H1 = x[9];
+    const M2_REAL v_H1 = x[10];
+    const M2_REAL a_H1 = x[11];
+    const M2_REAL p_R4 = x[12];
+    const M2_REAL v_R4 = x[13];
+    const M2_REAL p_H2 = x[15];
+    const M2_REAL v_H2 = x[16];
+    const M2_REAL a_H2 = x[17];
+    const M2_REAL s_min = theta[0];
+    const M2_REAL v0_H1 = theta[1];
+    const M2_REAL T_H1 = theta[2];
+    const M2_REAL s0_H1 = theta[3];
+    const M2_REAL a_max_H1 = theta[4];
+    const M2_REAL b_max_H1 = theta[5];
+    const M2_REAL v0_H2 = theta[6];
+    const M2_REAL T_H2 = theta[7];
+    const M2_REAL s0_H2 = theta[8];
+    const M2_REAL a_max_H2 = theta[9];
+    const M2_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R3 - 5.0 > 0.0)) {
@@ -82,51 +82,51 @@ int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (45) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R3;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H1 - p_R3 + 5.0;
-    const double _tmp6 = (1.0/(_tmp5*_tmp5));
-    const double _tmp7 = _tmp6*a_max_H1;
-    const double _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H1);
-    const double _tmp9 = T_H2*v_H2;
-    const double _tmp10 = v_H2 - v_R4;
-    const double _tmp11 = (1.0/sqrt(a_max_H2*b_max_H2));
-    const double _tmp12 = _tmp11*v_H2;
-    const double _tmp13 = _tmp10*_tmp12;
-    const double _tmp14 = p_H2 - p_R4 + 5.0;
-    const double _tmp15 = (1.0/(_tmp14*_tmp14));
-    const double _tmp16 = _tmp15*a_max_H2;
-    const double _tmp17 = _tmp12*_tmp16*((0.5)*_tmp13 + _tmp9 + s0_H2);
-    const double _tmp18 = 6.0*p_H1;
-    const double _tmp19 = 6.0*s_min;
-    const double _tmp20 = 11.0*v_H1;
-    const double _tmp21 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp22 = 6.0*a_max_H1*(-_tmp21*(v_H1*v_H1*v_H1*v_H1) + 1.0);
-    const double _tmp23 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp24 = (_tmp23*_tmp23);
-    const double _tmp25 = (1.5)*_tmp24*_tmp7;
-    const double _tmp26 = (0.5)*a_max_H1;
-    const double _tmp27 = _tmp24*_tmp26/(_tmp5*_tmp5*_tmp5);
-    const double _tmp28 = _tmp27*v_H1;
-    const double _tmp29 = _tmp27*v_R3;
-    const double _tmp30 = _tmp26*a_H1*(8.0*_tmp21*(v_H1*v_H1*v_H1) + _tmp23*_tmp6*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3));
-    const double _tmp31 = 6.0*p_H2;
-    const double _tmp32 = 11.0*v_H2;
-    const double _tmp33 = (1.0/(v0_H2*v0_H2*v0_H2*v0_H2));
-    const double _tmp34 = 6.0*a_max_H2*(-_tmp33*(v_H2*v_H2*v_H2*v_H2) + 1.0);
-    const double _tmp35 = _tmp13 + 2.0*_tmp9 + 2.0*s0_H2;
-    const double _tmp36 = (_tmp35*_tmp35);
-    const double _tmp37 = (1.5)*_tmp16*_tmp36;
-    const double _tmp38 = (0.5)*a_max_H2;
-    const double _tmp39 = _tmp36*_tmp38/(_tmp14*_tmp14*_tmp14);
-    const double _tmp40 = _tmp39*v_H2;
-    const double _tmp41 = _tmp39*v_R4;
-    const double _tmp42 = 8.0*_tmp33*(v_H2*v_H2*v_H2);
-    const double _tmp43 = _tmp35*(2.0*T_H2 + _tmp10*_tmp11 + _tmp12);
-    const double _tmp44 = _tmp38*a_H2;
+    const M2_REAL _tmp0 = T_H1*v_H1;
+    const M2_REAL _tmp1 = v_H1 - v_R3;
+    const M2_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const M2_REAL _tmp3 = _tmp2*v_H1;
+    const M2_REAL _tmp4 = _tmp1*_tmp3;
+    const M2_REAL _tmp5 = p_H1 - p_R3 + 5.0;
+    const M2_REAL _tmp6 = (1.0/(_tmp5*_tmp5));
+    const M2_REAL _tmp7 = _tmp6*a_max_H1;
+    const M2_REAL _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H1);
+    const M2_REAL _tmp9 = T_H2*v_H2;
+    const M2_REAL _tmp10 = v_H2 - v_R4;
+    const M2_REAL _tmp11 = (1.0/sqrt(a_max_H2*b_max_H2));
+    const M2_REAL _tmp12 = _tmp11*v_H2;
+    const M2_REAL _tmp13 = _tmp10*_tmp12;
+    const M2_REAL _tmp14 = p_H2 - p_R4 + 5.0;
+    const M2_REAL _tmp15 = (1.0/(_tmp14*_tmp14));
+    const M2_REAL _tmp16 = _tmp15*a_max_H2;
+    const M2_REAL _tmp17 = _tmp12*_tmp16*((0.5)*_tmp13 + _tmp9 + s0_H2);
+    const M2_REAL _tmp18 = 6.0*p_H1;
+    const M2_REAL _tmp19 = 6.0*s_min;
+    const M2_REAL _tmp20 = 11.0*v_H1;
+    const M2_REAL _tmp21 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const M2_REAL _tmp22 = 6.0*a_max_H1*(-_tmp21*(v_H1*v_H1*v_H1*v_H1) + 1.0);
+    const M2_REAL _tmp23 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const M2_REAL _tmp24 = (_tmp23*_tmp23);
+    const M2_REAL _tmp25 = (1.5)*_tmp24*_tmp7;
+    const M2_REAL _tmp26 = (0.5)*a_max_H1;
+    const M2_REAL _tmp27 = _tmp24*_tmp26/(_tmp5*_tmp5*_tmp5);
+    const M2_REAL _tmp28 = _tmp27*v_H1;
+    const M2_REAL _tmp29 = _tmp27*v_R3;
+    const M2_REAL _tmp30 = _tmp26*a_H1*(8.0*_tmp21*(v_H1*v_H1*v_H1) + _tmp23*_tmp6*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3));
+    const M2_REAL _tmp31 = 6.0*p_H2;
+    const M2_REAL _tmp32 = 11.0*v_H2;
+    const M2_REAL _tmp33 = (1.0/(v0_H2*v0_H2*v0_H2*v0_H2));
+    const M2_REAL _tmp34 = 6.0*a_max_H2*(-_tmp33*(v_H2*v_H2*v_H2*v_H2) + 1.0);
+    const M2_REAL _tmp35 = _tmp13 + 2.0*_tmp9 + 2.0*s0_H2;
+    const M2_REAL _tmp36 = (_tmp35*_tmp35);
+    const M2_REAL _tmp37 = (1.5)*_tmp16*_tmp36;
+    const M2_REAL _tmp38 = (0.5)*a_max_H2;
+    const M2_REAL _tmp39 = _tmp36*_tmp38/(_tmp14*_tmp14*_tmp14);
+    const M2_REAL _tmp40 = _tmp39*v_H2;
+    const M2_REAL _tmp41 = _tmp39*v_R4;
+    const M2_REAL _tmp42 = 8.0*_tmp33*(v_H2*v_H2*v_H2);
+    const M2_REAL _tmp43 = _tmp35*(2.0*T_H2 + _tmp10*_tmp11 + _tmp12);
+    const M2_REAL _tmp44 = _tmp38*a_H2;
 
     /* Output terms */
     A[0] = 106.0;
@@ -146,7 +146,7 @@ int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[2] = _tmp19 - _tmp31 - _tmp32 - _tmp34 + _tmp37 - _tmp40 + _tmp41 + _tmp44*(_tmp42 + _tmp43/(_tmp14*_tmp14)) - 100.0*a_R2 + 6.0*p_R2 + 11.0*v_R2;
 
     {
-        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + (((A[8] + A[9]) + (A[10] + A[11])) + ((b[0] + b[1]) + b[2])));
+        const M2_REAL sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + (((A[8] + A[9]) + (A[10] + A[11])) + ((b[0] + b[1]) + b[2])));
         if (!(sum - sum == 0.0) && (!m2_all_finite(A, M2_NC * M2_NU) || !m2_all_finite(b, M2_NC))) {
             return M2_ERR_RESULT;
         }
@@ -154,11 +154,11 @@ int m2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return M2_OK;
 }
 
-int m2_psi(const double *x, const double *theta, double *psi) {
+int m2_psi(const M2_REAL *x, const M2_REAL *theta, M2_REAL *psi) {
     /* Total ops: 6 */
-    double theta_default[M2_NP];
+    M2_REAL theta_default[M2_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M2_NP] = M2_THETA_DEFAULTS;
+        const M2_REAL defaults[M2_NP] = M2_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M2_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -171,18 +171,18 @@ int m2_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
+        const M2_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
         if (!(sum - sum == 0.0) && (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP))) {
             return M2_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double p_R2 = x[3];
-    const double p_H1 = x[9];
-    const double p_H2 = x[15];
-    const double s_min = theta[0];
+    const M2_REAL p_R1 = x[0];
+    const M2_REAL p_R2 = x[3];
+    const M2_REAL p_H1 = x[9];
+    const M2_REAL p_H2 = x[15];
+    const M2_REAL s_min = theta[0];
 
     /* Output terms */
     psi[0] = -p_H1 + p_R1 - s_min;
@@ -190,7 +190,7 @@ int m2_psi(const double *x, const double *theta, double *psi) {
     psi[2] = p_H2 - p_R2 - s_min;
 
     {
-        const double sum = ((psi[0] + psi[1]) + psi[2]);
+        const M2_REAL sum = ((psi[0] + psi[1]) + psi[2]);
         if (!(sum - sum == 0.0) && (!m2_all_finite(psi, M2_NC))) {
             return M2_ERR_RESULT;
         }
@@ -198,11 +198,11 @@ int m2_psi(const double *x, const double *theta, double *psi) {
     return M2_OK;
 }
 
-int m2_human_accel(const double *x, const double *theta, double *f) {
+int m2_human_accel(const M2_REAL *x, const M2_REAL *theta, M2_REAL *f) {
     /* Total ops: 46 */
-    double theta_default[M2_NP];
+    M2_REAL theta_default[M2_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M2_NP] = M2_THETA_DEFAULTS;
+        const M2_REAL defaults[M2_NP] = M2_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M2_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -215,31 +215,31 @@ int m2_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
+        const M2_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + (((theta[6] + theta[7]) + (theta[8] + theta[9])) + theta[10])));
         if (!(sum - sum == 0.0) && (!m2_all_finite(x, M2_NX) || !m2_all_finite(theta, M2_NP))) {
             return M2_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R3 = x[6];
-    const double v_R3 = x[7];
-    const double p_H1 = x[9];
-    const double v_H1 = x[10];
-    const double p_R4 = x[12];
-    const double v_R4 = x[13];
-    const double p_H2 = x[15];
-    const double v_H2 = x[16];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const M2_REAL p_R3 = x[6];
+    const M2_REAL v_R3 = x[7];
+    const M2_REAL p_H1 = x[9];
+    const M2_REAL v_H1 = x[10];
+    const M2_REAL p_R4 = x[12];
+    const M2_REAL v_R4 = x[13];
+    const M2_REAL p_H2 = x[15];
+    const M2_REAL v_H2 = x[16];
+    const M2_REAL v0_H1 = theta[1];
+    const M2_REAL T_H1 = theta[2];
+    const M2_REAL s0_H1 = theta[3];
+    const M2_REAL a_max_H1 = theta[4];
+    const M2_REAL b_max_H1 = theta[5];
+    const M2_REAL v0_H2 = theta[6];
+    const M2_REAL T_H2 = theta[7];
+    const M2_REAL s0_H2 = theta[8];
+    const M2_REAL a_max_H2 = theta[9];
+    const M2_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R3 - 5.0 > 0.0)) {
@@ -254,7 +254,7 @@ int m2_human_accel(const double *x, const double *theta, double *f) {
     f[1] = a_max_H2*(1.0 - 0.25*((2.0*T_H2*v_H2 + 2.0*s0_H2 + v_H2*(v_H2 - v_R4)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 + v_H2*(v_H2 - v_R4)/sqrt(a_max_H2*b_max_H2)))/((p_H2 - p_R4 + 5.0)*(p_H2 - p_R4 + 5.0)) - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
 
     {
-        const double sum = (f[0] + f[1]);
+        const M2_REAL sum = (f[0] + f[1]);
         if (!(sum - sum == 0.0) && (!m2_all_finite(f, M2_NH))) {
             return M2_ERR_RESULT;
         }
@@ -273,7 +273,7 @@ static int m2_batch_null(int n, int *status) {
     return n;
 }
 
-int m2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int m2_human_accel_batch(int n, const M2_REAL *x, const M2_REAL *theta, M2_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -304,7 +304,7 @@ int m2_topology_matches(const int *leaders) {
         && leaders[M2_CAR_H2] == M2_LEADER_H2;
 }
 
-int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int m2_qp_setup_batch(int n, const M2_REAL *x, const M2_REAL *theta, M2_REAL *A, M2_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -347,10 +347,10 @@ int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A, do
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int m2_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int m2_gi_add(int n, M2_REAL *J, M2_REAL *R, M2_REAL *d, int *iq, M2_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        M2_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -366,7 +366,7 @@ static int m2_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * M2_GI_N + j - 1], t2 = J[k * M2_GI_N + j];
+            const M2_REAL t1 = J[k * M2_GI_N + j - 1], t2 = J[k * M2_GI_N + j];
             J[k * M2_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * M2_GI_N + j] = xny * (t1 + J[k * M2_GI_N + j - 1]) - t2;
         }
@@ -385,7 +385,7 @@ static int m2_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void m2_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void m2_gi_drop(int n, M2_REAL *J, M2_REAL *R, int *A, M2_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -412,7 +412,7 @@ static void m2_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * M2_GI_N + j], ss = R[(j + 1) * M2_GI_N + j], h = hypot(cc, ss), xny;
+        M2_REAL cc = R[j * M2_GI_N + j], ss = R[(j + 1) * M2_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -428,20 +428,20 @@ static void m2_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * M2_GI_N + k], t2 = R[(j + 1) * M2_GI_N + k];
+            const M2_REAL t1 = R[j * M2_GI_N + k], t2 = R[(j + 1) * M2_GI_N + k];
             R[j * M2_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * M2_GI_N + k] = xny * (t1 + R[j * M2_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * M2_GI_N + j], t2 = J[k * M2_GI_N + j + 1];
+            const M2_REAL t1 = J[k * M2_GI_N + j], t2 = J[k * M2_GI_N + j + 1];
             J[k * M2_GI_N + j] = t1 * cc + t2 * ss;
             J[k * M2_GI_N + j + 1] = xny * (J[k * M2_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double m2_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static M2_REAL m2_gi_row(int n, const M2_REAL *C, int row, const M2_REAL *y) {
+    M2_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * M2_GI_N + k] * y[k];
@@ -452,24 +452,24 @@ static double m2_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int m2_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 149; /* 49 */
-    double *const R = work + 198; /* 49 */
-    double *const d = work + 247; /* 7 */
-    double *const z = work + 254; /* 7 */
-    double *const r = work + 261; /* 8 */
-    double *const y_old = work + 269; /* 7 */
-    double *const s = work + 276; /* 14 */
-    double *const u = work + 290; /* 15 */
-    double *const u_old = work + 305; /* 15 */
+static int m2_gi_solve(int n, int m, const M2_REAL *C, const M2_REAL *c0, const M2_REAL *y0,
+    M2_REAL *y, int *active, int *n_active, int *iterations, M2_REAL *work, int *iwork) {
+    M2_REAL *const J = work + 149; /* 49 */
+    M2_REAL *const R = work + 198; /* 49 */
+    M2_REAL *const d = work + 247; /* 7 */
+    M2_REAL *const z = work + 254; /* 7 */
+    M2_REAL *const r = work + 261; /* 8 */
+    M2_REAL *const y_old = work + 269; /* 7 */
+    M2_REAL *const s = work + 276; /* 14 */
+    M2_REAL *const u = work + 290; /* 15 */
+    M2_REAL *const u_old = work + 305; /* 15 */
     int *const A = iwork + 15; /* 15 */
     int *const A_old = iwork + 30; /* 15 */
     int *const iai = iwork + 45; /* 14 */
     int *const usable = iwork + 59; /* 14 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    M2_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const M2_REAL tolerance = (M2_REAL)m * DBL_EPSILON * (M2_REAL)n * (M2_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -534,21 +534,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return M2_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        M2_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * M2_GI_N + i] * C[ip * M2_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        M2_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * M2_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        M2_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * M2_GI_N + j] * r[j];
         }
@@ -625,11 +625,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void m2_box(const double *x, double *lo, double *hi) {
+static void m2_box(const M2_REAL *x, M2_REAL *lo, M2_REAL *hi) {
     const int speed[M2_NU] = M2_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < M2_NU; ++j) {
-        const double v = x[speed[j]];
+        const M2_REAL v = x[speed[j]];
         lo[j] = ((M2_V_MIN - v) / M2_DT > M2_A_MIN) ? (M2_V_MIN - v) / M2_DT : M2_A_MIN;
         hi[j] = ((M2_V_MAX - v) / M2_DT < M2_A_MAX) ? (M2_V_MAX - v) / M2_DT : M2_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -639,23 +639,23 @@ static void m2_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double m2_clip(double value, double lo, double hi) {
+static M2_REAL m2_clip(M2_REAL value, M2_REAL lo, M2_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int m2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    m2_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 12 */
-    double *const b = work + 12; /* 3 */
-    double *const lo = work + 15; /* 4 */
-    double *const hi = work + 19; /* 4 */
-    double *const C = work + 23; /* 98 */
-    double *const c0 = work + 121; /* 14 */
-    double *const y0 = work + 135; /* 7 */
-    double *const y = work + 142; /* 7 */
+int m2_control_work(const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom, M2_REAL *u,
+    m2_info *info, M2_REAL *work, int *iwork) {
+    M2_REAL *const A = work + 0; /* 12 */
+    M2_REAL *const b = work + 12; /* 3 */
+    M2_REAL *const lo = work + 15; /* 4 */
+    M2_REAL *const hi = work + 19; /* 4 */
+    M2_REAL *const C = work + 23; /* 98 */
+    M2_REAL *const c0 = work + 121; /* 14 */
+    M2_REAL *const y0 = work + 135; /* 7 */
+    M2_REAL *const y = work + 142; /* 7 */
     int *const active = iwork + 0; /* 15 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(M2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const M2_REAL root = sqrt(M2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return M2_ERR_NULL;
     }
@@ -729,13 +729,13 @@ int m2_control_work(const double *x, const double *theta, const double *u_nom, d
         &iterations, work, iwork);
     total += iterations;
     if (status == M2_GI_OPTIMAL) {
-        double largest = 0.0;
+        M2_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < M2_NU; ++j) {
             u[j] = m2_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < M2_NC; ++i) {
-            const double slack = y[M2_NU + i] / root;
+            const M2_REAL slack = y[M2_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -765,14 +765,15 @@ int m2_control_work(const double *x, const double *theta, const double *u_nom, d
     return M2_FALLBACK;
 }
 
-int m2_control(const double *x, const double *theta, const double *u_nom, double *u, m2_info *info) {
-    double work[M2_WORK_DOUBLES];
+int m2_control(const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom, M2_REAL *u,
+    m2_info *info) {
+    M2_REAL work[M2_WORK_REALS];
     int iwork[M2_WORK_INTS];
     return m2_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int m2_control_batch(int n, const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom,
+    M2_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -792,8 +793,8 @@ int m2_control_batch(int n, const double *x, const double *theta, const double *
     return failed;
 }
 
-int m2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int m2_control_batch_theta(int n, const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom,
+    M2_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define M2_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define M2_NX 18 /* entries of the state x */
 #define M2_NP 11 /* entries of the parameters theta */
 #define M2_NU 4 /* robot controls u (m/s^2) */
@@ -124,7 +125,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "18aba12450cfc355700b58740d8cab1baa3f7ca4eae7fa559b130387a14e9803"
+#define M2_OBJECTIVE_HASH "0fd6186f30814e9ef2ca5ce8f62a54f5d37c0d6d3f6fc6937cd37ff2e7237a6e"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when
@@ -141,39 +142,39 @@ int m2_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns M2_OK or a negative M2_ERR_* code
  * (M2_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int m2_human_accel(const double *x, const double *theta, double *f);
+int m2_human_accel(const M2_REAL *x, const M2_REAL *theta, M2_REAL *f);
 
 /* The same for n states (n x M2_NX) into f (n x M2_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int m2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int m2_human_accel_batch(int n, const M2_REAL *x, const M2_REAL *theta, M2_REAL *f, int *status);
 
 /*
  * Fill A (M2_NC x M2_NU, row-major) and b (M2_NC) at the state x.
  * theta may be NULL for the defaults. Returns M2_OK or a negative M2_ERR_* code,
  * in which case A and b are unspecified.
  */
-int m2_qp_setup(const double *x, const double *theta, double *A, double *b);
+int m2_qp_setup(const M2_REAL *x, const M2_REAL *theta, M2_REAL *A, M2_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x M2_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int m2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int m2_qp_setup_batch(int n, const M2_REAL *x, const M2_REAL *theta, M2_REAL *A, M2_REAL *b,
     int *status);
 
 /*
  * psi (M2_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int m2_psi(const double *x, const double *theta, double *psi);
+int m2_psi(const M2_REAL *x, const M2_REAL *theta, M2_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[M2_NC + 2 * M2_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    M2_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } m2_info;
 
 /*
@@ -185,35 +186,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches M2_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling m2.c to bound the time of a call.
- * Its arrays live on the stack: M2_WORK_DOUBLES doubles and M2_WORK_INTS ints
+ * Its arrays live on the stack: M2_WORK_REALS M2_REALs and M2_WORK_INTS ints
  * (2852 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef M2_QP_MAX_ITER
 #define M2_QP_MAX_ITER (10 * (3 * M2_NU + 3 * M2_NC))
 #endif
-int m2_control(const double *x, const double *theta, const double *u_nom, double *u, m2_info *info);
+int m2_control(const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom, M2_REAL *u,
+    m2_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has M2_WORK_DOUBLES doubles and iwork M2_WORK_INTS ints, neither read before it is
+ * work has M2_WORK_REALS M2_REALs and iwork M2_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define M2_WORK_DOUBLES 320
+#define M2_WORK_REALS 320
+#define M2_WORK_DOUBLES M2_WORK_REALS /* its name before M2_REAL */
 #define M2_WORK_INTS 73
-int m2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    m2_info *info, double *work, int *iwork);
+int m2_control_work(const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom, M2_REAL *u,
+    m2_info *info, M2_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int m2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int m2_control_batch(int n, const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom,
+    M2_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int m2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int m2_control_batch_theta(int n, const M2_REAL *x, const M2_REAL *theta, const M2_REAL *u_nom,
+    M2_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int m3_all_finite(const double *v, int n) {
+static int m3_all_finite(const M3_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int m3_all_finite(const double *v, int n) {
     return 1;
 }
 
-int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int m3_qp_setup(const M3_REAL *x, const M3_REAL *theta, M3_REAL *A, M3_REAL *b) {
     /* Total ops: 122 */
-    double theta_default[M3_NP];
+    M3_REAL theta_default[M3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M3_NP] = M3_THETA_DEFAULTS;
+        const M3_REAL defaults[M3_NP] = M3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,38 +38,38 @@ int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
+        const M3_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP))) {
             return M3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double p_H2 = x[6];
-    const double v_H2 = x[7];
-    const double a_H2 = x[8];
-    const double p_R2 = x[9];
-    const double v_R2 = x[10];
-    const double a_R2 = x[11];
-    const double p_R3 = x[12];
-    const double v_R3 = x[13];
-    const double a_R3 = x[14];
-    const double s_min = theta[0];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const M3_REAL p_R1 = x[0];
+    const M3_REAL v_R1 = x[1];
+    const M3_REAL p_H1 = x[3];
+    const M3_REAL v_H1 = x[4];
+    const M3_REAL a_H1 = x[5];
+    const M3_REAL p_H2 = x[6];
+    const M3_REAL v_H2 = x[7];
+    const M3_REAL a_H2 = x[8];
+    const M3_REAL p_R2 = x[9];
+    const M3_REAL v_R2 = x[10];
+    const M3_REAL a_R2 = x[11];
+    const M3_REAL p_R3 = x[12];
+    const M3_REAL v_R3 = x[13];
+    const M3_REAL a_R3 = x[14];
+    const M3_REAL s_min = theta[0];
+    const M3_REAL v0_H1 = theta[1];
+    const M3_REAL T_H1 = theta[2];
+    const M3_REAL s0_H1 = theta[3];
+    const M3_REAL a_max_H1 = theta[4];
+    const M3_REAL b_max_H1 = theta[5];
+    const M3_REAL v0_H2 = theta[6];
+    const M3_REAL T_H2 = theta[7];
+    const M3_REAL s0_H2 = theta[8];
+    const M3_REAL a_max_H2 = theta[9];
+    const M3_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -80,35 +80,35 @@ int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (29) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R1;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H1 - p_R1 + 5.0;
-    const double _tmp6 = (1.0/(_tmp5*_tmp5));
-    const double _tmp7 = _tmp6*a_max_H1;
-    const double _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H1);
-    const double _tmp9 = 6.0*p_H1;
-    const double _tmp10 = 6.0*s_min;
-    const double _tmp11 = 11.0*v_H1;
-    const double _tmp12 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp13 = 6.0*a_max_H1*(-_tmp12*(v_H1*v_H1*v_H1*v_H1) + 1.0);
-    const double _tmp14 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp15 = (_tmp14*_tmp14);
-    const double _tmp16 = (1.5)*_tmp15*_tmp7;
-    const double _tmp17 = (0.5)*a_max_H1;
-    const double _tmp18 = _tmp15*_tmp17/(_tmp5*_tmp5*_tmp5);
-    const double _tmp19 = _tmp18*v_H1;
-    const double _tmp20 = _tmp18*v_R1;
-    const double _tmp21 = 8.0*_tmp12*(v_H1*v_H1*v_H1);
-    const double _tmp22 = _tmp14*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3);
-    const double _tmp23 = _tmp17*a_H1;
-    const double _tmp24 = 100.0*a_H2;
-    const double _tmp25 = 6.0*p_H2;
-    const double _tmp26 = 11.0*v_H2;
-    const double _tmp27 = 106.0*a_max_H2*(1.0 - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
-    const double _tmp28 = 26.5*a_max_H2*((2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2)))/((-p_H1 + p_H2 + 5.0)*(-p_H1 + p_H2 + 5.0));
+    const M3_REAL _tmp0 = T_H1*v_H1;
+    const M3_REAL _tmp1 = v_H1 - v_R1;
+    const M3_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const M3_REAL _tmp3 = _tmp2*v_H1;
+    const M3_REAL _tmp4 = _tmp1*_tmp3;
+    const M3_REAL _tmp5 = p_H1 - p_R1 + 5.0;
+    const M3_REAL _tmp6 = (1.0/(_tmp5*_tmp5));
+    const M3_REAL _tmp7 = _tmp6*a_max_H1;
+    const M3_REAL _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H1);
+    const M3_REAL _tmp9 = 6.0*p_H1;
+    const M3_REAL _tmp10 = 6.0*s_min;
+    const M3_REAL _tmp11 = 11.0*v_H1;
+    const M3_REAL _tmp12 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const M3_REAL _tmp13 = 6.0*a_max_H1*(-_tmp12*(v_H1*v_H1*v_H1*v_H1) + 1.0);
+    const M3_REAL _tmp14 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const M3_REAL _tmp15 = (_tmp14*_tmp14);
+    const M3_REAL _tmp16 = (1.5)*_tmp15*_tmp7;
+    const M3_REAL _tmp17 = (0.5)*a_max_H1;
+    const M3_REAL _tmp18 = _tmp15*_tmp17/(_tmp5*_tmp5*_tmp5);
+    const M3_REAL _tmp19 = _tmp18*v_H1;
+    const M3_REAL _tmp20 = _tmp18*v_R1;
+    const M3_REAL _tmp21 = 8.0*_tmp12*(v_H1*v_H1*v_H1);
+    const M3_REAL _tmp22 = _tmp14*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3);
+    const M3_REAL _tmp23 = _tmp17*a_H1;
+    const M3_REAL _tmp24 = 100.0*a_H2;
+    const M3_REAL _tmp25 = 6.0*p_H2;
+    const M3_REAL _tmp26 = 11.0*v_H2;
+    const M3_REAL _tmp27 = 106.0*a_max_H2*(1.0 - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
+    const M3_REAL _tmp28 = 26.5*a_max_H2*((2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2)))/((-p_H1 + p_H2 + 5.0)*(-p_H1 + p_H2 + 5.0));
 
     /* Output terms */
     A[0] = -_tmp8;
@@ -125,7 +125,7 @@ int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[2] = _tmp10 + _tmp24 - _tmp25 - _tmp26 - _tmp27 + _tmp28 - 100.0*a_R3 + 6.0*p_R3 + 11.0*v_R3;
 
     {
-        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((A[8] + b[0]) + (b[1] + b[2])));
+        const M3_REAL sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((A[8] + b[0]) + (b[1] + b[2])));
         if (!(sum - sum == 0.0) && (!m3_all_finite(A, M3_NC * M3_NU) || !m3_all_finite(b, M3_NC))) {
             return M3_ERR_RESULT;
         }
@@ -133,11 +133,11 @@ int m3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return M3_OK;
 }
 
-int m3_psi(const double *x, const double *theta, double *psi) {
+int m3_psi(const M3_REAL *x, const M3_REAL *theta, M3_REAL *psi) {
     /* Total ops: 6 */
-    double theta_default[M3_NP];
+    M3_REAL theta_default[M3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M3_NP] = M3_THETA_DEFAULTS;
+        const M3_REAL defaults[M3_NP] = M3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -150,18 +150,18 @@ int m3_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
+        const M3_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP))) {
             return M3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_H1 = x[3];
-    const double p_H2 = x[6];
-    const double p_R2 = x[9];
-    const double p_R3 = x[12];
-    const double s_min = theta[0];
+    const M3_REAL p_H1 = x[3];
+    const M3_REAL p_H2 = x[6];
+    const M3_REAL p_R2 = x[9];
+    const M3_REAL p_R3 = x[12];
+    const M3_REAL s_min = theta[0];
 
     /* Output terms */
     psi[0] = -p_H1 + p_R2 - s_min;
@@ -169,7 +169,7 @@ int m3_psi(const double *x, const double *theta, double *psi) {
     psi[2] = p_H2 - p_R3 - s_min;
 
     {
-        const double sum = ((psi[0] + psi[1]) + psi[2]);
+        const M3_REAL sum = ((psi[0] + psi[1]) + psi[2]);
         if (!(sum - sum == 0.0) && (!m3_all_finite(psi, M3_NC))) {
             return M3_ERR_RESULT;
         }
@@ -177,11 +177,11 @@ int m3_psi(const double *x, const double *theta, double *psi) {
     return M3_OK;
 }
 
-int m3_human_accel(const double *x, const double *theta, double *f) {
+int m3_human_accel(const M3_REAL *x, const M3_REAL *theta, M3_REAL *f) {
     /* Total ops: 46 */
-    double theta_default[M3_NP];
+    M3_REAL theta_default[M3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[M3_NP] = M3_THETA_DEFAULTS;
+        const M3_REAL defaults[M3_NP] = M3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < M3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -194,29 +194,29 @@ int m3_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
+        const M3_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + theta[0])))) + ((((theta[1] + theta[2]) + (theta[3] + theta[4])) + ((theta[5] + theta[6]) + (theta[7] + theta[8]))) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!m3_all_finite(x, M3_NX) || !m3_all_finite(theta, M3_NP))) {
             return M3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double p_H2 = x[6];
-    const double v_H2 = x[7];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const M3_REAL p_R1 = x[0];
+    const M3_REAL v_R1 = x[1];
+    const M3_REAL p_H1 = x[3];
+    const M3_REAL v_H1 = x[4];
+    const M3_REAL p_H2 = x[6];
+    const M3_REAL v_H2 = x[7];
+    const M3_REAL v0_H1 = theta[1];
+    const M3_REAL T_H1 = theta[2];
+    const M3_REAL s0_H1 = theta[3];
+    const M3_REAL a_max_H1 = theta[4];
+    const M3_REAL b_max_H1 = theta[5];
+    const M3_REAL v0_H2 = theta[6];
+    const M3_REAL T_H2 = theta[7];
+    const M3_REAL s0_H2 = theta[8];
+    const M3_REAL a_max_H2 = theta[9];
+    const M3_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -231,7 +231,7 @@ int m3_human_accel(const double *x, const double *theta, double *f) {
     f[1] = a_max_H2*(1.0 - 0.25*((2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2)))/((-p_H1 + p_H2 + 5.0)*(-p_H1 + p_H2 + 5.0)) - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
 
     {
-        const double sum = (f[0] + f[1]);
+        const M3_REAL sum = (f[0] + f[1]);
         if (!(sum - sum == 0.0) && (!m3_all_finite(f, M3_NH))) {
             return M3_ERR_RESULT;
         }
@@ -250,7 +250,7 @@ static int m3_batch_null(int n, int *status) {
     return n;
 }
 
-int m3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int m3_human_accel_batch(int n, const M3_REAL *x, const M3_REAL *theta, M3_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -280,7 +280,7 @@ int m3_topology_matches(const int *leaders) {
         && leaders[M3_CAR_R3] == M3_LEADER_R3;
 }
 
-int m3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int m3_qp_setup_batch(int n, const M3_REAL *x, const M3_REAL *theta, M3_REAL *A, M3_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -323,10 +323,10 @@ int m3_qp_setup_batch(int n, const double *x, const double *theta, double *A, do
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int m3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int m3_gi_add(int n, M3_REAL *J, M3_REAL *R, M3_REAL *d, int *iq, M3_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        M3_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -342,7 +342,7 @@ static int m3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * M3_GI_N + j - 1], t2 = J[k * M3_GI_N + j];
+            const M3_REAL t1 = J[k * M3_GI_N + j - 1], t2 = J[k * M3_GI_N + j];
             J[k * M3_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * M3_GI_N + j] = xny * (t1 + J[k * M3_GI_N + j - 1]) - t2;
         }
@@ -361,7 +361,7 @@ static int m3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void m3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void m3_gi_drop(int n, M3_REAL *J, M3_REAL *R, int *A, M3_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -388,7 +388,7 @@ static void m3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * M3_GI_N + j], ss = R[(j + 1) * M3_GI_N + j], h = hypot(cc, ss), xny;
+        M3_REAL cc = R[j * M3_GI_N + j], ss = R[(j + 1) * M3_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -404,20 +404,20 @@ static void m3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * M3_GI_N + k], t2 = R[(j + 1) * M3_GI_N + k];
+            const M3_REAL t1 = R[j * M3_GI_N + k], t2 = R[(j + 1) * M3_GI_N + k];
             R[j * M3_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * M3_GI_N + k] = xny * (t1 + R[j * M3_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * M3_GI_N + j], t2 = J[k * M3_GI_N + j + 1];
+            const M3_REAL t1 = J[k * M3_GI_N + j], t2 = J[k * M3_GI_N + j + 1];
             J[k * M3_GI_N + j] = t1 * cc + t2 * ss;
             J[k * M3_GI_N + j + 1] = xny * (J[k * M3_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double m3_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static M3_REAL m3_gi_row(int n, const M3_REAL *C, int row, const M3_REAL *y) {
+    M3_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * M3_GI_N + k] * y[k];
@@ -428,24 +428,24 @@ static double m3_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int m3_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 114; /* 36 */
-    double *const R = work + 150; /* 36 */
-    double *const d = work + 186; /* 6 */
-    double *const z = work + 192; /* 6 */
-    double *const r = work + 198; /* 7 */
-    double *const y_old = work + 205; /* 6 */
-    double *const s = work + 211; /* 12 */
-    double *const u = work + 223; /* 13 */
-    double *const u_old = work + 236; /* 13 */
+static int m3_gi_solve(int n, int m, const M3_REAL *C, const M3_REAL *c0, const M3_REAL *y0,
+    M3_REAL *y, int *active, int *n_active, int *iterations, M3_REAL *work, int *iwork) {
+    M3_REAL *const J = work + 114; /* 36 */
+    M3_REAL *const R = work + 150; /* 36 */
+    M3_REAL *const d = work + 186; /* 6 */
+    M3_REAL *const z = work + 192; /* 6 */
+    M3_REAL *const r = work + 198; /* 7 */
+    M3_REAL *const y_old = work + 205; /* 6 */
+    M3_REAL *const s = work + 211; /* 12 */
+    M3_REAL *const u = work + 223; /* 13 */
+    M3_REAL *const u_old = work + 236; /* 13 */
     int *const A = iwork + 13; /* 13 */
     int *const A_old = iwork + 26; /* 13 */
     int *const iai = iwork + 39; /* 12 */
     int *const usable = iwork + 51; /* 12 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    M3_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const M3_REAL tolerance = (M3_REAL)m * DBL_EPSILON * (M3_REAL)n * (M3_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -510,21 +510,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return M3_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        M3_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * M3_GI_N + i] * C[ip * M3_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        M3_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * M3_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        M3_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * M3_GI_N + j] * r[j];
         }
@@ -601,11 +601,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void m3_box(const double *x, double *lo, double *hi) {
+static void m3_box(const M3_REAL *x, M3_REAL *lo, M3_REAL *hi) {
     const int speed[M3_NU] = M3_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < M3_NU; ++j) {
-        const double v = x[speed[j]];
+        const M3_REAL v = x[speed[j]];
         lo[j] = ((M3_V_MIN - v) / M3_DT > M3_A_MIN) ? (M3_V_MIN - v) / M3_DT : M3_A_MIN;
         hi[j] = ((M3_V_MAX - v) / M3_DT < M3_A_MAX) ? (M3_V_MAX - v) / M3_DT : M3_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -615,23 +615,23 @@ static void m3_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double m3_clip(double value, double lo, double hi) {
+static M3_REAL m3_clip(M3_REAL value, M3_REAL lo, M3_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int m3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    m3_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 9 */
-    double *const b = work + 9; /* 3 */
-    double *const lo = work + 12; /* 3 */
-    double *const hi = work + 15; /* 3 */
-    double *const C = work + 18; /* 72 */
-    double *const c0 = work + 90; /* 12 */
-    double *const y0 = work + 102; /* 6 */
-    double *const y = work + 108; /* 6 */
+int m3_control_work(const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom, M3_REAL *u,
+    m3_info *info, M3_REAL *work, int *iwork) {
+    M3_REAL *const A = work + 0; /* 9 */
+    M3_REAL *const b = work + 9; /* 3 */
+    M3_REAL *const lo = work + 12; /* 3 */
+    M3_REAL *const hi = work + 15; /* 3 */
+    M3_REAL *const C = work + 18; /* 72 */
+    M3_REAL *const c0 = work + 90; /* 12 */
+    M3_REAL *const y0 = work + 102; /* 6 */
+    M3_REAL *const y = work + 108; /* 6 */
     int *const active = iwork + 0; /* 13 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(M3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const M3_REAL root = sqrt(M3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return M3_ERR_NULL;
     }
@@ -705,13 +705,13 @@ int m3_control_work(const double *x, const double *theta, const double *u_nom, d
         &iterations, work, iwork);
     total += iterations;
     if (status == M3_GI_OPTIMAL) {
-        double largest = 0.0;
+        M3_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < M3_NU; ++j) {
             u[j] = m3_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < M3_NC; ++i) {
-            const double slack = y[M3_NU + i] / root;
+            const M3_REAL slack = y[M3_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -741,14 +741,15 @@ int m3_control_work(const double *x, const double *theta, const double *u_nom, d
     return M3_FALLBACK;
 }
 
-int m3_control(const double *x, const double *theta, const double *u_nom, double *u, m3_info *info) {
-    double work[M3_WORK_DOUBLES];
+int m3_control(const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom, M3_REAL *u,
+    m3_info *info) {
+    M3_REAL work[M3_WORK_REALS];
     int iwork[M3_WORK_INTS];
     return m3_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int m3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int m3_control_batch(int n, const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom,
+    M3_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -768,8 +769,8 @@ int m3_control_batch(int n, const double *x, const double *theta, const double *
     return failed;
 }
 
-int m3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int m3_control_batch_theta(int n, const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom,
+    M3_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define M3_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define M3_NX 15 /* entries of the state x */
 #define M3_NP 11 /* entries of the parameters theta */
 #define M3_NU 3 /* robot controls u (m/s^2) */
@@ -118,7 +119,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "55e644b249d52fe8bb9278744ebef3a1d0065437d2715f298d4b8d1be9b91354"
+#define M3_OBJECTIVE_HASH "22f4fb721cb1a304ed97b903f3dc528610cd21a06d76f70c5b41373bf5df966c"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when
@@ -135,39 +136,39 @@ int m3_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns M3_OK or a negative M3_ERR_* code
  * (M3_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int m3_human_accel(const double *x, const double *theta, double *f);
+int m3_human_accel(const M3_REAL *x, const M3_REAL *theta, M3_REAL *f);
 
 /* The same for n states (n x M3_NX) into f (n x M3_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int m3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int m3_human_accel_batch(int n, const M3_REAL *x, const M3_REAL *theta, M3_REAL *f, int *status);
 
 /*
  * Fill A (M3_NC x M3_NU, row-major) and b (M3_NC) at the state x.
  * theta may be NULL for the defaults. Returns M3_OK or a negative M3_ERR_* code,
  * in which case A and b are unspecified.
  */
-int m3_qp_setup(const double *x, const double *theta, double *A, double *b);
+int m3_qp_setup(const M3_REAL *x, const M3_REAL *theta, M3_REAL *A, M3_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x M3_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int m3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int m3_qp_setup_batch(int n, const M3_REAL *x, const M3_REAL *theta, M3_REAL *A, M3_REAL *b,
     int *status);
 
 /*
  * psi (M3_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int m3_psi(const double *x, const double *theta, double *psi);
+int m3_psi(const M3_REAL *x, const M3_REAL *theta, M3_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[M3_NC + 2 * M3_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    M3_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } m3_info;
 
 /*
@@ -179,35 +180,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches M3_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling m3.c to bound the time of a call.
- * Its arrays live on the stack: M3_WORK_DOUBLES doubles and M3_WORK_INTS ints
+ * Its arrays live on the stack: M3_WORK_REALS M3_REALs and M3_WORK_INTS ints
  * (2244 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef M3_QP_MAX_ITER
 #define M3_QP_MAX_ITER (10 * (3 * M3_NU + 3 * M3_NC))
 #endif
-int m3_control(const double *x, const double *theta, const double *u_nom, double *u, m3_info *info);
+int m3_control(const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom, M3_REAL *u,
+    m3_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has M3_WORK_DOUBLES doubles and iwork M3_WORK_INTS ints, neither read before it is
+ * work has M3_WORK_REALS M3_REALs and iwork M3_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define M3_WORK_DOUBLES 249
+#define M3_WORK_REALS 249
+#define M3_WORK_DOUBLES M3_WORK_REALS /* its name before M3_REAL */
 #define M3_WORK_INTS 63
-int m3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    m3_info *info, double *work, int *iwork);
+int m3_control_work(const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom, M3_REAL *u,
+    m3_info *info, M3_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int m3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int m3_control_batch(int n, const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom,
+    M3_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int m3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int m3_control_batch_theta(int n, const M3_REAL *x, const M3_REAL *theta, const M3_REAL *u_nom,
+    M3_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define S1_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define S1_NX 6 /* entries of the state x */
 #define S1_NP 6 /* entries of the parameters theta */
 #define S1_NU 1 /* robot controls u (m/s^2) */
@@ -93,7 +94,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "c8508ff9be69ca877252e7c5ff61fd93f05072e02414539e9ece05fd77ed0c99"
+#define S1_OBJECTIVE_HASH "14be6f5661b8f046848df4b076430deb5b6d81d07ed9bb7cf34ce735bffbff07"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when
@@ -110,39 +111,39 @@ int s1_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns S1_OK or a negative S1_ERR_* code
  * (S1_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int s1_human_accel(const double *x, const double *theta, double *f);
+int s1_human_accel(const S1_REAL *x, const S1_REAL *theta, S1_REAL *f);
 
 /* The same for n states (n x S1_NX) into f (n x S1_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int s1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int s1_human_accel_batch(int n, const S1_REAL *x, const S1_REAL *theta, S1_REAL *f, int *status);
 
 /*
  * Fill A (S1_NC x S1_NU, row-major) and b (S1_NC) at the state x.
  * theta may be NULL for the defaults. Returns S1_OK or a negative S1_ERR_* code,
  * in which case A and b are unspecified.
  */
-int s1_qp_setup(const double *x, const double *theta, double *A, double *b);
+int s1_qp_setup(const S1_REAL *x, const S1_REAL *theta, S1_REAL *A, S1_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x S1_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int s1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int s1_qp_setup_batch(int n, const S1_REAL *x, const S1_REAL *theta, S1_REAL *A, S1_REAL *b,
     int *status);
 
 /*
  * psi (S1_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int s1_psi(const double *x, const double *theta, double *psi);
+int s1_psi(const S1_REAL *x, const S1_REAL *theta, S1_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[S1_NC + 2 * S1_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    S1_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } s1_info;
 
 /*
@@ -154,35 +155,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches S1_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling s1.c to bound the time of a call.
- * Its arrays live on the stack: S1_WORK_DOUBLES doubles and S1_WORK_INTS ints
+ * Its arrays live on the stack: S1_WORK_REALS S1_REALs and S1_WORK_INTS ints
  * (500 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef S1_QP_MAX_ITER
 #define S1_QP_MAX_ITER (10 * (3 * S1_NU + 3 * S1_NC))
 #endif
-int s1_control(const double *x, const double *theta, const double *u_nom, double *u, s1_info *info);
+int s1_control(const S1_REAL *x, const S1_REAL *theta, const S1_REAL *u_nom, S1_REAL *u,
+    s1_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has S1_WORK_DOUBLES doubles and iwork S1_WORK_INTS ints, neither read before it is
+ * work has S1_WORK_REALS S1_REALs and iwork S1_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define S1_WORK_DOUBLES 51
+#define S1_WORK_REALS 51
+#define S1_WORK_DOUBLES S1_WORK_REALS /* its name before S1_REAL */
 #define S1_WORK_INTS 23
-int s1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    s1_info *info, double *work, int *iwork);
+int s1_control_work(const S1_REAL *x, const S1_REAL *theta, const S1_REAL *u_nom, S1_REAL *u,
+    s1_info *info, S1_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int s1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int s1_control_batch(int n, const S1_REAL *x, const S1_REAL *theta, const S1_REAL *u_nom,
+    S1_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int s1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int s1_control_batch_theta(int n, const S1_REAL *x, const S1_REAL *theta, const S1_REAL *u_nom,
+    S1_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

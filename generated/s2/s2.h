@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define S2_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define S2_NX 6 /* entries of the state x */
 #define S2_NP 6 /* entries of the parameters theta */
 #define S2_NU 1 /* robot controls u (m/s^2) */
@@ -93,7 +94,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "43627424d3941779064c38ee1c3877ae208f5e9b1a76a1091b12267d64691d08"
+#define S2_OBJECTIVE_HASH "9e5b3f1dbc380131bfc0d0937823caecddee8d33b1b56dddab115046772cb0ee"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when
@@ -110,39 +111,39 @@ int s2_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns S2_OK or a negative S2_ERR_* code
  * (S2_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int s2_human_accel(const double *x, const double *theta, double *f);
+int s2_human_accel(const S2_REAL *x, const S2_REAL *theta, S2_REAL *f);
 
 /* The same for n states (n x S2_NX) into f (n x S2_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int s2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int s2_human_accel_batch(int n, const S2_REAL *x, const S2_REAL *theta, S2_REAL *f, int *status);
 
 /*
  * Fill A (S2_NC x S2_NU, row-major) and b (S2_NC) at the state x.
  * theta may be NULL for the defaults. Returns S2_OK or a negative S2_ERR_* code,
  * in which case A and b are unspecified.
  */
-int s2_qp_setup(const double *x, const double *theta, double *A, double *b);
+int s2_qp_setup(const S2_REAL *x, const S2_REAL *theta, S2_REAL *A, S2_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x S2_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int s2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int s2_qp_setup_batch(int n, const S2_REAL *x, const S2_REAL *theta, S2_REAL *A, S2_REAL *b,
     int *status);
 
 /*
  * psi (S2_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int s2_psi(const double *x, const double *theta, double *psi);
+int s2_psi(const S2_REAL *x, const S2_REAL *theta, S2_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[S2_NC + 2 * S2_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    S2_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } s2_info;
 
 /*
@@ -154,35 +155,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches S2_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling s2.c to bound the time of a call.
- * Its arrays live on the stack: S2_WORK_DOUBLES doubles and S2_WORK_INTS ints
+ * Its arrays live on the stack: S2_WORK_REALS S2_REALs and S2_WORK_INTS ints
  * (500 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef S2_QP_MAX_ITER
 #define S2_QP_MAX_ITER (10 * (3 * S2_NU + 3 * S2_NC))
 #endif
-int s2_control(const double *x, const double *theta, const double *u_nom, double *u, s2_info *info);
+int s2_control(const S2_REAL *x, const S2_REAL *theta, const S2_REAL *u_nom, S2_REAL *u,
+    s2_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has S2_WORK_DOUBLES doubles and iwork S2_WORK_INTS ints, neither read before it is
+ * work has S2_WORK_REALS S2_REALs and iwork S2_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define S2_WORK_DOUBLES 51
+#define S2_WORK_REALS 51
+#define S2_WORK_DOUBLES S2_WORK_REALS /* its name before S2_REAL */
 #define S2_WORK_INTS 23
-int s2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    s2_info *info, double *work, int *iwork);
+int s2_control_work(const S2_REAL *x, const S2_REAL *theta, const S2_REAL *u_nom, S2_REAL *u,
+    s2_info *info, S2_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int s2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int s2_control_batch(int n, const S2_REAL *x, const S2_REAL *theta, const S2_REAL *u_nom,
+    S2_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int s2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int s2_control_batch_theta(int n, const S2_REAL *x, const S2_REAL *theta, const S2_REAL *u_nom,
+    S2_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

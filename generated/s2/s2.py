@@ -17,11 +17,13 @@ import math
 import numpy
 
 NAME = "s2"
+PRECISION = "double"
+REAL = numpy.float64
 DT = 0.01  # s
 NX, NP, NU, NC, NH = 6, 6, 1, 1, 1
 STATE = ("p_R1", "v_R1", "a_R1", "p_H1", "v_H1", "a_H1", )
 PARAMS = ("v_max", "v0_H1", "T_H1", "s0_H1", "a_max_H1", "b_max_H1", )
-THETA_DEFAULTS = numpy.array([25.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
+THETA_DEFAULTS = numpy.array([25.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=REAL)
 CONTROLS = ("u_R1", )
 CONSTRAINTS = ("speed", )
 HUMANS = ("H1", )
@@ -44,14 +46,14 @@ class StateError(ValueError):
 
 
 def _vector(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.shape != (size,):
         raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
     return array
 
 
 def _batch(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.ndim != 2 or array.shape[1] != size:
         raise ValueError(f"{what} must have shape (N, {size}), got {array.shape}")
     return array
@@ -109,7 +111,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -180,7 +182,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -234,7 +236,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE

@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int s3_all_finite(const double *v, int n) {
+static int s3_all_finite(const S3_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int s3_all_finite(const double *v, int n) {
     return 1;
 }
 
-int s3_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int s3_qp_setup(const S3_REAL *x, const S3_REAL *theta, S3_REAL *A, S3_REAL *b) {
     /* Total ops: 66 */
-    double theta_default[S3_NP];
+    S3_REAL theta_default[S3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[S3_NP] = S3_THETA_DEFAULTS;
+        const S3_REAL defaults[S3_NP] = S3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < S3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,25 +38,25 @@ int s3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + theta[5])));
+        const S3_REAL sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + theta[5])));
         if (!(sum - sum == 0.0) && (!s3_all_finite(x, S3_NX) || !s3_all_finite(theta, S3_NP))) {
             return S3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double v_B1 = x[7];
-    const double dv_th = theta[0];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
+    const S3_REAL p_R1 = x[0];
+    const S3_REAL v_R1 = x[1];
+    const S3_REAL p_H1 = x[3];
+    const S3_REAL v_H1 = x[4];
+    const S3_REAL a_H1 = x[5];
+    const S3_REAL v_B1 = x[7];
+    const S3_REAL dv_th = theta[0];
+    const S3_REAL v0_H1 = theta[1];
+    const S3_REAL T_H1 = theta[2];
+    const S3_REAL s0_H1 = theta[3];
+    const S3_REAL a_max_H1 = theta[4];
+    const S3_REAL b_max_H1 = theta[5];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -64,25 +64,25 @@ int s3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (12) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R1;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H1 - p_R1 + 5.0;
-    const double _tmp6 = a_max_H1/(_tmp5*_tmp5);
-    const double _tmp7 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp8 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp9 = (_tmp8*_tmp8);
-    const double _tmp10 = (1.0/(_tmp5*_tmp5*_tmp5));
-    const double _tmp11 = (0.5)*a_max_H1;
+    const S3_REAL _tmp0 = T_H1*v_H1;
+    const S3_REAL _tmp1 = v_H1 - v_R1;
+    const S3_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const S3_REAL _tmp3 = _tmp2*v_H1;
+    const S3_REAL _tmp4 = _tmp1*_tmp3;
+    const S3_REAL _tmp5 = p_H1 - p_R1 + 5.0;
+    const S3_REAL _tmp6 = a_max_H1/(_tmp5*_tmp5);
+    const S3_REAL _tmp7 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const S3_REAL _tmp8 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const S3_REAL _tmp9 = (_tmp8*_tmp8);
+    const S3_REAL _tmp10 = (1.0/(_tmp5*_tmp5*_tmp5));
+    const S3_REAL _tmp11 = (0.5)*a_max_H1;
 
     /* Output terms */
     A[0] = -_tmp3*_tmp6*(_tmp0 + (0.5)*_tmp4 + s0_H1);
     b[0] = -_tmp10*_tmp11*_tmp9*v_R1 + (0.5)*_tmp10*_tmp9*a_max_H1*v_H1 - _tmp11*a_H1*(8.0*_tmp7*(v_H1*v_H1*v_H1) + _tmp8*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3)/(_tmp5*_tmp5)) - 0.75*_tmp6*_tmp9 + 3.0*a_max_H1*(-_tmp7*(v_H1*v_H1*v_H1*v_H1) + 1.0) + 2.0*dv_th - 2.0*v_B1 + 2.0*v_H1;
 
     {
-        const double sum = (A[0] + b[0]);
+        const S3_REAL sum = (A[0] + b[0]);
         if (!(sum - sum == 0.0) && (!s3_all_finite(A, S3_NC * S3_NU) || !s3_all_finite(b, S3_NC))) {
             return S3_ERR_RESULT;
         }
@@ -90,11 +90,11 @@ int s3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return S3_OK;
 }
 
-int s3_psi(const double *x, const double *theta, double *psi) {
+int s3_psi(const S3_REAL *x, const S3_REAL *theta, S3_REAL *psi) {
     /* Total ops: 2 */
-    double theta_default[S3_NP];
+    S3_REAL theta_default[S3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[S3_NP] = S3_THETA_DEFAULTS;
+        const S3_REAL defaults[S3_NP] = S3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < S3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -107,22 +107,22 @@ int s3_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + theta[5])));
+        const S3_REAL sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + theta[5])));
         if (!(sum - sum == 0.0) && (!s3_all_finite(x, S3_NX) || !s3_all_finite(theta, S3_NP))) {
             return S3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double v_H1 = x[4];
-    const double v_B1 = x[7];
-    const double dv_th = theta[0];
+    const S3_REAL v_H1 = x[4];
+    const S3_REAL v_B1 = x[7];
+    const S3_REAL dv_th = theta[0];
 
     /* Output terms */
     psi[0] = -dv_th + v_B1 - v_H1;
 
     {
-        const double sum = psi[0];
+        const S3_REAL sum = psi[0];
         if (!(sum - sum == 0.0) && (!s3_all_finite(psi, S3_NC))) {
             return S3_ERR_RESULT;
         }
@@ -130,11 +130,11 @@ int s3_psi(const double *x, const double *theta, double *psi) {
     return S3_OK;
 }
 
-int s3_human_accel(const double *x, const double *theta, double *f) {
+int s3_human_accel(const S3_REAL *x, const S3_REAL *theta, S3_REAL *f) {
     /* Total ops: 23 */
-    double theta_default[S3_NP];
+    S3_REAL theta_default[S3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[S3_NP] = S3_THETA_DEFAULTS;
+        const S3_REAL defaults[S3_NP] = S3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < S3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -147,22 +147,22 @@ int s3_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + theta[5])));
+        const S3_REAL sum = ((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + theta[5])));
         if (!(sum - sum == 0.0) && (!s3_all_finite(x, S3_NX) || !s3_all_finite(theta, S3_NP))) {
             return S3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
+    const S3_REAL p_R1 = x[0];
+    const S3_REAL v_R1 = x[1];
+    const S3_REAL p_H1 = x[3];
+    const S3_REAL v_H1 = x[4];
+    const S3_REAL v0_H1 = theta[1];
+    const S3_REAL T_H1 = theta[2];
+    const S3_REAL s0_H1 = theta[3];
+    const S3_REAL a_max_H1 = theta[4];
+    const S3_REAL b_max_H1 = theta[5];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -173,7 +173,7 @@ int s3_human_accel(const double *x, const double *theta, double *f) {
     f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
 
     {
-        const double sum = f[0];
+        const S3_REAL sum = f[0];
         if (!(sum - sum == 0.0) && (!s3_all_finite(f, S3_NH))) {
             return S3_ERR_RESULT;
         }
@@ -192,7 +192,7 @@ static int s3_batch_null(int n, int *status) {
     return n;
 }
 
-int s3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int s3_human_accel_batch(int n, const S3_REAL *x, const S3_REAL *theta, S3_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -220,7 +220,7 @@ int s3_topology_matches(const int *leaders) {
         && leaders[S3_CAR_B1] == S3_LEADER_B1;
 }
 
-int s3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int s3_qp_setup_batch(int n, const S3_REAL *x, const S3_REAL *theta, S3_REAL *A, S3_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -263,10 +263,10 @@ int s3_qp_setup_batch(int n, const double *x, const double *theta, double *A, do
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int s3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int s3_gi_add(int n, S3_REAL *J, S3_REAL *R, S3_REAL *d, int *iq, S3_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        S3_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -282,7 +282,7 @@ static int s3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * S3_GI_N + j - 1], t2 = J[k * S3_GI_N + j];
+            const S3_REAL t1 = J[k * S3_GI_N + j - 1], t2 = J[k * S3_GI_N + j];
             J[k * S3_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * S3_GI_N + j] = xny * (t1 + J[k * S3_GI_N + j - 1]) - t2;
         }
@@ -301,7 +301,7 @@ static int s3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void s3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void s3_gi_drop(int n, S3_REAL *J, S3_REAL *R, int *A, S3_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -328,7 +328,7 @@ static void s3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * S3_GI_N + j], ss = R[(j + 1) * S3_GI_N + j], h = hypot(cc, ss), xny;
+        S3_REAL cc = R[j * S3_GI_N + j], ss = R[(j + 1) * S3_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -344,20 +344,20 @@ static void s3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, 
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * S3_GI_N + k], t2 = R[(j + 1) * S3_GI_N + k];
+            const S3_REAL t1 = R[j * S3_GI_N + k], t2 = R[(j + 1) * S3_GI_N + k];
             R[j * S3_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * S3_GI_N + k] = xny * (t1 + R[j * S3_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * S3_GI_N + j], t2 = J[k * S3_GI_N + j + 1];
+            const S3_REAL t1 = J[k * S3_GI_N + j], t2 = J[k * S3_GI_N + j + 1];
             J[k * S3_GI_N + j] = t1 * cc + t2 * ss;
             J[k * S3_GI_N + j + 1] = xny * (J[k * S3_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double s3_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static S3_REAL s3_gi_row(int n, const S3_REAL *C, int row, const S3_REAL *y) {
+    S3_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * S3_GI_N + k] * y[k];
@@ -368,24 +368,24 @@ static double s3_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int s3_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 20; /* 4 */
-    double *const R = work + 24; /* 4 */
-    double *const d = work + 28; /* 2 */
-    double *const z = work + 30; /* 2 */
-    double *const r = work + 32; /* 3 */
-    double *const y_old = work + 35; /* 2 */
-    double *const s = work + 37; /* 4 */
-    double *const u = work + 41; /* 5 */
-    double *const u_old = work + 46; /* 5 */
+static int s3_gi_solve(int n, int m, const S3_REAL *C, const S3_REAL *c0, const S3_REAL *y0,
+    S3_REAL *y, int *active, int *n_active, int *iterations, S3_REAL *work, int *iwork) {
+    S3_REAL *const J = work + 20; /* 4 */
+    S3_REAL *const R = work + 24; /* 4 */
+    S3_REAL *const d = work + 28; /* 2 */
+    S3_REAL *const z = work + 30; /* 2 */
+    S3_REAL *const r = work + 32; /* 3 */
+    S3_REAL *const y_old = work + 35; /* 2 */
+    S3_REAL *const s = work + 37; /* 4 */
+    S3_REAL *const u = work + 41; /* 5 */
+    S3_REAL *const u_old = work + 46; /* 5 */
     int *const A = iwork + 5; /* 5 */
     int *const A_old = iwork + 10; /* 5 */
     int *const iai = iwork + 15; /* 4 */
     int *const usable = iwork + 19; /* 4 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    S3_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const S3_REAL tolerance = (S3_REAL)m * DBL_EPSILON * (S3_REAL)n * (S3_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -450,21 +450,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return S3_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        S3_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * S3_GI_N + i] * C[ip * S3_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        S3_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * S3_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        S3_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * S3_GI_N + j] * r[j];
         }
@@ -541,11 +541,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void s3_box(const double *x, double *lo, double *hi) {
+static void s3_box(const S3_REAL *x, S3_REAL *lo, S3_REAL *hi) {
     const int speed[S3_NU] = S3_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < S3_NU; ++j) {
-        const double v = x[speed[j]];
+        const S3_REAL v = x[speed[j]];
         lo[j] = ((S3_V_MIN - v) / S3_DT > S3_A_MIN) ? (S3_V_MIN - v) / S3_DT : S3_A_MIN;
         hi[j] = ((S3_V_MAX - v) / S3_DT < S3_A_MAX) ? (S3_V_MAX - v) / S3_DT : S3_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -555,23 +555,23 @@ static void s3_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double s3_clip(double value, double lo, double hi) {
+static S3_REAL s3_clip(S3_REAL value, S3_REAL lo, S3_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int s3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    s3_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 1 */
-    double *const b = work + 1; /* 1 */
-    double *const lo = work + 2; /* 1 */
-    double *const hi = work + 3; /* 1 */
-    double *const C = work + 4; /* 8 */
-    double *const c0 = work + 12; /* 4 */
-    double *const y0 = work + 16; /* 2 */
-    double *const y = work + 18; /* 2 */
+int s3_control_work(const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom, S3_REAL *u,
+    s3_info *info, S3_REAL *work, int *iwork) {
+    S3_REAL *const A = work + 0; /* 1 */
+    S3_REAL *const b = work + 1; /* 1 */
+    S3_REAL *const lo = work + 2; /* 1 */
+    S3_REAL *const hi = work + 3; /* 1 */
+    S3_REAL *const C = work + 4; /* 8 */
+    S3_REAL *const c0 = work + 12; /* 4 */
+    S3_REAL *const y0 = work + 16; /* 2 */
+    S3_REAL *const y = work + 18; /* 2 */
     int *const active = iwork + 0; /* 5 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(S3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const S3_REAL root = sqrt(S3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return S3_ERR_NULL;
     }
@@ -645,13 +645,13 @@ int s3_control_work(const double *x, const double *theta, const double *u_nom, d
         &iterations, work, iwork);
     total += iterations;
     if (status == S3_GI_OPTIMAL) {
-        double largest = 0.0;
+        S3_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < S3_NU; ++j) {
             u[j] = s3_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < S3_NC; ++i) {
-            const double slack = y[S3_NU + i] / root;
+            const S3_REAL slack = y[S3_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -681,14 +681,15 @@ int s3_control_work(const double *x, const double *theta, const double *u_nom, d
     return S3_FALLBACK;
 }
 
-int s3_control(const double *x, const double *theta, const double *u_nom, double *u, s3_info *info) {
-    double work[S3_WORK_DOUBLES];
+int s3_control(const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom, S3_REAL *u,
+    s3_info *info) {
+    S3_REAL work[S3_WORK_REALS];
     int iwork[S3_WORK_INTS];
     return s3_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int s3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int s3_control_batch(int n, const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom,
+    S3_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -708,8 +709,8 @@ int s3_control_batch(int n, const double *x, const double *theta, const double *
     return failed;
 }
 
-int s3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int s3_control_batch_theta(int n, const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom,
+    S3_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

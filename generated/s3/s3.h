@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define S3_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define S3_NX 9 /* entries of the state x */
 #define S3_NP 6 /* entries of the parameters theta */
 #define S3_NU 1 /* robot controls u (m/s^2) */
@@ -98,7 +99,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "71798a4e0e27f9e5b46766988cc53a80fa430b329e52c29bb4a3ffed847f883d"
+#define S3_OBJECTIVE_HASH "ca43b8dbacba9a390c0bd6c7440860b87ab81d30e3a9d1c9703df6ead8b88df6"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when
@@ -115,39 +116,39 @@ int s3_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns S3_OK or a negative S3_ERR_* code
  * (S3_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int s3_human_accel(const double *x, const double *theta, double *f);
+int s3_human_accel(const S3_REAL *x, const S3_REAL *theta, S3_REAL *f);
 
 /* The same for n states (n x S3_NX) into f (n x S3_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int s3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int s3_human_accel_batch(int n, const S3_REAL *x, const S3_REAL *theta, S3_REAL *f, int *status);
 
 /*
  * Fill A (S3_NC x S3_NU, row-major) and b (S3_NC) at the state x.
  * theta may be NULL for the defaults. Returns S3_OK or a negative S3_ERR_* code,
  * in which case A and b are unspecified.
  */
-int s3_qp_setup(const double *x, const double *theta, double *A, double *b);
+int s3_qp_setup(const S3_REAL *x, const S3_REAL *theta, S3_REAL *A, S3_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x S3_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int s3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int s3_qp_setup_batch(int n, const S3_REAL *x, const S3_REAL *theta, S3_REAL *A, S3_REAL *b,
     int *status);
 
 /*
  * psi (S3_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int s3_psi(const double *x, const double *theta, double *psi);
+int s3_psi(const S3_REAL *x, const S3_REAL *theta, S3_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[S3_NC + 2 * S3_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    S3_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } s3_info;
 
 /*
@@ -159,35 +160,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches S3_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling s3.c to bound the time of a call.
- * Its arrays live on the stack: S3_WORK_DOUBLES doubles and S3_WORK_INTS ints
+ * Its arrays live on the stack: S3_WORK_REALS S3_REALs and S3_WORK_INTS ints
  * (500 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef S3_QP_MAX_ITER
 #define S3_QP_MAX_ITER (10 * (3 * S3_NU + 3 * S3_NC))
 #endif
-int s3_control(const double *x, const double *theta, const double *u_nom, double *u, s3_info *info);
+int s3_control(const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom, S3_REAL *u,
+    s3_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has S3_WORK_DOUBLES doubles and iwork S3_WORK_INTS ints, neither read before it is
+ * work has S3_WORK_REALS S3_REALs and iwork S3_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define S3_WORK_DOUBLES 51
+#define S3_WORK_REALS 51
+#define S3_WORK_DOUBLES S3_WORK_REALS /* its name before S3_REAL */
 #define S3_WORK_INTS 23
-int s3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    s3_info *info, double *work, int *iwork);
+int s3_control_work(const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom, S3_REAL *u,
+    s3_info *info, S3_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int s3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int s3_control_batch(int n, const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom,
+    S3_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int s3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int s3_control_batch_theta(int n, const S3_REAL *x, const S3_REAL *theta, const S3_REAL *u_nom,
+    S3_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

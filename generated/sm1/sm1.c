@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int sm1_all_finite(const double *v, int n) {
+static int sm1_all_finite(const SM1_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int sm1_all_finite(const double *v, int n) {
     return 1;
 }
 
-int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int sm1_qp_setup(const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *A, SM1_REAL *b) {
     /* Total ops: 80 */
-    double theta_default[SM1_NP];
+    SM1_REAL theta_default[SM1_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM1_NP] = SM1_THETA_DEFAULTS;
+        const SM1_REAL defaults[SM1_NP] = SM1_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM1_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,29 +38,29 @@ int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        const SM1_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP))) {
             return SM1_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double v_B1 = x[7];
-    const double p_R2 = x[9];
-    const double v_R2 = x[10];
-    const double a_R2 = x[11];
-    const double s_min = theta[0];
-    const double dv_th = theta[1];
-    const double v0_H1 = theta[2];
-    const double T_H1 = theta[3];
-    const double s0_H1 = theta[4];
-    const double a_max_H1 = theta[5];
-    const double b_max_H1 = theta[6];
+    const SM1_REAL p_R1 = x[0];
+    const SM1_REAL v_R1 = x[1];
+    const SM1_REAL p_H1 = x[3];
+    const SM1_REAL v_H1 = x[4];
+    const SM1_REAL a_H1 = x[5];
+    const SM1_REAL v_B1 = x[7];
+    const SM1_REAL p_R2 = x[9];
+    const SM1_REAL v_R2 = x[10];
+    const SM1_REAL a_R2 = x[11];
+    const SM1_REAL s_min = theta[0];
+    const SM1_REAL dv_th = theta[1];
+    const SM1_REAL v0_H1 = theta[2];
+    const SM1_REAL T_H1 = theta[3];
+    const SM1_REAL s0_H1 = theta[4];
+    const SM1_REAL a_max_H1 = theta[5];
+    const SM1_REAL b_max_H1 = theta[6];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -68,22 +68,22 @@ int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (16) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R1;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H1 - p_R1 + 5.0;
-    const double _tmp6 = a_max_H1/(_tmp5*_tmp5);
-    const double _tmp7 = _tmp3*_tmp6*(_tmp0 + (0.5)*_tmp4 + s0_H1);
-    const double _tmp8 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp9 = -_tmp8*(v_H1*v_H1*v_H1*v_H1) + 1.0;
-    const double _tmp10 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp11 = (_tmp10*_tmp10);
-    const double _tmp12 = _tmp11*_tmp6;
-    const double _tmp13 = (0.5)*a_max_H1;
-    const double _tmp14 = _tmp11*_tmp13/(_tmp5*_tmp5*_tmp5);
-    const double _tmp15 = _tmp13*a_H1*(_tmp10*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3)/(_tmp5*_tmp5) + 8.0*_tmp8*(v_H1*v_H1*v_H1)) - _tmp14*v_H1 + _tmp14*v_R1;
+    const SM1_REAL _tmp0 = T_H1*v_H1;
+    const SM1_REAL _tmp1 = v_H1 - v_R1;
+    const SM1_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const SM1_REAL _tmp3 = _tmp2*v_H1;
+    const SM1_REAL _tmp4 = _tmp1*_tmp3;
+    const SM1_REAL _tmp5 = p_H1 - p_R1 + 5.0;
+    const SM1_REAL _tmp6 = a_max_H1/(_tmp5*_tmp5);
+    const SM1_REAL _tmp7 = _tmp3*_tmp6*(_tmp0 + (0.5)*_tmp4 + s0_H1);
+    const SM1_REAL _tmp8 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const SM1_REAL _tmp9 = -_tmp8*(v_H1*v_H1*v_H1*v_H1) + 1.0;
+    const SM1_REAL _tmp10 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const SM1_REAL _tmp11 = (_tmp10*_tmp10);
+    const SM1_REAL _tmp12 = _tmp11*_tmp6;
+    const SM1_REAL _tmp13 = (0.5)*a_max_H1;
+    const SM1_REAL _tmp14 = _tmp11*_tmp13/(_tmp5*_tmp5*_tmp5);
+    const SM1_REAL _tmp15 = _tmp13*a_H1*(_tmp10*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3)/(_tmp5*_tmp5) + 8.0*_tmp8*(v_H1*v_H1*v_H1)) - _tmp14*v_H1 + _tmp14*v_R1;
 
     /* Output terms */
     A[0] = _tmp7;
@@ -94,7 +94,7 @@ int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[1] = -0.75*_tmp12 - _tmp15 + 3.0*_tmp9*a_max_H1 + 2.0*dv_th - 2.0*v_B1 + 2.0*v_H1;
 
     {
-        const double sum = (((A[0] + A[1]) + (A[2] + A[3])) + (b[0] + b[1]));
+        const SM1_REAL sum = (((A[0] + A[1]) + (A[2] + A[3])) + (b[0] + b[1]));
         if (!(sum - sum == 0.0) && (!sm1_all_finite(A, SM1_NC * SM1_NU) || !sm1_all_finite(b, SM1_NC))) {
             return SM1_ERR_RESULT;
         }
@@ -102,11 +102,11 @@ int sm1_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return SM1_OK;
 }
 
-int sm1_psi(const double *x, const double *theta, double *psi) {
+int sm1_psi(const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *psi) {
     /* Total ops: 4 */
-    double theta_default[SM1_NP];
+    SM1_REAL theta_default[SM1_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM1_NP] = SM1_THETA_DEFAULTS;
+        const SM1_REAL defaults[SM1_NP] = SM1_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM1_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -119,26 +119,26 @@ int sm1_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        const SM1_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP))) {
             return SM1_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double v_B1 = x[7];
-    const double p_R2 = x[9];
-    const double s_min = theta[0];
-    const double dv_th = theta[1];
+    const SM1_REAL p_H1 = x[3];
+    const SM1_REAL v_H1 = x[4];
+    const SM1_REAL v_B1 = x[7];
+    const SM1_REAL p_R2 = x[9];
+    const SM1_REAL s_min = theta[0];
+    const SM1_REAL dv_th = theta[1];
 
     /* Output terms */
     psi[0] = p_H1 - p_R2 - s_min;
     psi[1] = -dv_th + v_B1 - v_H1;
 
     {
-        const double sum = (psi[0] + psi[1]);
+        const SM1_REAL sum = (psi[0] + psi[1]);
         if (!(sum - sum == 0.0) && (!sm1_all_finite(psi, SM1_NC))) {
             return SM1_ERR_RESULT;
         }
@@ -146,11 +146,11 @@ int sm1_psi(const double *x, const double *theta, double *psi) {
     return SM1_OK;
 }
 
-int sm1_human_accel(const double *x, const double *theta, double *f) {
+int sm1_human_accel(const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *f) {
     /* Total ops: 23 */
-    double theta_default[SM1_NP];
+    SM1_REAL theta_default[SM1_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM1_NP] = SM1_THETA_DEFAULTS;
+        const SM1_REAL defaults[SM1_NP] = SM1_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM1_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -163,22 +163,22 @@ int sm1_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        const SM1_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm1_all_finite(x, SM1_NX) || !sm1_all_finite(theta, SM1_NP))) {
             return SM1_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double v0_H1 = theta[2];
-    const double T_H1 = theta[3];
-    const double s0_H1 = theta[4];
-    const double a_max_H1 = theta[5];
-    const double b_max_H1 = theta[6];
+    const SM1_REAL p_R1 = x[0];
+    const SM1_REAL v_R1 = x[1];
+    const SM1_REAL p_H1 = x[3];
+    const SM1_REAL v_H1 = x[4];
+    const SM1_REAL v0_H1 = theta[2];
+    const SM1_REAL T_H1 = theta[3];
+    const SM1_REAL s0_H1 = theta[4];
+    const SM1_REAL a_max_H1 = theta[5];
+    const SM1_REAL b_max_H1 = theta[6];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -189,7 +189,7 @@ int sm1_human_accel(const double *x, const double *theta, double *f) {
     f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
 
     {
-        const double sum = f[0];
+        const SM1_REAL sum = f[0];
         if (!(sum - sum == 0.0) && (!sm1_all_finite(f, SM1_NH))) {
             return SM1_ERR_RESULT;
         }
@@ -208,7 +208,7 @@ static int sm1_batch_null(int n, int *status) {
     return n;
 }
 
-int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int sm1_human_accel_batch(int n, const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -237,7 +237,7 @@ int sm1_topology_matches(const int *leaders) {
         && leaders[SM1_CAR_R2] == SM1_LEADER_R2;
 }
 
-int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int sm1_qp_setup_batch(int n, const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *A, SM1_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -280,10 +280,10 @@ int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A, d
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int sm1_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int sm1_gi_add(int n, SM1_REAL *J, SM1_REAL *R, SM1_REAL *d, int *iq, SM1_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        SM1_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -299,7 +299,7 @@ static int sm1_gi_add(int n, double *J, double *R, double *d, int *iq, double *R
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * SM1_GI_N + j - 1], t2 = J[k * SM1_GI_N + j];
+            const SM1_REAL t1 = J[k * SM1_GI_N + j - 1], t2 = J[k * SM1_GI_N + j];
             J[k * SM1_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * SM1_GI_N + j] = xny * (t1 + J[k * SM1_GI_N + j - 1]) - t2;
         }
@@ -318,7 +318,7 @@ static int sm1_gi_add(int n, double *J, double *R, double *d, int *iq, double *R
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void sm1_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void sm1_gi_drop(int n, SM1_REAL *J, SM1_REAL *R, int *A, SM1_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -345,7 +345,7 @@ static void sm1_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq,
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * SM1_GI_N + j], ss = R[(j + 1) * SM1_GI_N + j], h = hypot(cc, ss), xny;
+        SM1_REAL cc = R[j * SM1_GI_N + j], ss = R[(j + 1) * SM1_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -361,20 +361,20 @@ static void sm1_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq,
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * SM1_GI_N + k], t2 = R[(j + 1) * SM1_GI_N + k];
+            const SM1_REAL t1 = R[j * SM1_GI_N + k], t2 = R[(j + 1) * SM1_GI_N + k];
             R[j * SM1_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * SM1_GI_N + k] = xny * (t1 + R[j * SM1_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * SM1_GI_N + j], t2 = J[k * SM1_GI_N + j + 1];
+            const SM1_REAL t1 = J[k * SM1_GI_N + j], t2 = J[k * SM1_GI_N + j + 1];
             J[k * SM1_GI_N + j] = t1 * cc + t2 * ss;
             J[k * SM1_GI_N + j + 1] = xny * (J[k * SM1_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double sm1_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static SM1_REAL sm1_gi_row(int n, const SM1_REAL *C, int row, const SM1_REAL *y) {
+    SM1_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * SM1_GI_N + k] * y[k];
@@ -385,24 +385,24 @@ static double sm1_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int sm1_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 58; /* 16 */
-    double *const R = work + 74; /* 16 */
-    double *const d = work + 90; /* 4 */
-    double *const z = work + 94; /* 4 */
-    double *const r = work + 98; /* 5 */
-    double *const y_old = work + 103; /* 4 */
-    double *const s = work + 107; /* 8 */
-    double *const u = work + 115; /* 9 */
-    double *const u_old = work + 124; /* 9 */
+static int sm1_gi_solve(int n, int m, const SM1_REAL *C, const SM1_REAL *c0, const SM1_REAL *y0,
+    SM1_REAL *y, int *active, int *n_active, int *iterations, SM1_REAL *work, int *iwork) {
+    SM1_REAL *const J = work + 58; /* 16 */
+    SM1_REAL *const R = work + 74; /* 16 */
+    SM1_REAL *const d = work + 90; /* 4 */
+    SM1_REAL *const z = work + 94; /* 4 */
+    SM1_REAL *const r = work + 98; /* 5 */
+    SM1_REAL *const y_old = work + 103; /* 4 */
+    SM1_REAL *const s = work + 107; /* 8 */
+    SM1_REAL *const u = work + 115; /* 9 */
+    SM1_REAL *const u_old = work + 124; /* 9 */
     int *const A = iwork + 9; /* 9 */
     int *const A_old = iwork + 18; /* 9 */
     int *const iai = iwork + 27; /* 8 */
     int *const usable = iwork + 35; /* 8 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    SM1_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const SM1_REAL tolerance = (SM1_REAL)m * DBL_EPSILON * (SM1_REAL)n * (SM1_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -467,21 +467,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return SM1_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        SM1_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * SM1_GI_N + i] * C[ip * SM1_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        SM1_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * SM1_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        SM1_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * SM1_GI_N + j] * r[j];
         }
@@ -558,11 +558,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void sm1_box(const double *x, double *lo, double *hi) {
+static void sm1_box(const SM1_REAL *x, SM1_REAL *lo, SM1_REAL *hi) {
     const int speed[SM1_NU] = SM1_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < SM1_NU; ++j) {
-        const double v = x[speed[j]];
+        const SM1_REAL v = x[speed[j]];
         lo[j] = ((SM1_V_MIN - v) / SM1_DT > SM1_A_MIN) ? (SM1_V_MIN - v) / SM1_DT : SM1_A_MIN;
         hi[j] = ((SM1_V_MAX - v) / SM1_DT < SM1_A_MAX) ? (SM1_V_MAX - v) / SM1_DT : SM1_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -572,23 +572,23 @@ static void sm1_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double sm1_clip(double value, double lo, double hi) {
+static SM1_REAL sm1_clip(SM1_REAL value, SM1_REAL lo, SM1_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int sm1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    sm1_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 4 */
-    double *const b = work + 4; /* 2 */
-    double *const lo = work + 6; /* 2 */
-    double *const hi = work + 8; /* 2 */
-    double *const C = work + 10; /* 32 */
-    double *const c0 = work + 42; /* 8 */
-    double *const y0 = work + 50; /* 4 */
-    double *const y = work + 54; /* 4 */
+int sm1_control_work(const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom, SM1_REAL *u,
+    sm1_info *info, SM1_REAL *work, int *iwork) {
+    SM1_REAL *const A = work + 0; /* 4 */
+    SM1_REAL *const b = work + 4; /* 2 */
+    SM1_REAL *const lo = work + 6; /* 2 */
+    SM1_REAL *const hi = work + 8; /* 2 */
+    SM1_REAL *const C = work + 10; /* 32 */
+    SM1_REAL *const c0 = work + 42; /* 8 */
+    SM1_REAL *const y0 = work + 50; /* 4 */
+    SM1_REAL *const y = work + 54; /* 4 */
     int *const active = iwork + 0; /* 9 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(SM1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const SM1_REAL root = sqrt(SM1_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return SM1_ERR_NULL;
     }
@@ -662,13 +662,13 @@ int sm1_control_work(const double *x, const double *theta, const double *u_nom, 
         &iterations, work, iwork);
     total += iterations;
     if (status == SM1_GI_OPTIMAL) {
-        double largest = 0.0;
+        SM1_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < SM1_NU; ++j) {
             u[j] = sm1_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < SM1_NC; ++i) {
-            const double slack = y[SM1_NU + i] / root;
+            const SM1_REAL slack = y[SM1_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -698,15 +698,15 @@ int sm1_control_work(const double *x, const double *theta, const double *u_nom, 
     return SM1_FALLBACK;
 }
 
-int sm1_control(const double *x, const double *theta, const double *u_nom, double *u,
+int sm1_control(const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom, SM1_REAL *u,
     sm1_info *info) {
-    double work[SM1_WORK_DOUBLES];
+    SM1_REAL work[SM1_WORK_REALS];
     int iwork[SM1_WORK_INTS];
     return sm1_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int sm1_control_batch(int n, const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom,
+    SM1_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -726,8 +726,8 @@ int sm1_control_batch(int n, const double *x, const double *theta, const double 
     return failed;
 }
 
-int sm1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int sm1_control_batch_theta(int n, const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom,
+    SM1_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

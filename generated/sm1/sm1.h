@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define SM1_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define SM1_NX 12 /* entries of the state x */
 #define SM1_NP 7 /* entries of the parameters theta */
 #define SM1_NU 2 /* robot controls u (m/s^2) */
@@ -106,7 +107,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "0578a174242c8a9d99626a81c4a9b633abed21e62eef197aaf1994d57194d93e"
+#define SM1_OBJECTIVE_HASH "b98c70d749cdc98e5ce63b762e557023d9dfd763634a008337379dc9485b47ec"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when
@@ -123,39 +124,39 @@ int sm1_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns SM1_OK or a negative SM1_ERR_* code
  * (SM1_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int sm1_human_accel(const double *x, const double *theta, double *f);
+int sm1_human_accel(const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *f);
 
 /* The same for n states (n x SM1_NX) into f (n x SM1_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int sm1_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int sm1_human_accel_batch(int n, const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *f, int *status);
 
 /*
  * Fill A (SM1_NC x SM1_NU, row-major) and b (SM1_NC) at the state x.
  * theta may be NULL for the defaults. Returns SM1_OK or a negative SM1_ERR_* code,
  * in which case A and b are unspecified.
  */
-int sm1_qp_setup(const double *x, const double *theta, double *A, double *b);
+int sm1_qp_setup(const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *A, SM1_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x SM1_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int sm1_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int sm1_qp_setup_batch(int n, const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *A, SM1_REAL *b,
     int *status);
 
 /*
  * psi (SM1_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int sm1_psi(const double *x, const double *theta, double *psi);
+int sm1_psi(const SM1_REAL *x, const SM1_REAL *theta, SM1_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[SM1_NC + 2 * SM1_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    SM1_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } sm1_info;
 
 /*
@@ -167,36 +168,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches SM1_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling sm1.c to bound the time of a call.
- * Its arrays live on the stack: SM1_WORK_DOUBLES doubles and SM1_WORK_INTS ints
+ * Its arrays live on the stack: SM1_WORK_REALS SM1_REALs and SM1_WORK_INTS ints
  * (1236 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef SM1_QP_MAX_ITER
 #define SM1_QP_MAX_ITER (10 * (3 * SM1_NU + 3 * SM1_NC))
 #endif
-int sm1_control(const double *x, const double *theta, const double *u_nom, double *u,
+int sm1_control(const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom, SM1_REAL *u,
     sm1_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has SM1_WORK_DOUBLES doubles and iwork SM1_WORK_INTS ints, neither read before it is
+ * work has SM1_WORK_REALS SM1_REALs and iwork SM1_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define SM1_WORK_DOUBLES 133
+#define SM1_WORK_REALS 133
+#define SM1_WORK_DOUBLES SM1_WORK_REALS /* its name before SM1_REAL */
 #define SM1_WORK_INTS 43
-int sm1_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    sm1_info *info, double *work, int *iwork);
+int sm1_control_work(const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom, SM1_REAL *u,
+    sm1_info *info, SM1_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int sm1_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int sm1_control_batch(int n, const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom,
+    SM1_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int sm1_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int sm1_control_batch_theta(int n, const SM1_REAL *x, const SM1_REAL *theta, const SM1_REAL *u_nom,
+    SM1_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -17,11 +17,13 @@ import math
 import numpy
 
 NAME = "sm1"
+PRECISION = "double"
+REAL = numpy.float64
 DT = 0.01  # s
 NX, NP, NU, NC, NH = 12, 7, 2, 2, 1
 STATE = ("p_R1", "v_R1", "a_R1", "p_H1", "v_H1", "a_H1", "p_B1", "v_B1", "a_B1", "p_R2", "v_R2", "a_R2", )
 PARAMS = ("s_min", "dv_th", "v0_H1", "T_H1", "s0_H1", "a_max_H1", "b_max_H1", )
-THETA_DEFAULTS = numpy.array([10.0, 3.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
+THETA_DEFAULTS = numpy.array([10.0, 3.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=REAL)
 CONTROLS = ("u_R1", "u_R2", )
 CONSTRAINTS = ("r2_behind", "incentive", )
 HUMANS = ("H1", )
@@ -44,14 +46,14 @@ class StateError(ValueError):
 
 
 def _vector(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.shape != (size,):
         raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
     return array
 
 
 def _batch(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.ndim != 2 or array.shape[1] != size:
         raise ValueError(f"{what} must have shape (N, {size}), got {array.shape}")
     return array
@@ -122,7 +124,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -211,7 +213,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -270,7 +272,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE

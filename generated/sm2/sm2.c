@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int sm2_all_finite(const double *v, int n) {
+static int sm2_all_finite(const SM2_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int sm2_all_finite(const double *v, int n) {
     return 1;
 }
 
-int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int sm2_qp_setup(const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *A, SM2_REAL *b) {
     /* Total ops: 96 */
-    double theta_default[SM2_NP];
+    SM2_REAL theta_default[SM2_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM2_NP] = SM2_THETA_DEFAULTS;
+        const SM2_REAL defaults[SM2_NP] = SM2_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM2_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,31 +38,31 @@ int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        const SM2_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP))) {
             return SM2_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double p_R2 = x[6];
-    const double v_R2 = x[7];
-    const double a_R2 = x[8];
-    const double p_R3 = x[9];
-    const double v_R3 = x[10];
-    const double a_R3 = x[11];
-    const double s_min = theta[0];
-    const double dv_th = theta[1];
-    const double v0_H1 = theta[2];
-    const double T_H1 = theta[3];
-    const double s0_H1 = theta[4];
-    const double a_max_H1 = theta[5];
-    const double b_max_H1 = theta[6];
+    const SM2_REAL p_R1 = x[0];
+    const SM2_REAL v_R1 = x[1];
+    const SM2_REAL p_H1 = x[3];
+    const SM2_REAL v_H1 = x[4];
+    const SM2_REAL a_H1 = x[5];
+    const SM2_REAL p_R2 = x[6];
+    const SM2_REAL v_R2 = x[7];
+    const SM2_REAL a_R2 = x[8];
+    const SM2_REAL p_R3 = x[9];
+    const SM2_REAL v_R3 = x[10];
+    const SM2_REAL a_R3 = x[11];
+    const SM2_REAL s_min = theta[0];
+    const SM2_REAL dv_th = theta[1];
+    const SM2_REAL v0_H1 = theta[2];
+    const SM2_REAL T_H1 = theta[3];
+    const SM2_REAL s0_H1 = theta[4];
+    const SM2_REAL a_max_H1 = theta[5];
+    const SM2_REAL b_max_H1 = theta[6];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -70,34 +70,34 @@ int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (28) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R1;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H1 - p_R1 + 5.0;
-    const double _tmp6 = (1.0/(_tmp5*_tmp5));
-    const double _tmp7 = _tmp6*a_max_H1;
-    const double _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H1);
-    const double _tmp9 = -_tmp8;
-    const double _tmp10 = 6.0*p_H1;
-    const double _tmp11 = 6.0*s_min;
-    const double _tmp12 = 11.0*v_H1;
-    const double _tmp13 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp14 = a_max_H1*(-_tmp13*(v_H1*v_H1*v_H1*v_H1) + 1.0);
-    const double _tmp15 = 6.0*_tmp14;
-    const double _tmp16 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp17 = (_tmp16*_tmp16);
-    const double _tmp18 = _tmp17*_tmp7;
-    const double _tmp19 = (1.5)*_tmp18;
-    const double _tmp20 = 8.0*_tmp13*(v_H1*v_H1*v_H1);
-    const double _tmp21 = _tmp16*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3);
-    const double _tmp22 = (0.5)*a_max_H1;
-    const double _tmp23 = _tmp22*a_H1;
-    const double _tmp24 = _tmp17*_tmp22/(_tmp5*_tmp5*_tmp5);
-    const double _tmp25 = _tmp24*v_H1;
-    const double _tmp26 = _tmp24*v_R1;
-    const double _tmp27 = -_tmp23*(_tmp20 + _tmp21*_tmp6) + _tmp25 - _tmp26 + 100.0*a_R2;
+    const SM2_REAL _tmp0 = T_H1*v_H1;
+    const SM2_REAL _tmp1 = v_H1 - v_R1;
+    const SM2_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const SM2_REAL _tmp3 = _tmp2*v_H1;
+    const SM2_REAL _tmp4 = _tmp1*_tmp3;
+    const SM2_REAL _tmp5 = p_H1 - p_R1 + 5.0;
+    const SM2_REAL _tmp6 = (1.0/(_tmp5*_tmp5));
+    const SM2_REAL _tmp7 = _tmp6*a_max_H1;
+    const SM2_REAL _tmp8 = _tmp3*_tmp7*(_tmp0 + (0.5)*_tmp4 + s0_H1);
+    const SM2_REAL _tmp9 = -_tmp8;
+    const SM2_REAL _tmp10 = 6.0*p_H1;
+    const SM2_REAL _tmp11 = 6.0*s_min;
+    const SM2_REAL _tmp12 = 11.0*v_H1;
+    const SM2_REAL _tmp13 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const SM2_REAL _tmp14 = a_max_H1*(-_tmp13*(v_H1*v_H1*v_H1*v_H1) + 1.0);
+    const SM2_REAL _tmp15 = 6.0*_tmp14;
+    const SM2_REAL _tmp16 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const SM2_REAL _tmp17 = (_tmp16*_tmp16);
+    const SM2_REAL _tmp18 = _tmp17*_tmp7;
+    const SM2_REAL _tmp19 = (1.5)*_tmp18;
+    const SM2_REAL _tmp20 = 8.0*_tmp13*(v_H1*v_H1*v_H1);
+    const SM2_REAL _tmp21 = _tmp16*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3);
+    const SM2_REAL _tmp22 = (0.5)*a_max_H1;
+    const SM2_REAL _tmp23 = _tmp22*a_H1;
+    const SM2_REAL _tmp24 = _tmp17*_tmp22/(_tmp5*_tmp5*_tmp5);
+    const SM2_REAL _tmp25 = _tmp24*v_H1;
+    const SM2_REAL _tmp26 = _tmp24*v_R1;
+    const SM2_REAL _tmp27 = -_tmp23*(_tmp20 + _tmp21*_tmp6) + _tmp25 - _tmp26 + 100.0*a_R2;
 
     /* Output terms */
     A[0] = _tmp9;
@@ -114,7 +114,7 @@ int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[2] = 3.0*_tmp14 - 0.75*_tmp18 + _tmp27 + 2.0*dv_th + 2.0*v_H1 - 2.0*v_R2;
 
     {
-        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((A[8] + b[0]) + (b[1] + b[2])));
+        const SM2_REAL sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((A[8] + b[0]) + (b[1] + b[2])));
         if (!(sum - sum == 0.0) && (!sm2_all_finite(A, SM2_NC * SM2_NU) || !sm2_all_finite(b, SM2_NC))) {
             return SM2_ERR_RESULT;
         }
@@ -122,11 +122,11 @@ int sm2_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return SM2_OK;
 }
 
-int sm2_psi(const double *x, const double *theta, double *psi) {
+int sm2_psi(const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *psi) {
     /* Total ops: 6 */
-    double theta_default[SM2_NP];
+    SM2_REAL theta_default[SM2_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM2_NP] = SM2_THETA_DEFAULTS;
+        const SM2_REAL defaults[SM2_NP] = SM2_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM2_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -139,20 +139,20 @@ int sm2_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        const SM2_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP))) {
             return SM2_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double p_R2 = x[6];
-    const double v_R2 = x[7];
-    const double p_R3 = x[9];
-    const double s_min = theta[0];
-    const double dv_th = theta[1];
+    const SM2_REAL p_H1 = x[3];
+    const SM2_REAL v_H1 = x[4];
+    const SM2_REAL p_R2 = x[6];
+    const SM2_REAL v_R2 = x[7];
+    const SM2_REAL p_R3 = x[9];
+    const SM2_REAL s_min = theta[0];
+    const SM2_REAL dv_th = theta[1];
 
     /* Output terms */
     psi[0] = -p_H1 + p_R2 - s_min;
@@ -160,7 +160,7 @@ int sm2_psi(const double *x, const double *theta, double *psi) {
     psi[2] = -dv_th - v_H1 + v_R2;
 
     {
-        const double sum = ((psi[0] + psi[1]) + psi[2]);
+        const SM2_REAL sum = ((psi[0] + psi[1]) + psi[2]);
         if (!(sum - sum == 0.0) && (!sm2_all_finite(psi, SM2_NC))) {
             return SM2_ERR_RESULT;
         }
@@ -168,11 +168,11 @@ int sm2_psi(const double *x, const double *theta, double *psi) {
     return SM2_OK;
 }
 
-int sm2_human_accel(const double *x, const double *theta, double *f) {
+int sm2_human_accel(const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *f) {
     /* Total ops: 23 */
-    double theta_default[SM2_NP];
+    SM2_REAL theta_default[SM2_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM2_NP] = SM2_THETA_DEFAULTS;
+        const SM2_REAL defaults[SM2_NP] = SM2_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM2_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -185,22 +185,22 @@ int sm2_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
+        const SM2_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((theta[0] + theta[1]) + (theta[2] + theta[3])))) + ((theta[4] + theta[5]) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm2_all_finite(x, SM2_NX) || !sm2_all_finite(theta, SM2_NP))) {
             return SM2_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double v0_H1 = theta[2];
-    const double T_H1 = theta[3];
-    const double s0_H1 = theta[4];
-    const double a_max_H1 = theta[5];
-    const double b_max_H1 = theta[6];
+    const SM2_REAL p_R1 = x[0];
+    const SM2_REAL v_R1 = x[1];
+    const SM2_REAL p_H1 = x[3];
+    const SM2_REAL v_H1 = x[4];
+    const SM2_REAL v0_H1 = theta[2];
+    const SM2_REAL T_H1 = theta[3];
+    const SM2_REAL s0_H1 = theta[4];
+    const SM2_REAL a_max_H1 = theta[5];
+    const SM2_REAL b_max_H1 = theta[6];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -211,7 +211,7 @@ int sm2_human_accel(const double *x, const double *theta, double *f) {
     f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
 
     {
-        const double sum = f[0];
+        const SM2_REAL sum = f[0];
         if (!(sum - sum == 0.0) && (!sm2_all_finite(f, SM2_NH))) {
             return SM2_ERR_RESULT;
         }
@@ -230,7 +230,7 @@ static int sm2_batch_null(int n, int *status) {
     return n;
 }
 
-int sm2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int sm2_human_accel_batch(int n, const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -259,7 +259,7 @@ int sm2_topology_matches(const int *leaders) {
         && leaders[SM2_CAR_R3] == SM2_LEADER_R3;
 }
 
-int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int sm2_qp_setup_batch(int n, const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *A, SM2_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -302,10 +302,10 @@ int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A, d
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int sm2_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int sm2_gi_add(int n, SM2_REAL *J, SM2_REAL *R, SM2_REAL *d, int *iq, SM2_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        SM2_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -321,7 +321,7 @@ static int sm2_gi_add(int n, double *J, double *R, double *d, int *iq, double *R
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * SM2_GI_N + j - 1], t2 = J[k * SM2_GI_N + j];
+            const SM2_REAL t1 = J[k * SM2_GI_N + j - 1], t2 = J[k * SM2_GI_N + j];
             J[k * SM2_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * SM2_GI_N + j] = xny * (t1 + J[k * SM2_GI_N + j - 1]) - t2;
         }
@@ -340,7 +340,7 @@ static int sm2_gi_add(int n, double *J, double *R, double *d, int *iq, double *R
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void sm2_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void sm2_gi_drop(int n, SM2_REAL *J, SM2_REAL *R, int *A, SM2_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -367,7 +367,7 @@ static void sm2_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq,
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * SM2_GI_N + j], ss = R[(j + 1) * SM2_GI_N + j], h = hypot(cc, ss), xny;
+        SM2_REAL cc = R[j * SM2_GI_N + j], ss = R[(j + 1) * SM2_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -383,20 +383,20 @@ static void sm2_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq,
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * SM2_GI_N + k], t2 = R[(j + 1) * SM2_GI_N + k];
+            const SM2_REAL t1 = R[j * SM2_GI_N + k], t2 = R[(j + 1) * SM2_GI_N + k];
             R[j * SM2_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * SM2_GI_N + k] = xny * (t1 + R[j * SM2_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * SM2_GI_N + j], t2 = J[k * SM2_GI_N + j + 1];
+            const SM2_REAL t1 = J[k * SM2_GI_N + j], t2 = J[k * SM2_GI_N + j + 1];
             J[k * SM2_GI_N + j] = t1 * cc + t2 * ss;
             J[k * SM2_GI_N + j + 1] = xny * (J[k * SM2_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double sm2_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static SM2_REAL sm2_gi_row(int n, const SM2_REAL *C, int row, const SM2_REAL *y) {
+    SM2_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * SM2_GI_N + k] * y[k];
@@ -407,24 +407,24 @@ static double sm2_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int sm2_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 114; /* 36 */
-    double *const R = work + 150; /* 36 */
-    double *const d = work + 186; /* 6 */
-    double *const z = work + 192; /* 6 */
-    double *const r = work + 198; /* 7 */
-    double *const y_old = work + 205; /* 6 */
-    double *const s = work + 211; /* 12 */
-    double *const u = work + 223; /* 13 */
-    double *const u_old = work + 236; /* 13 */
+static int sm2_gi_solve(int n, int m, const SM2_REAL *C, const SM2_REAL *c0, const SM2_REAL *y0,
+    SM2_REAL *y, int *active, int *n_active, int *iterations, SM2_REAL *work, int *iwork) {
+    SM2_REAL *const J = work + 114; /* 36 */
+    SM2_REAL *const R = work + 150; /* 36 */
+    SM2_REAL *const d = work + 186; /* 6 */
+    SM2_REAL *const z = work + 192; /* 6 */
+    SM2_REAL *const r = work + 198; /* 7 */
+    SM2_REAL *const y_old = work + 205; /* 6 */
+    SM2_REAL *const s = work + 211; /* 12 */
+    SM2_REAL *const u = work + 223; /* 13 */
+    SM2_REAL *const u_old = work + 236; /* 13 */
     int *const A = iwork + 13; /* 13 */
     int *const A_old = iwork + 26; /* 13 */
     int *const iai = iwork + 39; /* 12 */
     int *const usable = iwork + 51; /* 12 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    SM2_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const SM2_REAL tolerance = (SM2_REAL)m * DBL_EPSILON * (SM2_REAL)n * (SM2_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -489,21 +489,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return SM2_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        SM2_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * SM2_GI_N + i] * C[ip * SM2_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        SM2_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * SM2_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        SM2_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * SM2_GI_N + j] * r[j];
         }
@@ -580,11 +580,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void sm2_box(const double *x, double *lo, double *hi) {
+static void sm2_box(const SM2_REAL *x, SM2_REAL *lo, SM2_REAL *hi) {
     const int speed[SM2_NU] = SM2_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < SM2_NU; ++j) {
-        const double v = x[speed[j]];
+        const SM2_REAL v = x[speed[j]];
         lo[j] = ((SM2_V_MIN - v) / SM2_DT > SM2_A_MIN) ? (SM2_V_MIN - v) / SM2_DT : SM2_A_MIN;
         hi[j] = ((SM2_V_MAX - v) / SM2_DT < SM2_A_MAX) ? (SM2_V_MAX - v) / SM2_DT : SM2_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -594,23 +594,23 @@ static void sm2_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double sm2_clip(double value, double lo, double hi) {
+static SM2_REAL sm2_clip(SM2_REAL value, SM2_REAL lo, SM2_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int sm2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    sm2_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 9 */
-    double *const b = work + 9; /* 3 */
-    double *const lo = work + 12; /* 3 */
-    double *const hi = work + 15; /* 3 */
-    double *const C = work + 18; /* 72 */
-    double *const c0 = work + 90; /* 12 */
-    double *const y0 = work + 102; /* 6 */
-    double *const y = work + 108; /* 6 */
+int sm2_control_work(const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom, SM2_REAL *u,
+    sm2_info *info, SM2_REAL *work, int *iwork) {
+    SM2_REAL *const A = work + 0; /* 9 */
+    SM2_REAL *const b = work + 9; /* 3 */
+    SM2_REAL *const lo = work + 12; /* 3 */
+    SM2_REAL *const hi = work + 15; /* 3 */
+    SM2_REAL *const C = work + 18; /* 72 */
+    SM2_REAL *const c0 = work + 90; /* 12 */
+    SM2_REAL *const y0 = work + 102; /* 6 */
+    SM2_REAL *const y = work + 108; /* 6 */
     int *const active = iwork + 0; /* 13 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(SM2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const SM2_REAL root = sqrt(SM2_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return SM2_ERR_NULL;
     }
@@ -684,13 +684,13 @@ int sm2_control_work(const double *x, const double *theta, const double *u_nom, 
         &iterations, work, iwork);
     total += iterations;
     if (status == SM2_GI_OPTIMAL) {
-        double largest = 0.0;
+        SM2_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < SM2_NU; ++j) {
             u[j] = sm2_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < SM2_NC; ++i) {
-            const double slack = y[SM2_NU + i] / root;
+            const SM2_REAL slack = y[SM2_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -720,15 +720,15 @@ int sm2_control_work(const double *x, const double *theta, const double *u_nom, 
     return SM2_FALLBACK;
 }
 
-int sm2_control(const double *x, const double *theta, const double *u_nom, double *u,
+int sm2_control(const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom, SM2_REAL *u,
     sm2_info *info) {
-    double work[SM2_WORK_DOUBLES];
+    SM2_REAL work[SM2_WORK_REALS];
     int iwork[SM2_WORK_INTS];
     return sm2_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int sm2_control_batch(int n, const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom,
+    SM2_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -748,8 +748,8 @@ int sm2_control_batch(int n, const double *x, const double *theta, const double 
     return failed;
 }
 
-int sm2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int sm2_control_batch_theta(int n, const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom,
+    SM2_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define SM2_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define SM2_NX 12 /* entries of the state x */
 #define SM2_NP 7 /* entries of the parameters theta */
 #define SM2_NU 3 /* robot controls u (m/s^2) */
@@ -108,7 +109,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "35567079f394f7972fb4a9ed029052eae00fe9e179df5b56fba35e3a445c08c4"
+#define SM2_OBJECTIVE_HASH "29aabd85f6938a96dbad4ce81942a49a19dec7151ddbaee8265ba1d3c10f5a55"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when
@@ -125,39 +126,39 @@ int sm2_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns SM2_OK or a negative SM2_ERR_* code
  * (SM2_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int sm2_human_accel(const double *x, const double *theta, double *f);
+int sm2_human_accel(const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *f);
 
 /* The same for n states (n x SM2_NX) into f (n x SM2_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int sm2_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int sm2_human_accel_batch(int n, const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *f, int *status);
 
 /*
  * Fill A (SM2_NC x SM2_NU, row-major) and b (SM2_NC) at the state x.
  * theta may be NULL for the defaults. Returns SM2_OK or a negative SM2_ERR_* code,
  * in which case A and b are unspecified.
  */
-int sm2_qp_setup(const double *x, const double *theta, double *A, double *b);
+int sm2_qp_setup(const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *A, SM2_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x SM2_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int sm2_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int sm2_qp_setup_batch(int n, const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *A, SM2_REAL *b,
     int *status);
 
 /*
  * psi (SM2_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int sm2_psi(const double *x, const double *theta, double *psi);
+int sm2_psi(const SM2_REAL *x, const SM2_REAL *theta, SM2_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[SM2_NC + 2 * SM2_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    SM2_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } sm2_info;
 
 /*
@@ -169,36 +170,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches SM2_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling sm2.c to bound the time of a call.
- * Its arrays live on the stack: SM2_WORK_DOUBLES doubles and SM2_WORK_INTS ints
+ * Its arrays live on the stack: SM2_WORK_REALS SM2_REALs and SM2_WORK_INTS ints
  * (2244 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef SM2_QP_MAX_ITER
 #define SM2_QP_MAX_ITER (10 * (3 * SM2_NU + 3 * SM2_NC))
 #endif
-int sm2_control(const double *x, const double *theta, const double *u_nom, double *u,
+int sm2_control(const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom, SM2_REAL *u,
     sm2_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has SM2_WORK_DOUBLES doubles and iwork SM2_WORK_INTS ints, neither read before it is
+ * work has SM2_WORK_REALS SM2_REALs and iwork SM2_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define SM2_WORK_DOUBLES 249
+#define SM2_WORK_REALS 249
+#define SM2_WORK_DOUBLES SM2_WORK_REALS /* its name before SM2_REAL */
 #define SM2_WORK_INTS 63
-int sm2_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    sm2_info *info, double *work, int *iwork);
+int sm2_control_work(const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom, SM2_REAL *u,
+    sm2_info *info, SM2_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int sm2_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int sm2_control_batch(int n, const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom,
+    SM2_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int sm2_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int sm2_control_batch_theta(int n, const SM2_REAL *x, const SM2_REAL *theta, const SM2_REAL *u_nom,
+    SM2_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int sm3_all_finite(const double *v, int n) {
+static int sm3_all_finite(const SM3_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,11 @@ static int sm3_all_finite(const double *v, int n) {
     return 1;
 }
 
-int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int sm3_qp_setup(const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *A, SM3_REAL *b) {
     /* Total ops: 88 */
-    double theta_default[SM3_NP];
+    SM3_REAL theta_default[SM3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM3_NP] = SM3_THETA_DEFAULTS;
+        const SM3_REAL defaults[SM3_NP] = SM3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,31 +38,31 @@ int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
+        const SM3_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP))) {
             return SM3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double p_R2 = x[9];
-    const double v_R2 = x[10];
-    const double a_R2 = x[11];
-    const double v_B3 = x[13];
-    const double p_B1 = x[15];
-    const double v_B1 = x[16];
-    const double s_min = theta[0];
-    const double dv_th = theta[1];
-    const double v0_H1 = theta[2];
-    const double T_H1 = theta[3];
-    const double s0_H1 = theta[4];
-    const double a_max_H1 = theta[5];
-    const double b_max_H1 = theta[6];
+    const SM3_REAL p_R1 = x[0];
+    const SM3_REAL v_R1 = x[1];
+    const SM3_REAL p_H1 = x[3];
+    const SM3_REAL v_H1 = x[4];
+    const SM3_REAL a_H1 = x[5];
+    const SM3_REAL p_R2 = x[9];
+    const SM3_REAL v_R2 = x[10];
+    const SM3_REAL a_R2 = x[11];
+    const SM3_REAL v_B3 = x[13];
+    const SM3_REAL p_B1 = x[15];
+    const SM3_REAL v_B1 = x[16];
+    const SM3_REAL s_min = theta[0];
+    const SM3_REAL dv_th = theta[1];
+    const SM3_REAL v0_H1 = theta[2];
+    const SM3_REAL T_H1 = theta[3];
+    const SM3_REAL s0_H1 = theta[4];
+    const SM3_REAL a_max_H1 = theta[5];
+    const SM3_REAL b_max_H1 = theta[6];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -70,27 +70,27 @@ int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     }
 
     /* Intermediate terms (21) */
-    const double _tmp0 = T_H1*v_H1;
-    const double _tmp1 = v_H1 - v_R1;
-    const double _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp3 = _tmp2*v_H1;
-    const double _tmp4 = _tmp1*_tmp3;
-    const double _tmp5 = p_H1 - p_R1 + 5.0;
-    const double _tmp6 = a_max_H1/(_tmp5*_tmp5);
-    const double _tmp7 = _tmp3*_tmp6*(_tmp0 + (0.5)*_tmp4 + s0_H1);
-    const double _tmp8 = -_tmp7;
-    const double _tmp9 = 6.0*s_min;
-    const double _tmp10 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp11 = -_tmp10*(v_H1*v_H1*v_H1*v_H1) + 1.0;
-    const double _tmp12 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
-    const double _tmp13 = (_tmp12*_tmp12);
-    const double _tmp14 = _tmp13*_tmp6;
-    const double _tmp15 = (0.5)*a_max_H1;
-    const double _tmp16 = _tmp13*_tmp15/(_tmp5*_tmp5*_tmp5);
-    const double _tmp17 = _tmp15*a_H1*(8.0*_tmp10*(v_H1*v_H1*v_H1) + _tmp12*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3)/(_tmp5*_tmp5)) - _tmp16*v_H1 + _tmp16*v_R1;
-    const double _tmp18 = -6.0*_tmp11*a_max_H1 + (1.5)*_tmp14 + _tmp17 - 6.0*p_H1 - 11.0*v_H1;
-    const double _tmp19 = -100.0*a_R2 + 6.0*p_R2 + 11.0*v_R2;
-    const double _tmp20 = _tmp18 + _tmp9;
+    const SM3_REAL _tmp0 = T_H1*v_H1;
+    const SM3_REAL _tmp1 = v_H1 - v_R1;
+    const SM3_REAL _tmp2 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const SM3_REAL _tmp3 = _tmp2*v_H1;
+    const SM3_REAL _tmp4 = _tmp1*_tmp3;
+    const SM3_REAL _tmp5 = p_H1 - p_R1 + 5.0;
+    const SM3_REAL _tmp6 = a_max_H1/(_tmp5*_tmp5);
+    const SM3_REAL _tmp7 = _tmp3*_tmp6*(_tmp0 + (0.5)*_tmp4 + s0_H1);
+    const SM3_REAL _tmp8 = -_tmp7;
+    const SM3_REAL _tmp9 = 6.0*s_min;
+    const SM3_REAL _tmp10 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const SM3_REAL _tmp11 = -_tmp10*(v_H1*v_H1*v_H1*v_H1) + 1.0;
+    const SM3_REAL _tmp12 = 2.0*_tmp0 + _tmp4 + 2.0*s0_H1;
+    const SM3_REAL _tmp13 = (_tmp12*_tmp12);
+    const SM3_REAL _tmp14 = _tmp13*_tmp6;
+    const SM3_REAL _tmp15 = (0.5)*a_max_H1;
+    const SM3_REAL _tmp16 = _tmp13*_tmp15/(_tmp5*_tmp5*_tmp5);
+    const SM3_REAL _tmp17 = _tmp15*a_H1*(8.0*_tmp10*(v_H1*v_H1*v_H1) + _tmp12*(2.0*T_H1 + _tmp1*_tmp2 + _tmp3)/(_tmp5*_tmp5)) - _tmp16*v_H1 + _tmp16*v_R1;
+    const SM3_REAL _tmp18 = -6.0*_tmp11*a_max_H1 + (1.5)*_tmp14 + _tmp17 - 6.0*p_H1 - 11.0*v_H1;
+    const SM3_REAL _tmp19 = -100.0*a_R2 + 6.0*p_R2 + 11.0*v_R2;
+    const SM3_REAL _tmp20 = _tmp18 + _tmp9;
 
     /* Output terms */
     A[0] = _tmp7;
@@ -107,7 +107,7 @@ int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     b[3] = 3.0*_tmp11*a_max_H1 - 0.75*_tmp14 - _tmp17 + 2.0*dv_th - 2.0*v_B3 + 2.0*v_H1;
 
     {
-        const double sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((b[0] + b[1]) + (b[2] + b[3])));
+        const SM3_REAL sum = ((((A[0] + A[1]) + (A[2] + A[3])) + ((A[4] + A[5]) + (A[6] + A[7]))) + ((b[0] + b[1]) + (b[2] + b[3])));
         if (!(sum - sum == 0.0) && (!sm3_all_finite(A, SM3_NC * SM3_NU) || !sm3_all_finite(b, SM3_NC))) {
             return SM3_ERR_RESULT;
         }
@@ -115,11 +115,11 @@ int sm3_qp_setup(const double *x, const double *theta, double *A, double *b) {
     return SM3_OK;
 }
 
-int sm3_psi(const double *x, const double *theta, double *psi) {
+int sm3_psi(const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *psi) {
     /* Total ops: 9 */
-    double theta_default[SM3_NP];
+    SM3_REAL theta_default[SM3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM3_NP] = SM3_THETA_DEFAULTS;
+        const SM3_REAL defaults[SM3_NP] = SM3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -132,23 +132,23 @@ int sm3_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
+        const SM3_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP))) {
             return SM3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double p_R2 = x[9];
-    const double v_B3 = x[13];
-    const double p_B1 = x[15];
-    const double s_min = theta[0];
-    const double dv_th = theta[1];
+    const SM3_REAL p_H1 = x[3];
+    const SM3_REAL v_H1 = x[4];
+    const SM3_REAL p_R2 = x[9];
+    const SM3_REAL v_B3 = x[13];
+    const SM3_REAL p_B1 = x[15];
+    const SM3_REAL s_min = theta[0];
+    const SM3_REAL dv_th = theta[1];
 
     /* Intermediate terms (1) */
-    const double _tmp0 = p_H1 - p_R2;
+    const SM3_REAL _tmp0 = p_H1 - p_R2;
 
     /* Output terms */
     psi[0] = _tmp0 + s_min - 1.0;
@@ -157,7 +157,7 @@ int sm3_psi(const double *x, const double *theta, double *psi) {
     psi[3] = -dv_th + v_B3 - v_H1;
 
     {
-        const double sum = ((psi[0] + psi[1]) + (psi[2] + psi[3]));
+        const SM3_REAL sum = ((psi[0] + psi[1]) + (psi[2] + psi[3]));
         if (!(sum - sum == 0.0) && (!sm3_all_finite(psi, SM3_NC))) {
             return SM3_ERR_RESULT;
         }
@@ -165,11 +165,11 @@ int sm3_psi(const double *x, const double *theta, double *psi) {
     return SM3_OK;
 }
 
-int sm3_human_accel(const double *x, const double *theta, double *f) {
+int sm3_human_accel(const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *f) {
     /* Total ops: 23 */
-    double theta_default[SM3_NP];
+    SM3_REAL theta_default[SM3_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[SM3_NP] = SM3_THETA_DEFAULTS;
+        const SM3_REAL defaults[SM3_NP] = SM3_THETA_DEFAULTS;
         int i;
         for (i = 0; i < SM3_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -182,22 +182,22 @@ int sm3_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
+        const SM3_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + x[9]) + (x[10] + x[11])) + ((x[12] + x[13]) + (x[14] + x[15])))) + ((((x[16] + x[17]) + (theta[0] + theta[1])) + ((theta[2] + theta[3]) + (theta[4] + theta[5]))) + theta[6]));
         if (!(sum - sum == 0.0) && (!sm3_all_finite(x, SM3_NX) || !sm3_all_finite(theta, SM3_NP))) {
             return SM3_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double v0_H1 = theta[2];
-    const double T_H1 = theta[3];
-    const double s0_H1 = theta[4];
-    const double a_max_H1 = theta[5];
-    const double b_max_H1 = theta[6];
+    const SM3_REAL p_R1 = x[0];
+    const SM3_REAL v_R1 = x[1];
+    const SM3_REAL p_H1 = x[3];
+    const SM3_REAL v_H1 = x[4];
+    const SM3_REAL v0_H1 = theta[2];
+    const SM3_REAL T_H1 = theta[3];
+    const SM3_REAL s0_H1 = theta[4];
+    const SM3_REAL a_max_H1 = theta[5];
+    const SM3_REAL b_max_H1 = theta[6];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -208,7 +208,7 @@ int sm3_human_accel(const double *x, const double *theta, double *f) {
     f[0] = a_max_H1*(1.0 - 0.25*((2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1))*(2.0*T_H1*v_H1 + 2.0*s0_H1 + v_H1*(v_H1 - v_R1)/sqrt(a_max_H1*b_max_H1)))/((p_H1 - p_R1 + 5.0)*(p_H1 - p_R1 + 5.0)) - (v_H1*v_H1*v_H1*v_H1)/(v0_H1*v0_H1*v0_H1*v0_H1));
 
     {
-        const double sum = f[0];
+        const SM3_REAL sum = f[0];
         if (!(sum - sum == 0.0) && (!sm3_all_finite(f, SM3_NH))) {
             return SM3_ERR_RESULT;
         }
@@ -227,7 +227,7 @@ static int sm3_batch_null(int n, int *status) {
     return n;
 }
 
-int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int sm3_human_accel_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -258,7 +258,7 @@ int sm3_topology_matches(const int *leaders) {
         && leaders[SM3_CAR_B1] == SM3_LEADER_B1;
 }
 
-int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int sm3_qp_setup_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *A, SM3_REAL *b,
     int *status) {
     int k;
     int failed = 0;
@@ -301,10 +301,10 @@ int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A, d
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int sm3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int sm3_gi_add(int n, SM3_REAL *J, SM3_REAL *R, SM3_REAL *d, int *iq, SM3_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        SM3_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -320,7 +320,7 @@ static int sm3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * SM3_GI_N + j - 1], t2 = J[k * SM3_GI_N + j];
+            const SM3_REAL t1 = J[k * SM3_GI_N + j - 1], t2 = J[k * SM3_GI_N + j];
             J[k * SM3_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * SM3_GI_N + j] = xny * (t1 + J[k * SM3_GI_N + j - 1]) - t2;
         }
@@ -339,7 +339,7 @@ static int sm3_gi_add(int n, double *J, double *R, double *d, int *iq, double *R
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void sm3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void sm3_gi_drop(int n, SM3_REAL *J, SM3_REAL *R, int *A, SM3_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -366,7 +366,7 @@ static void sm3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq,
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * SM3_GI_N + j], ss = R[(j + 1) * SM3_GI_N + j], h = hypot(cc, ss), xny;
+        SM3_REAL cc = R[j * SM3_GI_N + j], ss = R[(j + 1) * SM3_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -382,20 +382,20 @@ static void sm3_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq,
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * SM3_GI_N + k], t2 = R[(j + 1) * SM3_GI_N + k];
+            const SM3_REAL t1 = R[j * SM3_GI_N + k], t2 = R[(j + 1) * SM3_GI_N + k];
             R[j * SM3_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * SM3_GI_N + k] = xny * (t1 + R[j * SM3_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * SM3_GI_N + j], t2 = J[k * SM3_GI_N + j + 1];
+            const SM3_REAL t1 = J[k * SM3_GI_N + j], t2 = J[k * SM3_GI_N + j + 1];
             J[k * SM3_GI_N + j] = t1 * cc + t2 * ss;
             J[k * SM3_GI_N + j + 1] = xny * (J[k * SM3_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double sm3_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static SM3_REAL sm3_gi_row(int n, const SM3_REAL *C, int row, const SM3_REAL *y) {
+    SM3_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * SM3_GI_N + k] * y[k];
@@ -406,24 +406,24 @@ static double sm3_gi_row(int n, const double *C, int row, const double *y) {
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int sm3_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 112; /* 36 */
-    double *const R = work + 148; /* 36 */
-    double *const d = work + 184; /* 6 */
-    double *const z = work + 190; /* 6 */
-    double *const r = work + 196; /* 7 */
-    double *const y_old = work + 203; /* 6 */
-    double *const s = work + 209; /* 12 */
-    double *const u = work + 221; /* 13 */
-    double *const u_old = work + 234; /* 13 */
+static int sm3_gi_solve(int n, int m, const SM3_REAL *C, const SM3_REAL *c0, const SM3_REAL *y0,
+    SM3_REAL *y, int *active, int *n_active, int *iterations, SM3_REAL *work, int *iwork) {
+    SM3_REAL *const J = work + 112; /* 36 */
+    SM3_REAL *const R = work + 148; /* 36 */
+    SM3_REAL *const d = work + 184; /* 6 */
+    SM3_REAL *const z = work + 190; /* 6 */
+    SM3_REAL *const r = work + 196; /* 7 */
+    SM3_REAL *const y_old = work + 203; /* 6 */
+    SM3_REAL *const s = work + 209; /* 12 */
+    SM3_REAL *const u = work + 221; /* 13 */
+    SM3_REAL *const u_old = work + 234; /* 13 */
     int *const A = iwork + 13; /* 13 */
     int *const A_old = iwork + 26; /* 13 */
     int *const iai = iwork + 39; /* 12 */
     int *const usable = iwork + 51; /* 12 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    SM3_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const SM3_REAL tolerance = (SM3_REAL)m * DBL_EPSILON * (SM3_REAL)n * (SM3_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -488,21 +488,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return SM3_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        SM3_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * SM3_GI_N + i] * C[ip * SM3_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        SM3_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * SM3_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        SM3_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * SM3_GI_N + j] * r[j];
         }
@@ -579,11 +579,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void sm3_box(const double *x, double *lo, double *hi) {
+static void sm3_box(const SM3_REAL *x, SM3_REAL *lo, SM3_REAL *hi) {
     const int speed[SM3_NU] = SM3_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < SM3_NU; ++j) {
-        const double v = x[speed[j]];
+        const SM3_REAL v = x[speed[j]];
         lo[j] = ((SM3_V_MIN - v) / SM3_DT > SM3_A_MIN) ? (SM3_V_MIN - v) / SM3_DT : SM3_A_MIN;
         hi[j] = ((SM3_V_MAX - v) / SM3_DT < SM3_A_MAX) ? (SM3_V_MAX - v) / SM3_DT : SM3_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -593,23 +593,23 @@ static void sm3_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double sm3_clip(double value, double lo, double hi) {
+static SM3_REAL sm3_clip(SM3_REAL value, SM3_REAL lo, SM3_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int sm3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    sm3_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 8 */
-    double *const b = work + 8; /* 4 */
-    double *const lo = work + 12; /* 2 */
-    double *const hi = work + 14; /* 2 */
-    double *const C = work + 16; /* 72 */
-    double *const c0 = work + 88; /* 12 */
-    double *const y0 = work + 100; /* 6 */
-    double *const y = work + 106; /* 6 */
+int sm3_control_work(const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom, SM3_REAL *u,
+    sm3_info *info, SM3_REAL *work, int *iwork) {
+    SM3_REAL *const A = work + 0; /* 8 */
+    SM3_REAL *const b = work + 8; /* 4 */
+    SM3_REAL *const lo = work + 12; /* 2 */
+    SM3_REAL *const hi = work + 14; /* 2 */
+    SM3_REAL *const C = work + 16; /* 72 */
+    SM3_REAL *const c0 = work + 88; /* 12 */
+    SM3_REAL *const y0 = work + 100; /* 6 */
+    SM3_REAL *const y = work + 106; /* 6 */
     int *const active = iwork + 0; /* 13 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(SM3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const SM3_REAL root = sqrt(SM3_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return SM3_ERR_NULL;
     }
@@ -683,13 +683,13 @@ int sm3_control_work(const double *x, const double *theta, const double *u_nom, 
         &iterations, work, iwork);
     total += iterations;
     if (status == SM3_GI_OPTIMAL) {
-        double largest = 0.0;
+        SM3_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < SM3_NU; ++j) {
             u[j] = sm3_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < SM3_NC; ++i) {
-            const double slack = y[SM3_NU + i] / root;
+            const SM3_REAL slack = y[SM3_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -719,15 +719,15 @@ int sm3_control_work(const double *x, const double *theta, const double *u_nom, 
     return SM3_FALLBACK;
 }
 
-int sm3_control(const double *x, const double *theta, const double *u_nom, double *u,
+int sm3_control(const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom, SM3_REAL *u,
     sm3_info *info) {
-    double work[SM3_WORK_DOUBLES];
+    SM3_REAL work[SM3_WORK_REALS];
     int iwork[SM3_WORK_INTS];
     return sm3_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status) {
+int sm3_control_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom,
+    SM3_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -747,8 +747,8 @@ int sm3_control_batch(int n, const double *x, const double *theta, const double 
     return failed;
 }
 
-int sm3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int sm3_control_batch_theta(int n, const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom,
+    SM3_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

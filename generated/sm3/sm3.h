@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define SM3_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define SM3_NX 18 /* entries of the state x */
 #define SM3_NP 7 /* entries of the parameters theta */
 #define SM3_NU 2 /* robot controls u (m/s^2) */
@@ -118,7 +119,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "9af492151335516c81dea42bdc9593b281dc3e660800e88d6cef849cab50ba23"
+#define SM3_OBJECTIVE_HASH "6b05cd33211542996a903ccdd83ac16af612d887f64c2546d062eae1086ebf69"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
@@ -135,39 +136,39 @@ int sm3_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns SM3_OK or a negative SM3_ERR_* code
  * (SM3_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int sm3_human_accel(const double *x, const double *theta, double *f);
+int sm3_human_accel(const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *f);
 
 /* The same for n states (n x SM3_NX) into f (n x SM3_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int sm3_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int sm3_human_accel_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *f, int *status);
 
 /*
  * Fill A (SM3_NC x SM3_NU, row-major) and b (SM3_NC) at the state x.
  * theta may be NULL for the defaults. Returns SM3_OK or a negative SM3_ERR_* code,
  * in which case A and b are unspecified.
  */
-int sm3_qp_setup(const double *x, const double *theta, double *A, double *b);
+int sm3_qp_setup(const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *A, SM3_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x SM3_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int sm3_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
+int sm3_qp_setup_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *A, SM3_REAL *b,
     int *status);
 
 /*
  * psi (SM3_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int sm3_psi(const double *x, const double *theta, double *psi);
+int sm3_psi(const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[SM3_NC + 2 * SM3_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    SM3_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } sm3_info;
 
 /*
@@ -179,36 +180,37 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches SM3_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling sm3.c to bound the time of a call.
- * Its arrays live on the stack: SM3_WORK_DOUBLES doubles and SM3_WORK_INTS ints
+ * Its arrays live on the stack: SM3_WORK_REALS SM3_REALs and SM3_WORK_INTS ints
  * (2228 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef SM3_QP_MAX_ITER
 #define SM3_QP_MAX_ITER (10 * (3 * SM3_NU + 3 * SM3_NC))
 #endif
-int sm3_control(const double *x, const double *theta, const double *u_nom, double *u,
+int sm3_control(const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom, SM3_REAL *u,
     sm3_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has SM3_WORK_DOUBLES doubles and iwork SM3_WORK_INTS ints, neither read before it is
+ * work has SM3_WORK_REALS SM3_REALs and iwork SM3_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define SM3_WORK_DOUBLES 247
+#define SM3_WORK_REALS 247
+#define SM3_WORK_DOUBLES SM3_WORK_REALS /* its name before SM3_REAL */
 #define SM3_WORK_INTS 63
-int sm3_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    sm3_info *info, double *work, int *iwork);
+int sm3_control_work(const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom, SM3_REAL *u,
+    sm3_info *info, SM3_REAL *work, int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int sm3_control_batch(int n, const double *x, const double *theta, const double *u_nom, double *u,
-    int *status);
+int sm3_control_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom,
+    SM3_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int sm3_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int sm3_control_batch_theta(int n, const SM3_REAL *x, const SM3_REAL *theta, const SM3_REAL *u_nom,
+    SM3_REAL *u, int *status);
 
 #ifdef __cplusplus
 }
