@@ -41,7 +41,8 @@ def generator_salt() -> str:
     digest = hashlib.sha256(__version__.encode())
     root = templates_root()
     for path in sorted(root.rglob("*.j2")):
-        if path.relative_to(root).parts[0] in ("report", "sumo"):  # documents and SUMO inputs, not generated code
+        # documents, SUMO inputs and the cross-target test harness: not generated code
+        if path.relative_to(root).parts[0] in ("report", "sumo", "harness"):
             continue
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
@@ -82,6 +83,11 @@ def _libm(printer: CPrinter) -> dict[str, str]:
     single = printer.precision == "single"
     return {"sqrt": "sqrt" + suffix, "fabs": "fabs" + suffix, "hypot": "hypot" + suffix,
             "epsilon": "FLT_EPSILON" if single else "DBL_EPSILON", "huge": "HUGE_VALF" if single else "HUGE_VAL"}
+
+
+#: The float solver's tolerance factors (<NAME>_QP_ROUNDING, <NAME>_QP_DEPENDENT of a single build).
+QP_ROUNDING = 4.0
+QP_DEPENDENT = 10.0
 
 
 def solver_tolerances(spec: CodeSpec) -> dict[str, float]:
@@ -181,18 +187,19 @@ def _c_source(spec: CodeSpec, template: str, objective_hash: str) -> str:
                                        + [f"theta[{i}]" for i in range(spec.np_)]),
             "output_sum": _pairwise_sum([f"{arr}[{i}]" for arr, i, _ in b.outputs], zero),
         })
-    tolerances = solver_tolerances(spec) if spec.controller else {}
     tolerance_lines = [
-        "- a QP counts as solved when its constraint violations sum to at most m n^2 100 eps",
-        f"  (n variables, m rows): {tolerances['hard']:.2g} for the hard QP, {tolerances['relaxed']:.2g} for the "
-        "relaxed one;",
-        "- a constraint is linearly dependent on the active ones when |d| <= eps |R|;",
-        "- a primal step exists when |z|^2 > eps.",
-    ] if spec.controller else []
+        "- a row of C y + c0 >= 0 counts as violated only when its residual is below",
+        "  -QP_ROUNDING eps (|c0| + sum_k |C_k y_k|), the rounding level of its own computation",
+        f"  (QP_ROUNDING = {QP_ROUNDING:g}), where the double build stops once all violations sum",
+        "  to at most m n^2 100 eps (an absolute test, too coarse in float);",
+        "- a primal step exists when |z| > QP_DEPENDENT eps |n_p| (relative; the double build",
+        f"  tests |z|^2 > eps) (QP_DEPENDENT = {QP_DEPENDENT:g});",
+        "- a constraint is linearly dependent on the active ones when |d| <= eps |R|, as in double.",
+    ] if spec.controller and spec.precision == "single" else []
     return render_template(template, spec=spec, P=spec.prefix, dt=c_literal(spec.dt, spec.precision),
                            functions=functions, abi=spec.abi, objective_hash=objective_hash,
                            precision=spec.precision, literal_precision=spec.precision, libm=_libm(printer),
-                           tolerance_lines=tolerance_lines)
+                           tolerance_lines=tolerance_lines, rounding=QP_ROUNDING, dependent=QP_DEPENDENT)
 
 
 def _python_module(spec: CodeSpec) -> str:

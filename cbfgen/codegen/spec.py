@@ -154,12 +154,13 @@ class WorkArray:
     offset: int  # entries of the same type before it
 
 
-def workspace(nc: int, nu: int, nk: int = 0) -> tuple[WorkArray, ...]:
+def workspace(nc: int, nu: int, nk: int = 0, precision: str = "double") -> tuple[WorkArray, ...]:
     """Every array of the controller and of its QP solver, in the order they are carved out of
     the caller's workspace; each function's arrays of one type are contiguous, the controller's
     first (the solver gets ``work + <controller's reals>``). With ``nk`` cost terms the
     controller also holds their c (K) and d (k0), the Cholesky factor L of the Hessian's u block
-    and the solver's starting J0 = L⁻ᵀ (over the relaxed QP's variables)."""
+    and the solver's starting J0 = L⁻ᵀ (over the relaxed QP's variables). In single precision the
+    solver also keeps each row's rounding level (tau)."""
     n, m = solver_sizes(nc, nu)
     cost = (("K", nk * nu), ("k0", nk), ("L", nu * nu), ("J0", n * n)) if nk else ()
     sizes = [
@@ -167,7 +168,8 @@ def workspace(nc: int, nu: int, nk: int = 0) -> tuple[WorkArray, ...]:
                                ("y0", n), ("y", n), *cost)),
         ("control", "int", (("active", m + 1),)),
         ("solver", "real", (("J", n * n), ("R", n * n), ("d", n), ("z", n), ("r", n + 1), ("y_old", n),
-                              ("s", m), ("u", m + 1), ("u_old", m + 1))),
+                              ("s", m), ("u", m + 1), ("u_old", m + 1),
+                              *((("tau", m),) if precision == "single" else ()))),
         ("solver", "int", (("A", m + 1), ("A_old", m + 1), ("iai", m), ("usable", m))),
     ]
     arrays, offsets = [], {"real": 0, "int": 0}
@@ -213,7 +215,7 @@ def c_abi(name: str, nc: int, nu: int, controller: bool, nk: int = 0, precision:
         info = (CField("iterations", "int"), CField("n_active", "int"),
                 CField("active", "int", nc + 2 * nu, f"{prefix}_NC + 2 * {prefix}_NU"),
                 CField("max_slack", "real"))
-        work = workspace(nc, nu, nk)
+        work = workspace(nc, nu, nk, precision)
     functions = tuple(CFunction(short, "int", _args(text, name)) for short, text in signatures)
     return CAbi(name, functions, info, work, check_precision(precision))
 

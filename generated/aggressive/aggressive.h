@@ -110,7 +110,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "91cafc78fcbf42109732d07413b64040bd7cbcf278ce20ec9e7983ecd6decc8a"
+#define AGGRESSIVE_OBJECTIVE_HASH "98ab12c11998332b9be2df4850c488c329a29b360c2f78937fc66f7f2e86d702"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when

@@ -107,7 +107,7 @@ extern "C" {
 #define HARMONIZE_LEADER_H 0 /* H follows R */
 #define HARMONIZE_LEADER_L (-1) /* L follows no car */
 #define HARMONIZE_LEADERS { 2, 0, -1 } /* every car's leader, by car */
-#define HARMONIZE_OBJECTIVE_HASH "c298aa98f0b82147e077528ec48eb544028277b7854796dc77307cb6bf2346c9"
+#define HARMONIZE_OBJECTIVE_HASH "6a48cc1e5f6889a6fe3d85f46d43c81cf6c79f0fa1f5f961a6498518ffa8777c"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, HARMONIZE_ERR_NULL when

@@ -112,7 +112,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "d07e4ca21e9b244dade6e82839dbe06f1701fbf7dd023ef27c1d9a2ac7179fdd"
+#define M1_OBJECTIVE_HASH "ca72e9c456ef80a305691fd7b5d00f13ada65fb4efac5235ea75cf831a0d40e0"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when

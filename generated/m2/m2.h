@@ -125,7 +125,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "0fd6186f30814e9ef2ca5ce8f62a54f5d37c0d6d3f6fc6937cd37ff2e7237a6e"
+#define M2_OBJECTIVE_HASH "eb880ae7af82737f007961e967860ee29825f7a8031e0e147066015e13a60e5c"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when

@@ -119,7 +119,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "22f4fb721cb1a304ed97b903f3dc528610cd21a06d76f70c5b41373bf5df966c"
+#define M3_OBJECTIVE_HASH "2461d80235e0f0f624fcc8848869ac08ce5d303dc35bcc276c4f0881b0315afb"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when

@@ -94,7 +94,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "14be6f5661b8f046848df4b076430deb5b6d81d07ed9bb7cf34ce735bffbff07"
+#define S1_OBJECTIVE_HASH "d08f63a3808d5a6b6d874bd2751882396371470270be81c566c25f1c2901b389"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when

@@ -94,7 +94,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "9e5b3f1dbc380131bfc0d0937823caecddee8d33b1b56dddab115046772cb0ee"
+#define S2_OBJECTIVE_HASH "77349dfbfb357ebcd6385ff06289187f479e7ad6fd61b7008af22ea9920936aa"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when

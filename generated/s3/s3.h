@@ -99,7 +99,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "ca43b8dbacba9a390c0bd6c7440860b87ab81d30e3a9d1c9703df6ead8b88df6"
+#define S3_OBJECTIVE_HASH "4eb43906dca22eefd0d2bd1b59610d816ff4fafa9fcab61a647e224ecc8cc9b8"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when

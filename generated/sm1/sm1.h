@@ -107,7 +107,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "b98c70d749cdc98e5ce63b762e557023d9dfd763634a008337379dc9485b47ec"
+#define SM1_OBJECTIVE_HASH "fe34ae82690d98e6fb05620eb43ceee80874a6c88ef6511ded774585404feeaa"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when

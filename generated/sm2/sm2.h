@@ -109,7 +109,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "29aabd85f6938a96dbad4ce81942a49a19dec7151ddbaee8265ba1d3c10f5a55"
+#define SM2_OBJECTIVE_HASH "889dd0fc286d68161fdf27bc681b85446fb669611b0501b0c64329817b97aca2"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when

@@ -119,7 +119,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "6b05cd33211542996a903ccdd83ac16af612d887f64c2546d062eae1086ebf69"
+#define SM3_OBJECTIVE_HASH "88f64124ee93f5b7e00654242f2047fcacfc9d757f038feb54a6ed6735e09d7b"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
