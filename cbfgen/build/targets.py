@@ -23,6 +23,7 @@ own frame and the deepest chain of frames below it in the generated code).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import shutil
@@ -39,7 +40,12 @@ from cbfgen.codegen.render import render_template
 __all__ = ["Target", "TARGETS", "CORTEX_M4F_FLAGS", "ICOUNT_INSTRUCTIONS_PER_TICK", "STRICT", "Case",
            "harness_source", "build_harness", "run_harness", "read_outputs", "read_costs", "compare_outputs",
            "callgrind_counts", "compile_object", "section_sizes", "undefined_symbols", "stack_depths",
-           "LIBM_FUNCTIONS", "foreign_symbols", "toolchain_versions"]
+           "LIBM_FUNCTIONS", "foreign_symbols", "toolchain_versions", "measured_code_digest", "MEASURED_FILE"]
+
+#: The side file of a generated folder that holds what the code was measured to cost on the
+#: targets: written by ``bench/bench_targets.py --write``, kept by ``cbfgen compile`` while the C
+#: it measured is unchanged (:func:`measured_code_digest`), never compared by ``--check``.
+MEASURED_FILE = "targets.json"
 
 #: The flags of a strict build on every target (DESIGN §5), at -O2.
 STRICT = (*C_FLAGS, "-O2")
@@ -177,16 +183,18 @@ def compile_object(target: Target, source: Path, out: Path, *extra: str) -> str:
 
 def build_harness(target: Target, folder: Path, cases: list[Case], work: Path, mode: str = "outputs",
                   counter: str = "none", repeat: int = 1, stack_probe: bool = False, stack_bytes: int = 65536,
-                  sources: str = "given states", extra: tuple[str, ...] = ()) -> Path:
+                  sources: str = "given states", extra: tuple[str, ...] = (), objective: Path | None = None) -> Path:
     """Render the harness into ``work`` and build it with ``folder``'s objective for ``target``
     (strict flags; bare metal: the start-up and linker script of templates/harness, newlib's
-    libm, a link map ``harness.map``). Returns the program's path."""
+    libm, a link map ``harness.map``). ``objective``: the objective already compiled for the
+    target (:func:`compile_object`), linked instead of compiling its .c again. Returns the
+    program's path."""
     folder, work = Path(folder), Path(work)
     work.mkdir(parents=True, exist_ok=True)
     name = json.loads((folder / "manifest.json").read_text())["name"]
     (work / "harness.c").write_text(harness_source(folder, cases, target, mode, counter, repeat, stack_probe, sources))
     exe = work / ("harness.elf" if not target.hosted else "harness")
-    sources_ = [str(work / "harness.c"), str(folder / f"{name}.c")]
+    sources_ = [str(work / "harness.c"), str(objective if objective is not None else folder / f"{name}.c")]
     cmd = [target.cc, *target.flags, *STRICT, *extra, "-I", str(folder)]
     if target.hosted:
         cmd += [*sources_, *target.link, "-lm", "-o", str(exe)]
@@ -245,10 +253,12 @@ def read_costs(text: str) -> tuple[list[dict], int | None]:
 
 
 def _relative(a: np.ndarray, b: np.ndarray) -> float:
-    """The largest |a - b| / max(|a|, |b|, tiny) over the entries (0 where both are equal)."""
+    """The largest |a - b| / max(|a|, |b|, 1) over the entries (0 where both are equal): relative
+    for entries of magnitude 1 or more, absolute below (u and the slack are O(1) quantities whose
+    exact zeros may come out as 1e-17 on another target)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     same = (a == b) | (np.isnan(a) & np.isnan(b))
-    scale = np.maximum(np.maximum(np.abs(a), np.abs(b)), np.finfo(float).tiny)
+    scale = np.maximum(np.maximum(np.abs(a), np.abs(b)), 1.0)
     diff = np.where(same, 0.0, np.abs(a - b) / scale)
     return float(np.nanmax(np.where(np.isnan(diff), np.inf, diff))) if diff.size else 0.0
 
@@ -268,10 +278,14 @@ def compare_outputs(mine: list[dict], reference: list[dict]) -> dict:
 
 
 def callgrind_counts(folder: Path) -> list[int]:
-    """The instructions (Ir) of every dump of a callgrind run in ``folder``, in dump order."""
+    """The instructions (Ir) of every dump of a callgrind run in ``folder`` (run with
+    ``--collect-atstart=no``), in dump order: one per state of a ``counter="callgrind"`` harness."""
     counts = []
-    dumps = sorted(Path(folder).glob("callgrind.out.*"), key=lambda p: [int(n) for n in re.findall(r"\d+", p.name)])
-    for dump in dumps:
+    # callgrind.out.<pid>.<n>: the n-th dump (CALLGRIND_DUMP_STATS); callgrind.out.<pid> is the one
+    # at exit, after the last state, which holds nothing
+    numbered = [(int(m[1]), p) for p in Path(folder).glob("callgrind.out.*")
+                if (m := re.fullmatch(r"callgrind\.out\.\d+\.(\d+)", p.name))]
+    for _, dump in sorted(numbered):
         for line in dump.read_text().splitlines():
             if line.startswith(("summary:", "totals:")):
                 counts.append(int(line.split()[1]))
@@ -353,6 +367,15 @@ def stack_depths(ci_file: Path) -> dict[str, dict]:
         result[names[title]] = {"self": size, "kind": kind, "depth": depth(title),
                                 "external": sorted(names.get(t, t) for t in reach if t not in own)}
     return result
+
+
+def measured_code_digest(files: dict[str, str], name: str) -> dict[str, str]:
+    """The SHA-256 of the generated ``<name>.c`` and of ``<name>.h`` without its objective-hash
+    line (which changes with any template, also those of the Python module): what a
+    measurement of the C depends on."""
+    header = "".join(line for line in files[f"{name}.h"].splitlines(keepends=True) if "_OBJECTIVE_HASH" not in line)
+    return {f"{name}.c": hashlib.sha256(files[f"{name}.c"].encode()).hexdigest(),
+            f"{name}.h (without its hash line)": hashlib.sha256(header.encode()).hexdigest()}
 
 
 def toolchain_versions(targets: list[Target]) -> dict[str, str]:

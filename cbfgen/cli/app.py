@@ -48,10 +48,31 @@ def _compile_command(args: argparse.Namespace) -> int:
         return _check(out, results)
     writable_folder(out / "x")
     for name, (path, files, derivation) in results.items():  # each folder as it was, or complete
-        write_folder(out / name, files)
+        write_folder(out / name, _with_measurements(out / name, name, files))
     for name, (path, files, derivation) in results.items():  # only once everything is written
         print(_summary(name, derivation, out / name))
     return 0
+
+
+def _with_measurements(folder: Path, name: str, files: dict[str, str]) -> dict[str, str]:
+    """``files`` and the folder's measured side file (targets.json: what the C costs on the
+    targets, written by bench/bench_targets.py --write), kept while it describes the same C;
+    a stale one is dropped, with a note on stderr."""
+    from cbfgen.build.targets import MEASURED_FILE, measured_code_digest
+
+    path = folder / MEASURED_FILE
+    if not path.is_file():
+        return files
+    text = path.read_text()
+    try:
+        same = json.loads(text).get("measured_code") == measured_code_digest(files, name)
+    except (ValueError, AttributeError):
+        same = False
+    if same:
+        return {**files, MEASURED_FILE: text}
+    print(f"{path}: measured another {name}.c, removed (measure again: python bench/bench_targets.py "
+          f"--objectives {name} --write {folder.parent})", file=sys.stderr)
+    return files
 
 
 def _plural(n: int, word: str) -> str:
@@ -76,8 +97,8 @@ def _check(out: Path, results) -> int:
     different = []
     for name, (_, files, _) in results.items():
         folder = out / name
-        on_disk = {p.name for p in folder.iterdir() if p.is_file() and not p.name.endswith(".so")} \
-            if folder.is_dir() else set()
+        on_disk = {p.name for p in folder.iterdir() if p.is_file() and not p.name.endswith(".so")
+                   and p.name != "targets.json"} if folder.is_dir() else set()  # measured, not generated
         for filename in sorted(on_disk | files.keys()):
             path = folder / filename
             if filename not in files or not path.exists() or path.read_text() != files[filename]:

@@ -271,6 +271,12 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
         ],
         **costs,  # only with cost terms: the manifest of an objective without them is unchanged
         "ops": {fn.name: fn.block.total_ops for fn in _functions(spec)},
+        # What the code costs on real targets depends on their toolchains, so it is measured, not
+        # generated: into a side file that cbfgen compile keeps while the C is the same.
+        "measurements": {"file": "targets.json", "by": "python bench/bench_targets.py --write <folder's parent>",
+                         "what": "code size, stack depth and instructions per control call on x86-64 and a "
+                                 "Cortex-M4F, agreement of aarch64/riscv64/Cortex-M4F with x86-64, single "
+                                 "against double precision (docs/c-controller.md)"} if spec.controller else None,
         "source": source,
         "hash": {"objective": objective_hash(obj), "source_sha256": source_sha256},
     }

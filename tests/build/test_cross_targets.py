@@ -1,0 +1,184 @@
+"""The generated C on the processors where controllers run (issue 24): aarch64 and riscv64
+Linux under qemu-user, and a bare-metal Cortex-M4F (arm-none-eabi-gcc + newlib) on QEMU's
+mps2-an386 machine with semihosting.
+
+Every objective of generated/ is compiled strictly (-std=c99 -Wall -Wextra -Werror -pedantic
+-O2) for each target; the harness of templates/harness runs qp_setup and control on the sample
+of each scenario's closed loop in tests/data/loop_states.json and on random states, and every
+target must give x86-64's codes and, to 1e-12 relative (absolute below 1), its A, b, u and
+slack. The bare-metal objects must need nothing but libm, GCC's runtime (libgcc: the software
+doubles of a core without a double FPU) and memset/memcpy. M1's Cortex-M4F build must fit
+16 KB of .text and 2 KB of stack, in double and in float.
+
+A machine without the cross compilers or QEMU skips these tests with the reason (the Debian
+packages to install; scripts/setup.sh installs them where it can). The slow measurements (the
+worst case over many states, instruction counts) are bench/bench_targets.py's.
+"""
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import GENERATED, OBJECTIVES, REPO, random_states
+
+import cbfgen
+from cbfgen.authoring.loader import load_objective_file
+from cbfgen.build import targets as tg
+
+NAMES = [p.stem for p in OBJECTIVES]
+LOOP = json.loads((REPO / "tests" / "data" / "loop_states.json").read_text())["states"]
+RANDOM = 12  # random states per objective, on top of the loop's sample (half with a nominal control)
+RTOL = 1e-12
+CROSS = ("aarch64", "riscv64", "cortex-m4f")
+
+
+def _skip_without(*targets: str) -> None:
+    for name in ("x86-64", *targets):
+        reason = tg.TARGETS[name].missing()
+        if reason:
+            pytest.skip(reason)
+
+
+def _cases(name: str, manifest: dict) -> list[tg.Case]:
+    rng = np.random.default_rng(24)
+    X = random_states(manifest, RANDOM, rng)
+    speeds = [manifest["state"].index(f"v_{u[2:]}") for u in manifest["controls"]]
+    X[:, speeds] = rng.uniform(0.0, 35.0, (RANDOM, len(speeds)))
+    nominal = [tuple(rng.uniform(-4.0, 2.0, len(speeds))) if k % 2 else None for k in range(RANDOM)]
+    nominal_loop = manifest["cost"] == "nominal"
+    return ([tg.Case(tuple(x), tuple(rng.uniform(-4.0, 2.0, len(speeds))) if nominal_loop else None)
+             for x in LOOP[name]] + [tg.Case(tuple(x), u) for x, u in zip(X, nominal)])
+
+
+class Builds:
+    """Objects and harness outputs, made once per module and in parallel (2 jobs)."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.objects: dict[tuple[str, str], Path] = {}
+        self.stderr: dict[tuple[str, str], str] = {}
+        self.outputs: dict[tuple[str, str], list[dict]] = {}
+
+    def compile(self, keys) -> None:
+        def one(key):
+            target, name = key
+            folder = self.folder(name)
+            obj = self.root / f"{target}-{name}.o"
+            extra = ("-fstack-usage", "-fcallgraph-info=su") if target == "cortex-m4f" else ()
+            return key, obj, tg.compile_object(tg.TARGETS[target], folder / f"{Path(name).name.split('@')[0]}.c",
+                                               obj, *extra)
+        todo = [k for k in keys if k not in self.objects]
+        with ThreadPoolExecutor(2) as pool:
+            for key, obj, err in pool.map(one, todo):
+                self.objects[key], self.stderr[key] = obj, err
+
+    def folder(self, name: str) -> Path:
+        """generated/<name>, or for '<name>@single' the single-precision build of it."""
+        if "@" not in name:
+            return GENERATED / name
+        base = name.split("@")[0]
+        (scenario,) = load_objective_file(str(REPO / "objectives" / f"{base}.py")).scenarios
+        return cbfgen.compile(scenario, backend="python", precision="single", cache_dir=self.root / "cache").folder
+
+    def run(self, keys, cases_of) -> None:
+        self.compile(keys)
+
+        def one(key):
+            target, name = key
+            folder = self.folder(name)
+            m = json.loads((folder / "manifest.json").read_text())
+            exe = tg.build_harness(tg.TARGETS[target], folder, cases_of(name, m), self.root / f"h-{target}-{name}",
+                                   objective=self.objects[key])
+            rows = tg.read_outputs(tg.run_harness(tg.TARGETS[target], exe, timeout=300),
+                                   m.get("precision", "double"), len(m["constraints"]), len(m["controls"]))
+            return key, rows
+        todo = [k for k in keys if k not in self.outputs]
+        with ThreadPoolExecutor(2) as pool:
+            for key, rows in pool.map(one, todo):
+                self.outputs[key] = rows
+
+
+@pytest.fixture(scope="module")
+def builds(tmp_path_factory) -> Builds:
+    return Builds(tmp_path_factory.mktemp("cross"))
+
+
+@pytest.mark.parametrize("target", ["aarch64", "riscv64"])
+def test_every_objective_cross_compiles_warning_free(target, builds):
+    _skip_without(target)
+    builds.compile([(target, n) for n in NAMES])
+    for name in NAMES:
+        assert builds.stderr[target, name] == "", (name, builds.stderr[target, name])
+
+
+@pytest.mark.parametrize("target", CROSS)
+def test_qp_setup_and_control_equal_the_x86_build(target, builds):
+    _skip_without(target)
+    keys = [(t, n) for t in ("x86-64", target) for n in NAMES]
+    builds.run(keys, lambda name, m: _cases(name, m))
+    paths = {}
+    for name in NAMES:
+        mine, reference = builds.outputs[target, name], builds.outputs["x86-64", name]
+        assert len(mine) == len(reference) == len(LOOP[name]) + RANDOM
+        assert [r["code"] for r in mine] == [r["code"] for r in reference], name
+        assert [r["setup"] for r in mine] == [r["setup"] for r in reference], name
+        cmp = tg.compare_outputs(mine, reference)
+        assert max(cmp["max_relative"].values()) <= RTOL, (name, cmp)
+        paths[name] = len(cmp["different_path"])
+    # the same solution, sometimes after another count of active-set changes (a degenerate
+    # drop and add): x86-64's glibc libm is not bit for bit the others'
+    assert sum(paths.values()) <= len(NAMES) * 2, paths
+
+
+def test_bare_metal_objects_need_libm_only(builds):
+    """Every objective, double (generated/) and m1 in float: no malloc, no stdio, no symbol of
+    the C library beyond memset/memcpy; the float build calls no double routine at all."""
+    _skip_without("cortex-m4f")
+    keys = [("cortex-m4f", n) for n in NAMES] + [("cortex-m4f", "m1@single")]
+    builds.compile(keys)
+    target = tg.TARGETS["cortex-m4f"]
+    for key in keys:
+        assert builds.stderr[key] == "", key
+        needs = tg.foreign_symbols(tg.undefined_symbols(target, builds.objects[key]))
+        assert needs["other"] == [], (key, needs)
+        assert set(needs["memory"]) <= {"memset", "memcpy"}, (key, needs)
+    single = tg.foreign_symbols(tg.undefined_symbols(target, builds.objects["cortex-m4f", "m1@single"]))
+    assert single["libgcc"] == [] and all(s.endswith("f") for s in single["libm"]), single
+    assert not any(s.startswith("__aeabi_d") for s in tg.undefined_symbols(target, builds.objects["cortex-m4f", "m1"])
+                   if s.startswith("__aeabi_f"))
+
+
+@pytest.mark.parametrize("name", ["m1", "m1@single"])
+def test_cortex_m4f_m1_fits_16_kb_of_text_and_2_kb_of_stack(name, builds):
+    _skip_without("cortex-m4f")
+    builds.compile([("cortex-m4f", name)])
+    obj = builds.objects["cortex-m4f", name]
+    target = tg.TARGETS["cortex-m4f"]
+    assert tg.section_sizes(target, obj)[".text"] <= 16 * 1024
+    depths = tg.stack_depths(obj.with_suffix(".ci"))
+    assert depths["m1_control"]["depth"] <= 2048, depths["m1_control"]
+    # measured: the stack painted, then m1_control on the loop's sample (libm and libgcc included)
+    folder = builds.folder(name)
+    m = json.loads((folder / "manifest.json").read_text())
+    exe = tg.build_harness(target, folder, _cases("m1", m), builds.root / f"stack-{name}", mode="cost",
+                           counter="systick", stack_probe=True, objective=obj)
+    rows, stack = tg.read_costs(tg.run_harness(target, exe))
+    assert len(rows) == len(LOOP["m1"]) + RANDOM and all(r["code"] >= 0 for r in rows)
+    assert 0 < stack <= 2048, stack
+
+
+def test_cortex_m4f_float_build_equals_the_x86_float_build(builds):
+    """The same float code on two IEEE single-precision units: the same codes and A, b, and u to
+    within the float solver's accuracy (1e-3 m/s^2, as against double): libm's hypotf is newlib's
+    on one and glibc's on the other, and an ulp there can change the solver's path."""
+    _skip_without("cortex-m4f")
+    keys = [(t, "m1@single") for t in ("x86-64", "cortex-m4f")]
+    builds.run(keys, lambda name, m: _cases("m1", m))
+    mine, reference = builds.outputs["cortex-m4f", "m1@single"], builds.outputs["x86-64", "m1@single"]
+    assert [r["code"] for r in mine] == [r["code"] for r in reference]
+    cmp = tg.compare_outputs(mine, reference)
+    assert cmp["max_relative"]["A"] <= 1e-6 and cmp["max_relative"]["b"] <= 1e-6, cmp
+    assert max(float(np.abs(a["u"] - b["u"]).max()) for a, b in zip(mine, reference)) <= 1e-3, cmp
