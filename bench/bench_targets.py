@@ -193,6 +193,112 @@ def check_icount_scale(work: Path) -> float:
     return 2 * 400000 / ticks  # subs + bne per turn
 
 
+# -- a cycle estimate on the Cortex-M4F ---------------------------------------------------------------
+
+_CONDITIONS = ("eq", "ne", "cs", "cc", "hs", "lo", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt", "le", "al")
+_ONE = {"mov", "movs", "mvn", "mvns", "add", "adds", "adc", "adcs", "sub", "subs", "sbc", "sbcs", "rsb", "rsbs",
+        "and", "ands", "orr", "orrs", "eor", "eors", "bic", "bics", "orn", "lsl", "lsls", "lsr", "lsrs", "asr",
+        "asrs", "ror", "rors", "cmp", "cmn", "tst", "teq", "neg", "negs", "movw", "movt", "adr", "it", "ite", "itt",
+        "itte", "ittt", "itet", "itee", "ittee", "iteee", "itett", "itete", "itttt", "nop", "ubfx", "sbfx", "bfi",
+        "bfc", "uxtb", "uxth", "sxtb", "sxth", "clz", "rev", "mul", "muls", "mla", "mls", "smull", "umull",
+        "smlal", "umlal", "addw", "subw", "vadd", "vsub", "vmul", "vnmul", "vneg", "vabs", "vcmp", "vcmpe", "vcvt",
+        "vmrs", "vmsr", "vmov", "dsb", "isb", "dmb", "bkpt", "sev", "wfi"}
+_FP3 = {"vmla", "vmls", "vnmla", "vnmls", "vfma", "vfms", "vfnma", "vfnms"}
+
+
+def _registers(operands: str) -> int:
+    inside = operands[operands.find("{") + 1:operands.find("}")]
+    count = 0
+    for reg in filter(None, (r.strip() for r in inside.split(","))):
+        count += 2 if reg.startswith("d") else 1
+    return count
+
+
+def m4_cycles(mnemonic: str, operands: str, taken: bool, high: bool) -> int:
+    """Cycles of one instruction by the Cortex-M4 TRM's timing tables (r0p1, table 3-1 and the
+    FPU's table 7-1), zero-wait-state memory: ``high`` takes the upper end of every range (a load
+    2 cycles, a branch refill 3, a divide 12), the low end a pipelined load 1, a refill 1, a
+    divide 2."""
+    base = mnemonic.split(".")[0]
+    if base not in _ONE and base[:-2] in _ONE | _FP3 | {"b", "bl", "bx", "ldr", "str"} and base[-2:] in _CONDITIONS:
+        base = base[:-2]  # a conditional instruction (IT block): as its unconditional form
+    refill = 3 if high else 1
+    if base in ("b", "bl", "bx", "blx", "cbz", "cbnz") or base.startswith("b") and base[1:] in _CONDITIONS:
+        return 1 + (refill if taken else 0)
+    if base in ("push", "stm", "stmia", "stmdb", "vpush", "vstm", "vstmia", "vstmdb"):
+        return 1 + _registers(operands)
+    if base in ("pop", "ldm", "ldmia", "ldmdb", "vpop", "vldm", "vldmia", "vldmdb"):
+        return 1 + _registers(operands) + (refill if "pc" in operands else 0)
+    if base in ("ldrd", "strd"):
+        return 3
+    if base.startswith(("ldr", "str", "vldr", "vstr")):
+        return 2 if high else 1
+    if base in ("sdiv", "udiv"):
+        return 12 if high else 2
+    if base in ("vdiv", "vsqrt"):
+        return 14
+    if base in _FP3:
+        return 3
+    return 1  # every other data-processing instruction (and anything unlisted) is one cycle
+
+
+def trace_cycles(folder: Path, obj: Path, case: tg.Case, work: Path, name: str) -> dict:
+    """One ``<name>_control`` call on the Cortex-M4F under QEMU with ``-d in_asm,exec,nochain``:
+    every translated block's instructions and every block executed, so the exact instruction
+    stream of the call; its instruction count (a check of the icount figure) and a cycle
+    estimate from :func:`m4_cycles` (low and high)."""
+    target = tg.TARGETS["cortex-m4f"]
+    exe = tg.build_harness(target, folder, [case], work, mode="cost", counter="systick", objective=obj)
+    trace = work / "trace.log"
+    subprocess.run([*target.run[:-1], "-d", "in_asm,exec,nochain", "-D", str(trace), "-kernel", str(exe)],
+                   check=True, capture_output=True, timeout=600)
+    blocks, current, start = {}, None, None
+    counting, instructions, low, high, previous = False, 0, 0, 0, None
+    mix: dict[str, int] = {}
+
+    def account(block, next_pc):
+        nonlocal instructions, low, high
+        for i, (addr, size, mnemonic, operands) in enumerate(block):
+            taken = i == len(block) - 1 and next_pc is not None and next_pc != addr + size
+            instructions += 1
+            low += m4_cycles(mnemonic, operands, taken, False)
+            high += m4_cycles(mnemonic, operands, taken, True)
+            mix[mnemonic.split(".")[0]] = mix.get(mnemonic.split(".")[0], 0) + 1
+
+    with trace.open() as log_file:
+        for line in log_file:
+            if line.startswith("IN:"):
+                current = []
+            elif current is not None and line.startswith("0x"):
+                head, _, rest = line.partition(":")
+                parts = rest.split()
+                hexes = [p for p in parts[:2] if all(ch in "0123456789abcdef" for ch in p) and len(p) == 4]
+                words = parts[len(hexes):]
+                addr = int(head, 16)
+                current.append((addr, 2 * len(hexes), words[0] if words else "?", " ".join(words[1:])))
+                if start is None or addr < start:
+                    pass
+            elif current is not None and not line.strip():
+                if current:
+                    blocks[current[0][0]] = current
+                current = None
+            elif line.startswith("Trace"):
+                pc = int(line.split("[")[1].split("/")[1], 16)
+                symbol = line.rsplit("]", 1)[1].strip()
+                if counting and previous is not None:
+                    account(blocks[previous], pc)
+                    previous = None
+                if not counting and symbol == f"{name}_control":
+                    counting = True
+                elif counting and symbol == "main":
+                    break
+                if counting:
+                    previous = pc
+    trace.unlink()
+    return {"instructions": instructions, "cycles_low": low, "cycles_high": high,
+            "mix": dict(sorted(mix.items(), key=lambda kv: -kv[1])[:12])}
+
+
 # -- one objective -------------------------------------------------------------------------------------
 
 def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
@@ -310,7 +416,8 @@ def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
             # sound: a state outside the top has a coarse count at most the 16th's, so its exact
             # count is at most that + 40 (one tick)
             margin = int(coarse[top[-1]]) + tg.ICOUNT_INSTRUCTIONS_PER_TICK
-            entry["cortex-m4f"] = {"worst": int(exact[best]), "worst_group": group_of[k],
+            cycles = trace_cycles(f, objects["cortex-m4f", p], cases[k], work / name / f"trace-{p}", name)
+            entry["cortex-m4f"] = {"worst": int(exact[best]), "worst_group": group_of[k], "worst_state_trace": cycles,
                                    "worst_iterations": ref[p][k]["iterations"],
                                    "median": int(np.median(coarse)), "worst_is_global": bool(exact[best] >= margin),
                                    "median_loop": int(np.median(coarse[group_of == "loop"])) if (group_of == "loop").any()
