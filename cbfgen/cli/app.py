@@ -86,11 +86,13 @@ def _summary(name: str, derivation, folder: Path) -> str:
         kinds[car.kind.value] = kinds.get(car.kind.value, 0) + 1
     cars = ", ".join(_plural(n, k) for k, n in kinds.items())
     rows = ", ".join(f"{dc.name} (b={dc.b})" for dc in derivation.constraints)
-    ops = json.loads((folder / "manifest.json").read_text())["ops"]["qp_setup"]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    ops = manifest["ops"]["qp_setup"]
+    single = " (single precision)" if manifest.get("precision") == "single" else ""
     costs = "".join(f"; cost term {k.name} (w={k.weight:g}, b={dc.b})"
                     for k, dc in zip(obj.costs, derivation.costs))  # nothing without sc.minimize
     return (f"{name}: {cars}; {_plural(len(obj.control_symbols()), 'control')}; constraints {rows}{costs}; "
-            f"qp_setup {ops} ops -> {folder}/")
+            f"qp_setup {ops} ops{single} -> {folder}/")
 
 
 def _check(out: Path, results) -> int:

@@ -13,13 +13,12 @@ from importlib import resources
 from pathlib import Path
 
 import jinja2
-import numpy
 import sympy
 
 from sympy.codegen.ast import real
 
 from cbfgen.codegen.printers import CPrinter, c_literal, float_literal, python_printers
-from cbfgen.codegen.spec import Block, CFunction, CodeSpec, build_spec, check_precision, solver_sizes
+from cbfgen.codegen.spec import Block, CFunction, CodeSpec, build_spec, check_precision
 from cbfgen.derive import Derivation
 from cbfgen.model import Kind
 from cbfgen.version import __version__
@@ -88,17 +87,6 @@ def _libm(printer: CPrinter) -> dict[str, str]:
 #: The float solver's tolerance factors (<NAME>_QP_ROUNDING, <NAME>_QP_DEPENDENT of a single build).
 QP_ROUNDING = 4.0
 QP_DEPENDENT = 10.0
-
-
-def solver_tolerances(spec: CodeSpec) -> dict[str, float]:
-    """The QP solver's tolerances for this objective and precision (eiquadprog's, with the
-    precision's ε): the sum of the constraint violations under which a QP counts as solved, for
-    the hard QP (NU variables, NC + 2 NU rows) and the relaxed one (NU + NC, 2 NC + 2 NU)."""
-    eps = float(numpy.finfo(numpy.float32 if spec.precision == "single" else numpy.float64).eps)
-    n_relaxed, m_relaxed = solver_sizes(spec.nc, spec.nu)
-    return {"epsilon": eps,
-            "hard": (spec.nc + 2 * spec.nu) * eps * spec.nu * spec.nu * 100.0,
-            "relaxed": m_relaxed * eps * n_relaxed * n_relaxed * 100.0}
 
 
 def _prototype(name: str, fn: CFunction, width: int = 100) -> str:

@@ -182,3 +182,34 @@ def test_cortex_m4f_float_build_equals_the_x86_float_build(builds):
     cmp = tg.compare_outputs(mine, reference)
     assert cmp["max_relative"]["A"] <= 1e-6 and cmp["max_relative"]["b"] <= 1e-6, cmp
     assert max(float(np.abs(a["u"] - b["u"]).max()) for a, b in zip(mine, reference)) <= 1e-3, cmp
+
+
+def test_a_missing_tool_is_a_skip_that_names_the_packages():
+    absent = tg.Target("nowhere", "no-such-cc-for-cbfgen", run=("no-such-emulator",), packages=("gcc-nowhere",))
+    reason = absent.missing()
+    assert "no-such-cc-for-cbfgen" in reason and "no-such-emulator" in reason and "apt-get install gcc-nowhere" in reason
+    assert tg.TARGETS["x86-64"].missing() is None
+
+
+def test_compile_keeps_the_measured_side_file_while_the_c_is_the_same(tmp_path, capsys):
+    """generated/<name>/targets.json is measured, not generated: cbfgen compile keeps it while
+    it describes the same C, drops it (one note on stderr) when the C changed, and --check
+    does not compare it."""
+    from cbfgen.cli import main
+
+    source = str(REPO / "objectives" / "s2.py")
+    assert main(["compile", source, "-o", str(tmp_path)]) == 0
+    folder = tmp_path / "s2"
+    files = {n: (folder / n).read_text() for n in ("s2.c", "s2.h")}
+    measured = {"measured_code": tg.measured_code_digest(files, "s2"), "cortex-m4f": {"text": 1}}
+    (folder / tg.MEASURED_FILE).write_text(json.dumps(measured))
+    assert main(["compile", source, "-o", str(tmp_path)]) == 0
+    assert json.loads((folder / tg.MEASURED_FILE).read_text()) == measured
+    assert main(["compile", source, "-o", str(tmp_path), "--check"]) == 0
+    measured["measured_code"]["s2.c"] = "0" * 64  # it measured another s2.c
+    (folder / tg.MEASURED_FILE).write_text(json.dumps(measured))
+    capsys.readouterr()
+    assert main(["compile", source, "-o", str(tmp_path)]) == 0
+    assert not (folder / tg.MEASURED_FILE).exists()
+    err = capsys.readouterr().err
+    assert "targets.json: measured another s2.c, removed" in err and len(err.strip().splitlines()) == 1

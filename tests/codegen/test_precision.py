@@ -185,6 +185,29 @@ def test_single_control_is_within_1e_3_of_double_on_hard_qps(single_m1, cache, r
     assert U_s.dtype == np.float32
 
 
+def test_bound_callables_take_float64_arrays_and_convert(single_m1, rng):
+    """The allocation-free paths (bind_control, bind_control_batch, bind) of a single build take
+    the caller's float64 arrays, as the simulator's are, and give what control_batch gives."""
+    c = CompiledObjective(single_m1, "c")
+    X = random_states(c.manifest, 8, rng)
+    theta = np.tile(c.theta_default.astype(float), (8, 1))
+    U, status = np.zeros((8, c.nu)), np.zeros(8, dtype=np.intc)
+    c.bind_control_batch(X, theta, None, U, status)()
+    U_ref, status_ref = c.control_batch(X)
+    np.testing.assert_array_equal(U, U_ref.astype(float))
+    np.testing.assert_array_equal(status, status_ref)
+    x, u = X[0].copy(), np.zeros(c.nu)
+    code, _ = c.bind_control(x, theta[0].copy(), u)()
+    assert code == status_ref[0] and (u == U_ref[0]).all()
+    A, b, psi = np.zeros(c.nc * c.nu), np.zeros(c.nc), np.zeros(c.nc)
+    setup, values = c.bind(x, theta[0].copy(), A, b, psi)
+    assert setup() == 0 and values() == 0
+    A_ref, b_ref = c.qp_setup(x)
+    np.testing.assert_array_equal(A.reshape(c.nc, c.nu), A_ref)
+    with pytest.raises(ValueError, match="single-precision"):
+        c.psi_address()
+
+
 def test_scenario_precision_and_the_api(cache):
     from cbfgen import Scenario
 
