@@ -152,17 +152,19 @@ def callgrind(folder: Path, obj: Path, cases: list[tg.Case], work: Path) -> list
 
 
 def icount(folder: Path, obj: Path, cases: list[tg.Case], work: Path, repeat: int = 1,
-           stack_probe: bool = False) -> tuple[list[int], int | None]:
-    """Instructions per call on the Cortex-M4F (ticks × 40 / repeat: exact to 40 / repeat)."""
+           stack_probe: bool = False) -> tuple[list[int], int | None, list[int]]:
+    """Instructions per call on the Cortex-M4F (ticks × 40 / repeat: exact to 40 / repeat), the
+    deepest stack (with the probe) and every call's code."""
     target = tg.TARGETS["cortex-m4f"]
-    counts, stack = [], 0
+    counts, stack, codes = [], 0, []
     for start in range(0, len(cases), CHUNK):
         exe = tg.build_harness(target, folder, cases[start:start + CHUNK], work / f"m4c{start}-{repeat}",
                                mode="cost", counter="systick", repeat=repeat, stack_probe=stack_probe, objective=obj)
         rows, depth = tg.read_costs(tg.run_harness(target, exe, timeout=3600))
         counts += [round(r["count"] * tg.ICOUNT_INSTRUCTIONS_PER_TICK / repeat) for r in rows]
+        codes += [r["code"] for r in rows]
         stack = max(stack, depth or 0)
-    return counts, (stack if stack_probe else None)
+    return counts, (stack if stack_probe else None), codes
 
 
 def check_icount_scale(work: Path) -> float:
@@ -373,16 +375,19 @@ def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
         for p, f in (("double", folder), ("single", sfolder)):
             rows = outputs(tg.TARGETS[target], f, objects[target, p], cases, work / name / f"{target}-{p}")
             cmp = tg.compare_outputs(rows, ref[p])
-            out["agreement"][f"{target} {p}"] = {"max_relative": cmp["max_relative"],
-                                                 "different_path": len(cmp["different_path"]),
-                                                 "different_code": sum(a["code"] != b["code"] for a, b in
-                                                                       zip(rows, ref[p]))}
+            out["agreement"][f"{target} {p}"] = {
+                "max_relative": cmp["max_relative"], "different_path": len(cmp["different_path"]),
+                "different_code": [{"group": group_of[k], "x86-64": [ref[p][k]["code"], ref[p][k]["iterations"]],
+                                    target: [rows[k]["code"], rows[k]["iterations"]],
+                                    "state": [float(v) for v in X[k]]} for k in cmp["different_code"]]}
     log(f"{name}: agreement done ({time.time() - started:.0f} s)")
 
     # iterations, against the cap
     cap = 10 * (3 * double.nu + 3 * double.nc)
     out["iterations"] = {p: {"max": max(r["iterations"] for r in ref[p]), "qp_max_iter": cap,
                              "fallback": sum(r["code"] == 2 for r in ref[p]),
+                             "fallback_by_group": {g: sum(r["code"] == 2 for r, gg in zip(ref[p], group_of) if gg == g)
+                                                   for g in groups},
                              "max_by_group": {g: max((r["iterations"] for r, gg in zip(ref[p], group_of) if gg == g),
                                                      default=0) for g in groups}}
                          for p in ref}
@@ -399,17 +404,25 @@ def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
         if shutil.which("valgrind"):
             x86 = np.array(callgrind(f, objects["x86-64", p], cases, work / name / f"cg-{p}"))
             k = int(x86.argmax())
+            answered = np.array([r["code"] in (0, 1) for r in ref[p]])
             entry["x86-64"] = {"worst": int(x86.max()), "worst_group": group_of[k], "worst_iterations":
-                               ref[p][k]["iterations"], "median": int(np.median(x86)),
+                               ref[p][k]["iterations"], "worst_code": ref[p][k]["code"],
+                               "worst_solved_or_relaxed": int(x86[answered].max()),
+                               "fallbacks": int((~answered).sum()), "median": int(np.median(x86)),
                                "median_loop": int(np.median(x86[group_of == "loop"])) if (group_of == "loop").any()
                                else None, "max_loop": int(x86[group_of == "loop"].max()) if (group_of == "loop").any()
                                else None}
         if available["cortex-m4f"]:
-            coarse, stack = icount(f, objects["cortex-m4f", p], cases, work / name / f"m4-{p}", stack_probe=True)
-            coarse = np.array(coarse)
+            coarse, stack, codes = icount(f, objects["cortex-m4f", p], cases, work / name / f"m4-{p}",
+                                          stack_probe=True)
+            coarse, codes = np.array(coarse), np.array(codes)
             top = list(np.argsort(-coarse, kind="stable")[:EXACT_TOP])
-            exact, _ = icount(f, objects["cortex-m4f", p], [cases[i] for i in top], work / name / f"m4x-{p}",
-                              repeat=EXACT_REPEAT)
+            answered = np.flatnonzero(np.isin(codes, (0, 1)))
+            top_answered = [int(i) for i in answered[np.argsort(-coarse[answered], kind="stable")[:EXACT_TOP]]]
+            exact, _, _ = icount(f, objects["cortex-m4f", p], [cases[i] for i in top], work / name / f"m4x-{p}",
+                                 repeat=EXACT_REPEAT)
+            exact_answered, _, _ = icount(f, objects["cortex-m4f", p], [cases[i] for i in top_answered],
+                                          work / name / f"m4y-{p}", repeat=EXACT_REPEAT)
             best = int(np.argmax(exact))
             k = top[best]
             # sound: a state outside the top has a coarse count at most the 16th's, so its exact
@@ -417,6 +430,11 @@ def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
             margin = int(coarse[top[-1]]) + tg.ICOUNT_INSTRUCTIONS_PER_TICK
             cycles = trace_cycles(f, objects["cortex-m4f", p], cases[k], work / name / f"trace-{p}", name)
             entry["cortex-m4f"] = {"worst": int(exact[best]), "worst_group": group_of[k], "worst_state_trace": cycles,
+                                   "worst_code": int(codes[k]), "fallbacks": int((~np.isin(codes, (0, 1))).sum()),
+                                   "worst_solved_or_relaxed": int(max(exact_answered)) if exact_answered else None,
+                                   "worst_solved_or_relaxed_trace": trace_cycles(
+                                       f, objects["cortex-m4f", p], cases[top_answered[int(np.argmax(exact_answered))]],
+                                       work / name / f"trace2-{p}", name) if exact_answered else None,
                                    "worst_iterations": ref[p][k]["iterations"],
                                    "median": int(np.median(coarse)), "worst_is_global": bool(exact[best] >= margin),
                                    "median_loop": int(np.median(coarse[group_of == "loop"])) if (group_of == "loop").any()
@@ -583,14 +601,14 @@ def side_file(result: dict, versions: dict, folder: Path, ticks: float) -> dict:
 def tables(results: list[dict]) -> str:
     lines = []
     lines.append("| objective | states (loop / random / bounds / near-infeasible) | aarch64 | riscv64 | "
-                 "Cortex-M4F | paths differ (a64 / rv / M4) |")
+                 "Cortex-M4F | paths differ (codes differ): a64 / rv / M4 |")
     lines.append("|---|---|---:|---:|---:|---|")
     for r in results:
         a = r["agreement"]
         worst = {t: max(a[f"{t} double"]["max_relative"].values()) if f"{t} double" in a else None
                  for t in ("aarch64", "riscv64", "cortex-m4f")}
-        paths = " / ".join(str(a[f"{t} double"]["different_path"]) if f"{t} double" in a else "-"
-                           for t in ("aarch64", "riscv64", "cortex-m4f"))
+        paths = " / ".join(f"{a[f'{t} double']['different_path']} ({len(a[f'{t} double']['different_code'])})"
+                           if f"{t} double" in a else "-" for t in ("aarch64", "riscv64", "cortex-m4f"))
         s = r["states"]
         lines.append(f"| {r['name']} | {s['loop']} / {s['random']} / {s['bounds']} / {s['near-infeasible']} | "
                      + " | ".join("-" if v is None else f"{v:.1e}" for v in worst.values()) + f" | {paths} |")
@@ -608,9 +626,10 @@ def tables(results: list[dict]) -> str:
                      f"{rnd['max_du_relaxed_slack_gt_1']:.1e} | {boundary} / "
                      f"{st['float reached QP_MAX_ITER (FALLBACK)']} of {rnd['states']} |")
     lines.append("")
-    lines.append("| objective | x86-64 double | x86-64 float | Cortex-M4F double | Cortex-M4F float | worst state (M4F float) "
-                 "| iterations max (double / float) / cap |")
-    lines.append("|---|---:|---:|---:|---:|---|---|")
+    lines.append("| objective | x86-64 double | x86-64 float | Cortex-M4F double | Cortex-M4F float | "
+                 "M4F float, SOLVED/RELAXED only (cycles, estimated) | worst state (M4F float) | "
+                 "active-set changes, max (double / float) / QP_MAX_ITER | FALLBACK states (double / float) |")
+    lines.append("|---|---:|---:|---:|---:|---|---|---|---|")
     for r in results:
         ins = r["instructions"]
 
@@ -618,11 +637,15 @@ def tables(results: list[dict]) -> str:
             e = ins.get(p, {}).get(t)
             return "-" if e is None else f"{e['worst']:,}"
         m4 = ins.get("single", {}).get("cortex-m4f", {})
+        tr = m4.get("worst_solved_or_relaxed_trace") or {}
+        answered = (f"{m4['worst_solved_or_relaxed']:,} ({tr.get('cycles_low', 0):,}–{tr.get('cycles_high', 0):,})"
+                    if m4.get("worst_solved_or_relaxed") else "-")
         it = r["iterations"]
         lines.append(f"| {r['name']} | {cell('double', 'x86-64')} | {cell('single', 'x86-64')} | "
-                     f"{cell('double', 'cortex-m4f')} | {cell('single', 'cortex-m4f')} | "
-                     f"{m4.get('worst_group', '-')}, {m4.get('worst_iterations', '-')} changes | "
-                     f"{it['double']['max']} / {it['single']['max']} / {it['double']['qp_max_iter']} |")
+                     f"{cell('double', 'cortex-m4f')} | {cell('single', 'cortex-m4f')} | {answered} | "
+                     f"{m4.get('worst_group', '-')}, {m4.get('worst_iterations', '-')} changes, code "
+                     f"{m4.get('worst_code', '-')} | {it['double']['max']} / {it['single']['max']} / "
+                     f"{it['double']['qp_max_iter']} | {it['double']['fallback']} / {it['single']['fallback']} |")
     lines.append("")
     lines.append("| objective | .text double | .text float | .rodata d / f | linked .text d / f | "
                  "stack of control (static, d / f) | stack measured (d / f) | needs (double) | needs (float) |")

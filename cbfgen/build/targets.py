@@ -264,17 +264,21 @@ def _relative(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def compare_outputs(mine: list[dict], reference: list[dict]) -> dict:
-    """How far two targets' outputs are apart: the largest relative difference of A, b, u and
-    the slack, and the states whose codes, iteration counts or active sets differ."""
+    """How far two targets' outputs are apart: the largest relative difference of A and b over
+    every state, of u and the slack over the states whose codes are the same; the states whose
+    codes differ (``different_code``), and those whose codes are the same but whose iteration
+    counts or active sets are not (``different_path``)."""
     assert [r["k"] for r in mine] == [r["k"] for r in reference]
     worst = {"A": 0.0, "b": 0.0, "u": 0.0, "slack": 0.0}
-    different = []
+    different, codes = [], []
     for m, r in zip(mine, reference):
-        if (m["setup"], m["code"], m["iterations"], m["active"]) != (r["setup"], r["code"], r["iterations"], r["active"]):
+        if (m["setup"], m["code"]) != (r["setup"], r["code"]):
+            codes.append(m["k"])
+        elif (m["iterations"], m["active"]) != (r["iterations"], r["active"]):
             different.append(m["k"])
-        for key in worst:
+        for key in ("A", "b") if m["code"] != r["code"] else worst:
             worst[key] = max(worst[key], _relative(m[key], r[key]))
-    return {"max_relative": worst, "states": len(mine), "different_path": different}
+    return {"max_relative": worst, "states": len(mine), "different_path": different, "different_code": codes}
 
 
 def callgrind_counts(folder: Path) -> list[int]:

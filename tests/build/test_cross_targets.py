@@ -126,6 +126,7 @@ def test_qp_setup_and_control_equal_the_x86_build(target, builds):
         assert [r["code"] for r in mine] == [r["code"] for r in reference], name
         assert [r["setup"] for r in mine] == [r["setup"] for r in reference], name
         cmp = tg.compare_outputs(mine, reference)
+        assert not cmp["different_code"]
         assert max(cmp["max_relative"].values()) <= RTOL, (name, cmp)
         paths[name] = len(cmp["different_path"])
     # the same solution, sometimes after another count of active-set changes (a degenerate
