@@ -375,8 +375,15 @@ def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
         for p, f in (("double", folder), ("single", sfolder)):
             rows = outputs(tg.TARGETS[target], f, objects[target, p], cases, work / name / f"{target}-{p}")
             cmp = tg.compare_outputs(rows, ref[p])
+            by_group = {}
+            for g in groups:
+                idx = [i for i, gg in enumerate(group_of) if gg == g]
+                if idx:
+                    part = tg.compare_outputs([rows[i] for i in idx], [ref[p][i] for i in idx])
+                    by_group[g] = {"max_relative": max(part["max_relative"].values()),
+                                   "different_code": len(part["different_code"])}
             out["agreement"][f"{target} {p}"] = {
-                "max_relative": cmp["max_relative"], "different_path": len(cmp["different_path"]),
+                "max_relative": cmp["max_relative"], "by_group": by_group, "different_path": len(cmp["different_path"]),
                 "different_code": [{"group": group_of[k], "x86-64": [ref[p][k]["code"], ref[p][k]["iterations"]],
                                     target: [rows[k]["code"], rows[k]["iterations"]],
                                     "state": [float(v) for v in X[k]]} for k in cmp["different_code"]]}
@@ -591,6 +598,12 @@ def side_file(result: dict, versions: dict, folder: Path, ticks: float) -> dict:
                     f"mps2-an386 -icount shift=0 ({ticks:g} instructions per SysTick tick)",
             **result["instructions"]},
         "iterations": result["iterations"],
+        "solver_guarantee": "Goldfarb-Idnani ends after finitely many active-set changes in exact arithmetic (each full "
+                            "step strictly raises the dual objective, so no active set repeats) but with no bound "
+                            "better than the number of active sets, and in floating point with none: "
+                            "<NAME>_QP_MAX_ITER (default 10 (3 NU + 3 NC)) caps the changes of each of the call's "
+                            "at most two QPs, after which the call returns FALLBACK; so a call makes at most "
+                            "2 QP_MAX_ITER changes. 'iterations' gives the most seen (both QPs together).",
         "cortex-m4f": result.get("cortex-m4f"),
         "agreement_with_x86-64": result["agreement"],
         "single_vs_double": result["single_vs_double"],
@@ -696,7 +709,17 @@ def main() -> None:
     parser.add_argument("--write", metavar="GENERATED", help="write GENERATED/<name>/targets.json")
     parser.add_argument("--loop-sample", metavar="FILE", help="only write the tests' sample of the loops' states")
     parser.add_argument("--keep", action="store_true")
+    parser.add_argument("--from-json", metavar="FILE", help="measure nothing: the tables (and --write) of an earlier "
+                                                            "run's --json")
     args = parser.parse_args()
+    if args.from_json:
+        data = json.loads(Path(args.from_json).read_text())
+        print(tables(data["results"]))
+        for r in data["results"] if args.write else ():
+            folder = Path(args.write) / r["name"]
+            (folder / "targets.json").write_text(
+                json.dumps(side_file(r, data["toolchains"], folder, data["ticks"]), indent=1, default=str) + "\n")
+        return
     names = args.objectives.split(",")
     if args.quick:
         names, args.random = [n for n in names if n in ("m1", "s1")] or names[:2], 300
