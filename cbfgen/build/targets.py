@@ -93,11 +93,17 @@ class Target:
     hosted: bool = True
     packages: tuple[str, ...] = ()
     link: tuple[str, ...] = field(default=())
+    link_check: str = ""  # a library the compiler must find (libm.a: newlib, or the cross libc)
 
     def missing(self) -> str | None:
         """Why this target cannot be used here (a tool not found), or None."""
         tools = [self.cc] + ([self.run[0]] if self.run else [])
         absent = [t for t in tools if shutil.which(t) is None]
+        if not absent and self.link_check:  # the compiler without its C library (newlib, a cross libc)
+            found = subprocess.run([self.cc, *self.flags, f"-print-file-name={self.link_check}"],
+                                   capture_output=True, text=True).stdout.strip()
+            if not Path(found).is_absolute():
+                absent = [f"{self.link_check} of {self.cc}"]
         if absent:
             return (f"{self.name}: {', '.join(absent)} not found (Debian: apt-get install "
                     f"{' '.join(self.packages)}; scripts/setup.sh does it where it can)")
@@ -109,15 +115,16 @@ MPS2 = "mps2-an386"  # QEMU's Arm MPS2 board with the AN386 image: a Cortex-M4 w
 TARGETS: dict[str, Target] = {
     "x86-64": Target("x86-64", "gcc", packages=("gcc",)),
     "aarch64": Target("aarch64", "aarch64-linux-gnu-gcc", run=("qemu-aarch64",), link=("-static",),
-                      packages=("gcc-aarch64-linux-gnu", "qemu-user")),
+                      packages=("gcc-aarch64-linux-gnu", "qemu-user"), link_check="libm.a"),
     "riscv64": Target("riscv64", "riscv64-linux-gnu-gcc", run=("qemu-riscv64",), link=("-static",),
-                      packages=("gcc-riscv64-linux-gnu", "qemu-user")),
+                      packages=("gcc-riscv64-linux-gnu", "qemu-user"), link_check="libm.a"),
     "cortex-m4f": Target("cortex-m4f", "arm-none-eabi-gcc", flags=CORTEX_M4F_FLAGS, hosted=False,
                          run=("qemu-system-arm", "-M", MPS2, "-nographic", "-monitor", "none", "-serial", "none",
                               "-chardev", "stdio,id=semihosting",
                               "-semihosting-config", "enable=on,target=native,chardev=semihosting",
                               "-icount", "shift=0", "-kernel"),
-                         packages=("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm")),
+                         packages=("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm"),
+                         link_check="libm.a"),
 }
 
 
