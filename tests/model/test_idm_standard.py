@@ -216,7 +216,7 @@ def test_c_and_python_agree_and_equal_the_pieces_by_hand_on_random_states(compil
 def test_the_generated_code_shows_the_two_pieces_and_the_paper_form_has_none(compiled, tmp_path):
     c, _ = compiled
     source = (c.folder / "std_kink.c").read_text()
-    assert "const double _kink0 = " in source and "((_kink0 >= 0.0) ? (" in source
+    assert "const STD_KINK_REAL _kink0 = " in source and "((_kink0 >= 0.0) ? (" in source
     assert c.manifest["cars"][1]["model"]["type"] == "IDM-standard"
     paper = cbfgen.compile(_scenario("paper"), backend="c", cache_dir=tmp_path)
     assert "_kink0" not in (paper.folder / "std_kink.c").read_text()
@@ -266,7 +266,7 @@ def test_two_standard_humans_two_kinks_deterministic_and_backends_agree(tmp_path
     outs = [{f.name: f.read_text() for f in (tmp_path / where / "two_kinks").iterdir()} for where in ("here", "there")]
     assert outs[0] == outs[1]
     c_source = outs[0]["two_kinks.c"]
-    assert "const double _kink0 = " in c_source and "const double _kink1 = " in c_source
+    assert "const TWO_KINKS_REAL _kink0 = " in c_source and "const TWO_KINKS_REAL _kink1 = " in c_source
     (obj,) = load_objective_file(str(source)).objectives
     c, py = (compile_objective(obj, backend, cache_dir=tmp_path / "cache") for backend in ("c", "python"))
     X = random_states(c.manifest, 3000, rng)

@@ -87,7 +87,7 @@ def test_default_theta_and_the_index_macros(cache_dir, rng):
     np.testing.assert_array_equal(f, c.human_accel(x))
     header = (c.folder / "m3.h").read_text()
     assert "#define M3_NH 2 " in header and "#define M3_H_H1 0\n#define M3_H_H2 1\n" in header
-    assert "int m3_human_accel(const double *x, const double *theta, double *f);" in header
+    assert "int m3_human_accel(const M3_REAL *x, const M3_REAL *theta, M3_REAL *f);" in header
 
 
 # -- errors ------------------------------------------------------------------------------------
