@@ -38,6 +38,8 @@ def _compile_command(args: argparse.Namespace) -> int:
                     f"objective {objective.name!r} is also defined in {results[objective.name][0]}",
                     objective.where,
                 )
+            if args.precision is not None:
+                objective = objective.with_precision(args.precision)
             derivation = derive(objective)
             files = generate_code(derivation, source=Path(path).name, source_sha256=loaded.sha256)
             results[objective.name] = (path, files, derivation)
@@ -46,10 +48,31 @@ def _compile_command(args: argparse.Namespace) -> int:
         return _check(out, results)
     writable_folder(out / "x")
     for name, (path, files, derivation) in results.items():  # each folder as it was, or complete
-        write_folder(out / name, files)
+        write_folder(out / name, _with_measurements(out / name, name, files))
     for name, (path, files, derivation) in results.items():  # only once everything is written
         print(_summary(name, derivation, out / name))
     return 0
+
+
+def _with_measurements(folder: Path, name: str, files: dict[str, str]) -> dict[str, str]:
+    """``files`` and the folder's measured side file (targets.json: what the C costs on the
+    targets, written by bench/bench_targets.py --write), kept while it describes the same C;
+    a stale one is dropped, with a note on stderr."""
+    from cbfgen.build.targets import MEASURED_FILE, measured_code_digest
+
+    path = folder / MEASURED_FILE
+    if not path.is_file():
+        return files
+    text = path.read_text()
+    try:
+        same = json.loads(text).get("measured_code") == measured_code_digest(files, name)
+    except (ValueError, AttributeError):
+        same = False
+    if same:
+        return {**files, MEASURED_FILE: text}
+    print(f"{path}: measured another {name}.c, removed (measure again: python bench/bench_targets.py "
+          f"--objectives {name} --write {folder.parent})", file=sys.stderr)
+    return files
 
 
 def _plural(n: int, word: str) -> str:
@@ -63,19 +86,21 @@ def _summary(name: str, derivation, folder: Path) -> str:
         kinds[car.kind.value] = kinds.get(car.kind.value, 0) + 1
     cars = ", ".join(_plural(n, k) for k, n in kinds.items())
     rows = ", ".join(f"{dc.name} (b={dc.b})" for dc in derivation.constraints)
-    ops = json.loads((folder / "manifest.json").read_text())["ops"]["qp_setup"]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    ops = manifest["ops"]["qp_setup"]
+    single = " (single precision)" if manifest.get("precision") == "single" else ""
     costs = "".join(f"; cost term {k.name} (w={k.weight:g}, b={dc.b})"
                     for k, dc in zip(obj.costs, derivation.costs))  # nothing without sc.minimize
     return (f"{name}: {cars}; {_plural(len(obj.control_symbols()), 'control')}; constraints {rows}{costs}; "
-            f"qp_setup {ops} ops -> {folder}/")
+            f"qp_setup {ops} ops{single} -> {folder}/")
 
 
 def _check(out: Path, results) -> int:
     different = []
     for name, (_, files, _) in results.items():
         folder = out / name
-        on_disk = {p.name for p in folder.iterdir() if p.is_file() and not p.name.endswith(".so")} \
-            if folder.is_dir() else set()
+        on_disk = {p.name for p in folder.iterdir() if p.is_file() and not p.name.endswith(".so")
+                   and p.name != "targets.json"} if folder.is_dir() else set()  # measured, not generated
         for filename in sorted(on_disk | files.keys()):
             path = folder / filename
             if filename not in files or not path.exists() or path.read_text() != files[filename]:
@@ -145,6 +170,11 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
                             help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
                                  "C controller (the same QP, an exact active-set solver)")
+    if not studies:
+        parser.add_argument("--precision", choices=("double", "single"), default=None,
+                            help="of the robots' generated controller (A, b and, with --qp c, the QP solver): "
+                                 "double, or single (C float, the code of cbfgen compile --precision single); "
+                                 "default: the scenario's own. The world, psi and the objective check stay double")
     parser.add_argument("--engine", choices=("builtin", "sumo", "highway-env"), default=default("engine"),
                         help="who steps the world: the built-in simulator (default), SUMO, its "
                              "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo), or "
@@ -179,6 +209,10 @@ def _parser() -> argparse.ArgumentParser:
                           help="output folder (default: generated)")
     compile_.add_argument("--check", action="store_true",
                           help="write nothing; exit 1 if OUT differs from what would be generated")
+    compile_.add_argument("--precision", choices=("double", "single"), default=None,
+                          help="of every real in the generated C and Python: double (C double, the default) or "
+                               "single (C float: f-suffixed literals, sqrtf and the like, for a single-precision "
+                               "FPU such as a Cortex-M4F); default: each objective's own (Scenario(precision=))")
     compile_.set_defaults(handler=_compile_command)
 
     simulate = sub.add_parser(
