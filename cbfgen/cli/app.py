@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from cbfgen.cli.common import OPTION_DEFAULTS, OneLineParser, run_options, writable_folder
+from cbfgen.cli.view import add_animation_arguments, add_view_parser
 from cbfgen.errors import InternalError, ObjectiveError
 from cbfgen.version import __version__
 
@@ -93,9 +94,12 @@ def _simulate_command(args: argparse.Namespace) -> int:
     from cbfgen.authoring.loader import load_objective_file
     from cbfgen.sim import simulate
     from cbfgen.sim.output import write_run
+    from cbfgen.cli.view import animation_files, animation_options
+    from cbfgen.output.rundata import scenario_run
     from cbfgen.studies.scenarios import lane_change_text
 
     options = run_options(args, influence=not args.no_influence)
+    animation = animation_options(args)  # a format with no writer: an error before anything runs
     loaded = load_objective_file(args.file)
     several = len(loaded.scenarios) > 1
     for scenario in loaded.scenarios:
@@ -105,7 +109,7 @@ def _simulate_command(args: argparse.Namespace) -> int:
             folder = Path(args.out) / scenario.name if several else Path(args.out)
         writable_folder(folder)
         result = simulate(scenario, options)
-        write_run(result, folder, plots=not args.no_plots)
+        write_run(result, folder, plots=not args.no_plots, extra=animation_files(scenario_run(result), animation))
         s = result.summary
         met = f"objective met at {s['objective_met_at_s']:.2f} s" if s["objective_met"] else "objective NOT met"
         if s["met_at_s"] is not None and s["met_at_s"] != s["objective_met_at_s"]:
@@ -197,6 +201,7 @@ def _parser() -> argparse.ArgumentParser:
     simulate.add_argument("--no-influence", action="store_true",
                           help="the robots hold their initial speed (the counterfactual)")
     _add_run_arguments(simulate)
+    add_animation_arguments(simulate)
     simulate.set_defaults(handler=_simulate_command)
 
     reproduce = sub.add_parser(
@@ -265,6 +270,7 @@ def _parser() -> argparse.ArgumentParser:
 
     add_traffic_parser(sub)
     add_compare_parser(sub)
+    add_view_parser(sub)
     return parser
 
 

@@ -142,7 +142,7 @@ def check_horizon(horizon: float | None) -> None:
         check_positive(horizon, "--horizon")
 
 
-def progress_bar(total: int, label: str):
+def progress_bar(total: int, label: str, unit: str = "trial"):
     """A progress bar on stderr, shown only when stderr is a terminal.
 
     Parameters
@@ -151,6 +151,8 @@ def progress_bar(total: int, label: str):
         The number of steps (trials, runs) the bar counts to.
     label : str
         The text in front of the bar.
+    unit : str
+        What it counts (default "trial").
 
     Returns
     -------
@@ -160,4 +162,4 @@ def progress_bar(total: int, label: str):
     """
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=label, unit="trial", disable=not sys.stderr.isatty(), leave=False)
+    return tqdm(total=total, desc=label, unit=unit, disable=not sys.stderr.isatty(), leave=False)

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from cbfgen.cli.common import writable_folder
+from cbfgen.cli.view import add_animation_arguments, animation_files, animation_options
 from cbfgen.errors import ObjectiveError
 
 __all__ = ["add_traffic_parser", "traffic_command"]
@@ -62,6 +63,7 @@ def add_traffic_parser(sub) -> None:
                    help="also run the same draws without robots and print the difference")
     p.add_argument("--no-plots", action="store_true", help="write no figures")
     p.add_argument("--out", metavar="DIR", help="output folder (default out/traffic)")
+    add_animation_arguments(p)
     p.set_defaults(handler=traffic_command)
 
 
@@ -90,6 +92,7 @@ def _line(label: str, s: dict) -> str:
 
 
 def traffic_command(args: argparse.Namespace) -> int:
+    from cbfgen.output.rundata import traffic_run
     from cbfgen.traffic import TrafficSpec, run_traffic
     from cbfgen.traffic.output import compare_summaries, write_traffic
 
@@ -97,6 +100,7 @@ def traffic_command(args: argparse.Namespace) -> int:
                        horizon_s=args.horizon, dt=args.dt, seed=args.seed, noise=args.noise, idm_form=args.idm,
                        record_every_s=args.record_every)
     spec.validate()
+    animation = animation_options(args)  # a format with no writer: an error before anything runs
     if not (args.record_every > 0):
         raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
     run = run_traffic
@@ -110,7 +114,8 @@ def traffic_command(args: argparse.Namespace) -> int:
     writable_folder(folder)
     result = run(spec, objectives)
     without = run(TrafficSpec(**{**spec.__dict__, "robot_share": 0.0})) if args.compare else None
-    write_traffic(folder, result, plots=not args.no_plots, without=without)
+    write_traffic(folder, result, plots=not args.no_plots, without=without,
+                  extra=animation_files(traffic_run(result), animation))
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     print(_line("traffic", result.summary))

@@ -38,7 +38,8 @@ def generator_salt() -> str:
     digest = hashlib.sha256(__version__.encode())
     root = templates_root()
     for path in sorted(root.rglob("*.j2")):
-        if path.relative_to(root).parts[0] in ("report", "sumo"):  # documents and SUMO inputs, not generated code
+        # documents, SUMO inputs and the viewer page: not generated code (their edits move no cache key)
+        if path.relative_to(root).parts[0] in ("report", "sumo", "view"):
             continue
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())

@@ -31,15 +31,19 @@ def trajectory_csv(result: SimulationResult) -> str:
     return csv_text(columns, zip(*(block.tolist() for block in blocks)), number=significant(10))
 
 
-def write_run(result: SimulationResult, folder: Path, plots: bool = True) -> None:
-    """Write the run's files into ``folder`` (replacing it whole, never half-written)."""
+def write_run(result: SimulationResult, folder: Path, plots: bool = True, extra: dict | None = None) -> None:
+    """Write the run's files into ``folder`` (replacing it whole, never half-written), with
+    ``extra`` files (name -> content: the animation, the viewer page) among them."""
+    # the cars' kinds and length, which trajectory.csv does not say (for `cbfgen view`)
+    summary = {**result.summary, "cars": dict(zip(result.names, result.kinds)), "car_length_m": result.ell}
     files: dict[str, str | bytes] = {
         "trajectory.csv": trajectory_csv(result),
-        "summary.json": json.dumps(result.summary, indent=2) + "\n",
+        "summary.json": json.dumps(summary, indent=2) + "\n",
         **result.files,  # with SUMO: the road, the cars and the configuration it ran
     }
     if plots:
         from cbfgen.output.plots import run_figures
 
         files.update(run_figures(result))
+    files.update(extra or {})
     write_atomically(Path(folder), files)

@@ -108,10 +108,12 @@ def compare_summaries(with_robots: dict, without: dict) -> dict:
             "difference": {k: round(a[k] - b[k], 6) for k in a}}
 
 
-def write_traffic(folder, result: TrafficResult, plots: bool = True, without: TrafficResult | None = None) -> None:
+def write_traffic(folder, result: TrafficResult, plots: bool = True, without: TrafficResult | None = None,
+                  extra: dict | None = None) -> None:
     """Write a run (and, with ``without``, its counterfactual into ``without_robots/`` and the
-    comparison into ``compare.json``) as the whole content of ``folder``, atomically."""
-    files = traffic_files(result, plots, without)
+    comparison into ``compare.json``) as the whole content of ``folder``, atomically, with
+    ``extra`` files (name -> content: the animation) among them."""
+    files = {**traffic_files(result, plots, without), **(extra or {})}
     if without is not None:
         files.update({f"without_robots/{k}": v for k, v in traffic_files(without, plots).items()})
         files["compare.json"] = json.dumps(compare_summaries(result.summary, without.summary), indent=2) + "\n"
