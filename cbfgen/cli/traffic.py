@@ -63,7 +63,7 @@ def add_traffic_parser(sub) -> None:
                    help="also run the same draws without robots and print the difference")
     p.add_argument("--no-plots", action="store_true", help="write no figures")
     p.add_argument("--out", metavar="DIR", help="output folder (default out/traffic)")
-    add_animation_arguments(p)
+    add_animation_arguments(p, speed=2.0)
     p.set_defaults(handler=traffic_command)
 
 

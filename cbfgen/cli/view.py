@@ -27,8 +27,9 @@ def add_view_parser(sub) -> None:
     p.set_defaults(handler=view_command)
 
 
-def add_animation_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``--animate`` (simulate and traffic)."""
+def add_animation_arguments(parser: argparse.ArgumentParser, speed: float = 1.0) -> None:
+    """The options of ``--animate`` (simulate and traffic; ``speed`` the default
+    ``--animation-speed``: traffic's 2 keeps a 60 s ring near 5 MB of GIF)."""
     group = parser.add_argument_group("animation")
     group.add_argument("--animate", action="store_true",
                        help="also write animation.gif (and animation.mp4 where imageio-ffmpeg is installed)")
@@ -39,8 +40,9 @@ def add_animation_arguments(parser: argparse.ArgumentParser) -> None:
                        help="frames per second (default 10)")
     group.add_argument("--animation-width", type=int, default=720, metavar="PX",
                        help="width of a frame in pixels (default 720)")
-    group.add_argument("--animation-speed", type=float, default=1.0, metavar="X",
-                       help="simulated seconds per second of animation (default 1: real time)")
+    group.add_argument("--animation-speed", type=float, default=speed, metavar="X",
+                       help=f"simulated seconds per second of animation (default {speed:g}"
+                            f"{': real time' if speed == 1 else ''})")
 
 
 def animation_options(args: argparse.Namespace):

@@ -13,6 +13,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from cbfgen.gym.render import RENDER_MODES, EpisodeRenderer, check_render_mode
 from cbfgen.gym.trials import StepResult, Trials, load_scenario
 
 __all__ = ["InfluenceEnv", "default_reward", "spaces_of"]
@@ -100,8 +101,12 @@ class InfluenceEnv(gymnasium.Env):
         Who solves the QP: Clarabel (DESIGN §4) or the generated C controller.
     cache_dir : path, optional
         cbfgen's compile cache.
-    render_mode : None
-        No rendering (``cbfgen simulate`` draws figures).
+    render_mode : {None, "rgb_array", "human"}
+        ``"rgb_array"``: :meth:`render` returns the frame ``cbfgen simulate --animate`` would draw
+        (the road, the cars by kind, the filter's mode, ψ so far); ``"human"``: each step shows it
+        in a window (none opens without a display: a warning, nothing fails).
+    render_width : int
+        Width of a rendered frame in pixels (default 640).
 
     Notes
     -----
@@ -115,15 +120,18 @@ class InfluenceEnv(gymnasium.Env):
     ``reset(options={"p": {...}, "v": {...}})`` sets initial positions and speeds by car name.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
 
     def __init__(self, objective, scenario: str | None = None, horizon_s: float | None = None, noise=None,
                  filter: bool = True, reward_fn: Callable | None = None, generated: str = "c",
-                 qp: str = "clarabel", cache_dir=None, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+                 qp: str = "clarabel", cache_dir=None, render_mode: str | None = None, render_width: int = 640):
+        check_render_mode(render_mode)
         self.trials = Trials(load_scenario(objective, scenario), 1, horizon_s, noise, filter, generated, qp,
                              cache_dir)
+        # a frame per step in real time (RecordVideo's frame rate)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.trials.dt)}
+        self.render_mode = render_mode
+        self._renderer = EpisodeRenderer(self.trials, render_width) if render_mode else None
         self.reward_fn = reward_fn or default_reward
         self.observation_space, self.action_space = spaces_of(self.trials)
         self.state_names, self.control_names = self.trials.state_names, self.trials.control_names
@@ -136,7 +144,13 @@ class InfluenceEnv(gymnasium.Env):
         super().reset(seed=seed)
         obs = self.trials.start(np.ones(1, dtype=bool), [self.np_random], [options])
         self._started = True
-        return obs[0], row(reset_infos(self.trials), 0)
+        info = row(reset_infos(self.trials), 0)
+        if self._renderer is not None:
+            self._renderer.reset()
+            self._renderer.record(0.0, obs[0], info["lanes"], info["psi"])
+            if self.render_mode == "human":
+                self._renderer.show(self.trials.scenario.name)
+        return obs[0], info
 
     def step(self, action):
         """One tick: filter the action, apply u, step the world.
@@ -155,4 +169,28 @@ class InfluenceEnv(gymnasium.Env):
         terminated = bool(result.collisions[0])
         truncated = bool(self.trials.k[0] >= self.trials.steps)
         self._started = not truncated  # after a collision the world may go on; after the horizon, not
+        if self._renderer is not None:
+            self._renderer.record(info["t"], result.obs[0], info["lanes"], info["psi"], info["mode"],
+                                  info["lane_changes"])
+            if self.render_mode == "human":
+                self._renderer.show(self.trials.scenario.name)
         return result.obs[0], reward, terminated, truncated, info
+
+    def render(self):
+        """The current state drawn (``render_mode="rgb_array"``: an (H, W, 3) uint8 array), or
+        shown in a window (``"human"``: None). Without a render mode: None, with Gymnasium's
+        warning."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without a render_mode: pass render_mode='rgb_array' or 'human' to "
+                                  "gymnasium.make")
+            return None
+        if self.render_mode == "human":
+            self._renderer.show(self.trials.scenario.name)
+            return None
+        return self._renderer.frame()
+
+    def close(self):
+        """Close the window of ``render_mode="human"``, if one opened."""
+        if self._renderer is not None:
+            self._renderer.close()
+        super().close()

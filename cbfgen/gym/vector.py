@@ -16,6 +16,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from cbfgen.gym.env import default_reward, reset_infos, row, spaces_of, step_infos
+from cbfgen.gym.render import EpisodeRenderer
 from cbfgen.gym.trials import Trials, load_scenario
 
 __all__ = ["InfluenceVectorEnv"]
@@ -35,7 +36,12 @@ class InfluenceVectorEnv(VectorEnv):
         returns the new episode's first state, the last one in ``info["final_obs"]`` (and its
         info in ``info["final_info"]``). ``DISABLED``: reset ended sub-environments yourself with
         ``reset(options={"reset_mask": mask})``.
-    render_mode : None
+    render_mode : {None, "rgb_array"}
+        ``"rgb_array"``: :meth:`render` returns a tuple of every sub-environment's frame, as
+        Gymnasium's vector environments do (``gymnasium.wrappers.vector.HumanRendering`` tiles them
+        in a window).
+    render_width : int
+        Width of each sub-environment's frame in pixels (default 640).
 
     Notes
     -----
@@ -49,17 +55,23 @@ class InfluenceVectorEnv(VectorEnv):
     def __init__(self, num_envs: int, objective, scenario: str | None = None, horizon_s: float | None = None,
                  noise=None, filter: bool = True, reward_fn: Callable | None = None, generated: str = "c",
                  qp: str = "clarabel", cache_dir=None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+                 render_mode: str | None = None, render_width: int = 640):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array' (a tuple of the sub-environments' frames), "
+                             f"got {render_mode!r}")
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.autoreset_mode = AutoresetMode(autoreset_mode)
-        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": ["rgb_array"]}
         self.num_envs = int(num_envs)
         self.trials = Trials(load_scenario(objective, scenario), self.num_envs, horizon_s, noise, filter, generated,
                              qp, cache_dir)
         self.reward_fn = reward_fn or default_reward
+        self.metadata["render_fps"] = round(1.0 / self.trials.dt)
+        self.render_mode = render_mode
+        # one history and picture per sub-environment, only when rendering
+        self._renderers = [EpisodeRenderer(self.trials, render_width) for _ in range(self.num_envs)] \
+            if render_mode else None
         self.single_observation_space, self.single_action_space = spaces_of(self.trials)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -77,6 +89,11 @@ class InfluenceVectorEnv(VectorEnv):
                 self._rngs[b] = seeding.np_random(int(self.np_random.integers(2**31)))[0]
         obs = self.trials.start(mask, self._rngs, [options if m else None for m in mask])
         self._done[mask] = False
+        if self._renderers is not None:
+            lanes, psi = self.trials.lanes(), self.trials.psi()
+            for b in np.flatnonzero(mask):
+                self._renderers[b].reset()
+                self._renderers[b].record(0.0, obs[b], lanes[b], psi[b])
         return obs
 
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
@@ -130,6 +147,10 @@ class InfluenceVectorEnv(VectorEnv):
                 for b in np.flatnonzero(stepping):
                     rewards[b] = float(self.reward_fn(obs[b], result.u[b], row(step, b)))
             ended = terminated | truncated
+            if self._renderers is not None:
+                for b in np.flatnonzero(stepping):
+                    self._renderers[b].record(step["t"][b], obs[b], step["lanes"][b], step["psi"][b],
+                                              step["mode"][b], step["lane_changes"][b])
             if self.autoreset_mode is AutoresetMode.SAME_STEP and ended.any():
                 final = np.empty(B, dtype=object)
                 for b in np.flatnonzero(ended):
@@ -146,6 +167,14 @@ class InfluenceVectorEnv(VectorEnv):
             infos = _merge(infos, reset_infos(trials), fresh)
         self._done = ended
         return obs, rewards, terminated, truncated, infos
+
+
+    def render(self):
+        """Every sub-environment's current frame, a tuple of (H, W, 3) uint8 arrays
+        (``render_mode="rgb_array"``); None without a render mode."""
+        if self._renderers is None:
+            return None
+        return tuple(r.frame() for r in self._renderers)
 
 
 def _merge(infos: dict, new: dict[str, np.ndarray], mask: np.ndarray) -> dict:

@@ -54,12 +54,6 @@ def _figure(width: int, height: int) -> Figure:
     return fig
 
 
-def _rgb(fig: Figure) -> np.ndarray:
-    """The figure's pixels as a fresh (H, W, 3) uint8 array."""
-    fig.canvas.draw()
-    return np.array(fig.canvas.buffer_rgba())[..., :3]
-
-
 class _Blitted:
     """A figure drawn once without its moving artists (the background, kept as pixels); a frame
     restores those pixels and draws only the moving artists on them, which is what makes a
@@ -167,7 +161,7 @@ class RoadPicture(_Blitted):
             self.psi.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False,
                             handlelength=1.2)
             self.psi.grid(alpha=0.3)
-        self._psi_range = None
+        self._psi_range, self._marks, self._mark_lines = None, [], []
         self._animate([self.marks, *self.mark_labels, *self.boxes, *self.labels, self.title, self.mode, self.note,
                        *moving])
 
@@ -184,15 +178,19 @@ class RoadPicture(_Blitted):
         finite = psi[np.isfinite(psi)]
         lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 1.0)
         lo, hi = min(lo, 0.0), max(hi, 0.0)
-        if live and self._psi_range is not None:  # only ever widen: a redraw of the background each time
+        if live and self._psi_range is not None and len(t) > 1:  # only widen in an episode: each is a redraw
             lo, hi = min(lo, self._psi_range[0]), max(hi, self._psi_range[1])
         if self._psi_range != (lo, hi):
             pad = 0.08 * (hi - lo) if hi > lo else 1.0
             self.psi.set_ylim(lo - pad, hi + pad)
             self._psi_range = (lo, hi)
             self._background = None
-        for e in lane_changes:
-            self.psi.axvline(e["t"], color="0.4", ls=":", lw=1.0)
+        marks = [float(e["t"]) for e in lane_changes]
+        if marks != self._marks:  # the lane changes dotted (a new episode clears them)
+            for line in self._mark_lines:
+                line.remove()
+            self._mark_lines = [self.psi.axvline(t, color="0.4", ls=":", lw=1.0) for t in marks]
+            self._marks = marks
             self._background = None
 
     def draw(self, t: float, p, v, lane, mode: str = "", notes=()) -> np.ndarray:
@@ -249,22 +247,22 @@ def scenario_frame(picture: RoadPicture, run: ScenarioRun, k: int) -> np.ndarray
 
 
 def space_time_grid(run: TrafficRun, lane: int, bins: int = 300) -> np.ndarray:
-    """(bins, S): the mean speed of lane ``lane``'s cars in each stretch of the ring at each
-    sample (NaN where none is) — the space-time diagram as an image, cheap to redraw."""
+    """(bins, S): lane ``lane``'s speed field — at each sample, the speed at ``bins`` points of
+    the ring interpolated between the lane's cars around the ring (NaN where the lane is empty)
+    — the space-time diagram as an image: a wave is a band moving backwards, cheap to redraw."""
     S = len(run.t)
     grid = np.full((bins, S), np.nan)
-    cell = np.clip((run.p / run.ring_m * bins).astype(int), 0, bins - 1)
-    here = run.lane == lane
-    k = np.broadcast_to(np.arange(S)[:, None], run.p.shape)
-    total, count = np.zeros((bins, S)), np.zeros((bins, S))
-    np.add.at(total, (cell[here], k[here]), run.v[here])
-    np.add.at(count, (cell[here], k[here]), 1)
-    seen = count > 0
-    grid[seen] = total[seen] / count[seen]
+    x = (np.arange(bins) + 0.5) * run.ring_m / bins
+    for k in range(S):
+        here = run.lane[k] == lane
+        if here.any():
+            p, v = run.p[k, here].astype(float), run.v[k, here].astype(float)
+            order = np.argsort(p)
+            grid[:, k] = np.interp(x, p[order], v[order], period=run.ring_m)
     return grid
 
 
-class RingPicture:
+class RingPicture(_Blitted):
     """A ``cbfgen traffic`` run: the ring drawn as a circle (lane 1 outside), every car a dot
     coloured by its speed (robots ringed in black), beside each lane's space-time diagram with a
     cursor, so that a wave shows as a red band moving backwards.
@@ -316,6 +314,7 @@ class RingPicture:
         self.fig.colorbar(self.dots, cax=bar)
         bar.tick_params(labelsize=6, pad=1, length=2)
         bar.set_ylabel("speed (m/s)", fontsize=6, labelpad=1)
+        self._animate([self.dots, self.title, *self.cursors])
 
     def draw(self, k: int) -> np.ndarray:
         """Sample k: the cars on the ring and the cursor at its time; returns RGB."""
@@ -325,13 +324,12 @@ class RingPicture:
         self.dots.set_offsets(np.column_stack([r * np.cos(angle), r * np.sin(angle)]))
         self.dots.set_array(np.asarray(run.v[k], dtype=float))
         t = float(run.t[k])
-        s = run.summary
         cars = f"{len(run.kind)} cars ({int((run.kind == 0).sum())} robots, ringed)"
         self.title.set_text(f"t = {t:5.1f} s   {cars} on a {run.ring_m:g} m ring"
-                            f"   mean speed {float(np.mean(run.v[k])):.1f} m/s" + ("" if s else ""))
+                            f"   mean speed {float(np.mean(run.v[k])):.1f} m/s")
         for cursor in self.cursors:
             cursor.set_xdata([t, t])
-        return _rgb(self.fig)
+        return self._pixels()
 
 
 def ring_picture(run: TrafficRun, width: int = 720) -> RingPicture:

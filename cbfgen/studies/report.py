@@ -46,6 +46,7 @@ def write_report(out: Path) -> Path:
                            engines=_load(out / "engines" / "engines.json"),
                            sweep=_load(out / "sweep" / "sweep.json"),
                            traffic=_load(out / "traffic" / "traffic.json"),
+                           views=sorted(p.parent.name for p in (out / "scenarios").glob("*/view.html")),
                            engine_names=ENGINE_NAMES, f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"
     atomic_write_text(path, text)

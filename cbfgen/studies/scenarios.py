@@ -12,6 +12,8 @@ from pathlib import Path
 
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.build.cache import write_file_atomically
+from cbfgen.output.rundata import scenario_run
+from cbfgen.output.viewer import view_page
 from cbfgen.sim import RunOptions, simulate
 from cbfgen.sim.output import write_run
 
@@ -41,7 +43,9 @@ def _scenario(task: tuple) -> dict:
     for influence in (True, False):
         result = simulate(scenario, replace(options, influence=influence), cache_dir=cache_dir)
         folder = Path(out) / (name if influence else f"{name}_no_influence")
-        write_run(result, folder, plots=plots)
+        # view.html beside each run's files (cbfgen view's page, from the same data)
+        page = view_page([scenario_run(result, folder.name)], folder.name)
+        write_run(result, folder, plots=plots, extra={"view.html": page})
         runs[influence] = result.summary
     return {"scenario": name, "influence": runs[True], "no_influence": runs[False],
             "as_required": _verdict(name, runs[True], runs[False])}
