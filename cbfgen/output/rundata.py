@@ -252,9 +252,9 @@ def load_runs(folder) -> list:
         if (path / "summary.json").is_file() and not any((path / f).is_file()
                                                          for f in ("trajectory.csv", "trajectory.npz")):
             raise RunDataError(f"{path}: trajectory.csv (or trajectory.npz) is missing beside summary.json")
-    runs = _runs_in(folder, folder.name)
-    for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
-        runs += _runs_in(sub, sub.name if not runs else f"{folder.name}/{sub.name}")
+    runs = own = _runs_in(folder, folder.name)
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir()):  # beside the folder's own run: folder/sub
+        runs = runs + _runs_in(sub, f"{folder.name}/{sub.name}" if own else sub.name)
     if not runs:
         raise RunDataError(f"{folder}: not a run's output (no trajectory.csv or trajectory.npz in it or its "
                            "sub-folders)")
