@@ -92,10 +92,10 @@ def _check(out: Path, results) -> int:
 
 def _simulate_command(args: argparse.Namespace) -> int:
     from cbfgen.authoring.loader import load_objective_file
-    from cbfgen.sim import simulate
-    from cbfgen.sim.output import write_run
     from cbfgen.cli.view import animation_files, animation_options
     from cbfgen.output.rundata import scenario_run
+    from cbfgen.sim import simulate
+    from cbfgen.sim.output import write_run
     from cbfgen.studies.scenarios import lane_change_text
 
     options = run_options(args, influence=not args.no_influence)

@@ -108,7 +108,8 @@ def _palette(frames: list) -> tuple[bytes, np.ndarray]:
     from PIL import Image
 
     sample = np.concatenate(frames[:: max(1, len(frames) // 8)][:8], axis=1)
-    quantized = Image.fromarray(sample).quantize(colors=PALETTE_COLORS, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    quantized = Image.fromarray(sample).quantize(colors=PALETTE_COLORS, method=Image.Quantize.MEDIANCUT,
+                                                 dither=Image.Dither.NONE)
     palette = np.array(quantized.getpalette()[: 3 * 256], dtype=np.int32).reshape(-1, 3)
     levels = (np.arange(32) * 8 + 4).astype(np.int32)
     grid = np.stack(np.meshgrid(levels, levels, levels, indexing="ij"), axis=-1).reshape(-1, 3)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 gymnasium = pytest.importorskip("gymnasium")
-import cbfgen.gym  # noqa: E402,F401 - registers the environment
 from conftest import REPO  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import cbfgen.gym  # noqa: E402,F401 - registers the environment
 
 M1 = str(REPO / "objectives" / "m1.py")
 
