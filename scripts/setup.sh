@@ -11,15 +11,18 @@ stamp=.venv/.cbfgen-installed
 want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip
-    .venv/bin/python -m pip install --quiet -e '.[test,sumo,gym,highway]'
+    .venv/bin/python -m pip install --quiet -e '.[test,sumo,gym,highway,video]'
     echo "$want" > "$stamp"
 fi
 
-# The cross compilers and emulators of the cross-target tests and bench
+# The cross compilers and emulators of the cross-target tests and bench, and a browser
 # (tests/build/test_cross_targets.py, bench/bench_targets.py): Debian's packages, installed
 # where apt-get is available and this runs as root. Anywhere else nothing is installed and
 # those tests skip, saying which packages they need. CBFGEN_NO_CROSS=1 skips this step.
 CROSS_PACKAGES="gcc-aarch64-linux-gnu gcc-riscv64-linux-gnu qemu-user gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
+# and Debian's Chromium for the browser tests of view.html (tests/output/test_viewer_browser.py; they
+# skip without it): Playwright drives it at /usr/bin/chromium, its own browser download fails here
+CROSS_PACKAGES="$CROSS_PACKAGES chromium"
 if [ "${CBFGEN_NO_CROSS:-0}" = 1 ]; then
     echo "setup: CBFGEN_NO_CROSS=1: cross-target packages not installed"
 elif ! command -v apt-get >/dev/null 2>&1 || ! command -v dpkg >/dev/null 2>&1; then

@@ -40,8 +40,9 @@ def generator_salt() -> str:
     digest = hashlib.sha256(__version__.encode())
     root = templates_root()
     for path in sorted(root.rglob("*.j2")):
-        # documents, SUMO inputs and the cross-target test harness: not generated code
-        if path.relative_to(root).parts[0] in ("report", "sumo", "harness"):
+        # documents, SUMO inputs, the cross-target test harness and the viewer page: not generated
+        # code (their edits move no cache key)
+        if path.relative_to(root).parts[0] in ("report", "sumo", "harness", "view"):
             continue
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
