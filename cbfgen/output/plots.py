@@ -14,6 +14,8 @@ import numpy as np  # noqa: E402
 import sympy  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from cbfgen.output.fields import LANE_WIDTH_M  # noqa: E402
+
 __all__ = ["run_figures", "topview", "COLORS"]
 
 COLORS = {"robot": "tab:red", "human": "tab:blue", "background": "tab:green"}
@@ -30,7 +32,6 @@ def car_colors(result) -> list:
         shade = 0.85 if len(same) == 1 else 0.95 - 0.5 * rank / (len(same) - 1)
         colors.append(plt.get_cmap(_SHADES[kind])(shade))
     return colors
-LANE_WIDTH_M = 3.7
 
 
 def _png(fig) -> bytes:

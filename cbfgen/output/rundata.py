@@ -21,17 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from cbfgen.output.fields import LANE_WIDTH_M, MODE_NAMES
+
 __all__ = ["MODE_NAMES", "KINDS", "LANE_WIDTH_M", "RunDataError", "ScenarioRun", "TrafficRun", "load_runs",
            "scenario_run", "traffic_run"]
 
-#: The ``mode`` column's codes (``cbfgen.sim.policy.MODE_CODES``, repeated here because this layer
-#: cannot import the simulator; tests/output/test_rundata.py checks that they agree). -1: the
-#: last row, which has no step after it.
-MODE_NAMES = {0: "hard", 1: "relaxed", 2: "fallback", 3: "nominal", 4: "hold", 5: "external", -1: ""}
 #: The kinds of car, in the order of their codes in the page's data.
 KINDS = ("robot", "human", "background")
-#: A lane's width (m), as in the figures (``cbfgen.output.plots.LANE_WIDTH_M``).
-LANE_WIDTH_M = 3.7
 
 
 class RunDataError(ValueError):

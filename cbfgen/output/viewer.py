@@ -16,6 +16,7 @@ from importlib import resources
 
 import numpy as np
 
+from cbfgen.output.fields import COST_FIELDS
 from cbfgen.output.frames import KIND_COLORS, MIN_LANE_PX, MODE_COLORS, SPEED_CMAP, camera_window, space_time_grid
 from cbfgen.output.rundata import KINDS, LANE_WIDTH_M, MODE_NAMES, ScenarioRun, TrafficRun
 
@@ -32,9 +33,12 @@ def _b64(array: np.ndarray, dtype) -> str:
 
 def summary_rows(summary: dict, prefix: str = "") -> list[tuple[str, str]]:
     """The summary as (key, value) rows for the page's table: nested objects flattened with
-    dotted keys, long lists cut to their length."""
+    dotted keys, long lists cut to their length, without the fields that measure the run's cost
+    (:data:`cbfgen.output.fields.COST_FIELDS`: the same run writes the same page)."""
     rows = []
     for key, value in summary.items():
+        if key in COST_FIELDS:
+            continue
         name = f"{prefix}{key}"
         if isinstance(value, dict) and value and len(value) <= 12:
             rows += summary_rows(value, f"{name}.")

@@ -11,13 +11,12 @@ from __future__ import annotations
 import numpy as np
 
 from cbfgen.model import IDM, Limits
+from cbfgen.output.fields import MODE_CODES
 from cbfgen.sim.core import Traffic
 from cbfgen.sim.qp import QpResult
 
 __all__ = ["RobotPolicies", "NominalDriver", "MODE_CODES"]
 
-#: How the robots' controls of a step were obtained (the ``mode`` column of the log).
-MODE_CODES = {"hard": 0, "relaxed": 1, "fallback": 2, "nominal": 3, "hold": 4, "external": 5}
 #: The robots' nominal driver (DESIGN §7): IDM with the normal parameters.
 NORMAL_IDM = IDM.normal()
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cbfgen.errors import ObjectiveError
+from cbfgen.output.fields import COST_FIELDS
 
 __all__ = ["TRIAL_CSVS", "STUDY_JSONS", "Comparison", "TestPair", "compare_folders", "csv_differences",
            "paired_tests"]
@@ -28,8 +29,6 @@ TRIAL_CSVS = ("flow/flow_trials.csv", "aggressive_safe/aggressive_trials.csv",
 STUDY_JSONS = ("flow/flow.json", "aggressive_safe/aggressive.json", "aggressive_paper/aggressive.json")
 #: The scenario table.
 SCENARIO_TABLE = "scenarios/scenarios.json"
-#: What a run reports about its own cost, not its result.
-TIMING = ("wall_s", "controller_s", "engine_s", "trials_in_batch")
 #: The significance level of "the same conclusion".
 ALPHA = 0.05
 
@@ -130,7 +129,7 @@ def paired_tests(summary: dict, prefix: str = "") -> dict[str, dict]:
 
 def _untimed(value):
     if isinstance(value, dict):
-        return {k: _untimed(v) for k, v in value.items() if k not in TIMING}
+        return {k: _untimed(v) for k, v in value.items() if k not in COST_FIELDS}
     if isinstance(value, list):
         return [_untimed(v) for v in value]
     return value

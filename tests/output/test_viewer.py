@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cbfgen.cli import main
-from cbfgen.output.rundata import MODE_NAMES, load_runs
+from cbfgen.output.rundata import load_runs
 
 from support.paths import REPO
 
@@ -62,10 +62,12 @@ def test_a_trajectory_with_several_trials_is_one_run_each(tmp_path, s1_run):
     assert [r.name for r in load_runs(folder)] == ["trials trial 0", "trials trial 1"]
 
 
-def test_mode_names_are_the_simulators(s1_run):
-    from cbfgen.sim.policy import MODE_CODES
+def test_the_page_leaves_out_what_a_run_cost():
+    from cbfgen.output.viewer import summary_rows
 
-    assert {v: k for k, v in MODE_CODES.items()} == {k: v for k, v in MODE_NAMES.items() if k >= 0}
+    rows = dict(summary_rows({"wall_s": 0.156, "controller_s": 0.1459, "objective_met_at_s": 4.59,
+                              "speed": {"mean": 20.0, "real_time_factor": 3.0}}))
+    assert rows == {"objective_met_at_s": "4.59", "speed.mean": "20"}
 
 
 def test_view_templates_are_not_in_the_generator_salt(tmp_path, monkeypatch):
