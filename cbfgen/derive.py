@@ -13,6 +13,13 @@ For each constraint ψ ≥ 0 of an objective:
    else ḟ_i = (f_i − a_i)/Δt (discrete rule for humans);
 5. g must be affine in u: A = ∂g/∂u, b = −g|_{u=0}.
 
+With ``influence="chain"`` (DESIGN §3.3) a human whose model reaches a robot only through other
+modelled humans gets the chain rule instead of the discrete one: ḟ_i is the chain rule over every
+car f_i depends on with v̇_k = f_k for the humans. That ḟ_i has no u, but it has a derivative
+along the dynamics (the f_k have their own rules, each ∂f_i/∂(·) its own chain rule), so ψ is
+differentiated b = max(3 − c, ρ) times, ρ being the number of derivatives after which a robot's u
+first appears (:meth:`_Deriver.reach`).
+
 A cost term e of ``sc.minimize`` (DESIGN §4) goes through the same steps, as a constraint whose
 ψ is e: the same order, D, α and rules, the same errors (naming it a cost term), and the same
 affine extraction, read as e = cᵀu + d with c = A and d = −b.
@@ -25,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import reduce
 from operator import mul
+from typing import Callable
 
 import sympy
 
@@ -37,6 +45,12 @@ __all__ = ["derive", "Derivation", "DerivedConstraint", "JerkRule", "alpha_from_
 
 #: Level of each kind of symbol in the order of ψ (DESIGN §3).
 POSITION, VELOCITY, ACCELERATION, JERK = 0, 1, 2, 3
+#: v̇ of each kind of car in a chain rule, as an attribute of its :class:`CarSymbols` (a background
+#: car's is 0, so it has none). The direct rule gives the humans their measured acceleration, as
+#: the paper's λ does; the chain rule gives them their model f, which, unlike a measurement, has a
+#: derivative along the dynamics — the next derivative of ψ needs it.
+DIRECT_RATES = {Kind.ROBOT: "u", Kind.HUMAN: "a"}
+CHAIN_RATES = {Kind.ROBOT: "u", Kind.HUMAN: "f"}
 
 
 def alpha_from_poles(poles: tuple[float, ...]) -> tuple[sympy.Expr, ...]:
@@ -49,13 +63,17 @@ def alpha_from_poles(poles: tuple[float, ...]) -> tuple[sympy.Expr, ...]:
 
 @dataclass(frozen=True)
 class JerkRule:
-    """How a human's jerk ḟ_i was replaced: ``direct`` (λ + Σ ∂f/∂v_R u) or ``discrete``."""
+    """How a human's jerk ḟ_i was replaced: ``direct`` (λ + Σ ∂f/∂v_R u), ``chain`` (the chain
+    rule with v̇ = f for humans, no u) or ``discrete``."""
 
     human: str
-    rule: str  # "direct" | "discrete"
-    robots: tuple[str, ...]  # the robots whose state f_i depends on (direct only)
+    rule: str  # "direct" | "chain" | "discrete"
+    robots: tuple[str, ...]  # the robots whose state f_i depends on (direct), or that end its chain
     expr: sympy.Expr  # the replacement, with ∂f/∂(·) placeholders
     lam: sympy.Expr | None  # λ: the part without u (direct only)
+    #: chain only: the humans from f_i's leader-in-influence to the one a robot acts on directly,
+    #: e.g. ("H1",) for R → H1 → H2 (H2's model depends on H1, H1's on R).
+    via: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -72,6 +90,10 @@ class DerivedConstraint:
     g: sympy.Expr  # after the rules
     A: tuple[sympy.Expr, ...]  # ∂g/∂u per control
     b_entry: sympy.Expr
+    #: chain influence only: ρ, the derivatives after which some robot's u first appears in ψ's
+    #: (None: never, under the rules), and the cars it comes through (human … robot).
+    reach: int | None = None
+    path: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -136,8 +158,10 @@ class _Deriver:
     def __init__(self, objective: Objective):
         self.obj = objective
         self.dt = sympy.Float(objective.dt)
+        self.chain = objective.influence == "chain"
         self.cars: dict[str, CarSymbols] = objective.car_symbols()
         self.level: dict[sympy.Symbol, int] = {}
+        self.owner: dict[sympy.Symbol, str] = {}  # state symbol -> its car
         self.rate: dict[sympy.Symbol, sympy.Expr | None] = {}
         self.udot: dict[str, sympy.Symbol] = {}
         for name, s in self.cars.items():
@@ -152,22 +176,37 @@ class _Deriver:
             if s.kind is Kind.HUMAN:
                 self.level[s.f], self.rate[s.f] = ACCELERATION, s.j
                 self.level[s.j], self.rate[s.j] = JERK, None
+            for sym in (s.p, s.v, s.f, s.j):
+                if sym is not None:
+                    self.owner[sym] = name
         self.partials: dict[sympy.Symbol, sympy.Expr] = {}
         self.partial_latex: dict[sympy.Symbol, str] = {}
+        # Rates computed when D first meets the symbol (chain influence only): a chain human's
+        # jerk, and each ∂f/∂(·) of a chain human, which are functions of the state too.
+        self._pending: dict[sympy.Symbol, Callable[[], sympy.Expr]] = {}
+        self.influence = self._influence()
         self.jerk_rules = {h: self._jerk_rule(h) for h in objective.models}
+        for h, r in self.jerk_rules.items():
+            if r.rule == "chain":  # ḟ has no u, but a derivative: D of its chain rule
+                j = self.cars[h].j
+                del self.rate[j]
+                self._pending[j] = lambda expr=r.expr, h=h: self.D(expr, f"the chain rule of {h}", None)
 
     # -- D ---------------------------------------------------------------------------------
-    def D(self, expr: sympy.Expr, label: str, where) -> sympy.Expr:
-        """The total time derivative along the dynamics, with ḟ and u̇ as placeholders."""
+    def D(self, expr: sympy.Expr, label: str, where, hint: str = "") -> sympy.Expr:
+        """The total time derivative along the dynamics, with ḟ and u̇ as placeholders (and,
+        under chain influence, the chain humans' ḟ and ∂f/∂(·) differentiated by their rules)."""
         total = sympy.Integer(0)
         for sym in sorted(expr.free_symbols, key=lambda s: s.name):
+            if sym in self._pending:
+                self.rate[sym] = self._pending.pop(sym)()
             if sym not in self.rate:
                 continue  # a parameter: constant in time
             rate = self.rate[sym]
             if rate is None:
                 raise DerivationError(
                     f"{label} needs a derivative past the jerk level (D of "
-                    f"{_pretty(sym)}): lower order= or write ψ at a lower level",
+                    f"{_pretty(sym)}): lower order= or write ψ at a lower level{hint}",
                     where,
                 )
             total += sympy.diff(expr, sym) * rate
@@ -183,40 +222,118 @@ class _Deriver:
             )
         return max(levels)
 
+    def reach(self, c: Constraint) -> tuple[int | None, tuple[str, ...]]:
+        """ρ, the number of derivatives after which a robot's u first appears in ψ under the
+        chain-influence rules, and the cars it comes through (ψ's car first, the robot last);
+        (None, ()) if it never does.
+
+        A robot's speed reaches u in 1 derivative and its position in 2; a reached human's f in
+        the number of :meth:`_influence` (1 under the direct rule), its speed in one more, its
+        position in two more, and its jerk ḟ in one fewer."""
+        best: tuple[int, tuple[str, ...]] | None = None
+        for sym in sorted(c.psi.free_symbols, key=lambda s: s.name):
+            car = self.owner.get(sym)
+            if car is None:
+                continue
+            if self.cars[car].kind is Kind.ROBOT:
+                steps, path = ACCELERATION - self.level[sym], (car,)
+            elif car in self.influence:
+                f_steps, after = self.influence[car]
+                steps, path = f_steps + ACCELERATION - self.level[sym], (car, *after)
+            else:
+                continue
+            if best is None or steps < best[0]:
+                best = (steps, path)
+        return best if best is not None else (None, ())
+
     # -- the rules -------------------------------------------------------------------------
-    def _partial(self, human: str, wrt: sympy.Symbol, value: sympy.Expr) -> sympy.Symbol:
-        sym = real_symbol(f"_df_{human}_d{wrt.name}")
+    def _influence(self) -> dict[str, tuple[int, tuple[str, ...]]]:
+        """The humans a robot's influence reaches, each with the number of derivatives of f_i
+        after which a robot's u appears and the cars it comes through (the robot last).
+
+        Direct influence: f_i depends on a robot's state; (1, (R,)) when on its speed (ḟ_i has
+        u). Under chain influence, also through the states f_i depends on: a robot's position
+        p_R (u after 2 derivatives of f_i), a reached human k's speed (1 + k's number) or
+        position (2 + k's number), by the shortest way (the first in declaration order among
+        equals). A human whose model reads a robot's position but no robot's speed is thus
+        (2, (R,)) under chain influence, with the chain rule, and direct influence (whose ḟ has
+        no u) otherwise."""
+        depends = {h: m.expr.free_symbols for h, m in self.obj.models.items()}
+        found: dict[str, tuple[int, tuple[str, ...]]] = {}
+        for h in depends:
+            robot = next((n for n, s in self.cars.items() if s.kind is Kind.ROBOT
+                          and (s.v in depends[h] or (not self.chain and s.p in depends[h]))), None)
+            if robot is not None:
+                found[h] = (1, (robot,))
+        changed = self.chain
+        while changed:  # shortest ways by relaxation: the graph is a handful of cars
+            changed = False
+            for h in depends:
+                for k, s in self.cars.items():
+                    if k == h or (s.kind is Kind.HUMAN and k not in found) or s.kind is Kind.BACKGROUND:
+                        continue
+                    base, after = (0, ()) if s.kind is Kind.ROBOT else found[k]
+                    for state, steps in ((s.v, base + 1), (s.p, base + 2)):
+                        if state in depends[h] and (h not in found or steps < found[h][0]):
+                            found[h], changed = (steps, (k, *after)), True
+        return found
+
+    def _partial(self, human: str, wrt: tuple[sympy.Symbol, ...], value: sympy.Expr) -> sympy.Symbol:
+        """The placeholder of ∂^n f_human/∂wrt (one symbol whatever the order of ``wrt``: the
+        partials of a smooth model commute), with its value and LaTeX recorded."""
+        key = tuple(sorted(wrt, key=lambda w: w.name))
+        sym = real_symbol(f"_df_{human}_" + "_".join(f"d{w.name}" for w in key))
+        if sym in self.partials:
+            return sym
         self.partials[sym] = value
-        self.partial_latex[sym] = (
-            rf"\frac{{\partial f_{{{human}}}}}{{\partial {sympy.latex(wrt)}}}"
-        )
+        counts = {w: key.count(w) for w in key}
+        below = " ".join(rf"\partial {sympy.latex(w)}" + (f"^{{{n}}}" if n > 1 else "") for w, n in counts.items())
+        above = rf"\partial f_{{{human}}}" if len(key) == 1 else rf"\partial^{{{len(key)}}} f_{{{human}}}"
+        self.partial_latex[sym] = rf"\frac{{{above}}}{{{below}}}"
+        if self.chain:  # a function of the state like f itself, so it has its own chain rule
+            self._pending[sym] = lambda: sum(self._chain_rule(human, key, CHAIN_RATES), sympy.Integer(0))
         return sym
 
-    def _jerk_rule(self, human: str) -> JerkRule:
-        model = self.obj.models[human]
-        depends = model.expr.free_symbols
-        robots = tuple(
-            n for n, s in self.cars.items()
-            if s.kind is Kind.ROBOT and (s.p in depends or s.v in depends)
-        )
-        me = self.cars[human]
-        if not robots:  # discrete rule for humans not directly influenced by any robot
-            return JerkRule(human, "discrete", (), (me.f - me.a) / self.dt, None)
-        # Direct influence: the chain rule over every car f_i depends on, with v̇ = u for
-        # robots, the measured a for humans and 0 for background cars.
+    def _chain_rule(self, human: str, wrt: tuple[sympy.Symbol, ...],
+                    rates: dict[Kind, str]) -> tuple[sympy.Expr, sympy.Expr]:
+        """D of F = ∂^n f_human/∂wrt (f_human itself for ``wrt = ()``) by the chain rule over every
+        car k that F depends on, Σ_k ∂F/∂p_k v_k + ∂F/∂v_k v̇_k, with v̇_k = the attribute
+        ``rates[kind]`` of k's symbols (a background car has none: v̇ = 0) and every nonzero
+        ∂F/∂(·) kept as a placeholder. Returns (the part without u, the part with u)."""
+        F = self.obj.models[human].expr if not wrt else sympy.diff(self.obj.models[human].expr, *wrt)
+        depends = F.free_symbols
         lam, with_u = sympy.Integer(0), sympy.Integer(0)
-        for name, s in self.cars.items():
-            for state, rate in ((s.p, s.v), (s.v, {Kind.ROBOT: s.u, Kind.HUMAN: s.a}.get(s.kind))):
+        for s in self.cars.values():
+            velocity_rate = getattr(s, rates[s.kind]) if s.kind in rates else None
+            for state, rate in ((s.p, s.v), (s.v, velocity_rate)):
                 if state not in depends or rate is None:
                     continue
-                value = sympy.diff(model.expr, state)
+                value = sympy.diff(F, state)
                 if value == 0:
                     continue
-                term = self._partial(human, state, value) * rate
+                term = self._partial(human, (*wrt, state), value) * rate
                 if s.kind is Kind.ROBOT and state == s.v:
                     with_u += term
                 else:
                     lam += term
+        return lam, with_u
+
+    def _jerk_rule(self, human: str) -> JerkRule:
+        me = self.cars[human]
+        if human not in self.influence:  # discrete rule for humans not influenced by any robot
+            return JerkRule(human, "discrete", (), (me.f - me.a) / self.dt, None)
+        steps, path = self.influence[human]
+        if steps > 1:
+            # Chain influence: the chain rule with v̇ = f for humans. It has no u (f_i reads no
+            # robot's speed); the derivatives after it bring u in through the chain.
+            lam, _ = self._chain_rule(human, (), CHAIN_RATES)
+            return JerkRule(human, "chain", (path[-1],), lam, None, via=path[:-1])
+        # Direct influence: the chain rule over every car f_i depends on, with v̇ = u for
+        # robots, the measured a for humans and 0 for background cars.
+        depends = self.obj.models[human].expr.free_symbols
+        robots = tuple(n for n, s in self.cars.items()
+                       if s.kind is Kind.ROBOT and (s.p in depends or s.v in depends))
+        lam, with_u = self._chain_rule(human, (), DIRECT_RATES)
         return JerkRule(human, "direct", robots, lam + with_u, lam)
 
     # -- one constraint --------------------------------------------------------------------
@@ -225,10 +342,17 @@ class _Deriver:
         expression of a cost term, which is derived exactly as a constraint's ψ)."""
         level = self.order_of(c, what)
         b = c.order if c.order is not None else max(JERK - level, 0)
+        reach, path, hint = None, (), ""
+        if self.chain:
+            reach, path = self.reach(c)
+            if c.order is None and reach is not None and reach > b:  # until u appears
+                b = reach
+                hint = (f" (influence='chain' differentiates it b = {b} times, until u appears through "
+                        f"{' → '.join(path)}; the rules give no derivative of that)")
         alpha = self._alpha(c, b, what)
         derivatives = [c.psi]
         for _ in range(b):
-            derivatives.append(self.D(derivatives[-1], f"{what} {c.name!r}", c.where))
+            derivatives.append(self.D(derivatives[-1], f"{what} {c.name!r}", c.where, hint))
         g = derivatives[b] + sum((a * d for a, d in zip(alpha, derivatives[:b])), sympy.Integer(0))
         names = {s.name for s in g.free_symbols}
         jerk_rules = tuple(r for h, r in self.jerk_rules.items() if f"j_{h}" in names)
@@ -238,10 +362,10 @@ class _Deriver:
         g = sympy.expand(g.xreplace(replace))
         controls = self.obj.control_symbols()
         A = tuple(sympy.diff(g, u) for u in controls)
-        self._check_affine(c, A, controls, what)
+        self._check_affine(c, A, controls, what, b, reach, path)
         b_entry = -g.xreplace({u: 0 for u in controls})
         return DerivedConstraint(c, level, b, alpha, tuple(derivatives), jerk_rules, robot_rules,
-                                 g, A, b_entry)
+                                 g, A, b_entry, reach, path)
 
     def _alpha(self, c: Constraint, b: int, what: str) -> tuple[sympy.Expr, ...]:
         given = c.poles if c.poles is not None else c.alpha
@@ -266,7 +390,8 @@ class _Deriver:
             )
         return alpha_from_poles(c.poles) if c.poles is not None else tuple(sympy_number(a) for a in c.alpha)
 
-    def _check_affine(self, c: Constraint, A, controls, what: str) -> None:
+    def _check_affine(self, c: Constraint, A, controls, what: str, b: int, reach: int | None,
+                      path: tuple[str, ...]) -> None:
         concrete = [a.xreplace(self.partials) for a in A]
         subject, row = _subject(what), "CBF row" if what == "constraint" else "derived expression"
         for u, a in zip(controls, concrete):
@@ -280,6 +405,14 @@ class _Deriver:
                     c.where,
                 )
         if all(_is_zero(a) for a in concrete):
+            if reach is not None and reach > b:  # chain influence, order= stopped short of u
+                raise DerivationError(
+                    f"no robot can influence {what} {c.name!r} in b = {b} derivatives: with "
+                    f"influence='chain' a robot's control first appears in derivative {reach} of "
+                    f"{_subject(what)} (through {' → '.join(path)}); remove order= (or give "
+                    f"order={reach}) with {reach} poles",
+                    c.where,
+                )
             raise DerivationError(
                 f"no robot can influence {what} {c.name!r}: its {row} does not depend on any robot "
                 f"control ({subject} involves no robot and no human whose model depends on one)",

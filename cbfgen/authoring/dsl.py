@@ -39,7 +39,7 @@ from cbfgen.model import (
     real_symbol,
 )
 from cbfgen.model.expressions import canonical_numbers, check_identifier, finite_number, unique_ignoring_case
-from cbfgen.model.objective import Constraint, Cost, CostTerm, HumanModel, Objective, Param
+from cbfgen.model.objective import INFLUENCES, Constraint, Cost, CostTerm, HumanModel, Influence, Objective, Param
 
 __all__ = ["Scenario", "CarHandle", "IDM", "UserModel", "Limits", "LaneChange", "SimulationSpec"]
 
@@ -76,6 +76,12 @@ class Scenario:
         ``effort``: J = ‖u‖²; ``nominal``: J = ‖u − u_nom‖².
     symbols : {"sympy", "casadi"}
         Which library the car and parameter symbols belong to.
+    influence : {"direct", "chain"}
+        How a robot's influence on the humans is derived (DESIGN §3.3). ``"direct"`` (the
+        default) is the paper's: a human whose model depends on a robot gets the direct rule,
+        every other human the discrete rule. ``"chain"`` also reaches a human through a chain
+        of modelled humans to a robot (the second human behind a robot and beyond), and
+        differentiates ψ until a robot's control appears, which can be more than 3 − c times.
     """
 
     def __init__(
@@ -87,6 +93,7 @@ class Scenario:
         limits: Limits | None = None,
         cost: Cost = "effort",
         symbols: Literal["sympy", "casadi"] = "sympy",
+        influence: Influence = "direct",
     ):
         self.where = caller_location()
         self.name = check_identifier(name, "scenario", self.where)
@@ -105,6 +112,10 @@ class Scenario:
         if symbols not in ("sympy", "casadi"):
             raise ObjectiveError(f"symbols must be 'sympy' or 'casadi', got {symbols!r}", self.where)
         self.spelling = symbols
+        if not isinstance(influence, str) or influence not in INFLUENCES:
+            raise ObjectiveError(f"influence must be {' or '.join(map(repr, INFLUENCES))}, got {influence!r}",
+                                 self.where)
+        self.influence = influence
         self._cars: list[Car] = []
         self._handles: dict[str, CarHandle] = {}
         self._params: list[Param] = []
@@ -307,7 +318,7 @@ class Scenario:
             name=self.name, lanes=self.lanes, dt=self.dt, ell=self.ell, limits=self.limits,
             cost=self.cost, cars=cars, leaders=leaders, params=tuple(params),
             models=models, constraints=constraints, where=self.where, costs=costs,
-            resolver=self._resolve_models,
+            influence=self.influence, resolver=self._resolve_models,
         )
 
     # -- internals -------------------------------------------------------------------------

@@ -204,6 +204,7 @@ def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_
         "ell": obj.ell,
         "lanes": obj.lanes,
         "cost": obj.cost,
+        **({"influence": obj.influence} if obj.influence != "direct" else {}),  # an older manifest is unchanged
         "limits": {"a_min": obj.limits.a_min, "a_max": obj.limits.a_max,
                    "v_min": obj.limits.v_min, "v_max": obj.limits.v_max},
         "cars": cars,
@@ -241,10 +242,13 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
     rules_text = {"direct": "Direct-influence rule for", "discrete": "Discrete rule for"}
 
     def entry(dc) -> dict:  # a constraint, or a cost term (derived the same way)
-        rules = []
+        rules = [_chain_order(dc)] if obj.influence == "chain" else []
         for r in dc.jerk_rules:
-            what = (f"{rules_text[r.rule]} {r.human}" + (f" (its model depends on {', '.join(r.robots)})"
-                    if r.robots else " (no robot in its model)") + ":")
+            if r.rule == "chain":
+                what = f"Chain-influence rule for {r.human} ({_chain_text(r.human, r.via, r.robots[0])}):"
+            else:
+                what = (f"{rules_text[r.rule]} {r.human}" + (f" (its model depends on {', '.join(r.robots)})"
+                        if r.robots else " (no robot in its model)") + ":")
             latex = rf"\dot{{f}}_{{{r.human}}} = {tex(r.expr)}"
             if r.lam is not None:
                 latex += rf", \quad \lambda_{{{r.human}}} = {tex(r.lam)}"
@@ -276,6 +280,35 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
                    dt=float_literal(obj.dt), ell=float_literal(obj.ell), cars=cars, models=models,
                    constraints=constraints, costs=costs, controls=[f"${sympy.latex(u)}$" for u in obj.control_symbols()],
                    partials=partials)
+
+
+def _chain_text(human: str, via: tuple[str, ...], robot: str) -> str:
+    """"its model depends on H1, whose model depends on R1": the chain a robot's u comes through."""
+    cars = (human, *via, robot)
+    return "its model depends on " + ", whose model depends on ".join(cars[1:])
+
+
+def _chain_order(dc) -> dict:
+    """derivation.md's account of b under chain influence (DESIGN §3.3): ψ is differentiated
+    b = max(3 − c, ρ) times, ρ being where a robot's u first appears, and through which cars."""
+    default = max(3 - dc.level, 0)
+    if dc.constraint.order is not None:
+        told = f"b = {dc.b} as order= gives it"
+    elif dc.b > default:
+        told = f"b = ρ = {dc.b}, more than 3 − c = {default}"
+    else:
+        told = f"b = 3 − c = {dc.b}"
+    if dc.reach is None:
+        text = f"Chain influence: no robot's u can appear in any derivative; {told}."
+        latex = rf"b = {dc.b}"
+    else:
+        through = ", whose model depends on ".join(dc.path[1:])
+        came = f"the model of {dc.path[0]} depends on {through}" if len(dc.path) > 1 else f"{dc.path[0]} is a robot"
+        text = (f"Chain influence: a robot's u first appears in derivative ρ = {dc.reach} ({came}); "
+                f"ψ is differentiated until it appears, {told}:")
+        latex = (rf"b = \max(3 - c, \rho) = \max({default}, {dc.reach}) = {dc.b}" if dc.constraint.order is None
+                 else rf"b = {dc.b}, \quad \rho = {dc.reach}")
+    return {"text": text, "latex": latex}
 
 
 def generate(derivation: Derivation, source: str | None = None,

@@ -26,11 +26,17 @@ from cbfgen.errors import ObjectiveError, SourceLocation
 from cbfgen.model.situation import Car, Limits, leaders_of
 from cbfgen.model.symbols import CarSymbols, Kind
 
-__all__ = ["Objective", "Constraint", "CostTerm", "Param", "HumanModel", "Cost", "ModelResolver",
-           "MODELS_SUFFIX"]
+__all__ = ["Objective", "Constraint", "CostTerm", "Param", "HumanModel", "Cost", "Influence", "INFLUENCES",
+           "ModelResolver", "MODELS_SUFFIX"]
 
 #: ``effort``: J = ‖u‖² (the paper); ``nominal``: J = ‖u − u_nom‖² for a caller's nominal u.
 Cost = Literal["effort", "nominal"]
+
+#: How far a robot's influence is derived (DESIGN §3.3): ``direct``, the paper's rules (a human
+#: behind a human gets the discrete rule), or ``chain``, through chains of modelled humans.
+Influence = Literal["direct", "chain"]
+#: The values of :data:`Influence`, the default first.
+INFLUENCES: tuple[str, ...] = ("direct", "chain")
 
 #: Appended to an objective's name for its models-only variant (:meth:`Objective.models_only`).
 MODELS_SUFFIX = "_models"
@@ -118,6 +124,8 @@ class Objective:
     where: SourceLocation | None = None
     #: Terms Σ w e² added to the QP's cost (DESIGN §4); empty for the plain ‖u − u_nom‖².
     costs: tuple[CostTerm, ...] = ()
+    #: Which rules of DESIGN §3.3 replace a human's jerk: the paper's (``direct``) or ``chain``.
+    influence: Influence = "direct"
     # How the models are re-resolved for another topology; not part of the identity (it is
     # how the models were made, not what they are), so excluded from ==, repr and the digest.
     resolver: ModelResolver | None = field(default=None, compare=False, repr=False)
@@ -206,8 +214,9 @@ class Objective:
     def describe(self) -> dict:
         """Everything the generated code depends on, as plain data (initial positions are not).
 
-        Cost terms appear only when there are some, so that the digest (and the generated code)
-        of an objective without them is what it was before they existed."""
+        Cost terms appear only when there are some, and the influence rule only when it is not
+        the default, so that the digest (and the generated code) of an objective without them
+        is what it was before they existed."""
         described = {
             "name": self.name,
             "dt": self.dt,
@@ -229,6 +238,8 @@ class Objective:
         if self.costs:
             described["costs"] = [[k.name, sympy.srepr(k.term.psi), k.term.alpha, k.term.poles, k.term.order,
                                    k.weight] for k in self.costs]
+        if self.influence != INFLUENCES[0]:
+            described["influence"] = self.influence
         return described
 
     def digest(self, salt: str = "") -> str:
