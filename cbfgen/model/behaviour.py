@@ -91,6 +91,21 @@ class IDM(BehaviourModel):
         """The aggressive driver of DESIGN §6."""
         return cls(v0=v0, T=1.0, s0=1.0, a_max=2.0, b_max=3.0, form=form)
 
+    @classmethod
+    def flow(cls, v0: float = 30.0, form: str = "paper") -> "IDM":
+        """The driver of the open benchmark rings (DESIGN §7.5): a_max = 1 m/s², b_max = 1.5 m/s²,
+        T = 1 s, δ = 4, s0 = 2 m, v0 = 30 m/s, with 5 m cars.
+
+        These are the defaults of the IDM controller of Flow (Wu et al. 2017, *Flow: a modular
+        learning framework for mixed autonomy traffic*), whose ring of 22 cars on 230 m is the
+        learned controllers' benchmark, built on the experiments of Sugiyama et al. 2008 (waves
+        from uniform flow on a 230 m circuit) and Stern et al. 2018 (one automated car dissipates
+        them). Flow's IDM is the standard form (``form="standard"``); both forms agree wherever
+        z ≥ 0, the uniform equilibrium included. Unlike the normal set it is linearly
+        string-unstable on that ring (:func:`cbfgen.model.stability.string_stability`).
+        """
+        return cls(v0=v0, T=1.0, s0=2.0, a_max=1.0, b_max=1.5, form=form)
+
     def parameter_defaults(self) -> dict[str, float]:
         return {"v0": self.v0, "T": self.T, "s0": self.s0, "a_max": self.a_max, "b_max": self.b_max}
 
