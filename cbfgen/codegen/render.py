@@ -292,23 +292,17 @@ def _chain_order(dc) -> dict:
     """derivation.md's account of b under chain influence (DESIGN §3.3): ψ is differentiated
     b = max(3 − c, ρ) times, ρ being where a robot's u first appears, and through which cars."""
     default = max(3 - dc.level, 0)
-    if dc.constraint.order is not None:
-        told = f"b = {dc.b} as order= gives it"
-    elif dc.b > default:
-        told = f"b = ρ = {dc.b}, more than 3 − c = {default}"
-    else:
-        told = f"b = 3 − c = {dc.b}"
+    given = dc.constraint.order is not None
+    how = f"order= gives b = {dc.b}" if given else f"ψ is differentiated b = max(3 − c, ρ) = {dc.b} times"
     if dc.reach is None:
-        text = f"Chain influence: no robot's u can appear in any derivative; {told}."
-        latex = rf"b = {dc.b}"
-    else:
-        through = ", whose model depends on ".join(dc.path[1:])
-        came = f"the model of {dc.path[0]} depends on {through}" if len(dc.path) > 1 else f"{dc.path[0]} is a robot"
-        text = (f"Chain influence: a robot's u first appears in derivative ρ = {dc.reach} ({came}); "
-                f"ψ is differentiated until it appears, {told}:")
-        latex = (rf"b = \max(3 - c, \rho) = \max({default}, {dc.reach}) = {dc.b}" if dc.constraint.order is None
-                 else rf"b = {dc.b}, \quad \rho = {dc.reach}")
-    return {"text": text, "latex": latex}
+        return {"text": f"Chain influence: no robot's u appears in any derivative of ψ; {how}:",
+                "latex": rf"b = {dc.b}"}
+    through = ", whose model depends on ".join(dc.path[1:])
+    came = f"the model of {dc.path[0]} depends on {through}" if len(dc.path) > 1 else f"{dc.path[0]} is a robot"
+    latex = rf"b = {dc.b}, \quad \rho = {dc.reach}" if given else \
+        rf"b = \max(3 - c, \rho) = \max({default}, {dc.reach}) = {dc.b}"
+    return {"text": f"Chain influence: a robot's u first appears in derivative ρ = {dc.reach} of ψ ({came}); {how}:",
+            "latex": latex}
 
 
 def generate(derivation: Derivation, source: str | None = None,

@@ -208,7 +208,10 @@ class Objective:
         θ keeps its layout, so the same x and θ serve both. Idempotent."""
         if not self.constraints:
             return self
-        return dataclasses.replace(self, name=self.name + MODELS_SUFFIX, constraints=(), costs=())
+        # Without constraints nothing is derived, so the influence rule is moot: the default
+        # keeps one cache entry for the models whatever the rule.
+        return dataclasses.replace(self, name=self.name + MODELS_SUFFIX, constraints=(), costs=(),
+                                   influence=INFLUENCES[0])
 
     # -- identity --------------------------------------------------------------------------
     def describe(self) -> dict:
