@@ -14,8 +14,8 @@ For each constraint ψ ≥ 0 of an objective:
 5. g must be affine in u: A = ∂g/∂u, b = −g|_{u=0}.
 
 With ``influence="chain"`` (DESIGN §3.3) a human whose model reaches a robot only through other
-modelled humans gets the chain rule instead of the discrete one: ḟ_i is the chain rule over every
-car f_i depends on with v̇_k = f_k for the humans. That ḟ_i has no u, but it has a derivative
+modelled humans (or through a robot's position) gets the chain rule instead: ḟ_i is the chain
+rule over every car f_i depends on with v̇_k = f_k for the humans. That ḟ_i has no u, but it has a derivative
 along the dynamics (the f_k have their own rules, each ∂f_i/∂(·) its own chain rule), so ψ is
 differentiated b = max(3 − c, ρ) times, ρ being the number of derivatives after which a robot's u
 first appears (:meth:`_Deriver.reach`).
@@ -282,7 +282,7 @@ class _Deriver:
         """The placeholder of ∂^n f_human/∂wrt (one symbol whatever the order of ``wrt``: the
         partials of a smooth model commute), with its value and LaTeX recorded."""
         key = tuple(sorted(wrt, key=lambda w: w.name))
-        sym = real_symbol(f"_df_{human}_" + "_".join(f"d{w.name}" for w in key))
+        sym = _partial_symbol(human, key)
         if sym in self.partials:
             return sym
         self.partials[sym] = value
@@ -300,7 +300,7 @@ class _Deriver:
         car k that F depends on, Σ_k ∂F/∂p_k v_k + ∂F/∂v_k v̇_k, with v̇_k = the attribute
         ``rates[kind]`` of k's symbols (a background car has none: v̇ = 0) and every nonzero
         ∂F/∂(·) kept as a placeholder. Returns (the part without u, the part with u)."""
-        F = self.obj.models[human].expr if not wrt else sympy.diff(self.obj.models[human].expr, *wrt)
+        F = self.partials[_partial_symbol(human, wrt)] if wrt else self.obj.models[human].expr
         depends = F.free_symbols
         lam, with_u = sympy.Integer(0), sympy.Integer(0)
         for s in self.cars.values():
@@ -418,6 +418,11 @@ class _Deriver:
                 f"control ({subject} involves no robot and no human whose model depends on one)",
                 c.where,
             )
+
+
+def _partial_symbol(human: str, key: tuple[sympy.Symbol, ...]) -> sympy.Symbol:
+    """``_df_H2_dp_H1`` for ∂f_H2/∂p_H1, ``_df_H2_dp_H1_dv_H1`` for ∂²f_H2/∂p_H1∂v_H1 (``key`` sorted)."""
+    return real_symbol(f"_df_{human}_" + "_".join(f"d{w.name}" for w in key))
 
 
 def _subject(what: str) -> str:
