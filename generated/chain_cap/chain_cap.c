@@ -11,7 +11,7 @@
 #endif
 
 /* 1 when every v[i] is finite: the exact check, run only when a quick sum was not finite. */
-static int chain_cap_all_finite(const double *v, int n) {
+static int chain_cap_all_finite(const CHAIN_CAP_REAL *v, int n) {
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
@@ -21,11 +21,12 @@ static int chain_cap_all_finite(const double *v, int n) {
     return 1;
 }
 
-int chain_cap_qp_setup(const double *x, const double *theta, double *A, double *b) {
+int chain_cap_qp_setup(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta, CHAIN_CAP_REAL *A,
+    CHAIN_CAP_REAL *b) {
     /* Total ops: 257 */
-    double theta_default[CHAIN_CAP_NP];
+    CHAIN_CAP_REAL theta_default[CHAIN_CAP_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[CHAIN_CAP_NP] = CHAIN_CAP_THETA_DEFAULTS;
+        const CHAIN_CAP_REAL defaults[CHAIN_CAP_NP] = CHAIN_CAP_THETA_DEFAULTS;
         int i;
         for (i = 0; i < CHAIN_CAP_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -38,31 +39,31 @@ int chain_cap_qp_setup(const double *x, const double *theta, double *A, double *
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        const CHAIN_CAP_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!chain_cap_all_finite(x, CHAIN_CAP_NX) || !chain_cap_all_finite(theta, CHAIN_CAP_NP))) {
             return CHAIN_CAP_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double a_H1 = x[5];
-    const double p_H2 = x[6];
-    const double v_H2 = x[7];
-    const double v_max = theta[0];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const CHAIN_CAP_REAL p_R1 = x[0];
+    const CHAIN_CAP_REAL v_R1 = x[1];
+    const CHAIN_CAP_REAL p_H1 = x[3];
+    const CHAIN_CAP_REAL v_H1 = x[4];
+    const CHAIN_CAP_REAL a_H1 = x[5];
+    const CHAIN_CAP_REAL p_H2 = x[6];
+    const CHAIN_CAP_REAL v_H2 = x[7];
+    const CHAIN_CAP_REAL v_max = theta[0];
+    const CHAIN_CAP_REAL v0_H1 = theta[1];
+    const CHAIN_CAP_REAL T_H1 = theta[2];
+    const CHAIN_CAP_REAL s0_H1 = theta[3];
+    const CHAIN_CAP_REAL a_max_H1 = theta[4];
+    const CHAIN_CAP_REAL b_max_H1 = theta[5];
+    const CHAIN_CAP_REAL v0_H2 = theta[6];
+    const CHAIN_CAP_REAL T_H2 = theta[7];
+    const CHAIN_CAP_REAL s0_H2 = theta[8];
+    const CHAIN_CAP_REAL a_max_H2 = theta[9];
+    const CHAIN_CAP_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -73,61 +74,61 @@ int chain_cap_qp_setup(const double *x, const double *theta, double *A, double *
     }
 
     /* Intermediate terms (48) */
-    const double _tmp0 = p_H1 - p_R1 + 5.0;
-    const double _tmp1 = (1.0/(_tmp0*_tmp0));
-    const double _tmp2 = T_H1*v_H1;
-    const double _tmp3 = v_H1 - v_R1;
-    const double _tmp4 = (1.0/sqrt(a_max_H1*b_max_H1));
-    const double _tmp5 = _tmp4*v_H1;
-    const double _tmp6 = _tmp3*_tmp5;
-    const double _tmp7 = T_H2*v_H2;
-    const double _tmp8 = v_H1 - v_H2;
-    const double _tmp9 = (1.0/sqrt(a_max_H2*b_max_H2));
-    const double _tmp10 = _tmp9*v_H2;
-    const double _tmp11 = _tmp10*_tmp8;
-    const double _tmp12 = -p_H1 + p_H2 + 5.0;
-    const double _tmp13 = (1.0/(_tmp12*_tmp12));
-    const double _tmp14 = _tmp13*a_max_H2;
-    const double _tmp15 = _tmp10*a_max_H1;
-    const double _tmp16 = (1.0/(v0_H2*v0_H2*v0_H2*v0_H2));
-    const double _tmp17 = _tmp16*(v_H2*v_H2*v_H2*v_H2);
-    const double _tmp18 = 2.0*_tmp7 + 2.0*s0_H2;
-    const double _tmp19 = -_tmp11 + _tmp18;
-    const double _tmp20 = (_tmp19*_tmp19);
-    const double _tmp21 = _tmp13*_tmp20;
-    const double _tmp22 = (1.0/(_tmp12*_tmp12*_tmp12));
-    const double _tmp23 = _tmp20*a_max_H2;
-    const double _tmp24 = _tmp22*_tmp23;
-    const double _tmp25 = (1.0/(_tmp12*_tmp12*_tmp12*_tmp12));
-    const double _tmp26 = (1.5)*_tmp23*_tmp25;
-    const double _tmp27 = (v_H2*v_H2);
-    const double _tmp28 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
-    const double _tmp29 = 2.0*_tmp2 + _tmp6 + 2.0*s0_H1;
-    const double _tmp30 = (_tmp29*_tmp29);
-    const double _tmp31 = -_tmp1*_tmp30 - 4.0*_tmp28*(v_H1*v_H1*v_H1*v_H1) + 4.0;
-    const double _tmp32 = (1.0/(_tmp0*_tmp0*_tmp0));
-    const double _tmp33 = (0.25)*_tmp14*_tmp15*_tmp19;
-    const double _tmp34 = _tmp31*a_max_H1;
-    const double _tmp35 = (a_max_H2*a_max_H2);
-    const double _tmp36 = -4.0*_tmp17 - _tmp21 + 4.0;
-    const double _tmp37 = (0.5)*_tmp19*_tmp22;
-    const double _tmp38 = -_tmp8;
-    const double _tmp39 = 2.0*T_H2 + _tmp10;
-    const double _tmp40 = _tmp38*_tmp9 + _tmp39;
-    const double _tmp41 = (1.0/(_tmp12*_tmp12));
-    const double _tmp42 = _tmp41*(_tmp10*_tmp38 + _tmp18);
-    const double _tmp43 = 8.0*_tmp16*(v_H2*v_H2*v_H2) + _tmp40*_tmp42;
-    const double _tmp44 = _tmp35*_tmp43;
-    const double _tmp45 = _tmp39 - _tmp8*_tmp9;
-    const double _tmp46 = _tmp35*_tmp36;
-    const double _tmp47 = (a_max_H2*a_max_H2*a_max_H2);
+    const CHAIN_CAP_REAL _tmp0 = p_H1 - p_R1 + 5.0;
+    const CHAIN_CAP_REAL _tmp1 = (1.0/(_tmp0*_tmp0));
+    const CHAIN_CAP_REAL _tmp2 = T_H1*v_H1;
+    const CHAIN_CAP_REAL _tmp3 = v_H1 - v_R1;
+    const CHAIN_CAP_REAL _tmp4 = (1.0/sqrt(a_max_H1*b_max_H1));
+    const CHAIN_CAP_REAL _tmp5 = _tmp4*v_H1;
+    const CHAIN_CAP_REAL _tmp6 = _tmp3*_tmp5;
+    const CHAIN_CAP_REAL _tmp7 = T_H2*v_H2;
+    const CHAIN_CAP_REAL _tmp8 = v_H1 - v_H2;
+    const CHAIN_CAP_REAL _tmp9 = (1.0/sqrt(a_max_H2*b_max_H2));
+    const CHAIN_CAP_REAL _tmp10 = _tmp9*v_H2;
+    const CHAIN_CAP_REAL _tmp11 = _tmp10*_tmp8;
+    const CHAIN_CAP_REAL _tmp12 = -p_H1 + p_H2 + 5.0;
+    const CHAIN_CAP_REAL _tmp13 = (1.0/(_tmp12*_tmp12));
+    const CHAIN_CAP_REAL _tmp14 = _tmp13*a_max_H2;
+    const CHAIN_CAP_REAL _tmp15 = _tmp10*a_max_H1;
+    const CHAIN_CAP_REAL _tmp16 = (1.0/(v0_H2*v0_H2*v0_H2*v0_H2));
+    const CHAIN_CAP_REAL _tmp17 = _tmp16*(v_H2*v_H2*v_H2*v_H2);
+    const CHAIN_CAP_REAL _tmp18 = 2.0*_tmp7 + 2.0*s0_H2;
+    const CHAIN_CAP_REAL _tmp19 = -_tmp11 + _tmp18;
+    const CHAIN_CAP_REAL _tmp20 = (_tmp19*_tmp19);
+    const CHAIN_CAP_REAL _tmp21 = _tmp13*_tmp20;
+    const CHAIN_CAP_REAL _tmp22 = (1.0/(_tmp12*_tmp12*_tmp12));
+    const CHAIN_CAP_REAL _tmp23 = _tmp20*a_max_H2;
+    const CHAIN_CAP_REAL _tmp24 = _tmp22*_tmp23;
+    const CHAIN_CAP_REAL _tmp25 = (1.0/(_tmp12*_tmp12*_tmp12*_tmp12));
+    const CHAIN_CAP_REAL _tmp26 = (1.5)*_tmp23*_tmp25;
+    const CHAIN_CAP_REAL _tmp27 = (v_H2*v_H2);
+    const CHAIN_CAP_REAL _tmp28 = (1.0/(v0_H1*v0_H1*v0_H1*v0_H1));
+    const CHAIN_CAP_REAL _tmp29 = 2.0*_tmp2 + _tmp6 + 2.0*s0_H1;
+    const CHAIN_CAP_REAL _tmp30 = (_tmp29*_tmp29);
+    const CHAIN_CAP_REAL _tmp31 = -_tmp1*_tmp30 - 4.0*_tmp28*(v_H1*v_H1*v_H1*v_H1) + 4.0;
+    const CHAIN_CAP_REAL _tmp32 = (1.0/(_tmp0*_tmp0*_tmp0));
+    const CHAIN_CAP_REAL _tmp33 = (0.25)*_tmp14*_tmp15*_tmp19;
+    const CHAIN_CAP_REAL _tmp34 = _tmp31*a_max_H1;
+    const CHAIN_CAP_REAL _tmp35 = (a_max_H2*a_max_H2);
+    const CHAIN_CAP_REAL _tmp36 = -4.0*_tmp17 - _tmp21 + 4.0;
+    const CHAIN_CAP_REAL _tmp37 = (0.5)*_tmp19*_tmp22;
+    const CHAIN_CAP_REAL _tmp38 = -_tmp8;
+    const CHAIN_CAP_REAL _tmp39 = 2.0*T_H2 + _tmp10;
+    const CHAIN_CAP_REAL _tmp40 = _tmp38*_tmp9 + _tmp39;
+    const CHAIN_CAP_REAL _tmp41 = (1.0/(_tmp12*_tmp12));
+    const CHAIN_CAP_REAL _tmp42 = _tmp41*(_tmp10*_tmp38 + _tmp18);
+    const CHAIN_CAP_REAL _tmp43 = 8.0*_tmp16*(v_H2*v_H2*v_H2) + _tmp40*_tmp42;
+    const CHAIN_CAP_REAL _tmp44 = _tmp35*_tmp43;
+    const CHAIN_CAP_REAL _tmp45 = _tmp39 - _tmp8*_tmp9;
+    const CHAIN_CAP_REAL _tmp46 = _tmp35*_tmp36;
+    const CHAIN_CAP_REAL _tmp47 = (a_max_H2*a_max_H2*a_max_H2);
 
     /* Output terms */
     A[0] = -_tmp1*_tmp14*_tmp15*_tmp5*(-0.5*_tmp11 + _tmp7 + s0_H2)*(_tmp2 + (0.5)*_tmp6 + s0_H1);
     b[0] = -0.0625*_tmp10*_tmp13*_tmp19*_tmp34*_tmp44 + (0.25)*_tmp13*_tmp19*_tmp30*_tmp32*_tmp9*a_max_H1*a_max_H2*v_H1*v_H2 + 0.11249999999999999*_tmp13*_tmp19*_tmp31*_tmp9*a_max_H1*a_max_H2*v_H2 - 0.03125*_tmp13*_tmp27*(_tmp31*_tmp31)*(a_max_H1*a_max_H1)/b_max_H2 + (0.0625)*_tmp13*_tmp31*_tmp35*_tmp36*_tmp9*a_max_H1*(_tmp19 + _tmp45*v_H2) + (0.5)*_tmp19*_tmp22*_tmp31*_tmp9*a_max_H1*a_max_H2*v_H1*v_H2 + (0.5)*_tmp19*_tmp22*_tmp35*_tmp36*_tmp45*v_H2 + (0.125)*_tmp20*_tmp22*_tmp35*_tmp36 + (0.25)*_tmp20*_tmp22*_tmp35*_tmp43*v_H1 - 0.25*_tmp20*_tmp22*_tmp44*v_H2 + 0.44999999999999996*_tmp20*_tmp22*a_max_H2*v_H2 + 3.0*_tmp20*_tmp25*a_max_H2*v_H1*v_H2 - 0.065*_tmp21*a_max_H2 - 0.125*_tmp24*_tmp34 - 0.44999999999999996*_tmp24*v_H1 - _tmp26*_tmp27 - _tmp26*(v_H1*v_H1) - _tmp27*_tmp34*_tmp37*_tmp9*a_max_H2 - _tmp30*_tmp32*_tmp33*v_R1 - _tmp33*a_H1*(8.0*_tmp28*(v_H1*v_H1*v_H1) + _tmp29*(2.0*T_H1 + _tmp3*_tmp4 + _tmp5)/(_tmp0*_tmp0)) - 0.03125*(_tmp36*_tmp36)*_tmp47*(24.0*_tmp16*_tmp27 + (_tmp40*_tmp40)*_tmp41 + 2.0*_tmp42*_tmp9) + (0.0625)*_tmp36*(_tmp43*_tmp43)*_tmp47 - _tmp37*_tmp45*_tmp46*v_H1 - 0.11249999999999999*_tmp43*_tmp46 + 0.26*a_max_H2*(1.0 - _tmp17) + 0.024*v_H2 - 0.024*v_max;
 
     {
-        const double sum = (A[0] + b[0]);
+        const CHAIN_CAP_REAL sum = (A[0] + b[0]);
         if (!(sum - sum == 0.0) && (!chain_cap_all_finite(A, CHAIN_CAP_NC * CHAIN_CAP_NU) || !chain_cap_all_finite(b, CHAIN_CAP_NC))) {
             return CHAIN_CAP_ERR_RESULT;
         }
@@ -135,11 +136,11 @@ int chain_cap_qp_setup(const double *x, const double *theta, double *A, double *
     return CHAIN_CAP_OK;
 }
 
-int chain_cap_psi(const double *x, const double *theta, double *psi) {
+int chain_cap_psi(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta, CHAIN_CAP_REAL *psi) {
     /* Total ops: 1 */
-    double theta_default[CHAIN_CAP_NP];
+    CHAIN_CAP_REAL theta_default[CHAIN_CAP_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[CHAIN_CAP_NP] = CHAIN_CAP_THETA_DEFAULTS;
+        const CHAIN_CAP_REAL defaults[CHAIN_CAP_NP] = CHAIN_CAP_THETA_DEFAULTS;
         int i;
         for (i = 0; i < CHAIN_CAP_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -152,21 +153,21 @@ int chain_cap_psi(const double *x, const double *theta, double *psi) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        const CHAIN_CAP_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!chain_cap_all_finite(x, CHAIN_CAP_NX) || !chain_cap_all_finite(theta, CHAIN_CAP_NP))) {
             return CHAIN_CAP_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double v_H2 = x[7];
-    const double v_max = theta[0];
+    const CHAIN_CAP_REAL v_H2 = x[7];
+    const CHAIN_CAP_REAL v_max = theta[0];
 
     /* Output terms */
     psi[0] = -v_H2 + v_max;
 
     {
-        const double sum = psi[0];
+        const CHAIN_CAP_REAL sum = psi[0];
         if (!(sum - sum == 0.0) && (!chain_cap_all_finite(psi, CHAIN_CAP_NC))) {
             return CHAIN_CAP_ERR_RESULT;
         }
@@ -174,11 +175,11 @@ int chain_cap_psi(const double *x, const double *theta, double *psi) {
     return CHAIN_CAP_OK;
 }
 
-int chain_cap_human_accel(const double *x, const double *theta, double *f) {
+int chain_cap_human_accel(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta, CHAIN_CAP_REAL *f) {
     /* Total ops: 46 */
-    double theta_default[CHAIN_CAP_NP];
+    CHAIN_CAP_REAL theta_default[CHAIN_CAP_NP];
     if (theta == NULL) { /* the defaults, copied only when asked for */
-        const double defaults[CHAIN_CAP_NP] = CHAIN_CAP_THETA_DEFAULTS;
+        const CHAIN_CAP_REAL defaults[CHAIN_CAP_NP] = CHAIN_CAP_THETA_DEFAULTS;
         int i;
         for (i = 0; i < CHAIN_CAP_NP; ++i) {
             theta_default[i] = defaults[i];
@@ -191,29 +192,29 @@ int chain_cap_human_accel(const double *x, const double *theta, double *f) {
     /* Every entry finite? A sum of finite numbers is finite, so one sum (a few adds, no
      * branches) clears the usual case; only a non-finite sum needs the exact check. */
     {
-        const double sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
+        const CHAIN_CAP_REAL sum = (((((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + (((x[8] + theta[0]) + (theta[1] + theta[2])) + ((theta[3] + theta[4]) + (theta[5] + theta[6])))) + ((theta[7] + theta[8]) + (theta[9] + theta[10])));
         if (!(sum - sum == 0.0) && (!chain_cap_all_finite(x, CHAIN_CAP_NX) || !chain_cap_all_finite(theta, CHAIN_CAP_NP))) {
             return CHAIN_CAP_ERR_NONFINITE;
         }
     }
 
     /* Inputs */
-    const double p_R1 = x[0];
-    const double v_R1 = x[1];
-    const double p_H1 = x[3];
-    const double v_H1 = x[4];
-    const double p_H2 = x[6];
-    const double v_H2 = x[7];
-    const double v0_H1 = theta[1];
-    const double T_H1 = theta[2];
-    const double s0_H1 = theta[3];
-    const double a_max_H1 = theta[4];
-    const double b_max_H1 = theta[5];
-    const double v0_H2 = theta[6];
-    const double T_H2 = theta[7];
-    const double s0_H2 = theta[8];
-    const double a_max_H2 = theta[9];
-    const double b_max_H2 = theta[10];
+    const CHAIN_CAP_REAL p_R1 = x[0];
+    const CHAIN_CAP_REAL v_R1 = x[1];
+    const CHAIN_CAP_REAL p_H1 = x[3];
+    const CHAIN_CAP_REAL v_H1 = x[4];
+    const CHAIN_CAP_REAL p_H2 = x[6];
+    const CHAIN_CAP_REAL v_H2 = x[7];
+    const CHAIN_CAP_REAL v0_H1 = theta[1];
+    const CHAIN_CAP_REAL T_H1 = theta[2];
+    const CHAIN_CAP_REAL s0_H1 = theta[3];
+    const CHAIN_CAP_REAL a_max_H1 = theta[4];
+    const CHAIN_CAP_REAL b_max_H1 = theta[5];
+    const CHAIN_CAP_REAL v0_H2 = theta[6];
+    const CHAIN_CAP_REAL T_H2 = theta[7];
+    const CHAIN_CAP_REAL s0_H2 = theta[8];
+    const CHAIN_CAP_REAL a_max_H2 = theta[9];
+    const CHAIN_CAP_REAL b_max_H2 = theta[10];
 
     /* Gaps the models divide by */
     if (!(-p_H1 + p_R1 - 5.0 > 0.0)) {
@@ -228,7 +229,7 @@ int chain_cap_human_accel(const double *x, const double *theta, double *f) {
     f[1] = a_max_H2*(1.0 - 0.25*((2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2))*(2.0*T_H2*v_H2 + 2.0*s0_H2 - v_H2*(v_H1 - v_H2)/sqrt(a_max_H2*b_max_H2)))/((-p_H1 + p_H2 + 5.0)*(-p_H1 + p_H2 + 5.0)) - (v_H2*v_H2*v_H2*v_H2)/(v0_H2*v0_H2*v0_H2*v0_H2));
 
     {
-        const double sum = (f[0] + f[1]);
+        const CHAIN_CAP_REAL sum = (f[0] + f[1]);
         if (!(sum - sum == 0.0) && (!chain_cap_all_finite(f, CHAIN_CAP_NH))) {
             return CHAIN_CAP_ERR_RESULT;
         }
@@ -247,7 +248,8 @@ static int chain_cap_batch_null(int n, int *status) {
     return n;
 }
 
-int chain_cap_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status) {
+int chain_cap_human_accel_batch(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    CHAIN_CAP_REAL *f, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -275,8 +277,8 @@ int chain_cap_topology_matches(const int *leaders) {
         && leaders[CHAIN_CAP_CAR_H2] == CHAIN_CAP_LEADER_H2;
 }
 
-int chain_cap_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
-    int *status) {
+int chain_cap_qp_setup_batch(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    CHAIN_CAP_REAL *A, CHAIN_CAP_REAL *b, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -318,10 +320,10 @@ int chain_cap_qp_setup_batch(int n, const double *x, const double *theta, double
 
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
-static int chain_cap_gi_add(int n, double *J, double *R, double *d, int *iq, double *R_norm) {
+static int chain_cap_gi_add(int n, CHAIN_CAP_REAL *J, CHAIN_CAP_REAL *R, CHAIN_CAP_REAL *d, int *iq, CHAIN_CAP_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        double cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        CHAIN_CAP_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -337,7 +339,7 @@ static int chain_cap_gi_add(int n, double *J, double *R, double *d, int *iq, dou
         }
         xny = ss / (1.0 + cc);
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * CHAIN_CAP_GI_N + j - 1], t2 = J[k * CHAIN_CAP_GI_N + j];
+            const CHAIN_CAP_REAL t1 = J[k * CHAIN_CAP_GI_N + j - 1], t2 = J[k * CHAIN_CAP_GI_N + j];
             J[k * CHAIN_CAP_GI_N + j - 1] = t1 * cc + t2 * ss;
             J[k * CHAIN_CAP_GI_N + j] = xny * (t1 + J[k * CHAIN_CAP_GI_N + j - 1]) - t2;
         }
@@ -356,7 +358,7 @@ static int chain_cap_gi_add(int n, double *J, double *R, double *d, int *iq, dou
 }
 
 /* Remove constraint l from the active set, restoring R to triangular form. */
-static void chain_cap_gi_drop(int n, double *J, double *R, int *A, double *u, int *iq, int l) {
+static void chain_cap_gi_drop(int n, CHAIN_CAP_REAL *J, CHAIN_CAP_REAL *R, int *A, CHAIN_CAP_REAL *u, int *iq, int l) {
     int i, j, k, qq = -1;
     for (i = 0; i < *iq; ++i) {
         if (A[i] == l) {
@@ -383,7 +385,7 @@ static void chain_cap_gi_drop(int n, double *J, double *R, int *A, double *u, in
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        double cc = R[j * CHAIN_CAP_GI_N + j], ss = R[(j + 1) * CHAIN_CAP_GI_N + j], h = hypot(cc, ss), xny;
+        CHAIN_CAP_REAL cc = R[j * CHAIN_CAP_GI_N + j], ss = R[(j + 1) * CHAIN_CAP_GI_N + j], h = hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -399,20 +401,20 @@ static void chain_cap_gi_drop(int n, double *J, double *R, int *A, double *u, in
         }
         xny = ss / (1.0 + cc);
         for (k = j + 1; k < *iq; ++k) {
-            const double t1 = R[j * CHAIN_CAP_GI_N + k], t2 = R[(j + 1) * CHAIN_CAP_GI_N + k];
+            const CHAIN_CAP_REAL t1 = R[j * CHAIN_CAP_GI_N + k], t2 = R[(j + 1) * CHAIN_CAP_GI_N + k];
             R[j * CHAIN_CAP_GI_N + k] = t1 * cc + t2 * ss;
             R[(j + 1) * CHAIN_CAP_GI_N + k] = xny * (t1 + R[j * CHAIN_CAP_GI_N + k]) - t2;
         }
         for (k = 0; k < n; ++k) {
-            const double t1 = J[k * CHAIN_CAP_GI_N + j], t2 = J[k * CHAIN_CAP_GI_N + j + 1];
+            const CHAIN_CAP_REAL t1 = J[k * CHAIN_CAP_GI_N + j], t2 = J[k * CHAIN_CAP_GI_N + j + 1];
             J[k * CHAIN_CAP_GI_N + j] = t1 * cc + t2 * ss;
             J[k * CHAIN_CAP_GI_N + j + 1] = xny * (J[k * CHAIN_CAP_GI_N + j] + t1) - t2;
         }
     }
 }
 
-static double chain_cap_gi_row(int n, const double *C, int row, const double *y) {
-    double sum = 0.0;
+static CHAIN_CAP_REAL chain_cap_gi_row(int n, const CHAIN_CAP_REAL *C, int row, const CHAIN_CAP_REAL *y) {
+    CHAIN_CAP_REAL sum = 0.0;
     int k;
     for (k = 0; k < n; ++k) {
         sum += C[row * CHAIN_CAP_GI_N + k] * y[k];
@@ -423,24 +425,24 @@ static double chain_cap_gi_row(int n, const double *C, int row, const double *y)
 /* Solve the QP above (C has rows of stride GI_N). On return y is the solution (when optimal),
  * active[0..*n_active-1] the active constraints, *iterations the active-set changes. Its arrays
  * are the solver's part of the workspace (work and iwork are the whole workspace). */
-static int chain_cap_gi_solve(int n, int m, const double *C, const double *c0, const double *y0,
-    double *y, int *active, int *n_active, int *iterations, double *work, int *iwork) {
-    double *const J = work + 20; /* 4 */
-    double *const R = work + 24; /* 4 */
-    double *const d = work + 28; /* 2 */
-    double *const z = work + 30; /* 2 */
-    double *const r = work + 32; /* 3 */
-    double *const y_old = work + 35; /* 2 */
-    double *const s = work + 37; /* 4 */
-    double *const u = work + 41; /* 5 */
-    double *const u_old = work + 46; /* 5 */
+static int chain_cap_gi_solve(int n, int m, const CHAIN_CAP_REAL *C, const CHAIN_CAP_REAL *c0, const CHAIN_CAP_REAL *y0,
+    CHAIN_CAP_REAL *y, int *active, int *n_active, int *iterations, CHAIN_CAP_REAL *work, int *iwork) {
+    CHAIN_CAP_REAL *const J = work + 20; /* 4 */
+    CHAIN_CAP_REAL *const R = work + 24; /* 4 */
+    CHAIN_CAP_REAL *const d = work + 28; /* 2 */
+    CHAIN_CAP_REAL *const z = work + 30; /* 2 */
+    CHAIN_CAP_REAL *const r = work + 32; /* 3 */
+    CHAIN_CAP_REAL *const y_old = work + 35; /* 2 */
+    CHAIN_CAP_REAL *const s = work + 37; /* 4 */
+    CHAIN_CAP_REAL *const u = work + 41; /* 5 */
+    CHAIN_CAP_REAL *const u_old = work + 46; /* 5 */
     int *const A = iwork + 5; /* 5 */
     int *const A_old = iwork + 10; /* 5 */
     int *const iai = iwork + 15; /* 4 */
     int *const usable = iwork + 19; /* 4 */
     int i, j, k, iq = 0, ip = 0, l = 0, iter = 0;
-    double R_norm = 1.0, ss, t, t1, t2, psi, znp;
-    const double tolerance = (double)m * DBL_EPSILON * (double)n * (double)n * 100.0;
+    CHAIN_CAP_REAL R_norm = 1.0, ss, t, t1, t2, psi, znp;
+    const CHAIN_CAP_REAL tolerance = (CHAIN_CAP_REAL)m * DBL_EPSILON * (CHAIN_CAP_REAL)n * (CHAIN_CAP_REAL)n * 100.0;
 
     for (i = 0; i < n; ++i) {
         for (j = 0; j < n; ++j) {
@@ -505,21 +507,21 @@ step2a: /* the step direction in primal (z) and dual (r) space */
         return CHAIN_CAP_GI_ITERATIONS;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        CHAIN_CAP_REAL sum = 0.0;
         for (k = 0; k < n; ++k) {
             sum += J[k * CHAIN_CAP_GI_N + i] * C[ip * CHAIN_CAP_GI_N + k];
         }
         d[i] = sum;
     }
     for (i = 0; i < n; ++i) {
-        double sum = 0.0;
+        CHAIN_CAP_REAL sum = 0.0;
         for (j = iq; j < n; ++j) {
             sum += J[i * CHAIN_CAP_GI_N + j] * d[j];
         }
         z[i] = sum;
     }
     for (i = iq - 1; i >= 0; --i) {
-        double sum = 0.0;
+        CHAIN_CAP_REAL sum = 0.0;
         for (j = i + 1; j < iq; ++j) {
             sum += R[i * CHAIN_CAP_GI_N + j] * r[j];
         }
@@ -596,11 +598,11 @@ optimal:
 }
 
 /* lo <= u <= hi from the acceleration limits and v_min <= v + u dt <= v_max. */
-static void chain_cap_box(const double *x, double *lo, double *hi) {
+static void chain_cap_box(const CHAIN_CAP_REAL *x, CHAIN_CAP_REAL *lo, CHAIN_CAP_REAL *hi) {
     const int speed[CHAIN_CAP_NU] = CHAIN_CAP_ROBOT_SPEED_INDEX;
     int j;
     for (j = 0; j < CHAIN_CAP_NU; ++j) {
-        const double v = x[speed[j]];
+        const CHAIN_CAP_REAL v = x[speed[j]];
         lo[j] = ((CHAIN_CAP_V_MIN - v) / CHAIN_CAP_DT > CHAIN_CAP_A_MIN) ? (CHAIN_CAP_V_MIN - v) / CHAIN_CAP_DT : CHAIN_CAP_A_MIN;
         hi[j] = ((CHAIN_CAP_V_MAX - v) / CHAIN_CAP_DT < CHAIN_CAP_A_MAX) ? (CHAIN_CAP_V_MAX - v) / CHAIN_CAP_DT : CHAIN_CAP_A_MAX;
         if (lo[j] > hi[j]) { /* already outside its speed range: the limit that returns it wins */
@@ -610,23 +612,24 @@ static void chain_cap_box(const double *x, double *lo, double *hi) {
     }
 }
 
-static double chain_cap_clip(double value, double lo, double hi) {
+static CHAIN_CAP_REAL chain_cap_clip(CHAIN_CAP_REAL value, CHAIN_CAP_REAL lo, CHAIN_CAP_REAL hi) {
     return value < lo ? lo : (value > hi ? hi : value);
 }
 
-int chain_cap_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    chain_cap_info *info, double *work, int *iwork) {
-    double *const A = work + 0; /* 1 */
-    double *const b = work + 1; /* 1 */
-    double *const lo = work + 2; /* 1 */
-    double *const hi = work + 3; /* 1 */
-    double *const C = work + 4; /* 8 */
-    double *const c0 = work + 12; /* 4 */
-    double *const y0 = work + 16; /* 2 */
-    double *const y = work + 18; /* 2 */
+int chain_cap_control_work(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, chain_cap_info *info, CHAIN_CAP_REAL *work,
+    int *iwork) {
+    CHAIN_CAP_REAL *const A = work + 0; /* 1 */
+    CHAIN_CAP_REAL *const b = work + 1; /* 1 */
+    CHAIN_CAP_REAL *const lo = work + 2; /* 1 */
+    CHAIN_CAP_REAL *const hi = work + 3; /* 1 */
+    CHAIN_CAP_REAL *const C = work + 4; /* 8 */
+    CHAIN_CAP_REAL *const c0 = work + 12; /* 4 */
+    CHAIN_CAP_REAL *const y0 = work + 16; /* 2 */
+    CHAIN_CAP_REAL *const y = work + 18; /* 2 */
     int *const active = iwork + 0; /* 5 */
     int n_active = 0, iterations = 0, total = 0, i, j, code, status;
-    const double root = sqrt(CHAIN_CAP_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
+    const CHAIN_CAP_REAL root = sqrt(CHAIN_CAP_SLACK_WEIGHT); /* the relaxed QP's slack is sigma / root */
     if (u == NULL || work == NULL || iwork == NULL) {
         return CHAIN_CAP_ERR_NULL;
     }
@@ -700,13 +703,13 @@ int chain_cap_control_work(const double *x, const double *theta, const double *u
         &iterations, work, iwork);
     total += iterations;
     if (status == CHAIN_CAP_GI_OPTIMAL) {
-        double largest = 0.0;
+        CHAIN_CAP_REAL largest = 0.0;
         int kept = 0;
         for (j = 0; j < CHAIN_CAP_NU; ++j) {
             u[j] = chain_cap_clip(y[j], lo[j], hi[j]);
         }
         for (i = 0; i < CHAIN_CAP_NC; ++i) {
-            const double slack = y[CHAIN_CAP_NU + i] / root;
+            const CHAIN_CAP_REAL slack = y[CHAIN_CAP_NU + i] / root;
             largest = slack > largest ? slack : largest;
         }
         if (info != NULL) {
@@ -736,15 +739,15 @@ int chain_cap_control_work(const double *x, const double *theta, const double *u
     return CHAIN_CAP_FALLBACK;
 }
 
-int chain_cap_control(const double *x, const double *theta, const double *u_nom, double *u,
-    chain_cap_info *info) {
-    double work[CHAIN_CAP_WORK_DOUBLES];
+int chain_cap_control(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, chain_cap_info *info) {
+    CHAIN_CAP_REAL work[CHAIN_CAP_WORK_REALS];
     int iwork[CHAIN_CAP_WORK_INTS];
     return chain_cap_control_work(x, theta, u_nom, u, info, work, iwork);
 }
 
-int chain_cap_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int chain_cap_control_batch(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {
@@ -764,8 +767,8 @@ int chain_cap_control_batch(int n, const double *x, const double *theta, const d
     return failed;
 }
 
-int chain_cap_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status) {
+int chain_cap_control_batch_theta(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, int *status) {
     int k;
     int failed = 0;
     if (n <= 0) {

@@ -30,6 +30,7 @@
 extern "C" {
 #endif
 
+#define CHAIN_CAP_REAL double /* the real type of every argument and array (cbfgen compile --precision) */
 #define CHAIN_CAP_NX 9 /* entries of the state x */
 #define CHAIN_CAP_NP 11 /* entries of the parameters theta */
 #define CHAIN_CAP_NU 1 /* robot controls u (m/s^2) */
@@ -104,7 +105,7 @@ extern "C" {
 #define CHAIN_CAP_LEADER_H1 0 /* H1 follows R1 */
 #define CHAIN_CAP_LEADER_H2 1 /* H2 follows H1 */
 #define CHAIN_CAP_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define CHAIN_CAP_OBJECTIVE_HASH "d44e975d26264e7bcb448bff925bbfac4fb789c7f49b4507b8a7acecc3694508"
+#define CHAIN_CAP_OBJECTIVE_HASH "a6e771b56e59abd133fe9afefc5ac95e3675d3093ff120df34d28e80051dbade"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, CHAIN_CAP_ERR_NULL when
@@ -121,39 +122,41 @@ int chain_cap_topology_matches(const int *leaders);
  * theta may be NULL for the defaults. Returns CHAIN_CAP_OK or a negative CHAIN_CAP_ERR_* code
  * (CHAIN_CAP_ERR_GAP: a human's bumper gap to its leader is <= 0), in which case f is unspecified.
  */
-int chain_cap_human_accel(const double *x, const double *theta, double *f);
+int chain_cap_human_accel(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta, CHAIN_CAP_REAL *f);
 
 /* The same for n states (n x CHAIN_CAP_NX) into f (n x CHAIN_CAP_NH); status (n entries, may be
  * NULL) receives each state's code. Returns the number of states with a negative code. */
-int chain_cap_human_accel_batch(int n, const double *x, const double *theta, double *f, int *status);
+int chain_cap_human_accel_batch(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    CHAIN_CAP_REAL *f, int *status);
 
 /*
  * Fill A (CHAIN_CAP_NC x CHAIN_CAP_NU, row-major) and b (CHAIN_CAP_NC) at the state x.
  * theta may be NULL for the defaults. Returns CHAIN_CAP_OK or a negative CHAIN_CAP_ERR_* code,
  * in which case A and b are unspecified.
  */
-int chain_cap_qp_setup(const double *x, const double *theta, double *A, double *b);
+int chain_cap_qp_setup(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta, CHAIN_CAP_REAL *A,
+    CHAIN_CAP_REAL *b);
 
 /*
  * The same for n states stored one after another in x (n x CHAIN_CAP_NX); theta is shared.
  * status (n entries, may be NULL) receives each state's code. Returns the number of states
  * with a negative code.
  */
-int chain_cap_qp_setup_batch(int n, const double *x, const double *theta, double *A, double *b,
-    int *status);
+int chain_cap_qp_setup_batch(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    CHAIN_CAP_REAL *A, CHAIN_CAP_REAL *b, int *status);
 
 /*
  * psi (CHAIN_CAP_NC): the current value of each objective psi_i (it holds when >= 0).
  * A human's jerk in psi is taken by the discrete rule (f - a)/dt.
  */
-int chain_cap_psi(const double *x, const double *theta, double *psi);
+int chain_cap_psi(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta, CHAIN_CAP_REAL *psi);
 
 /* What <name>_control did. */
 typedef struct {
     int iterations; /* active-set changes, over the hard and (if solved) the relaxed QP */
     int n_active; /* constraints active at the solution */
     int active[CHAIN_CAP_NC + 2 * CHAIN_CAP_NU]; /* 0..NC-1: CBF rows; NC+j: u_j at its upper bound; NC+NU+j: at its lower bound */
-    double max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
+    CHAIN_CAP_REAL max_slack; /* largest CBF slack: 0 if SOLVED, >= 0 if RELAXED, NaN if FALLBACK (no QP solved) */
 } chain_cap_info;
 
 /*
@@ -165,36 +168,38 @@ typedef struct {
  * Returns SOLVED (0), RELAXED (1), FALLBACK (2), or a negative ERR_* code for bad input.
  * FALLBACK only happens when the solver reaches CHAIN_CAP_QP_MAX_ITER active-set changes in a QP;
  * define that macro when compiling chain_cap.c to bound the time of a call.
- * Its arrays live on the stack: CHAIN_CAP_WORK_DOUBLES doubles and CHAIN_CAP_WORK_INTS ints
+ * Its arrays live on the stack: CHAIN_CAP_WORK_REALS CHAIN_CAP_REALs and CHAIN_CAP_WORK_INTS ints
  * (500 bytes with 8-byte doubles and 4-byte ints), plus a few dozen scalars.
  */
 #ifndef CHAIN_CAP_QP_MAX_ITER
 #define CHAIN_CAP_QP_MAX_ITER (10 * (3 * CHAIN_CAP_NU + 3 * CHAIN_CAP_NC))
 #endif
-int chain_cap_control(const double *x, const double *theta, const double *u_nom, double *u,
-    chain_cap_info *info);
+int chain_cap_control(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, chain_cap_info *info);
 
 /*
  * The same controller with the caller's workspace (the CasADi _work pattern), for a small stack:
- * work has CHAIN_CAP_WORK_DOUBLES doubles and iwork CHAIN_CAP_WORK_INTS ints, neither read before it is
+ * work has CHAIN_CAP_WORK_REALS CHAIN_CAP_REALs and iwork CHAIN_CAP_WORK_INTS ints, neither read before it is
  * written, so they may be reused freely between calls (not shared by concurrent calls); only
  * scalars go on the stack. Gives exactly what <name>_control gives; ERR_NULL if work or iwork is
  * NULL.
  */
-#define CHAIN_CAP_WORK_DOUBLES 51
+#define CHAIN_CAP_WORK_REALS 51
+#define CHAIN_CAP_WORK_DOUBLES CHAIN_CAP_WORK_REALS /* its name before CHAIN_CAP_REAL */
 #define CHAIN_CAP_WORK_INTS 23
-int chain_cap_control_work(const double *x, const double *theta, const double *u_nom, double *u,
-    chain_cap_info *info, double *work, int *iwork);
+int chain_cap_control_work(const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, chain_cap_info *info, CHAIN_CAP_REAL *work,
+    int *iwork);
 
 /* The same for n states (n x NX) and, if not NULL, n nominal controls (n x NU); status (may be
  * NULL) receives each code. Returns the number of states with a negative code. */
-int chain_cap_control_batch(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int chain_cap_control_batch(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, int *status);
 
 /* The same with one theta per state (n x NP; NULL: the defaults for every state): many
  * instances of one objective whose parameters differ, such as the matches of a role objective. */
-int chain_cap_control_batch_theta(int n, const double *x, const double *theta, const double *u_nom,
-    double *u, int *status);
+int chain_cap_control_batch_theta(int n, const CHAIN_CAP_REAL *x, const CHAIN_CAP_REAL *theta,
+    const CHAIN_CAP_REAL *u_nom, CHAIN_CAP_REAL *u, int *status);
 
 #ifdef __cplusplus
 }

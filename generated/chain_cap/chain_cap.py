@@ -17,11 +17,13 @@ import math
 import numpy
 
 NAME = "chain_cap"
+PRECISION = "double"
+REAL = numpy.float64
 DT = 0.01  # s
 NX, NP, NU, NC, NH = 9, 11, 1, 1, 2
 STATE = ("p_R1", "v_R1", "a_R1", "p_H1", "v_H1", "a_H1", "p_H2", "v_H2", "a_H2", )
 PARAMS = ("v_max", "v0_H1", "T_H1", "s0_H1", "a_max_H1", "b_max_H1", "v0_H2", "T_H2", "s0_H2", "a_max_H2", "b_max_H2", )
-THETA_DEFAULTS = numpy.array([25.0, 35.0, 1.5, 2.0, 1.4, 2.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=float)
+THETA_DEFAULTS = numpy.array([25.0, 35.0, 1.5, 2.0, 1.4, 2.0, 35.0, 1.5, 2.0, 1.4, 2.0], dtype=REAL)
 CONTROLS = ("u_R1", )
 CONSTRAINTS = ("speed", )
 HUMANS = ("H1", "H2", )
@@ -44,14 +46,14 @@ class StateError(ValueError):
 
 
 def _vector(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.shape != (size,):
         raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
     return array
 
 
 def _batch(values, size, what):
-    array = numpy.asarray(values, dtype=float)
+    array = numpy.asarray(values, dtype=REAL)
     if array.ndim != 2 or array.shape[1] != size:
         raise ValueError(f"{what} must have shape (N, {size}), got {array.shape}")
     return array
@@ -154,7 +156,7 @@ def qp_setup_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -269,7 +271,7 @@ def psi_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
@@ -333,7 +335,7 @@ def human_accel_batch(x, theta=None, return_status=False):
     """
     x = _batch(x, NX, "x")
     count = x.shape[0]
-    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=float)
+    theta = THETA_DEFAULTS if theta is None else numpy.asarray(theta, dtype=REAL)
     theta = numpy.broadcast_to(theta, (count, NP))
     status = numpy.zeros(count, dtype=int)
     status[~(numpy.isfinite(x).all(axis=1) & numpy.isfinite(theta).all(axis=1))] = ERR_NONFINITE
