@@ -23,7 +23,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 
-from conftest import random_states  # noqa: E402
+from support.states import random_states  # noqa: E402
 
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.build import C_FLAGS, CompiledObjective  # noqa: E402

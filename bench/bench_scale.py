@@ -1,7 +1,7 @@
 """Wall time per simulated second of ``cbfgen traffic`` on the built-in engine and in SUMO (issue 13's targets).
 
 N cars on 3 lanes of the default ring (25 cars per km per lane), a third of them robots running
-``objectives/harmonize.py`` wherever it matches, DESIGN §7's noise, Δt = 0.01 s, the standard
+``objectives/harmonize.py`` wherever it matches, docs/design.md §7's noise, Δt = 0.01 s, the standard
 IDM. Same-run baselines at each N: the same traffic with IDM robots (no QP: the core's share) and
 with no robots. The targets: linear in N (the 1000-car figure at most 12× the 100-car one) and
 300 cars at ≥ 10× real time with the robots' QP solved every step (the QP runs for every robot

@@ -52,7 +52,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 
-from conftest import random_states  # noqa: E402
+from support.states import random_states  # noqa: E402
 
 import cbfgen  # noqa: E402
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
@@ -62,7 +62,7 @@ from cbfgen.errors import ObjectiveError  # noqa: E402
 from cbfgen.sim import RunOptions, simulate  # noqa: E402
 from cbfgen.studies.scenarios import SCENARIOS  # noqa: E402
 
-ALL = ("s1", "s2", "s3", "sm1", "sm2", "sm3", "m1", "m2", "m3", "aggressive", "harmonize")
+ALL = tuple(p.stem for p in sorted((REPO / "objectives").glob("*.py")))  # every objective of objectives/
 EXACT_TOP = 16  # states counted again with EXACT_REPEAT calls each on the Cortex-M4F
 EXACT_REPEAT = 64
 CHUNK = 3000  # states per harness program

@@ -16,7 +16,7 @@ environment, the studies' batch functions):
   built-in engine, per step;
 * ``simulate s1 --engine sumo``, ``simulate s1 --engine highway-env``: the external engines;
 * ``traffic 300`` and ``traffic 100 --engine sumo``: ``cbfgen traffic objectives/harmonize.py``
-  with DESIGN §7's noise, per simulated second;
+  with docs/design.md §7's noise, per simulated second;
 * ``batch aggressive 100``: 100 lockstep trials of the aggressive study's pairs (C QP);
 * ``flow 10``: 10 trials of the flow study, 30 s;
 * ``gym vector 16``: 16 sub-environments of ``cbfgen/Influence-v0`` on M1, per vector step.

@@ -2,7 +2,7 @@
 
 An objective file declares a :class:`Scenario` of cars and its constraints ψ ≥ 0;
 :func:`compile` derives the affine constraint A(x) u ≥ b(x) on the robot accelerations
-(DESIGN §3) and returns callable generated code, cached on disk.
+(docs/design.md §3) and returns callable generated code, cached on disk.
 """
 from cbfgen import moved
 from cbfgen.authoring.dsl import IDM, LaneChange, Limits, Scenario, UserModel

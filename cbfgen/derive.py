@@ -1,4 +1,4 @@
-"""The derivation of DESIGN §3, and nothing else.
+"""The derivation of docs/design.md §3, and nothing else.
 
 For each constraint ψ ≥ 0 of an objective:
 
@@ -13,14 +13,14 @@ For each constraint ψ ≥ 0 of an objective:
    else ḟ_i = (f_i − a_i)/Δt (discrete rule for humans);
 5. g must be affine in u: A = ∂g/∂u, b = −g|_{u=0}.
 
-With ``influence="chain"`` (DESIGN §3.3) a human whose model reaches a robot only through other
+With ``influence="chain"`` (docs/design.md §3.3) a human whose model reaches a robot only through other
 modelled humans (or through a robot's position) gets the chain rule instead: ḟ_i is the chain
 rule over every car f_i depends on with v̇_k = f_k for the humans. That ḟ_i has no u, but it has a derivative
 along the dynamics (the f_k have their own rules, each ∂f_i/∂(·) its own chain rule), so ψ is
 differentiated b = max(3 − c, ρ) times, ρ being the number of derivatives after which a robot's u
 first appears (:meth:`_Deriver.reach`).
 
-A cost term e of ``sc.minimize`` (DESIGN §4) goes through the same steps, as a constraint whose
+A cost term e of ``sc.minimize`` (docs/design.md §4) goes through the same steps, as a constraint whose
 ψ is e: the same order, D, α and rules, the same errors (naming it a cost term), and the same
 affine extraction, read as e = cᵀu + d with c = A and d = −b.
 
@@ -43,7 +43,7 @@ from cbfgen.model.objective import Constraint, Objective
 
 __all__ = ["derive", "Derivation", "DerivedConstraint", "JerkRule", "alpha_from_poles", "order_of"]
 
-#: Level of each kind of symbol in the order of ψ (DESIGN §3).
+#: Level of each kind of symbol in the order of ψ (docs/design.md §3).
 POSITION, VELOCITY, ACCELERATION, JERK = 0, 1, 2, 3
 #: v̇ of each kind of car in a chain rule, as an attribute of its :class:`CarSymbols` (a background
 #: car's is 0, so it has none). The direct rule gives the humans their measured acceleration, as
@@ -459,7 +459,7 @@ def order_of(objective: Objective, constraint: Constraint) -> int:
 
 
 def derive(objective: Objective) -> Derivation:
-    """Carry every constraint of ``objective`` through DESIGN §3.
+    """Carry every constraint of ``objective`` through docs/design.md §3.
 
     Raises
     ------

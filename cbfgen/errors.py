@@ -74,7 +74,7 @@ class ModelError(ObjectiveError):
 
 
 class DerivationError(ObjectiveError):
-    """The rules of DESIGN §3 cannot turn a constraint into an affine constraint on u."""
+    """The rules of docs/design.md §3 cannot turn a constraint into an affine constraint on u."""
 
 
 class InternalError(RuntimeError):

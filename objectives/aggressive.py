@@ -1,4 +1,4 @@
-"""Aggressive-behaviour mitigation (paper §V-B, DESIGN §7): B1 -> R1 -> H1 in one lane.
+"""Aggressive-behaviour mitigation (paper §V-B, docs/design.md §7): B1 -> R1 -> H1 in one lane.
 
 H1 drives with the aggressive IDM set; R1 keeps H1's gap, speed, acceleration and, as in the
 authors' own code, its jerk (a jerk-level constraint, used as it is: b = 0) within bounds,

@@ -1,7 +1,7 @@
 """Chain influence: the robot slows the *second* human behind it below 25 m/s.
 
 R1 → H1 → H2 in one lane, at 30 m/s and the normal IDM driver's equilibrium gaps. H2's model
-depends on H1, not on the robot, so under the paper's rules (DESIGN §3.3, direct influence) no
+depends on H1, not on the robot, so under the paper's rules (docs/design.md §3.3, direct influence) no
 robot can influence a constraint on H2. With ``influence="chain"`` the compiler follows the chain
 H2 → H1 → R1: ψ = v_max − v_H2 is differentiated until the robot's u appears, three times
 (one more than 3 − c = 2), so it takes three poles. They are slow on purpose: u reaches ψ⁽³⁾

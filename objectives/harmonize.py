@@ -1,4 +1,4 @@
-"""Harmonization: the aggressive-driver objective (DESIGN §7) over roles, for traffic.
+"""Harmonization: the aggressive-driver objective (docs/design.md §7) over roles, for traffic.
 
 Wherever a robot R has a human H directly behind it, R keeps H's gap, speed and acceleration
 within bounds (no jerk-level rows: at Δt = 0.01 s they leave the QP relaxed most of the time),

@@ -81,7 +81,7 @@ class Scenario:
         a core with a single-precision FPU, such as a Cortex-M4F); ``cbfgen compile
         --precision`` and ``cbfgen.compile(..., precision=)`` override it.
     influence : {"direct", "chain"}
-        How a robot's influence on the humans is derived (DESIGN §3.3). ``"direct"`` (the
+        How a robot's influence on the humans is derived (docs/design.md §3.3). ``"direct"`` (the
         default) is the paper's: a human whose model depends on a robot gets the direct rule,
         every other human the discrete rule. ``"chain"`` also reaches a human through a chain
         of modelled humans to a robot (the second human behind a robot and beyond), and
@@ -191,7 +191,7 @@ class Scenario:
     def minimize(self, expr: Any, weight: float = 1.0, name: str | None = None,
                  poles: Sequence[float] | None = None, alpha: Sequence[float] | None = None,
                  order: int | None = None) -> None:
-        """Add w·e² to the QP's cost: J = ‖u − u_nom‖² + Σ w_k e_k² (DESIGN §4).
+        """Add w·e² to the QP's cost: J = ‖u − u_nom‖² + Σ w_k e_k² (docs/design.md §4).
 
         e is derived and ruled exactly like a constraint's ψ, into g (so ``H1.jerk`` is used as
         it is and its ḟ replaced by the direct-influence rule), which must be affine in u:

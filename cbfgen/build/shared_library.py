@@ -19,7 +19,7 @@ from cbfgen.output.atomic import clean_leftovers, fsync_file, fsync_folder, temp
 __all__ = ["C_FLAGS", "BuildError", "build_shared_library", "forget_library", "info_structure", "bind_abi",
            "real_ctype"]
 
-#: Flags every generated C file must build cleanly with (DESIGN §5).
+#: Flags every generated C file must build cleanly with (docs/design.md §5).
 C_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
 

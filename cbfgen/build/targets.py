@@ -47,7 +47,7 @@ __all__ = ["Target", "TARGETS", "CORTEX_M4F_FLAGS", "ICOUNT_INSTRUCTIONS_PER_TIC
 #: it measured is unchanged (:func:`measured_code_digest`), never compared by ``--check``.
 MEASURED_FILE = "targets.json"
 
-#: The flags of a strict build on every target (DESIGN §5), at -O2.
+#: The flags of a strict build on every target (docs/design.md §5), at -O2.
 STRICT = (*C_FLAGS, "-O2")
 
 #: A Cortex-M4F: Thumb-2, the single-precision FPU (FPv4-SP, 16 double registers), hard-float ABI.
@@ -381,12 +381,19 @@ def stack_depths(ci_file: Path) -> dict[str, dict]:
 
 
 def measured_code_digest(files: dict[str, str], name: str) -> dict[str, str]:
-    """The SHA-256 of the generated ``<name>.c`` and of ``<name>.h`` without its objective-hash
-    line (which changes with any template, also those of the Python module): what a
-    measurement of the C depends on."""
+    """The SHA-256 of the generated ``<name>.c`` and ``<name>.h`` as the compiler sees them:
+    without their comments (a reworded comment measures the same) and the header without its
+    objective-hash line (which changes with any template, also those of the Python module)."""
+    def code(text: str) -> str:
+        return _COMMENT.sub(" ", text)
+
     header = "".join(line for line in files[f"{name}.h"].splitlines(keepends=True) if "_OBJECTIVE_HASH" not in line)
-    return {f"{name}.c": hashlib.sha256(files[f"{name}.c"].encode()).hexdigest(),
-            f"{name}.h (without its hash line)": hashlib.sha256(header.encode()).hexdigest()}
+    return {f"{name}.c (without comments)": hashlib.sha256(code(files[f"{name}.c"]).encode()).hexdigest(),
+            f"{name}.h (without comments and its hash line)": hashlib.sha256(code(header).encode()).hexdigest()}
+
+
+#: A C comment of the generated code (which has no "/*" inside a string literal).
+_COMMENT = re.compile(r"/\*.*?\*/", re.S)
 
 
 def toolchain_versions(targets: list[Target]) -> dict[str, str]:

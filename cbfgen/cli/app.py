@@ -161,18 +161,18 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
     parser.add_argument("--horizon", type=float, metavar="S",
                         help="simulated seconds (default: the scenario's; 60 s in the aggressive study)")
     parser.add_argument("--noise", action="store_true",
-                        help="noise of DESIGN §7 on the humans' IDM parameters and accelerations")
+                        help="noise of docs/design.md §7 on the humans' IDM parameters and accelerations")
     parser.add_argument("--no-plots", action="store_true", help="write no figures")
     parser.add_argument("--generated", choices=("c", "python"), default=default("generated"),
                         help=f"which generated code evaluates A, b and psi (default {OPTION_DEFAULTS['generated']})")
     if studies:
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default=None,
-                            help="who solves the robots' QP everywhere: Clarabel (DESIGN §4's reference) or "
+                            help="who solves the robots' QP everywhere: Clarabel (docs/design.md §4's reference) or "
                                  "the generated C controller (default: Clarabel for the scenarios, the C "
                                  "controller for the case studies' batched trials)")
     else:
         parser.add_argument("--qp", "--backend", dest="qp", choices=("clarabel", "c"), default="clarabel",
-                            help="who solves the robots' QP: Clarabel (default, DESIGN §4), or the generated "
+                            help="who solves the robots' QP: Clarabel (default, docs/design.md §4), or the generated "
                                  "C controller (the same QP, an exact active-set solver)")
     if not studies:
         parser.add_argument("--precision", choices=("double", "single"), default=None,
@@ -184,7 +184,7 @@ def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -
                              "humans driven by SUMO's own IDM (needs eclipse-sumo and libsumo), or "
                              "highway-env, its humans its IDMVehicles with IDM and MOBIL (needs highway-env)")
     parser.add_argument("--lane-change", choices=("rule", "sumo"), default=default("lane_change"),
-                        help="with --engine sumo: humans change lanes by DESIGN's rule through TraCI "
+                        help="with --engine sumo: humans change lanes by the design's rule through TraCI "
                              "(default, comparable with the built-in engine) or by SUMO's own model")
     parser.add_argument("--sumo-api", choices=("auto", "libsumo", "traci"), default=default("sumo_api"),
                         help="with --engine sumo: in-process libsumo, or TraCI over a socket "
@@ -243,8 +243,8 @@ def _parser() -> argparse.ArgumentParser:
         help="reproduce the paper: the nine scenarios, the aggressive-behaviour study",
         description=(
             "Reproduce the paper: its nine scenarios (objectives/s1.py … m3.py) with and without "
-            "influence into DIR/scenarios/ (exit 1 if one does not behave as DESIGN §6 requires), "
-            "the traffic-flow study into DIR/flow/ and the aggressive-behaviour study (DESIGN §7) "
+            "influence into DIR/scenarios/ (exit 1 if one does not behave as docs/design.md §6 requires), "
+            "the traffic-flow study into DIR/flow/ and the aggressive-behaviour study (docs/design.md §7) "
             "into DIR/aggressive_<protocol>/, with DIR/report.md next to the paper's numbers. "
             "`reproduce sumo` runs the scenarios in SUMO too, into DIR/sumo/; `reproduce engines` on the "
             "built-in engine, SUMO and highway-env side by side, into DIR/engines/. `reproduce sweep` maps "

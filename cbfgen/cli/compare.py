@@ -23,7 +23,7 @@ says whether every conclusion is the same. It reports: the exit status is 0 eith
 bad input)."""
 
 EPILOG = """\
-example (the studies' default C QP against Clarabel, DESIGN §4's reference):
+example (the studies' default C QP against Clarabel, docs/design.md §4's reference):
   cbfgen reproduce --out out_c
   cbfgen reproduce --qp clarabel --no-plots --out out_clarabel
   cbfgen compare out_c out_clarabel"""

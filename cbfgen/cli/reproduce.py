@@ -254,7 +254,7 @@ def _reproduce_aggressive(args: argparse.Namespace, out: Path, protocol: str) ->
     writable_folder(folder)
     jobs = args.jobs or os.cpu_count() or 1
     files, results = {}, {}
-    for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (DESIGN §7)
+    for dt in (0.1, 0.01):  # the authors' Δt, and the scenarios' (docs/design.md §7)
         config = AggressiveConfig(trials=args.trials, protocol=protocol, seed=args.seed, dt=dt, qp=args.qp or "c",
                                   batch=args.batch, horizon_s=args.horizon if args.horizon is not None else 60.0)
         bar = progress_bar(args.trials, f"aggressive {protocol} dt={dt}")

@@ -21,8 +21,8 @@ Run N cars on a ring road of K lanes and M metres on the built-in simulator (or,
 sumo, on a SUMO ring network through libsumo): a share F of them
 robots that run the role objective(s) of OBJECTIVE (a file with cbfgen.RoleScenario, e.g.
 objectives/harmonize.py) wherever they match and IDM elsewhere; the humans drive IDM with
-DESIGN §7's draws (desired speeds U(25, 40) m/s, with --noise the noise on their parameters and
-accelerations) and change lanes by DESIGN §2's rule with the incentive. Cars start at their
+docs/design.md §7's draws (desired speeds U(25, 40) m/s, with --noise the noise on their parameters and
+accelerations) and change lanes by docs/design.md §2's rule with the incentive. Cars start at their
 equilibrium gaps at each lane's slowest desired speed. Writes DIR/summary.json,
 DIR/trajectory.npz and the figures (a space-time diagram per lane, the speed distribution);
 with --compare also the same draws without robots into DIR/without_robots/ and the difference
@@ -51,10 +51,10 @@ def add_traffic_parser(sub) -> None:
     p.add_argument("--dt", type=float, default=0.01, metavar="S", help="time step (default 0.01 s)")
     p.add_argument("--seed", type=int, default=0, help="seed of every draw (default 0)")
     p.add_argument("--noise", action="store_true",
-                   help="DESIGN §7's noise on the humans' IDM parameters and accelerations")
+                   help="docs/design.md §7's noise on the humans' IDM parameters and accelerations")
     p.add_argument("--idm", choices=("standard", "paper"), default="standard",
                    help="IDM's form for every car: standard (default; s* = s0 + max(0, ...), as SUMO) or "
-                        "paper (DESIGN §2's, s* not clipped)")
+                        "paper (docs/design.md §2's, s* not clipped)")
     p.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
                    help="who steps the world: builtin (default) or sumo (the same draws on a SUMO ring "
                         "through libsumo: SUMO's IDM and LC2013 humans; docs/traffic.md)")

@@ -218,7 +218,7 @@ def objective_hash(objective) -> str:
 
 
 def manifest(derivation: Derivation, spec: CodeSpec, source: str | None, source_sha256: str | None) -> dict:
-    """The manifest of DESIGN §5: the ABI, the cars, the constraints and the hashes."""
+    """The manifest of docs/design.md §5: the ABI, the cars, the constraints and the hashes."""
     obj = derivation.objective
     cars = []
     for car in obj.cars:
@@ -334,7 +334,7 @@ def _chain_text(human: str, via: tuple[str, ...], robot: str) -> str:
 
 
 def _chain_order(dc) -> dict:
-    """derivation.md's account of b under chain influence (DESIGN §3.3): ψ is differentiated
+    """derivation.md's account of b under chain influence (docs/design.md §3.3): ψ is differentiated
     b = max(3 − c, ρ) times, ρ being where a robot's u first appears, and through which cars."""
     default = max(3 - dc.level, 0)
     given = dc.constraint.order is not None

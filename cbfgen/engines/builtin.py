@@ -1,6 +1,6 @@
 """The built-in engine: phase 2 of the tick is the simulator core's own step, one C call for every
 trial (:meth:`cbfgen.sim.core.Traffic.tick_step`): compose the accelerations with the noise, apply
-the lane changes decided by DESIGN §2's rule in car order (each re-checked), move every car
+the lane changes decided by docs/design.md §2's rule in car order (each re-checked), move every car
 (p ← p + v Δt + a Δt²/2, v ← v + a Δt, stopping rather than reversing, wrapping on a ring),
 find the leaders and the collisions, record the new state and, when the run bound ψ, check it.
 """
@@ -27,7 +27,7 @@ class BuiltinEngine:
         """The registry's factory: refuses the options of other engines (one line each)."""
         if setting.lane_change != "rule":
             raise ObjectiveError("--lane-change sumo needs --engine sumo: the built-in engine "
-                                 "changes lanes by DESIGN §2's rule")
+                                 "changes lanes by docs/design.md §2's rule")
         if setting.sumo_api != "auto":
             raise ObjectiveError(f"--sumo-api {setting.sumo_api} needs --engine sumo")
         return cls()

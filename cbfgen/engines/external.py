@@ -2,7 +2,7 @@
 
 :class:`ExternalEngine` is phase 2 around such a simulator, for B trials (each its own road in its
 own simulator): the core composes step k's accelerations (the humans' f plus their noise, the
-robots' u, background 0), the DESIGN §2 rule's lane changes are applied in the core (when the
+robots' u, background 0), the docs/design.md §2 rule's lane changes are applied in the core (when the
 engine takes them), the subclass's :meth:`ExternalEngine.move` hands the accelerations and lane
 changes to its simulator, steps it and reads its state back into the core's arrays, and the core
 then finds the leaders and the collisions and records the new state — the built-in engine's

@@ -203,7 +203,7 @@ class HighwayRoad:
             if world.kind[i] == HUMAN and i in idm:
                 vehicle = IDMVehicle(self.road, position, heading, float(world.v[i]), target_speed=float(H.v0[i]),
                                      route=self._route(name), enable_lane_change=self._may_change(name))
-                # DESIGN §2's IDM parameters; highway-env measures the distance to the leader
+                # docs/design.md §2's IDM parameters; highway-env measures the distance to the leader
                 # between centres (lane_distance_to), so its jam distance is s0 + ℓ.
                 vehicle.COMFORT_ACC_MAX, vehicle.COMFORT_ACC_MIN = float(H.a_max[i]), -float(H.b_max[i])
                 vehicle.TIME_WANTED, vehicle.DELTA = float(H.T[i]), float(H.delta[i])
@@ -231,7 +231,7 @@ class HighwayRoad:
         return [(*_ROAD, highway_lane_id(self.targets[name]))]
 
     def _may_change(self, name: str) -> bool:
-        # DESIGN §2: with the incentive off only the humans the scenario targets change lanes
+        # docs/design.md §2: with the incentive off only the humans the scenario targets change lanes
         return self.incentive or name in self.targets
 
     def _check_fits(self, world: World) -> None:

@@ -6,7 +6,7 @@
 
 - humans are SUMO vehicles with ``carFollowModel="IDM"`` and each human's parameters
   (accel = a_max, decel = b_max, tau = T, minGap = s0, delta, maxSpeed = v0; no speed deviation);
-  their lane changes come from the DESIGN §2 rule applied through ``changeLane`` (lane-change
+  their lane changes come from the docs/design.md §2 rule applied through ``changeLane`` (lane-change
   mode 0, so SUMO neither changes lanes on its own nor vetoes the rule) or, with
   ``lane_change="sumo"``, from SUMO's own lane-change model (its default mode);
 - robots and background cars have SUMO's control switched off (speed mode 0, lane-change
@@ -74,7 +74,7 @@ class SumoEngine(ExternalEngine):
         SUMO's own random seed (nothing random is left on in SUMO; recorded for repeatability);
         ``seeds``, one per trial, overrides it.
     lane_change : {"rule", "sumo"}
-        Who decides the humans' lane changes: DESIGN §2's rule, or SUMO's lane-change model.
+        Who decides the humans' lane changes: docs/design.md §2's rule, or SUMO's lane-change model.
     api : {"auto", "libsumo", "traci"}
         How to talk to SUMO; "auto" prefers libsumo (one trial) and uses TraCI for several.
     robot_accel, robot_decel : float

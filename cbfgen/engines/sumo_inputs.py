@@ -138,7 +138,7 @@ def sumo_lane(lanes: int, lane: int) -> int:
 
 def sumo_inputs(world: World, scenario: str, dt: float, horizon_s: float, seed: int, rule: bool,
                 robot_accel: float, robot_decel: float) -> SumoInputs:
-    """The road, vehicle types, cars and configuration of a run (``rule``: DESIGN's
+    """The road, vehicle types, cars and configuration of a run (``rule``: the design's
     lane-change rule is in charge, not SUMO's model)."""
     ell = world.ell
     offset = float(2.0 * ell + 50.0 - world.p.min())  # 50 m of road behind the rearmost car

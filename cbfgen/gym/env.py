@@ -1,9 +1,9 @@
 """``cbfgen/Influence-v0``: one scenario as a Gymnasium environment, the CBF QP as an action filter.
 
-The agent chooses the robots' *nominal* accelerations; each step the objective's CBF QP (DESIGN
+The agent chooses the robots' *nominal* accelerations; each step the objective's CBF QP (docs/design.md
 §4) is solved with J = ‖u − action‖² at the state the cars decide on, and its u is applied — the
 least change to the action that keeps A(x) u ≥ b(x) and the robots' limits (or, when that is
-infeasible, the relaxed QP's). The world then steps by the simulator's own tick (DESIGN §2).
+infeasible, the relaxed QP's). The world then steps by the simulator's own tick (docs/design.md §2).
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def default_reward(state: np.ndarray, u: np.ndarray, info: dict) -> float:
 
 def spaces_of(trials: Trials) -> tuple[spaces.Box, spaces.Box]:
     """The observation space (the state, unbounded) and the action space (the robots'
-    accelerations within DESIGN §4's limits) of one environment."""
+    accelerations within docs/design.md §4's limits) of one environment."""
     observation = spaces.Box(-np.inf, np.inf, shape=(trials.nx,), dtype=np.float64)
     action = spaces.Box(trials.limits.a_min, trials.limits.a_max, shape=(trials.nu,), dtype=np.float64)
     return observation, action
@@ -88,7 +88,7 @@ class InfluenceEnv(gymnasium.Env):
         Episode length in simulated seconds (default: the scenario's horizon); the episode is
         truncated after ``round(horizon_s / dt)`` steps.
     noise : bool or NoiseConfig, optional
-        DESIGN §7's noise, as ``cbfgen simulate --noise`` (True: the defaults), drawn from the
+        docs/design.md §7's noise, as ``cbfgen simulate --noise`` (True: the defaults), drawn from the
         episode's generator.
     filter : bool
         True (default): apply the filter's u. False: apply the action as given (clipped to the
@@ -98,7 +98,7 @@ class InfluenceEnv(gymnasium.Env):
     generated : {"c", "python"}
         Which generated code evaluates A, b and ψ.
     qp : {"clarabel", "c"}
-        Who solves the QP: Clarabel (DESIGN §4) or the generated C controller.
+        Who solves the QP: Clarabel (docs/design.md §4) or the generated C controller.
     cache_dir : path, optional
         cbfgen's compile cache.
     render_mode : {None, "rgb_array", "human"}

@@ -1,7 +1,7 @@
 """B episodes of one scenario on the simulator's one run loop, the robots' QP as an action filter.
 
 :class:`Trials` is what both environments of :mod:`cbfgen.gym` stand on. It drives a
-:class:`cbfgen.sim.batch.BatchRun` — the tick of DESIGN §2 (every car decides on the state at t,
+:class:`cbfgen.sim.batch.BatchRun` — the tick of docs/design.md §2 (every car decides on the state at t,
 then the world steps), its controller, core and log — and gives that run the actions as the
 robots' external controls (:attr:`cbfgen.sim.policy.RobotPolicies.external`): each step the QP
 of the current topology is solved with J = ‖u − action‖² and its u applied (``filter=True``),
@@ -135,7 +135,7 @@ class Trials:
         Episode length (default: the horizon of the scenario's ``sc.simulate``, which it must
         have, as for ``cbfgen simulate``).
     noise : NoiseConfig, bool or None
-        DESIGN §7's noise (``True``: :class:`cbfgen.sim.NoiseConfig` defaults), as
+        docs/design.md §7's noise (``True``: :class:`cbfgen.sim.NoiseConfig` defaults), as
         ``cbfgen simulate --noise``.
     filter : bool
         Apply the filter's u (default) or the action as given.

@@ -1,4 +1,4 @@
-"""The model of the situation (DESIGN §2): cars and their kinds, state symbols, the humans'
+"""The model of the situation (docs/design.md §2): cars and their kinds, state symbols, the humans'
 behaviour models, lanes and leaders, the robots' limits, and the resolved objective.
 
 :mod:`.symbols` (a car's kind and state symbols), :mod:`.behaviour` (IDM, user models),

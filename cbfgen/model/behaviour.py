@@ -1,4 +1,4 @@
-"""The human longitudinal models (DESIGN §2): IDM in the paper's and the standard form, and
+"""The human longitudinal models (docs/design.md §2): IDM in the paper's and the standard form, and
 models the user writes (:class:`UserModel`), each with named parameters and defaults.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ __all__ = ["BehaviourModel", "IDM", "IDM_FORMS", "IDM_PARAMS", "UserModel", "equ
 # The type name of a user model, as the manifest and derivation.md record it.
 _MODEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
 
-#: The forms of :class:`IDM`: DESIGN §2's (the paper's) and IDM's standard form.
+#: The forms of :class:`IDM`: docs/design.md §2's (the paper's) and IDM's standard form.
 IDM_FORMS = ("paper", "standard")
 
 #: The parameters of :class:`IDM`, in this order wherever they are listed: the compiled objective's
@@ -37,7 +37,7 @@ def equilibrium_gap(v, v0, T, s0, delta=4.0):
 
     With Δv = 0 both forms of :class:`IDM` give ``f = 0`` at ``s = (s0 + v T) / sqrt(1 − (v/v0)^δ)``,
     here with v/v0 capped at :data:`EQUILIBRIUM_RATIO_CAP`. The studies start their lanes at it
-    (DESIGN §7: "spaced at their IDM equilibrium gaps").
+    (docs/design.md §7: "spaced at their IDM equilibrium gaps").
 
     Parameters
     ----------
@@ -75,12 +75,12 @@ class BehaviourModel:
 
 @dataclass(frozen=True)
 class IDM(BehaviourModel):
-    """The Intelligent Driver Model, DESIGN §2, in the paper's form or IDM's standard form.
+    """The Intelligent Driver Model, docs/design.md §2, in the paper's form or IDM's standard form.
 
     ``f = a_max (1 - (v/v0)^δ - (s*/s)²)``, ``s = p_leader - p - ℓ``, ``Δv = v - v_leader``, and
     with ``z = v T + v Δv / (2 sqrt(a_max b_max))``:
 
-    * ``form="paper"`` (the default, DESIGN §2): ``s* = s0 + z``, not clipped, so behind a leader
+    * ``form="paper"`` (the default, docs/design.md §2): ``s* = s0 + z``, not clipped, so behind a leader
       more than about T·2√(a_max b_max) (5 m/s for the normal driver) faster s* is negative and
       its square makes the follower brake hard;
     * ``form="standard"`` (Treiber's definition, and SUMO's IDM): ``s* = s0 + max(0, z)``.
@@ -104,7 +104,7 @@ class IDM(BehaviourModel):
     a_max: float = 1.4  # maximum acceleration, m/s²
     b_max: float = 2.0  # comfortable deceleration, m/s²
     delta: int = 4  # acceleration exponent
-    form: str = "paper"  # "paper" (DESIGN §2) or "standard" (s* = s0 + max(0, z))
+    form: str = "paper"  # "paper" (docs/design.md §2) or "standard" (s* = s0 + max(0, z))
 
     def __post_init__(self) -> None:
         where = caller_location()
@@ -121,17 +121,17 @@ class IDM(BehaviourModel):
 
     @classmethod
     def normal(cls, v0: float = 35.0, form: str = "paper") -> "IDM":
-        """The normal driver of DESIGN §6 (Sunberg, Ho & Kochenderfer 2017)."""
+        """The normal driver of docs/design.md §6 (Sunberg, Ho & Kochenderfer 2017)."""
         return cls(v0=v0, T=1.5, s0=2.0, a_max=1.4, b_max=2.0, form=form)
 
     @classmethod
     def aggressive(cls, v0: float = 38.9, form: str = "paper") -> "IDM":
-        """The aggressive driver of DESIGN §6."""
+        """The aggressive driver of docs/design.md §6."""
         return cls(v0=v0, T=1.0, s0=1.0, a_max=2.0, b_max=3.0, form=form)
 
     @classmethod
     def flow(cls, v0: float = 30.0, form: str = "paper") -> "IDM":
-        """The driver of the open benchmark rings (DESIGN §7.5): a_max = 1 m/s², b_max = 1.5 m/s²,
+        """The driver of the open benchmark rings (docs/design.md §7.5): a_max = 1 m/s², b_max = 1.5 m/s²,
         T = 1 s, δ = 4, s0 = 2 m, v0 = 30 m/s, with 5 m cars.
 
         These are the defaults of the IDM controller of Flow (Wu et al. 2017, *Flow: a modular
@@ -197,7 +197,7 @@ class UserModel(BehaviourModel):
     name : str
         The model type recorded in the manifest: letters, digits, ``_`` and ``-``.
     noise : mapping of str to float or (float, float), optional
-        The noise of the humans' true parameters under ``--noise`` (DESIGN §7): for some of
+        The noise of the humans' true parameters under ``--noise`` (docs/design.md §7): for some of
         ``params``, the standard deviation σ of a normal draw (the parameter's units), or
         ``(σ, floor)``. Each such human's true value is ``max(default + N(0, σ), floor)``
         (no floor: unclipped), drawn once per trial (:func:`cbfgen.sim.noise.draw_model_params`);

@@ -32,7 +32,7 @@ __all__ = ["Objective", "Constraint", "CostTerm", "Param", "HumanModel", "Cost",
 #: ``effort``: J = ‖u‖² (the paper); ``nominal``: J = ‖u − u_nom‖² for a caller's nominal u.
 Cost = Literal["effort", "nominal"]
 
-#: How far a robot's influence is derived (DESIGN §3.3): ``direct``, the paper's rules (a human
+#: How far a robot's influence is derived (docs/design.md §3.3): ``direct``, the paper's rules (a human
 #: behind a human gets the discrete rule), or ``chain``, through chains of modelled humans.
 Influence = Literal["direct", "chain"]
 #: The values of :data:`Influence`, the default first.
@@ -91,7 +91,7 @@ class CostTerm:
 
     ``term`` carries e exactly as a constraint carries ψ (its ``psi`` is e, with the same
     ``alpha``, ``poles`` and ``order``), because e is derived and ruled like a constraint's g
-    (DESIGN §4): after the rules e = c(x)ᵀu + d(x), affine in u.
+    (docs/design.md §4): after the rules e = c(x)ᵀu + d(x), affine in u.
     """
 
     term: Constraint
@@ -122,9 +122,9 @@ class Objective:
     models: dict[str, HumanModel]
     constraints: tuple[Constraint, ...]
     where: SourceLocation | None = None
-    #: Terms Σ w e² added to the QP's cost (DESIGN §4); empty for the plain ‖u − u_nom‖².
+    #: Terms Σ w e² added to the QP's cost (docs/design.md §4); empty for the plain ‖u − u_nom‖².
     costs: tuple[CostTerm, ...] = ()
-    #: Which rules of DESIGN §3.3 replace a human's jerk: the paper's (``direct``) or ``chain``.
+    #: Which rules of docs/design.md §3.3 replace a human's jerk: the paper's (``direct``) or ``chain``.
     influence: Influence = "direct"
     # How the models are re-resolved for another topology; not part of the identity (it is
     # how the models were made, not what they are), so excluded from ==, repr and the digest.

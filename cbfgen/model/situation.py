@@ -1,4 +1,4 @@
-"""The situation (DESIGN §2): cars, lanes, leaders, the robots' limits and how a scenario is run.
+"""The situation (docs/design.md §2): cars, lanes, leaders, the robots' limits and how a scenario is run.
 
 The symbols of a car's state are in :mod:`cbfgen.model.symbols`, the humans' behaviour models in
 :mod:`cbfgen.model.behaviour`; :mod:`cbfgen.model` gathers all three.
@@ -17,17 +17,17 @@ from cbfgen.model.symbols import CarSymbols, Kind
 __all__ = ["Car", "Limits", "LaneChange", "SimulationSpec", "leaders_of", "CAR_LENGTH_M", "SLACK_WEIGHT",
            "HUMAN_PARAMS"]
 
-#: Car length ℓ (m), DESIGN §2.
+#: Car length ℓ (m), docs/design.md §2.
 CAR_LENGTH_M = 5.0
 
-#: ρ of the relaxed QP (DESIGN §4), the same in Clarabel and in the generated C solver: a unit
+#: ρ of the relaxed QP (docs/design.md §4), the same in Clarabel and in the generated C solver: a unit
 #: of CBF violation costs as much as 1000 m/s² of control.
 SLACK_WEIGHT = 1.0e6
 
 
 @dataclass(frozen=True)
 class Limits:
-    """Robot limits of DESIGN §4 (the defaults of every paper scenario)."""
+    """Robot limits of docs/design.md §4 (the defaults of every paper scenario)."""
 
     a_min: float = -4.0  # m/s²
     a_max: float = 2.0  # m/s²
@@ -51,7 +51,7 @@ class Limits:
             )
 
     def acceleration_bounds(self, v, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """The box ``lo ≤ u ≤ hi`` of DESIGN §4 for robots at speeds ``v``: the acceleration
+        """The box ``lo ≤ u ≤ hi`` of docs/design.md §4 for robots at speeds ``v``: the acceleration
         limits and ``v_min ≤ v + u Δt ≤ v_max``.
 
         This is the generated C controller's ``<name>_box`` (templates/c/source.c.j2) operation
@@ -86,7 +86,7 @@ class Limits:
 
 @dataclass(frozen=True)
 class LaneChange:
-    """A human's lane-change rule of DESIGN §2 (centre-to-centre distances); both thresholds are
+    """A human's lane-change rule of docs/design.md §2 (centre-to-centre distances); both thresholds are
     finite and non-negative."""
 
     s_min: float = 10.0  # space needed to the nearest cars ahead and behind in the new lane, m
@@ -98,13 +98,13 @@ class LaneChange:
 
 #: The true-parameter names of a human in the simulator, in this order wherever they are listed
 #: (the core's per-car arrays): its IDM's (:data:`~cbfgen.model.behaviour.IDM_PARAMS`, then δ),
-#: then its lane-change rule's (:class:`LaneChange`), DESIGN §2.
+#: then its lane-change rule's (:class:`LaneChange`), docs/design.md §2.
 HUMAN_PARAMS = (*IDM_PARAMS, "delta", "s_min", "dv_th")
 
 
 @dataclass(frozen=True)
 class SimulationSpec:
-    """How a scenario is run in closed loop (DESIGN §6).
+    """How a scenario is run in closed loop (docs/design.md §6).
 
     Attributes
     ----------
@@ -152,7 +152,7 @@ class Car:
 
 
 def leaders_of(cars: list[Car], ell: float = CAR_LENGTH_M) -> dict[str, str | None]:
-    """Who follows whom: the nearest car ahead in the same lane (DESIGN §2).
+    """Who follows whom: the nearest car ahead in the same lane (docs/design.md §2).
 
     Cars are ordered in a lane by position, or by ``order`` (1 = front) in lanes declared without
     positions. Two cars of one lane closer than a car length are an error.

@@ -1,7 +1,7 @@
-"""The linear string stability of a uniform flow (DESIGN §7.5), from a human model's expression.
+"""The linear string stability of a uniform flow (docs/design.md §7.5), from a human model's expression.
 
 A car-following model is written as a = f(s, Δv, v): s the bumper gap to the leader, Δv =
-v_lead − v (the opposite sign of IDM's own Δv, DESIGN §2.4) and v the car's speed. On a ring of
+v_lead − v (the opposite sign of IDM's own Δv, docs/design.md §2.4) and v the car's speed. On a ring of
 N such cars and length M every car can drive the same speed v* at the same gap s* = M/N − ℓ,
 where f(s*, 0, v*) = 0. Linearised there, with the partial derivatives f_s, f_Δv and f_v, a
 small disturbance grows as it travels back through the cars — the ring is linearly

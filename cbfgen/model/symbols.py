@@ -1,4 +1,4 @@
-"""The symbols of the model (DESIGN §2): a car's kind and the SymPy symbols of its state, its
+"""The symbols of the model (docs/design.md §2): a car's kind and the SymPy symbols of its state, its
 control (robots) and its model acceleration and jerk (humans).
 
 The state of car ``k`` is ``p_k`` (m), ``v_k`` (m/s) and ``a_k`` (m/s², the *measured*

@@ -5,7 +5,7 @@ leaders change), compiles each shape once through the cache (:class:`.shapes.Com
 for each (objective, shape) builds the state rows X — p, v, a of the instance's cars in the
 objective's state order — and the θ rows — the objective's parameters, with every human role's
 model parameters taken from the matched human's *nominal* values — and solves them all in one
-``<name>_control_batch_theta`` call (the generated C QP, DESIGN §4; relaxed where infeasible).
+``<name>_control_batch_theta`` call (the generated C QP, docs/design.md §4; relaxed where infeasible).
 Nothing per car runs in Python: the rows are numpy gathers over the (B, N) arrays.
 """
 from __future__ import annotations

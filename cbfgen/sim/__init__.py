@@ -1,4 +1,4 @@
-"""The closed-loop highway simulator (DESIGN §2, §4, §6): a two-phase tick (every car decides,
+"""The closed-loop highway simulator (docs/design.md §2, §4, §6): a two-phase tick (every car decides,
 then the world steps, :mod:`.tick`), human IDM and lane changes, the CBF-QP controller, the
 engines' protocol and registry (:mod:`.engine`), logging and output."""
 from cbfgen.sim.config import NoiseConfig, RunOptions

@@ -7,7 +7,7 @@ humans' IDM, the lane-change decisions, the motion, leaders and collisions of a 
 C calls for all trials (on the built-in engine; an external engine moves each trial in its own
 simulator). With the generated C QP (``qp="c"``), the trials whose controllers are on the same
 topology are solved in one ``<name>_control_batch`` call; with Clarabel each trial's solver is
-its own (created once, updated every step, DESIGN §4). Trials are independent: a trial's numbers
+its own (created once, updated every step, docs/design.md §4). Trials are independent: a trial's numbers
 do not depend on the others in its batch. A single run (:func:`cbfgen.sim.simulate`) is a batch
 of one, on any engine.
 """
@@ -91,7 +91,7 @@ class BatchRun:
         log = self.log
         traffic.bind_run(self.robots, self.noise_cars, self.X, self.policy.u,
                          {"p": log.p, "v": log.v, "a": log.a, "lane": log.lane, "f": log.f})
-        # DESIGN §2's step order; the log keeps every step (row k: the state at t = k Δt)
+        # docs/design.md §2's step order; the log keeps every step (row k: the state at t = k Δt)
         self.tick = Tick(traffic, engine, self, WholeRun(), self.noise_rows,
                          humans=self._human_models if self.models else None)
         # ψ in the core (one call for every trial) with the generated C code; else here.

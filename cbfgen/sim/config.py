@@ -8,7 +8,7 @@ __all__ = ["NoiseConfig", "RunOptions"]
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    """The noise of DESIGN §7: standard deviations of normal draws.
+    """The noise of docs/design.md §7: standard deviations of normal draws.
 
     Model parameters are drawn once per human at the start; the acceleration noise is added to
     every applied human acceleration (and, with ``background=True``, to background cars').
@@ -37,14 +37,14 @@ class RunOptions:
         False: the robots do not influence; they follow ``baseline``.
     baseline : {"hold", "idm"}
         What robots that do not influence do: hold their initial speed (the counterfactual of
-        DESIGN §6), or drive IDM with the normal parameters (the control of DESIGN §7).
+        docs/design.md §6), or drive IDM with the normal parameters (the control of docs/design.md §7).
     horizon_s : float or None
         Overrides the scenario's horizon.
     generated : {"c", "python"}
         Which generated code evaluates A, b and ψ (the C built as a shared library, or the
         Python module).
     qp : {"clarabel", "c"}
-        Who solves the QP: Clarabel (DESIGN §4), or the generated C controller's dual
+        Who solves the QP: Clarabel (docs/design.md §4), or the generated C controller's dual
         active-set solver (needs ``generated="c"``).
     engine : {"builtin", "sumo", "highway-env"}
         Who steps the world: cbfgen's integrator, SUMO (:mod:`cbfgen.engines.sumo`) or highway-env
@@ -55,7 +55,7 @@ class RunOptions:
         (``Scenario(precision=)``, double by default). ψ, the objective check and the humans'
         models are always evaluated in double.
     lane_change : {"rule", "sumo"}
-        With SUMO: the humans change lanes by DESIGN §2's rule (applied through TraCI) or by
+        With SUMO: the humans change lanes by docs/design.md §2's rule (applied through TraCI) or by
         SUMO's own lane-change model. The built-in engine always uses the rule.
     sumo_api : {"auto", "libsumo", "traci"}
         How to talk to SUMO; "auto" prefers the in-process libsumo.

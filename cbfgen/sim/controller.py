@@ -8,7 +8,7 @@ build: the controller under test is float, the world that judges it is not.
 
 The derivation depends on who follows whom, so the controller keeps one compiled objective per
 leader relation (compiled on demand through cbfgen's cache) and always uses the one matching
-the world now — never a stale one (DESIGN §6, M3). Each step writes the state into one
+the world now — never a stale one (docs/design.md §6, M3). Each step writes the state into one
 preallocated x and the generated code fills preallocated A, b and ψ in place.
 """
 from __future__ import annotations
@@ -161,7 +161,7 @@ class CbfController:
 
     @property
     def qp(self) -> CbfQp:
-        """The Clarabel QP (DESIGN §4), created once, on first use."""
+        """The Clarabel QP (docs/design.md §4), created once, on first use."""
         if self._qp is None:
             self._qp = CbfQp(self.nu, self.nc, self.objective.limits, self.objective.dt,
                              weights=self.weights if self.weights.size else None)

@@ -1,5 +1,5 @@
 /*
- * cbfgen's simulator core: the two-phase tick of DESIGN section 2 over B trials of N cars.
+ * cbfgen's simulator core: the two-phase tick of docs/design.md section 2 over B trials of N cars.
  *
  * This file is the one implementation of the world's rules: leaders, the IDM of the humans
  * that drive by it, the lane-change rule (decide on the state at t, apply in car order with a
@@ -16,7 +16,7 @@
  * has no leader (free road): following its own tail at ring - ell would change its IDM by a
  * term (s* / (ring - ell))^2 that no road this core runs makes worth a self-leader.
  * ring = 0 is the straight road, computed by the same operations as before the ring existed.
- * Floating-point operations are written in the order of the formulas in DESIGN section 2 and
+ * Floating-point operations are written in the order of the formulas in docs/design.md section 2 and
  * must not be reassociated: build without -ffast-math, with -ffp-contract=off.
  */
 #include <math.h>
@@ -29,7 +29,7 @@
 #define CBF_ABSENT (-1)
 
 /* What the idm flag of a car (and the form of an IDM job) says: not driven by the core's IDM,
- * DESIGN section 2's (the paper's) form, IDM's standard form, whose s* = s0 + max(0, v T + v dv /
+ * docs/design.md section 2's (the paper's) form, IDM's standard form, whose s* = s0 + max(0, v T + v dv /
  * root), or the paper's s* floored at 0, s* = max(0, s0 + v T + v dv / root) (no model declares it:
  * a cap that must not brake behind a leader pulling away, such as the flow planner's guard). */
 #define CBF_IDM_NONE 0
@@ -268,7 +268,7 @@ static double cbf_power(double x, double delta) {
     return pow(x, delta);
 }
 
-/* DESIGN section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader, in the
+/* docs/design.md section 2's IDM: a_max (1 - (v/v0)^delta) - a_max (s_star / s)^2 behind a leader, in the
  * form of a CBF_IDM_* code: CBF_IDM_STANDARD's s_star is s0 where v T + v dv / root < 0, and
  * CBF_IDM_NONNEGATIVE's is 0 where the paper's is negative. */
 static double cbf_idm_value(double v, double v0, double T, double s0, double a_max, double root, double delta,

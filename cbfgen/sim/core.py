@@ -1,4 +1,4 @@
-"""The simulator core: the state of B trials of N cars and DESIGN §2's tick, run in C.
+"""The simulator core: the state of B trials of N cars and docs/design.md §2's tick, run in C.
 
 :class:`Traffic` holds every array of the world as (trials, cars) numpy arrays and one
 ``cbf_world`` struct of pointers to them (declared once, in ``core.h``; the ctypes side is
@@ -28,7 +28,7 @@ __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSEN
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
 #: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
-#: DESIGN §2's (the paper's) form or in IDM's standard form (s* = s0 + max(0, v T + v Δv/root)).
+#: docs/design.md §2's (the paper's) form or in IDM's standard form (s* = s0 + max(0, v T + v Δv/root)).
 #: IDM_NONNEGATIVE is the paper's s* floored at 0, s* = max(0, s0 + v T + v Δv/root): a form of the
 #: core's alone (no model declares it, nothing derives it), for a cap that must not brake behind
 #: a leader pulling away (the flow planner's guard).
@@ -100,7 +100,7 @@ def _ptr(array: np.ndarray):
 
 
 def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None, form="paper") -> np.ndarray:
-    """DESIGN §2's IDM for arrays of cars (the core's formula), in the ``form`` of
+    """docs/design.md §2's IDM for arrays of cars (the core's formula), in the ``form`` of
     :class:`cbfgen.model.IDM` ("paper" or "standard", or the core's "nonnegative":
     :data:`CORE_IDM_FORMS`); ``gap=None`` or NaN entries mean no leader. Parameters broadcast
     against ``v``; ``v0=NO_FREE_ROAD`` drops the free-road term."""
@@ -119,7 +119,7 @@ def idm_acceleration(v, v0, T, s0, a_max, b_max, delta=4, gap=None, v_lead=None,
 
 
 class Traffic:
-    """B trials of N cars in lockstep, with DESIGN §2's rules.
+    """B trials of N cars in lockstep, with docs/design.md §2's rules.
 
     Parameters
     ----------

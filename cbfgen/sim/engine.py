@@ -4,7 +4,7 @@ An :class:`Engine` moves the B trials of a simulator core (:class:`cbfgen.sim.co
 (trials, cars) arrays) from t to t + Δt, given what every car decided in phase 1
 (:mod:`cbfgen.sim.tick`): the accelerations to compose (the humans' f, the robots' u in the
 buffer bound by :meth:`Traffic.bind_run`, the noise) and the humans' lane-change proposals of
-DESIGN §2's rule (in ``traffic.proposal``). It leaves the new state (p, v, the measured a, lanes)
+docs/design.md §2's rule (in ``traffic.proposal``). It leaves the new state (p, v, the measured a, lanes)
 in the core's arrays, the lanes each car left in ``traffic.changed``, and records it as the next
 log row. The one tick serves every engine, so one controller runs on all of them.
 
@@ -60,7 +60,7 @@ class EngineSetting:
         Each trial's seed (recorded in an engine's configuration; nothing random is left on in
         the external engines).
     lane_change : {"rule", "sumo"}
-        With SUMO on a straight road: who decides the humans' lane changes, DESIGN §2's rule or
+        With SUMO on a straight road: who decides the humans' lane changes, docs/design.md §2's rule or
         SUMO's own model. The built-in engine and highway-env refuse "sumo".
     sumo_api : {"auto", "libsumo", "traci"}
         How to talk to SUMO; the other engines refuse anything but "auto".
@@ -69,7 +69,7 @@ class EngineSetting:
     targets : mapping of str to int
         Target lanes of humans (car name → lane).
     incentive : bool
-        Whether the humans' lane changes need DESIGN §2's incentive.
+        Whether the humans' lane changes need docs/design.md §2's incentive.
     ring_m : float
         0: a straight road; > 0: ``cbfgen traffic``'s ring of this length (m).
     idm_form : str or None
@@ -95,7 +95,7 @@ class Engine(Protocol):
 
     #: ``summary.json``'s ``engine``: "builtin", "sumo", "highway-env", or a registered name.
     name: str
-    #: True when the humans' lane changes come from DESIGN §2's rule (decided by the core in
+    #: True when the humans' lane changes come from docs/design.md §2's rule (decided by the core in
     #: phase 1, in ``traffic.proposal``); False when the engine's own lane-change model decides.
     rule_lane_changes: bool
 

@@ -1,5 +1,5 @@
 """Phase 1 for the humans the core does not drive: every model other than IDM, from the code
-cbfgen generates for it (``<name>_human_accel``, DESIGN §2: "the simulator moves every human by
+cbfgen generates for it (``<name>_human_accel``, docs/design.md §2: "the simulator moves every human by
 its own declared model").
 
 A model is an expression of the cars it reads, resolved for the leader relations of the
@@ -8,7 +8,7 @@ the new topology (:meth:`cbfgen.model.objective.Objective.for_topology`) and its
 compiled through the cache (:func:`cbfgen.build.compile_human_models`), as the controller does
 for its derivation. The models run with the humans' true parameters: a user model's declared
 defaults, except those it declares ``noise=`` for, which under ``--noise`` are the trial's draws
-(:attr:`cbfgen.sim.world.World.model_theta`, DESIGN §7); the controller keeps its nominal θ.
+(:attr:`cbfgen.sim.world.World.model_theta`, docs/design.md §7); the controller keeps its nominal θ.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Human lane changes, DESIGN §2, as lists: decide on the state at t, apply in car order.
+"""Human lane changes, docs/design.md §2, as lists: decide on the state at t, apply in car order.
 
 The rule is the core's (:mod:`.core`, ``cbf_decide`` and ``cbf_apply``); these functions give a
 single run's decisions and changes as (car, lane) pairs and :class:`LaneChangeEvent` records.

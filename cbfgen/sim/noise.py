@@ -1,4 +1,4 @@
-"""The noise of DESIGN §7 in a run: each human's true parameters drawn once, and N(0, σ) on every
+"""The noise of docs/design.md §7 in a run: each human's true parameters drawn once, and N(0, σ) on every
 applied acceleration, every draw from the trial's own ``numpy.random.Generator``.
 
 A trial's draws come in this order: the IDM parameters of every human (:func:`draw_human_params`,
@@ -41,7 +41,7 @@ SIMULATOR_DRAW_ORDER = ("s0", "v0", "a_max", "b_max", "T")
 
 def draw_idm_params(nominal: Mapping[str, float], noise: NoiseConfig, rng: np.random.Generator,
                     order: Sequence[str] = SIMULATOR_DRAW_ORDER) -> dict[str, float]:
-    """One human's true IDM parameters: DESIGN §7's ``nominal + N(0, σ)`` per parameter.
+    """One human's true IDM parameters: docs/design.md §7's ``nominal + N(0, σ)`` per parameter.
 
     Parameters
     ----------
@@ -193,7 +193,7 @@ class NoiseBlocks:
 
 def draw_run_noise(worlds: list[World], rngs: list[np.random.Generator], noise: NoiseConfig | None,
                    steps: int) -> list[NoiseStream] | None:
-    """Each scenario trial's noise draws, in DESIGN §7's order: its humans' IDM parameters and its
+    """Each scenario trial's noise draws, in docs/design.md §7's order: its humans' IDM parameters and its
     user models' declared ones (made now, in place, into the worlds; the core re-reads them), then
     its acceleration noise stream of ``steps`` steps (humans, then background cars with
     ``noise.background``). None without noise (nothing is drawn)."""

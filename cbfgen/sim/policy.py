@@ -1,10 +1,10 @@
-"""Phase 1 for the robots: what they do each step of a run (DESIGN §4, §6, §7).
+"""Phase 1 for the robots: what they do each step of a run (docs/design.md §4, §6, §7).
 
 With influence, the robots run the CBF-QP of the current topology (:class:`CbfController`);
 once the objective is met they hand over to the scenario's ``after`` behaviour; when the QP
 cannot be used (no robot can act in this topology, cars touching) they fall back to it too.
-Without influence they hold their initial speed (DESIGN §6's counterfactual) or drive IDM with
-the normal parameters (DESIGN §7's control).
+Without influence they hold their initial speed (docs/design.md §6's counterfactual) or drive IDM with
+the normal parameters (docs/design.md §7's control).
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from cbfgen.sim.qp import QpResult
 
 __all__ = ["RobotPolicies", "NominalDriver", "MODE_CODES"]
 
-#: The robots' nominal driver (DESIGN §7): IDM with the normal parameters.
+#: The robots' nominal driver (docs/design.md §7): IDM with the normal parameters.
 NORMAL_IDM = IDM.normal()
 
 

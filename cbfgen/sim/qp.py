@@ -1,4 +1,4 @@
-"""The QP of DESIGN §4, solved with Clarabel on solvers created once and updated every step.
+"""The QP of docs/design.md §4, solved with Clarabel on solvers created once and updated every step.
 
     u* = argmin ‖u − u_nom‖² + Σ_k w_k (c_kᵀu + d_k)²
          s.t.  A u ≥ b,  a_min ≤ u ≤ a_max,  v_min ≤ v_R + u Δt ≤ v_max

@@ -1,4 +1,4 @@
-"""One closed-loop run: the two-phase tick of DESIGN §2 with the controller of §4.
+"""One closed-loop run: the two-phase tick of docs/design.md §2 with the controller of §4.
 
 Each tick (:mod:`.tick`), every car decides on the state at t (humans: their model and the
 lane-change rule; robots: the CBF-QP, or their nominal behaviour, :mod:`.policy`; background:

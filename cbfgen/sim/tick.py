@@ -1,4 +1,4 @@
-"""The tick of DESIGN §2, written once: every car decides on the state at t, then the world steps.
+"""The tick of docs/design.md §2, written once: every car decides on the state at t, then the world steps.
 
 :class:`Tick` is the step order of every run — scenarios and their batches
 (:class:`cbfgen.sim.batch.BatchRun`, and so the gym environments), ``cbfgen traffic`` on every
@@ -8,7 +8,7 @@ engine, the flow study — over the simulator core's (trials, cars) arrays and a
 Phase 1, on the state at t (nothing moves):
 
 1. the core's part, one call (:meth:`Traffic.tick_decide`): the IDM humans' f, the robots' IDM
-   jobs (:meth:`Traffic.idm_each_step`) and, when the engine uses DESIGN §2's rule, the humans'
+   jobs (:meth:`Traffic.idm_each_step`) and, when the engine uses docs/design.md §2's rule, the humans'
    lane-change proposals;
 2. the humans of other models, their f from generated code (the ``humans`` hook,
    :class:`cbfgen.sim.humans.HumanModels`);
@@ -84,7 +84,7 @@ class LatestStep:
 
 
 class Tick:
-    """DESIGN §2's step order over a core and an engine (module docstring).
+    """docs/design.md §2's step order over a core and an engine (module docstring).
 
     Parameters
     ----------
@@ -129,7 +129,7 @@ class Tick:
             self.observer(k)
         self.robots.decide(k, t)
         # Phase 2: the world steps (the lane changes decided at t apply in car order, each
-        # re-checked, DESIGN §2, then the motion).
+        # re-checked, docs/design.md §2, then the motion).
         tic = time.perf_counter()
         outcome = engine.step(traffic, k, t, decided, self.noise, self.rows.row(k))
         self.engine_s += time.perf_counter() - tic

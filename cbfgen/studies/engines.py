@@ -1,10 +1,10 @@
 """The nine scenarios on several engines, and the model-mismatch study in SUMO.
 
-``cbfgen reproduce sumo`` runs every scenario on the built-in engine, in SUMO with DESIGN §2's
+``cbfgen reproduce sumo`` runs every scenario on the built-in engine, in SUMO with docs/design.md §2's
 lane-change rule, and in SUMO with SUMO's own lane-change model; it puts the times at which the
 objectives were met, the lane changes and the collisions side by side and says where and why
 they differ. The model-mismatch study then keeps the controller's nominal IDM while the SUMO
-drivers get the perturbed parameters of DESIGN §7, over 20 seeds per scenario.
+drivers get the perturbed parameters of docs/design.md §7, over 20 seeds per scenario.
 ``cbfgen reproduce engines`` adds highway-env (:data:`ALL_ENGINES`, explained by
 :mod:`cbfgen.studies.engines_highway`).
 """
@@ -143,10 +143,10 @@ def engine_differences(runs: dict, drift: dict) -> list[str]:
             note += "; while outside its target lane, SUMO reported the move toward it blocked for " + "; ".join(blocked)
         if mostly:
             note += (": LC2013's own safety test (secure gaps to the new leader and follower) asks for more room "
-                     "than the s_min that DESIGN's rule and the objective use")
+                     "than the s_min that the design's rule and the objective use")
         else:
             note += (": mostly not blocked, LC2013 changes by its own incentives (a speed gain it accumulates over "
-                     "time, keeping right), not as soon as DESIGN's Δv_th holds")
+                     "time, keeping right), not as soon as the design's Δv_th holds")
         notes.append(note)
     return notes
 
@@ -158,7 +158,7 @@ def _change_times(run: dict) -> list[tuple]:
 def mismatch_study(objectives: Path, seeds: int = 20, jobs: int = 1, progress=None,
                    names=SCENARIOS, first_seed: int = 0) -> list[dict]:
     """Success rate (objective met, no collision) per scenario when the drivers differ from
-    the controller's model by DESIGN §7's noise — their IDM parameters perturbed once and
+    the controller's model by docs/design.md §7's noise — their IDM parameters perturbed once and
     N(0, 0.2) added to every acceleration — while the controller keeps the nominal parameters.
 
     Each seed is run five ways: in SUMO and on the built-in engine with the parameter noise only

@@ -2,11 +2,11 @@
 of a scenario shows (:func:`highway_facts`) and where and why its outcome differs from the
 built-in engine's (:func:`highway_differences`), each cause checked on the runs' own numbers.
 
-highway-env's drivers differ from DESIGN §2 in four ways that matter here: its IDM measures the
-distance to the leader between centres, with jam distance s0 + ℓ (DESIGN: the bumper gap s and
+highway-env's drivers differ from docs/design.md §2 in four ways that matter here: its IDM measures the
+distance to the leader between centres, with jam distance s0 + ℓ (the design: the bumper gap s and
 s0); it clips every acceleration at ±ACC_MAX = 6 m/s²; MOBIL decides once per LANE_CHANGE_DELAY
 (1 s) by an acceleration gain (≥ 0.2 m/s², politeness 0) and a braking limit for the new follower
-(2 m/s²), not by DESIGN's Δv_th and s_min; and a lane change is a steered bicycle-model manoeuvre
+(2 m/s²), not by the design's Δv_th and s_min; and a lane change is a steered bicycle-model manoeuvre
 whose lane index changes only as the car crosses the line between the lanes.
 """
 from __future__ import annotations
@@ -44,7 +44,7 @@ def _neighbours(result, k: int, car: int, lane: int) -> dict:
 
 def highway_facts(result, lane_changes: Mapping[str, LaneChange]) -> dict:
     """What a highway-env run's report needs beyond the common columns: MOBIL's diagnostics, the
-    humans' accelerations against DESIGN's IDM on the same states, and the situation at each
+    humans' accelerations against the design's IDM on the same states, and the situation at each
     human's MOBIL decision and lane change.
 
     Parameters
@@ -52,7 +52,7 @@ def highway_facts(result, lane_changes: Mapping[str, LaneChange]) -> dict:
     result : SimulationResult
         The highway-env run.
     lane_changes : mapping of str to LaneChange
-        Each human's lane-change rule in the scenario (DESIGN §2's s_min and Δv_th), which the
+        Each human's lane-change rule in the scenario (docs/design.md §2's s_min and Δv_th), which the
         built-in engine applies and highway-env's MOBIL does not: every change records its
         mover's, for the explanation of :func:`highway_differences`.
     """
@@ -60,7 +60,7 @@ def highway_facts(result, lane_changes: Mapping[str, LaneChange]) -> dict:
     humans = [j for j, k in enumerate(result.kinds) if k == "human"]
     acc_max = (s["highway_env_mobil"] or {}).get("acc_max", 6.0)
     blocked = s["highway_env_lane_change_blocked"]
-    # f: DESIGN's IDM on the run's states (NaN for other models); a: what highway-env applied.
+    # f: the design's IDM on the run's states (NaN for other models); a: what highway-env applied.
     # Compared where only the IDM form can differ: not clipped at ACC_MAX and not during a lane
     # change (from MOBIL's decision to 1.5 s after the index changed: the mover still steers and
     # takes the smaller IDM of both lanes, and highway-env counts it in both lanes meanwhile).
@@ -112,8 +112,8 @@ def highway_differences(runs: dict) -> list[str]:
                  f"{drift:.3g} m from the built-in run's")
     idm = he["idm_difference"]
     if idm["car"] is not None and idm["max"] > 1e-6:
-        notes.append(f"its IDM (centre distance s + ℓ, jam distance s0 + ℓ; DESIGN: the gap s and s0) "
-                     f"accelerates the humans differently from DESIGN's on the same states (outside lane "
+        notes.append(f"its IDM (centre distance s + ℓ, jam distance s0 + ℓ; the design: the gap s and s0) "
+                     f"accelerates the humans differently from the design's on the same states (outside lane "
                      f"changes and the clip), by up to "
                      f"{idm['max']:.2f} m/s² ({idm['car']} at t = {idm['at_s']:.2f} s), on average "
                      f"{abs(idm['mean']):.3f} m/s² {'less' if idm['mean'] < 0 else 'more'}"
@@ -148,7 +148,7 @@ def highway_differences(runs: dict) -> list[str]:
                         if he["highway_blocked"].get(e["car"], {}).get("route") else ""))
         if d and d["dv_leader"] is not None and (other is None or e["t"] < other["t"] - 0.05) \
                 and d["dv_leader"] < e["dv_th"]:
-            when += (f"; DESIGN's rule waits for the new leader to be Δv_th = {e['dv_th']:g} m/s faster (§6), "
+            when += (f"; the design's rule waits for the new leader to be Δv_th = {e['dv_th']:g} m/s faster (§6), "
                      f"MOBIL only for a gain of {mobil.get('lane_change_min_acc_gain', 0.2):g} m/s²")
         if e["best_psi_after"] is not None and e["best_psi_after"] < 0 and not he["objective_met"]:
             when += (f"; after it the objective's constraints never all held again (best min ψ "

@@ -17,8 +17,8 @@ __all__ = ["map_trials", "batches", "check_count", "check_trials", "check_batch"
 
 EXECUTORS = ("local", "dask")
 #: Who solves the robots' QP in a study: the generated C controller (the studies' default, equal
-#: to Clarabel to 1e-6 per solve), or Clarabel (DESIGN §4's reference).
-QP_SOLVERS = {"c": "the generated C controller (dual active-set QP)", "clarabel": "Clarabel (DESIGN §4)"}
+#: to Clarabel to 1e-6 per solve), or Clarabel (docs/design.md §4's reference).
+QP_SOLVERS = {"c": "the generated C controller (dual active-set QP)", "clarabel": "Clarabel (docs/design.md §4)"}
 #: The largest batch an even split makes (trials in lockstep in one process).
 MAX_BATCH = 50
 

@@ -1,8 +1,8 @@
-"""The paper's nine scenarios (DESIGN §6) in closed loop, with and without influence.
+"""The paper's nine scenarios (docs/design.md §6) in closed loop, with and without influence.
 
 ``cbfgen reproduce scenarios`` runs every scenario twice — the robots influencing, and the
 counterfactual in which they hold their initial speed — writes each run's files and a summary
-table that says whether each scenario behaves as DESIGN §6 requires.
+table that says whether each scenario behaves as docs/design.md §6 requires.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 running a role objective change the humans' speeds, their jerk, the collisions and the
 throughput?
 
-Every run is one ``cbfgen traffic`` run (:func:`cbfgen.traffic.run_traffic`) with DESIGN §7's
+Every run is one ``cbfgen traffic`` run (:func:`cbfgen.traffic.run_traffic`) with docs/design.md §7's
 noise, at each of a fixed grid of densities and IDM forms (:data:`DENSITIES`, :data:`FORMS`).
 Runs of one seed are on the same draws whatever the share (the draws do not depend on it,
 :mod:`cbfgen.traffic.draws`). Each share > 0 with the objective is compared, paired by seed
@@ -38,7 +38,7 @@ SHARES = (0.0, 0.1, 0.3, 0.5)
 #: in 60 s or 300 s; 70 leaves harmonize.py's QP relaxed on most robot-steps (its speed band
 #: cannot hold), so 55 is the densest with a well-posed objective.
 DENSITIES = (25.0, 55.0)
-#: Both IDM forms, as issue 13 asks: the standard one (``cbfgen traffic``'s default) and DESIGN's.
+#: Both IDM forms, as issue 13 asks: the standard one (``cbfgen traffic``'s default) and the design's.
 FORMS = ("standard", "paper")
 #: Per run: name -> how to read it from a summary.
 METRICS = {

@@ -37,7 +37,7 @@ class ControlInfo:
     controlled : int
         Robots whose u is a role objective's QP this step.
     relaxed, fallback, unevaluable : int
-        Of those, solved relaxed (DESIGN §4), by the controller's fallback, or not evaluable (the
+        Of those, solved relaxed (docs/design.md §4), by the controller's fallback, or not evaluable (the
         state outside the code's domain, e.g. a bumper gap ≤ 0; IDM drove those, as it drives
         the robots of a shape without compiled code).
     per_objective : list of int

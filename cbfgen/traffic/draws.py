@@ -9,15 +9,15 @@ and differ only in which cars are robots:
    by at most one), each lane's cars in the order of the permutation;
 2. robots: a second permutation, its first round(F N) cars are the robots;
 3. desired speeds U(25, 40) m/s and lane-change thresholds Δv_th U(2, 5) m/s for every car
-   (DESIGN §7);
-4. with noise, DESIGN §7's N(0, σ) on s0, v0, a_max, b_max, T of every car
+   (docs/design.md §7);
+4. with noise, docs/design.md §7's N(0, σ) on s0, v0, a_max, b_max, T of every car
    (:func:`cbfgen.sim.noise.draw_human_params`; the robots keep the nominal values);
 5. each lane's phase: where on the ring its first car stands, U(0, M).
 
 Humans drive the normal IDM at their desired speed (true parameters noisy with ``noise``;
 the nominal ones are what a controller is told), with the lane-change space threshold
-s_min = s0 + ℓ (DESIGN §7). Robots drive the normal IDM at their desired speed capped at the
-robots' v_max where no role objective controls them. The start is DESIGN §7's "lane speed = the
+s_min = s0 + ℓ (docs/design.md §7). Robots drive the normal IDM at their desired speed capped at the
+robots' v_max where no role objective controls them. The start is docs/design.md §7's "lane speed = the
 slowest car" on a ring: every car of a lane at the lane's slowest desired speed and at its own
 equilibrium gap; when the lane is too short for those gaps, the speed at which the equilibrium
 gaps fill the lane exactly (bisection), and when it is longer, the surplus shared equally.
@@ -55,7 +55,7 @@ class TrafficSpec:
     horizon_s, dt : float
     seed : int
     noise : bool
-        DESIGN §7's noise on the humans' IDM parameters and accelerations.
+        docs/design.md §7's noise on the humans' IDM parameters and accelerations.
     idm_form : {"standard", "paper"}
         The form of IDM every car drives (robots without an instance too).
     record_every_s : float
@@ -189,7 +189,7 @@ def draw_traffic(spec: TrafficSpec) -> TrafficDraw:
         for name in IDM_PARAMS:
             true[name][robots] = nominal[name][robots]
     for params in (true, nominal):
-        params["s_min"] = params["s0"] + CAR_LENGTH_M  # DESIGN §7: s0 as a bumper gap
+        params["s_min"] = params["s0"] + CAR_LENGTH_M  # docs/design.md §7: s0 as a bumper gap
     phase = rng.uniform(0.0, ring, K)
     robot_v0 = np.minimum(desired[kind == ROBOT], Limits().v_max)
     v0_driven = np.where(kind == ROBOT, np.minimum(desired, Limits().v_max), true["v0"])

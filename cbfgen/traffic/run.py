@@ -1,4 +1,4 @@
-"""One ``cbfgen traffic`` run: the drawn cars on a ring, DESIGN §2's tick, on any engine.
+"""One ``cbfgen traffic`` run: the drawn cars on a ring, docs/design.md §2's tick, on any engine.
 
 The run is the one tick (:class:`cbfgen.sim.tick.Tick`) over the drawn cars' core: phase 1 is the
 core's decide (the humans' IDM in the run's form, the robots' IDM, and with the built-in engine
@@ -41,7 +41,7 @@ def car_names(n: int) -> list[str]:
 
 
 def acceleration_noise(spec: TrafficSpec, humans: np.ndarray) -> NoiseBlocks | None:
-    """DESIGN §7's N(0, σ) on the humans' accelerations, from its own generator seeded (seed, 1),
+    """docs/design.md §7's N(0, σ) on the humans' accelerations, from its own generator seeded (seed, 1),
     drawn for every car whatever its kind (so runs at different robot shares share the draws),
     the humans' columns kept; None without ``spec.noise``."""
     if not spec.noise:

@@ -1,7 +1,7 @@
 /*
  * Scenario M1 in plain C: the generated controller (m1_control) drives the two robots, the two
  * humans follow their leaders with IDM, and the program prints when the merge of H2 between R1
- * and H1 becomes possible (both constraints psi >= 0: the lane-change safety of DESIGN §2).
+ * and H1 becomes possible (both constraints psi >= 0: the lane-change safety of docs/design.md §2).
  *
  * Build with CMake from the generated folder alone (see CMakeLists.txt), or by hand:
  *   cc -std=c99 -I generated/m1 examples/c_controller/main.c generated/m1/m1.c -lm -o m1_merge
@@ -11,7 +11,7 @@
 
 #include "m1.h"
 
-/* The normal IDM driver of DESIGN §6 (what the objective's theta defaults describe). */
+/* The normal IDM driver of docs/design.md §6 (what the objective's theta defaults describe). */
 static double idm(double v, double gap, double v_lead) {
     const double v0 = 35.0, T = 1.5, s0 = 2.0, a_max = 1.4, b_max = 2.0;
     const double s_star = s0 + v * T + v * (v - v_lead) / (2.0 * sqrt(a_max * b_max));

@@ -38,7 +38,7 @@ extern "C" {
 #define AGGRESSIVE_NH 1 /* humans (entries of f) */
 #define AGGRESSIVE_DT (0.1) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define AGGRESSIVE_A_MIN (-4.0) /* m/s^2 */
 #define AGGRESSIVE_A_MAX (2.0) /* m/s^2 */
 #define AGGRESSIVE_V_MIN (0.0) /* m/s */
@@ -110,7 +110,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "98ab12c11998332b9be2df4850c488c329a29b360c2f78937fc66f7f2e86d702"
+#define AGGRESSIVE_OBJECTIVE_HASH "fcfbeaf660fded7f23b15abb902803361c8427cde901d650b78240f08f7a4ccc"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when
@@ -166,7 +166,7 @@ typedef struct {
 } aggressive_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

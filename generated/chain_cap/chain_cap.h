@@ -38,7 +38,7 @@ extern "C" {
 #define CHAIN_CAP_NH 2 /* humans (entries of f) */
 #define CHAIN_CAP_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define CHAIN_CAP_A_MIN (-4.0) /* m/s^2 */
 #define CHAIN_CAP_A_MAX (2.0) /* m/s^2 */
 #define CHAIN_CAP_V_MIN (0.0) /* m/s */
@@ -105,7 +105,7 @@ extern "C" {
 #define CHAIN_CAP_LEADER_H1 0 /* H1 follows R1 */
 #define CHAIN_CAP_LEADER_H2 1 /* H2 follows H1 */
 #define CHAIN_CAP_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define CHAIN_CAP_OBJECTIVE_HASH "a6e771b56e59abd133fe9afefc5ac95e3675d3093ff120df34d28e80051dbade"
+#define CHAIN_CAP_OBJECTIVE_HASH "2040c1d965ebbe68ab06efdb0a8780d6cfd80079e7946fa694f6d0423cf60d9d"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, CHAIN_CAP_ERR_NULL when
@@ -160,7 +160,7 @@ typedef struct {
 } chain_cap_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

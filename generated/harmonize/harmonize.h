@@ -38,7 +38,7 @@ extern "C" {
 #define HARMONIZE_NH 1 /* humans (entries of f) */
 #define HARMONIZE_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define HARMONIZE_A_MIN (-4.0) /* m/s^2 */
 #define HARMONIZE_A_MAX (2.0) /* m/s^2 */
 #define HARMONIZE_V_MIN (0.0) /* m/s */
@@ -107,7 +107,7 @@ extern "C" {
 #define HARMONIZE_LEADER_H 0 /* H follows R */
 #define HARMONIZE_LEADER_L (-1) /* L follows no car */
 #define HARMONIZE_LEADERS { 2, 0, -1 } /* every car's leader, by car */
-#define HARMONIZE_OBJECTIVE_HASH "6a48cc1e5f6889a6fe3d85f46d43c81cf6c79f0fa1f5f961a6498518ffa8777c"
+#define HARMONIZE_OBJECTIVE_HASH "df658a7d1e58ea10faec88e00c12fe0414d49c66891c1c08bd1181faa7bd28be"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, HARMONIZE_ERR_NULL when
@@ -162,7 +162,7 @@ typedef struct {
 } harmonize_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

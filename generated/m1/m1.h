@@ -38,7 +38,7 @@ extern "C" {
 #define M1_NH 2 /* humans (entries of f) */
 #define M1_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define M1_A_MIN (-4.0) /* m/s^2 */
 #define M1_A_MAX (2.0) /* m/s^2 */
 #define M1_V_MIN (0.0) /* m/s */
@@ -112,7 +112,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "ca72e9c456ef80a305691fd7b5d00f13ada65fb4efac5235ea75cf831a0d40e0"
+#define M1_OBJECTIVE_HASH "d8d7536ca79d7f82465db01d32d2bbd92a9f2ec34069142d57afbe9c71fe9acb"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when
@@ -165,7 +165,7 @@ typedef struct {
 } m1_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

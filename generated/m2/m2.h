@@ -38,7 +38,7 @@ extern "C" {
 #define M2_NH 2 /* humans (entries of f) */
 #define M2_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define M2_A_MIN (-4.0) /* m/s^2 */
 #define M2_A_MAX (2.0) /* m/s^2 */
 #define M2_V_MIN (0.0) /* m/s */
@@ -125,7 +125,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "eb880ae7af82737f007961e967860ee29825f7a8031e0e147066015e13a60e5c"
+#define M2_OBJECTIVE_HASH "851a66f9f1a9808b313346a525eada5f019665fbf7cdfd88d42b9a7fbc8ca123"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when
@@ -178,7 +178,7 @@ typedef struct {
 } m2_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

@@ -38,7 +38,7 @@ extern "C" {
 #define M3_NH 2 /* humans (entries of f) */
 #define M3_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define M3_A_MIN (-4.0) /* m/s^2 */
 #define M3_A_MAX (2.0) /* m/s^2 */
 #define M3_V_MIN (0.0) /* m/s */
@@ -119,7 +119,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "2461d80235e0f0f624fcc8848869ac08ce5d303dc35bcc276c4f0881b0315afb"
+#define M3_OBJECTIVE_HASH "abf75e882fa5cf84c2b663ce1f90ca95f3eebd7afa4aa21d6fb6546f0768648b"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when
@@ -172,7 +172,7 @@ typedef struct {
 } m3_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

@@ -38,7 +38,7 @@ extern "C" {
 #define S1_NH 1 /* humans (entries of f) */
 #define S1_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define S1_A_MIN (-4.0) /* m/s^2 */
 #define S1_A_MAX (2.0) /* m/s^2 */
 #define S1_V_MIN (0.0) /* m/s */
@@ -94,7 +94,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "d08f63a3808d5a6b6d874bd2751882396371470270be81c566c25f1c2901b389"
+#define S1_OBJECTIVE_HASH "edc183744f6f3bd9517e380017dd216c8236cacc011c988d6906a4f76a335e19"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when
@@ -147,7 +147,7 @@ typedef struct {
 } s1_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

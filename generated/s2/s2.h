@@ -38,7 +38,7 @@ extern "C" {
 #define S2_NH 1 /* humans (entries of f) */
 #define S2_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define S2_A_MIN (-4.0) /* m/s^2 */
 #define S2_A_MAX (2.0) /* m/s^2 */
 #define S2_V_MIN (0.0) /* m/s */
@@ -94,7 +94,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "77349dfbfb357ebcd6385ff06289187f479e7ad6fd61b7008af22ea9920936aa"
+#define S2_OBJECTIVE_HASH "6a6115b68490ecf68475f39b91f7f0c2336fccf22daae922c6f741e60914825b"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when
@@ -147,7 +147,7 @@ typedef struct {
 } s2_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

@@ -38,7 +38,7 @@ extern "C" {
 #define S3_NH 1 /* humans (entries of f) */
 #define S3_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define S3_A_MIN (-4.0) /* m/s^2 */
 #define S3_A_MAX (2.0) /* m/s^2 */
 #define S3_V_MIN (0.0) /* m/s */
@@ -99,7 +99,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "4eb43906dca22eefd0d2bd1b59610d816ff4fafa9fcab61a647e224ecc8cc9b8"
+#define S3_OBJECTIVE_HASH "6b9f798a9bfbe0d46dbb41a251fc009e911981864cb1195e0eafea2a5fa0935d"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when
@@ -152,7 +152,7 @@ typedef struct {
 } s3_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

@@ -38,7 +38,7 @@ extern "C" {
 #define SM1_NH 1 /* humans (entries of f) */
 #define SM1_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define SM1_A_MIN (-4.0) /* m/s^2 */
 #define SM1_A_MAX (2.0) /* m/s^2 */
 #define SM1_V_MIN (0.0) /* m/s */
@@ -107,7 +107,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "fe34ae82690d98e6fb05620eb43ceee80874a6c88ef6511ded774585404feeaa"
+#define SM1_OBJECTIVE_HASH "6c6fa9ea91a8cde31209791016696956fb9cec167238916ce6e9815db812123a"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when
@@ -160,7 +160,7 @@ typedef struct {
 } sm1_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

@@ -38,7 +38,7 @@ extern "C" {
 #define SM2_NH 1 /* humans (entries of f) */
 #define SM2_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define SM2_A_MIN (-4.0) /* m/s^2 */
 #define SM2_A_MAX (2.0) /* m/s^2 */
 #define SM2_V_MIN (0.0) /* m/s */
@@ -109,7 +109,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "889dd0fc286d68161fdf27bc681b85446fb669611b0501b0c64329817b97aca2"
+#define SM2_OBJECTIVE_HASH "57fa552e2ee63655ed38c79d1eb4fc63ae79ed62fbd44197b5229e75f3e69fc0"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when
@@ -162,7 +162,7 @@ typedef struct {
 } sm2_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

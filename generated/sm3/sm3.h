@@ -38,7 +38,7 @@ extern "C" {
 #define SM3_NH 1 /* humans (entries of f) */
 #define SM3_DT (0.01) /* time step of the discrete rules (s) */
 
-/* Robot limits (DESIGN section 4) and the relaxed QP's slack weight */
+/* Robot limits (docs/design.md section 4) and the relaxed QP's slack weight */
 #define SM3_A_MIN (-4.0) /* m/s^2 */
 #define SM3_A_MAX (2.0) /* m/s^2 */
 #define SM3_V_MIN (0.0) /* m/s */
@@ -119,7 +119,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "88f64124ee93f5b7e00654242f2047fcacfc9d757f038feb54a6ed6735e09d7b"
+#define SM3_OBJECTIVE_HASH "8c791441343b6511304cfca490c081195990e04db86c2209d9d85a287766bc6f"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
@@ -172,7 +172,7 @@ typedef struct {
 } sm3_info;
 
 /*
- * The whole controller: fill A and b at x, then solve the QP of DESIGN section 4,
+ * The whole controller: fill A and b at x, then solve the QP of docs/design.md section 4,
  *   min |u - u_nom|^2 (|u|^2 when u_nom is NULL)  s.t.  A u >= b,  A_MIN <= u <= A_MAX,
  *   V_MIN <= v_R + u DT <= V_MAX,
  * with a dual active-set solver; when it is infeasible, the relaxed QP (one slack >= 0 per CBF

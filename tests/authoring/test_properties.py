@@ -1,4 +1,4 @@
-"""Property-based: random scenarios and random smooth ψ compile to rows that match DESIGN §3.
+"""Property-based: random scenarios and random smooth ψ compile to rows that match docs/design.md §3.
 
 Hypothesis draws a layout (1–3 lanes; 1–4 robots, 1–4 humans with IDM, 0–4 background cars)
 and one or two ψ built from the cars' p, v, f, jerk and parameters with +, ×, powers, sqrt,
@@ -7,7 +7,7 @@ scenario must either
 
 * compile, and every row of the generated Python module agree with an independent evaluation:
   ``A u − b`` must equal ``g(x, u) = ψ^(b) + Σ α_j ψ^(j)``, where ψ^(j) is the j-th derivative in
-  t of ψ along a trajectory that follows DESIGN §3 (ṗ = v; v̇ = u, f or 0; u̇ = (u − a)/Δt;
+  t of ψ along a trajectory that follows docs/design.md §3 (ṗ = v; v̇ = u, f or 0; u̇ = (u − a)/Δt;
   ḟ by the direct-influence rule, computed here as the derivative of our own IDM along
   ṗ = v, v̇ = u | a | 0, or by the discrete rule (f − a)/Δt), taken numerically with mpmath
   at 40 digits, and α are the coefficients of ∏(s + p_i) from numpy; or
@@ -41,7 +41,7 @@ SETTINGS = settings(
 )
 ELL, DT = 5.0, 0.01
 
-#: What a refusal may say: the rules of DESIGN §3 that a random ψ can break.
+#: What a refusal may say: the rules of docs/design.md §3 that a random ψ can break.
 REASONS = (
     r"no robot can influence constraint",
     r"is not affine in the robot controls",
@@ -205,7 +205,7 @@ def follower_value(v, p, v_lead, p_lead, k):
 
 
 def idm(v, p, v_lead, p_lead, prm):
-    """DESIGN §2: a_max (1 − (v/v0)^4 − (s*/s)²) with s* = s0 + vT + vΔv / (2√(a_max b_max))."""
+    """docs/design.md §2: a_max (1 − (v/v0)^4 − (s*/s)²) with s* = s0 + vT + vΔv / (2√(a_max b_max))."""
     v0, T, s0, a_max, b_max = prm
     free = a_max * (1 - (v / v0) ** 4)
     if p_lead is None:
@@ -216,7 +216,7 @@ def idm(v, p, v_lead, p_lead, prm):
 
 
 class Reference:
-    """g(x, u) of every constraint, by DESIGN §3, with mpmath."""
+    """g(x, u) of every constraint, by docs/design.md §3, with mpmath."""
 
     def __init__(self, layout: Layout, compiled, psis, n_params):
         self.layout, self.psis = layout, psis

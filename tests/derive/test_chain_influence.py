@@ -1,4 +1,4 @@
-"""Chain influence (DESIGN §3.3, ``influence="chain"``) against finite differences.
+"""Chain influence (docs/design.md §3.3, ``influence="chain"``) against finite differences.
 
 The expectation is independent of the compiler: each model is written out here again (IDM in
 both forms, an optimal-velocity and a full-velocity-difference user model), and g = ψ^(b) +

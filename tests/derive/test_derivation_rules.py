@@ -1,4 +1,4 @@
-"""The rules of DESIGN §3 on leaders of every kind, user models and jerk-level constraints.
+"""The rules of docs/design.md §3 on leaders of every kind, user models and jerk-level constraints.
 
 Expectations are independent of the compiler: hand-written IDM partials (idm_closed_form.py)
 and, for user models, central finite differences of the model along the dynamics.

@@ -1,4 +1,4 @@
-"""Objective files that load but do not derive (cbfgen.derive, DESIGN §3), through the real command line.
+"""Objective files that load but do not derive (cbfgen.derive, docs/design.md §3), through the real command line.
 
 A ψ (or a cost term's expression) that is not affine in u at its level, that no robot can
 influence, that goes past the jerk, or that gets the wrong number of poles for its relative

@@ -141,7 +141,7 @@ def test_highway_env_drives_the_human_by_its_idm_with_the_scenario_parameters(s1
     f = np.clip(idm.a_max * (1 - (v / idm.v0) ** idm.delta - (s_star / d) ** 2), -6.0, 6.0)
     np.testing.assert_allclose(s1.a[1:, h], f, rtol=0, atol=1e-9)
     assert f.min() < -0.3 and f.max() > 0.05  # braking and accelerating both checked
-    # and it is not DESIGN's form (bumper gap, jam distance s0): the two differ measurably here
+    # and it is not the design's form (bumper gap, jam distance s0): the two differ measurably here
     assert np.abs(s1.f[:-1, h] - f).max() > 0.05
 
 
@@ -201,7 +201,7 @@ def test_sumo_options_need_the_sumo_engine(tmp_path, capsys):
 
 
 def test_engine_comparison_explains_s3_from_the_run_data():
-    """S3 on the built-in engine and highway-env: MOBIL moves H1 to lane 2 well before DESIGN's
+    """S3 on the built-in engine and highway-env: MOBIL moves H1 to lane 2 well before the design's
     Δv_th holds, so R1 no longer leads it and the objective is never met; the explanation
     quotes the decision time and the speed difference, checked here against the run's rows."""
     from cbfgen.studies.engines import compare_engines
@@ -213,7 +213,7 @@ def test_engine_comparison_explains_s3_from_the_run_data():
     assert base["objective_met"] and not he["objective_met"]
     (change,) = he["highway_changes"]
     assert change["decided_at"] < change["t"] < base["lane_changes"][0]["t"]
-    assert change["at_decision"]["dv_leader"] < 3.0  # DESIGN's Δv_th does not hold yet
+    assert change["at_decision"]["dv_leader"] < 3.0  # the design's Δv_th does not hold yet
     assert change["mobil"]["gain"] >= he["mobil"]["lane_change_min_acc_gain"]  # MOBIL's does
     assert change["best_psi_after"] < 0
     note = next(n for n in row["highway_differences"] if n.startswith("H1 1→2"))
@@ -224,7 +224,7 @@ def test_engine_comparison_explains_s3_from_the_run_data():
 
 
 def test_engine_comparison_quotes_the_scenarios_own_lane_change_rule(tmp_path):
-    """The explanation quotes the mover's s_min and Δv_th from its scenario, not DESIGN's defaults:
+    """The explanation quotes the mover's s_min and Δv_th from its scenario, not the design's defaults:
     S3 with H1's rule at s_min = 12 m and Δv_th = 4 m/s (and the incentive's dv_th with it)."""
     from cbfgen.studies.engines import compare_engines
 

@@ -41,7 +41,7 @@ def test_objectives_are_reached_in_sumo_with_the_rule_based_lane_changes(runs, n
     assert s["engine"] == "sumo" and s["sumo_version"] == "1.28.0" and s["lane_change"] == "rule"
     assert s["objective_met"] and s["collisions"] == 0 and s["sumo_collisions"] == 0
     assert s["objective_met_at_s"] < 10.0
-    if name == "m1":  # H2 merges between R1 and H1 (DESIGN §6)
+    if name == "m1":  # H2 merges between R1 and H1 (docs/design.md §6)
         assert [(e["car"], e["from"], e["to"]) for e in s["lane_changes"]] == [("H2", 2, 1)]
         lane = runs[name].lane[:, runs[name].names.index("H2")]
         assert lane[0] == 2 and lane[-1] == 1
@@ -72,7 +72,7 @@ def test_robot_accelerations_in_sumo_equal_the_controller_output(runs):
 
 
 def test_sumo_drives_the_humans_with_the_scenario_idm(runs):
-    """SUMO's human accelerations equal DESIGN §2's IDM with the declared parameters, evaluated
+    """SUMO's human accelerations equal docs/design.md §2's IDM with the declared parameters, evaluated
     on SUMO's own states (SUMO's car-following code, not ours, produced them)."""
     result = runs["s1"]
     vtype = {t.get("id"): t for t in ET.fromstring(result.files["sumo/cars.rou.xml"]).iter("vType")}["human_H1"]
@@ -97,7 +97,7 @@ def test_traci_gives_the_same_run_as_libsumo(runs, cache_dir):
 
 def test_sumo_lane_change_model_drives_the_humans(cache_dir):
     """With --lane-change sumo, SUMO's LC2013 decides: in S3 it changes lanes for speed gain
-    later than DESIGN's rule does (a different model), and never unsafely."""
+    later than the design's rule does (a different model), and never unsafely."""
     result = simulate(scenario("s3"), RunOptions(engine="sumo", lane_change="sumo"), cache_dir=cache_dir)
     rule = simulate(scenario("s3"), SUMO, cache_dir=cache_dir)
     assert result.summary["lane_change"] == "sumo" and result.summary["collisions"] == 0
@@ -120,7 +120,7 @@ def s1_variant(tmp_path, old: str, new: str):
 
 def test_a_human_faster_than_its_v0_starts_exactly_at_its_state(tmp_path, cache_dir):
     """SUMO inserts no car above its desired speed; cbfgen sets the speed through TraCI. SUMO's
-    IDM then brakes it as DESIGN's IDM does while that is harder than b_max, and otherwise at
+    IDM then brakes it as the design's IDM does while that is harder than b_max, and otherwise at
     exactly b_max down to v0: SUMO caps a driver's speed at its desired speed (documented in
     the README as a difference between the engines). Here v = 15 > v0 = 12."""
     path = s1_variant(tmp_path, "model=IDM.normal())", "model=IDM.normal(v0=12.0))")
@@ -186,7 +186,7 @@ def test_engine_comparison_finds_the_same_m1_and_names_the_braking_clamp():
     (row,) = compare_engines(REPO / "objectives", names=("m1",))
     runs = row["runs"]
     assert row["same_outcome"]  # same merge, same time, no collision
-    # DESIGN's IDM brakes the merged-behind human far beyond what SUMO allows (9 m/s²)
+    # the design's IDM brakes the merged-behind human far beyond what SUMO allows (9 m/s²)
     assert runs["builtin"]["hardest_human_braking"] > 15.0
     assert runs["sumo_rule"]["hardest_human_braking"] == pytest.approx(9.0, abs=1e-6)
     assert any("clamps braking" in note for note in row["differences"])

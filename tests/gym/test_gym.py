@@ -83,7 +83,7 @@ def check_random_episode(path, steps: int, qp: str) -> int:
 
 @pytest.mark.parametrize("path", OBJECTIVES, ids=lambda p: p.stem)
 def test_random_policy_every_hard_step_satisfies_the_cbf_rows(path):
-    # 300 steps: the hard QP is infeasible in the first 250 of some scenarios (DESIGN §6)
+    # 300 steps: the hard QP is infeasible in the first 250 of some scenarios (docs/design.md §6)
     assert check_random_episode(path, 300, "c") > 0
 
 

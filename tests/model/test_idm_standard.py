@@ -35,7 +35,7 @@ KINK_THETA = dict(d=30.0, j_max=1.0, v0_H=35.0, T_H=1.5, s0_H=2.0, a_max_H=1.0, 
 
 
 def treiber(v, gap, v_lead, v0, T, s0, a_max, b_max, delta=4.0, form="standard"):
-    """IDM as Treiber defines it (standard) or as DESIGN §2 writes it (paper), with numpy."""
+    """IDM as Treiber defines it (standard) or as docs/design.md §2 writes it (paper), with numpy."""
     z = v * T + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b_max))
     s_star = s0 + (np.maximum(0.0, z) if form == "standard" else z)
     return a_max * (1.0 - (v / v0) ** delta - (s_star / gap) ** 2)

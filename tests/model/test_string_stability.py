@@ -1,4 +1,4 @@
-"""The ring's linear string stability (DESIGN §7.5), against independent expectations.
+"""The ring's linear string stability (docs/design.md §7.5), against independent expectations.
 
 IDM is written out here again with Δv = v_lead − v and its partials taken by central finite
 differences; the optimal-velocity and full-velocity-difference models have closed-form partials

@@ -71,7 +71,7 @@ NOISY = {"v_max": (2.0, 31.0), "k": 0.05}
 
 
 def expected_draws(seed: int, steps: int) -> tuple[float, float, np.ndarray]:
-    """The true k and v_max of H1 and its acceleration noise, drawn here from the seed as DESIGN §7
+    """The true k and v_max of H1 and its acceleration noise, drawn here from the seed as docs/design.md §7
     and cbfgen/sim/noise.py say: the five IDM draws of each human (s0, v0, a_max, b_max, T; H1 has
     no IDM, but the draws are made), then the user model's k and v_max, then N(0, 0.2) per step."""
     rng = np.random.default_rng(seed)

@@ -4,7 +4,7 @@ The matcher is checked on hand-built traffic on the real core (the instances exp
 new ones after a lane change), against a second implementation that finds the roles from the
 positions rather than the leader array, and on a ring across its seam. The batched controller
 is checked against the single-instance path: the same objective written with fixed cars
-(R1, H1, B1) at the instance's state, θ set by name, solved by Clarabel (DESIGN §4's reference).
+(R1, H1, B1) at the instance's state, θ set by name, solved by Clarabel (docs/design.md §4's reference).
 """
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """objectives/chain_cap.py in closed loop, as a user runs it: the robot slows the second human
-behind it below 25 m/s with chain influence (DESIGN §3.3), and without influence it does not.
+behind it below 25 m/s with chain influence (docs/design.md §3.3), and without influence it does not.
 
 The start is a real test: the three cars drive 30 m/s at the normal driver's equilibrium gaps,
 so with the robot holding its speed nobody slows down, and the only way to the cap is through

@@ -1,6 +1,6 @@
 """<name>_human_accel: every human's model, generated for C and Python, and for any topology.
 
-The expectations are written here by hand: the IDM of DESIGN §2 and the user model of
+The expectations are written here by hand: the IDM of docs/design.md §2 and the user model of
 examples/custom_model.py, evaluated with numpy, never through SymPy or the generated code.
 """
 from __future__ import annotations
@@ -35,7 +35,7 @@ def both(obj, cache_dir, models_only=False):
 
 
 def idm_by_hand(X, theta, manifest, human, leader):
-    """DESIGN §2: f = a_max (1 − (v/v0)^4 − (s*/s)²), s* = s0 + v T + v Δv / (2 √(a_max b_max))."""
+    """docs/design.md §2: f = a_max (1 − (v/v0)^4 − (s*/s)²), s* = s0 + v T + v Δv / (2 √(a_max b_max))."""
     x = {n: X[:, i] for i, n in enumerate(manifest["state"])}
     P = {p["name"]: theta[i] for i, p in enumerate(manifest["params"])}
     v0, T, s0, a, b = (P[f"{k}_{human}"] for k in ("v0", "T", "s0", "a_max", "b_max"))

@@ -1,4 +1,4 @@
-"""The paper's nine scenarios in closed loop (DESIGN §6), on short horizons.
+"""The paper's nine scenarios in closed loop (docs/design.md §6), on short horizons.
 
 Each reaches its objective (and its lane change) with no collision, starts with the objective
 violated, and does not reach it when the robots hold their initial speed; left alone, SM3's

@@ -1,4 +1,4 @@
-"""The simulator: IDM, the lane-change rule of DESIGN §2, leaders, noise, the QP fallback."""
+"""The simulator: IDM, the lane-change rule of docs/design.md §2, leaders, noise, the QP fallback."""
 from __future__ import annotations
 
 import runpy
@@ -100,7 +100,7 @@ def test_leaders_are_recomputed_from_lanes_and_positions():
 
 
 def test_the_core_agrees_with_a_plain_python_model_of_design_2_on_random_traffic():
-    """A second, independent implementation of DESIGN §2 written here (IDM, the lane-change rule
+    """A second, independent implementation of docs/design.md §2 written here (IDM, the lane-change rule
     with the incentive, car-order application with a re-check, the motion): 300 steps of 8 random
     cars on 3 lanes, 4 trials in one core, the same lane changes and states to 1e-9."""
     from cbfgen.sim.core import HUMAN, ROBOT, Traffic
@@ -273,7 +273,7 @@ def test_psi_evaluated_in_the_core_equals_the_python_backend_and_meets_at_the_sa
 
 def test_with_noise_the_humans_drive_their_drawn_parameters_and_the_summary_records_them(cache_dir):
     """m1 under --noise: each human's s0, v0, a_max, b_max, T drawn once, in car order, from the
-    run's generator (DESIGN §7, recomputed here); H1's intended acceleration is the paper's IDM
+    run's generator (docs/design.md §7, recomputed here); H1's intended acceleration is the paper's IDM
     (written out here) with those values, and summary.json records them."""
     from cbfgen.authoring.loader import load_objective_file
 

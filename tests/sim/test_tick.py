@@ -36,7 +36,7 @@ def _scenario(name: str):
 class PythonEngine(ExternalEngine):
     """A user's engine, one class: the core's motion written again in numpy (the same operations
     in the same order as core.c's cbf_integrate, so the numbers are the built-in engine's to the
-    bit), DESIGN §2's lane changes applied by the shared external step."""
+    bit), docs/design.md §2's lane changes applied by the shared external step."""
 
     name = "python-motion"
     rule_lane_changes = True

@@ -95,7 +95,7 @@ def test_batched_planner_decisions_equal_the_single_instance_controller(cache_di
     _, _, after = steps[0]
     assert len({tuple(after[b, :3]) for b in range(4)}) == 4
 
-    # Clarabel on the generated A, b (DESIGN §4's reference) gives the same decisions at the
+    # Clarabel on the generated A, b (docs/design.md §4's reference) gives the same decisions at the
     # shared initial state, to the solvers' tolerance.
     (requests, _, clarabel), = _run(trials, "clarabel", cache_dir)[:1]
     for view, bound in requests:

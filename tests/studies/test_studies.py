@@ -23,7 +23,7 @@ def test_paired_test_against_a_hand_checked_example():
 
 
 def _idm(m, v, v_lead, gap):
-    """DESIGN §2's IDM, written out (the independent expectation)."""
+    """docs/design.md §2's IDM, written out (the independent expectation)."""
     s_star = m.s0 + v * m.T + v * (v - v_lead) / (2 * np.sqrt(m.a_max * m.b_max))
     return m.a_max * (1 - (v / m.v0) ** m.delta - (s_star / gap) ** 2)
 

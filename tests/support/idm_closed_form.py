@@ -1,7 +1,7 @@
 """An independent numpy IDM with its partial derivatives written out by hand (not by SymPy).
 
 Used as the expectation for the derivation tests: the paper's A^{M1}, b^{M1} and the rules of
-DESIGN §3 are rebuilt from these formulas.
+docs/design.md §3 are rebuilt from these formulas.
 """
 from __future__ import annotations
 

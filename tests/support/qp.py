@@ -1,6 +1,6 @@
 """Judging an answer to the controller's QP by its cost and its feasibility, evaluated here.
 
-The QP of DESIGN §4 (cbfgen/sim/qp.py) for one state, with the box lo ≤ u ≤ hi:
+The QP of docs/design.md §4 (cbfgen/sim/qp.py) for one state, with the box lo ≤ u ≤ hi:
 
     hard:     min J(u) = ‖u − u_nom‖² + Σ_k w_k (c_kᵀu + d_k)²   s.t.  A u ≥ b
     relaxed:  min F(u) = J(u) + ρ ‖max(0, b − A u)‖²   (the slack s ≥ 0 of A u + s ≥ b eliminated)

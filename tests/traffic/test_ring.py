@@ -91,7 +91,7 @@ def test_a_ring_rejects_positions_outside_it():
 
 
 def test_the_core_on_a_ring_agrees_with_a_plain_python_model_on_random_traffic():
-    """A second implementation of DESIGN §2 on a ring, distances taken modulo the ring: 400
+    """A second implementation of docs/design.md §2 on a ring, distances taken modulo the ring: 400
     steps of 10 random cars on 3 lanes of a 260 m ring (the cars cross the seam about once each),
     2 trials in one core: the same lane changes, states and leaders."""
     rng = np.random.default_rng(11)

@@ -1,4 +1,4 @@
-"""Aggressive-behaviour mitigation (paper §V-B, DESIGN §7).
+"""Aggressive-behaviour mitigation (paper §V-B, docs/design.md §7).
 
 The study is :mod:`.study`; this package gathers its public names."""
 from cbfgen.studies.aggressive.study import (

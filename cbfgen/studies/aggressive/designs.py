@@ -1,4 +1,4 @@
-"""Controller designs for the aggressive-behaviour study (DESIGN §7 asks which ones do or do not
+"""Controller designs for the aggressive-behaviour study (docs/design.md §7 asks which ones do or do not
 reduce the human's jerk, and why).
 
 :func:`aggressive_scenario` builds the objective of ``objectives/aggressive.py`` in code, with

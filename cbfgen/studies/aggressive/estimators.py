@@ -1,6 +1,6 @@
 """What the aggressive study's controller sees of the human's acceleration (issue 12).
 
-The direct-influence rule's λ (DESIGN §3) contains the human's *measured* acceleration a_H — the
+The direct-influence rule's λ (docs/design.md §3) contains the human's *measured* acceleration a_H — the
 one applied in the last step, which carries that step's N(0, σ_a) noise. A binding CBF row
 divides λ by the robot's small authority ∂f/∂v_R, so the noise of a_H goes into u amplified.
 The estimators here replace a_H in the controller's state vector (only there: the simulated

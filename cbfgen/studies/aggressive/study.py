@@ -1,4 +1,4 @@
-"""Aggressive-behaviour mitigation (paper §V-B, DESIGN §7).
+"""Aggressive-behaviour mitigation (paper §V-B, docs/design.md §7).
 
 One lane B1 → R1 → H1, H1 with the aggressive IDM set; R1 runs the CBF objective of
 ``objectives/aggressive.py`` (gap, speed, acceleration and jerk bounds on H1, R1's own gap to
@@ -58,7 +58,7 @@ class AggressiveConfig:
     objective: str | None = None  # an objective file to run instead of the built-in one
     design: str = "paper"  # a name of cbfgen.studies.aggressive.designs.DESIGNS; "paper" is objectives/aggressive.py's
     batch: int | None = None  # pairs per batch (None: an even split over the jobs)
-    # issue 12's factors (the defaults are DESIGN §7's): the acceleration noise SD on H1 and B1,
+    # issue 12's factors (the defaults are docs/design.md §7's): the acceleration noise SD on H1 and B1,
     # a factor on every parameter-noise SD, the controller's model of H1 ("nominal": the
     # aggressive set; "oracle": the trial's true drawn parameters) and a design of
     # designs.NOISE_DESIGNS (what the controller sees of H1's acceleration, or a margin).
@@ -68,7 +68,7 @@ class AggressiveConfig:
     noise_design: "str | object" = "measured"  # a name of NOISE_DESIGNS, or a NoiseDesign (settings searches)
 
     def noise(self) -> NoiseConfig:
-        """DESIGN §7's noise with the acceleration SD and the parameter-SD factor of this run."""
+        """docs/design.md §7's noise with the acceleration SD and the parameter-SD factor of this run."""
         k, base = self.param_scale, NoiseConfig()
         return NoiseConfig(s0=k * base.s0, v0=k * base.v0, a_max=k * base.a_max, b_max=k * base.b_max, T=k * base.T,
                            accel=self.accel_sd, background=True)

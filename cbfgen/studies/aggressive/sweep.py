@@ -1,7 +1,7 @@
 """When does influence help? The aggressive study mapped over noise and model mismatch (issue 12).
 
 The aggressive study (safe protocol, Δt = 0.1 s, matched pairs), one factor varied at a time, the
-others at DESIGN §7's values: the acceleration noise σ_a on H1 and B1 (:data:`SIGMAS`), a factor k
+others at docs/design.md §7's values: the acceleration noise σ_a on H1 and B1 (:data:`SIGMAS`), a factor k
 on every parameter-noise SD (:data:`SCALES`), and the controller's model of H1 — ``nominal`` (the
 aggressive set) or ``oracle`` (the trial's true drawn parameters) — each σ_a and k with both
 models. Then the designs of :data:`cbfgen.studies.aggressive.designs.NOISE_DESIGNS` on the same trials at
@@ -32,10 +32,10 @@ __all__ = ["Cell", "SIGMAS", "SCALES", "MODELS", "DESIGN_SIGMAS", "default_cells
            "sweep_json", "sweep_markdown", "crossing", "rows_from_csv", "TRIAL_COLUMNS", "SWEEP_COLUMNS"]
 
 SIGMAS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3)  # m/s², the acceleration noise
-SCALES = (0.0, 0.5, 1.0, 2.0)  # factor on DESIGN §7's parameter-noise SDs
+SCALES = (0.0, 0.5, 1.0, 2.0)  # factor on docs/design.md §7's parameter-noise SDs
 MODELS = ("nominal", "oracle")
 DESIGN_SIGMAS = (0.1, 0.2)
-BASE_SIGMA, BASE_SCALE = 0.2, 1.0  # DESIGN §7
+BASE_SIGMA, BASE_SCALE = 0.2, 1.0  # docs/design.md §7
 
 
 @dataclass(frozen=True)

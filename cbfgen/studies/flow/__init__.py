@@ -1,4 +1,4 @@
-"""Traffic-flow optimisation (paper §V-A, DESIGN §7): the study.
+"""Traffic-flow optimisation (paper §V-A, docs/design.md §7): the study.
 
 The study is :mod:`.study`; this package gathers its public names."""
 from cbfgen.studies.flow.study import (

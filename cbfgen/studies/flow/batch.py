@@ -1,4 +1,4 @@
-"""The flow study's runs on the simulator core: many trials in lockstep (DESIGN §7).
+"""The flow study's runs on the simulator core: many trials in lockstep (docs/design.md §7).
 
 :class:`FlowBatch` puts B trials (each drawn by :mod:`.draws`) into one
 :class:`cbfgen.sim.core.Traffic` (trials with fewer cars leave slots ABSENT) and steps them
@@ -30,13 +30,13 @@ from cbfgen.studies.flow.draws import ELL, LANES, FlowTrial
 __all__ = ["FlowBatch", "FlowView", "NOISE_SD", "ROBOT_A_MIN", "ROBOT_A_MAX", "LANE_CHANGE_INTERVAL_S",
            "ROBOT_IDM"]
 
-#: Standard deviation of the noise on the humans' accelerations (m/s², DESIGN §7's, as NoiseConfig has it).
+#: Standard deviation of the noise on the humans' accelerations (m/s², docs/design.md §7's, as NoiseConfig has it).
 NOISE_SD = NoiseConfig().accel
-#: Robot acceleration limits (m/s², DESIGN §4); the robots' IDM is clipped to them.
+#: Robot acceleration limits (m/s², docs/design.md §4); the robots' IDM is clipped to them.
 ROBOT_A_MIN, ROBOT_A_MAX = -4.0, 2.0
-#: A human changes lanes at most once per this interval (s, DESIGN §2).
+#: A human changes lanes at most once per this interval (s, docs/design.md §2).
 LANE_CHANGE_INTERVAL_S = 2.0
-#: The robots' IDM, and the controller's model of every human: the normal set (DESIGN §6) at
+#: The robots' IDM, and the controller's model of every human: the normal set (docs/design.md §6) at
 #: the car's desired speed.
 ROBOT_IDM = IDM.normal()
 _KIND = {Kind.ROBOT: ROBOT, Kind.HUMAN: HUMAN, Kind.BACKGROUND: BACKGROUND}

@@ -1,9 +1,9 @@
-"""Traffic-flow trials (paper §V-A, DESIGN §7): the draws, the starting state and the lane
+"""Traffic-flow trials (paper §V-A, docs/design.md §7): the draws, the starting state and the lane
 assignment.
 
 A trial is three lanes, each with 1–3 robots and 1–3 humans in random order. Every car draws a
 desired speed U(25, 40); humans also a lane-change threshold Δv_th U(2, 5) and the IDM noise of
-DESIGN §7 (their lane-change space threshold is their s0, a bumper gap, so s_min = s0 + ℓ).
+docs/design.md §7 (their lane-change space threshold is their s0, a bumper gap, so s_min = s0 + ℓ).
 At the start, each lane's cars are spaced at their IDM equilibrium gaps and all drive at the
 lowest desired speed among the cars at or ahead of them. One-dimensional k-means (k = 3) on the
 humans' desired speeds assigns lanes, the fastest cluster to lane 1 (the leftmost).
@@ -38,7 +38,7 @@ class FlowCar:
 
     @property
     def s_min(self) -> float:
-        """The lane-change space threshold: s0 as a bumper gap, in centre distance (DESIGN §7)."""
+        """The lane-change space threshold: s0 as a bumper gap, in centre distance (docs/design.md §7)."""
         return self.idm.s0 + ELL
 
 
@@ -55,7 +55,7 @@ def equilibrium_gap(v: float, idm: IDM) -> float:
 
 
 def _noisy_idm(desired: float, rng: np.random.Generator) -> IDM:
-    """A human's true IDM: the normal set at its desired speed with DESIGN §7's noise, drawn in
+    """A human's true IDM: the normal set at its desired speed with docs/design.md §7's noise, drawn in
     IDM_PARAMS order (v0, T, s0, a_max, b_max; the simulator draws in another, each keeps its own)."""
     nominal = IDM.normal(v0=desired).parameter_defaults()
     return IDM(**draw_idm_params(nominal, NoiseConfig(), rng, order=IDM_PARAMS))

@@ -1,4 +1,4 @@
-"""The flow study's influence planner (DESIGN §7: "which robots act, repositioning them first,
+"""The flow study's influence planner (docs/design.md §7: "which robots act, repositioning them first,
 two-lane moves, what the others do meanwhile").
 
 Humans are taken one at a time in index order (H1, H2, …); a human already in its assigned lane
@@ -72,7 +72,7 @@ OWN_GAP_M = 4.0
 INCENTIVE_MARGIN = 0.5
 #: Time budget of one single-lane move (s); a two-lane move has two.
 STEP_BUDGET_S = 20.0
-#: Robot speed limit (m/s, DESIGN §4): a robot F cannot invite a human faster than this − Δv.
+#: Robot speed limit (m/s, docs/design.md §4): a robot F cannot invite a human faster than this − Δv.
 V_MAX_ROBOT = 35.0
 #: The pass: the robot's target is this far beyond the planner's front gap (m); its speed
 #: command approaches at most REL_MAX faster or slower than H, with gains K_P (1/s), K_V (1/s).
@@ -398,7 +398,7 @@ def run_influence(trials: list[FlowTrial], seeds: list[int], horizon_s: float = 
     """The trials with influence (the planner of this module, one per trial, in lockstep on
     the core; their QPs solved together, :mod:`.flow_qps`); each trial's noise stream is its
     counterfactual's for the same seed. ``qp`` is ``"c"`` (the generated C controller, the
-    study's default) or ``"clarabel"`` (Clarabel on the generated A, b, DESIGN §4's reference)."""
+    study's default) or ``"clarabel"`` (Clarabel on the generated A, b, docs/design.md §4's reference)."""
     planners, qps = [], PlannerQPs(qp, dt)
 
     def planner(trial: FlowTrial, view: FlowView) -> InfluencePlanner:

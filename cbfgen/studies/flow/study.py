@@ -1,4 +1,4 @@
-"""Traffic-flow optimisation (paper §V-A, DESIGN §7): the study.
+"""Traffic-flow optimisation (paper §V-A, docs/design.md §7): the study.
 
 Each trial draws its cars (:mod:`.draws`) and runs twice on the same noise stream: with
 influence (:mod:`.planner`: one human at a time in index order, the robots around it running
@@ -21,7 +21,7 @@ __all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_ga
            "run_influence", "run_flow_trials", "run_flow_study", "flow_trials_csv", "flow_figure", "CSV_COLUMNS",
            "PAPER", "DT_S", "ELL", "LANES"]
 
-#: The flow study's time step (s). DESIGN §6's Δt, kept for this study too: a trial costs well
+#: The flow study's time step (s). docs/design.md §6's Δt, kept for this study too: a trial costs well
 #: under a second at it (BENCHMARKS.md §5), so nothing needed a coarser step.
 DT_S = 0.01
 
