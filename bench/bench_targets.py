@@ -444,8 +444,8 @@ def measure(name: str, args, work: Path, cache: Path, available: dict) -> dict:
                                        work / name / f"trace2-{p}", name) if exact_answered else None,
                                    "worst_iterations": ref[p][k]["iterations"],
                                    "median": int(np.median(coarse)), "worst_is_global": bool(exact[best] >= margin),
-                                   "median_loop": int(np.median(coarse[group_of == "loop"])) if (group_of == "loop").any()
-                                   else None,
+                                   "median_loop": int(np.median(coarse[group_of == "loop"]))
+                                   if (group_of == "loop").any() else None,
                                    "max_loop": int(coarse[group_of == "loop"].max()) if (group_of == "loop").any()
                                    else None,
                                    "stack_measured": stack}
@@ -598,9 +598,9 @@ def side_file(result: dict, versions: dict, folder: Path, ticks: float) -> dict:
                     f"mps2-an386 -icount shift=0 ({ticks:g} instructions per SysTick tick)",
             **result["instructions"]},
         "iterations": result["iterations"],
-        "solver_guarantee": "Goldfarb-Idnani ends after finitely many active-set changes in exact arithmetic (each full "
-                            "step strictly raises the dual objective, so no active set repeats) but with no bound "
-                            "better than the number of active sets, and in floating point with none: "
+        "solver_guarantee": "Goldfarb-Idnani ends after finitely many active-set changes in exact arithmetic (each "
+                            "full step strictly raises the dual objective, so no active set repeats) but with no "
+                            "bound better than the number of active sets, and in floating point with none: "
                             "<NAME>_QP_MAX_ITER (default 10 (3 NU + 3 NC)) caps the changes of each of the call's "
                             "at most two QPs, after which the call returns FALLBACK; so a call makes at most "
                             "2 QP_MAX_ITER changes. 'iterations' gives the most seen (both QPs together).",
@@ -627,7 +627,8 @@ def tables(results: list[dict]) -> str:
                      + " | ".join("-" if v is None else f"{v:.1e}" for v in worst.values()) + f" | {paths} |")
     lines.append("")
     lines.append("| objective | loop: max \\|Δu\\| (all topologies) | loop: status differs | random hard | "
-                 "random relaxed, slack ≤ 1 | random relaxed, slack > 1 | random: status differs (boundary / FALLBACK) |")
+                 "random relaxed, slack ≤ 1 | random relaxed, slack > 1 | "
+                 "random: status differs (boundary / FALLBACK) |")
     lines.append("|---|---:|---:|---:|---:|---:|---|")
     for r in results:
         sv = r["single_vs_double"]
@@ -689,7 +690,8 @@ def tables(results: list[dict]) -> str:
             cl = r["closed_loop"]
 
             def text(s):
-                lc = "; ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s" for e in s["lane_changes"]) or "none"
+                lc = "; ".join(f"{e['car']} {e['from']}→{e['to']} at {e['t']:.2f} s"
+                               for e in s["lane_changes"]) or "none"
                 met = f"{s['objective_met_at_s']:.2f} s" if s["objective_met"] else "NOT met"
                 return f"{met} / {lc} / {s['collisions']} / {s['infeasible_steps']}"
             same = (cl["double"]["objective_met"] == cl["single"]["objective_met"]

@@ -47,7 +47,8 @@ def main() -> None:
             for fmt in ("gif", "mp4"):
                 files, wall, cpu = _timed(lambda: animate(run, AnimationOptions(formats=(fmt,), speed=speed)))
                 size = len(files[f"animation.{fmt}"]) / 1e6
-                print(f"| {label} | animation.{fmt} (10 fps, 720 px, {speed:g}x) | {wall:.1f} | {cpu:.1f} | {size:.2f} |")
+                print(f"| {label} | animation.{fmt} (10 fps, 720 px, {speed:g}x) | {wall:.1f} | {cpu:.1f} | "
+                      f"{size:.2f} |")
             html, wall, cpu = _timed(lambda: view_page(load_runs(out), out.name))
             print(f"| {label} | view.html (load + page) | {wall:.2f} | {cpu:.2f} | {len(html.encode()) / 1e6:.2f} |")
     import gymnasium

@@ -307,7 +307,8 @@ class CompiledObjective:
         self._need_c("bind_control_batch")
         self._need("qp_setup")
         n = X.shape[0]
-        for name, array, shape, dtype in (("X", X, (n, self.nx), np.float64), ("theta", theta, (n, self.np), np.float64),
+        for name, array, shape, dtype in (("X", X, (n, self.nx), np.float64),
+                                          ("theta", theta, (n, self.np), np.float64),
                                           ("U", U, (n, self.nu), np.float64), ("status", status, (n,), np.intc)):
             if array.shape != shape or array.dtype != dtype or not array.flags.c_contiguous:
                 raise ValueError(f"{name} must be a C-contiguous {np.dtype(dtype).name} array of shape {shape}")

@@ -109,7 +109,7 @@ def forget_library(path: Path) -> None:
     """Unload what this process loaded from ``path`` (a damaged entry's library that loaded but
     lacked its functions): the dynamic loader would otherwise hand back that stale library, by
     its path, instead of loading the rebuilt one."""
-    import _ctypes
+    import _ctypes  # noqa: PLC2701 - dlclose is only in the private _ctypes, ctypes has no unload
 
     for _ in range(100):
         try:

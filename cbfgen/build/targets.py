@@ -351,7 +351,7 @@ def stack_depths(ci_file: Path) -> dict[str, dict]:
     functions of the unit it calls (``depth``, its own included) and the functions outside the
     unit it calls (``external``: libm, libgcc, memset; their frames are not in the figure)."""
     text = Path(ci_file).read_text()
-    own, names, external = {}, {}, {}
+    own, names = {}, {}
     for m in _NODE.finditer(text):
         title, label = m["title"], m["label"]
         names[title] = label.split("\\n")[0]

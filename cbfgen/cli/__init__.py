@@ -5,7 +5,7 @@
 others (they depend one way: app → reproduce, traffic, compare → common).
 """
 
-__all__ = ["main"]
+__all__ = ["main"]  # noqa: F822 - main is provided lazily by the module __getattr__ below
 
 
 def __getattr__(name: str):

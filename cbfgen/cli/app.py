@@ -274,7 +274,9 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--batch", type=int, metavar="N",
                            help="trials run in lockstep per process (default: the trials split evenly over "
                                 "the jobs, at most 50 each); the results do not depend on it")
-    reproduce.add_argument("--jobs", type=int, default=0, help="processes for the trials, and for the scenarios of `scenarios` and `all` (default: all cores)")
+    reproduce.add_argument("--jobs", type=int, default=0,
+                           help="processes for the trials, and for the scenarios of `scenarios` and `all` "
+                                "(default: all cores)")
     reproduce.add_argument("--executor", choices=("local", "dask"),
                            help=f"run the trials on local processes or a Dask cluster (default {defaults['executor']})")
     reproduce.add_argument("--scheduler", metavar="ADDRESS",
@@ -283,7 +285,8 @@ def _parser() -> argparse.ArgumentParser:
                            help="also compare controller designs in the aggressive study (cost, poles, "
                                 "jerk bounds; at most 30 pairs each) -> DIR/aggressive_designs/")
     sweep = reproduce.add_argument_group("the sweep (reproduce sweep; comma-separated lists, default the whole grid)")
-    sweep.add_argument("--sigmas", metavar="LIST", help="acceleration noise SDs σ_a, m/s² (default 0,0.02,0.05,0.1,0.2,0.3)")
+    sweep.add_argument("--sigmas", metavar="LIST",
+                       help="acceleration noise SDs σ_a, m/s² (default 0,0.02,0.05,0.1,0.2,0.3)")
     sweep.add_argument("--scales", metavar="LIST", help="factors k on the parameter-noise SDs (default 0,0.5,1,2)")
     sweep.add_argument("--models", metavar="LIST", help="the controller's model of H1: nominal, oracle (default both)")
     sweep.add_argument("--noise-designs", metavar="LIST",

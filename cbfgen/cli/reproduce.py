@@ -194,9 +194,11 @@ def _reproduce_engines(args: argparse.Namespace, out: Path, objectives: Path) ->
     rows = compare_engines(objectives, jobs=args.jobs or os.cpu_count() or 1, progress=bar.update,
                            engines=ALL_ENGINES)
     bar.close()
-    write_folder(folder, {"engines.json": json.dumps(rows, indent=2) + "\n", "engines.md": engines_report(rows, versions)})
+    write_folder(folder, {"engines.json": json.dumps(rows, indent=2) + "\n",
+                          "engines.md": engines_report(rows, versions)})
     met = {label: sum(r["runs"][label]["success"] for r in rows) for label, _ in ALL_ENGINES}
-    print("engines: objective met without collision in " + ", ".join(f"{label} {n}/{len(rows)}" for label, n in met.items())
+    print("engines: objective met without collision in "
+          + ", ".join(f"{label} {n}/{len(rows)}" for label, n in met.items())
           + f" -> {folder}/engines.md")
 
 
@@ -224,7 +226,8 @@ def _reproduce_flow(args: argparse.Namespace, out: Path) -> None:
           f"speed {ms['t0']:.2f} -> {ms['t120']:.2f} m/s (t = {ms['t']:.2f}), vs no influence "
           f"{ms['noinf']['t120_noinf']:.2f} (t = {ms['noinf']['t']:.2f}); speed gap {sg['t0']:.2f} -> "
           f"{sg['t120']:.2f} (t = {sg['t']:.2f}), vs no influence {sg['noinf']['t120_noinf']:.2f} "
-          f"(t = {sg['noinf']['t']:.2f}); collisions {summary['collisions']}/{summary['collisions_noinf']} -> {folder}/")
+          f"(t = {sg['noinf']['t']:.2f}); collisions {summary['collisions']}/{summary['collisions_noinf']} "
+          f"-> {folder}/")
 
 
 def _reproduce_designs(args: argparse.Namespace, out: Path) -> None:
@@ -352,7 +355,8 @@ def _reproduce_sweep(args: argparse.Namespace, out: Path, cells: list) -> None:
     write_folder(folder, files)
     for line in sweep.findings(rows):
         print(line.replace("**", ""))
-    print(f"sweep: {len(cells)} cells ({len(meta['skipped'])} skipped), {args.trials} pairs each, {wall:.0f} s -> {folder}/")
+    print(f"sweep: {len(cells)} cells ({len(meta['skipped'])} skipped), {args.trials} pairs each, "
+          f"{wall:.0f} s -> {folder}/")
 
 
 def _reproduce_traffic(args: argparse.Namespace, out: Path, objectives: Path) -> None:

@@ -323,8 +323,8 @@ def _derivation_markdown(derivation: Derivation, spec: CodeSpec, source: str | N
     return render_template("markdown/derivation.md.j2", spec=spec, version=__version__,
                    source=f"`{source}`" if source else "an objective built in code",
                    dt=float_literal(obj.dt), ell=float_literal(obj.ell), cars=cars, models=models,
-                   constraints=constraints, costs=costs, controls=[f"${sympy.latex(u)}$" for u in obj.control_symbols()],
-                   partials=partials)
+                   constraints=constraints, costs=costs,
+                   controls=[f"${sympy.latex(u)}$" for u in obj.control_symbols()], partials=partials)
 
 
 def _chain_text(human: str, via: tuple[str, ...], robot: str) -> str:

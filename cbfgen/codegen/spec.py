@@ -296,7 +296,8 @@ def _block(outputs: list[tuple[str, int, sympy.Expr]], guards, index: dict[str, 
     for e in [*(t for _, t in temporaries), *reduced, *(g for _, g in guards)]:
         used |= {s.name for s in e.free_symbols}
     inputs = tuple(
-        (name, *index[name]) for name in sorted(used & index.keys(), key=lambda n: (index[n][0] == "theta", index[n][1]))
+        (name, *index[name])
+        for name in sorted(used & index.keys(), key=lambda n: (index[n][0] == "theta", index[n][1]))
     )
     ops = sum(sympy.count_ops(t) for _, t in temporaries) + sum(sympy.count_ops(e) for e in reduced)
     return Block(inputs, tuple(guards), tuple(temporaries), reduced_outputs, int(ops))

@@ -331,7 +331,8 @@ class HighwayRoad:
             else:
                 b.no_gain += mine - now < h.LANE_CHANGE_MIN_ACC_GAIN
             b.mobil_yes += bool(h.mobil(side))
-            b.last = {"gain": round(mine - now, 4), "new_follower_a": round(follower, 4), "own_a_new_lane": round(mine, 4)}
+            b.last = {"gain": round(mine - now, 4), "new_follower_a": round(follower, 4),
+                      "own_a_new_lane": round(mine, 4)}
 
     def _record_decisions(self, targets_before: list, t: float) -> None:
         for vehicle, before in zip(self.vehicles, targets_before):

@@ -56,8 +56,8 @@ class BatchRun:
     """
 
     def __init__(self, scenario, objective, worlds: list[World], noise, noise_background: bool, influence: bool,
-                 baseline: str, generated: str, qp: str, steps: int, engine: Engine, spec, cache_dir=None, observer=None,
-                 precision: str | None = None):
+                 baseline: str, generated: str, qp: str, steps: int, engine: Engine, spec, cache_dir=None,
+                 observer=None, precision: str | None = None):
         # The world (ψ, the human models) is double; only the robots' controller has ``precision``
         # (default: the objective's own, i.e. the scenario's).
         precision = precision or getattr(objective, "precision", "double")

@@ -79,7 +79,7 @@ class TopologyCache:
         """The objective in the world's topology (None: cars overlapping)."""
         objective = self.objective
         if world is not None:
-            lanes = {n: int(l) for n, l in zip(world.names, world.lane)}
+            lanes = {n: int(lane) for n, lane in zip(world.names, world.lane)}
             positions = {n: float(p) for n, p in zip(world.names, world.p)}
             try:
                 objective = self.objective.for_topology(lanes=lanes, positions=positions)

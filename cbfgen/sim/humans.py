@@ -68,7 +68,7 @@ class HumanModels:
             return
         if key not in self._by_topology:
             world = self.world
-            lanes = {n: int(l) for n, l in zip(world.names, world.lane)}
+            lanes = {n: int(lane) for n, lane in zip(world.names, world.lane)}
             positions = {n: float(p) for n, p in zip(world.names, world.p)}
             try:
                 compiled = compile_human_models(self.objective.for_topology(lanes=lanes, positions=positions),

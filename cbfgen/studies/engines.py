@@ -25,7 +25,8 @@ from cbfgen.studies.executor import check_count, map_trials
 from cbfgen.studies.outcomes import lane_change_moves, same_outcome, same_time
 from cbfgen.studies.scenarios import SCENARIOS, lane_change_text
 
-__all__ = ["ENGINES", "ALL_ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome", "sumo_report"]
+__all__ = ["ENGINES", "ALL_ENGINES", "compare_engines", "mismatch_study", "engine_differences", "same_outcome",
+           "sumo_report"]
 
 #: The three ways a scenario is run: (label, options).
 ENGINES = (
@@ -130,7 +131,8 @@ def engine_differences(runs: dict, drift: dict) -> list[str]:
                      f"change into a short gap); SUMO clamps braking at the emergency deceleration "
                      f"{HUMAN_EMERGENCY_DECEL_M_S2:g} m/s² ({rule['hardest_human_braking']:.1f} m/s² here), so "
                      f"the cars behind move differently from then on")
-    if lane_change_moves(lc) != lane_change_moves(rule) or not same_time(lc["objective_met_at_s"], rule["objective_met_at_s"]):
+    if (lane_change_moves(lc) != lane_change_moves(rule)
+            or not same_time(lc["objective_met_at_s"], rule["objective_met_at_s"])):
         when = lane_change_text(lc["lane_changes"])
         note = (f"SUMO's own lane-change model (LC2013) decides differently: lane changes {when} (with the "
                 f"rule: {', '.join(f'{e[0]} at {e[1]:.2f} s' for e in _change_times(rule)) or 'none'})")
@@ -140,7 +142,8 @@ def engine_differences(runs: dict, drift: dict) -> list[str]:
                    for name, c in counts.items()]
         mostly = any(max(c["blocked_by_leader"], c["blocked_by_follower"]) >= 0.5 * c["steps"] for c in counts.values())
         if blocked:
-            note += "; while outside its target lane, SUMO reported the move toward it blocked for " + "; ".join(blocked)
+            note += ("; while outside its target lane, SUMO reported the move toward it blocked for "
+                     + "; ".join(blocked))
         if mostly:
             note += (": LC2013's own safety test (secure gaps to the new leader and follower) asks for more room "
                      "than the s_min that the design's rule and the objective use")

@@ -132,12 +132,15 @@ def highway_differences(runs: dict) -> list[str]:
                      f"{e['t'] - e['decided_at']:.2f} s later, at the line between the lanes")
         d, own = e["at_decision"], e["own_lane_at_decision"]
         if d:
-            slot = [f"its new leader was {d['gap_front']:.1f} m ahead" if d["gap_front"] is not None else "it had no new leader",
-                    f"its new follower {d['gap_back']:.1f} m behind" if d["gap_back"] is not None else "no new follower"]
+            slot = [f"its new leader was {d['gap_front']:.1f} m ahead" if d["gap_front"] is not None
+                    else "it had no new leader",
+                    f"its new follower {d['gap_back']:.1f} m behind" if d["gap_back"] is not None
+                    else "no new follower"]
             when += f"; at the decision (centre distances; s_min = {e['s_min']:g} m in §6) " + ", ".join(slot)
         if d and d["dv_leader"] is not None:
             dv = d["dv_leader"]
-            current = "" if not own or own["gap_front"] is None else f" (its current leader {own['gap_front']:.1f} m ahead)"
+            current = ("" if not own or own["gap_front"] is None
+                       else f" (its current leader {own['gap_front']:.1f} m ahead)")
             when += f"; the new leader was {abs(dv):.2f} m/s {'faster' if dv >= 0 else 'slower'} than it{current}"
         q = e["mobil"]
         if q:

@@ -78,9 +78,11 @@ def lane_change_text(events: list[dict]) -> str:
 def _line(row: dict) -> str:
     inf, alone = row["influence"], row["no_influence"]
     met = f"met at {inf['met_at_s']:.2f} s" if inf["objective_met"] else "NOT met"
-    return (f"{row['scenario']}: {met}; lane changes {lane_change_text(inf['lane_changes'])}; {inf['collisions']} collisions; "
+    return (f"{row['scenario']}: {met}; lane changes {lane_change_text(inf['lane_changes'])}; "
+            f"{inf['collisions']} collisions; "
             f"relaxed QP in {inf['infeasible_steps']}/{inf['steps']} steps | without influence: "
-            f"{'met' if alone['objective_met'] else 'not met'}, lane changes {lane_change_text(alone['lane_changes'])} | "
+            f"{'met' if alone['objective_met'] else 'not met'}, "
+            f"lane changes {lane_change_text(alone['lane_changes'])} | "
             f"{'as required' if row['as_required'] else 'NOT AS REQUIRED'}")
 
 

@@ -42,7 +42,8 @@ def paired_test(a, b) -> PairedTest:
     n = int(a.size)
     nan = float("nan")
     if n < 2:
-        return PairedTest(n, float(a.mean()) if n else nan, float(b.mean()) if n else nan, nan, (nan, nan), nan, nan, nan)
+        return PairedTest(n, float(a.mean()) if n else nan, float(b.mean()) if n else nan, nan, (nan, nan),
+                          nan, nan, nan)
     d = a - b
     sd = float(d.std(ddof=1))
     result = stats.ttest_rel(a, b)

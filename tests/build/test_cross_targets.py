@@ -190,7 +190,8 @@ def test_cortex_m4f_float_build_equals_the_x86_float_build(builds):
 def test_a_missing_tool_is_a_skip_that_names_the_packages():
     absent = tg.Target("nowhere", "no-such-cc-for-cbfgen", run=("no-such-emulator",), packages=("gcc-nowhere",))
     reason = absent.missing()
-    assert "no-such-cc-for-cbfgen" in reason and "no-such-emulator" in reason and "apt-get install gcc-nowhere" in reason
+    assert ("no-such-cc-for-cbfgen" in reason and "no-such-emulator" in reason
+            and "apt-get install gcc-nowhere" in reason)
     assert tg.TARGETS["x86-64"].missing() is None
 
 

@@ -66,7 +66,8 @@ def test_the_single_build_is_float_throughout(single_m1):
         assert not re.search(r"\bdouble\b", code), "a double in the single build"
         # every floating literal is f-suffixed (hexadecimal and integer constants are not floats)
         literals = re.findall(r"(?<![\w.])(\d+\.\d*(?:e[-+]?\d+)?|\d+e[-+]?\d+)(f?)(?![\w.])", code)
-        assert literals and all(suffix == "f" for _, suffix in literals), [l for l, s in literals if not s][:5]
+        assert literals and all(suffix == "f" for _, suffix in literals), \
+            [literal for literal, s in literals if not s][:5]
         assert not re.search(r"\b(sqrt|fabs|hypot|exp|log|pow)\(", code), "a double libm call"
         assert "DBL_EPSILON" not in code and not re.search(r"\bHUGE_VAL\b", code)
     assert "sqrtf(" in source and "hypotf(" in source and "FLT_EPSILON" in source and "HUGE_VALF" in source

@@ -14,4 +14,5 @@ from cbfgen.studies.aggressive.study import (
     run_trials_shared,
 )
 
-__all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study", "PAPER", "noise_floor", "run_trials_shared", "control_key"]
+__all__ = ["AggressiveConfig", "TrialResult", "draw_initial_state", "run_trial", "run_trials", "run_study", "PAPER",
+           "noise_floor", "run_trials_shared", "control_key"]

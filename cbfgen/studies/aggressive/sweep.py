@@ -28,8 +28,8 @@ from cbfgen.studies.executor import MAX_BATCH, batches, check_positive, check_tr
 from cbfgen.studies.stats import paired_test
 
 __all__ = ["Cell", "SIGMAS", "SCALES", "MODELS", "DESIGN_SIGMAS", "default_cells", "check_cells", "run_sweep",
-           "sweep_csv", "sweep_trials_csv", "sweep_figure", "findings", "design_findings", "floor_findings", "cell_stats",
-           "sweep_json", "sweep_markdown", "crossing", "rows_from_csv", "TRIAL_COLUMNS", "SWEEP_COLUMNS"]
+           "sweep_csv", "sweep_trials_csv", "sweep_figure", "findings", "design_findings", "floor_findings",
+           "cell_stats", "sweep_json", "sweep_markdown", "crossing", "rows_from_csv", "TRIAL_COLUMNS", "SWEEP_COLUMNS"]
 
 SIGMAS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3)  # m/s², the acceleration noise
 SCALES = (0.0, 0.5, 1.0, 2.0)  # factor on docs/design.md §7's parameter-noise SDs

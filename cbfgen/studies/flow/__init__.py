@@ -20,4 +20,6 @@ from cbfgen.studies.flow.study import (
     run_influence,
 )
 
-__all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_gap", "run_counterfactual", "run_influence", "run_flow_trials", "run_flow_study", "flow_trials_csv", "flow_figure", "CSV_COLUMNS", "PAPER", "DT_S", "ELL", "LANES"]
+__all__ = ["FlowCar", "FlowTrial", "draw_trial", "assign_lanes", "equilibrium_gap", "run_counterfactual",
+           "run_influence", "run_flow_trials", "run_flow_study", "flow_trials_csv", "flow_figure", "CSV_COLUMNS",
+           "PAPER", "DT_S", "ELL", "LANES"]

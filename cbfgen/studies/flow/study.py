@@ -5,7 +5,8 @@ influence (:mod:`.planner`: one human at a time in index order, the robots aroun
 CBF objectives built per configuration (:mod:`.flow_objectives`) through the generated C
 controller, their QPs batched per shape by :mod:`.flow_qps`) and the no-influence counterfactual
 (the robots drive IDM at their own desired speeds, the humans change lanes by their own rule).
-Both runs step on the simulator core (:mod:`.flow_batch`) at :data:`DT_S`. The statistics compare t = 0 with t = 120 s (the paper's
+Both runs step on the simulator core (:mod:`.flow_batch`) at :data:`DT_S`. \
+The statistics compare t = 0 with t = 120 s (the paper's
 comparison) and, at 120 s, influence with the counterfactual.
 """
 from __future__ import annotations
@@ -53,7 +54,8 @@ def run_flow_trials(args) -> list[dict]:
 
 
 def _row(trial_index: int, noise_seed: int, trial: FlowTrial, influenced: dict, alone: dict) -> dict:
-    needed = sum(trial.cars[i].lane != trial.assigned[c.name] for i, c in enumerate(trial.cars) if c.name in trial.assigned)
+    needed = sum(trial.cars[i].lane != trial.assigned[c.name] for i, c in enumerate(trial.cars)
+                 if c.name in trial.assigned)
     row = {"trial": trial_index, "seed": noise_seed, "humans": len(trial.assigned), "needed": needed,
            "mean_speed_t0": influenced["mean_speed_t0"], "mean_speed_t120": influenced["mean_speed_end"],
            "mean_speed_t120_noinf": alone["mean_speed_end"], "speed_gap_t0": influenced["speed_gap_t0"],
