@@ -23,13 +23,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 
-from support.states import random_states  # noqa: E402
-
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.build import C_FLAGS, CompiledObjective  # noqa: E402
 from cbfgen.model import Limits  # noqa: E402
 from cbfgen.sim import RunOptions, simulate  # noqa: E402
 from cbfgen.sim.qp import CbfQp  # noqa: E402
+
+from support.states import random_states  # noqa: E402
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L

@@ -52,8 +52,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 
-from support.states import random_states  # noqa: E402
-
 import cbfgen  # noqa: E402
 from cbfgen.authoring.loader import load_objective_file  # noqa: E402
 from cbfgen.build import CompiledObjective  # noqa: E402
@@ -61,6 +59,8 @@ from cbfgen.build import targets as tg  # noqa: E402
 from cbfgen.errors import ObjectiveError  # noqa: E402
 from cbfgen.sim import RunOptions, simulate  # noqa: E402
 from cbfgen.studies.scenarios import SCENARIOS  # noqa: E402
+
+from support.states import random_states  # noqa: E402
 
 ALL = tuple(p.stem for p in sorted((REPO / "objectives").glob("*.py")))  # every objective of objectives/
 EXACT_TOP = 16  # states counted again with EXACT_REPEAT calls each on the Cortex-M4F

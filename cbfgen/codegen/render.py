@@ -14,7 +14,6 @@ from pathlib import Path
 
 import jinja2
 import sympy
-
 from sympy.codegen.ast import real
 
 from cbfgen.codegen.printers import CPrinter, c_literal, float_literal, python_printers

@@ -8,7 +8,7 @@ compiled shape — x (p, v, a of the configuration's cars in its state order), �
 robots' nominal u — with numpy from the batch's (B, N) arrays and solves them in one
 ``<name>_control_batch_theta`` call (the generated C QP, as :class:`cbfgen.roles.control.RoleControl`
 does), or, with ``qp="clarabel"``, row by row with Clarabel on the generated A, b (docs/design.md §4's
-reference), each trial on its own solvers. ``<name>_control_batch_theta`` runs ``<name>_control`` on each \
+reference), each trial on its own solvers. ``<name>_control_batch_theta`` runs ``<name>_control`` on each
 row, so u is the
 single-instance controller's, bit for bit; a planner's u does not depend on the other trials.
 

@@ -5,7 +5,7 @@ influence (:mod:`.planner`: one human at a time in index order, the robots aroun
 CBF objectives built per configuration (:mod:`.flow_objectives`) through the generated C
 controller, their QPs batched per shape by :mod:`.flow_qps`) and the no-influence counterfactual
 (the robots drive IDM at their own desired speeds, the humans change lanes by their own rule).
-Both runs step on the simulator core (:mod:`.flow_batch`) at :data:`DT_S`. \
+Both runs step on the simulator core (:mod:`.flow_batch`) at :data:`DT_S`.
 The statistics compare t = 0 with t = 120 s (the paper's
 comparison) and, at 120 s, influence with the counterfactual.
 """
