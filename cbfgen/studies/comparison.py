@@ -60,12 +60,17 @@ class Comparison:
         non-numbers differ).
     tests : list of TestPair
     scenarios : list of bool or None
-        Per scenario-table row, whether the two are equal (None: no table in both).
+        Per scenario-table row, whether the two are equal on the fields both have (None: no
+        table in both).
+    one_sided : list of str
+        The scenario table's fields that only one folder has ("B: influence.precision"): a field
+        a newer cbfgen added is no difference of result, but is named.
     """
 
     csv: dict[str, dict[str, float]] = field(default_factory=dict)
     tests: list[TestPair] = field(default_factory=list)
     scenarios: list[bool] | None = None
+    one_sided: list[str] = field(default_factory=list)
 
     @property
     def conclusions_same(self) -> bool | None:
@@ -86,7 +91,8 @@ class Comparison:
                        f"{b['mean_diff']:+.4g} (t = {b['t']:.2f}, p = {b['p']:.2g}) -> "
                        f"{'same conclusion' if t.same else 'DIFFERENT conclusion'}")
         if self.scenarios is not None:
-            out.append(f"{SCENARIO_TABLE}: {sum(self.scenarios)}/{len(self.scenarios)} rows equal")
+            only = f" (fields in one folder only, not compared: {', '.join(self.one_sided)})" if self.one_sided else ""
+            out.append(f"{SCENARIO_TABLE}: {sum(self.scenarios)}/{len(self.scenarios)} rows equal{only}")
         differ = sum(not t.same for t in self.tests) + (0 if self.scenarios is None else self.scenarios.count(False))
         if not self.tests and self.scenarios is None:
             out.append("no conclusions to compare (no study JSON or scenario table in both folders)")
@@ -95,7 +101,8 @@ class Comparison:
         return out
 
     def as_json(self) -> dict:
-        return {"csv": self.csv, "scenarios": self.scenarios, "conclusions_same": self.conclusions_same,
+        return {"csv": self.csv, "scenarios": self.scenarios, "one_sided_fields": self.one_sided,
+                "conclusions_same": self.conclusions_same,
                 "tests": [{"study": t.study, "test": t.name, "a": t.a, "b": t.b, "same": t.same} for t in self.tests]}
 
 
@@ -135,6 +142,20 @@ def _untimed(value):
     return value
 
 
+def _shared(x, y, path: str, one_sided: set[str]):
+    """x and y restricted to the dict keys both have (recursively); the others into ``one_sided``."""
+    if isinstance(x, dict) and isinstance(y, dict):
+        for side, mine, other in (("A", x, y), ("B", y, x)):
+            one_sided.update(f"{side}: {path}{k}" for k in mine.keys() - other.keys())
+        keys = sorted(x.keys() & y.keys())
+        pairs = [_shared(x[k], y[k], f"{path}{k}.", one_sided) for k in keys]
+        return dict(zip(keys, (p[0] for p in pairs))), dict(zip(keys, (p[1] for p in pairs)))
+    if isinstance(x, list) and isinstance(y, list) and len(x) == len(y):
+        pairs = [_shared(u, v, path, one_sided) for u, v in zip(x, y)]
+        return [p[0] for p in pairs], [p[1] for p in pairs]
+    return x, y
+
+
 def compare_folders(a: Path, b: Path) -> Comparison:
     """Compare two ``cbfgen reproduce`` output folders (see the module docstring).
 
@@ -159,7 +180,12 @@ def compare_folders(a: Path, b: Path) -> Comparison:
                             for test in sorted(tests_a.keys() & tests_b.keys())]
     if (a / SCENARIO_TABLE).is_file() and (b / SCENARIO_TABLE).is_file():
         rows_a, rows_b = (json.loads((f / SCENARIO_TABLE).read_text()) for f in (a, b))
-        found.scenarios = [_untimed(x) == _untimed(y) for x, y in zip(rows_a, rows_b)]
+        one_sided: set[str] = set()
+        found.scenarios = []
+        for x, y in zip(rows_a, rows_b):
+            x, y = _shared(_untimed(x), _untimed(y), "", one_sided)
+            found.scenarios.append(x == y)
+        found.one_sided = sorted(one_sided)
         if len(rows_a) != len(rows_b):
             found.scenarios.append(False)
     if not found.csv and not found.tests and found.scenarios is None:

@@ -53,6 +53,20 @@ def test_differences_and_conclusions_are_found_as_written(tmp_path):
     assert not found.conclusions_same
 
 
+def test_a_field_that_one_folder_lacks_is_named_not_counted(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    _study(a, [(1.0, "x")], {}, scenarios=[{"scenario": "s1", "run": {"met": True}},
+                                           {"scenario": "m1", "run": {"met": True}}])
+    _study(b, [(1.0, "x")], {}, scenarios=[{"scenario": "s1", "run": {"met": True, "precision": "double"}},
+                                           {"scenario": "m1", "run": {"met": False, "precision": "double"}}])
+    found = compare_folders(a, b)
+    # a newer cbfgen's extra field is no difference; a shared field that differs still is
+    assert found.scenarios == [True, False]
+    assert found.one_sided == ["B: run.precision"]
+    assert found.lines()[-2] == ("scenarios/scenarios.json: 1/2 rows equal (fields in one folder only, not "
+                                 "compared: B: run.precision)")
+
+
 def test_a_text_column_that_differs_is_an_infinite_difference(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     _study(a, [(1.0, "x")], {})
