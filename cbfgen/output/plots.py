@@ -16,7 +16,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from cbfgen.output.fields import LANE_WIDTH_M  # noqa: E402
 
-__all__ = ["run_figures", "topview", "COLORS"]
+__all__ = ["run_figures", "topview", "figure_png", "COLORS"]
 
 COLORS = {"robot": "tab:red", "human": "tab:blue", "background": "tab:green"}
 _SHADES = {"robot": "Reds", "human": "Blues", "background": "Greens"}
@@ -34,7 +34,9 @@ def car_colors(result) -> list:
     return colors
 
 
-def _png(fig) -> bytes:
+def figure_png(fig) -> bytes:
+    """``fig`` as PNG bytes, the one way every figure is written (no timestamp or software tag in
+    the file, so the same figure gives the same bytes); the figure is closed."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
@@ -108,7 +110,7 @@ def _positions_figure(result) -> bytes:
             ax.axhline(-const / coeffs[other], color="k", ls="--", lw=0.9)
             ax.text(result.t[-1], -const / coeffs[other], f" {name}", fontsize=7, va="center")
         _time_axes(ax, result, f"position relative to {human} (m)")
-    return _png(fig)
+    return figure_png(fig)
 
 
 def _time_axes(ax, result, ylabel: str, columns: int = 2) -> None:
@@ -136,7 +138,7 @@ def _velocity_figure(result) -> bytes:
                 ax.plot(result.t, result.v[:, h] - result.psi[:, k] / c, "k--", lw=0.9)
                 ax.text(result.t[-1], result.v[-1, h] - result.psi[-1, k] / c, f" {name}", fontsize=7)
     _time_axes(ax, result, "velocity (m/s)")
-    return _png(fig)
+    return figure_png(fig)
 
 
 def _psi_figure(result) -> bytes:
@@ -145,7 +147,7 @@ def _psi_figure(result) -> bytes:
         ax.plot(result.t, result.psi[:, k], lw=1.2, label=name)
     ax.axhline(0.0, color="k", ls="--", lw=0.9)
     _time_axes(ax, result, "ψ (objective holds when ≥ 0)", columns=1)
-    return _png(fig)
+    return figure_png(fig)
 
 
 def _snapshots_figure(result, times) -> bytes:
@@ -155,7 +157,7 @@ def _snapshots_figure(result, times) -> bytes:
         k = min(int(round(t / dt)), len(result.t) - 1)
         topview(result, k, ax)
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)
 
 
 def run_figures(result) -> dict[str, bytes]:
@@ -163,7 +165,7 @@ def run_figures(result) -> dict[str, bytes]:
     ``snapshots.png`` (t = 0, 10, 20, 30 s for a 30 s run such as M1)."""
     fig, ax = plt.subplots(figsize=(7.5, 1.9))
     topview(result, 0, ax)
-    files = {"topview.png": _png(fig)}
+    files = {"topview.png": figure_png(fig)}
     files["positions.png"] = _positions_figure(result)
     files["velocities.png"] = _velocity_figure(result)
     files["psi.png"] = _psi_figure(result)

@@ -20,7 +20,7 @@ import json
 import numpy as np
 
 from cbfgen.output.atomic import write_folder
-from cbfgen.output.plots import _png, plt  # Agg, one way of writing a figure
+from cbfgen.output.plots import figure_png, plt  # Agg, one way of writing a figure
 from cbfgen.sim.core import HUMAN, ROBOT
 from cbfgen.traffic.run import TrafficResult
 
@@ -55,7 +55,7 @@ def space_time(result: TrafficResult, lane: int) -> bytes:
     ax.set(xlabel="t (s)", ylabel="position on the ring (m)", ylim=(0, result.spec.ring_m),
            title=f"lane {lane}: {result.summary['cars']} cars, {result.summary['robots']} robots, "
                  f"ring {result.spec.ring_m:g} m")
-    return _png(fig)
+    return figure_png(fig)
 
 
 def _speeds_of(result: TrafficResult, kind: int) -> np.ndarray:
@@ -79,7 +79,7 @@ def speed_figure(result: TrafficResult, without: TrafficResult | None = None) ->
                     label=f"{label}: mean {speeds.mean():.2f}, sd {speeds.std():.2f} m/s")
     ax.set(xlabel="speed (m/s)", ylabel="density", title="speed distribution over the run (t > 0)")
     ax.legend(fontsize=8)
-    return _png(fig)
+    return figure_png(fig)
 
 
 def traffic_files(result: TrafficResult, plots: bool = True, without: TrafficResult | None = None) -> dict:
