@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cbfgen.engines.external import ExternalEngine, add_speed_noise, noise_columns, stop_not_reverse
+from cbfgen.engines.external import add_speed_noise, noise_columns, stop_not_reverse
 from cbfgen.engines.sumo_inputs import (
     HUMAN_EMERGENCY_DECEL_M_S2,
     SPEED_LIMIT_M_S,
@@ -44,7 +44,7 @@ from cbfgen.engines.sumo_inputs import (
     sumo_version,
 )
 from cbfgen.engines.sumo_ring import SumoRing
-from cbfgen.engines.sumo_session import SumoSession, trial_api
+from cbfgen.engines.sumo_session import SumoSession, SumoTrials
 from cbfgen.sim.core import HUMAN, Traffic
 from cbfgen.sim.engine import EngineSetting
 from cbfgen.sim.world import World
@@ -61,7 +61,7 @@ def sumo_engine(setting: EngineSetting) -> "SumoEngine | SumoRing":
     return SumoEngine.from_setting(setting)
 
 
-class SumoEngine(ExternalEngine):
+class SumoEngine(SumoTrials):
     """SUMO stepping B trials of a scenario; see the module docstring.
 
     Parameters
@@ -113,35 +113,15 @@ class SumoEngine(ExternalEngine):
     def start(self, traffic: Traffic, names: Sequence[str]) -> None:
         """Build each trial's road, insert its cars at the core's state and check that SUMO has
         them exactly there (a :class:`SumoError` naming the car otherwise)."""
-        if len(self.seeds) != traffic.B:
-            raise ValueError(f"{traffic.B} trials need {traffic.B} seeds, got {len(self.seeds)}")
-        api = trial_api(self.api, traffic.B)
-        try:
-            for b, seed in enumerate(self.seeds):
-                road = SumoRoad(self, api, seed)
-                self.roads.append(road)
-                road.start(World(names, traffic, b))
-        except BaseException:
-            self.close()
-            raise
+        def open_road(b: int, seed: int, api: str) -> None:
+            road = SumoRoad(self, api, seed)
+            self.roads.append(road)
+            road.start(World(names, traffic, b))
+
+        self._start_roads(traffic, open_road)
 
     def move(self, traffic: Traffic, t: float, noise: np.ndarray | None) -> int:
         return sum(road.move(t, None if noise is None else noise[b]) for b, road in enumerate(self.roads))
-
-    @property
-    def traci(self):
-        """The first trial's SUMO API (its connection over TraCI), for tests that look inside."""
-        return self.roads[0].traci
-
-    def info(self, b: int) -> dict:
-        return self.roads[b].info()
-
-    def files(self, b: int) -> dict[str, str]:
-        return {f"sumo/{name}": text for name, text in self.roads[b].files.items()}
-
-    def close(self) -> None:
-        for road in self.roads:
-            road.close()
 
 
 class SumoRoad(SumoSession):

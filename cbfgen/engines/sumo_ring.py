@@ -39,7 +39,7 @@ from typing import Sequence
 import numpy as np
 
 from cbfgen.codegen.render import render_template
-from cbfgen.engines.external import ExternalEngine, add_speed_noise, noise_columns, stop_not_reverse
+from cbfgen.engines.external import add_speed_noise, noise_columns, stop_not_reverse
 from cbfgen.engines.sumo_inputs import (
     HUMAN_EMERGENCY_DECEL_M_S2,
     SPEED_LIMIT_M_S,
@@ -52,7 +52,7 @@ from cbfgen.engines.sumo_inputs import (
     sumo_binary,
     sumo_lane,
 )
-from cbfgen.engines.sumo_session import SumoSession, trial_api
+from cbfgen.engines.sumo_session import SumoSession, SumoTrials
 from cbfgen.errors import ObjectiveError
 from cbfgen.model import Limits
 from cbfgen.sim.core import HUMAN, ROBOT, Traffic
@@ -111,7 +111,7 @@ def ring_inputs(traffic: Traffic, b: int, names: Sequence[str], horizon_s: float
     return {name: render_template(f"sumo/{source}.j2", **context) for name, source in files.items()}
 
 
-class SumoRing(ExternalEngine):
+class SumoRing(SumoTrials):
     """SUMO stepping B rings of ``cbfgen traffic`` (module docstring): SUMO's IDM humans with
     LC2013, the robots given the composed accelerations.
 
@@ -152,35 +152,15 @@ class SumoRing(ExternalEngine):
     def start(self, traffic: Traffic, names: Sequence[str]) -> None:
         """Build each trial's ring, insert its cars and read them back into the core's arrays; a
         one-line :class:`SumoError` if SUMO did not put a car exactly where the core has it."""
-        if len(self.seeds) != traffic.B:
-            raise ValueError(f"{traffic.B} trials need {traffic.B} seeds, got {len(self.seeds)}")
-        api = trial_api(self.api, traffic.B)
-        try:
-            for b, seed in enumerate(self.seeds):
-                road = SumoRingRoad(self, api, seed)
-                self.roads.append(road)
-                road.start(traffic, b, list(names))
-        except BaseException:
-            self.close()
-            raise
+        def open_road(b: int, seed: int, api: str) -> None:
+            road = SumoRingRoad(self, api, seed)
+            self.roads.append(road)
+            road.start(traffic, b, list(names))
+
+        self._start_roads(traffic, open_road)
 
     def move(self, traffic: Traffic, t: float, noise: np.ndarray | None) -> int:
         return sum(road.move(traffic, None if noise is None else noise[b]) for b, road in enumerate(self.roads))
-
-    @property
-    def traci(self):
-        """The first trial's SUMO API (its connection over TraCI), for tests that look inside."""
-        return self.roads[0].traci
-
-    def info(self, b: int) -> dict:
-        return self.roads[b].info()
-
-    def files(self, b: int) -> dict[str, str]:
-        return {f"sumo/{name}": text for name, text in self.roads[b].files.items()}
-
-    def close(self) -> None:
-        for road in self.roads:
-            road.close()
 
 
 class SumoRingRoad(SumoSession):

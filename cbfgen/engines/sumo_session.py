@@ -15,10 +15,13 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Callable
 
+from cbfgen.engines.external import ExternalEngine
 from cbfgen.engines.sumo_inputs import SumoError, first_error, sumo_api, sumo_binary
+from cbfgen.sim.core import Traffic
 
-__all__ = ["SumoSession", "trial_api"]
+__all__ = ["SumoSession", "SumoTrials", "trial_api"]
 
 
 def trial_api(prefer: str, trials: int) -> str:
@@ -30,6 +33,44 @@ def trial_api(prefer: str, trials: int) -> str:
         raise SumoError(f"libsumo runs one SUMO simulation per process: {trials} trials at once need "
                         "--sumo-api traci (or auto)")
     return "traci"
+
+
+class SumoTrials(ExternalEngine):
+    """What both SUMO engines share: one SUMO run per trial, kept in :attr:`roads` (each a
+    :class:`SumoSession` with ``start``, ``info()``, ``files`` and ``close()``), started together
+    and closed together; subclasses set ``seeds`` and ``api`` and write ``start`` and ``move``."""
+
+    seeds: list[int]
+    api: str
+    roads: list
+
+    def _start_roads(self, traffic: Traffic, open_road: Callable[[int, int, str], object]) -> None:
+        """``open_road(b, seed, api)`` for every trial (it appends the road to :attr:`roads` and
+        starts it); if one fails, every road opened so far is closed before the error goes on."""
+        if len(self.seeds) != traffic.B:
+            raise ValueError(f"{traffic.B} trials need {traffic.B} seeds, got {len(self.seeds)}")
+        api = trial_api(self.api, traffic.B)
+        try:
+            for b, seed in enumerate(self.seeds):
+                open_road(b, seed, api)
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def traci(self):
+        """The first trial's SUMO API (its connection over TraCI), for tests that look inside."""
+        return self.roads[0].traci
+
+    def info(self, b: int) -> dict:
+        return self.roads[b].info()
+
+    def files(self, b: int) -> dict[str, str]:
+        return {f"sumo/{name}": text for name, text in self.roads[b].files.items()}
+
+    def close(self) -> None:
+        for road in self.roads:
+            road.close()
 
 
 class SumoSession:
