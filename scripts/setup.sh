@@ -23,6 +23,9 @@ CROSS_PACKAGES="gcc-aarch64-linux-gnu gcc-riscv64-linux-gnu qemu-user gcc-arm-no
 # and Debian's Chromium for the browser tests of view.html (tests/output/test_viewer_browser.py; they
 # skip without it): Playwright drives it at /usr/bin/chromium, its own browser download fails here
 CROSS_PACKAGES="$CROSS_PACKAGES chromium"
+# and a virtual X server with xwininfo for the window of the Gymnasium env's render_mode="human"
+# (tests/gym/test_render_window.py; it skips without them)
+CROSS_PACKAGES="$CROSS_PACKAGES xvfb x11-utils"
 if [ "${CBFGEN_NO_CROSS:-0}" = 1 ]; then
     echo "setup: CBFGEN_NO_CROSS=1: cross-target packages not installed"
 elif ! command -v apt-get >/dev/null 2>&1 || ! command -v dpkg >/dev/null 2>&1; then
