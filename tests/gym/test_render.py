@@ -97,3 +97,28 @@ def test_the_vector_env_renders_a_tuple_of_its_sub_environments():
     assert all(f.shape == frames[0].shape and f.dtype == np.uint8 for f in frames)
     assert np.array_equal(frames[0], frames[2]) and not np.array_equal(frames[0], frames[1])
     envs.close()
+
+
+def test_the_vector_env_renders_as_a_sync_vector_env_of_the_single_env():
+    """Gymnasium's convention (SyncVectorEnv.render): the tuple of each sub-environment's render();
+    sub-environment i is the single env reset with seed + i, so its frame is that env's frame."""
+    kwargs = dict(objective=M1, horizon_s=0.3, qp="c", filter=False, render_mode="rgb_array", render_width=320)
+    batched = gymnasium.make_vec("cbfgen/Influence-v0", num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    synced = gymnasium.make_vec("cbfgen/Influence-v0", num_envs=2, vectorization_mode="sync", **kwargs)
+    assert batched.metadata["render_fps"] == synced.metadata["render_fps"] == 100
+    batched.reset(seed=3)
+    synced.reset(seed=3)
+    actions = np.array([[0.0, 0.0], [-4.0, 1.0]])
+    for _ in range(15):
+        batched.step(actions)
+        synced.step(actions)
+    ours, theirs = batched.render(), synced.render()
+    assert len(ours) == len(theirs) == 2
+    for mine, single in zip(ours, theirs):
+        assert mine.shape == single.shape and np.array_equal(mine, single)
+    assert not np.array_equal(ours[0], ours[1])
+    batched.close()
+    synced.close()
+    with pytest.raises(ValueError, match="rgb_array"):  # a window of tiled frames: Gymnasium's HumanRendering
+        gymnasium.make_vec("cbfgen/Influence-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                           **{**kwargs, "render_mode": "human"})
