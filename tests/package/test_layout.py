@@ -43,3 +43,18 @@ def test_no_module_of_cbfgen_imports_an_old_name():
                 [a.name for a in node.names] if isinstance(node, ast.Import) else []
             for name in names:
                 assert name not in MOVED, f"{path.relative_to(REPO)}:{node.lineno}: imports {name}, now {MOVED[name]}"
+
+
+def test_test_modules_share_helpers_only_through_support():
+    """A test module imports neither conftest nor another test module: what tests share lives
+    in tests/support (a name imported from conftest broke collection twice after merges)."""
+    tests = REPO / "tests"
+    modules = {p.stem for p in tests.rglob("test_*.py")}
+    found = []
+    for path in sorted(tests.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            found += [f"{path.relative_to(REPO)}:{node.lineno}: {n}" for n in names
+                      if n.split(".")[0] == "conftest" or n.split(".")[0] in modules]
+    assert not found, found
