@@ -10,6 +10,7 @@ from cbfgen.model.behaviour import (
     IDM,
     IDM_FORMS,
     IDM_PARAMS,
+    IDM_SETS,
     BehaviourModel,
     UserModel,
     equilibrium_gap,
@@ -27,5 +28,6 @@ from cbfgen.model.situation import (
 from cbfgen.model.symbols import CarSymbols, Kind, real_symbol
 
 __all__ = ["Kind", "CarSymbols", "Car", "Limits", "IDM", "IDM_FORMS", "UserModel", "BehaviourModel", "leaders_of",
-           "LaneChange", "SimulationSpec", "real_symbol", "CAR_LENGTH_M", "SLACK_WEIGHT", "IDM_PARAMS", "HUMAN_PARAMS",
+           "LaneChange", "SimulationSpec", "real_symbol", "CAR_LENGTH_M", "SLACK_WEIGHT", "IDM_PARAMS", "IDM_SETS",
+           "HUMAN_PARAMS",
            "equilibrium_gap", "EQUILIBRIUM_RATIO_CAP"]

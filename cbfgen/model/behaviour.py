@@ -15,7 +15,8 @@ from cbfgen.errors import ObjectiveError, SourceLocation, caller_location
 from cbfgen.model.expressions import check_values
 from cbfgen.model.symbols import CarSymbols
 
-__all__ = ["BehaviourModel", "IDM", "IDM_FORMS", "IDM_PARAMS", "UserModel", "equilibrium_gap", "EQUILIBRIUM_RATIO_CAP"]
+__all__ = ["BehaviourModel", "IDM", "IDM_FORMS", "IDM_PARAMS", "IDM_SETS", "UserModel", "equilibrium_gap",
+           "EQUILIBRIUM_RATIO_CAP"]
 
 # The type name of a user model, as the manifest and derivation.md record it.
 _MODEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
@@ -179,6 +180,12 @@ class IDM(BehaviourModel):
     def gap(self, me: CarSymbols, leader: CarSymbols | None, ell: float) -> sympy.Expr | None:
         """The bumper gap the model divides by (must stay positive), or None without a leader."""
         return None if leader is None else leader.p - me.p - sympy.Float(ell)
+
+
+#: The named IDM parameter sets (``cbfgen traffic --humans SET``), name -> the :class:`IDM`
+#: constructor of the set (``v0=``, ``form=`` keyword arguments): the normal and aggressive drivers
+#: of docs/design.md §6 and the open benchmark rings' ``flow`` driver of §7.5.
+IDM_SETS = {"normal": IDM.normal, "aggressive": IDM.aggressive, "flow": IDM.flow}
 
 
 @dataclass(frozen=True)

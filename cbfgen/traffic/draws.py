@@ -21,6 +21,10 @@ robots' v_max where no role objective controls them. The start is docs/design.md
 slowest car" on a ring: every car of a lane at the lane's slowest desired speed and at its own
 equilibrium gap; when the lane is too short for those gaps, the speed at which the equilibrium
 gaps fill the lane exactly (bisection), and when it is longer, the surplus shared equally.
+
+The wave ring's options (issue 20, :mod:`.ring`): ``humans`` gives every car the nominal IDM of a
+named set (v0 included; the desired speeds are still drawn, so the later draws do not move), and
+``start="uniform"`` spaces each lane's cars evenly (gap M/n − ℓ) at ``start_speed``.
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ from cbfgen.model import CAR_LENGTH_M, IDM, IDM_FORMS, IDM_PARAMS, Limits, equil
 from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import HUMAN, ROBOT
 from cbfgen.sim.noise import draw_human_params
+from cbfgen.traffic.ring import check_ring_options, human_model
 
 __all__ = ["TrafficSpec", "TrafficDraw", "draw_traffic", "equilibrium_gaps", "CARS_PER_KM_PER_LANE"]
 
@@ -60,6 +65,27 @@ class TrafficSpec:
         The form of IDM every car drives (robots without an instance too).
     record_every_s : float
         Interval of the recorded trajectory (the simulation steps every ``dt``).
+    humans : str or None
+        ``--humans SET[,k=v,...]``: every human drives this IDM set (v0 included), the robots'
+        IDM too; None: the normal set at the drawn desired speeds (the default).
+    start : {"equilibrium", "uniform"}
+        The start (docs/traffic.md): equilibrium gaps at each lane's slowest desired speed, or
+        evenly spaced at ``start_speed``.
+    start_speed : float or None
+        The uniform start's speed (m/s; None: 0).
+    accel_noise : float or None
+        σ (m/s²) of N(0, σ²) on every human's acceleration every step; None: docs/design.md §7's
+        0.2 with ``noise``, none without.
+    perturb : str, tuple or Perturbation, optional
+        ``CAR,T,DECEL,DURATION``: car CAR brakes at DECEL m/s² from T for DURATION s.
+    warmup_s : float
+        Seconds excluded from the wave statistics; the robots' controller (nominal and objective)
+        engages at its end and they drive the humans' IDM before.
+    robot_controller : {"idm", "followerstopper", "pi-saturation"} or callable
+        The robots' nominal controller (:mod:`cbfgen.sim.controllers`); a callable
+        ``fn(t, gap, v, v_lead) -> u`` on (R,) arrays.
+    fs_speed : float or None
+        FollowerStopper's desired speed U (m/s); None: the ring's uniform equilibrium speed.
     """
 
     cars: int
@@ -72,6 +98,14 @@ class TrafficSpec:
     noise: bool = False
     idm_form: str = "standard"
     record_every_s: float = 0.1
+    humans: str | None = None
+    start: str = "equilibrium"
+    start_speed: float | None = None
+    accel_noise: float | None = None
+    perturb: object = None
+    warmup_s: float = 0.0
+    robot_controller: object = "idm"
+    fs_speed: float | None = None
 
     @property
     def ring_m(self) -> float:
@@ -86,6 +120,23 @@ class TrafficSpec:
     @property
     def steps(self) -> int:
         return int(round(self.horizon_s / self.dt))
+
+    @property
+    def human_model(self) -> IDM | None:
+        """The humans' IDM of ``humans`` (None: the normal set at the drawn desired speeds)."""
+        return None if self.humans is None else human_model(self.humans, self.idm_form)
+
+    @property
+    def accel_sd(self) -> float:
+        """σ of the humans' acceleration noise (0: none)."""
+        if self.accel_noise is not None:
+            return float(self.accel_noise)
+        return NoiseConfig().accel if self.noise else 0.0
+
+    @property
+    def warmup_steps(self) -> int:
+        """The steps of the warm-up: step k is measured, and the robots engaged, from k = warmup_steps."""
+        return int(round(self.warmup_s / self.dt))
 
     def validate(self) -> None:
         """One-line :class:`ObjectiveError` for options that cannot make a traffic."""
@@ -107,11 +158,13 @@ class TrafficSpec:
             bad(f"--horizon {self.horizon_s:g} s is shorter than one step (dt = {self.dt:g} s)")
         if self.idm_form not in IDM_FORMS:
             bad(f"--idm must be one of {', '.join(IDM_FORMS)}, got {self.idm_form!r}")
+        check_ring_options(self)  # --humans, --start, --accel-noise, --perturb, --warmup, --robot-controller
         per_lane = -(-self.cars // self.lanes)
-        need = per_lane * (CAR_LENGTH_M + NORMAL.s0)
+        s0 = (self.human_model or NORMAL).s0
+        need = per_lane * (CAR_LENGTH_M + s0)
         if need > self.ring_m:
             bad(f"{self.cars} cars on {self.lanes} lanes put {per_lane} cars in a lane, which need "
-                f"{need:g} m at the minimum gap s0 = {NORMAL.s0:g} m (car length {CAR_LENGTH_M:g} m); "
+                f"{need:g} m at the minimum gap s0 = {s0:g} m (car length {CAR_LENGTH_M:g} m); "
                 f"the ring is {self.ring_m:g} m: use a longer --length, more --lanes or fewer --cars")
 
 
@@ -179,9 +232,14 @@ def draw_traffic(spec: TrafficSpec) -> TrafficDraw:
     kind[rng.permutation(n)[:spec.robots]] = ROBOT
     desired = rng.uniform(25.0, 40.0, n)
     dv_th = rng.uniform(2.0, 5.0, n)
-    nominal = {"v0": desired.copy(), "T": np.full(n, NORMAL.T), "s0": np.full(n, NORMAL.s0),
-               "a_max": np.full(n, NORMAL.a_max), "b_max": np.full(n, NORMAL.b_max),
-               "delta": np.full(n, float(NORMAL.delta)), "dv_th": dv_th}
+    model = spec.human_model
+    if model is None:  # the normal set at the drawn desired speeds
+        nominal = {"v0": desired.copy(), "T": np.full(n, NORMAL.T), "s0": np.full(n, NORMAL.s0),
+                   "a_max": np.full(n, NORMAL.a_max), "b_max": np.full(n, NORMAL.b_max),
+                   "delta": np.full(n, float(NORMAL.delta)), "dv_th": dv_th}
+    else:  # --humans: every car's nominal IDM is the set's (the desired speeds are drawn all the same)
+        nominal = {k: np.full(n, float(getattr(model, k))) for k in (*IDM_PARAMS, "delta")}
+        nominal["dv_th"] = dv_th
     true = {k: v.copy() for k, v in nominal.items()}
     if spec.noise:
         draw_human_params(true, np.arange(n), NoiseConfig(), rng)  # every car, for the same draws
@@ -191,8 +249,9 @@ def draw_traffic(spec: TrafficSpec) -> TrafficDraw:
     for params in (true, nominal):
         params["s_min"] = params["s0"] + CAR_LENGTH_M  # docs/design.md §7: s0 as a bumper gap
     phase = rng.uniform(0.0, ring, K)
-    robot_v0 = np.minimum(desired[kind == ROBOT], Limits().v_max)
-    v0_driven = np.where(kind == ROBOT, np.minimum(desired, Limits().v_max), true["v0"])
+    robot_desired = desired if model is None else nominal["v0"]
+    robot_v0 = np.minimum(robot_desired[kind == ROBOT], Limits().v_max)
+    v0_driven = np.where(kind == ROBOT, np.minimum(robot_desired, Limits().v_max), true["v0"])
     p, v = np.empty(n), np.empty(n)
     for lane_no in range(1, K + 1):
         cars = order[np.arange(lane_no - 1, n, K)]  # front to back
@@ -203,7 +262,11 @@ def draw_traffic(spec: TrafficSpec) -> TrafficDraw:
         def gaps_at(speed, cars=cars, T=T, s0=s0):
             return equilibrium_gap(speed, v0_driven[cars], T, s0)
 
-        speed, gaps = _lane_start(gaps_at, float(v0_driven[cars].min()), ring, cars.size)
+        if spec.start == "uniform":  # evenly spaced at the given speed (Sugiyama et al. 2008: at rest)
+            speed = 0.0 if spec.start_speed is None else float(spec.start_speed)
+            gaps = np.full(cars.size, ring / cars.size - CAR_LENGTH_M)
+        else:
+            speed, gaps = _lane_start(gaps_at, float(v0_driven[cars].min()), ring, cars.size)
         # car m stands behind car m - 1 at its own gap; the first car's gap is to the last (the seam)
         offsets = np.concatenate([[0.0], np.cumsum(CAR_LENGTH_M + gaps[1:])])
         p[cars] = np.mod(phase[lane_no - 1] - offsets, ring)

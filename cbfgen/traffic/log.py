@@ -14,6 +14,7 @@ import numpy as np
 
 from cbfgen.traffic.control import RoleRobots
 from cbfgen.traffic.draws import TrafficSpec
+from cbfgen.traffic.waves import WaveStats
 
 __all__ = ["TrafficResult", "RunLog", "PSI_EVERY_S"]
 
@@ -71,27 +72,47 @@ class RunLog:
         # the humans' applied and intended accelerations of the last step, for their jerk
         self._a_prev, self._a_now = traffic.a[0, humans], np.empty(humans.size)
         self._f_prev, self._f_now = None, np.empty(humans.size)
+        self.warmup = spec.warmup_steps  # steps 0 … warmup − 1 are in no statistic
+        self._k = 0  # the step after() reports
+        self.waves = WaveStats(humans, dt, spec.ring_m, self.warmup * dt) if self.warmup == 0 else None
+        self._ell = traffic.ell
 
     def before(self, k: int, traffic, controller, info) -> None:
         """Step k's controls are known (``info``), the state is at t = k Δt."""
         if k % self.every == 0:
             self._record(k // self.every, traffic, info)
-        if k % self.psi_every == 0 and isinstance(controller, RoleRobots):
+        if k % self.psi_every == 0 and isinstance(controller, RoleRobots) and k >= self.warmup:
             self.stats.psi(controller.values(traffic))
         np.take(traffic.f[0], self.humans, out=self._f_now)
-        self.stats.step(k, info, self._f_now, self._f_prev)
+        self.stats.step(k, info, self._f_now, self._f_prev, k >= self.warmup)
         self._f_prev, self._f_now = self._f_now, (np.empty(self.humans.size) if self._f_prev is None
                                                   else self._f_prev)
 
     def after(self, t_next: float, traffic, lane_changes: int, touching: int) -> None:
         """The world moved to ``t_next``: ``lane_changes`` cars changed lanes, ``touching`` new
         pairs touch (:meth:`Traffic.new_collisions` names them)."""
+        k, self._k = self._k, self._k + 1
         self.stats.lane_changes += lane_changes
         if touching:
             self.stats.collided(t_next, traffic.new_collisions(0))
         np.take(traffic.a[0], self.humans, out=self._a_now)
-        self.stats.applied_jerk += float(np.abs(self._a_now - self._a_prev).sum())
+        if k >= self.warmup:
+            self.stats.applied_jerk += float(np.abs(self._a_now - self._a_prev).sum())
         self._a_prev, self._a_now = self._a_now, self._a_prev
+        if self.waves is not None:
+            self.waves.add(t_next, traffic.v[0], traffic.a[0], traffic.f[0, self.humans], self._gaps(traffic))
+        elif k + 1 == self.warmup:  # the last step of the warm-up: the measurement starts after it
+            self.waves = WaveStats(self.humans, self.spec.dt, self.spec.ring_m, self.warmup * self.spec.dt,
+                                   traffic.a[0], traffic.f[0, self.humans])
+
+    def _gaps(self, traffic) -> np.ndarray:
+        """Every car's bumper gap to its leader (NaN without one), across the seam on a ring."""
+        lead = traffic.leader[0]
+        has = lead >= 0
+        ahead = traffic.p[0, np.where(has, lead, 0)] - traffic.p[0]
+        if traffic.ring > 0:
+            ahead = np.mod(ahead, traffic.ring)
+        return np.where(has, ahead - self._ell, np.nan)
 
     def finish(self, traffic, kind: np.ndarray, wall: float, controller, objectives, engine: dict) -> TrafficResult:
         """The result: the last sample recorded, the summary (with ``engine``'s entries)."""
@@ -104,6 +125,8 @@ class RunLog:
         result = TrafficResult(spec, np.arange(samples) * self.every * spec.dt, rec["p"], rec["v"], rec["lane"],
                                rec["controlled"], kind)
         result.summary = {**self.stats.summary(spec, result, wall, self.robots, self.humans, controller), **engine}
+        late = sum(1 for t, _, _ in self.stats.events if t > spec.warmup_s + 1e-9)
+        result.summary["waves"] = self.waves.summary(late)
         result.warnings = self.stats.warnings(objectives, self.robots)
         return result
 
@@ -128,7 +151,7 @@ class _Stats:
         self.humans = humans
         self.violations: dict[str, dict] = {}
 
-    def step(self, k: int, info, f_now: np.ndarray, f_prev) -> None:
+    def step(self, k: int, info, f_now: np.ndarray, f_prev, measured: bool = True) -> None:
         self.controlled += info.controlled
         if info.per_objective:
             self.per_objective[k] = info.per_objective
@@ -137,7 +160,7 @@ class _Stats:
         self.fallback += info.fallback
         self.unevaluable += info.unevaluable
         self.steps_relaxed += info.relaxed > 0
-        if f_prev is not None:
+        if f_prev is not None and measured:
             self.intended_jerk += float(np.abs(f_now - f_prev).sum())
 
     def collided(self, t: float, pairs) -> None:
@@ -158,14 +181,15 @@ class _Stats:
                     entry["min_psi"] = low if entry["min_psi"] is None else min(entry["min_psi"], low)
 
     def summary(self, spec: TrafficSpec, result: TrafficResult, wall: float, robots, humans, controller) -> dict:
-        v = result.v[1:].astype(float) if len(result.v) > 1 else result.v.astype(float)
+        late = result.t > spec.warmup_s + 1e-9  # after t = 0, and after the warm-up
+        v = result.v[late].astype(float) if late.any() else result.v.astype(float)
 
         def speeds(cols):
             x = v[:, cols]
             return {"mean": _r(x.mean()), "std": _r(x.std())} if x.size else None
 
         steps, dt, ring = spec.steps, spec.dt, spec.ring_m
-        jerk_terms = max(1, (steps - 1) * humans.size)
+        jerk_terms = max(1, (steps - 1 - spec.warmup_steps) * humans.size)
         violations = {name: {**e, "share": _r(e["violated"] / e["samples"]) if e["samples"] else None,
                              "min_psi": None if e["min_psi"] is None else _r(e["min_psi"])}
                       for name, e in self.violations.items()}
