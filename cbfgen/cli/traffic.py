@@ -26,21 +26,32 @@ accelerations) and change lanes by docs/design.md §2's rule with the incentive.
 equilibrium gaps at each lane's slowest desired speed. Writes DIR/summary.json,
 DIR/trajectory.npz and the figures (a space-time diagram per lane, the speed distribution);
 with --compare also the same draws without robots into DIR/without_robots/ and the difference
-into DIR/compare.json. Every draw comes from --seed."""
+into DIR/compare.json. Every draw comes from --seed.
+
+The wave ring (Sugiyama et al. 2008; Stern et al. 2018): --humans flow for the open benchmark's IDM
+set, --start uniform, --accel-noise 0.2, --warmup; the robots' nominal controller is
+--robot-controller idm, followerstopper or pi-saturation, and OBJECTIVE, when given, is the CBF
+filter over it. summary.json has the ring's string stability and the wave metrics (waves)."""
 
 EPILOG = """\
 examples:
   cbfgen traffic objectives/harmonize.py --cars 300 --robot-share 0.3 --horizon 60 --noise
   cbfgen traffic objectives/harmonize.py --cars 90 --lanes 3 --horizon 20 --compare --out out/t
-  cbfgen traffic objectives/harmonize.py --cars 90 --robot-share 0   (the counterfactual)"""
+  cbfgen traffic objectives/harmonize.py --cars 90 --robot-share 0   (the counterfactual)
+  cbfgen traffic --cars 22 --lanes 1 --length 230 --humans flow --start uniform --accel-noise 0.2 \
+      --dt 0.1 --horizon 600 --warmup 300 --robot-share 0                     (the all-human wave ring)
+  cbfgen traffic --cars 22 --lanes 1 --length 230 --humans flow --start uniform --accel-noise 0.2 \
+      --dt 0.1 --horizon 600 --warmup 300 --robot-share 0.0455 --robot-controller pi-saturation"""
 
 
 def add_traffic_parser(sub) -> None:
     """Add the ``traffic`` subcommand to the subparsers ``sub``."""
     p = sub.add_parser("traffic", help="role objectives at traffic scale: N cars on a ring road, a share robots",
                        description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("objective", metavar="OBJECTIVE", help="objective file with one or more RoleScenario "
-                                                        "(their order in the file is their priority)")
+    p.add_argument("objective", metavar="OBJECTIVE", nargs="?",
+                   help="objective file with one or more RoleScenario (their order in the file is their "
+                        "priority), the CBF filter over the robots' nominal controller; none: the robots drive "
+                        "the nominal controller alone")
     p.add_argument("--cars", type=int, default=90, metavar="N", help="cars on the road (default 90)")
     p.add_argument("--lanes", type=int, default=3, metavar="K", help="lanes (default 3)")
     p.add_argument("--robot-share", type=float, default=1 / 3, metavar="F",
@@ -55,6 +66,26 @@ def add_traffic_parser(sub) -> None:
     p.add_argument("--idm", choices=("standard", "paper"), default="standard",
                    help="IDM's form for every car: standard (default; s* = s0 + max(0, ...), as SUMO) or "
                         "paper (docs/design.md §2's, s* not clipped)")
+    p.add_argument("--humans", metavar="SET[,k=v,...]",
+                   help="every human's IDM: a named set (normal, aggressive, flow) with overrides of v0, T, s0, "
+                        "a_max, b_max, delta, e.g. flow,T=1.2 (default: the normal set at desired speeds "
+                        "U(25, 40) m/s); the robots' IDM is the same set")
+    p.add_argument("--start", default="equilibrium", metavar="equilibrium|uniform",
+                   help="equilibrium (default: equilibrium gaps at each lane's slowest desired speed) or uniform "
+                        "(evenly spaced at --start-speed)")
+    p.add_argument("--start-speed", type=float, metavar="V", help="the uniform start's speed (default 0 m/s)")
+    p.add_argument("--accel-noise", type=float, metavar="SIGMA",
+                   help="N(0, SIGMA^2) m/s^2 on every human's acceleration every step (default: 0.2 with --noise, "
+                        "else none); without --noise the humans' parameters are not perturbed")
+    p.add_argument("--perturb", metavar="CAR,T,DECEL,DURATION",
+                   help="car CAR (index) brakes at DECEL m/s^2 from T s for DURATION s")
+    p.add_argument("--warmup", type=float, default=0.0, metavar="S",
+                   help="seconds excluded from every statistic; the robots drive IDM until then, and their "
+                        "controller (nominal and OBJECTIVE) engages at its end (default 0)")
+    p.add_argument("--robot-controller", default="idm", metavar="idm|followerstopper|pi-saturation",
+                   help="the robots' nominal controller (default idm; docs/traffic.md)")
+    p.add_argument("--fs-speed", type=float, metavar="U",
+                   help="FollowerStopper's desired speed (default: the ring's uniform equilibrium speed)")
     p.add_argument("--engine", choices=("builtin", "sumo"), default="builtin",
                    help="who steps the world: builtin (default) or sumo (the same draws on a SUMO ring "
                         "through libsumo: SUMO's IDM and LC2013 humans; docs/traffic.md)")
@@ -92,6 +123,15 @@ def _line(label: str, s: dict) -> str:
             f"{s['speed']['all']['std']:.2f}); {s['wall_s']:.2f} s wall, {s['real_time_factor']:.1f}x real time")
 
 
+def _waves_line(s: dict) -> str:
+    w, ss = s["waves"], s["string_stability"]
+    stability = ("string-stable" if ss["stable"] else "string-unstable") if "stable" in ss else "no equilibrium"
+    dissipated = "never" if w["dissipation_s"] is None else f"{w['dissipation_s']:g} s"
+    return (f"waves after {s['warmup_s']:g} s: speed sd {w['speed_std']:.3f} m/s, min speed {w['min_speed']:.2f}, "
+            f"stopped {100 * w['stopped_share']:.1f} %, hard brakes {w['hard_brakes_per_vkm']}/veh-km, energy "
+            f"{w['energy_per_vkm']} kJ/veh-km, dissipated {dissipated}; ring {stability}")
+
+
 def traffic_command(args: argparse.Namespace) -> int:
     from cbfgen.output.rundata import traffic_run
     from cbfgen.traffic import TrafficSpec, check_engine, run_traffic
@@ -99,14 +139,16 @@ def traffic_command(args: argparse.Namespace) -> int:
 
     spec = TrafficSpec(cars=args.cars, lanes=args.lanes, robot_share=args.robot_share, length_m=args.length,
                        horizon_s=args.horizon, dt=args.dt, seed=args.seed, noise=args.noise, idm_form=args.idm,
-                       record_every_s=args.record_every)
+                       record_every_s=args.record_every, humans=args.humans, start=args.start,
+                       start_speed=args.start_speed, accel_noise=args.accel_noise, perturb=args.perturb,
+                       warmup_s=args.warmup, robot_controller=args.robot_controller, fs_speed=args.fs_speed)
     spec.validate()
     animation = animation_options(args)  # a format with no writer: an error before anything runs
     if not (args.record_every > 0):
         raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
     check_engine(spec, args.engine)  # its options, and that it is installed, before anything is compiled or written
     run = functools.partial(run_traffic, engine=args.engine)
-    objectives = _role_objectives(args.objective)
+    objectives = _role_objectives(args.objective) if args.objective is not None else []
     folder = Path(args.out or "out/traffic")
     writable_folder(folder)
     result = run(spec, objectives)
@@ -116,6 +158,7 @@ def traffic_command(args: argparse.Namespace) -> int:
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     print(_line("traffic", result.summary))
+    print(_waves_line(result.summary))
     if without is not None:
         print(_line("without robots", without.summary))
         diff = compare_summaries(result.summary, without.summary)["difference"]

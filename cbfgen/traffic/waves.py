@@ -178,4 +178,4 @@ class WaveStats:
 
 
 def _r(x: float) -> float:
-    return round(float(x), 6)
+    return round(float(x), 6) + 0.0  # no -0.0

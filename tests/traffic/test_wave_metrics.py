@@ -1,0 +1,69 @@
+"""The wave metrics (cbfgen/traffic/waves.py, issue 20 item 4) on constructed trajectories whose
+answers are worked out by hand here."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cbfgen.traffic.waves import WaveStats, tractive_power
+
+
+def test_the_power_model_is_flows_power_demand_model():
+    # m = 2041 kg, A = 3.2 m^2, C_r = 0.0027, C_d = 0.4, rho = 1.225 kg/m^3, g = 9.807 m/s^2
+    rolling = 2041 * 9.807 * 0.0027 * 10.0
+    drag = 0.5 * 1.225 * 3.2 * 0.4 * 10.0 ** 3
+    assert float(tractive_power(10.0, 0.0)) == pytest.approx(rolling + drag)
+    assert float(tractive_power(10.0, 1.0)) == pytest.approx(2041 * 10.0 + rolling + drag)
+    assert float(tractive_power(0.0, 1.0)) == 0.0
+
+
+def _two_cars():
+    """Car 0 (a robot) at 10 m/s braking hard in two steps, car 1 (a human) standing; dt = 1 s, ring 100 m."""
+    stats = WaveStats(np.array([1]), dt=1.0, ring_m=100.0, engaged_s=0.0)
+    a = [[0.0, -2.5], [-3.0, 0.0], [-3.0, -2.5], [0.0, 0.0]]
+    f = [[-1.0], [1.0], [-1.0], [1.0]]
+    gaps = [[40.0, 50.0], [39.0, 51.0], [38.5, np.nan], [45.0, 45.0]]
+    for k in range(4):
+        stats.add(k + 1.0, np.array([10.0, 0.0]), np.array(a[k]), np.array(f[k]), np.array(gaps[k]))
+    return stats.summary(collisions=2)
+
+
+def test_the_metrics_of_a_constructed_trajectory():
+    w = _two_cars()
+    assert w["speed_std"] == pytest.approx(5.0)  # half the samples 10, half 0
+    assert w["speed_std_across_cars"] == pytest.approx(5.0)
+    assert w["mean_speed"] == pytest.approx(5.0) and w["min_speed"] == 0.0
+    assert w["stopped_share"] == pytest.approx(0.5)
+    assert w["throughput_veh_per_h"] == pytest.approx(10.0 / 100.0 * 3600.0)
+    # 40 m in all, 0.04 vehicle-km; onsets: car 1 at step 0 (no step before), car 0 at step 1, car 1 at step 2
+    assert w["vehicle_km"] == pytest.approx(0.04) and w["hard_brake_onsets"] == 3
+    assert w["hard_brakes_per_vkm"] == pytest.approx(3 / 0.04)
+    # car 0 draws power in the two steps at a = 0 (1324.43 W each, 1 s), none while braking; car 1 stands
+    cruise = 2041 * 9.807 * 0.0027 * 10.0 + 0.5 * 1.225 * 3.2 * 0.4 * 1000.0
+    assert w["energy_per_vkm"] == pytest.approx(2 * cruise / 1000.0 / 0.04)
+    assert w["human_jerk"] == pytest.approx(2.0)  # |f_k - f_k-1| = 2 in steps 1, 2, 3
+    assert w["human_jerk_applied"] == pytest.approx(2.5)
+    assert w["min_gap"] == pytest.approx(38.5) and w["collisions"] == 2
+    assert w["dissipation_s"] is None  # the across-car sd is 5 m/s to the end
+
+
+@pytest.mark.parametrize("rows, engaged, expected", [
+    # across-car sd: 8.16, 0.47, 0.82, 0, 0.24 -> last above 0.5 m/s at t = 3, below from t = 4
+    ([[0, 10, 20], [5, 5, 6], [5, 6, 7], [5, 5, 5], [5, 5, 5.5]], 1.0, 3.0),
+    ([[5, 5, 5], [5, 5, 5.2], [5, 5, 5]], 1.0, 0.0),  # never above: dissipated when engaged
+    ([[5, 5, 5], [0, 5, 10]], 1.0, None),             # the last sample above
+])
+def test_dissipation_is_when_the_across_car_sd_stays_below_half_a_metre_per_second(rows, engaged, expected):
+    stats = WaveStats(np.array([0, 1, 2]), dt=1.0, ring_m=100.0, engaged_s=engaged)
+    for k, row in enumerate(rows):
+        stats.add(k + 1.0, np.array(row, dtype=float), np.zeros(3), np.zeros(3), np.full(3, 20.0))
+    got = stats.summary(0)["dissipation_s"]
+    assert got == (None if expected is None else pytest.approx(expected))
+
+
+def test_the_first_measured_step_takes_its_jerk_and_onsets_from_the_warm_up():
+    # the step before the measurement braked hard already: no onset in the first measured step
+    stats = WaveStats(np.array([0]), dt=0.5, ring_m=100.0, a_before=np.array([-3.0]), f_before=np.array([0.0]))
+    stats.add(1.0, np.array([2.0]), np.array([-3.0]), np.array([1.0]), np.array([10.0]))
+    w = stats.summary(0)
+    assert w["hard_brake_onsets"] == 0 and w["human_jerk"] == pytest.approx(2.0)  # |1 - 0| / 0.5
