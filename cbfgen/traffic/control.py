@@ -64,7 +64,7 @@ class IdmRobots:
 
     With a nominal ``controller`` (:mod:`cbfgen.sim.controllers`: a callable ``(t, gap, v,
     v_lead) -> u`` on (R,) arrays, one trial), the robots drive it from step ``engage_step`` on
-    (IDM before: the warm-up), its u clipped to the robots' box; :meth:`nominal` is the u of the
+    (IDM before: the warm-up), its u clipped to the robots' box; :meth:`nominal_u` is the u of the
     step either way.
     """
 
@@ -86,7 +86,7 @@ class IdmRobots:
         """Whether the robots' controller drives step k (after the warm-up)."""
         return k >= self.engage_step
 
-    def nominal(self, traffic: Traffic, k: int) -> np.ndarray:
+    def nominal_u(self, traffic: Traffic, k: int) -> np.ndarray:
         """The robots' nominal u of step k ((B, R)): IDM, or the controller once engaged."""
         if self.controller is None:
             return self.u_idm
@@ -103,7 +103,7 @@ class IdmRobots:
         return self._u_nominal
 
     def controls(self, traffic: Traffic, k: int) -> tuple[np.ndarray, ControlInfo]:
-        return self.nominal(traffic, k), self._none
+        return self.nominal_u(traffic, k), self._none
 
 
 def robot_leaders(traffic: Traffic, robots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +149,7 @@ class RoleRobots(IdmRobots):
 
     def controls(self, traffic: Traffic, k: int) -> tuple[np.ndarray, ControlInfo]:
         robots = self.robots
-        u_nominal = self.nominal(traffic, k)
+        u_nominal = self.nominal_u(traffic, k)
         if not self.engaged(k):  # the warm-up: the robots drive IDM, no objective yet
             return self.u_idm, self._none
         self._u_nom[:, robots] = u_nominal
