@@ -73,8 +73,14 @@ def traffic_engine(spec: TrafficSpec, engine: str = "builtin", api: str = "auto"
 
 def check_engine(spec: TrafficSpec, engine: str = "builtin", api: str = "auto") -> None:
     """One-line errors, before anything runs: options the engine does not take, the engine not
-    installed."""
-    traffic_engine(spec, engine, api).close()
+    installed, a perturbed human on an engine whose own model drives the humans."""
+    stepper = traffic_engine(spec, engine, api)
+    name = stepper.name
+    stepper.close()
+    perturbation = parse_perturbation(spec.perturb)
+    if perturbation is not None and name != "builtin" and draw_traffic(spec).kind[perturbation.car] == HUMAN:
+        raise ObjectiveError(f"--perturb of a human needs --engine builtin ({name}'s own model drives its "
+                             "humans); perturb a robot instead")
 
 
 def check_sumo_spec(spec: TrafficSpec) -> None:

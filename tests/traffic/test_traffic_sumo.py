@@ -220,3 +220,19 @@ def test_missing_sumo_is_one_line(monkeypatch, tmp_path, capsys):
     assert not out.exists()
     with pytest.raises(SumoError):
         run_traffic_sumo(TrafficSpec(cars=12, lanes=2, horizon_s=1.0))
+
+
+def test_a_perturbed_human_on_sumo_is_one_line_and_a_perturbed_robot_runs(tmp_path, capsys):
+    args = ["traffic", "--cars", "22", "--lanes", "1", "--length", "230", "--humans", "flow", "--start", "uniform",
+            "--dt", "0.1", "--horizon", "3", "--engine", "sumo", "--no-plots"]
+    out = tmp_path / "h"
+    code = main([*args, "--robot-share", "0", "--perturb", "3,1,1,1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "--perturb of a human needs --engine builtin" in err and err.count("\n") == 1
+    assert not out.exists()
+    spec = TrafficSpec(cars=22, lanes=1, length_m=230.0, humans="flow", start="uniform", start_speed=3.0, dt=0.1,
+                       horizon_s=3.0, robot_share=1 / 22)
+    robot = int(np.flatnonzero(draw_traffic(spec).kind == ROBOT)[0])
+    run = run_traffic(TrafficSpec(**{**spec.__dict__, "perturb": f"{robot},1,1,1"}), engine="sumo", progress=False)
+    v = run.v[:, robot].astype(float)
+    assert v[np.isclose(run.t, 2.0)][0] == pytest.approx(v[np.isclose(run.t, 1.0)][0] - 1.0, abs=1e-4)  # 1 m/s^2, 1 s
