@@ -132,13 +132,18 @@ class RoleRobots(IdmRobots):
         The humans' nominal model parameters, what θ is given (not the true, noisy ones).
     ring : float
         The ring's length (0: a straight road).
+    idm, controller, engage_step
+        As :class:`IdmRobots`: the nominal controller (u_nom, and the robots no instance
+        controls) and when it engages; no instance before.
+    params : sequence of mapping, optional
+        Per objective, θ values by name that replace the file's defaults (:class:`RoleControl`).
     """
 
     def __init__(self, traffic: Traffic, robots: np.ndarray, v0: np.ndarray, objectives, nominal: dict,
                  ring: float = 0.0, form: str = "standard", limits: Limits = Limits(), cache_dir=None,
-                 idm: IDM | None = None, controller=None, engage_step: int = 0):
+                 idm: IDM | None = None, controller=None, engage_step: int = 0, params=None):
         super().__init__(traffic, robots, v0, form, limits, idm, controller, engage_step)
-        self.control = RoleControl(objectives, cache_dir=cache_dir, ring_length=ring or None)
+        self.control = RoleControl(objectives, cache_dir=cache_dir, ring_length=ring or None, params=params)
         for j, sc in enumerate(self.control.objectives):  # compiled (or loaded) now, not in the loop
             for shape in sc.shapes():
                 self.control.layout(j, shape)

@@ -194,15 +194,17 @@ class _Stats:
                              "min_psi": None if e["min_psi"] is None else _r(e["min_psi"])}
                       for name, e in self.violations.items()}
         rematches = controller.control.matcher.rematches if isinstance(controller, RoleRobots) else 0
+        measured = slice(min(spec.warmup_steps, steps - 1), None)  # the instances after the warm-up
+        instances, per_objective = self.instances[measured], self.per_objective[measured]
         return {
             "cars": spec.cars, "robots": int(robots.size), "humans": int(humans.size), "lanes": spec.lanes,
             "ring_m": _r(ring), "robot_share": spec.robot_share, "objectives": self.names,
             "idm": spec.idm_form, "noise": spec.noise, "seed": spec.seed, "dt": dt, "steps": steps,
             "horizon_s": spec.horizon_s, "wall_s": round(wall, 3),
             "real_time_factor": _r(spec.horizon_s / wall) if wall > 0 else None,
-            "instances": {"mean": _r(self.instances.mean()), "min": int(self.instances.min()),
-                          "max": int(self.instances.max()),
-                          "per_objective_mean": {name: _r(self.per_objective[:, j].mean())
+            "instances": {"mean": _r(instances.mean()), "min": int(instances.min()),
+                          "max": int(instances.max()),
+                          "per_objective_mean": {name: _r(per_objective[:, j].mean())
                                                  for j, name in enumerate(self.names)},
                           "rematches": int(rematches)},
             "robot_qp_steps": int(self.controlled),

@@ -161,8 +161,9 @@ class PreparedRun:
     noise: NoiseBlocks | None
 
 
-def prepare_run(spec: TrafficSpec, objectives=(), cache_dir=None) -> PreparedRun:
-    """The draws of ``spec``, the core, the controller (the shapes compiled now) and the noise."""
+def prepare_run(spec: TrafficSpec, objectives=(), cache_dir=None, params=None) -> PreparedRun:
+    """The draws of ``spec``, the core, the controller (the shapes compiled now) and the noise;
+    ``params``: per objective, θ values by name (default: the files')."""
     draw = draw_traffic(spec)
     traffic = _traffic(spec, draw)
     dt, kind = spec.dt, draw.kind
@@ -173,7 +174,7 @@ def prepare_run(spec: TrafficSpec, objectives=(), cache_dir=None) -> PreparedRun
     if objectives and robots.size:
         nominal = {k: v[None, :] for k, v in draw.nominal.items()}
         controller = RoleRobots(traffic, robots, draw.robot_v0[None, :], objectives, nominal, spec.ring_m,
-                                spec.idm_form, cache_dir=cache_dir, **common)
+                                spec.idm_form, cache_dir=cache_dir, params=params, **common)
     else:
         controller = IdmRobots(traffic, robots, draw.robot_v0[None, :], spec.idm_form, **common)
     return PreparedRun(draw, traffic, robots, humans, objectives, controller, acceleration_noise(spec, humans))
@@ -208,7 +209,7 @@ class _Robots:
 
 
 def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None, engine: str = "builtin",
-                api: str = "auto", probe=None) -> TrafficResult:
+                api: str = "auto", probe=None, params=None) -> TrafficResult:
     """Run ``spec`` with the role objectives ``objectives`` (RoleScenario, priority order; none:
     IDM robots) on ``engine`` ("builtin", "sumo", or a registered engine).
 
@@ -222,6 +223,8 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None,
         :class:`PreparedRun`; ``robot_acc``: the robots' u, stopping rather than reversing;
         ``sumo``: SUMO's API, SUMO open, or None on an engine without one), for tests that look
         inside a run.
+    params : sequence of mapping, optional
+        Per objective, θ values by name that replace the file's defaults (``[{"a_min": -1.5}]``).
 
     Raises
     ------
@@ -235,7 +238,7 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None,
     perturbation = parse_perturbation(spec.perturb)
     stepper = traffic_engine(spec, engine, api)  # its checks, before anything is compiled
     try:
-        run = prepare_run(spec, objectives, cache_dir)
+        run = prepare_run(spec, objectives, cache_dir, params)
         traffic, robots, humans, controller = run.traffic, run.robots, run.humans, run.controller
         human_hook = None
         if perturbation is not None and run.draw.kind[perturbation.car] == HUMAN:
