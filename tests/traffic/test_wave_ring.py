@@ -19,7 +19,6 @@ from cbfgen.traffic.run import acceleration_noise
 
 from support.paths import REPO
 
-HARMONIZE = str(REPO / "objectives" / "harmonize.py")
 RING = dict(cars=22, lanes=1, length_m=230.0, humans="flow", dt=0.1)
 V_STAR = 3.454066  # the flow set's uniform equilibrium on 22 cars / 230 m (docs/design.md §7.5)
 
@@ -142,14 +141,17 @@ def test_followerstopper_drives_the_robot_by_its_published_law():
         assert acc == pytest.approx(min(max((v_cmd - v) / 0.1, low), 2.0), abs=1e-9)
 
 
-def test_an_objective_filters_the_nominal_controller():
-    spec = TrafficSpec(**{**RING, "dt": 0.01}, start="uniform", start_speed=V_STAR, accel_noise=0.2, horizon_s=2.0,
-                       robot_share=1 / 22, robot_controller="pi-saturation", seed=103)
+@pytest.mark.parametrize("name, controller", [("harmonize", "pi-saturation"), ("wave_brake", "followerstopper"),
+                                              ("wave_chain", "idm")])
+def test_an_objective_filters_the_nominal_controller(name, controller):
     from cbfgen.authoring.loader import load_objective_file
 
-    (sc,) = load_objective_file(HARMONIZE).scenarios
+    (sc,) = load_objective_file(str(REPO / "objectives" / f"{name}.py")).scenarios
+    spec = TrafficSpec(**{**RING, "dt": sc.dt}, start="uniform", accel_noise=0.2, horizon_s=30.0, warmup_s=10.0,
+                       robot_share=1 / 22, robot_controller=controller, seed=103)
     s = run_traffic(spec, [sc], progress=False).summary
-    assert s["robot_qp_steps"] == 200 and s["robot_controller"] == "pi-saturation"
+    steps = spec.steps - spec.warmup_steps  # no instance during the warm-up, one robot-step per step after it
+    assert s["robot_qp_steps"] == steps and s["robot_controller"] == controller and s["collisions"] == 0
 
 
 def test_a_callable_drives_the_robots():
