@@ -254,7 +254,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument("what", nargs="?",
                            choices=("scenarios", "flow", "aggressive", "all", "sumo", "engines", "sweep",
-                                    "traffic"),
+                                    "traffic", "waves"),
                            default="all",
                            help="the nine scenarios, the traffic-flow study, the aggressive-behaviour "
                                 "study, or all of them (default); sumo: the nine scenarios on both "
@@ -262,13 +262,16 @@ def _parser() -> argparse.ArgumentParser:
                                 "scenarios on the built-in engine, SUMO and highway-env; sweep: the "
                                 "aggressive study over noise and model mismatch; traffic: "
                                 "harmonize.py at robot shares 0/10/30/50 %% at two densities and both IDM "
-                                "forms over --seeds seeds, paired by seed "
-                                "(none of these four is part of all)")
+                                "forms over --seeds seeds, paired by seed; waves: the stop-and-go wave rings "
+                                "(issue 20: all human, FollowerStopper, PI with saturation, the wave objectives; "
+                                "a 3-lane ring at robot shares 0/5/10/20 %%; the ring on SUMO) over --seeds seeds "
+                                "into DIR/waves/ (none of these five is part of all)")
     # None where not every target takes the option: see OPTION_DEFAULTS
     defaults = OPTION_DEFAULTS
     reproduce.add_argument("--seeds", type=int,
-                           help="seeds per scenario of the SUMO model-mismatch study, and per robot share of "
-                                f"the traffic study, from --seed on (default {defaults['seeds']})")
+                           help="seeds per scenario of the SUMO model-mismatch study, per robot share of "
+                                f"the traffic study and per controller of the waves study, from --seed on (default "
+                                f"{defaults['seeds']})")
     reproduce.add_argument("--cars", type=int, help=f"cars of the traffic study (default {defaults['cars']})")
     reproduce.add_argument("--trials", type=int, help=f"trials of a case study (default {defaults['trials']})")
     reproduce.add_argument("--batch", type=int, metavar="N",

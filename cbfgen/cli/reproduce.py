@@ -21,7 +21,7 @@ __all__ = ["reproduce_command"]
 
 
 _STUDIES = ("flow", "aggressive", "all")
-_ALL_BUT_ENGINES = ("scenarios", *_STUDIES, "sumo", "sweep", "traffic")
+_ALL_BUT_ENGINES = ("scenarios", *_STUDIES, "sumo", "sweep", "traffic", "waves")
 
 #: The targets each option applies to; every other target refuses it (never ignore an option
 #: silently). Checked in this order, so the first option named is the first one refused.
@@ -37,13 +37,13 @@ _APPLIES = {
     "no_plots": ("scenarios", *_STUDIES, "sweep"),
     "trials": (*_STUDIES, "sweep"),
     "batch": _STUDIES,
-    "executor": (*_STUDIES, "sweep", "traffic"),
-    "scheduler": (*_STUDIES, "traffic"),
+    "executor": (*_STUDIES, "sweep", "traffic", "waves"),
+    "scheduler": (*_STUDIES, "traffic", "waves"),
     "designs": ("aggressive", "all"),
     "protocol": ("aggressive", "sweep"),
-    "seeds": ("sumo", "traffic"),
+    "seeds": ("sumo", "traffic", "waves"),
     "cars": ("traffic",),
-    "objectives": ("scenarios", "all", "sumo", "engines", "traffic"),
+    "objectives": ("scenarios", "all", "sumo", "engines", "traffic", "waves"),
     "sigmas": ("sweep",), "scales": ("sweep",), "models": ("sweep",), "noise_designs": ("sweep",),
 }
 
@@ -108,6 +108,16 @@ def reproduce_command(args: argparse.Namespace) -> int:
         if not (objectives / "harmonize.py").is_file():
             raise ObjectiveError(f"{objectives / 'harmonize.py'}: no such file (the study runs harmonize.py of "
                                  "--objectives)")
+    if args.what == "waves":
+        from cbfgen.traffic import TrafficSpec, check_engine
+
+        check_trials(args.seeds, "--seeds")
+        _executor(args)
+        for stem in ("wave_brake", "wave_chain"):
+            if not (objectives / f"{stem}.py").is_file():
+                raise ObjectiveError(f"{objectives / (stem + '.py')}: no such file (the waves study runs "
+                                     "wave_brake.py and wave_chain.py of --objectives)")
+        check_engine(TrafficSpec(cars=22, lanes=1, length_m=230.0, dt=0.1, horizon_s=1.0), "sumo")  # ring (c)
     if args.what == "sumo":
         check_count(args.seeds, "--seeds", 1)
     if args.what in ("scenarios", "all", "sumo", "engines"):
@@ -136,6 +146,8 @@ def reproduce_command(args: argparse.Namespace) -> int:
         _reproduce_sweep(args, out, cells)
     if args.what == "traffic":
         _reproduce_traffic(args, out, objectives)
+    if args.what == "waves":
+        _reproduce_waves(args, out, objectives)
     if args.what in ("flow", "all"):
         _reproduce_flow(args, out)
     if args.what in ("aggressive", "all"):
@@ -380,6 +392,26 @@ def _reproduce_traffic(args: argparse.Namespace, out: Path, objectives: Path) ->
                   f"m/s [{v['ci95'][0]:+.4f}, {v['ci95'][1]:+.4f}]; intended jerk {j['mean_diff']:+.4f} "
                   f"[{j['ci95'][0]:+.4f}, {j['ci95'][1]:+.4f}]; collisions {condition['collisions'][share]}")
     print(f"-> {folder}/traffic.json")
+
+
+def _reproduce_waves(args: argparse.Namespace, out: Path, objectives: Path) -> None:
+    from cbfgen.output.atomic import write_folder
+    from cbfgen.studies.waves_report import space_time_figure, speed_sd_figure, waves_markdown
+    from cbfgen.studies.waves_study import CONTROLLERS_A, SHARES_B, run_waves_study, waves_csv
+
+    folder = out / "waves"
+    writable_folder(folder)
+    bar = progress_bar(args.seeds * (2 * len(CONTROLLERS_A) + len(SHARES_B)), "waves")
+    rows, summary = run_waves_study(str(objectives), args.seeds, args.seed, jobs=args.jobs or os.cpu_count() or 1,
+                                    progress=bar.update, **_executor(args))
+    bar.close()
+    text = waves_markdown(summary)
+    figures = {f"speed_sd_{ring}.png": speed_sd_figure(summary, ring) for ring in summary["rings"]}
+    write_folder(folder, {"waves.csv": waves_csv(rows), "waves.json": json.dumps(summary, indent=1) + "\n",
+                          "waves.md": text, "space_time_a.png": space_time_figure(rows), **figures})
+    for line in text.split("## What the data say")[1].strip().splitlines():
+        print(line.removeprefix("- "))
+    print(f"-> {folder}/waves.md")
 
 
 def _executor(args: argparse.Namespace) -> dict:

@@ -1,0 +1,107 @@
+"""The files of ``cbfgen reproduce waves`` beyond the CSV and JSON: ring (a)'s space-time diagrams
+side by side (the first seed), the across-car speed sd over time per controller (mean over the
+seeds), and ``waves.md``, the report section, written from the summary's numbers."""
+from __future__ import annotations
+
+import numpy as np
+
+from cbfgen.output.plots import _png, plt  # Agg, one way of writing a figure
+
+__all__ = ["space_time_figure", "speed_sd_figure", "waves_markdown"]
+
+
+def space_time_figure(rows: list) -> bytes:
+    """Ring (a)'s space-time diagram of every controller, first seed, side by side."""
+    runs = [r for r in rows if r["ring"] == "a" and "trajectory" in r]
+    fig, axes = plt.subplots(1, len(runs), figsize=(3.2 * len(runs), 4.2), sharey=True, squeeze=False)
+    vmax = max(max(max(row) for row in r["trajectory"]["v"]) for r in runs) or 1.0
+    for ax, r in zip(axes[0], runs):
+        tr = r["trajectory"]
+        t, p, v = np.asarray(tr["t"]), np.asarray(tr["p"]), np.asarray(tr["v"])
+        T = np.broadcast_to(t[:, None], p.shape)
+        dots = ax.scatter(T.ravel(), p.ravel(), c=v.ravel(), s=0.6, cmap="RdYlGn", vmin=0.0, vmax=vmax,
+                          linewidths=0, rasterized=True)
+        robot = np.asarray(tr["kind"]) == 0
+        if robot.any():
+            ax.scatter(T[:, robot].ravel(), p[:, robot].ravel(), c="black", s=0.4, linewidths=0, rasterized=True)
+        ax.set(title=r["controller"], xlabel="t (s)", ylim=(0, tr["ring_m"]))
+    axes[0][0].set_ylabel("position on the ring (m)")
+    fig.colorbar(dots, ax=axes[0].tolist(), label="speed (m/s)")
+    return _png(fig)
+
+
+def speed_sd_figure(summary: dict, ring: str = "a") -> bytes:
+    """The across-car speed sd over time after the warm-up, per controller (mean over the seeds)."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for entry in summary["rings"].get(ring, []):
+        series = entry["speed_sd_over_time"]
+        label = entry["controller"] + (f" ({100 * entry['share']:.0f} %)" if ring == "b" else "")
+        ax.plot(series["t"], series["mean_sd"], linewidth=1.2, label=label)
+    ax.axhline(0.5, color="gray", linestyle=":", linewidth=1, label="dissipated below 0.5 m/s")
+    ax.set(xlabel="t (s)", ylabel="across-car speed sd (m/s)",
+           title=f"ring ({ring}): speed sd over time, mean over seeds")
+    ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def _cut(entry: dict) -> str:
+    block = entry["against_all_human"]["speed_std"]
+    lo, hi = block["ci95"]
+    base = block["mean_b"]
+    return (f"{block['mean_diff']:+.3f} m/s [{lo:+.3f}, {hi:+.3f}] ({100 * block['mean_diff'] / base:+.1f} %), "
+            f"p = {block['p']:.2g}")
+
+
+def waves_markdown(summary: dict) -> str:
+    """The report section: the tables of every ring and the answers read off them."""
+    lines = ["# Stop-and-go waves (`cbfgen reproduce waves`, issue 20)", "",
+             f"Seeds {summary['seeds'][0]}–{summary['seeds'][-1]}, paired by seed. The better published controller, "
+             f"chosen on development seeds {summary['development_seeds'][0]}–{summary['development_seeds'][-1]} by the "
+             f"lower mean speed sd on ring (a): **{summary['better_published']}** "
+             f"(FollowerStopper {summary['development_speed_std']['followerstopper']:.3f} m/s, PI with saturation "
+             f"{summary['development_speed_std']['pi-saturation']:.3f} m/s). Ring (a): 22 cars, 230 m, the flow set, "
+             "uniform start at rest, acceleration noise 0.2 m/s², Δt = 0.1 s, 600 s of which the first 300 s are a "
+             "warm-up (the robot drives IDM until then; every statistic is over 300–600 s). FollowerStopper's U: the "
+             "ring's uniform equilibrium speed (3.45 m/s). Ring (b): 300 cars on 3 lanes, 1045 m, lane changes. "
+             "Ring (c): ring (a) on SUMO.", ""]
+    names = {"a": "(a) the single-lane ring", "b": "(b) the 3-lane ring of 300 cars",
+             "c": "(c) ring (a) on SUMO"}
+    for ring, entries in summary["rings"].items():
+        lines += [f"## {names.get(ring, ring)}", "",
+                  "| controller | share | speed sd | across cars | mean speed | min speed | hard brakes /veh-km | "
+                  "energy kJ/veh-km | human jerk | min gap | collisions | dissipated | speed sd vs all human |",
+                  "|---" * 13 + "|"]
+        for e in entries:
+            m = e["means"]
+            against = _cut(e) if "against_all_human" in e else "—"
+            lines.append(f"| {e['controller']} | {100 * e['share']:.1f} % | {m['speed_std']:.3f} | "
+                         f"{m['speed_std_across_cars']:.3f} | {m['mean_speed']:.2f} | {m['min_speed']:.2f} | "
+                         f"{m['hard_brakes_per_vkm']:.1f} | {m['energy_per_vkm']:.0f} | {m['human_jerk']:.3f} | "
+                         f"{m['min_gap']:.2f} | {e['collisions']} | {e['dissipated']}/{len(summary['seeds'])} | "
+                         f"{against} |")
+        lines.append("")
+    lines += ["## What the data say", ""] + _answers(summary) + [""]
+    return "\n".join(lines) + "\n"
+
+
+def _answers(summary: dict) -> list[str]:
+    a = {e["controller"]: e for e in summary["rings"].get("a", [])}
+    out = []
+    base = a.get("all human")
+    if base:
+        out.append(f"- The all-human ring forms waves: speed sd {base['means']['speed_std']:.2f} m/s, minimum speed "
+                   f"{base['means']['min_speed']:.2f} m/s.")
+    for label, e in a.items():
+        if label == "all human":
+            continue
+        cut = -e["against_all_human"]["speed_std"]["mean_diff"] / e["against_all_human"]["speed_std"]["mean_b"]
+        verdict = "dissipates the waves" if e["dissipated"] >= len(summary["seeds"]) / 2 else "does not dissipate them"
+        out.append(f"- {label}: speed sd {_cut(e)}; it {verdict} ({e['dissipated']} of {len(summary['seeds'])} "
+                   f"seeds below 0.5 m/s for good); {100 * cut:.0f} % of the all-human sd removed.")
+    b = summary["rings"].get("b", [])
+    for e in b[1:]:
+        out.append(f"- Ring (b), {100 * e['share']:.0f} % robots on {e['controller']}: speed sd {_cut(e)}, "
+                   f"{e['collisions']} collisions.")
+    out.append("- Why, where the numbers alone do not say it: docs/traffic.md (the wave ring, the wave objectives) "
+               "and BENCHMARKS.md §14.")
+    return out

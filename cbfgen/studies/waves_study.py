@@ -1,0 +1,176 @@
+"""``cbfgen reproduce waves`` (issue 20 item 6): stop-and-go waves on the ring, and whether the
+published controllers and the wave objectives dissipate them.
+
+Three rings, every run one ``cbfgen traffic`` run (:func:`cbfgen.traffic.run_traffic`), paired by
+seed across controllers (the draws and the acceleration noise of a seed do not depend on the
+controller or the share):
+
+- **(a)** the single-lane ring of :data:`RING_A` (22 cars, 230 m, the ``flow`` set, uniform start
+  at rest, ``--accel-noise 0.2``, Δt = 0.1 s, 600 s with a 300 s warm-up), one robot, with the
+  controllers of :data:`CONTROLLERS_A`: all human, FollowerStopper (U the ring's uniform
+  equilibrium speed), PI with saturation, each wave objective over IDM, and the best objective
+  (:data:`BEST_OBJECTIVE`, the lower development speed sd of the grid, BENCHMARKS.md §14) over the
+  better published controller — the one of the two with the lower mean speed sd on development
+  seeds :data:`DEVELOPMENT_SEEDS`, decided by the study itself before the reported runs;
+- **(b)** a 3-lane ring of 300 cars with lane changes (:data:`RING_B`: the same density per lane,
+  100 cars per lane on 1045 m), robot shares :data:`SHARES_B`, the robots on the better published
+  controller;
+- **(c)** ring (a) on ``--engine sumo`` (SUMO's IDM with the same parameters), every controller of (a).
+
+Every run is a pure function of its task, so the results do not depend on ``--jobs`` or the order
+the runs finish in.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from cbfgen.output.csvtext import csv_text, significant
+from cbfgen.studies.executor import map_trials
+from cbfgen.studies.stats import paired_test
+from cbfgen.traffic.draws import TrafficSpec
+
+__all__ = ["RING_A", "RING_B", "SHARES_B", "CONTROLLERS_A", "BEST_OBJECTIVE", "DEVELOPMENT_SEEDS", "CSV_COLUMNS",
+           "METRICS", "run_waves_study", "waves_csv"]
+
+#: Ring (a): the field's ring (docs/traffic.md "The wave ring").
+RING_A = dict(cars=22, lanes=1, length_m=230.0, humans="flow", start="uniform", accel_noise=0.2, dt=0.1,
+              horizon_s=600.0, warmup_s=300.0)
+#: Ring (b): 300 cars on 3 lanes at ring (a)'s density per lane, with lane changes.
+RING_B = {**RING_A, "cars": 300, "lanes": 3, "length_m": 1045.0}
+#: Ring (b)'s robot shares.
+SHARES_B = (0.0, 0.05, 0.1, 0.2)
+#: The objective the grid chose best (lowest development speed sd, BENCHMARKS.md §14).
+BEST_OBJECTIVE = "wave_brake"
+#: Seeds on which the study picks the better published controller (never reported).
+DEVELOPMENT_SEEDS = tuple(range(100, 105))
+ONE_ROBOT = 1.0 / 22.0
+#: Ring (a)'s controllers: (label, robot share, nominal controller, objective file stem or None);
+#: ``"better"`` is the better published controller.
+CONTROLLERS_A = (("all human", 0.0, "idm", None), ("followerstopper", ONE_ROBOT, "followerstopper", None),
+                 ("pi-saturation", ONE_ROBOT, "pi-saturation", None),
+                 ("wave_brake over idm", ONE_ROBOT, "idm", "wave_brake"),
+                 ("wave_chain over idm", ONE_ROBOT, "idm", "wave_chain"),
+                 (f"{BEST_OBJECTIVE} over better", ONE_ROBOT, "better", BEST_OBJECTIVE))
+#: waves.csv's metrics (``summary.json``'s ``waves``).
+METRICS = ("speed_std", "speed_std_across_cars", "mean_speed", "min_speed", "hard_brakes_per_vkm", "energy_per_vkm",
+           "human_jerk", "min_gap", "collisions", "dissipation_s")
+CSV_COLUMNS = ("ring", "share", "controller", "objective", "seed", *METRICS)
+#: The paired comparisons in waves.json.
+PAIRED = ("speed_std", "speed_std_across_cars", "hard_brakes_per_vkm", "energy_per_vkm", "human_jerk", "min_gap")
+#: Every how many recorded samples (0.1 s) the across-car sd series keeps one.
+SERIES_EVERY = 10
+
+
+def _run(task: tuple) -> dict:
+    """One run: (ring, label, objectives folder, spec fields, objective stem, engine, keep the
+    trajectory) -> its row (picklable both ways)."""
+    from cbfgen.authoring.loader import load_objective_file
+    from cbfgen.traffic.run import run_traffic
+
+    ring, label, folder, fields, objective, engine, keep = task
+    objectives = [] if objective is None else load_objective_file(f"{folder}/{objective}.py").scenarios
+    spec = TrafficSpec(**fields)
+    result = run_traffic(spec, objectives, progress=False, engine=engine)
+    w = result.summary["waves"]
+    late = result.t > spec.warmup_s + 1e-9
+    sd = result.v[late].astype(float).std(axis=1)[::SERIES_EVERY]
+    row = {"ring": ring, "share": round(spec.robot_share, 6), "controller": label, "objective": objective or "",
+           "seed": spec.seed, **{m: w[m] for m in METRICS}, "series_t": result.t[late][::SERIES_EVERY].tolist(),
+           "series_sd": sd.tolist(), "nominal": spec.robot_controller}
+    if keep:  # the space-time diagram's data, every 0.5 s
+        row["trajectory"] = {"t": result.t[::5].tolist(), "p": result.p[::5].tolist(), "v": result.v[::5].tolist(),
+                             "kind": result.kind.tolist(), "ring_m": spec.ring_m}
+    return row
+
+
+def _fields(ring: dict, seed: int, share: float, nominal: str) -> dict:
+    spec = TrafficSpec(**ring, seed=seed, robot_share=share, robot_controller=nominal)
+    spec.validate()
+    return asdict(spec)
+
+
+def better_published(folder: str, jobs: int = 1, executor: str = "local", scheduler=None) -> tuple[str, dict]:
+    """The published controller (FollowerStopper or PI with saturation) with the lower mean speed
+    sd on ring (a) over :data:`DEVELOPMENT_SEEDS`, and both means."""
+    tasks = [("a", c, folder, _fields(RING_A, s, ONE_ROBOT, c), None, "builtin", False)
+             for c in ("followerstopper", "pi-saturation") for s in DEVELOPMENT_SEEDS]
+    rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler)
+    means = {c: float(np.mean([r["speed_std"] for r in rows if r["controller"] == c]))
+             for c in ("followerstopper", "pi-saturation")}
+    return min(means, key=means.get), means
+
+
+def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, executor: str = "local", scheduler=None,
+                    sumo: bool = True, progress=None) -> tuple[list, dict]:
+    """Run rings (a), (b) and (with ``sumo``) (c) over seeds ``seed … seed + seeds − 1``.
+
+    Parameters
+    ----------
+    folder : str
+        The objectives folder (``wave_brake.py``, ``wave_chain.py``).
+    sumo : bool
+        Whether to run ring (c) (needs SUMO).
+
+    Returns
+    -------
+    rows : list of dict
+        One per run (waves.csv's columns, the across-car sd series, and for the first seed of
+        ring (a) the trajectory).
+    summary : dict
+        The settings, the development choice, per ring and controller the means and the paired
+        tests against all human (ring (b): against share 0).
+    """
+    better, dev = better_published(folder, jobs, executor, scheduler)
+    order = [seed + k for k in range(seeds)]
+    tasks = []
+    for ring, engine in (("a", "builtin"), *((("c", "sumo"),) if sumo else ())):
+        for label, share, nominal, objective in CONTROLLERS_A:
+            nominal = better if nominal == "better" else nominal
+            label = label.replace("better", better)
+            for s in order:
+                tasks.append((ring, label, folder, _fields(RING_A, s, share, nominal), objective, engine,
+                              ring == "a" and s == order[0]))
+    for share in SHARES_B:
+        label = "all human" if share == 0 else better
+        for s in order:
+            tasks.append(("b", label, folder, _fields(RING_B, s, share, better if share else "idm"), None, "builtin",
+                          False))
+    rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
+    return rows, _summarize(rows, order, better, dev)
+
+
+def _summarize(rows: list, order: list, better: str, dev: dict) -> dict:
+    by = {(r["ring"], r["controller"], r["share"], r["seed"]): r for r in rows}
+    out = {"seeds": order, "better_published": better, "development_seeds": list(DEVELOPMENT_SEEDS),
+           "development_speed_std": dev, "best_objective": BEST_OBJECTIVE,
+           "ring_a": RING_A, "ring_b": RING_B, "shares_b": list(SHARES_B), "rings": {}}
+    groups = sorted({(r["ring"], r["controller"], r["share"]) for r in rows},
+                    key=lambda g: (g[0], g[2], [r["controller"] for r in rows].index(g[1])))
+    for ring, label, share in groups:
+        runs = [by[(ring, label, share, s)] for s in order]
+        base_key = (ring, "all human", 0.0)
+        entry = {"controller": label, "share": share, "objective": runs[0]["objective"],
+                 "means": {m: _mean([r[m] for r in runs]) for m in METRICS if m != "dissipation_s"},
+                 "dissipated": sum(r["dissipation_s"] is not None for r in runs),
+                 "collisions": int(sum(r["collisions"] for r in runs)),
+                 "speed_sd_over_time": {"t": runs[0]["series_t"],
+                                        "mean_sd": np.mean([r["series_sd"] for r in runs], axis=0).round(6).tolist()}}
+        if (ring, label, share) != base_key:
+            base = [by[base_key + (s,)] for s in order]
+            entry["against_all_human"] = {m: paired_test([r[m] for r in runs], [b[m] for b in base]).as_dict()
+                                          for m in PAIRED}
+        out["rings"].setdefault(ring, []).append(entry)
+    return out
+
+
+def _mean(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def waves_csv(rows: list) -> str:
+    """waves.csv: one line per run, :data:`CSV_COLUMNS` (floats to 10 significant digits)."""
+    return csv_text(list(CSV_COLUMNS), (["" if r[c] is None else r[c] for c in CSV_COLUMNS] for r in rows),
+                    number=significant(10))
