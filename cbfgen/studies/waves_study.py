@@ -85,16 +85,17 @@ def _run(task: tuple) -> dict:
     return row
 
 
-def _fields(ring: dict, seed: int, share: float, nominal: str) -> dict:
-    spec = TrafficSpec(**ring, seed=seed, robot_share=share, robot_controller=nominal)
+def _fields(ring: dict, seed: int, share: float, nominal: str, times: dict | None = None) -> dict:
+    spec = TrafficSpec(**{**ring, **(times or {})}, seed=seed, robot_share=share, robot_controller=nominal)
     spec.validate()
     return asdict(spec)
 
 
-def better_published(folder: str, jobs: int = 1, executor: str = "local", scheduler=None) -> tuple[str, dict]:
+def better_published(folder: str, jobs: int = 1, executor: str = "local", scheduler=None,
+                     times: dict | None = None) -> tuple[str, dict]:
     """The published controller (FollowerStopper or PI with saturation) with the lower mean speed
     sd on ring (a) over :data:`DEVELOPMENT_SEEDS`, and both means."""
-    tasks = [("a", c, folder, _fields(RING_A, s, ONE_ROBOT, c), None, "builtin", False)
+    tasks = [("a", c, folder, _fields(RING_A, s, ONE_ROBOT, c, times), None, "builtin", False)
              for c in ("followerstopper", "pi-saturation") for s in DEVELOPMENT_SEEDS]
     rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler)
     means = {c: float(np.mean([r["speed_std"] for r in rows if r["controller"] == c]))
@@ -103,7 +104,8 @@ def better_published(folder: str, jobs: int = 1, executor: str = "local", schedu
 
 
 def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, executor: str = "local", scheduler=None,
-                    sumo: bool = True, progress=None) -> tuple[list, dict]:
+                    sumo: bool = True, progress=None, horizon_s: float | None = None,
+                    warmup_s: float | None = None) -> tuple[list, dict]:
     """Run rings (a), (b) and (with ``sumo``) (c) over seeds ``seed … seed + seeds − 1``.
 
     Parameters
@@ -112,6 +114,8 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
         The objectives folder (``wave_brake.py``, ``wave_chain.py``).
     sumo : bool
         Whether to run ring (c) (needs SUMO).
+    horizon_s, warmup_s : float, optional
+        Other horizon and warm-up than the rings' (600 s, 300 s), for quick checks.
 
     Returns
     -------
@@ -122,7 +126,8 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
         The settings, the development choice, per ring and controller the means and the paired
         tests against all human (ring (b): against share 0).
     """
-    better, dev = better_published(folder, jobs, executor, scheduler)
+    times = {k: v for k, v in (("horizon_s", horizon_s), ("warmup_s", warmup_s)) if v is not None}
+    better, dev = better_published(folder, jobs, executor, scheduler, times)
     order = [seed + k for k in range(seeds)]
     tasks = []
     for ring, engine in (("a", "builtin"), *((("c", "sumo"),) if sumo else ())):
@@ -130,13 +135,13 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
             nominal = better if nominal == "better" else nominal
             label = label.replace("better", better)
             for s in order:
-                tasks.append((ring, label, folder, _fields(RING_A, s, share, nominal), objective, engine,
+                tasks.append((ring, label, folder, _fields(RING_A, s, share, nominal, times), objective, engine,
                               ring == "a" and s == order[0]))
     for share in SHARES_B:
         label = "all human" if share == 0 else better
         for s in order:
-            tasks.append(("b", label, folder, _fields(RING_B, s, share, better if share else "idm"), None, "builtin",
-                          False))
+            tasks.append(("b", label, folder, _fields(RING_B, s, share, better if share else "idm", times), None,
+                          "builtin", False))
     rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
     return rows, _summarize(rows, order, better, dev)
 
