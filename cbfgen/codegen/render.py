@@ -80,7 +80,10 @@ def _libm(printer: CPrinter) -> dict[str, str]:
     float suffix for the functions (``sqrtf``), ``FLT_EPSILON`` and ``HUGE_VALF`` for float."""
     suffix = printer._get_func_suffix(real)
     single = printer.precision == "single"
-    return {"sqrt": "sqrt" + suffix, "fabs": "fabs" + suffix, "hypot": "hypot" + suffix,
+    # only correctly rounded functions (IEEE-754's sqrt, and fabs, which is exact): the generated
+    # controller then computes the same bits on every IEEE target (the solver's rotations use their
+    # own hypot, templates/c/qp_solver.c.j2)
+    return {"sqrt": "sqrt" + suffix, "fabs": "fabs" + suffix,
             "epsilon": "FLT_EPSILON" if single else "DBL_EPSILON", "huge": "HUGE_VALF" if single else "HUGE_VAL"}
 
 

@@ -110,7 +110,7 @@ extern "C" {
 #define AGGRESSIVE_LEADER_R1 0 /* R1 follows B1 */
 #define AGGRESSIVE_LEADER_H1 1 /* H1 follows R1 */
 #define AGGRESSIVE_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define AGGRESSIVE_OBJECTIVE_HASH "fcfbeaf660fded7f23b15abb902803361c8427cde901d650b78240f08f7a4ccc"
+#define AGGRESSIVE_OBJECTIVE_HASH "8e91fbc1300c83321ad6ac47d9db54122255b5ee9bcaf4a2380852eb1c05a8c4"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, AGGRESSIVE_ERR_NULL when

@@ -105,7 +105,7 @@ extern "C" {
 #define CHAIN_CAP_LEADER_H1 0 /* H1 follows R1 */
 #define CHAIN_CAP_LEADER_H2 1 /* H2 follows H1 */
 #define CHAIN_CAP_LEADERS { -1, 0, 1 } /* every car's leader, by car */
-#define CHAIN_CAP_OBJECTIVE_HASH "2040c1d965ebbe68ab06efdb0a8780d6cfd80079e7946fa694f6d0423cf60d9d"
+#define CHAIN_CAP_OBJECTIVE_HASH "f495b0eeac800bdaddc86a654c532ae9326c916d9fa479b58a9ace2351caa308"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, CHAIN_CAP_ERR_NULL when

@@ -107,7 +107,7 @@ extern "C" {
 #define HARMONIZE_LEADER_H 0 /* H follows R */
 #define HARMONIZE_LEADER_L (-1) /* L follows no car */
 #define HARMONIZE_LEADERS { 2, 0, -1 } /* every car's leader, by car */
-#define HARMONIZE_OBJECTIVE_HASH "df658a7d1e58ea10faec88e00c12fe0414d49c66891c1c08bd1181faa7bd28be"
+#define HARMONIZE_OBJECTIVE_HASH "9888bf1c15aed980cd4436c9c452ab8fd09d9f88af9a459c73ce8d6107fdb79d"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, HARMONIZE_ERR_NULL when

@@ -112,7 +112,7 @@ extern "C" {
 #define M1_LEADER_R2 (-1) /* R2 follows no car */
 #define M1_LEADER_H2 2 /* H2 follows R2 */
 #define M1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define M1_OBJECTIVE_HASH "d8d7536ca79d7f82465db01d32d2bbd92a9f2ec34069142d57afbe9c71fe9acb"
+#define M1_OBJECTIVE_HASH "eac4da181a2f547d605efaf2a6478b56366a030e5c7d22f8a3d8c933e1ca4121"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M1_ERR_NULL when

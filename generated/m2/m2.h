@@ -125,7 +125,7 @@ extern "C" {
 #define M2_LEADER_R4 (-1) /* R4 follows no car */
 #define M2_LEADER_H2 4 /* H2 follows R4 */
 #define M2_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define M2_OBJECTIVE_HASH "851a66f9f1a9808b313346a525eada5f019665fbf7cdfd88d42b9a7fbc8ca123"
+#define M2_OBJECTIVE_HASH "6a91432726a0ffb5d8bee29cf89f0f1955ac5621798c5a1f59c88e7eb1be26a1"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M2_ERR_NULL when

@@ -119,7 +119,7 @@ extern "C" {
 #define M3_LEADER_R2 (-1) /* R2 follows no car */
 #define M3_LEADER_R3 3 /* R3 follows R2 */
 #define M3_LEADERS { -1, 0, 1, -1, 3 } /* every car's leader, by car */
-#define M3_OBJECTIVE_HASH "abf75e882fa5cf84c2b663ce1f90ca95f3eebd7afa4aa21d6fb6546f0768648b"
+#define M3_OBJECTIVE_HASH "9650bea9fb8a1f8522d9f81ae3909d8258babceb666f02b67244594c2c99d408"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, M3_ERR_NULL when

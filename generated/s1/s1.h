@@ -94,7 +94,7 @@ extern "C" {
 #define S1_LEADER_R1 (-1) /* R1 follows no car */
 #define S1_LEADER_H1 0 /* H1 follows R1 */
 #define S1_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S1_OBJECTIVE_HASH "edc183744f6f3bd9517e380017dd216c8236cacc011c988d6906a4f76a335e19"
+#define S1_OBJECTIVE_HASH "184cbabe0ec91f82e3104ec13cb0576078196ddc8ee5935936bd3281dbc2c1ea"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S1_ERR_NULL when

@@ -94,7 +94,7 @@ extern "C" {
 #define S2_LEADER_R1 (-1) /* R1 follows no car */
 #define S2_LEADER_H1 0 /* H1 follows R1 */
 #define S2_LEADERS { -1, 0 } /* every car's leader, by car */
-#define S2_OBJECTIVE_HASH "6a6115b68490ecf68475f39b91f7f0c2336fccf22daae922c6f741e60914825b"
+#define S2_OBJECTIVE_HASH "b01936fae33cbe29ab64c21383dad8b6caa8b066ad56a6e03743e3ee6749168f"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S2_ERR_NULL when

@@ -99,7 +99,7 @@ extern "C" {
 #define S3_LEADER_H1 0 /* H1 follows R1 */
 #define S3_LEADER_B1 (-1) /* B1 follows no car */
 #define S3_LEADERS { -1, 0, -1 } /* every car's leader, by car */
-#define S3_OBJECTIVE_HASH "6b9f798a9bfbe0d46dbb41a251fc009e911981864cb1195e0eafea2a5fa0935d"
+#define S3_OBJECTIVE_HASH "a54bc209941eff35e089adc183e58c95d9ed7a67eaa18ed0dcf38994f3be0763"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, S3_ERR_NULL when

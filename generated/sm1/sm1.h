@@ -107,7 +107,7 @@ extern "C" {
 #define SM1_LEADER_B1 (-1) /* B1 follows no car */
 #define SM1_LEADER_R2 2 /* R2 follows B1 */
 #define SM1_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM1_OBJECTIVE_HASH "6c6fa9ea91a8cde31209791016696956fb9cec167238916ce6e9815db812123a"
+#define SM1_OBJECTIVE_HASH "42cc6dbe4af61b74bad68184b30068b547fa5a483c972787c7e5fedefed943f4"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM1_ERR_NULL when

@@ -109,7 +109,7 @@ extern "C" {
 #define SM2_LEADER_R2 (-1) /* R2 follows no car */
 #define SM2_LEADER_R3 2 /* R3 follows R2 */
 #define SM2_LEADERS { -1, 0, -1, 2 } /* every car's leader, by car */
-#define SM2_OBJECTIVE_HASH "57fa552e2ee63655ed38c79d1eb4fc63ae79ed62fbd44197b5229e75f3e69fc0"
+#define SM2_OBJECTIVE_HASH "85332bafd2a0611bd1c927e8985e42f9a7f3d64ce9c78f665111dcfa0586cc21"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM2_ERR_NULL when

@@ -299,12 +299,33 @@ int sm3_qp_setup_batch(int n, const SM3_REAL *x, const SM3_REAL *theta, SM3_REAL
 #define SM3_GI_INFEASIBLE 1
 #define SM3_GI_ITERATIONS 2
 
+/* sqrt(a^2 + b^2), the length the Givens rotations below need, from IEEE-754's correctly rounded
+ * operations only (+, -, *, / and sqrt), so that every IEEE target computes the same bits: libm's
+ * hypot is not correctly rounded, and glibc on x86-64, glibc on aarch64/riscv64 and newlib give
+ * different last bits, which the solver can amplify (docs/c-controller.md, "Targets"). Dividing
+ * by the larger magnitude m keeps it safe: q = min/m is in [0, 1], so 1 + q^2 is in [1, 2] and
+ * m sqrt(1 + q^2) overflows only where the length itself does, and an underflowing q^2 costs
+ * nothing. Within 2 ulp of the exact length (hypot: 1). */
+static inline SM3_REAL sm3_gi_hypot(SM3_REAL a, SM3_REAL b) {
+    SM3_REAL m = fabs(a), q = fabs(b);
+    if (m < q) {
+        const SM3_REAL t = m;
+        m = q;
+        q = t;
+    }
+    if (m == 0.0) {
+        return 0.0;
+    }
+    q /= m;
+    return m * sqrt(1.0 + q * q);
+}
+
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
 static int sm3_gi_add(int n, SM3_REAL *J, SM3_REAL *R, SM3_REAL *d, int *iq, SM3_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        SM3_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        SM3_REAL cc = d[j - 1], ss = d[j], h = sm3_gi_hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -366,7 +387,7 @@ static void sm3_gi_drop(int n, SM3_REAL *J, SM3_REAL *R, int *A, SM3_REAL *u, in
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        SM3_REAL cc = R[j * SM3_GI_N + j], ss = R[(j + 1) * SM3_GI_N + j], h = hypot(cc, ss), xny;
+        SM3_REAL cc = R[j * SM3_GI_N + j], ss = R[(j + 1) * SM3_GI_N + j], h = sm3_gi_hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }

@@ -119,7 +119,7 @@ extern "C" {
 #define SM3_LEADER_B3 (-1) /* B3 follows no car */
 #define SM3_LEADER_B1 4 /* B1 follows B3 */
 #define SM3_LEADERS { -1, 0, -1, 2, -1, 4 } /* every car's leader, by car */
-#define SM3_OBJECTIVE_HASH "8c791441343b6511304cfca490c081195990e04db86c2209d9d85a287766bc6f"
+#define SM3_OBJECTIVE_HASH "42a01bd4c4cd677c34f5313740bb5a69c9a9987d2823add9988e69994044c44e"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, SM3_ERR_NULL when
