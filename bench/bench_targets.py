@@ -60,7 +60,7 @@ from cbfgen.errors import ObjectiveError  # noqa: E402
 from cbfgen.sim import RunOptions, simulate  # noqa: E402
 from cbfgen.studies.scenarios import SCENARIOS  # noqa: E402
 
-from support.states import random_states  # noqa: E402
+from support.states import bound_states, random_states  # noqa: E402
 
 ALL = tuple(p.stem for p in sorted((REPO / "objectives").glob("*.py")))  # every objective of objectives/
 EXACT_TOP = 16  # states counted again with EXACT_REPEAT calls each on the Cortex-M4F
@@ -84,18 +84,6 @@ def loop_states(result) -> tuple[np.ndarray, np.ndarray]:
     one's lanes."""
     X = np.stack([result.p, result.v, result.a], axis=2).reshape(len(result.t), -1)[:-1]
     return X, result.lane[:-1]
-
-
-def bound_states(manifest: dict, n: int, rng) -> np.ndarray:
-    """Random states whose robots are at, or just past, a speed limit (the box's bounds active
-    or crossed: v_min = 0 and v_max = 35, ±0.5 m/s and ±1 mm/s)."""
-    X = random_states(manifest, n, rng)
-    speeds = [manifest["state"].index(f"v_{u[2:]}") for u in manifest["controls"]]
-    limits = manifest["limits"]
-    choices = np.array([limits["v_min"], limits["v_max"], limits["v_min"] - 0.5, limits["v_max"] + 0.5,
-                        limits["v_min"] + 1e-3, limits["v_max"] - 1e-3])
-    X[:, speeds] = rng.choice(choices, (n, len(speeds)))
-    return X
 
 
 def near_infeasible(c: CompiledObjective, X: np.ndarray, pairs: int, rng) -> np.ndarray:

@@ -205,13 +205,26 @@ def build_harness(target: Target, folder: Path, cases: list[Case], work: Path, m
     cmd = [target.cc, *target.flags, *STRICT, *extra, "-I", str(folder)]
     if target.hosted:
         cmd += [*sources_, *target.link, "-lm", "-o", str(exe)]
-    else:
-        context = {"machine": MPS2, "stack_bytes": stack_bytes}
-        (work / "startup.c").write_text(render_template("harness/cortex_m_startup.c.j2", **context))
-        (work / "harness.ld").write_text(render_template("harness/cortex_m.ld.j2", **context))
-        cmd += [*sources_, str(work / "startup.c"), "-nostartfiles", "-T", str(work / "harness.ld"),
-                f"-Wl,-Map={work / 'harness.map'}", "-lm", "-lc", "-lgcc", "-o", str(exe)]
-    _run(cmd)
+        _run(cmd)
+        return exe
+    return build_bare_metal(target, sources_, work, tuple(cmd[1:]), stack_bytes)
+
+
+def build_bare_metal(target: Target, sources: list, work: Path, flags: tuple[str, ...] | None = None,
+                     stack_bytes: int = 65536) -> Path:
+    """``sources`` linked for a bare-metal ``target`` with the start-up and linker script of
+    templates/harness (semihosting's ``void harness_write(const char *)`` for output, ``main``'s
+    return value as the exit code), newlib's libm and libgcc, and a link map ``harness.map``;
+    ``flags``: the compiler's flags (default: the target's and :data:`STRICT`). Returns
+    ``work/harness.elf``."""
+    work = Path(work)
+    context = {"machine": MPS2, "stack_bytes": stack_bytes}
+    (work / "startup.c").write_text(render_template("harness/cortex_m_startup.c.j2", **context))
+    (work / "harness.ld").write_text(render_template("harness/cortex_m.ld.j2", **context))
+    exe = work / "harness.elf"
+    _run([target.cc, *(flags if flags is not None else (*target.flags, *STRICT)), *map(str, sources),
+          str(work / "startup.c"), "-nostartfiles", "-T", str(work / "harness.ld"), f"-Wl,-Map={work / 'harness.map'}",
+          "-lm", "-lc", "-lgcc", "-o", str(exe)])
     return exe
 
 

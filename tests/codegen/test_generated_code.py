@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 import sympy
 
 from cbfgen.build import C_FLAGS, CompiledObjective, StateError
+from cbfgen.build.targets import LIBM_FUNCTIONS
 from cbfgen.model import real_symbol
 
 from support.paths import GENERATED, OBJECTIVES
@@ -19,6 +21,17 @@ NAMES = [p.stem for p in OBJECTIVES]
 
 def test_every_objective_has_committed_output():
     assert NAMES and sorted(p.name for p in GENERATED.iterdir() if p.is_dir()) == sorted(NAMES)
+
+
+def test_the_generated_c_calls_only_correctly_rounded_libm_functions():
+    """sqrt (IEEE-754 rounds it correctly) and fabs (exact) only, so that every IEEE target
+    computes the same bits (tests/build/test_cross_targets.py): no hypot (the solver's rotations
+    have their own), and none of exp, log, pow, ... (not correctly rounded, and different in
+    glibc and newlib), which an objective's expressions would bring in."""
+    calls = re.compile(r"\b(" + "|".join(sorted(LIBM_FUNCTIONS, key=len, reverse=True)) + r")\s*\(")
+    for name in NAMES:
+        code = re.sub(r"/\*.*?\*/", " ", (GENERATED / name / f"{name}.c").read_text(), flags=re.S)
+        assert set(calls.findall(code)) == {"sqrt", "fabs"}, name
 
 
 @pytest.mark.parametrize("name", NAMES)

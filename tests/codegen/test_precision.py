@@ -70,7 +70,8 @@ def test_the_single_build_is_float_throughout(single_m1):
             [literal for literal, s in literals if not s][:5]
         assert not re.search(r"\b(sqrt|fabs|hypot|exp|log|pow)\(", code), "a double libm call"
         assert "DBL_EPSILON" not in code and not re.search(r"\bHUGE_VAL\b", code)
-    assert "sqrtf(" in source and "hypotf(" in source and "FLT_EPSILON" in source and "HUGE_VALF" in source
+    assert "sqrtf(" in source and "FLT_EPSILON" in source and "HUGE_VALF" in source
+    assert "hypot" not in _code(source).replace("m1_gi_hypot", ""), "libm's hypotf is not the same on every target"
     # the prototypes use the macro, and the header states the float solver's tolerances
     assert "int m1_control(const M1_REAL *x, const M1_REAL *theta, const M1_REAL *u_nom, M1_REAL *u, m1_info *info)" \
         in header.replace("\n    ", " ")

@@ -35,3 +35,15 @@ def random_theta(manifest: dict, rng: np.random.Generator) -> np.ndarray:
     """The defaults, each scaled by U(0.8, 1.2)."""
     defaults = np.array([p["default"] for p in manifest["params"]], dtype=float)
     return defaults * rng.uniform(0.8, 1.2, defaults.shape)
+
+
+def bound_states(manifest: dict, n: int, rng) -> np.ndarray:
+    """Random states whose robots are at, or just past, a speed limit (the box's bounds active
+    or crossed: v_min = 0 and v_max = 35, ±0.5 m/s and ±1 mm/s)."""
+    X = random_states(manifest, n, rng)
+    speeds = [manifest["state"].index(f"v_{u[2:]}") for u in manifest["controls"]]
+    limits = manifest["limits"]
+    choices = np.array([limits["v_min"], limits["v_max"], limits["v_min"] - 0.5, limits["v_max"] + 0.5,
+                        limits["v_min"] + 1e-3, limits["v_max"] - 1e-3])
+    X[:, speeds] = rng.choice(choices, (n, len(speeds)))
+    return X
