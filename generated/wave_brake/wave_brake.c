@@ -300,12 +300,33 @@ int wave_brake_qp_setup_batch(int n, const WAVE_BRAKE_REAL *x, const WAVE_BRAKE_
 #define WAVE_BRAKE_GI_INFEASIBLE 1
 #define WAVE_BRAKE_GI_ITERATIONS 2
 
+/* sqrt(a^2 + b^2), the length the Givens rotations below need, from IEEE-754's correctly rounded
+ * operations only (+, -, *, / and sqrt), so that every IEEE target computes the same bits: libm's
+ * hypot is not correctly rounded, and glibc on x86-64, glibc on aarch64/riscv64 and newlib give
+ * different last bits, which the solver can amplify (docs/c-controller.md, "Targets"). Dividing
+ * by the larger magnitude m keeps it safe: q = min/m is in [0, 1], so 1 + q^2 is in [1, 2] and
+ * m sqrt(1 + q^2) overflows only where the length itself does, and an underflowing q^2 costs
+ * nothing. Within 2 ulp of the exact length (hypot: 1). */
+static inline WAVE_BRAKE_REAL wave_brake_gi_hypot(WAVE_BRAKE_REAL a, WAVE_BRAKE_REAL b) {
+    WAVE_BRAKE_REAL m = fabs(a), q = fabs(b);
+    if (m < q) {
+        const WAVE_BRAKE_REAL t = m;
+        m = q;
+        q = t;
+    }
+    if (m == 0.0) {
+        return 0.0;
+    }
+    q /= m;
+    return m * sqrt(1.0 + q * q);
+}
+
 /* Add the constraint whose d = J^T n_p is given: rotate d so that d[iq+1..n-1] = 0, updating
  * J, and append d[0..iq] as a column of R. 0 if the constraint is linearly dependent. */
 static int wave_brake_gi_add(int n, WAVE_BRAKE_REAL *J, WAVE_BRAKE_REAL *R, WAVE_BRAKE_REAL *d, int *iq, WAVE_BRAKE_REAL *R_norm) {
     int j, k;
     for (j = n - 1; j >= *iq + 1; --j) {
-        WAVE_BRAKE_REAL cc = d[j - 1], ss = d[j], h = hypot(cc, ss), xny;
+        WAVE_BRAKE_REAL cc = d[j - 1], ss = d[j], h = wave_brake_gi_hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }
@@ -367,7 +388,7 @@ static void wave_brake_gi_drop(int n, WAVE_BRAKE_REAL *J, WAVE_BRAKE_REAL *R, in
     }
     *iq -= 1;
     for (j = qq; j < *iq; ++j) {
-        WAVE_BRAKE_REAL cc = R[j * WAVE_BRAKE_GI_N + j], ss = R[(j + 1) * WAVE_BRAKE_GI_N + j], h = hypot(cc, ss), xny;
+        WAVE_BRAKE_REAL cc = R[j * WAVE_BRAKE_GI_N + j], ss = R[(j + 1) * WAVE_BRAKE_GI_N + j], h = wave_brake_gi_hypot(cc, ss), xny;
         if (h == 0.0) {
             continue;
         }

@@ -101,7 +101,7 @@ extern "C" {
 #define WAVE_BRAKE_LEADER_H 0 /* H follows R */
 #define WAVE_BRAKE_LEADER_L (-1) /* L follows no car */
 #define WAVE_BRAKE_LEADERS { 2, 0, -1 } /* every car's leader, by car */
-#define WAVE_BRAKE_OBJECTIVE_HASH "4037d9ad11e026ac869f4a6d51272f04ae1b066f63d1135a267baa96673dbfa1"
+#define WAVE_BRAKE_OBJECTIVE_HASH "f5ac95448f34d838111032e3b9d6184f17f824be28af095c6993959965f2b9e7"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, WAVE_BRAKE_ERR_NULL when

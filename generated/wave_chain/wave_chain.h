@@ -113,7 +113,7 @@ extern "C" {
 #define WAVE_CHAIN_LEADER_H2 1 /* H2 follows H1 */
 #define WAVE_CHAIN_LEADER_L (-1) /* L follows no car */
 #define WAVE_CHAIN_LEADERS { 3, 0, 1, -1 } /* every car's leader, by car */
-#define WAVE_CHAIN_OBJECTIVE_HASH "1940cc075e97b8f246b2f31bbc53da9944a50a4c35b7a7761e8b77faffba8d53"
+#define WAVE_CHAIN_OBJECTIVE_HASH "44a039242122f9bd7a2880b00eee25273fa16ee8ddd7ddeb68340ed5d97cd575"
 
 /*
  * 1 when the live traffic has the topology above, 0 when it does not, WAVE_CHAIN_ERR_NULL when
