@@ -12,12 +12,13 @@ import os
 import sys
 from pathlib import Path
 
+from cbfgen.cli.checks import check_options
 from cbfgen.cli.common import OPTION_DEFAULTS, OneLineParser, run_options, writable_folder
 from cbfgen.cli.view import add_animation_arguments, add_view_parser
 from cbfgen.errors import InternalError, ObjectiveError
 from cbfgen.version import __version__
 
-__all__ = ["main"]
+__all__ = ["main", "command_parsers"]
 
 EXIT_USAGE = 2
 EXIT_DIFFERENT = 1
@@ -150,6 +151,12 @@ def _reproduce_command(args: argparse.Namespace) -> int:
     from cbfgen.cli.reproduce import reproduce_command  # the studies' imports only when they run
 
     return reproduce_command(args)
+
+
+def _reproduce_options_apply(args: argparse.Namespace) -> None:
+    from cbfgen.cli.reproduce import check_options_apply
+
+    check_options_apply(args)
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser, studies: bool = False) -> None:
@@ -300,7 +307,7 @@ def _parser() -> argparse.ArgumentParser:
                            help="folder of the nine scenario files and harmonize.py (default: objectives of "
                                 "the working directory if there is one, else the copy installed with cbfgen)")
     _add_run_arguments(reproduce, studies=True)
-    reproduce.set_defaults(handler=_reproduce_command)
+    reproduce.set_defaults(handler=_reproduce_command, check_first=_reproduce_options_apply)
 
     from cbfgen.cli.compare import add_compare_parser
     from cbfgen.cli.traffic import add_traffic_parser
@@ -308,7 +315,16 @@ def _parser() -> argparse.ArgumentParser:
     add_traffic_parser(sub)
     add_compare_parser(sub)
     add_view_parser(sub)
+    for name, command in sub.choices.items():  # what cbfgen.cli.checks reads: the command and its options
+        command.set_defaults(command_name=name, command_parser=command)
     return parser
+
+
+def command_parsers() -> dict[str, argparse.ArgumentParser]:
+    """Every command's parser, by the command's name (what :mod:`cbfgen.cli.checks` and its tests
+    read: the options of every command)."""
+    sub = next(a for a in _parser()._subparsers._group_actions)  # noqa: SLF001 - argparse's only handle on them
+    return dict(sub.choices)
 
 
 def _exit_on_sigterm(signum, frame) -> None:
@@ -323,6 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:  # the console script, not a library call
         signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
+        check_options(args.command_name, args.command_parser, args)  # every numeric option, before anything runs
         return args.handler(args)
     except ObjectiveError as exc:
         print(str(exc), file=sys.stderr)

@@ -17,7 +17,7 @@ from cbfgen.cli.common import (
 )
 from cbfgen.errors import ObjectiveError
 
-__all__ = ["reproduce_command"]
+__all__ = ["reproduce_command", "check_options_apply"]
 
 
 _STUDIES = ("flow", "aggressive", "all")
@@ -68,7 +68,7 @@ def _refusal(name: str, what: str) -> str:
     return f"{option} does not apply to `cbfgen reproduce {what}`, only to {where}"
 
 
-def _check_options_apply(args: argparse.Namespace) -> None:
+def check_options_apply(args: argparse.Namespace) -> None:
     """A one-line error for the first option given that ``args.what`` does not apply; then the
     defaults of the options left out (:data:`cbfgen.cli.common.OPTION_DEFAULTS`) filled in."""
     _check_sweep_options(args)
@@ -82,17 +82,16 @@ def _check_options_apply(args: argparse.Namespace) -> None:
 
 
 def reproduce_command(args: argparse.Namespace) -> int:
-    """``cbfgen reproduce``: see ``cbfgen reproduce --help``."""
+    """``cbfgen reproduce``: see ``cbfgen reproduce --help``. ``args`` has been through
+    :func:`cbfgen.cli.checks.check_options` (and so :func:`check_options_apply`: the defaults are
+    filled in)."""
     from cbfgen.studies.executor import check_batch, check_count, check_trials
 
     out = Path(args.out)
     code = 0
-    _check_options_apply(args)
     objectives = objectives_folder(args.objectives)
     # Every check before anything is written or run (a bad --trials must not surface only after
     # the scenarios have run).
-    if args.jobs < 0:
-        raise ObjectiveError(f"--jobs must be 0 (all cores) or more, got {args.jobs}")
     check_horizon(args.horizon)
     cells = _sweep_cells(args) if args.what == "sweep" else None
     if args.what in (*_STUDIES, "sweep"):

@@ -102,8 +102,6 @@ def traffic_command(args: argparse.Namespace) -> int:
                        record_every_s=args.record_every)
     spec.validate()
     animation = animation_options(args)  # a format with no writer: an error before anything runs
-    if not (args.record_every > 0):
-        raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
     check_engine(spec, args.engine)  # its options, and that it is installed, before anything is compiled or written
     run = functools.partial(run_traffic, engine=args.engine)
     objectives = _role_objectives(args.objective)

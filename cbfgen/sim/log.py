@@ -56,6 +56,13 @@ class RunLog:
 class BatchLog:
     """The logs of B trials of ``steps`` steps, (step, trial, …) arrays filled once per step."""
 
+    @staticmethod
+    def bytes_needed(steps: float, B: int, n: int, nc: int, robots: int) -> float:
+        """The bytes of the arrays :class:`BatchLog` allocates (as a float: ``steps`` may be far
+        past what can be allocated, and the answer is then refused, not computed in int64)."""
+        steps = float(steps)
+        return 8.0 * ((steps + 1) * B * (5 * n + nc) + steps * B * (robots + 1))
+
     def __init__(self, steps: int, B: int, n: int, nc: int, robots: int):
         self.p, self.v, self.a, self.lane = (np.empty((steps + 1, B, n)) for _ in range(4))
         self.f = np.full((steps + 1, B, n), np.nan)

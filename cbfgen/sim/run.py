@@ -10,6 +10,7 @@ is :mod:`.log`; :mod:`.batch` runs the trials. Every random draw comes from one
 """
 from __future__ import annotations
 
+import numbers
 import sys
 import time
 from dataclasses import dataclass, field
@@ -19,10 +20,12 @@ import numpy as np
 from cbfgen.authoring.dsl import Scenario
 from cbfgen.errors import ObjectiveError
 from cbfgen.model import IDM, IDM_PARAMS, Kind, real_symbol
+from cbfgen.output.memory import physical_memory, size_text, too_big
 from cbfgen.output.progress import progress_bar
 from cbfgen.sim.batch import BatchRun
 from cbfgen.sim.config import RunOptions
 from cbfgen.sim.engine import Engine, EngineSetting, make_engine
+from cbfgen.sim.log import BatchLog
 from cbfgen.sim.noise import NoiseStream, draw_human_params, draw_run_noise
 from cbfgen.sim.policy import MODE_CODES
 from cbfgen.sim.tick import SimulationError
@@ -65,22 +68,30 @@ def _check_initial_state(objective) -> None:
             raise ObjectiveError(f"car {car.name} starts with a negative speed", car.where)
 
 
-def checked_scenario(scenario: Scenario, options: RunOptions):
+def checked_scenario(scenario: Scenario, options: RunOptions, trials: int = 1):
     """``(spec, objective, horizon_s)`` of a scenario that can be simulated with ``options``: its
     ``sc.simulate`` spec, its built objective (every car with an initial state) and the horizon;
-    an :class:`ObjectiveError` (one line) otherwise."""
+    an :class:`ObjectiveError` (one line) otherwise, also when the logs of ``trials`` trials would
+    not fit in the machine's memory (with the estimate, before anything is allocated)."""
     spec = scenario.simulation
     if spec is None:
         raise ObjectiveError(f"scenario {scenario.name!r} does not say how to simulate it: add "
                              "sc.simulate(horizon=..., targets=...)", scenario.where)
     objective = scenario.build().with_precision("double")  # the world's; the controller's precision is the run's
     _check_initial_state(objective)
+    if isinstance(options.seed, bool) or not isinstance(options.seed, numbers.Integral) or options.seed < 0:
+        raise ObjectiveError(f"the seed must be a whole number >= 0, got {options.seed!r}")
     horizon = spec.horizon_s if options.horizon_s is None else float(options.horizon_s)
     if not np.isfinite(horizon) or horizon <= 0:
         raise ObjectiveError(f"the horizon must be positive, got {horizon}")
     if int(round(horizon / objective.dt)) < 1:
         raise ObjectiveError(f"the horizon {horizon:g} s is shorter than one step of the scenario "
                              f"(dt = {objective.dt:g} s)")
+    need = BatchLog.bytes_needed(horizon / objective.dt, trials, len(objective.cars), len(objective.constraints),
+                                 len(objective.control_symbols()))
+    if too_big(need):
+        raise ObjectiveError(f"the trajectory would need {size_text(need)} ({horizon:g} s at dt = {objective.dt:g} s, "
+                             f"more than this machine's {size_text(physical_memory())}); use a shorter --horizon")
     return spec, objective, horizon
 
 
@@ -117,7 +128,7 @@ def simulate_batch(scenario: Scenario, options: RunOptions, seeds: list[int], po
     ``observer``: see :class:`cbfgen.sim.batch.BatchRun` (what the controllers see)."""
     if not seeds:
         raise ObjectiveError("a batch needs at least one trial")
-    spec, objective, horizon = checked_scenario(scenario, options)
+    spec, objective, horizon = checked_scenario(scenario, options, trials=len(seeds))
     worlds = World.from_objective(objective, spec, trials=len(seeds))
     worlds = worlds if isinstance(worlds, list) else [worlds]
     traffic = worlds[0].traffic

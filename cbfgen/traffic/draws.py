@@ -30,6 +30,7 @@ import numpy as np
 
 from cbfgen.errors import ObjectiveError
 from cbfgen.model import CAR_LENGTH_M, IDM, IDM_FORMS, IDM_PARAMS, Limits, equilibrium_gap
+from cbfgen.output.memory import physical_memory, size_text, too_big
 from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import HUMAN, ROBOT
 from cbfgen.sim.noise import draw_human_params
@@ -87,6 +88,14 @@ class TrafficSpec:
     def steps(self) -> int:
         return int(round(self.horizon_s / self.dt))
 
+    def bytes_needed(self) -> float:
+        """The bytes of the run's records (:class:`cbfgen.traffic.log.RunLog`: p and v as float32, the
+        lane and whether controlled, every ``record_every_s``; two int64 counts a step), as a float
+        (``horizon_s / dt`` may be past any int)."""
+        steps = self.horizon_s / self.dt
+        samples = self.horizon_s / self.record_every_s + 1
+        return float(samples) * self.cars * (4 + 4 + 1 + 1) + 16.0 * steps
+
     def validate(self) -> None:
         """One-line :class:`ObjectiveError` for options that cannot make a traffic."""
         def bad(message):
@@ -103,6 +112,17 @@ class TrafficSpec:
         for name, value in (("--horizon", self.horizon_s), ("--dt", self.dt)):
             if not (np.isfinite(value) and value > 0):
                 bad(f"{name} must be positive, got {value}")
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
+            bad(f"--seed must be a whole number >= 0, got {self.seed}")
+        if not (np.isfinite(self.record_every_s) and self.record_every_s > 0):
+            bad(f"--record-every must be positive, got {self.record_every_s}")
+        if self.record_every_s > self.horizon_s:
+            bad(f"--record-every {self.record_every_s:g} s is longer than --horizon {self.horizon_s:g} s: "
+                "nothing would be recorded after the start")
+        need = self.bytes_needed()
+        if too_big(need):
+            bad(f"the trajectory would need {size_text(need)}, more than this machine's "
+                f"{size_text(physical_memory())}; use a shorter --horizon, a larger --record-every or fewer --cars")
         if self.steps < 1:
             bad(f"--horizon {self.horizon_s:g} s is shorter than one step (dt = {self.dt:g} s)")
         if self.idm_form not in IDM_FORMS:

@@ -96,10 +96,8 @@ class RunLog:
     def finish(self, traffic, kind: np.ndarray, wall: float, controller, objectives, engine: dict) -> TrafficResult:
         """The result: the last sample recorded, the summary (with ``engine``'s entries)."""
         spec, samples = self.spec, self.samples
-        if spec.steps % self.every == 0:
+        if spec.steps % self.every == 0:  # the end falls on a sample: record it (else the last is k // every)
             self._record(samples - 1, traffic, None)
-        else:
-            samples -= 1
         rec = {k: v[:samples] for k, v in self.rec.items()}
         result = TrafficResult(spec, np.arange(samples) * self.every * spec.dt, rec["p"], rec["v"], rec["lane"],
                                rec["controlled"], kind)

@@ -159,13 +159,13 @@ def test_reproduce_never_ignores_an_option_silently(tmp_path, what, args):
     assert args[0] in line and not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("args, expected", [(["all", "--trials", "1"], "--trials must be at least 2"),
+@pytest.mark.parametrize("args, expected", [(["all", "--trials", "1"], "--trials must be a whole number from 2 to"),
                                             (["flow", "--executor", "dask"], "needs --scheduler"),
                                             (["flow", "--scheduler", "tcp://127.0.0.1:8786"],
                                              "--scheduler applies only with --executor dask"),
-                                            (["sumo", "--seeds", "0"], "--seeds must be at least 1"),
-                                            (["flow", "--batch", "0"], "--batch must be at least 1"),
-                                            (["aggressive", "--jobs", "-1"], "--jobs must be 0"),
+                                            (["sumo", "--seeds", "0"], "--seeds must be a whole number from 1 to"),
+                                            (["flow", "--batch", "0"], "--batch must be a whole number from 1 to"),
+                                            (["aggressive", "--jobs", "-1"], "--jobs must be a whole number from 0"),
                                             (["sumo", "--qp", "c"], "--qp does not apply"),
                                             (["all", "--qp", "gurobi"], "invalid choice: 'gurobi'"),
                                             (["flow", "--trials", "many"], "invalid int value")])
@@ -211,16 +211,16 @@ def _objectives(what):
     (["sweep", "--scheduler", "tcp://127.0.0.1:8786"], "--scheduler does not apply to `cbfgen reproduce sweep`"),
     (["sweep", "--seeds", "3"], "--seeds does not apply to `cbfgen reproduce sweep`"),
     # values that make no sense, for targets that take the option
-    (["all", "--trials", "0"], "--trials must be at least 2 for a paired test, got 0"),
-    (["sweep", "--trials", "1"], "--trials must be at least 2 for a paired test, got 1"),
-    (["aggressive", "--batch", "-1"], "--batch must be at least 1 trial, got -1"),
-    (["all", "--batch", "0"], "--batch must be at least 1 trial, got 0"),
+    (["all", "--trials", "0"], "--trials must be a whole number from 2 to 10000000 (a paired test needs 2), got 0"),
+    (["sweep", "--trials", "1"], "--trials must be a whole number from 2 to 10000000 (a paired test needs 2), got 1"),
+    (["aggressive", "--batch", "-1"], "--batch must be a whole number from 1 to 10000000, got -1"),
+    (["all", "--batch", "0"], "--batch must be a whole number from 1 to 10000000, got 0"),
     (["traffic", "--seeds", "1"], "--seeds must be at least 2 for a paired test, got 1"),
-    (["traffic", "--cars", "0"], "--cars must be a whole number >= 1, got 0"),
-    (["traffic", "--horizon", "-1"], "--horizon must be positive, got -1.0"),
-    (["flow", "--horizon", "0"], "--horizon must be positive, got 0.0"),
-    (["scenarios", "--jobs", "-2"], "--jobs must be 0 (all cores) or more, got -2"),
-    (["engines", "--jobs", "-1"], "--jobs must be 0 (all cores) or more, got -1"),
+    (["traffic", "--cars", "0"], "--cars must be a whole number from 1 to 1000000, got 0"),
+    (["traffic", "--horizon", "-1"], "--horizon must be positive and at most 1e+09 s, got -1"),
+    (["flow", "--horizon", "0"], "--horizon must be positive and at most 1e+09 s, got 0"),
+    (["scenarios", "--jobs", "-2"], "--jobs must be a whole number from 0 to 4096 (0: all cores), got -2"),
+    (["engines", "--jobs", "-1"], "--jobs must be a whole number from 0 to 4096 (0: all cores), got -1"),
 ])
 def test_reproduce_refuses_options_its_target_does_not_take_or_that_make_no_sense(tmp_path, args, expected):
     out = tmp_path / "o"

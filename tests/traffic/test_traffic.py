@@ -153,7 +153,7 @@ def test_an_objective_that_matches_nothing_is_a_warning_with_counts(tmp_path, ca
 @pytest.mark.parametrize("args, words", [
     (["--robot-share", "1.5"], "--robot-share must be in [0, 1]"),
     (["--robot-share", "-0.1"], "--robot-share must be in [0, 1]"),
-    (["--lanes", "0"], "--lanes must be a whole number >= 1"),
+    (["--lanes", "0"], "--lanes must be a whole number from 1 to 100"),
     (["--cars", "300", "--lanes", "1", "--length", "1000"], "need 2100 m at the minimum gap"),
     (["--horizon", "0"], "--horizon must be positive"),
 ])
