@@ -36,7 +36,7 @@ from typing import Callable
 
 import sympy
 
-from cbfgen.errors import DerivationError
+from cbfgen.errors import DerivationError, UninfluencedError
 from cbfgen.model import CarSymbols, Kind, real_symbol
 from cbfgen.model.expressions import sympy_number
 from cbfgen.model.objective import Constraint, Objective
@@ -406,14 +406,14 @@ class _Deriver:
                 )
         if all(_is_zero(a) for a in concrete):
             if reach is not None and reach > b:  # chain influence, order= stopped short of u
-                raise DerivationError(
+                raise UninfluencedError(
                     f"no robot can influence {what} {c.name!r} in b = {b} derivatives: with "
                     f"influence='chain' a robot's control first appears in derivative {reach} of "
                     f"{_subject(what)} (through {' → '.join(path)}); remove order= (or give "
                     f"order={reach}) with {reach} poles",
                     c.where,
                 )
-            raise DerivationError(
+            raise UninfluencedError(
                 f"no robot can influence {what} {c.name!r}: its {row} does not depend on any robot "
                 f"control ({subject} involves no robot and no human whose model depends on one)",
                 c.where,

@@ -12,7 +12,8 @@ import inspect
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ObjectiveError", "ModelError", "DerivationError", "InternalError", "SourceLocation", "caller_location"]
+__all__ = ["ObjectiveError", "ModelError", "DerivationError", "UninfluencedError", "InternalError", "SourceLocation",
+           "caller_location"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,12 @@ class ModelError(ObjectiveError):
 
 class DerivationError(ObjectiveError):
     """The rules of docs/design.md §3 cannot turn a constraint into an affine constraint on u."""
+
+
+class UninfluencedError(DerivationError):
+    """No robot can influence a constraint (its row does not depend on any robot control, docs/design.md
+    §3.5): in a role objective's shape a warning, not an error (:mod:`cbfgen.roles.control`); in
+    ``cbfgen compile`` an error like every other."""
 
 
 class InternalError(RuntimeError):

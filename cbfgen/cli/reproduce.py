@@ -107,6 +107,9 @@ def reproduce_command(args: argparse.Namespace) -> int:
         if not (objectives / "harmonize.py").is_file():
             raise ObjectiveError(f"{objectives / 'harmonize.py'}: no such file (the study runs harmonize.py of "
                                  "--objectives)")
+        from cbfgen.traffic.objectives import compile_role_objectives, load_role_objectives
+
+        compile_role_objectives(load_role_objectives(str(objectives / "harmonize.py")))  # its errors, now
     if args.what == "sumo":
         check_count(args.seeds, "--seeds", 1)
     if args.what in ("scenarios", "all", "sumo", "engines"):

@@ -12,7 +12,6 @@ from pathlib import Path
 
 from cbfgen.cli.common import writable_folder
 from cbfgen.cli.view import add_animation_arguments, animation_files, animation_options
-from cbfgen.errors import ObjectiveError
 
 __all__ = ["add_traffic_parser", "traffic_command"]
 
@@ -69,14 +68,11 @@ def add_traffic_parser(sub) -> None:
 
 
 def _role_objectives(path: str) -> list:
-    from cbfgen.authoring.loader import load_objective_file
-    from cbfgen.authoring.roles import RoleScenario
+    """The file's role objectives, every shape compiled (errors, one line, before anything runs)."""
+    from cbfgen.traffic.objectives import compile_role_objectives, load_role_objectives
 
-    loaded = load_objective_file(path)
-    roles = [sc for sc in loaded.scenarios if isinstance(sc, RoleScenario)]
-    if not roles:
-        raise ObjectiveError(f"{path}: defines no role objective: declare one with cbfgen.RoleScenario "
-                             "(see docs/roles.md)")
+    roles = load_role_objectives(path)
+    compile_role_objectives(roles)  # through the cache: the run loads what this compiled
     return roles
 
 

@@ -15,6 +15,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from cbfgen.errors import ObjectiveError, UninfluencedError
 from cbfgen.model import IDM_PARAMS as MODEL_PARAMS  # θ takes them from the match (<base>_<role>)
 from cbfgen.roles.matching import Instances, Match, RoleMatcher
 from cbfgen.roles.shapes import CompiledShapes, theta_rows
@@ -41,7 +42,10 @@ class RoleStep:
     calls : int
         Batched controller calls made (one per shape with instances and compiled code).
     uncompiled : int
-        Instances whose shape has no compiled objective (its constraints do not derive there).
+        Instances whose shape has no compiled objective (no robot can influence one of its
+        constraints there: :attr:`RoleControl.uncompiled` says why).
+    per_shape, uncompiled_shapes : dict
+        (objective, shape) -> instances, of the shapes with and without compiled code.
     """
 
     u: np.ndarray
@@ -50,6 +54,7 @@ class RoleStep:
     calls: int = 0
     uncompiled: int = 0
     per_shape: dict = field(default_factory=dict)
+    uncompiled_shapes: dict = field(default_factory=dict)
 
     @property
     def controlled(self) -> np.ndarray:
@@ -93,6 +98,16 @@ class RoleControl:
         anchor, so that roles ahead are ahead and roles behind are behind across the seam.
     params : sequence of mapping, optional
         Per objective, θ values by name that replace the file's defaults (scalars).
+
+    Raises
+    ------
+    ObjectiveError
+        Every shape of every objective is compiled here, as ``cbfgen compile`` compiles an
+        objective (through the cache): a user error in any shape (poles, names, a ψ that is not
+        smooth, …) is raised as it is, with its file and line; so is an objective none of whose
+        shapes compiles (the reason of its first shape). A shape in which no robot can influence
+        a constraint is not an error: it has no code (its instances drive IDM) and
+        :attr:`uncompiled` says why.
     """
 
     def __init__(self, objectives: Sequence, cache_dir=None, ring_length: float | None = None,
@@ -101,12 +116,31 @@ class RoleControl:
         self.matcher = RoleMatcher(self.objectives)
         self.ring_length = None if ring_length is None else float(ring_length)
         self.params = [dict(p) for p in (params or [{}] * len(self.objectives))]
-        self.shapes = CompiledShapes(lambda key: self.objectives[key[0]].shape_objective(key[1]), "c", cache_dir)
+        self.shapes = CompiledShapes(lambda key: self.objectives[key[0]].shape_objective(key[1]), "c", cache_dir,
+                                     keep=UninfluencedError)
         self._layouts: dict[tuple, _Layout | None] = {}
         # Per group of the current match: its flat car indices and θ rows, which do not change
         # until the next re-match (θ is the nominal parameters of the matched humans).
         self._gathers: dict[int, tuple] = {}
         self._solvers: dict[int, tuple] = {}  # per group: its buffers and bound batched controller
+        for j, sc in enumerate(self.objectives):  # compiled (or loaded) now: errors before anything runs
+            shapes = sc.shapes()
+            for shape in shapes:
+                self.layout(j, shape)
+            if all(self._layouts[(j, shape)] is None for shape in shapes):
+                error = self.shapes.errors[(j, shapes[0])]
+                every = "its one shape" if len(shapes) == 1 else f"each of its {len(shapes)} shapes"
+                raise ObjectiveError(f"{error.message} (in {every}: role objective {sc.name!r} would control "
+                                     "no robot)", error.where)
+
+    @property
+    def uncompiled(self) -> dict[tuple[int, tuple[str, ...]], str]:
+        """(objective, shape) -> why that shape has no code (no robot can influence a constraint)."""
+        return dict(self.shapes.failures)
+
+    def shape_name(self, key: tuple[int, tuple[str, ...]]) -> str:
+        """The objective name of an (objective, shape) key: ``harmonize_no_L``."""
+        return self.objectives[key[0]].shape_name(key[1])
 
     def _check_dt(self, traffic) -> None:
         """The discrete rules use the objective's Δt: it must be the simulation's."""
@@ -214,6 +248,8 @@ class RoleControl:
             lay = self.layout(group.objective, group.shape)
             if lay is None:
                 out.uncompiled += len(group)
+                key = (group.objective, group.shape)
+                out.uncompiled_shapes[key] = out.uncompiled_shapes.get(key, 0) + len(group)
                 continue
             X, theta = self.rows(group, traffic, accel, nominal)
             anchors = group.cars[:, 0]

@@ -30,27 +30,37 @@ class CompiledShapes:
     backend : {"c", "python"}
     cache_dir : path, optional
         cbfgen's compile cache (:func:`cbfgen.build.cache_root`).
+    keep : type, optional
+        The errors that leave a shape without code (kept in :attr:`failures`); any other
+        :class:`~cbfgen.errors.ObjectiveError` propagates. Default every ObjectiveError (the flow
+        study's planner, whose configurations may not derive); a role objective keeps only
+        :class:`~cbfgen.errors.UninfluencedError`, so that a user error in any of its shapes is
+        the one line ``cbfgen compile`` prints (issue 23).
 
     Attributes
     ----------
     failures : dict
         Shape -> the one-line reason it has no compiled objective.
+    errors : dict
+        Shape -> the error itself (its message and location).
     """
 
-    def __init__(self, build: Callable[[Hashable], Objective], backend: str = "c", cache_dir=None):
-        self._build, self.backend, self.cache_dir = build, backend, cache_dir
+    def __init__(self, build: Callable[[Hashable], Objective], backend: str = "c", cache_dir=None,
+                 keep: type = ObjectiveError):
+        self._build, self.backend, self.cache_dir, self.keep = build, backend, cache_dir, keep
         self._compiled: dict[Hashable, CompiledObjective | None] = {}
         self.failures: dict[Hashable, str] = {}
+        self.errors: dict[Hashable, ObjectiveError] = {}  # the same, the errors themselves
 
     def get(self, key: Hashable) -> CompiledObjective | None:
         """The compiled objective of shape ``key``, or None where its objective does not build
-        or derive (an :class:`~cbfgen.errors.ObjectiveError`, kept in :attr:`failures`)."""
+        or derive (an error of type ``keep``, kept in :attr:`failures`; any other propagates)."""
         if key not in self._compiled:
             try:
                 self._compiled[key] = compile_objective(self._build(key), backend=self.backend,
                                                         cache_dir=self.cache_dir)
-            except ObjectiveError as exc:  # e.g. no robot can influence a constraint in this shape
-                self._compiled[key], self.failures[key] = None, str(exc)
+            except self.keep as exc:  # e.g. no robot can influence a constraint in this shape
+                self._compiled[key], self.failures[key], self.errors[key] = None, str(exc), exc
         return self._compiled[key]
 
     def __len__(self) -> int:

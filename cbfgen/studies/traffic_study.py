@@ -141,6 +141,7 @@ def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, 
     """
     check_trials(seeds, "seeds")
     conditions = grid_conditions(cars, lanes, horizon_s, densities, forms)
+    uncompiled = _compiled(objective)
     runs = [(True, share) for share in shares] + [(False, share) for share in shares[1:]]  # + IDM robots
     tasks = [(str(objective), {**asdict(base), "seed": seed + k, "robot_share": float(share)}, influence)
              for _, _, base in conditions for influence, share in runs for k in range(seeds)]
@@ -148,7 +149,15 @@ def run_traffic_grid(objective: str, seeds: int, seed: int = 0, cars: int = 90, 
     per = seeds * len(runs)
     summaries = [_summarize(objective, base, d, rows[c * per:(c + 1) * per], seeds, seed, shares)
                  for c, (d, _, base) in enumerate(conditions)]
-    return rows, {"conditions": summaries}
+    return rows, {"conditions": summaries, "uncompiled": uncompiled}
+
+
+def _compiled(objective: str) -> list[dict]:
+    """Every shape of the file's role objectives compiled in this process, before any run (a user
+    error is its one line, here, not a worker's); the shapes without code (issue 23)."""
+    from cbfgen.traffic.objectives import compile_role_objectives, load_role_objectives
+
+    return compile_role_objectives(load_role_objectives(str(objective)))
 
 
 def run_traffic_study(objective: str, seeds: int, seed: int = 0, cars: int = 90, lanes: int = 3,

@@ -42,6 +42,8 @@ class ControlInfo:
         the robots of a shape without compiled code).
     per_objective : list of int
         Instances per role objective (priority order).
+    uncompiled : dict
+        (objective, shape) -> instances of the shapes without code this step (IDM drove them).
     mask : (B, R) bool array or None
         Which robots were controlled.
     """
@@ -51,6 +53,7 @@ class ControlInfo:
     fallback: int = 0
     unevaluable: int = 0
     per_objective: list = field(default_factory=list)
+    uncompiled: dict = field(default_factory=dict)
     mask: np.ndarray | None = None
 
 
@@ -91,10 +94,8 @@ class RoleRobots(IdmRobots):
     def __init__(self, traffic: Traffic, robots: np.ndarray, v0: np.ndarray, objectives, nominal: dict,
                  ring: float = 0.0, form: str = "standard", limits: Limits = Limits(), cache_dir=None):
         super().__init__(traffic, robots, v0, form, limits)
+        # every shape compiled (or loaded) now, not in the loop; a user error in one is raised here
         self.control = RoleControl(objectives, cache_dir=cache_dir, ring_length=ring or None)
-        for j, sc in enumerate(self.control.objectives):  # compiled (or loaded) now, not in the loop
-            for shape in sc.shapes():
-                self.control.layout(j, shape)
         self.nominal = nominal
         self._u_nom = np.zeros((traffic.B, traffic.N))
         self._human = traffic.kind == HUMAN
@@ -118,7 +119,7 @@ class RoleRobots(IdmRobots):
         ok = counts[-NOT_CONTROLLED:]
         info = ControlInfo(controlled=int(ok.sum()), relaxed=int(ok[1]), fallback=int(ok[2]),
                            unevaluable=int(counts[1:-NOT_CONTROLLED].sum()), per_objective=per_objective,
-                           mask=solved)
+                           uncompiled=step.uncompiled_shapes, mask=solved)
         return self._u, info
 
     def values(self, traffic: Traffic):

@@ -102,7 +102,7 @@ class RunLog:
         result = TrafficResult(spec, np.arange(samples) * self.every * spec.dt, rec["p"], rec["v"], rec["lane"],
                                rec["controlled"], kind)
         result.summary = {**self.stats.summary(spec, result, wall, self.robots, self.humans, controller), **engine}
-        result.warnings = self.stats.warnings(objectives, self.robots)
+        result.warnings = self.stats.warnings(objectives, self.robots, controller)
         return result
 
     def _record(self, r: int, traffic, info) -> None:
@@ -125,12 +125,15 @@ class _Stats:
         self.applied_jerk = self.intended_jerk = 0.0
         self.humans = humans
         self.violations: dict[str, dict] = {}
+        self.uncompiled: dict[tuple, int] = {}  # (objective, shape) -> instance-steps IDM drove
 
     def step(self, k: int, info, f_now: np.ndarray, f_prev) -> None:
         self.controlled += info.controlled
         if info.per_objective:
             self.per_objective[k] = info.per_objective
             self.instances[k] = sum(info.per_objective)
+        for key, count in info.uncompiled.items():
+            self.uncompiled[key] = self.uncompiled.get(key, 0) + count
         self.relaxed += info.relaxed
         self.fallback += info.fallback
         self.unevaluable += info.unevaluable
@@ -168,6 +171,7 @@ class _Stats:
                              "min_psi": None if e["min_psi"] is None else _r(e["min_psi"])}
                       for name, e in self.violations.items()}
         rematches = controller.control.matcher.rematches if isinstance(controller, RoleRobots) else 0
+        uncompiled = self.uncompiled_shapes(controller)
         return {
             "cars": spec.cars, "robots": int(robots.size), "humans": int(humans.size), "lanes": spec.lanes,
             "ring_m": _r(ring), "robot_share": spec.robot_share, "objectives": self.names,
@@ -179,6 +183,7 @@ class _Stats:
                           "per_objective_mean": {name: _r(self.per_objective[:, j].mean())
                                                  for j, name in enumerate(self.names)},
                           "rematches": int(rematches)},
+            "uncompiled": uncompiled,
             "robot_qp_steps": int(self.controlled),
             "relaxed_robot_steps": int(self.relaxed), "steps_with_relaxed": int(self.steps_relaxed),
             "fallback_robot_steps": int(self.fallback), "unevaluable_robot_steps": int(self.unevaluable),
@@ -194,8 +199,20 @@ class _Stats:
                                     "intended": _r(self.intended_jerk / dt / jerk_terms)},
         }
 
-    def warnings(self, objectives, robots) -> list[str]:
-        out = []
+    def uncompiled_shapes(self, controller) -> list[dict]:
+        """Every shape without code (no robot can influence one of its constraints there): its
+        objective, name and roles, the instance-steps IDM drove instead, and the reason."""
+        if not isinstance(controller, RoleRobots):
+            return []
+        control = controller.control
+        return [{"objective": control.objectives[key[0]].name, "shape": control.shape_name(key), "roles": list(key[1]),
+                 "instance_steps": int(self.uncompiled.get(key, 0)), "reason": reason}
+                for key, reason in control.uncompiled.items()]
+
+    def warnings(self, objectives, robots, controller=None) -> list[str]:
+        out = [f"shape {u['shape']} of role objective {u['objective']} has no code ({u['instance_steps']} "
+               f"instance-steps drove IDM; see uncompiled in summary.json): {u['reason']}"
+               for u in self.uncompiled_shapes(controller)]
         if not objectives or not robots.size:
             return out
         for j, name in enumerate(self.names):
