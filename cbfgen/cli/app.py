@@ -23,6 +23,7 @@ __all__ = ["main", "command_parsers"]
 EXIT_USAGE = 2
 EXIT_DIFFERENT = 1
 EXIT_INTERNAL = 70  # EX_SOFTWARE of sysexits.h
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command Ctrl-C stopped
 
 
 def _compile_command(args: argparse.Namespace) -> int:
@@ -327,6 +328,19 @@ def command_parsers() -> dict[str, argparse.ArgumentParser]:
     return dict(sub.choices)
 
 
+def _exit_now(code: int) -> None:
+    """Flush the streams and end the process with ``code`` at once: the interpreter's own
+    teardown of a run of millions of cars takes seconds (issue 23: Ctrl-C within one second).
+    Only after everything has unwound (every ``finally`` and ``with`` ran: temporary folders,
+    engines, worker processes), so all that is skipped is freeing memory and atexit hooks."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def _exit_on_sigterm(signum, frame) -> None:
     raise SystemExit(128 + signum)  # unwinds, so SUMO is closed and temporary folders removed
 
@@ -347,9 +361,11 @@ def main(argv: list[str] | None = None) -> int:
     except InternalError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_INTERNAL
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C: unwound (temporary folders removed, workers and SUMO stopped)
         print("interrupted", file=sys.stderr)
-        return 130
+        if argv is None:  # the console script: exit now, not after seconds of tearing down a large run
+            _exit_now(EXIT_INTERRUPTED)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stdout = open(os.devnull, "w")
         return 0

@@ -19,9 +19,12 @@
  * Floating-point operations are written in the order of the formulas in docs/design.md section 2 and
  * must not be reassociated: build without -ffast-math, with -ffp-contract=off.
  */
+#define _POSIX_C_SOURCE 200809L /* sigaction, for cbf_watch_interrupts */
 #include <math.h>
+#include <signal.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <string.h>
 
 #define CBF_ROBOT 0
 #define CBF_HUMAN 1
@@ -163,7 +166,113 @@ static int cbf_safe(const cbf_world *w, int b, int i, int front, int back) {
            (back < 0 || cbf_ahead(w, p[back], p[i]) - s_min >= 0.0);
 }
 
-/* Sort every trial's cars (insertion sort from the last order: nearly sorted, so linear),
+/* Ctrl-C inside a long call (issue 23): while the caller watches (cbf_watch_interrupts(1), the
+ * main thread of a process whose SIGINT raises KeyboardInterrupt), SIGINT sets this flag instead,
+ * and the sort stops at its next check (cars in a valid order, not sorted) and cbf_observe
+ * returns -1 at once; cbf_watch_interrupts(0) puts the caller's handler back and says whether
+ * SIGINT came, and the caller raises KeyboardInterrupt. */
+static volatile sig_atomic_t cbf_interrupted = 0;
+static struct sigaction cbf_previous;
+static int cbf_watching = 0;
+
+static void cbf_on_interrupt(int sig) {
+    (void)sig;
+    cbf_interrupted = 1;
+}
+
+int cbf_watch_interrupts(int on) {
+    int hit;
+    if (on) {
+        struct sigaction ours;
+        memset(&ours, 0, sizeof ours);
+        ours.sa_handler = cbf_on_interrupt;
+        sigemptyset(&ours.sa_mask);
+        cbf_interrupted = 0;
+        if (!cbf_watching && sigaction(SIGINT, &ours, &cbf_previous) == 0) {
+            cbf_watching = 1;
+        }
+        return 0;
+    }
+    if (cbf_watching) {
+        sigaction(SIGINT, &cbf_previous, NULL);
+        cbf_watching = 0;
+    }
+    hit = cbf_interrupted;
+    cbf_interrupted = 0;
+    return hit;
+}
+
+/* Stable merge sort of order[0..n) by cbf_before, tmp[0..n) its work space: bottom-up, runs of
+ * 1, 2, 4, ... merged, the left run's car first on ties (cbf_before is a total order on finite
+ * positions -- lane, position, index -- so every correct sort gives the one order there is). */
+static int cbf_merge_sort(const cbf_world *w, const double *p, const int *lane, const int *kind, int *order,
+                          int *tmp, int n) {
+    int width, stop = 0, *from = order, *to = tmp;
+    for (width = 1; width < n && !stop; width *= 2) {
+        int lo;
+        for (lo = 0; lo < n; lo += 2 * width) {
+            const int mid = lo + width < n ? lo + width : n, hi = lo + 2 * width < n ? lo + 2 * width : n;
+            int i = lo, j = mid, k = lo;
+            while (i < mid && j < hi) {
+                to[k++] = cbf_before(w, p, lane, kind, from[j], from[i]) ? from[j++] : from[i++];
+            }
+            while (i < mid) {
+                to[k++] = from[i++];
+            }
+            while (j < hi) {
+                to[k++] = from[j++];
+            }
+        }
+        {
+            int *swap = from;
+            from = to;
+            to = swap;
+        }
+        stop = cbf_interrupted; /* between passes: `from` holds every car */
+    }
+    if (from != order) {
+        memcpy(order, from, (size_t)n * sizeof *order);
+    }
+    return stop;
+}
+
+/* Sort order[0..N) by cbf_before: an insertion sort from the last order (nearly sorted from
+ * step to step, so linear), which hands over to the merge sort once it has shifted more than a
+ * few cars per car (the first sort, from car order: O(N^2) by insertion, issue 23). A NaN
+ * position makes cbf_before no order at all, and the result then depends on the algorithm: a
+ * trial with one keeps the insertion sort, as before. */
+static int cbf_sort(const cbf_world *w, const double *p, const int *lane, const int *kind, int *order, int *tmp,
+                    int N) {
+    long long budget = 8LL * N + 64, shifts = 0;
+    int k;
+    for (k = 1; k < N; ++k) {
+        const int car = order[k];
+        int m = k - 1;
+        while (m >= 0 && cbf_before(w, p, lane, kind, car, order[m])) {
+            order[m + 1] = order[m];
+            --m;
+            ++shifts;
+        }
+        order[m + 1] = car;
+        if (shifts > budget) { /* far from sorted: the rest in O(N log N), unless a position is NaN */
+            int j, finite = 1;
+            for (j = 0; j < N && finite; ++j) {
+                finite = p[j] == p[j];
+            }
+            if (finite) {
+                return cbf_merge_sort(w, p, lane, kind, order, tmp, N);
+            }
+            budget = (long long)N * N + 1; /* never again: insertion to the end, as before */
+        }
+        if ((k & 4095) == 0 && cbf_interrupted) {
+            return 1; /* between cars: every car in order[] once */
+        }
+    }
+    return 0;
+}
+
+/* Sort every trial's cars (cbf_sort: insertion from the last order, merge where it is far off; -1
+ * at once when interrupted while watched, cbf_watch_interrupts),
  * then the lane segments, the leaders and the collisions (a pair of consecutive cars of one
  * lane with a bumper gap <= 0 counts once, when it starts touching). Returns the number of
  * trials whose leaders changed. */
@@ -181,14 +290,8 @@ int cbf_observe(cbf_world *w) {
         const int *kind = w->kind + (size_t)b * N;
         int *now = w->scratch + (size_t)b * N;
         int k, l, n_now = 0, n_new = 0, topo = 0;
-        for (k = 1; k < N; ++k) {
-            const int car = order[k];
-            int m = k - 1;
-            while (m >= 0 && cbf_before(w, p, lane, kind, car, order[m])) {
-                order[m + 1] = order[m];
-                --m;
-            }
-            order[m + 1] = car;
+        if (cbf_sort(w, p, lane, kind, order, now, N)) { /* `now` is free until the collisions below */
+            return -1; /* interrupted (cbf_watch_interrupts) */
         }
         for (l = 0; l <= L + 1; ++l) {
             start[l] = 0;

@@ -13,6 +13,8 @@ import ctypes
 import hashlib
 import os
 import shutil
+import signal
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +88,7 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
                             ("cbf_tick_step", [ref, ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_int,
                                                ctypes.c_int, _int], None),
                             ("cbf_check", [ref, ctypes.c_int], ctypes.c_int),
+                            ("cbf_watch_interrupts", [ctypes.c_int], ctypes.c_int),
                             ("cbf_idm_array", [ctypes.c_int, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl, ctypes.c_double,
                                                _dbl, _dbl, ctypes.c_int, _dbl], None)):
         fn = getattr(lib, name)
@@ -239,8 +242,23 @@ class Traffic:
     # -- the tick ------------------------------------------------------------------------------
     def observe(self) -> int:
         """Sort, leaders, collisions after the state changed; the number of trials whose
-        leaders changed (:attr:`topology` says which)."""
-        return self._lib.cbf_observe(self._ref)
+        leaders changed (:attr:`topology` says which).
+
+        The first sort of a large road is the core's one long call (a second for 5,000,000 cars
+        from car order): on the main thread, with Python's own SIGINT handler, Ctrl-C stops it at
+        once and raises KeyboardInterrupt (the cars are then in a valid order, not sorted: observe
+        again before stepping)."""
+        if threading.current_thread() is not threading.main_thread() or \
+                signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            return self._lib.cbf_observe(self._ref)
+        self._lib.cbf_watch_interrupts(1)
+        try:
+            changed = self._lib.cbf_observe(self._ref)
+        finally:
+            interrupted = self._lib.cbf_watch_interrupts(0)
+        if interrupted or changed < 0:
+            raise KeyboardInterrupt
+        return changed
 
     def human_idm(self) -> np.ndarray:
         """:attr:`f` of the IDM humans at the current state."""

@@ -127,19 +127,53 @@ def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "lo
             raise ValueError("the dask executor needs the scheduler's address (--scheduler)")
         with Client(scheduler) as client:
             futures = client.map(fn, list(tasks), pure=False)
-            for future in as_completed(futures):
-                if progress:
-                    progress(weight(future.result()))
-            return client.gather(futures)
+            try:
+                for future in as_completed(futures):
+                    if progress:
+                        progress(weight(future.result()))
+                return client.gather(futures)
+            except BaseException:  # Ctrl-C (KeyboardInterrupt), SIGTERM (SystemExit): nothing left running
+                client.cancel(futures, force=True)
+                raise
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
+        try:
             for result in pool.map(fn, tasks):
                 results.append(result)
                 if progress:
                     progress(weight(result))
+        except BaseException:  # Ctrl-C, SIGTERM or a trial's error: stop now, not after every queued task
+            _stop(pool)
+            raise
+        pool.shutdown(wait=True)
         return results
     for task in tasks:
         results.append(fn(task))
         if progress:
             progress(weight(results[-1]))
     return results
+
+
+def _worker_signals() -> None:
+    """In a local worker: Ctrl-C is the parent's to handle (a terminal sends SIGINT to the whole
+    process group; the parent stops the workers, :func:`_stop`), and SIGTERM ends the worker
+    (not the command line's handler it inherited, which would raise SystemExit into a trial)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the workers at once (SIGTERM, then waited for: no
+    orphan processes), instead of ``shutdown(wait=True)``, which runs every queued task first."""
+    processes = list((pool._processes or {}).values())  # noqa: SLF001 - the executor has no public handle
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5)
+        if process.is_alive():
+            process.kill()
+            process.join()

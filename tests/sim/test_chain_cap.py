@@ -13,7 +13,7 @@ import os
 import subprocess
 import sys
 
-from conftest import REPO
+from support.paths import REPO
 
 V_MAX = 25.0
 

@@ -1,0 +1,132 @@
+"""Ctrl-C stops a command within a second (issue 23): a real SIGINT to a running ``cbfgen
+traffic`` of a large ring and to ``cbfgen reproduce aggressive --jobs 2``; exit 130, "interrupted"
+on stderr, no output files and no process of the command left behind.
+
+These start fresh interpreters (``python -m cbfgen.cli``), not the zygote's forks
+(tests/support/cli_process.py): the test needs the command's pid, and an interrupted command
+ends with ``os._exit`` (the interpreter's teardown of millions of cars takes seconds), which a
+zygote child cannot report. In the core, the first sort of a large road is one long C call, which
+a SIGINT stops too (``Traffic.observe``).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from support.cli import cli_env
+from support.paths import REPO
+
+HARMONIZE = str(REPO / "objectives" / "harmonize.py")
+#: "within one second", with room for a loaded 2-core machine (measured 0.07-0.4 s)
+LATENCY_S = 1.5
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        return []
+
+
+def _interrupt(args, tmp_path, ready, to_group=False):
+    """Start ``cbfgen ARGS``, wait until ``ready(proc)`` (at most 120 s), send SIGINT; (process,
+    stdout, stderr, seconds from the signal to its exit)."""
+    proc = subprocess.Popen([sys.executable, "-m", "cbfgen.cli", *args], cwd=tmp_path, env=cli_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not ready(proc):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the command never got going"
+            time.sleep(0.05)
+        sent = time.monotonic()
+        (os.killpg if to_group else os.kill)(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the group
+        out, err = proc.communicate(timeout=60)
+        return proc, out, err, time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _nothing_left(proc, out: Path):
+    deadline = time.monotonic() + 5
+    while True:  # every process of the command's session has exited (no orphan workers)
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "a process of the command is still running"
+        time.sleep(0.05)
+    assert not [p for p in out.rglob("*") if p.is_file()] if out.exists() else True, "no output written"
+
+
+def test_ctrl_c_stops_a_large_ring_within_a_second(tmp_path):
+    started = time.monotonic()
+    proc, out, err, latency = _interrupt(
+        ["traffic", HARMONIZE, "--cars", "1000000", "--robot-share", "0", "--horizon", "30", "--record-every", "5",
+         "--no-plots", "--out", "ring"], tmp_path, lambda p: time.monotonic() - started > 6.0)
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["interrupted"] and out == ""
+    assert latency < LATENCY_S, latency
+    _nothing_left(proc, tmp_path / "ring")
+    assert not (tmp_path / "ring").exists()
+
+
+@pytest.mark.parametrize("to_group", [False, True], ids=["pid", "group"])
+def test_ctrl_c_stops_reproduce_and_its_workers_within_a_second(tmp_path, to_group):
+    """--jobs 2: two worker processes running trials; before issue 23 the parent waited for every
+    queued trial (about 8 s here), and a Ctrl-C to the group printed the workers' tracebacks."""
+    seen = {}
+
+    def running(proc):  # both workers exist, and have had time to start a trial
+        if len(_children(proc.pid)) >= 2:
+            seen.setdefault("at", time.monotonic())
+        return "at" in seen and time.monotonic() - seen["at"] > 1.0
+
+    proc, out, err, latency = _interrupt(["reproduce", "aggressive", "--trials", "200", "--jobs", "2", "--no-plots",
+                                          "--out", "out"], tmp_path, running, to_group)
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["interrupted"] and out == ""
+    assert latency < LATENCY_S, latency
+    _nothing_left(proc, tmp_path / "out")
+
+
+def test_ctrl_c_inside_the_cores_first_sort(cache_dir):
+    """The first sort of 2,000,000 cars is one C call of about a second; a SIGINT a quarter into it
+    raises KeyboardInterrupt long before the call would have ended (it stops between two passes of
+    the merge sort), and the cars are left in a valid order that the next observe sorts."""
+    from cbfgen.sim.core import HUMAN, Traffic
+
+    rng = np.random.default_rng(4)
+    N = 2_000_000
+    human = {"v0": 30.0, "T": 1.5, "s0": 2.0, "a_max": 1.4, "b_max": 2.0, "delta": 4.0, "s_min": 10.0,
+             "dv_th": 2.0, "idm": 0}
+    lane = rng.integers(1, 4, (1, N))
+    traffic = Traffic(np.full((1, N), HUMAN), lane, rng.permutation(N)[None, :] * 10.0, np.full((1, N), 20.0), 3,
+                      5.0, 0.1, human, cache_dir=cache_dir)
+    traffic.order[:] = np.arange(N)
+    started = time.perf_counter()
+    traffic.observe()
+    full = time.perf_counter() - started
+    traffic.order[:] = np.arange(N)
+    timer = threading.Timer(full / 4, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    started = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        traffic.observe()
+    stopped = time.perf_counter() - started
+    timer.join()
+    assert stopped < 0.75 * full, (stopped, full)  # not after the whole call
+    assert sorted(traffic.order[0].tolist()) == list(range(N))  # every car once
+    traffic.observe()
+    order = traffic.order[0]
+    assert np.array_equal(np.lexsort((order, -traffic.p[0, order], lane[0, order])), np.arange(N))
