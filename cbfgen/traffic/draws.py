@@ -130,7 +130,8 @@ class TrafficSpec:
         per_lane = -(-self.cars // self.lanes)
         need = per_lane * (CAR_LENGTH_M + NORMAL.s0)
         if need > self.ring_m:
-            bad(f"{self.cars} cars on {self.lanes} lanes put {per_lane} cars in a lane, which need "
+            lanes = f"{self.lanes} lane{'' if self.lanes == 1 else 's'}"
+            bad(f"{self.cars} cars on {lanes} put {per_lane} cars in a lane, which need "
                 f"{need:g} m at the minimum gap s0 = {NORMAL.s0:g} m (car length {CAR_LENGTH_M:g} m); "
                 f"the ring is {self.ring_m:g} m: use a longer --length, more --lanes or fewer --cars")
 
