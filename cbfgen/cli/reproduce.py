@@ -318,8 +318,8 @@ def _sweep_cells(args: argparse.Namespace) -> list:
     cells = sweep.default_cells(sigmas, scales, models, designs)
     try:
         for value in (*sigmas, *scales):
-            if not value >= 0:
-                raise ValueError(f"--sigmas and --scales must be ≥ 0, got {value:g}")
+            if not 0 <= value < float("inf"):
+                raise ValueError(f"--sigmas and --scales must be finite and ≥ 0, got {value:g}")
         sweep.check_cells(cells)
         from cbfgen.studies.aggressive.designs import noise_design
 

@@ -108,3 +108,19 @@ def test_a_horizon_between_samples_keeps_every_sample_recorded():
     assert np.allclose(result.t, [0.0, 0.1])
     assert result.v.shape == (2, 12)
     assert np.isfinite(result.summary["final_speed"]["mean"])
+
+
+def test_the_studies_api_refuses_a_negative_seed_before_any_worker():
+    """Before issue 23, a _RemoteTraceback from a worker's SeedSequence."""
+    from cbfgen.studies.aggressive import AggressiveConfig, run_study
+    from cbfgen.studies.flow import run_flow_study
+
+    with pytest.raises(ObjectiveError, match="seed must be at least 0, got -1"):
+        run_study(AggressiveConfig(trials=2, seed=-1), jobs=2)
+    with pytest.raises(ObjectiveError, match="seed must be at least 0, got -3"):
+        run_flow_study(2, -3, 2)
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-1"])
+def test_the_sweeps_lists_refuse_what_is_not_a_finite_non_negative_number(tmp_path, value):
+    _refused(tmp_path, ["reproduce", "sweep", "--sigmas", f"0,{value}"], "--sigmas and --scales must be finite")

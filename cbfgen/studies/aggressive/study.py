@@ -29,6 +29,7 @@ from cbfgen.studies.executor import (
     QP_SOLVERS,
     batches,
     check_batch,
+    check_count,
     check_positive,
     check_qp,
     check_trials,
@@ -309,6 +310,7 @@ def run_study(config: AggressiveConfig, jobs: int = 1, progress=None, executor: 
         ``config.horizon_s`` is not positive.
     """
     check_trials(config.trials)
+    check_count(config.seed, "seed", 0)  # before the workers: SeedSequence takes no negative entropy (issue 23)
     check_batch(config.batch)
     check_qp(config.qp)
     check_positive(config.horizon_s, "horizon_s")

@@ -88,6 +88,7 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
         QP_SOLVERS,
         batches,
         check_batch,
+        check_count,
         check_positive,
         check_qp,
         check_trials,
@@ -96,6 +97,7 @@ def run_flow_study(trials: int, seed: int, jobs: int, horizon_s: float = 120.0, 
     from cbfgen.studies.stats import paired_test
 
     check_trials(trials)
+    check_count(seed, "seed", 0)  # SeedSequence takes no negative entropy (issue 23)
     check_batch(batch)
     check_qp(qp)
     check_positive(horizon_s, "horizon_s")
