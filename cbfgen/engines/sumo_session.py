@@ -100,12 +100,16 @@ class SumoSession:
 
     def close(self) -> None:
         """End SUMO (if it runs) and remove the input folder."""
+        cut_short = False
         if self._open:
             self._open = False
             try:
-                self.traci.close()
-            except Exception:  # a SUMO that already ended; nothing left to release
-                pass
+                self.traci.close()  # with TraCI, waits for our SUMO process to end
+            except Exception:  # a SUMO that already ended, or a close cut short (Ctrl-C)
+                cut_short = True
+        if self._process is not None and (cut_short or self._process.poll() is None):
+            self._process.kill()  # never left running after us (issue 23: no orphans)
+            self._process.wait()
         if self._folder is not None:
             shutil.rmtree(self._folder, ignore_errors=True)
             self._folder = None

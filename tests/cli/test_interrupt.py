@@ -57,8 +57,8 @@ def _interrupt(args, tmp_path, ready, to_group=False):
             proc.wait()
 
 
-def _nothing_left(proc, out: Path):
-    deadline = time.monotonic() + 5
+def _nothing_left(proc, out: Path, grace_s: float = 5.0):
+    deadline = time.monotonic() + grace_s
     while True:  # every process of the command's session has exited (no orphan workers)
         try:
             os.killpg(proc.pid, 0)
@@ -98,6 +98,26 @@ def test_ctrl_c_stops_reproduce_and_its_workers_within_a_second(tmp_path, to_gro
     assert err.splitlines() == ["interrupted"] and out == ""
     assert latency < LATENCY_S, latency
     _nothing_left(proc, tmp_path / "out")
+
+
+def test_ctrl_c_stops_a_sumo_run_and_its_sumo_process(tmp_path):
+    """With TraCI, SUMO is a process of the command's: after Ctrl-C it is ended, not left to notice
+    the closed socket on its own (which took up to 3 s)."""
+    seen = {}
+
+    def running(proc):  # SUMO started, and the run has stepped a while
+        if _children(proc.pid):
+            seen.setdefault("at", time.monotonic())
+        return "at" in seen and time.monotonic() - seen["at"] > 1.0
+
+    proc, out, err, latency = _interrupt(["simulate", str(REPO / "objectives" / "m1.py"), "--engine", "sumo",
+                                          "--sumo-api", "traci", "--horizon", "3000", "--no-plots", "--out", "sm"],
+                                         tmp_path, running)
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["interrupted"]
+    assert latency < LATENCY_S, latency
+    _nothing_left(proc, tmp_path / "sm", grace_s=0.5)
+    assert not (tmp_path / "sm").exists()
 
 
 def test_ctrl_c_inside_the_cores_first_sort(cache_dir):
