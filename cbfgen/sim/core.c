@@ -169,7 +169,7 @@ static int cbf_safe(const cbf_world *w, int b, int i, int front, int back) {
 /* Ctrl-C inside a long call (issue 23): while the caller watches (cbf_watch_interrupts(1), the
  * main thread of a process whose SIGINT raises KeyboardInterrupt), SIGINT sets this flag instead,
  * and the sort stops at its next check (cars in a valid order, not sorted) and cbf_observe
- * returns -1 at once; cbf_watch_interrupts(0) puts the caller's handler back and says whether
+ * returns -1 at once, as cbf_decide (and so cbf_tick_decide) does within 16384 cars; cbf_watch_interrupts(0) puts the caller's handler back and says whether
  * SIGINT came, and the caller raises KeyboardInterrupt. */
 static volatile sig_atomic_t cbf_interrupted = 0;
 static struct sigaction cbf_previous;
@@ -452,6 +452,9 @@ int cbf_decide(cbf_world *w, double t) {
             const int lane = w->lane[e];
             int front, back, side, best = 0;
             double best_gain = -HUGE_VAL;
+            if ((i & 16383) == 16383 && cbf_interrupted) {
+                return -1; /* interrupted while watched (cbf_watch_interrupts): the step is abandoned */
+            }
             w->proposal[e] = 0;
             if (w->lanes < 2 || w->kind[e] != CBF_HUMAN || t - w->last_change[e] < w->lc_interval - 1e-9) {
                 continue;

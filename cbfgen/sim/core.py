@@ -29,6 +29,9 @@ __all__ = ["Traffic", "idm_acceleration", "ROBOT", "HUMAN", "BACKGROUND", "ABSEN
            "CORE_HEADER", "CORE_STRUCTS"]
 
 ROBOT, HUMAN, BACKGROUND, ABSENT = 0, 1, 2, -1
+#: From this many cars (trials × cars) on, the long core calls watch for Ctrl-C (Traffic._watched).
+WATCHED_CARS = 100_000
+
 #: A car's ``idm`` flag (core.c's CBF_IDM_*): not driven by the core's IDM, or driven by it in
 #: docs/design.md §2's (the paper's) form or in IDM's standard form (s* = s0 + max(0, v T + v Δv/root)).
 #: IDM_NONNEGATIVE is the paper's s* floored at 0, s* = max(0, s0 + v T + v Δv/root): a form of the
@@ -248,17 +251,24 @@ class Traffic:
         from car order): on the main thread, with Python's own SIGINT handler, Ctrl-C stops it at
         once and raises KeyboardInterrupt (the cars are then in a valid order, not sorted: observe
         again before stepping)."""
-        if threading.current_thread() is not threading.main_thread() or \
+        return self._watched(self._lib.cbf_observe, self._ref)
+
+    def _watched(self, fn, *args) -> int:
+        """``fn(*args)``, a core call that returns -1 when SIGINT stopped it (issue 23): on a road
+        of 100,000 cars or more, on the main thread, with Python's own SIGINT handler, the core
+        watches SIGINT during the call (cbf_watch_interrupts) and KeyboardInterrupt is raised
+        when one came; otherwise a plain call (the signal is then Python's, after the call)."""
+        if self.B * self.N < WATCHED_CARS or threading.current_thread() is not threading.main_thread() or \
                 signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-            return self._lib.cbf_observe(self._ref)
+            return fn(*args)
         self._lib.cbf_watch_interrupts(1)
         try:
-            changed = self._lib.cbf_observe(self._ref)
+            result = fn(*args)
         finally:
             interrupted = self._lib.cbf_watch_interrupts(0)
-        if interrupted or changed < 0:
+        if interrupted or result < 0:
             raise KeyboardInterrupt
-        return changed
+        return result
 
     def human_idm(self) -> np.ndarray:
         """:attr:`f` of the IDM humans at the current state."""
@@ -358,7 +368,7 @@ class Traffic:
     def tick_decide(self, t: float, decide: bool) -> int:
         """Phase 1 of a step for the core's part, one call: :meth:`human_idm`, then (when
         ``decide``) :meth:`decide` at t; the number of lane-change proposals."""
-        return self._lib.cbf_tick_decide(self._ref, t, decide)
+        return self._watched(self._lib.cbf_tick_decide, self._ref, t, decide)
 
     def tick_step(self, k: int, noise: int | None, t_next: float, apply: bool) -> list[int]:
         """Phase 2 of step k on the built-in engine, one call: :meth:`compose`, :meth:`apply`

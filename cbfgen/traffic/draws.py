@@ -35,6 +35,9 @@ from cbfgen.sim.config import NoiseConfig
 from cbfgen.sim.core import HUMAN, ROBOT
 from cbfgen.sim.noise import draw_human_params
 
+#: What a car costs in memory besides its records: the core's (B, N) arrays and the draws.
+PER_CAR_BYTES = 600.0
+
 __all__ = ["TrafficSpec", "TrafficDraw", "draw_traffic", "equilibrium_gaps", "CARS_PER_KM_PER_LANE"]
 
 #: The default density: the ring is long enough for about this many cars per km per lane.
@@ -90,11 +93,13 @@ class TrafficSpec:
 
     def bytes_needed(self) -> float:
         """The bytes of the run's records (:class:`cbfgen.traffic.log.RunLog`: p and v as float32, the
-        lane and whether controlled, every ``record_every_s``; two int64 counts a step), as a float
-        (``horizon_s / dt`` may be past any int)."""
+        lane and whether controlled, every ``record_every_s``; two int64 counts a step) and of its
+        cars (:data:`PER_CAR_BYTES` each), as a float (``horizon_s / dt`` may be past any int)."""
         steps = self.horizon_s / self.dt
         samples = self.horizon_s / self.record_every_s + 1
-        return float(samples) * self.cars * (4 + 4 + 1 + 1) + 16.0 * steps
+        # + the core's and the draws' arrays: about 50 doubles a car (state, parameters, order,
+        # leaders, scratch, the draws), measured: 2,000,000 cars peak at 1.1 GB
+        return float(samples) * self.cars * (4 + 4 + 1 + 1) + 16.0 * steps + PER_CAR_BYTES * self.cars
 
     def validate(self) -> None:
         """One-line :class:`ObjectiveError` for options that cannot make a traffic."""

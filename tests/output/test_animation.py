@@ -79,8 +79,8 @@ def test_no_writer_for_the_format_is_one_line_and_nothing_written(tmp_path, caps
     assert not out.exists()
 
 
-@pytest.mark.parametrize("option, value, words", [("--animation-fps", "0", "between 1 and 60"),
-                                                  ("--animation-width", "20", "between 160"),
+@pytest.mark.parametrize("option, value, words", [("--animation-fps", "0", "--animation-fps must be in [1, 60]"),
+                                                  ("--animation-width", "20", "from 160 to 3840"),
                                                   ("--animation-speed", "-1", "positive")])
 def test_bad_animation_options(tmp_path, capsys, option, value, words):
     out = tmp_path / "m1"
