@@ -12,7 +12,6 @@ from pathlib import Path
 
 from cbfgen.cli.common import writable_folder
 from cbfgen.cli.view import add_animation_arguments, animation_files, animation_options
-from cbfgen.errors import ObjectiveError
 
 __all__ = ["add_traffic_parser", "traffic_command"]
 
@@ -100,14 +99,11 @@ def add_traffic_parser(sub) -> None:
 
 
 def _role_objectives(path: str) -> list:
-    from cbfgen.authoring.loader import load_objective_file
-    from cbfgen.authoring.roles import RoleScenario
+    """The file's role objectives, every shape compiled (errors, one line, before anything runs)."""
+    from cbfgen.traffic.objectives import compile_role_objectives, load_role_objectives
 
-    loaded = load_objective_file(path)
-    roles = [sc for sc in loaded.scenarios if isinstance(sc, RoleScenario)]
-    if not roles:
-        raise ObjectiveError(f"{path}: defines no role objective: declare one with cbfgen.RoleScenario "
-                             "(see docs/roles.md)")
+    roles = load_role_objectives(path)
+    compile_role_objectives(roles)  # through the cache: the run loads what this compiled
     return roles
 
 
@@ -144,8 +140,6 @@ def traffic_command(args: argparse.Namespace) -> int:
                        warmup_s=args.warmup, robot_controller=args.robot_controller, fs_speed=args.fs_speed)
     spec.validate()
     animation = animation_options(args)  # a format with no writer: an error before anything runs
-    if not (args.record_every > 0):
-        raise ObjectiveError(f"--record-every must be positive, got {args.record_every}")
     check_engine(spec, args.engine)  # its options, and that it is installed, before anything is compiled or written
     run = functools.partial(run_traffic, engine=args.engine)
     objectives = _role_objectives(args.objective) if args.objective is not None else []

@@ -45,6 +45,8 @@ class ControlInfo:
         the robots of a shape without compiled code).
     per_objective : list of int
         Instances per role objective (priority order).
+    uncompiled : dict
+        (objective, shape) -> instances of the shapes without code this step (IDM drove them).
     mask : (B, R) bool array or None
         Which robots were controlled.
     """
@@ -54,6 +56,7 @@ class ControlInfo:
     fallback: int = 0
     unevaluable: int = 0
     per_objective: list = field(default_factory=list)
+    uncompiled: dict = field(default_factory=dict)
     mask: np.ndarray | None = None
 
 
@@ -143,10 +146,8 @@ class RoleRobots(IdmRobots):
                  ring: float = 0.0, form: str = "standard", limits: Limits = Limits(), cache_dir=None,
                  idm: IDM | None = None, controller=None, engage_step: int = 0, params=None):
         super().__init__(traffic, robots, v0, form, limits, idm, controller, engage_step)
+        # every shape compiled (or loaded) now, not in the loop; a user error in one is raised here
         self.control = RoleControl(objectives, cache_dir=cache_dir, ring_length=ring or None, params=params)
-        for j, sc in enumerate(self.control.objectives):  # compiled (or loaded) now, not in the loop
-            for shape in sc.shapes():
-                self.control.layout(j, shape)
         self.nominal = nominal
         self._u_nom = np.zeros((traffic.B, traffic.N))
         self._human = traffic.kind == HUMAN
@@ -173,7 +174,7 @@ class RoleRobots(IdmRobots):
         ok = counts[-NOT_CONTROLLED:]
         info = ControlInfo(controlled=int(ok.sum()), relaxed=int(ok[1]), fallback=int(ok[2]),
                            unevaluable=int(counts[1:-NOT_CONTROLLED].sum()), per_objective=per_objective,
-                           mask=solved)
+                           uncompiled=step.uncompiled_shapes, mask=solved)
         return self._u, info
 
     def values(self, traffic: Traffic):
