@@ -105,6 +105,11 @@ OPTIONS: dict[str, Number] = {
     "--animation-fps": Number(low=1, high=60),
     "--animation-width": Number(integer=True, low=160, high=3840),
     "--animation-speed": Number(low=0, low_open=True, high=1e6),
+    # the wave ring's (cbfgen traffic; the ring's own checks, cbfgen.traffic.ring, say the rest)
+    "--accel-noise": Number(low=0, high=10, unit=" m/s²"),  # an SD of 10 m/s² is already no driver
+    "--start-speed": Number(low=0, high=100, unit=" m/s"),
+    "--fs-speed": Number(low=0, low_open=True, high=100, unit=" m/s"),
+    "--warmup": Number(low=0, high=1e9, unit=" s"),
 }
 
 #: Exceptions to :data:`OPTIONS`: (command, option) -> rule.
@@ -131,6 +136,12 @@ def _dt_within_horizon(args) -> str | None:
     return None
 
 
+def _warmup_within_horizon(args) -> str | None:
+    if args.warmup >= args.horizon:
+        return f"--warmup {args.warmup:g} s leaves nothing of the --horizon {args.horizon:g} s to measure"
+    return None
+
+
 def _seeds_within_range(args) -> str | None:
     first, count = args.seed, args.seeds
     if first + count - 1 > MAX_SEED:
@@ -143,7 +154,8 @@ def _seeds_within_range(args) -> str | None:
 #: command -> [(the options it reads, a check returning the message or None)].
 RELATIONS: dict[str, list[tuple[tuple[str, ...], Callable]]] = {
     "traffic": [(("--record-every", "--horizon"), _record_within_horizon),
-                (("--dt", "--horizon"), _dt_within_horizon)],
+                (("--dt", "--horizon"), _dt_within_horizon),
+                (("--warmup", "--horizon"), _warmup_within_horizon)],
     "reproduce": [(("--seed", "--seeds"), _seeds_within_range)],
 }
 

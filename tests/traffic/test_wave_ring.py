@@ -190,7 +190,7 @@ def test_the_command_line_runs_without_an_objective(tmp_path, capsys):
     (["--humans", "flow,T=-1"], "--humans: T must be > 0"),
     (["--robot-controller", "pid"], "--robot-controller must be one of"),
     (["--warmup", "20"], "--warmup 20 s leaves nothing"),
-    (["--warmup", "-1"], "--warmup must be >= 0"),
+    (["--warmup", "-1"], "--warmup must be in [0, 1e+09] s, got -1"),
     (["--perturb", "22,1,1,1"], "--perturb: car 22 is not on the ring"),
     (["--perturb", "0,19,1,2"], "--perturb: 19 s + 2 s is outside the run"),
     (["--perturb", "0,1,-1,2"], "--perturb: DECEL must be a positive"),
@@ -199,7 +199,7 @@ def test_the_command_line_runs_without_an_objective(tmp_path, capsys):
     (["--start", "uniform", "--start-speed", "40"], "--start-speed must be in [0, 30]"),
     (["--start-speed", "1"], "--start-speed needs --start uniform"),
     (["--start", "random"], "--start must be one of"),
-    (["--accel-noise", "-0.1"], "--accel-noise must be >= 0"),
+    (["--accel-noise", "-0.1"], "--accel-noise must be in [0, 10] m/s², got -0.1"),
 ])
 def test_bad_ring_options_are_one_line_exit_2_and_write_nothing(args, words, tmp_path, capsys):
     out = tmp_path / "t"
