@@ -13,7 +13,13 @@ import sys
 from pathlib import Path
 
 from cbfgen.cli.checks import check_options
-from cbfgen.cli.common import OPTION_DEFAULTS, OneLineParser, run_options, writable_folder
+from cbfgen.cli.common import (
+    OPTION_DEFAULTS,
+    OneLineParser,
+    remove_created_empty_folders,
+    run_options,
+    writable_folder,
+)
 from cbfgen.cli.view import add_animation_arguments, add_view_parser
 from cbfgen.errors import InternalError, ObjectiveError
 from cbfgen.version import __version__
@@ -359,12 +365,15 @@ def main(argv: list[str] | None = None) -> int:
         check_options(args.command_name, args.command_parser, args)  # every numeric option, before anything runs
         return args.handler(args)
     except ObjectiveError as exc:
+        remove_created_empty_folders()
         print(str(exc), file=sys.stderr)
         return EXIT_USAGE
     except InternalError as exc:
+        remove_created_empty_folders()
         print(str(exc), file=sys.stderr)
         return EXIT_INTERNAL
     except KeyboardInterrupt:  # Ctrl-C: unwound (temporary folders removed, workers and SUMO stopped)
+        remove_created_empty_folders()
         print("interrupted", file=sys.stderr)
         if argv is None:  # the console script: exit now, not after seconds of tearing down a large run
             _exit_now(EXIT_INTERRUPTED)

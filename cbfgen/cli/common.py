@@ -14,7 +14,7 @@ from pathlib import Path
 from cbfgen.errors import ObjectiveError
 
 __all__ = ["OneLineParser", "OPTION_DEFAULTS", "check_horizon", "objectives_folder", "progress_bar", "run_options",
-           "writable_folder"]
+           "remove_created_empty_folders", "writable_folder"]
 
 #: The defaults of the ``cbfgen reproduce`` options that not every target takes (and of the run
 #: options ``cbfgen simulate`` shares with it). In ``reproduce`` their parser defaults are None,
@@ -70,6 +70,22 @@ def objectives_folder(given: str | None = None) -> Path:
     return here
 
 
+#: The folders :func:`writable_folder` created in this process, outermost first.
+_CREATED: list[Path] = []
+
+
+def remove_created_empty_folders() -> None:
+    """Remove the folders :func:`writable_folder` created that are still empty, innermost first:
+    a command that fails or is interrupted before it writes leaves no trace (an ``out/`` it made
+    stays only if something was written into it)."""
+    while _CREATED:
+        folder = _CREATED.pop()
+        try:
+            folder.rmdir()  # only an empty folder
+        except OSError:
+            pass
+
+
 def writable_folder(folder: Path) -> None:
     """Fail before a long run, not after it, when the output cannot be written.
 
@@ -89,6 +105,7 @@ def writable_folder(folder: Path) -> None:
     """
     parent = folder.parent if not folder.exists() else folder
     try:
+        _CREATED.extend(p for p in reversed([parent, *parent.parents]) if not p.exists())
         parent.mkdir(parents=True, exist_ok=True)
         probe = parent / ".cbfgen-write-test"
         probe.write_text("")

@@ -62,7 +62,7 @@ def test_the_commands_share_one_set_of_helpers():
     import cbfgen.cli.reproduce as reproduce
 
     assert set(common.__all__) == {"OneLineParser", "OPTION_DEFAULTS", "check_horizon", "objectives_folder",
-                                   "progress_bar", "run_options", "writable_folder"}
+                                   "progress_bar", "run_options", "remove_created_empty_folders", "writable_folder"}
     assert reproduce.objectives_folder is common.objectives_folder
     assert cli.writable_folder is common.writable_folder
     assert cli.run_options is common.run_options

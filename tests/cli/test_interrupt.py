@@ -66,7 +66,8 @@ def _nothing_left(proc, out: Path, grace_s: float = 5.0):
             break
         assert time.monotonic() < deadline, "a process of the command is still running"
         time.sleep(0.05)
-    assert not [p for p in out.rglob("*") if p.is_file()] if out.exists() else True, "no output written"
+    # nothing written, not even the empty output folder the command made before it ran
+    assert not out.exists(), sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
 
 
 def test_ctrl_c_stops_a_large_ring_within_a_second(tmp_path):
