@@ -39,8 +39,11 @@ def _children(pid: int) -> list[int]:
 def _interrupt(args, tmp_path, ready, to_group=False):
     """Start ``cbfgen ARGS``, wait until ``ready(proc)`` (at most 120 s), send SIGINT; (process,
     stdout, stderr, seconds from the signal to its exit)."""
+    # SIGINT at its default in the child: a pytest-xdist worker ignores it, and an ignored SIGINT is
+    # inherited through exec (Python then keeps ignoring it, as a shell's background job should)
     proc = subprocess.Popen([sys.executable, "-m", "cbfgen.cli", *args], cwd=tmp_path, env=cli_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while not ready(proc):
@@ -139,13 +142,18 @@ def test_ctrl_c_inside_the_cores_first_sort(cache_dir):
     traffic.observe()
     full = time.perf_counter() - started
     traffic.order[:] = np.arange(N)
-    timer = threading.Timer(full / 4, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
-    started = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        traffic.observe()
-    stopped = time.perf_counter() - started
-    timer.join()
+    # Python's own Ctrl-C handler, which the core watches for (a pytest-xdist worker replaces it)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        timer = threading.Timer(full / 4, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        started = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            traffic.observe()
+        stopped = time.perf_counter() - started
+        timer.join()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert stopped < 0.75 * full, (stopped, full)  # not after the whole call
     assert sorted(traffic.order[0].tolist()) == list(range(N))  # every car once
     traffic.observe()
