@@ -24,19 +24,26 @@ import pytest
 from support.cli_process import close_zygotes
 from support.paths import GENERATED
 
-#: The longest tests (a quiet 2-core machine, 2026-12-20: 10-40 s each), started first so that no
-#: pytest-xdist worker idles at the end while the other finishes one of them. Order only.
+#: The longest tests (a quiet 2-core machine, 2026-12-20: 5-25 s each, from ``--durations``),
+#: started first so that no pytest-xdist worker idles at the end while the other finishes one of
+#: them. Order only.
 LONGEST_FIRST = (
     "tests/studies/test_studies.py::test_flow_trials_on_the_core_equal_the_recorded_flow_sim_results",
-    "tests/authoring/test_properties.py::",
+    "tests/build/test_cross_targets.py::test_qp_setup_and_control_equal_the_x86_build",
     "tests/cli/test_crash_safety.py::",
-    "tests/model/test_model_validation.py::",
+    "tests/authoring/test_properties.py::",
+    "tests/cli/test_interrupt.py::",
+    "tests/build/test_cross_targets.py::",
+    "tests/sim/test_chain_cap.py::",
     "tests/package/test_packaging.py::",
-    "tests/authoring/test_casadi_nonsmooth.py::",
+    "tests/build/test_damaged_cache.py::",
     "tests/build/test_c_controller.py::test_c_solver_equals_clarabel",
+    "tests/cli/test_cli_simulate.py::test_reproduce_scenarios_writes_the_table",
+    "tests/traffic/test_traffic.py::test_the_study_pairs_by_seed_and_does_not_depend_on_the_executor",
+    "tests/model/test_model_validation.py::",
+    "tests/authoring/test_casadi_nonsmooth.py::",
     "tests/examples/test_examples.py::",
     "tests/studies/test_studies.py::",
-    "tests/build/test_damaged_cache.py::",
 )
 
 

@@ -159,3 +159,45 @@ def test_ctrl_c_inside_the_cores_first_sort(cache_dir):
     traffic.observe()
     order = traffic.order[0]
     assert np.array_equal(np.lexsort((order, -traffic.p[0, order], lane[0, order])), np.arange(N))
+
+
+def test_ctrl_c_stops_a_highway_env_run(tmp_path):
+    """highway-env steps in this process (a Python loop of its own per step): Ctrl-C ends it too."""
+    pytest.importorskip("highway_env", reason="highway-env is not installed (bash scripts/setup.sh installs it)")
+    started = time.monotonic()
+
+    def running(proc):  # imported and stepping (it prints nothing before the end; 280 s take 10 s or more)
+        return time.monotonic() - started > 5.0
+
+    # 280 s: the longest horizon whose cars stay on highway-env's 10 km road at 35 m/s
+    proc, out, err, latency = _interrupt(["simulate", str(REPO / "objectives" / "s1.py"), "--engine", "highway-env",
+                                          "--horizon", "280", "--no-plots", "--out", "hw"], tmp_path, running)
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["interrupted"]
+    assert latency < LATENCY_S, latency
+    _nothing_left(proc, tmp_path / "hw")
+
+
+def test_ctrl_c_cancels_the_trials_on_a_dask_cluster(tmp_path):
+    """--executor dask: the command's Ctrl-C cancels its futures, so the cluster (here a local one
+    of this test's, one worker process) is left with no task of the study."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  worker_class=distributed.Nanny) as cluster, distributed.Client(cluster) as client:
+        def tasks() -> int:
+            return client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
+
+        def running(proc):  # the study's trials are on the cluster
+            return tasks() > 0
+
+        proc, out, err, latency = _interrupt(["reproduce", "aggressive", "--trials", "400", "--executor", "dask",
+                                              "--scheduler", cluster.scheduler_address, "--no-plots", "--out", "out"],
+                                             tmp_path, running)
+        assert proc.returncode == 130, err
+        assert err.splitlines() == ["interrupted"]
+        assert latency < LATENCY_S, latency
+        _nothing_left(proc, tmp_path / "out")
+        deadline = time.monotonic() + 10
+        while tasks() and time.monotonic() < deadline:  # the scheduler forgets cancelled futures
+            time.sleep(0.1)
+        assert tasks() == 0, "the study's tasks are still on the cluster"
