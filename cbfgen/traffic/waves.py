@@ -68,6 +68,10 @@ def tractive_power(v, a) -> np.ndarray:
         + 0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT * v ** 3
 
 
+#: Steps summed at a time (:meth:`WaveStats.add`).
+BLOCK_STEPS = 256
+
+
 class WaveStats:
     """The wave metrics of one run (module docstring).
 
@@ -108,41 +112,70 @@ class WaveStats:
         self.sd: list[float] = []
         self._a_prev = None if a_before is None else np.asarray(a_before, dtype=float).copy()
         self._f_prev = None if f_before is None else np.asarray(f_before, dtype=float).copy()
+        self._block: list[np.ndarray] | None = None  # v, a, f, gap rows of the steps not yet summed
+        self._block_t: np.ndarray | None = None
+        self._rows = 0
 
     def add(self, t: float, v: np.ndarray, a: np.ndarray, f: np.ndarray, gap: np.ndarray) -> None:
         """One measured step: the state at ``t`` after it, ``v`` (N,), the applied ``a`` (N,) of
         the step, the humans' intended ``f`` (humans,) of the step and the bumper gaps (N,; NaN
-        or inf for a car without a leader)."""
-        v, a = np.asarray(v, dtype=float), np.asarray(a, dtype=float)
+        or inf for a car without a leader). Kept in a block of :data:`BLOCK_STEPS` rows and
+        summed a block at a time (one vectorised pass instead of some twenty numpy calls a step,
+        which cost ``cbfgen traffic`` two thirds of its step)."""
+        if self._block is None:
+            width = (np.size(v), np.size(a), np.size(f), np.size(gap))
+            self._block = [np.empty((BLOCK_STEPS, w)) for w in width]
+            self._block_t = np.empty(BLOCK_STEPS)
+        k = self._rows
+        for buffer, row in zip(self._block, (v, a, f, gap)):
+            buffer[k] = row
+        self._block_t[k] = t
+        self._rows = k + 1
+        if self._rows == BLOCK_STEPS:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Add the block's rows to the totals (in step order) and empty it."""
+        k, self._rows = self._rows, 0
+        if not k:
+            return
+        V, A, F, G = (buffer[:k] for buffer in self._block)
         dt = self.dt
-        self.samples += 1
-        self.car_samples += v.size
-        self.sum += float(v.sum())
-        self.sumsq += float(np.dot(v, v))
-        sd = float(v.std())
-        self.across += sd
-        self.t.append(float(t))
-        self.sd.append(sd)
-        self.flow += float(v.sum()) / self.ring * 3600.0
-        self.min_speed = min(self.min_speed, float(v.min()))
-        self.stopped += int(np.count_nonzero(v < STOPPED_BELOW_M_S))
-        finite = np.asarray(gap, dtype=float)
-        finite = finite[np.isfinite(finite)]
+        self.samples += k
+        self.car_samples += V.size
+        row_sums = V.sum(axis=1)
+        self.sum += float(row_sums.sum())
+        self.sumsq += float(np.einsum("ij,ij->", V, V))
+        sd = V.std(axis=1)
+        self.across += float(sd.sum())
+        self.t.extend(self._block_t[:k].tolist())
+        self.sd.extend(sd.tolist())
+        self.flow += float(row_sums.sum()) / self.ring * 3600.0
+        self.min_speed = min(self.min_speed, float(V.min()))
+        self.stopped += int(np.count_nonzero(V < STOPPED_BELOW_M_S))
+        finite = G[np.isfinite(G)]
         if finite.size:
             self.min_gap = min(self.min_gap, float(finite.min()))
-        hard = a < HARD_BRAKE_M_S2
-        self.onsets += int(np.count_nonzero(hard if self._a_prev is None else hard & (self._a_prev >= HARD_BRAKE_M_S2)))
-        self.distance_m += float(v.sum()) * dt
-        self.energy_j += float(np.maximum(tractive_power(v, a), 0.0).sum()) * dt
-        f = np.asarray(f, dtype=float)
-        if self._a_prev is not None and self._f_prev is not None and self.humans.size:
-            self.jerk += float(np.abs(f - self._f_prev).sum()) / dt
-            self.jerk_applied += float(np.abs(a[self.humans] - self._a_prev[self.humans]).sum()) / dt
-            self.jerk_terms += self.humans.size
-        self._a_prev, self._f_prev = a.copy(), f.copy()
+        hard = A < HARD_BRAKE_M_S2
+        before = np.empty_like(hard)
+        before[1:] = A[:-1] >= HARD_BRAKE_M_S2
+        before[0] = True if self._a_prev is None else self._a_prev >= HARD_BRAKE_M_S2  # no step before: an onset
+        self.onsets += int(np.count_nonzero(hard & before))
+        self.distance_m += float(row_sums.sum()) * dt
+        self.energy_j += float(np.maximum(tractive_power(V, A), 0.0).sum()) * dt
+        if self.humans.size:
+            first = 0 if self._a_prev is not None and self._f_prev is not None else 1
+            F_prev = np.vstack([F[:1] if first else self._f_prev[None, :], F[:-1]])
+            A_h = A[:, self.humans]
+            A_prev = np.vstack([A_h[:1] if first else self._a_prev[None, self.humans], A_h[:-1]])
+            self.jerk += float(np.abs(F - F_prev)[first:].sum()) / dt
+            self.jerk_applied += float(np.abs(A_h - A_prev)[first:].sum()) / dt
+            self.jerk_terms += self.humans.size * (k - first)
+        self._a_prev, self._f_prev = A[k - 1].copy(), F[k - 1].copy()
 
     def dissipation(self) -> float | None:
         """Seconds after the robots engaged until the across-car sd stays below the threshold."""
+        self._flush()
         sd = np.asarray(self.sd)
         if not sd.size or sd[-1] >= DISSIPATED_BELOW_M_S:
             return None
@@ -152,6 +185,7 @@ class WaveStats:
 
     def summary(self, collisions: int) -> dict:
         """The ``waves`` entry (``collisions``: those that began after the warm-up)."""
+        self._flush()
         n = max(1, self.car_samples)
         mean = self.sum / n
         vkm = self.distance_m / 1000.0

@@ -67,3 +67,32 @@ def test_the_first_measured_step_takes_its_jerk_and_onsets_from_the_warm_up():
     stats.add(1.0, np.array([2.0]), np.array([-3.0]), np.array([1.0]), np.array([10.0]))
     w = stats.summary(0)
     assert w["hard_brake_onsets"] == 0 and w["human_jerk"] == pytest.approx(2.0)  # |1 - 0| / 0.5
+
+
+def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics():
+    """Steps are summed a block at a time (BLOCK_STEPS); across block boundaries the metrics equal
+    those computed here from the whole run's arrays at once."""
+    from cbfgen.traffic.waves import BLOCK_STEPS, HARD_BRAKE_M_S2
+
+    rng = np.random.default_rng(5)
+    steps, n, dt = 2 * BLOCK_STEPS + 37, 6, 0.1
+    humans = np.array([1, 2, 4])
+    V = rng.uniform(0.0, 20.0, (steps, n))
+    A = rng.uniform(-4.0, 2.0, (steps, n))
+    F = rng.uniform(-4.0, 2.0, (steps, humans.size))
+    G = rng.uniform(1.0, 30.0, (steps, n))
+    stats = WaveStats(humans, dt=dt, ring_m=230.0)
+    for k in range(steps):
+        stats.add((k + 1) * dt, V[k], A[k], F[k], G[k])
+    w = stats.summary(0)
+    assert w["samples"] == steps
+    assert w["speed_std"] == pytest.approx(V.std(), abs=2e-6)
+    assert w["speed_std_across_cars"] == pytest.approx(V.std(axis=1).mean(), abs=2e-6)
+    assert w["min_speed"] == pytest.approx(V.min(), abs=1e-6) and w["min_gap"] == pytest.approx(G.min(), abs=1e-6)
+    hard = A < HARD_BRAKE_M_S2
+    assert w["hard_brake_onsets"] == int(hard[0].sum() + (hard[1:] & ~hard[:-1]).sum())
+    jerk = np.abs(np.diff(F, axis=0)).sum() / dt / (humans.size * (steps - 1))
+    assert w["human_jerk"] == pytest.approx(jerk, abs=2e-6)
+    applied = np.abs(np.diff(A[:, humans], axis=0)).sum() / dt / (humans.size * (steps - 1))
+    assert w["human_jerk_applied"] == pytest.approx(applied, abs=2e-6)
+    assert w["vehicle_km"] == pytest.approx(V.sum() * dt / 1000.0, abs=1e-6)
