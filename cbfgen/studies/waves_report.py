@@ -44,6 +44,10 @@ def speed_sd_figure(summary: dict, ring: str = "a") -> bytes:
     return _png(fig)
 
 
+#: The speed-sd reduction Stern et al. 2018 report for one automated car on the ring (fraction).
+PUBLISHED_CUT = {"followerstopper": (0.5, 0.8), "pi-saturation": (0.5, 0.8)}
+
+
 def _cut(entry: dict) -> str:
     block = entry["against_all_human"]["speed_std"]
     lo, hi = block["ci95"]
@@ -96,12 +100,18 @@ def _answers(summary: dict) -> list[str]:
             continue
         cut = -e["against_all_human"]["speed_std"]["mean_diff"] / e["against_all_human"]["speed_std"]["mean_b"]
         verdict = "dissipates the waves" if e["dissipated"] >= len(summary["seeds"]) / 2 else "does not dissipate them"
+        published = ""
+        if label in PUBLISHED_CUT:
+            low, high = PUBLISHED_CUT[label]
+            published = (f" Stern et al. 2018 report {100 * low:.0f}–{100 * high:.0f} % for this controller: "
+                         + ("replicated." if cut >= low else "**not replicated** here (same law and parameters, "
+                            "the open benchmark ring's IDM humans rather than the experiment's drivers)."))
         out.append(f"- {label}: speed sd {_cut(e)}; it {verdict} ({e['dissipated']} of {len(summary['seeds'])} "
-                   f"seeds below 0.5 m/s for good); {100 * cut:.0f} % of the all-human sd removed.")
+                   f"seeds below 0.5 m/s for good); {100 * cut:.0f} % of the all-human sd removed.{published}")
     b = summary["rings"].get("b", [])
     for e in b[1:]:
         out.append(f"- Ring (b), {100 * e['share']:.0f} % robots on {e['controller']}: speed sd {_cut(e)}, "
                    f"{e['collisions']} collisions.")
     out.append("- Why, where the numbers alone do not say it: docs/traffic.md (the wave ring, the wave objectives) "
-               "and BENCHMARKS.md §14.")
+               "and BENCHMARKS.md §15.")
     return out
