@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cbfgen.output.plots import _png, plt  # Agg, one way of writing a figure
+from cbfgen.output.plots import figure_png, plt  # Agg, one way of writing a figure
 
-__all__ = ["space_time_figure", "speed_sd_figure", "waves_markdown"]
+__all__ = ["waves_answers", "space_time_figure", "speed_sd_figure", "waves_markdown"]
 
 
 def space_time_figure(rows: list) -> bytes:
@@ -27,7 +27,7 @@ def space_time_figure(rows: list) -> bytes:
         ax.set(title=r["controller"], xlabel="t (s)", ylim=(0, tr["ring_m"]))
     axes[0][0].set_ylabel("position on the ring (m)")
     fig.colorbar(dots, ax=axes[0].tolist(), label="speed (m/s)")
-    return _png(fig)
+    return figure_png(fig)
 
 
 def speed_sd_figure(summary: dict, ring: str = "a") -> bytes:
@@ -41,7 +41,7 @@ def speed_sd_figure(summary: dict, ring: str = "a") -> bytes:
     ax.set(xlabel="t (s)", ylabel="across-car speed sd (m/s)",
            title=f"ring ({ring}): speed sd over time, mean over seeds")
     ax.legend(fontsize=7)
-    return _png(fig)
+    return figure_png(fig)
 
 
 #: The speed-sd reduction Stern et al. 2018 report for one automated car on the ring (fraction).
@@ -84,11 +84,12 @@ def waves_markdown(summary: dict) -> str:
                          f"{m['min_gap']:.2f} | {e['collisions']} | {e['dissipated']}/{len(summary['seeds'])} | "
                          f"{against} |")
         lines.append("")
-    lines += ["## What the data say", ""] + _answers(summary) + [""]
+    lines += ["## What the data say", ""] + waves_answers(summary) + [""]
     return "\n".join(lines) + "\n"
 
 
-def _answers(summary: dict) -> list[str]:
+def waves_answers(summary: dict) -> list[str]:
+    """The answers of waves.md, read off ``summary`` (one Markdown bullet each)."""
     a = {e["controller"]: e for e in summary["rings"].get("a", [])}
     out = []
     base = a.get("all human")

@@ -58,3 +58,23 @@ def test_test_modules_share_helpers_only_through_support():
             found += [f"{path.relative_to(REPO)}:{node.lineno}: {n}" for n in names
                       if n.split(".")[0] == "conftest" or n.split(".")[0] in modules]
     assert not found, found
+
+
+def test_every_module_of_cbfgen_imports():
+    """Each module imports on its own (a name renamed elsewhere left cbfgen.studies.waves_report,
+    which no other test imported, failing at import)."""
+    import pkgutil
+
+    import cbfgen
+
+    failed = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for module in pkgutil.walk_packages(cbfgen.__path__, "cbfgen."):
+            if module.name.endswith("__main__"):
+                continue
+            try:
+                importlib.import_module(module.name)
+            except Exception as exc:  # noqa: BLE001 - every failure is reported, with its module
+                failed.append(f"{module.name}: {exc!r}")
+    assert not failed, failed

@@ -56,3 +56,20 @@ def test_bad_input_is_one_line(args, words, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and words in err and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_report_says_whether_the_published_cut_replicates():
+    """waves.md's answers: a published controller's cut against Stern et al. 2018's 50-80 %."""
+    from cbfgen.studies.waves_report import waves_answers
+
+    def entry(controller, cut):
+        return {"controller": controller, "dissipated": 0, "against_all_human": {"speed_std": {
+            "mean_diff": -cut * 3.0, "mean_b": 3.0, "ci95": [-cut * 3.0 - 0.1, -cut * 3.0 + 0.1], "p": 1e-3}}}
+
+    summary = {"seeds": list(range(20)), "rings": {"a": [
+        {"controller": "all human", "means": {"speed_std": 3.0, "min_speed": 0.0}, "dissipated": 0},
+        entry("pi-saturation", 0.15), entry("followerstopper", 0.6), entry("wave_brake over idm", 0.02)]}}
+    lines = waves_answers(summary)
+    assert "15 % of the all-human sd removed" in lines[1] and "**not replicated**" in lines[1]
+    assert "60 % of the all-human sd removed" in lines[2] and "replicated." in lines[2]
+    assert "Stern" not in lines[3]  # an objective has no published figure
