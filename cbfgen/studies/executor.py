@@ -7,8 +7,11 @@ both executors return them in task order.
 from __future__ import annotations
 
 import numbers
+import signal
+import threading
 from concurrent.futures import ProcessPoolExecutor
-from typing import Callable, Sequence
+from contextlib import contextmanager
+from typing import Callable, Iterator, Sequence
 
 from cbfgen.errors import ObjectiveError
 
@@ -138,7 +141,9 @@ def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "lo
     if jobs > 1:
         pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
         try:
-            for result in pool.map(fn, tasks):
+            with _sigint_deferred():  # the first submit forks every worker
+                ordered = pool.map(fn, tasks)
+            for result in ordered:
                 results.append(result)
                 if progress:
                     progress(weight(result))
@@ -154,12 +159,34 @@ def map_trials(fn: Callable, tasks: Sequence, jobs: int = 1, executor: str = "lo
     return results
 
 
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Take a Ctrl-C that comes while the pool forks its workers as a note, and act on it after.
+
+    A SIGINT that lands inside ``os.fork`` raised KeyboardInterrupt in an at-fork handler
+    (logging's ``_releaseLock``), where Python prints "Exception ignored" and drops it: the Ctrl-C
+    was lost and the command ran every trial to the end (exit 0; seen in CI). Blocking SIGINT in
+    this thread is not enough: the kernel gives it to another thread (numpy's BLAS threads), and
+    Python raises it in the main thread all the same. So the handler itself only records it here,
+    and the signal is raised again, to the usual handler, once the workers exist.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread can set a signal handler (and take SIGINT) in Python
+        return
+    came = []
+    usual = signal.signal(signal.SIGINT, lambda signum, frame: came.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, usual)
+        if came:
+            signal.raise_signal(signal.SIGINT)  # to the usual handler: KeyboardInterrupt, here
+
+
 def _worker_signals() -> None:
     """In a local worker: Ctrl-C is the parent's to handle (a terminal sends SIGINT to the whole
     process group; the parent stops the workers, :func:`_stop`), and SIGTERM ends the worker
     (not the command line's handler it inherited, which would raise SystemExit into a trial)."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 

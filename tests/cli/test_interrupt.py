@@ -104,6 +104,30 @@ def test_ctrl_c_stops_reproduce_and_its_workers_within_a_second(tmp_path, to_gro
     _nothing_left(proc, tmp_path / "out")
 
 
+#: a Ctrl-C that lands while the pool forks its workers: sent from inside the fork (an at-fork hook)
+_CTRL_C_IN_FORK = """
+import os, signal
+from cbfgen.studies.executor import map_trials
+os.register_at_fork(before=lambda: os.kill(os.getpid(), signal.SIGINT))
+try:
+    map_trials(abs, [-1, -2, -3, -4], jobs=2)
+except KeyboardInterrupt:
+    print("interrupted")
+else:
+    print("ran to the end")
+"""
+
+
+def test_a_ctrl_c_during_the_pools_fork_is_not_lost():
+    """Seen in CI: a SIGINT inside ``os.fork`` raised KeyboardInterrupt in logging's at-fork handler,
+    where Python drops it, and ``reproduce`` ran all its trials and exited 0. It is held over the
+    fork now and raised after it."""
+    proc = subprocess.run([sys.executable, "-c", _CTRL_C_IN_FORK], env=cli_env(), capture_output=True, text=True,
+                          timeout=60, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert proc.stdout.split() == ["interrupted"], (proc.stdout, proc.stderr)
+    assert "Exception ignored" not in proc.stderr, proc.stderr
+
+
 def test_ctrl_c_stops_a_sumo_run_and_its_sumo_process(tmp_path):
     """With TraCI, SUMO is a process of the command's: after Ctrl-C it is ended, not left to notice
     the closed socket on its own (which took up to 3 s)."""
@@ -162,16 +186,21 @@ def test_ctrl_c_inside_the_cores_first_sort(cache_dir):
 
 
 def test_ctrl_c_stops_a_highway_env_run(tmp_path):
-    """highway-env steps in this process (a Python loop of its own per step): Ctrl-C ends it too."""
+    """highway-env steps in this process (a Python loop of its own per step): Ctrl-C ends it too.
+
+    S1 at dt = 2 ms, so the run lasts well past the signal (17 s on a quiet machine; at S1's own
+    10 ms it took 5 s, and a signal that came as the interpreter exited killed it, exit -2)."""
     pytest.importorskip("highway_env", reason="highway-env is not installed (bash scripts/setup.sh installs it)")
+    objective = tmp_path / "s1_fine.py"
+    objective.write_text((REPO / "objectives" / "s1.py").read_text().replace("dt=0.01", "dt=0.002"))
     started = time.monotonic()
 
-    def running(proc):  # imported and stepping (it prints nothing before the end; 280 s take 10 s or more)
+    def running(proc):  # compiled, imported and stepping (it prints nothing before the end)
         return time.monotonic() - started > 5.0
 
     # 280 s: the longest horizon whose cars stay on highway-env's 10 km road at 35 m/s
-    proc, out, err, latency = _interrupt(["simulate", str(REPO / "objectives" / "s1.py"), "--engine", "highway-env",
-                                          "--horizon", "280", "--no-plots", "--out", "hw"], tmp_path, running)
+    proc, out, err, latency = _interrupt(["simulate", str(objective), "--engine", "highway-env", "--horizon", "280",
+                                          "--no-plots", "--out", "hw"], tmp_path, running)
     assert proc.returncode == 130, err
     assert err.splitlines() == ["interrupted"]
     assert latency < LATENCY_S, latency
