@@ -287,6 +287,9 @@ def _parser() -> argparse.ArgumentParser:
                                 f"the traffic study and per controller of the waves study, from --seed on (default "
                                 f"{defaults['seeds']})")
     reproduce.add_argument("--cars", type=int, help=f"cars of the traffic study (default {defaults['cars']})")
+    reproduce.add_argument("--rings", metavar="LIST",
+                           help="the rings of the waves study, comma-separated: a (22 cars on one lane), b (300 "
+                                "cars on 3 lanes), c (ring a on SUMO) (default " + defaults["rings"] + ")")
     reproduce.add_argument("--trials", type=int, help=f"trials of a case study (default {defaults['trials']})")
     reproduce.add_argument("--batch", type=int, metavar="N",
                            help="trials run in lockstep per process (default: the trials split evenly over "

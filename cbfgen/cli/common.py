@@ -22,7 +22,8 @@ __all__ = ["OneLineParser", "OPTION_DEFAULTS", "check_horizon", "objectives_fold
 #: not apply to); it fills these in once it has checked, and ``--help`` shows them.
 #: (``--objectives`` is not here: :func:`objectives_folder` decides its default.)
 OPTION_DEFAULTS = {"trials": 100, "seeds": 20, "cars": 90, "executor": "local", "protocol": "safe", "seed": 0,
-                   "generated": "c", "engine": "builtin", "lane_change": "rule", "sumo_api": "auto"}
+                   "generated": "c", "engine": "builtin", "lane_change": "rule", "sumo_api": "auto",
+                   "rings": "a,b,c"}
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -43,6 +43,7 @@ _APPLIES = {
     "protocol": ("aggressive", "sweep"),
     "seeds": ("sumo", "traffic", "waves"),
     "cars": ("traffic",),
+    "rings": ("waves",),
     "objectives": ("scenarios", "all", "sumo", "engines", "traffic", "waves"),
     "sigmas": ("sweep",), "scales": ("sweep",), "models": ("sweep",), "noise_designs": ("sweep",),
 }
@@ -115,11 +116,13 @@ def reproduce_command(args: argparse.Namespace) -> int:
 
         check_trials(args.seeds, "--seeds")
         _executor(args)
+        args.rings = _waves_rings(args.rings)
         for stem in ("wave_brake", "wave_chain"):
             if not (objectives / f"{stem}.py").is_file():
                 raise ObjectiveError(f"{objectives / (stem + '.py')}: no such file (the waves study runs "
                                      "wave_brake.py and wave_chain.py of --objectives)")
-        check_engine(TrafficSpec(cars=22, lanes=1, length_m=230.0, dt=0.1, horizon_s=1.0), "sumo")  # ring (c)
+        if "c" in args.rings:
+            check_engine(TrafficSpec(cars=22, lanes=1, length_m=230.0, dt=0.1, horizon_s=1.0), "sumo")  # ring (c)
     if args.what == "sumo":
         check_count(args.seeds, "--seeds", 1)
     if args.what in ("scenarios", "all", "sumo", "engines"):
@@ -403,8 +406,10 @@ def _reproduce_waves(args: argparse.Namespace, out: Path, objectives: Path) -> N
 
     folder = out / "waves"
     writable_folder(folder)
-    bar = progress_bar(args.seeds * (2 * len(CONTROLLERS_A) + len(SHARES_B)), "waves")
+    runs = len(CONTROLLERS_A) * (("a" in args.rings) + ("c" in args.rings)) + len(SHARES_B) * ("b" in args.rings)
+    bar = progress_bar(args.seeds * runs, "waves")
     rows, summary = run_waves_study(str(objectives), args.seeds, args.seed, jobs=args.jobs or os.cpu_count() or 1,
+                                    rings=args.rings,
                                     progress=bar.update, **_executor(args))
     bar.close()
     text = waves_markdown(summary)
@@ -414,6 +419,18 @@ def _reproduce_waves(args: argparse.Namespace, out: Path, objectives: Path) -> N
     for line in text.split("## What the data say")[1].strip().splitlines():
         print(line.removeprefix("- "))
     print(f"-> {folder}/waves.md")
+
+
+def _waves_rings(text: str) -> tuple[str, ...]:
+    """``--rings`` as the study's ring names, in the study's order; a one-line error otherwise."""
+    from cbfgen.studies.waves_study import RINGS
+
+    given = [part.strip() for part in text.split(",")]
+    unknown = [name for name in given if name not in RINGS]
+    if unknown or not given:
+        raise ObjectiveError(f"--rings: unknown ring {unknown[0]!r} in {text!r} (give a comma list of "
+                             f"{', '.join(RINGS)})")
+    return tuple(name for name in RINGS if name in given)
 
 
 def _executor(args: argparse.Namespace) -> dict:

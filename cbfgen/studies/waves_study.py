@@ -23,6 +23,7 @@ the runs finish in.
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import Sequence
 
 import numpy as np
 
@@ -31,9 +32,11 @@ from cbfgen.studies.executor import map_trials
 from cbfgen.studies.stats import paired_test
 from cbfgen.traffic.draws import TrafficSpec
 
-__all__ = ["RING_A", "RING_B", "SHARES_B", "CONTROLLERS_A", "BEST_OBJECTIVE", "DEVELOPMENT_SEEDS", "CSV_COLUMNS",
-           "METRICS", "run_waves_study", "waves_csv"]
+__all__ = ["RINGS", "RING_A", "RING_B", "SHARES_B", "CONTROLLERS_A", "BEST_OBJECTIVE", "DEVELOPMENT_SEEDS",
+           "CSV_COLUMNS", "METRICS", "run_waves_study", "waves_csv"]
 
+#: The study's rings, in its order (``cbfgen reproduce waves --rings``).
+RINGS = ("a", "b", "c")
 #: Ring (a): the field's ring (docs/traffic.md "The wave ring").
 RING_A = dict(cars=22, lanes=1, length_m=230.0, humans="flow", start="uniform", accel_noise=0.2, dt=0.1,
               horizon_s=600.0, warmup_s=300.0)
@@ -104,16 +107,17 @@ def better_published(folder: str, jobs: int = 1, executor: str = "local", schedu
 
 
 def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, executor: str = "local", scheduler=None,
-                    sumo: bool = True, progress=None, horizon_s: float | None = None,
+                    rings: Sequence[str] = RINGS, progress=None, horizon_s: float | None = None,
                     warmup_s: float | None = None) -> tuple[list, dict]:
-    """Run rings (a), (b) and (with ``sumo``) (c) over seeds ``seed … seed + seeds − 1``.
+    """Run the rings of ``rings`` over seeds ``seed … seed + seeds − 1``.
 
     Parameters
     ----------
     folder : str
         The objectives folder (``wave_brake.py``, ``wave_chain.py``).
-    sumo : bool
-        Whether to run ring (c) (needs SUMO).
+    rings : sequence of str
+        Which of :data:`RINGS` to run (``"c"`` needs SUMO). The development runs that choose the
+        better published controller run whatever the rings.
     horizon_s, warmup_s : float, optional
         Other horizon and warm-up than the rings' (600 s, 300 s), for quick checks.
 
@@ -130,14 +134,16 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
     better, dev = better_published(folder, jobs, executor, scheduler, times)
     order = [seed + k for k in range(seeds)]
     tasks = []
-    for ring, engine in (("a", "builtin"), *((("c", "sumo"),) if sumo else ())):
+    for ring, engine in (("a", "builtin"), ("c", "sumo")):
+        if ring not in rings:
+            continue
         for label, share, nominal, objective in CONTROLLERS_A:
             nominal = better if nominal == "better" else nominal
             label = label.replace("better", better)
             for s in order:
                 tasks.append((ring, label, folder, _fields(RING_A, s, share, nominal, times), objective, engine,
                               ring == "a" and s == order[0]))
-    for share in SHARES_B:
+    for share in SHARES_B if "b" in rings else ():
         label = "all human" if share == 0 else better
         for s in order:
             tasks.append(("b", label, folder, _fields(RING_B, s, share, better if share else "idm", times), None,

@@ -74,8 +74,8 @@ class RunLog:
         self._f_prev, self._f_now = None, np.empty(humans.size)
         self.warmup = spec.warmup_steps  # steps 0 … warmup − 1 are in no statistic
         self._k = 0  # the step after() reports
-        self.waves = WaveStats(humans, dt, spec.ring_m, self.warmup * dt) if self.warmup == 0 else None
         self._ell = traffic.ell
+        self.waves = WaveStats(humans, dt, spec.ring_m, self._ell, self.warmup * dt) if self.warmup == 0 else None
 
     def before(self, k: int, traffic, controller, info) -> None:
         """Step k's controls are known (``info``), the state is at t = k Δt."""
@@ -100,19 +100,10 @@ class RunLog:
             self.stats.applied_jerk += float(np.abs(self._a_now - self._a_prev).sum())
         self._a_prev, self._a_now = self._a_now, self._a_prev
         if self.waves is not None:
-            self.waves.add(t_next, traffic.v[0], traffic.a[0], traffic.f[0, self.humans], self._gaps(traffic))
+            self.waves.add(t_next, traffic.v[0], traffic.a[0], traffic.f[0], traffic.p[0], traffic.leader[0])
         elif k + 1 == self.warmup:  # the last step of the warm-up: the measurement starts after it
-            self.waves = WaveStats(self.humans, self.spec.dt, self.spec.ring_m, self.warmup * self.spec.dt,
+            self.waves = WaveStats(self.humans, self.spec.dt, self.spec.ring_m, self._ell, self.warmup * self.spec.dt,
                                    traffic.a[0], traffic.f[0, self.humans])
-
-    def _gaps(self, traffic) -> np.ndarray:
-        """Every car's bumper gap to its leader (NaN without one), across the seam on a ring."""
-        lead = traffic.leader[0]
-        has = lead >= 0
-        ahead = traffic.p[0, np.where(has, lead, 0)] - traffic.p[0]
-        if traffic.ring > 0:
-            ahead = np.mod(ahead, traffic.ring)
-        return np.where(has, ahead - self._ell, np.nan)
 
     def finish(self, traffic, kind: np.ndarray, wall: float, controller, objectives, engine: dict) -> TrafficResult:
         """The result: the last sample recorded, the summary (with ``engine``'s entries)."""

@@ -3,7 +3,8 @@ warm-up, accumulated step by step (numpy over the cars, nothing kept per car and
 
 :class:`WaveStats` is given, for every measured step, the state after it — speeds ``v``, the
 accelerations ``a`` applied in it, the humans' intended (noise-free model) accelerations ``f``,
-the bumper gaps — and makes the ``waves`` entry of ``summary.json``:
+the positions and leaders (from which it takes the bumper gaps) — and makes the ``waves`` entry
+of ``summary.json``:
 
 - ``speed_std``: the standard deviation of the speeds over every car and measured sample;
   ``speed_std_across_cars``: the mean over the samples of the across-car standard deviation;
@@ -82,7 +83,9 @@ class WaveStats:
     dt : float
         The time step (s).
     ring_m : float
-        The ring's length (m).
+        The ring's length (m); a leader's position is taken modulo it (across the seam). 0: no ring.
+    ell : float
+        The car length (m): the bumper gap is p_lead − p − ell.
     engaged_s : float
         When the robots' controllers engaged (the end of the warm-up), the origin of
         ``dissipation_s``.
@@ -92,10 +95,11 @@ class WaveStats:
         that step has no jerk and a hard brake in it is an onset.
     """
 
-    def __init__(self, humans: np.ndarray, dt: float, ring_m: float, engaged_s: float = 0.0,
+    def __init__(self, humans: np.ndarray, dt: float, ring_m: float, ell: float, engaged_s: float = 0.0,
                  a_before: np.ndarray | None = None, f_before: np.ndarray | None = None):
         self.humans, self.dt, self.ring, self.engaged = np.asarray(humans, dtype=int), float(dt), float(ring_m), \
             float(engaged_s)
+        self.ell = float(ell)
         self.samples = 0
         self.car_samples = 0
         self.sum = self.sumsq = self.across = 0.0
@@ -116,30 +120,42 @@ class WaveStats:
         self._block_t: np.ndarray | None = None
         self._rows = 0
 
-    def add(self, t: float, v: np.ndarray, a: np.ndarray, f: np.ndarray, gap: np.ndarray) -> None:
+    def add(self, t: float, v: np.ndarray, a: np.ndarray, f: np.ndarray, p: np.ndarray,
+            leader: np.ndarray) -> None:
         """One measured step: the state at ``t`` after it, ``v`` (N,), the applied ``a`` (N,) of
-        the step, the humans' intended ``f`` (humans,) of the step and the bumper gaps (N,; NaN
-        or inf for a car without a leader). Kept in a block of :data:`BLOCK_STEPS` rows and
-        summed a block at a time (one vectorised pass instead of some twenty numpy calls a step,
-        which cost ``cbfgen traffic`` two thirds of its step)."""
+        the step, the intended ``f`` (N,; only the humans' are read) of the step, the positions
+        ``p`` (N,) and the leaders (N,; −1 for none).
+
+        The rows are copied into a block of :data:`BLOCK_STEPS` steps and summed a block at a
+        time, the gaps included: one vectorised pass instead of some twenty numpy calls a step,
+        which had cost ``cbfgen traffic`` two thirds of its step (BENCHMARKS §14)."""
         if self._block is None:
-            width = (np.size(v), np.size(a), np.size(f), np.size(gap))
-            self._block = [np.empty((BLOCK_STEPS, w)) for w in width]
+            self._block = [np.empty((BLOCK_STEPS, np.size(row)), dtype=np.asarray(row).dtype)
+                           for row in (v, a, f, p, leader)]
             self._block_t = np.empty(BLOCK_STEPS)
         k = self._rows
-        for buffer, row in zip(self._block, (v, a, f, gap)):
+        for buffer, row in zip(self._block, (v, a, f, p, leader)):
             buffer[k] = row
         self._block_t[k] = t
         self._rows = k + 1
         if self._rows == BLOCK_STEPS:
             self._flush()
 
+    def _gaps(self, P: np.ndarray, L: np.ndarray) -> np.ndarray:
+        """The bumper gaps of the block's rows (NaN where a car has no leader)."""
+        has = L >= 0
+        ahead = np.take_along_axis(P, np.where(has, L, 0), axis=1) - P
+        if self.ring > 0:
+            ahead = np.mod(ahead, self.ring)
+        return np.where(has, ahead - self.ell, np.nan)
+
     def _flush(self) -> None:
         """Add the block's rows to the totals (in step order) and empty it."""
         k, self._rows = self._rows, 0
         if not k:
             return
-        V, A, F, G = (buffer[:k] for buffer in self._block)
+        V, A, F_all, P, L = (buffer[:k] for buffer in self._block)
+        F, G = F_all[:, self.humans], self._gaps(P, L)
         dt = self.dt
         self.samples += k
         self.car_samples += V.size

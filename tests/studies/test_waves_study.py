@@ -11,7 +11,7 @@ from cbfgen.studies.waves_study import CONTROLLERS_A, CSV_COLUMNS, SHARES_B, run
 from support.paths import REPO
 
 OBJECTIVES = str(REPO / "objectives")
-SHORT = dict(horizon_s=12.0, warmup_s=6.0, sumo=False)
+SHORT = dict(horizon_s=12.0, warmup_s=6.0, rings=("a", "b"))
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +50,8 @@ def test_the_study_does_not_depend_on_the_jobs(study):
 @pytest.mark.parametrize("args, words", [
     (["--seeds", "1"], "--seeds"),
     (["--cars", "30"], "--cars does not apply to `cbfgen reproduce waves`"),
+    (["--rings", "a,d"], "--rings: unknown ring 'd' in 'a,d' (give a comma list of a, b, c)"),
+    (["--rings", ""], "--rings: unknown ring ''"),
 ])
 def test_bad_input_is_one_line(args, words, tmp_path, capsys):
     code = main(["reproduce", "waves", "--out", str(tmp_path / "o"), *args])
@@ -73,3 +75,11 @@ def test_the_report_says_whether_the_published_cut_replicates():
     assert "15 % of the all-human sd removed" in lines[1] and "**not replicated**" in lines[1]
     assert "60 % of the all-human sd removed" in lines[2] and "replicated." in lines[2]
     assert "Stern" not in lines[3]  # an objective has no published figure
+
+
+def test_rings_chooses_the_rings_and_applies_to_the_waves_study_only(tmp_path, capsys):
+    rows, summary = run_waves_study(OBJECTIVES, 2, seed=3, horizon_s=12.0, warmup_s=6.0, rings=("b",))
+    assert {r["ring"] for r in rows} == {"b"} and set(summary["rings"]) == {"b"}
+    assert len(rows) == 2 * len(SHARES_B)
+    code = main(["reproduce", "traffic", "--rings", "a", "--out", str(tmp_path / "o")])
+    assert code == 2 and "--rings" in capsys.readouterr().err and not (tmp_path / "o").exists()

@@ -18,13 +18,17 @@ def test_the_power_model_is_flows_power_demand_model():
 
 
 def _two_cars():
-    """Car 0 (a robot) at 10 m/s braking hard in two steps, car 1 (a human) standing; dt = 1 s, ring 100 m."""
-    stats = WaveStats(np.array([1]), dt=1.0, ring_m=100.0, engaged_s=0.0)
+    """Car 0 (a robot) at 10 m/s braking hard in two steps, car 1 (a human) standing; dt = 1 s, ring
+    100 m, 5 m cars. Car 0 at 0 m follows car 1 at 45, 44, 43.5 and 50 m (gaps 40, 39, 38.5, 45 m);
+    car 1 follows car 0 across the seam (gaps 50, 51, none in the third step, 45 m)."""
+    stats = WaveStats(np.array([1]), dt=1.0, ring_m=100.0, ell=5.0, engaged_s=0.0)
     a = [[0.0, -2.5], [-3.0, 0.0], [-3.0, -2.5], [0.0, 0.0]]
-    f = [[-1.0], [1.0], [-1.0], [1.0]]
-    gaps = [[40.0, 50.0], [39.0, 51.0], [38.5, np.nan], [45.0, 45.0]]
+    f = [[9.0, -1.0], [9.0, 1.0], [9.0, -1.0], [9.0, 1.0]]  # a robot's f is not read
+    p = [[0.0, 45.0], [0.0, 44.0], [0.0, 43.5], [0.0, 50.0]]
+    leader = [[1, 0], [1, 0], [1, -1], [1, 0]]
     for k in range(4):
-        stats.add(k + 1.0, np.array([10.0, 0.0]), np.array(a[k]), np.array(f[k]), np.array(gaps[k]))
+        stats.add(k + 1.0, np.array([10.0, 0.0]), np.array(a[k]), np.array(f[k]), np.array(p[k]),
+                  np.array(leader[k]))
     return stats.summary(collisions=2)
 
 
@@ -54,17 +58,19 @@ def test_the_metrics_of_a_constructed_trajectory():
     ([[5, 5, 5], [0, 5, 10]], 1.0, None),             # the last sample above
 ])
 def test_dissipation_is_when_the_across_car_sd_stays_below_half_a_metre_per_second(rows, engaged, expected):
-    stats = WaveStats(np.array([0, 1, 2]), dt=1.0, ring_m=100.0, engaged_s=engaged)
+    stats = WaveStats(np.array([0, 1, 2]), dt=1.0, ring_m=100.0, ell=5.0, engaged_s=engaged)
     for k, row in enumerate(rows):
-        stats.add(k + 1.0, np.array(row, dtype=float), np.zeros(3), np.zeros(3), np.full(3, 20.0))
+        stats.add(k + 1.0, np.array(row, dtype=float), np.zeros(3), np.zeros(3), np.array([0.0, 30.0, 60.0]),
+                  np.array([1, 2, 0]))
     got = stats.summary(0)["dissipation_s"]
     assert got == (None if expected is None else pytest.approx(expected))
 
 
 def test_the_first_measured_step_takes_its_jerk_and_onsets_from_the_warm_up():
     # the step before the measurement braked hard already: no onset in the first measured step
-    stats = WaveStats(np.array([0]), dt=0.5, ring_m=100.0, a_before=np.array([-3.0]), f_before=np.array([0.0]))
-    stats.add(1.0, np.array([2.0]), np.array([-3.0]), np.array([1.0]), np.array([10.0]))
+    stats = WaveStats(np.array([0]), dt=0.5, ring_m=100.0, ell=5.0, a_before=np.array([-3.0]),
+                      f_before=np.array([0.0]))
+    stats.add(1.0, np.array([2.0]), np.array([-3.0]), np.array([1.0]), np.array([10.0]), np.array([-1]))
     w = stats.summary(0)
     assert w["hard_brake_onsets"] == 0 and w["human_jerk"] == pytest.approx(2.0)  # |1 - 0| / 0.5
 
@@ -79,16 +85,22 @@ def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics():
     humans = np.array([1, 2, 4])
     V = rng.uniform(0.0, 20.0, (steps, n))
     A = rng.uniform(-4.0, 2.0, (steps, n))
-    F = rng.uniform(-4.0, 2.0, (steps, humans.size))
-    G = rng.uniform(1.0, 30.0, (steps, n))
-    stats = WaveStats(humans, dt=dt, ring_m=230.0)
+    F_all = rng.uniform(-4.0, 2.0, (steps, n))
+    F = F_all[:, humans]
+    P = rng.uniform(0.0, 230.0, (steps, n))
+    L = np.array([rng.permutation(n) for _ in range(steps)])
+    L[rng.random((steps, n)) < 0.1] = -1  # some cars without a leader
+    G = np.array([[(P[k, L[k, i]] - P[k, i]) % 230.0 - 5.0 for i in range(n) if L[k, i] >= 0] for k in range(steps)],
+                 dtype=object)
+    stats = WaveStats(humans, dt=dt, ring_m=230.0, ell=5.0)
     for k in range(steps):
-        stats.add((k + 1) * dt, V[k], A[k], F[k], G[k])
+        stats.add((k + 1) * dt, V[k], A[k], F_all[k], P[k], L[k])
     w = stats.summary(0)
     assert w["samples"] == steps
     assert w["speed_std"] == pytest.approx(V.std(), abs=2e-6)
     assert w["speed_std_across_cars"] == pytest.approx(V.std(axis=1).mean(), abs=2e-6)
-    assert w["min_speed"] == pytest.approx(V.min(), abs=1e-6) and w["min_gap"] == pytest.approx(G.min(), abs=1e-6)
+    assert w["min_speed"] == pytest.approx(V.min(), abs=1e-6)
+    assert w["min_gap"] == pytest.approx(min(min(g) for g in G if g), abs=1e-6)
     hard = A < HARD_BRAKE_M_S2
     assert w["hard_brake_onsets"] == int(hard[0].sum() + (hard[1:] & ~hard[:-1]).sum())
     jerk = np.abs(np.diff(F, axis=0)).sum() / dt / (humans.size * (steps - 1))
