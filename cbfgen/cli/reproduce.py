@@ -398,7 +398,7 @@ def _reproduce_traffic(args: argparse.Namespace, out: Path, objectives: Path) ->
 
 def _reproduce_waves(args: argparse.Namespace, out: Path, objectives: Path) -> None:
     from cbfgen.output.atomic import write_folder
-    from cbfgen.studies.waves_report import space_time_figure, speed_sd_figure, waves_markdown
+    from cbfgen.studies.waves_report import space_time_figure, speed_sd_figure, waves_answers, waves_markdown
     from cbfgen.studies.waves_study import CONTROLLERS_A, SHARES_B, run_waves_study, waves_csv
 
     folder = out / "waves"
@@ -411,8 +411,8 @@ def _reproduce_waves(args: argparse.Namespace, out: Path, objectives: Path) -> N
     figures = {f"speed_sd_{ring}.png": speed_sd_figure(summary, ring) for ring in summary["rings"]}
     write_folder(folder, {"waves.csv": waves_csv(rows), "waves.json": json.dumps(summary, indent=1) + "\n",
                           "waves.md": text, "space_time_a.png": space_time_figure(rows), **figures})
-    for line in text.split("## What the data say")[1].strip().splitlines():
-        print(line.removeprefix("- "))
+    for line in waves_answers(summary):  # waves.md's "What the data say", without its bullets
+        print(line)
     print(f"-> {folder}/waves.md")
 
 

@@ -10,6 +10,7 @@ from cbfgen.codegen.render import render_template
 from cbfgen.output.atomic import atomic_write_text
 from cbfgen.studies.engines_highway import ENGINE_NAMES
 from cbfgen.studies.scenarios import lane_change_text
+from cbfgen.studies.waves_report import waves_answers
 from cbfgen.version import __version__
 
 __all__ = ["write_report"]
@@ -34,10 +35,25 @@ def _ci(block: dict, digits: int = 3) -> str:
 
 def write_report(out: Path) -> Path:
     """Write ``out/report.md`` from ``out/scenarios/``, ``out/flow/``, ``out/aggressive_*/`` and,
-    when ``cbfgen reproduce sumo``, ``engines``, ``sweep`` or ``traffic`` has run, ``out/sumo/``,
-    ``out/engines/``, ``out/sweep/`` and ``out/traffic/``."""
+    when ``cbfgen reproduce sumo``, ``engines``, ``sweep``, ``traffic`` or ``waves`` has run,
+    ``out/sumo/``, ``out/engines/``, ``out/sweep/``, ``out/traffic/`` and ``out/waves/``.
+
+    Each section is there only when its study's JSON is; the waves section's answers are
+    :func:`cbfgen.studies.waves_report.waves_answers` of ``out/waves/waves.json``, as in waves.md.
+
+    Parameters
+    ----------
+    out : Path
+        The folder ``cbfgen reproduce`` wrote to (``--out``).
+
+    Returns
+    -------
+    Path
+        ``out/report.md``.
+    """
     out = Path(out)
     aggressive = [s for s in (_load(out / f"aggressive_{p}" / "aggressive.json") for p in ("safe", "paper")) if s]
+    waves = _load(out / "waves" / "waves.json")
     text = render_template("report/report.md.j2", version=__version__,
                            scenarios=_load(out / "scenarios" / "scenarios.json"), changes=lane_change_text,
                            flow=_load(out / "flow" / "flow.json"), aggressive=aggressive,
@@ -46,6 +62,7 @@ def write_report(out: Path) -> Path:
                            engines=_load(out / "engines" / "engines.json"),
                            sweep=_load(out / "sweep" / "sweep.json"),
                            traffic=_load(out / "traffic" / "traffic.json"),
+                           waves=waves, waves_answers=waves_answers(waves) if waves else [],
                            views=sorted(p.parent.name for p in (out / "scenarios").glob("*/view.html")),
                            engine_names=ENGINE_NAMES, f=_f, g=_g, ci=_ci, pct=lambda x: f"{100 * x:.0f} %")
     path = out / "report.md"

@@ -1,10 +1,12 @@
 """The files of ``cbfgen reproduce waves`` beyond the CSV and JSON: ring (a)'s space-time diagrams
 side by side (the first seed), the across-car speed sd over time per controller (mean over the
-seeds), and ``waves.md``, the report section, written from the summary's numbers."""
+seeds), and ``waves.md``, the report section, rendered from the summary's numbers
+(``templates/report/waves.md.j2``)."""
 from __future__ import annotations
 
 import numpy as np
 
+from cbfgen.codegen.render import render_template
 from cbfgen.output.plots import figure_png, plt  # Agg, one way of writing a figure
 
 __all__ = ["waves_answers", "space_time_figure", "speed_sd_figure", "waves_markdown"]
@@ -49,6 +51,8 @@ PUBLISHED_CUT = {"followerstopper": (0.5, 0.8), "pi-saturation": (0.5, 0.8)}
 
 
 def _cut(entry: dict) -> str:
+    """The speed sd's paired difference against all human, as the answers quote it (the tables'
+    last column, ``waves_section`` in templates/report/tables.md.j2, writes it the same way)."""
     block = entry["against_all_human"]["speed_std"]
     lo, hi = block["ci95"]
     base = block["mean_b"]
@@ -57,44 +61,19 @@ def _cut(entry: dict) -> str:
 
 
 def waves_markdown(summary: dict) -> str:
-    """The report section: the tables of every ring and the answers read off them."""
-    lines = ["# Stop-and-go waves (`cbfgen reproduce waves`, issue 20)", "",
-             f"Seeds {summary['seeds'][0]}–{summary['seeds'][-1]}, paired by seed. The better published controller, "
-             f"chosen on development seeds {summary['development_seeds'][0]}–{summary['development_seeds'][-1]} by the "
-             f"lower mean speed sd on ring (a): **{summary['better_published']}** "
-             f"(FollowerStopper {summary['development_speed_std']['followerstopper']:.3f} m/s, PI with saturation "
-             f"{summary['development_speed_std']['pi-saturation']:.3f} m/s). Ring (a): 22 cars, 230 m, the flow set, "
-             "uniform start at rest, acceleration noise 0.2 m/s², Δt = 0.1 s, 600 s of which the first 300 s are a "
-             "warm-up (the robot drives IDM until then; every statistic is over 300–600 s). FollowerStopper's U: the "
-             "ring's uniform equilibrium speed (3.45 m/s). Ring (b): 300 cars on 3 lanes, 1045 m, lane changes. "
-             "Ring (c): ring (a) on SUMO.", ""]
-    names = {"a": "(a) the single-lane ring", "b": "(b) the 3-lane ring of 300 cars",
-             "c": "(c) ring (a) on SUMO"}
-    for ring, entries in summary["rings"].items():
-        lines += [f"## {names.get(ring, ring)}", "",
-                  "| controller | share | speed sd | across cars | mean speed | min speed | hard brakes /veh-km | "
-                  "energy kJ/veh-km | human jerk | min gap | collisions | dissipated | speed sd vs all human |",
-                  "|---" * 13 + "|"]
-        for e in entries:
-            m = e["means"]
-            against = _cut(e) if "against_all_human" in e else "—"
-            lines.append(f"| {e['controller']} | {100 * e['share']:.1f} % | {m['speed_std']:.3f} | "
-                         f"{m['speed_std_across_cars']:.3f} | {m['mean_speed']:.2f} | {m['min_speed']:.2f} | "
-                         f"{m['hard_brakes_per_vkm']:.1f} | {m['energy_per_vkm']:.0f} | {m['human_jerk']:.3f} | "
-                         f"{m['min_gap']:.2f} | {e['collisions']} | {e['dissipated']}/{len(summary['seeds'])} | "
-                         f"{against} |")
-        lines.append("")
-    lines += ["## What the data say", ""] + waves_answers(summary) + [""]
-    return "\n".join(lines) + "\n"
+    """waves.md: ``templates/report/waves.md.j2`` of ``summary`` (waves.json), the settings and the
+    tables of every ring (the ``waves_section`` macro report.md shares), then :func:`waves_answers`."""
+    return render_template("report/waves.md.j2", waves=summary, answers=waves_answers(summary))
 
 
 def waves_answers(summary: dict) -> list[str]:
-    """The answers of waves.md, read off ``summary`` (one Markdown bullet each)."""
+    """The answers of waves.md and of report.md's waves section, read off ``summary`` (one
+    sentence each, without the bullet the template puts before it)."""
     a = {e["controller"]: e for e in summary["rings"].get("a", [])}
     out = []
     base = a.get("all human")
     if base:
-        out.append(f"- The all-human ring forms waves: speed sd {base['means']['speed_std']:.2f} m/s, minimum speed "
+        out.append(f"The all-human ring forms waves: speed sd {base['means']['speed_std']:.2f} m/s, minimum speed "
                    f"{base['means']['min_speed']:.2f} m/s.")
     for label, e in a.items():
         if label == "all human":
@@ -107,12 +86,12 @@ def waves_answers(summary: dict) -> list[str]:
             published = (f" Stern et al. 2018 report {100 * low:.0f}–{100 * high:.0f} % for this controller: "
                          + ("replicated." if cut >= low else "**not replicated** here (same law and parameters, "
                             "the open benchmark ring's IDM humans rather than the experiment's drivers)."))
-        out.append(f"- {label}: speed sd {_cut(e)}; it {verdict} ({e['dissipated']} of {len(summary['seeds'])} "
+        out.append(f"{label}: speed sd {_cut(e)}; it {verdict} ({e['dissipated']} of {len(summary['seeds'])} "
                    f"seeds below 0.5 m/s for good); {100 * cut:.0f} % of the all-human sd removed.{published}")
     b = summary["rings"].get("b", [])
     for e in b[1:]:
-        out.append(f"- Ring (b), {100 * e['share']:.0f} % robots on {e['controller']}: speed sd {_cut(e)}, "
+        out.append(f"Ring (b), {100 * e['share']:.0f} % robots on {e['controller']}: speed sd {_cut(e)}, "
                    f"{e['collisions']} collisions.")
-    out.append("- Why, where the numbers alone do not say it: docs/traffic.md (the wave ring, the wave objectives) "
+    out.append("Why, where the numbers alone do not say it: docs/traffic.md (the wave ring, the wave objectives) "
                "and BENCHMARKS.md §15.")
     return out

@@ -78,11 +78,20 @@ def _run(task: tuple) -> dict:
     sd = result.v[late].astype(float).std(axis=1)[::SERIES_EVERY]
     row = {"ring": ring, "share": round(spec.robot_share, 6), "controller": label, "objective": objective or "",
            "seed": spec.seed, **{m: w[m] for m in METRICS}, "series_t": result.t[late][::SERIES_EVERY].tolist(),
-           "series_sd": sd.tolist(), "nominal": spec.robot_controller}
+           "series_sd": sd.tolist(), "nominal": spec.robot_controller, "fs_speed": _fs_speed(spec, result.summary)}
     if keep:  # the space-time diagram's data, every 0.5 s
         row["trajectory"] = {"t": result.t[::5].tolist(), "p": result.p[::5].tolist(), "v": result.v[::5].tolist(),
                              "kind": result.kind.tolist(), "ring_m": spec.ring_m}
     return row
+
+
+def _fs_speed(spec: TrafficSpec, summary: dict) -> float | None:
+    """The U a FollowerStopper robot drove at (None for other controllers): ``--fs-speed``, else the
+    ring's uniform equilibrium speed, as :func:`cbfgen.traffic.run.robot_controller` chooses it
+    (read here from the run's string stability, so waves.md need not hard-code it)."""
+    if spec.robot_controller != "followerstopper" or spec.robot_share == 0:
+        return None
+    return spec.fs_speed if spec.fs_speed is not None else summary["string_stability"].get("equilibrium_speed")
 
 
 def _fields(ring: dict, seed: int, share: float, nominal: str, times: dict | None = None) -> dict:
@@ -123,8 +132,9 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
         One per run (waves.csv's columns, the across-car sd series, and for the first seed of
         ring (a) the trajectory).
     summary : dict
-        The settings, the development choice, per ring and controller the means and the paired
-        tests against all human (ring (b): against share 0).
+        The settings (``ring_a``, ``ring_b``: the rings as run; ``followerstopper_u``: per ring,
+        FollowerStopper's U), the development choice, per ring and controller the means and the
+        paired tests against all human (ring (b): against share 0).
     """
     times = {k: v for k, v in (("horizon_s", horizon_s), ("warmup_s", warmup_s)) if v is not None}
     better, dev = better_published(folder, jobs, executor, scheduler, times)
@@ -143,14 +153,16 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
             tasks.append(("b", label, folder, _fields(RING_B, s, share, better if share else "idm", times), None,
                           "builtin", False))
     rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
-    return rows, _summarize(rows, order, better, dev)
+    return rows, _summarize(rows, order, better, dev, times)
 
 
-def _summarize(rows: list, order: list, better: str, dev: dict) -> dict:
+def _summarize(rows: list, order: list, better: str, dev: dict, times: dict | None = None) -> dict:
     by = {(r["ring"], r["controller"], r["share"], r["seed"]): r for r in rows}
+    # the rings as run (a quick check's horizon and warm-up included): waves.md reads its settings here
     out = {"seeds": order, "better_published": better, "development_seeds": list(DEVELOPMENT_SEEDS),
            "development_speed_std": dev, "best_objective": BEST_OBJECTIVE,
-           "ring_a": RING_A, "ring_b": RING_B, "shares_b": list(SHARES_B), "rings": {}}
+           "ring_a": {**RING_A, **(times or {})}, "ring_b": {**RING_B, **(times or {})}, "shares_b": list(SHARES_B),
+           "followerstopper_u": _followerstopper_u(rows), "rings": {}}
     groups = sorted({(r["ring"], r["controller"], r["share"]) for r in rows},
                     key=lambda g: (g[0], g[2], [r["controller"] for r in rows].index(g[1])))
     for ring, label, share in groups:
@@ -168,6 +180,12 @@ def _summarize(rows: list, order: list, better: str, dev: dict) -> dict:
                                           for m in PAIRED}
         out["rings"].setdefault(ring, []).append(entry)
     return out
+
+
+def _followerstopper_u(rows: list) -> dict:
+    """Per ring, the U its FollowerStopper robots drove at (the same on every seed: the humans' set
+    and the ring's density fix it); rings without FollowerStopper robots are left out."""
+    return {r["ring"]: r["fs_speed"] for r in rows if r.get("fs_speed") is not None}
 
 
 def _mean(values) -> float | None:
