@@ -65,8 +65,9 @@ def tractive_power(v, a) -> np.ndarray:
     """
     v, a = np.asarray(v, dtype=float), np.asarray(a, dtype=float)
     m = VEHICLE_MASS_KG
+    # v * v * v, not v ** 3: numpy's power calls pow() per element (a twentieth of a traffic step)
     return m * a * v + m * GRAVITY_M_S2 * ROLLING_RESISTANCE * v \
-        + 0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT * v ** 3
+        + 0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT * (v * v * v)
 
 
 #: Steps summed at a time (:meth:`WaveStats.add`).
@@ -145,8 +146,8 @@ class WaveStats:
         """The bumper gaps of the block's rows (NaN where a car has no leader)."""
         has = L >= 0
         ahead = np.take_along_axis(P, np.where(has, L, 0), axis=1) - P
-        if self.ring > 0:
-            ahead = np.mod(ahead, self.ring)
+        if self.ring > 0:  # positions are in [0, ring): a leader across the seam is one ring ahead
+            ahead += np.where(ahead < 0.0, self.ring, 0.0)
         return np.where(has, ahead - self.ell, np.nan)
 
     def _flush(self) -> None:
@@ -155,7 +156,7 @@ class WaveStats:
         if not k:
             return
         V, A, F_all, P, L = (buffer[:k] for buffer in self._block)
-        F, G = F_all[:, self.humans], self._gaps(P, L)
+        F, G = np.take(F_all, self.humans, axis=1), self._gaps(P, L)
         dt = self.dt
         self.samples += k
         self.car_samples += V.size
@@ -182,7 +183,7 @@ class WaveStats:
         if self.humans.size:
             first = 0 if self._a_prev is not None and self._f_prev is not None else 1
             F_prev = np.vstack([F[:1] if first else self._f_prev[None, :], F[:-1]])
-            A_h = A[:, self.humans]
+            A_h = np.take(A, self.humans, axis=1)
             A_prev = np.vstack([A_h[:1] if first else self._a_prev[None, self.humans], A_h[:-1]])
             self.jerk += float(np.abs(F - F_prev)[first:].sum()) / dt
             self.jerk_applied += float(np.abs(A_h - A_prev)[first:].sum()) / dt
