@@ -65,13 +65,21 @@ def tractive_power(v, a) -> np.ndarray:
     """
     v, a = np.asarray(v, dtype=float), np.asarray(a, dtype=float)
     m = VEHICLE_MASS_KG
-    # v * v * v, not v ** 3: numpy's power calls pow() per element (a twentieth of a traffic step)
-    return m * a * v + m * GRAVITY_M_S2 * ROLLING_RESISTANCE * v \
-        + 0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT * (v * v * v)
+    # v (m a + m g C_r + ½ ρ A C_d v²), in place: a block of a traffic run is 10⁵ car-steps, and
+    # numpy's v ** 3 calls pow() per element (it was a twentieth of a traffic step)
+    power = m * a
+    power += m * GRAVITY_M_S2 * ROLLING_RESISTANCE
+    power += 0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT * (v * v)
+    power *= v
+    return power
 
 
-#: Steps summed at a time (:meth:`WaveStats.add`).
+#: The most steps summed at a time (:meth:`WaveStats.add`).
 BLOCK_STEPS = 256
+#: A block holds about this many car-steps (at least 8 steps): its arrays stay in cache and below
+#: malloc's mmap threshold, so that the block's temporaries do not fault fresh pages each time
+#: (blocks of 256 steps of 300 cars took 2.5 times as long per step as blocks of 54).
+BLOCK_CAR_STEPS = 16384
 
 
 class WaveStats:
@@ -117,9 +125,10 @@ class WaveStats:
         self.sd: list[float] = []
         self._a_prev = None if a_before is None else np.asarray(a_before, dtype=float).copy()
         self._f_prev = None if f_before is None else np.asarray(f_before, dtype=float).copy()
-        self._block: list[np.ndarray] | None = None  # v, a, f, gap rows of the steps not yet summed
+        self._block: list[np.ndarray] | None = None  # v, a, f, p, leader rows of the steps not yet summed
         self._block_t: np.ndarray | None = None
         self._rows = 0
+        self._block_rows = BLOCK_STEPS
 
     def add(self, t: float, v: np.ndarray, a: np.ndarray, f: np.ndarray, p: np.ndarray,
             leader: np.ndarray) -> None:
@@ -127,28 +136,39 @@ class WaveStats:
         the step, the intended ``f`` (N,; only the humans' are read) of the step, the positions
         ``p`` (N,) and the leaders (N,; −1 for none).
 
-        The rows are copied into a block of :data:`BLOCK_STEPS` steps and summed a block at a
+        The rows are copied into a block of steps (:data:`BLOCK_CAR_STEPS`) and summed a block at a
         time, the gaps included: one vectorised pass instead of some twenty numpy calls a step,
         which had cost ``cbfgen traffic`` two thirds of its step (BENCHMARKS §14)."""
         if self._block is None:
-            self._block = [np.empty((BLOCK_STEPS, np.size(row)), dtype=np.asarray(row).dtype)
+            self._block_rows = max(8, min(BLOCK_STEPS, BLOCK_CAR_STEPS // max(1, np.size(v))))
+            self._block = [np.empty((self._block_rows, np.size(row)), dtype=np.asarray(row).dtype)
                            for row in (v, a, f, p, leader)]
-            self._block_t = np.empty(BLOCK_STEPS)
-        k = self._rows
-        for buffer, row in zip(self._block, (v, a, f, p, leader)):
-            buffer[k] = row
+            self._block_t = np.empty(self._block_rows)
+        k, (V, A, F, P, L) = self._rows, self._block
+        V[k], A[k], F[k], P[k], L[k] = v, a, f, p, leader
         self._block_t[k] = t
         self._rows = k + 1
-        if self._rows == BLOCK_STEPS:
+        if self._rows == self._block_rows:
             self._flush()
 
-    def _gaps(self, P: np.ndarray, L: np.ndarray) -> np.ndarray:
-        """The bumper gaps of the block's rows (NaN where a car has no leader)."""
+    def _min_gap(self, P: np.ndarray, L: np.ndarray) -> float:
+        """The smallest bumper gap of the block's rows (inf when no car has a leader).
+
+        Only the minimum is kept, so no gap array is made: the gaps ahead ≥ 0 and, across the
+        seam of a ring (ahead < 0, the leader one ring further), ahead + ring are minimised
+        apart, with masked reductions (a ``where`` over the block took 9 µs a step, half a
+        traffic step of 300 cars' new work)."""
+        rows, cars = P.shape
         has = L >= 0
-        ahead = np.take_along_axis(P, np.where(has, L, 0), axis=1) - P
-        if self.ring > 0:  # positions are in [0, ring): a leader across the seam is one ring ahead
-            ahead += np.where(ahead < 0.0, self.ring, 0.0)
-        return np.where(has, ahead - self.ell, np.nan)
+        index = np.where(has, L, np.arange(cars, dtype=L.dtype)) + (np.arange(rows) * cars)[:, None]
+        ahead = np.take(P, index)
+        ahead -= P
+        if self.ring > 0:
+            behind = ahead < 0.0
+            across = np.min(ahead, where=has & behind, initial=np.inf) + self.ring
+            ahead_min = np.min(ahead, where=has & ~behind, initial=np.inf)
+            return float(min(across, ahead_min)) - self.ell
+        return float(np.min(ahead, where=has, initial=np.inf)) - self.ell
 
     def _flush(self) -> None:
         """Add the block's rows to the totals (in step order) and empty it."""
@@ -156,7 +176,7 @@ class WaveStats:
         if not k:
             return
         V, A, F_all, P, L = (buffer[:k] for buffer in self._block)
-        F, G = np.take(F_all, self.humans, axis=1), self._gaps(P, L)
+        F = np.take(F_all, self.humans, axis=1)
         dt = self.dt
         self.samples += k
         self.car_samples += V.size
@@ -170,23 +190,24 @@ class WaveStats:
         self.flow += float(row_sums.sum()) / self.ring * 3600.0
         self.min_speed = min(self.min_speed, float(V.min()))
         self.stopped += int(np.count_nonzero(V < STOPPED_BELOW_M_S))
-        finite = G[np.isfinite(G)]
-        if finite.size:
-            self.min_gap = min(self.min_gap, float(finite.min()))
+        self.min_gap = min(self.min_gap, self._min_gap(P, L))
         hard = A < HARD_BRAKE_M_S2
         before = np.empty_like(hard)
         before[1:] = A[:-1] >= HARD_BRAKE_M_S2
         before[0] = True if self._a_prev is None else self._a_prev >= HARD_BRAKE_M_S2  # no step before: an onset
         self.onsets += int(np.count_nonzero(hard & before))
         self.distance_m += float(row_sums.sum()) * dt
-        self.energy_j += float(np.maximum(tractive_power(V, A), 0.0).sum()) * dt
+        power = tractive_power(V, A)
+        self.energy_j += float(np.maximum(power, 0.0, out=power).sum()) * dt
         if self.humans.size:
-            first = 0 if self._a_prev is not None and self._f_prev is not None else 1
-            F_prev = np.vstack([F[:1] if first else self._f_prev[None, :], F[:-1]])
             A_h = np.take(A, self.humans, axis=1)
-            A_prev = np.vstack([A_h[:1] if first else self._a_prev[None, self.humans], A_h[:-1]])
-            self.jerk += float(np.abs(F - F_prev)[first:].sum()) / dt
-            self.jerk_applied += float(np.abs(A_h - A_prev)[first:].sum()) / dt
+            jerk, applied = float(np.abs(np.diff(F, axis=0)).sum()), float(np.abs(np.diff(A_h, axis=0)).sum())
+            first = 0 if self._a_prev is not None and self._f_prev is not None else 1
+            if not first:  # the step before the block: the last of the previous block, or of the warm-up
+                jerk += float(np.abs(F[0] - self._f_prev).sum())
+                applied += float(np.abs(A_h[0] - self._a_prev[self.humans]).sum())
+            self.jerk += jerk / dt
+            self.jerk_applied += applied / dt
             self.jerk_terms += self.humans.size * (k - first)
         self._a_prev, self._f_prev = A[k - 1].copy(), F[k - 1].copy()
 

@@ -75,13 +75,15 @@ def test_the_first_measured_step_takes_its_jerk_and_onsets_from_the_warm_up():
     assert w["hard_brake_onsets"] == 0 and w["human_jerk"] == pytest.approx(2.0)  # |1 - 0| / 0.5
 
 
-def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics():
-    """Steps are summed a block at a time (BLOCK_STEPS); across block boundaries the metrics equal
-    those computed here from the whole run's arrays at once."""
-    from cbfgen.traffic.waves import BLOCK_STEPS, HARD_BRAKE_M_S2
+@pytest.mark.parametrize("n", [6, 100])  # blocks of 256 steps, and of 163 (BLOCK_CAR_STEPS // 100)
+def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics(n):
+    """Steps are summed a block at a time (at most BLOCK_STEPS, about BLOCK_CAR_STEPS car-steps);
+    across block boundaries the metrics equal those computed here from the whole run's arrays at once."""
+    from cbfgen.traffic.waves import BLOCK_CAR_STEPS, BLOCK_STEPS, HARD_BRAKE_M_S2
 
     rng = np.random.default_rng(5)
-    steps, n, dt = 2 * BLOCK_STEPS + 37, 6, 0.1
+    rows = max(8, min(BLOCK_STEPS, BLOCK_CAR_STEPS // n))
+    steps, dt = 2 * rows + 37, 0.1
     humans = np.array([1, 2, 4])
     V = rng.uniform(0.0, 20.0, (steps, n))
     A = rng.uniform(-4.0, 2.0, (steps, n))
