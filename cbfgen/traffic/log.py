@@ -69,9 +69,6 @@ class RunLog:
         self.rec = {"p": np.empty((S, n), np.float32), "v": np.empty((S, n), np.float32),
                     "lane": np.empty((S, n), np.int8), "controlled": np.zeros((S, n), bool)}
         self.stats = _Stats(objectives, humans, spec.steps)
-        # the humans' applied and intended accelerations of the last step, for their jerk
-        self._a_prev, self._a_now = traffic.a[0, humans], np.empty(humans.size)
-        self._f_prev, self._f_now = None, np.empty(humans.size)
         self.warmup = spec.warmup_steps  # steps 0 … warmup − 1 are in no statistic
         self._k = 0  # the step after() reports
         self._ell = traffic.ell
@@ -83,10 +80,7 @@ class RunLog:
             self._record(k // self.every, traffic, info)
         if k % self.psi_every == 0 and isinstance(controller, RoleRobots) and k >= self.warmup:
             self.stats.psi(controller.values(traffic))
-        np.take(traffic.f[0], self.humans, out=self._f_now)
-        self.stats.step(k, info, self._f_now, self._f_prev, k >= self.warmup)
-        self._f_prev, self._f_now = self._f_now, (np.empty(self.humans.size) if self._f_prev is None
-                                                  else self._f_prev)
+        self.stats.step(k, info)
 
     def after(self, t_next: float, traffic, lane_changes: int, touching: int) -> None:
         """The world moved to ``t_next``: ``lane_changes`` cars changed lanes, ``touching`` new
@@ -95,10 +89,7 @@ class RunLog:
         self.stats.lane_changes += lane_changes
         if touching:
             self.stats.collided(t_next, traffic.new_collisions(0))
-        np.take(traffic.a[0], self.humans, out=self._a_now)
-        if k >= self.warmup:
-            self.stats.applied_jerk += float(np.abs(self._a_now - self._a_prev).sum())
-        self._a_prev, self._a_now = self._a_now, self._a_prev
+        # the humans' jerks too are the wave metrics' (summary's human_mean_abs_jerk)
         if self.waves is not None:
             self.waves.add(t_next, traffic.v[0], traffic.a[0], traffic.f[0], traffic.p[0], traffic.leader[0])
         elif k + 1 == self.warmup:  # the last step of the warm-up: the measurement starts after it
@@ -113,9 +104,11 @@ class RunLog:
         rec = {k: v[:samples] for k, v in self.rec.items()}
         result = TrafficResult(spec, np.arange(samples) * self.every * spec.dt, rec["p"], rec["v"], rec["lane"],
                                rec["controlled"], kind)
-        result.summary = {**self.stats.summary(spec, result, wall, self.robots, self.humans, controller), **engine}
         late = sum(1 for t, _, _ in self.stats.events if t > spec.warmup_s + 1e-9)
-        result.summary["waves"] = self.waves.summary(late)
+        waves = self.waves.summary(late)
+        jerk = {"applied": waves["human_jerk_applied"] or 0.0, "intended": waves["human_jerk"] or 0.0}
+        result.summary = {**self.stats.summary(spec, result, wall, self.robots, self.humans, controller, jerk),
+                          **engine, "waves": waves}
         result.warnings = self.stats.warnings(objectives, self.robots, controller)
         return result
 
@@ -136,12 +129,11 @@ class _Stats:
         self.per_objective = np.zeros((steps, len(objectives)), dtype=np.int64)
         self.relaxed = self.fallback = self.unevaluable = self.steps_relaxed = 0
         self.lane_changes, self.events = 0, []
-        self.applied_jerk = self.intended_jerk = 0.0
         self.humans = humans
         self.violations: dict[str, dict] = {}
         self.uncompiled: dict[tuple, int] = {}  # (objective, shape) -> instance-steps IDM drove
 
-    def step(self, k: int, info, f_now: np.ndarray, f_prev, measured: bool = True) -> None:
+    def step(self, k: int, info) -> None:
         self.controlled += info.controlled
         if info.per_objective:
             self.per_objective[k] = info.per_objective
@@ -152,8 +144,6 @@ class _Stats:
         self.fallback += info.fallback
         self.unevaluable += info.unevaluable
         self.steps_relaxed += info.relaxed > 0
-        if f_prev is not None and measured:
-            self.intended_jerk += float(np.abs(f_now - f_prev).sum())
 
     def collided(self, t: float, pairs) -> None:
         self.events.extend((round(t, 6), int(i), int(j)) for i, j in pairs)
@@ -172,7 +162,10 @@ class _Stats:
                     low = float(finite.min())
                     entry["min_psi"] = low if entry["min_psi"] is None else min(entry["min_psi"], low)
 
-    def summary(self, spec: TrafficSpec, result: TrafficResult, wall: float, robots, humans, controller) -> dict:
+    def summary(self, spec: TrafficSpec, result: TrafficResult, wall: float, robots, humans, controller,
+                jerk: dict) -> dict:
+        """The run's summary; ``jerk``: the humans' mean |jerk|, applied and intended (the wave
+        metrics', :class:`cbfgen.traffic.waves.WaveStats`)."""
         late = result.t > spec.warmup_s + 1e-9  # after t = 0, and after the warm-up
         v = result.v[late].astype(float) if late.any() else result.v.astype(float)
 
@@ -181,7 +174,6 @@ class _Stats:
             return {"mean": _r(x.mean()), "std": _r(x.std())} if x.size else None
 
         steps, dt, ring = spec.steps, spec.dt, spec.ring_m
-        jerk_terms = max(1, (steps - 1 - spec.warmup_steps) * humans.size)
         violations = {name: {**e, "share": _r(e["violated"] / e["samples"]) if e["samples"] else None,
                              "min_psi": None if e["min_psi"] is None else _r(e["min_psi"])}
                       for name, e in self.violations.items()}
@@ -212,8 +204,7 @@ class _Stats:
             "final_speed": {"mean": _r(result.v[-1].mean()), "std": _r(result.v[-1].std())},
             # flow on a ring: density times speed, all lanes, averaged over the recorded samples
             "throughput_veh_per_h": _r(float(v.sum(axis=1).mean()) / ring * 3600.0),
-            "human_mean_abs_jerk": {"applied": _r(self.applied_jerk / dt / jerk_terms),
-                                    "intended": _r(self.intended_jerk / dt / jerk_terms)},
+            "human_mean_abs_jerk": jerk,
         }
 
     def uncompiled_shapes(self, controller) -> list[dict]:

@@ -208,3 +208,21 @@ def test_bad_ring_options_are_one_line_exit_2_and_write_nothing(args, words, tmp
     err = capsys.readouterr().err
     assert code == 2 and words in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_the_humans_mean_jerk_is_over_the_measured_steps_only():
+    """summary.json's human_mean_abs_jerk (the wave metrics' human_jerk): |f_k − f_(k−1)| / Δt over
+    the humans and the steps after the warm-up, the step before the first measured one included,
+    here from the intended accelerations a probe saw at every step."""
+    spec = TrafficSpec(**RING, start="uniform", accel_noise=0.2, horizon_s=20.0, warmup_s=10.0,
+                       robot_share=1 / 22, robot_controller="pi-saturation", seed=4)
+    seen = []
+    result = run_traffic(spec, progress=False, probe=lambda k, run, acc, info, sumo: seen.append(
+        run.traffic.f[0, run.humans].copy()))
+    f = np.array(seen)  # (steps, humans): step k's intended accelerations
+    W = spec.warmup_steps
+    expected = np.abs(np.diff(f[W - 1:], axis=0)).mean() / spec.dt
+    jerk = result.summary["human_mean_abs_jerk"]
+    assert jerk["intended"] == pytest.approx(expected, abs=1e-6)
+    assert jerk["intended"] == result.summary["waves"]["human_jerk"]
+    assert jerk["applied"] > jerk["intended"]  # the acceleration noise's own jerk comes on top
