@@ -119,17 +119,33 @@ class NoiseStream:
 
     def __init__(self, rng: np.random.Generator, sd: float, width: int, steps: int, keep: np.ndarray | None = None):
         self.rng, self.sd, self.steps, self.drawn = rng, sd, steps, int(width)
-        self.keep = None if keep is None else np.asarray(keep, dtype=int)
+        self.keep = None if keep is None else np.asarray(keep, dtype=np.intp)
         self.width = self.drawn if self.keep is None else self.keep.size
         self._block, self._first = np.empty((0, self.width)), 0
+        # Each block is drawn into the same buffers: a fresh array of megabytes per block was
+        # fresh pages (faults) every 1,024 steps, a tenth of a cbfgen traffic step.
+        self._drawn_buffer: np.ndarray | None = None
+        self._kept_buffer: np.ndarray | None = None
 
     def row(self, k: int) -> np.ndarray:
-        """The draws of step k (steps are read in order)."""
+        """The draws of step k (steps are read in order; the row is valid until the next block)."""
         if k - self._first >= len(self._block):
             self._first = k
-            block = self.rng.normal(0.0, self.sd, (min(self.BLOCK_STEPS, self.steps - k), self.drawn))
-            self._block = block if self.keep is None else np.ascontiguousarray(block[:, self.keep])
+            self._block = self._draw(min(self.BLOCK_STEPS, self.steps - k))
         return self._block[k - self._first]
+
+    def _draw(self, size: int) -> np.ndarray:
+        """The next ``size`` steps' draws, (size, width): ``rng.normal(0, sd, (size, drawn))``'s
+        numbers (σ·z of the same standard normals), the kept columns."""
+        if self._drawn_buffer is None:
+            self._drawn_buffer = np.empty((self.BLOCK_STEPS, self.drawn))
+            self._kept_buffer = self._drawn_buffer if self.keep is None else np.empty((self.BLOCK_STEPS, self.width))
+        drawn, kept = self._drawn_buffer[:size], self._kept_buffer[:size]
+        self.rng.standard_normal(out=drawn)
+        if self.keep is not None:
+            np.take(drawn, self.keep, axis=1, out=kept)
+        kept *= self.sd
+        return kept
 
     def rows(self, k: int, size: int) -> np.ndarray:
         """(size, width): the draws of steps k … k + size − 1 (read in order, as :meth:`row`)."""
@@ -174,7 +190,8 @@ class NoiseBlocks:
             size = min(NoiseStream.BLOCK_STEPS, self.steps - k)
             B = len(self.streams)
             if self.columns is None:
-                block = np.empty((size, B, self.width))
+                # the last block's buffer again when the size is the same (fresh pages cost, above)
+                block = self._block if self._block.shape == (size, B, self.width) else np.empty((size, B, self.width))
                 for b, stream in enumerate(self.streams):
                     block[:, b] = stream.rows(k, size)
             else:

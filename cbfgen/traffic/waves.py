@@ -76,10 +76,10 @@ def tractive_power(v, a) -> np.ndarray:
 
 #: The most steps summed at a time (:meth:`WaveStats.add`).
 BLOCK_STEPS = 256
-#: A block holds about this many car-steps (at least 8 steps): its arrays stay in cache and below
-#: malloc's mmap threshold, so that the block's temporaries do not fault fresh pages each time
-#: (blocks of 256 steps of 300 cars took 2.5 times as long per step as blocks of 54).
-BLOCK_CAR_STEPS = 16384
+#: A block holds about this many car-steps (at least 8 steps): its arrays stay in cache and its
+#: temporaries (64 kB) below malloc's mmap threshold (128 kB), so that they do not fault fresh
+#: pages each time (blocks of 256 steps of 300 cars took 2.5 times as long per step as blocks of 27).
+BLOCK_CAR_STEPS = 8192
 
 
 class WaveStats:

@@ -75,7 +75,7 @@ def test_the_first_measured_step_takes_its_jerk_and_onsets_from_the_warm_up():
     assert w["hard_brake_onsets"] == 0 and w["human_jerk"] == pytest.approx(2.0)  # |1 - 0| / 0.5
 
 
-@pytest.mark.parametrize("n", [6, 100])  # blocks of 256 steps, and of 163 (BLOCK_CAR_STEPS // 100)
+@pytest.mark.parametrize("n", [6, 100])  # blocks of 256 steps, and of 81 (BLOCK_CAR_STEPS // 100)
 def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics(n):
     """Steps are summed a block at a time (at most BLOCK_STEPS, about BLOCK_CAR_STEPS car-steps);
     across block boundaries the metrics equal those computed here from the whole run's arrays at once."""
