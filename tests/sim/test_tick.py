@@ -178,7 +178,8 @@ def test_one_noise_stream_serves_every_shape_with_the_draws_of_before():
     steps, sd = NoiseStream.BLOCK_STEPS + 77, 0.2
     # scenarios and batches: (steps, width) per trial, step by step
     plain = NoiseStream(np.random.default_rng(1), sd, 3, steps)
-    np.testing.assert_array_equal([plain.row(k) for k in range(steps)],
+    # (a row is valid until the next block: the blocks are drawn into the same buffer)
+    np.testing.assert_array_equal([plain.row(k).copy() for k in range(steps)],
                                   np.random.default_rng(1).normal(0.0, sd, (steps, 3)))
     # cbfgen traffic: every car drawn, the humans' columns kept (the same draws at any robot share)
     keep = np.array([0, 2, 5])
