@@ -676,3 +676,86 @@ void cbf_tick_step(cbf_world *w, int k, const double *noise, double t_next, int 
     cbf_record(w, k + 1);
     out[4] = check && out[2] == 0 && out[1] == 0 ? cbf_check(w, k + 1) : -1;
 }
+
+/* ---- The wave metrics (cbfgen/traffic/waves.py names the slots and owns the definitions) ---- */
+
+enum {
+    CBF_W_SAMPLES, CBF_W_CAR_SAMPLES, CBF_W_SUM, CBF_W_SUMSQ, CBF_W_ACROSS, CBF_W_MIN_V, CBF_W_STOPPED,
+    CBF_W_MIN_GAP, CBF_W_ONSETS, CBF_W_DISTANCE, CBF_W_ENERGY, CBF_W_JERK, CBF_W_JERK_APPLIED,
+    CBF_W_JERK_TERMS, CBF_W_SLOTS
+};
+
+/* The power at the wheels, P = v (c[0] a + c[1] + c[2] v^2) (waves.py's coefficients). */
+static double cbf_wheel_power(double v, double a, const double *c) {
+    return v * (c[0] * a + c[1] + c[2] * v * v);
+}
+
+void cbf_tractive_power(int n, const double *v, const double *a, const double *c, double *out) {
+    int i;
+    for (i = 0; i < n; ++i)
+        out[i] = cbf_wheel_power(v[i], a[i], c);
+}
+
+/* One measured step of the wave metrics, added into acc[CBF_W_SLOTS]: the n cars' speeds v, applied
+ * accelerations a, intended ones f (only the humans' are read), positions p and leaders (-1: none)
+ * after the step; the nh humans' indices; the ring (0: none; a leader behind is one ring ahead), the
+ * car length, dt, the power coefficients c and the thresholds (hard brake below lim[0] m/s^2,
+ * stopped below lim[1] m/s). a_prev (n) and f_prev (nh) hold the step before, when have_a and
+ * have_f say so, and are overwritten with this step's. Returns the across-car sd of v (population,
+ * two passes, as numpy's std). One pass over the cars: cbfgen traffic calls this every step. */
+double cbf_wave_step(int n, const double *v, const double *a, const double *f, const double *p,
+                     const int *leader, int nh, const int *humans, double ring, double ell, double dt,
+                     const double *c, const double *lim, int have_a, int have_f, double *a_prev,
+                     double *f_prev, double *acc) {
+    double sum = 0.0, sumsq = 0.0, dev = 0.0, min_v = acc[CBF_W_MIN_V], min_gap = acc[CBF_W_MIN_GAP];
+    double energy = 0.0, jerk = 0.0, applied = 0.0, mean, sd;
+    long stopped = 0, onsets = 0;
+    int i, j;
+    if (have_a && have_f) {  /* the humans' jerks need the step before: read a_prev before it moves on */
+        for (j = 0; j < nh; ++j) {
+            const int h = humans[j];
+            jerk += fabs(f[h] - f_prev[j]);
+            applied += fabs(a[h] - a_prev[h]);
+        }
+        acc[CBF_W_JERK] += jerk / dt;
+        acc[CBF_W_JERK_APPLIED] += applied / dt;
+        acc[CBF_W_JERK_TERMS] += nh;
+    }
+    for (j = 0; j < nh; ++j)
+        f_prev[j] = f[humans[j]];
+    for (i = 0; i < n; ++i) {
+        const double vi = v[i], ai = a[i], power = cbf_wheel_power(vi, ai, c);
+        sum += vi;
+        sumsq += vi * vi;
+        if (vi < min_v)
+            min_v = vi;
+        stopped += vi < lim[1];
+        onsets += ai < lim[0] && (!have_a || a_prev[i] >= lim[0]);
+        if (power > 0.0)
+            energy += power;
+        if (leader[i] >= 0) {
+            double ahead = p[leader[i]] - p[i];
+            if (ring > 0.0 && ahead < 0.0)
+                ahead += ring;
+            if (ahead - ell < min_gap)
+                min_gap = ahead - ell;
+        }
+        a_prev[i] = ai;
+    }
+    mean = n > 0 ? sum / n : 0.0;
+    for (i = 0; i < n; ++i)
+        dev += (v[i] - mean) * (v[i] - mean);
+    sd = n > 0 ? sqrt(dev / n) : 0.0;
+    acc[CBF_W_SAMPLES] += 1.0;
+    acc[CBF_W_CAR_SAMPLES] += n;
+    acc[CBF_W_SUM] += sum;
+    acc[CBF_W_SUMSQ] += sumsq;
+    acc[CBF_W_ACROSS] += sd;
+    acc[CBF_W_MIN_V] = min_v;
+    acc[CBF_W_STOPPED] += (double)stopped;
+    acc[CBF_W_MIN_GAP] = min_gap;
+    acc[CBF_W_ONSETS] += (double)onsets;
+    acc[CBF_W_DISTANCE] += sum * dt;
+    acc[CBF_W_ENERGY] += energy * dt;
+    return sd;
+}

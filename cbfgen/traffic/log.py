@@ -91,7 +91,9 @@ class RunLog:
             self.stats.collided(t_next, traffic.new_collisions(0))
         # the humans' jerks too are the wave metrics' (summary's human_mean_abs_jerk)
         if self.waves is not None:
-            self.waves.add(t_next, traffic.v[0], traffic.a[0], traffic.f[0], traffic.p[0], traffic.leader[0])
+            if not self.waves.bound:  # the first measured step: the core's rows, overwritten in place each step
+                self.waves.bind(traffic.v[0], traffic.a[0], traffic.f[0], traffic.p[0], traffic.leader[0])
+            self.waves.step(t_next)
         elif k + 1 == self.warmup:  # the last step of the warm-up: the measurement starts after it
             self.waves = WaveStats(self.humans, self.spec.dt, self.spec.ring_m, self._ell, self.warmup * self.spec.dt,
                                    traffic.a[0], traffic.f[0, self.humans])

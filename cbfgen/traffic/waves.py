@@ -1,5 +1,6 @@
 """The wave metrics of a ``cbfgen traffic`` run (issue 20, docs/traffic.md "Wave metrics"), after the
-warm-up, accumulated step by step (numpy over the cars, nothing kept per car and step).
+warm-up, accumulated step by step (one pass of the simulator core's C over the cars a step,
+``cbf_wave_step``; nothing kept per car and step).
 
 :class:`WaveStats` is given, for every measured step, the state after it — speeds ``v``, the
 accelerations ``a`` applied in it, the humans' intended (noise-free model) accelerations ``f``,
@@ -27,6 +28,8 @@ of ``summary.json``:
 from __future__ import annotations
 
 import numpy as np
+
+from cbfgen.sim.core import core_library
 
 __all__ = ["WaveStats", "tractive_power", "HARD_BRAKE_M_S2", "STOPPED_BELOW_M_S", "DISSIPATED_BELOW_M_S",
            "VEHICLE_MASS_KG", "FRONTAL_AREA_M2", "ROLLING_RESISTANCE", "DRAG_COEFFICIENT", "AIR_DENSITY_KG_M3",
@@ -63,23 +66,22 @@ def tractive_power(v, a) -> np.ndarray:
     ndarray
         P (W); negative while braking (:class:`WaveStats` integrates only P > 0: no recuperation).
     """
-    v, a = np.asarray(v, dtype=float), np.asarray(a, dtype=float)
-    m = VEHICLE_MASS_KG
-    # v (m a + m g C_r + ½ ρ A C_d v²), in place: a block of a traffic run is 10⁵ car-steps, and
-    # numpy's v ** 3 calls pow() per element (it was a twentieth of a traffic step)
-    power = m * a
-    power += m * GRAVITY_M_S2 * ROLLING_RESISTANCE
-    power += 0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT * (v * v)
-    power *= v
-    return power
+    v, a = np.broadcast_arrays(np.asarray(v, dtype=float), np.asarray(a, dtype=float))
+    shape = v.shape
+    v, a = np.ascontiguousarray(v.ravel()), np.ascontiguousarray(a.ravel())
+    out = np.empty(v.size)
+    core_library().cbf_tractive_power(v.size, v.ctypes.data, a.ctypes.data, _POWER.ctypes.data, out.ctypes.data)
+    return out.reshape(shape)
 
 
-#: The most steps summed at a time (:meth:`WaveStats.add`).
-BLOCK_STEPS = 256
-#: A block holds about this many car-steps (at least 8 steps): its arrays stay in cache and its
-#: temporaries (64 kB) below malloc's mmap threshold (128 kB), so that they do not fault fresh
-#: pages each time (blocks of 256 steps of 300 cars took 2.5 times as long per step as blocks of 27).
-BLOCK_CAR_STEPS = 8192
+#: P = v (c₀ a + c₁ + c₂ v²): the coefficients of :func:`tractive_power` (the core's ``cbf_wheel_power``).
+_POWER = np.array([VEHICLE_MASS_KG, VEHICLE_MASS_KG * GRAVITY_M_S2 * ROLLING_RESISTANCE,
+                   0.5 * AIR_DENSITY_KG_M3 * FRONTAL_AREA_M2 * DRAG_COEFFICIENT])
+#: The thresholds the core is given: hard brake, stopped.
+_LIMITS = np.array([HARD_BRAKE_M_S2, STOPPED_BELOW_M_S])
+#: The slots of the core's accumulator (``cbf_wave_step``'s ``CBF_W_*``, in its order).
+_SLOTS = ("samples", "car_samples", "sum", "sumsq", "across", "min_speed", "stopped", "min_gap", "onsets",
+          "distance_m", "energy_j", "jerk", "jerk_applied", "jerk_terms")
 
 
 class WaveStats:
@@ -106,114 +108,68 @@ class WaveStats:
 
     def __init__(self, humans: np.ndarray, dt: float, ring_m: float, ell: float, engaged_s: float = 0.0,
                  a_before: np.ndarray | None = None, f_before: np.ndarray | None = None):
-        self.humans, self.dt, self.ring, self.engaged = np.asarray(humans, dtype=int), float(dt), float(ring_m), \
-            float(engaged_s)
-        self.ell = float(ell)
-        self.samples = 0
-        self.car_samples = 0
-        self.sum = self.sumsq = self.across = 0.0
-        self.min_speed = np.inf
-        self.min_gap = np.inf
-        self.stopped = 0
-        self.onsets = 0
-        self.distance_m = 0.0
-        self.energy_j = 0.0
-        self.jerk = self.jerk_applied = 0.0
-        self.jerk_terms = 0
-        self.flow = 0.0
+        self.humans = np.ascontiguousarray(humans, dtype=np.intc)
+        self.dt, self.ring, self.ell, self.engaged = float(dt), float(ring_m), float(ell), float(engaged_s)
+        self._acc = np.zeros(len(_SLOTS))
+        self._acc[_SLOTS.index("min_speed")] = self._acc[_SLOTS.index("min_gap")] = np.inf
         self.t: list[float] = []
         self.sd: list[float] = []
-        self._a_prev = None if a_before is None else np.asarray(a_before, dtype=float).copy()
-        self._f_prev = None if f_before is None else np.asarray(f_before, dtype=float).copy()
-        self._block: list[np.ndarray] | None = None  # v, a, f, p, leader rows of the steps not yet summed
-        self._block_t: np.ndarray | None = None
-        self._rows = 0
-        self._block_rows = BLOCK_STEPS
+        # the step before, which the core overwrites with each step's (None: not given)
+        self._a_prev = None if a_before is None else np.array(a_before, dtype=float)
+        self._f_prev = np.zeros(self.humans.size) if f_before is None else np.array(f_before, dtype=float)
+        self._have_a, self._have_f = a_before is not None, f_before is not None
+        self._lib = core_library()
+        self._bound: tuple | None = None
 
     def add(self, t: float, v: np.ndarray, a: np.ndarray, f: np.ndarray, p: np.ndarray,
             leader: np.ndarray) -> None:
         """One measured step: the state at ``t`` after it, ``v`` (N,), the applied ``a`` (N,) of
         the step, the intended ``f`` (N,; only the humans' are read) of the step, the positions
-        ``p`` (N,) and the leaders (N,; −1 for none).
+        ``p`` (N,) and the leaders (N,; −1 for none). (A run whose rows live in the same arrays
+        every step binds them once instead: :meth:`bind`, :meth:`step`.)"""
+        rows = [np.ascontiguousarray(x, dtype=float) for x in (v, a, f, p)]
+        rows.append(np.ascontiguousarray(leader, dtype=np.intc))
+        self.bind(*rows)
+        self.step(t)
 
-        The rows are copied into a block of steps (:data:`BLOCK_CAR_STEPS`) and summed a block at a
-        time, the gaps included: one vectorised pass instead of some twenty numpy calls a step,
-        which had cost ``cbfgen traffic`` two thirds of its step (BENCHMARKS §14)."""
-        if self._block is None:
-            self._block_rows = max(8, min(BLOCK_STEPS, BLOCK_CAR_STEPS // max(1, np.size(v))))
-            self._block = [np.empty((self._block_rows, np.size(row)), dtype=np.asarray(row).dtype)
-                           for row in (v, a, f, p, leader)]
-            self._block_t = np.empty(self._block_rows)
-        k, (V, A, F, P, L) = self._rows, self._block
-        V[k], A[k], F[k], P[k], L[k] = v, a, f, p, leader
-        self._block_t[k] = t
-        self._rows = k + 1
-        if self._rows == self._block_rows:
-            self._flush()
+    def bind(self, v: np.ndarray, a: np.ndarray, f: np.ndarray, p: np.ndarray, leader: np.ndarray) -> None:
+        """Read every :meth:`step` from these arrays (contiguous; float64, ``leader`` int32): a
+        run's rows, which its engine overwrites in place each step."""
+        for x, dtype in ((v, np.float64), (a, np.float64), (f, np.float64), (p, np.float64), (leader, np.intc)):
+            if x.dtype != dtype or not x.flags.c_contiguous or x.shape != v.shape:
+                raise ValueError(f"WaveStats.bind needs contiguous ({v.size},) {np.dtype(dtype).name} rows")
+        self._bound = (v, a, f, p, leader)  # kept alive: the core is given their addresses
+        if self._a_prev is None:
+            self._a_prev, self._have_a = np.empty(v.size), False
+        self._args = (v.size, *(x.ctypes.data for x in self._bound), self.humans.size, self.humans.ctypes.data,
+                      self.ring, self.ell, self.dt, _POWER.ctypes.data, _LIMITS.ctypes.data)
+        self._state = (self._a_prev.ctypes.data, self._f_prev.ctypes.data, self._acc.ctypes.data)
 
-    def _min_gap(self, P: np.ndarray, L: np.ndarray) -> float:
-        """The smallest bumper gap of the block's rows (inf when no car has a leader).
+    def step(self, t: float) -> None:
+        """One measured step from the bound arrays (:meth:`add`), at ``t`` after it.
 
-        Only the minimum is kept, so no gap array is made: the gaps ahead ≥ 0 and, across the
-        seam of a ring (ahead < 0, the leader one ring further), ahead + ring are minimised
-        apart, with masked reductions (a ``where`` over the block took 9 µs a step, half a
-        traffic step of 300 cars' new work)."""
-        rows, cars = P.shape
-        has = L >= 0
-        index = np.where(has, L, np.arange(cars, dtype=L.dtype)) + (np.arange(rows) * cars)[:, None]
-        ahead = np.take(P, index)
-        ahead -= P
-        if self.ring > 0:
-            behind = ahead < 0.0
-            across = np.min(ahead, where=has & behind, initial=np.inf) + self.ring
-            ahead_min = np.min(ahead, where=has & ~behind, initial=np.inf)
-            return float(min(across, ahead_min)) - self.ell
-        return float(np.min(ahead, where=has, initial=np.inf)) - self.ell
+        One call of the core's ``cbf_wave_step``, one pass over the cars (the addresses were
+        taken once, in :meth:`bind`): the numpy version, some twenty passes over blocks of steps,
+        cost a traffic run of 300 cars a quarter of its step (BENCHMARKS §14)."""
+        self.sd.append(self._lib.cbf_wave_step(*self._args, self._have_a, self._have_f, *self._state))
+        self.t.append(t)
+        self._have_a = self._have_f = True
 
-    def _flush(self) -> None:
-        """Add the block's rows to the totals (in step order) and empty it."""
-        k, self._rows = self._rows, 0
-        if not k:
-            return
-        V, A, F_all, P, L = (buffer[:k] for buffer in self._block)
-        F = np.take(F_all, self.humans, axis=1)
-        dt = self.dt
-        self.samples += k
-        self.car_samples += V.size
-        row_sums = V.sum(axis=1)
-        self.sum += float(row_sums.sum())
-        self.sumsq += float(np.einsum("ij,ij->", V, V))
-        sd = V.std(axis=1)
-        self.across += float(sd.sum())
-        self.t.extend(self._block_t[:k].tolist())
-        self.sd.extend(sd.tolist())
-        self.flow += float(row_sums.sum()) / self.ring * 3600.0
-        self.min_speed = min(self.min_speed, float(V.min()))
-        self.stopped += int(np.count_nonzero(V < STOPPED_BELOW_M_S))
-        self.min_gap = min(self.min_gap, self._min_gap(P, L))
-        hard = A < HARD_BRAKE_M_S2
-        before = np.empty_like(hard)
-        before[1:] = A[:-1] >= HARD_BRAKE_M_S2
-        before[0] = True if self._a_prev is None else self._a_prev >= HARD_BRAKE_M_S2  # no step before: an onset
-        self.onsets += int(np.count_nonzero(hard & before))
-        self.distance_m += float(row_sums.sum()) * dt
-        power = tractive_power(V, A)
-        self.energy_j += float(np.maximum(power, 0.0, out=power).sum()) * dt
-        if self.humans.size:
-            A_h = np.take(A, self.humans, axis=1)
-            jerk, applied = float(np.abs(np.diff(F, axis=0)).sum()), float(np.abs(np.diff(A_h, axis=0)).sum())
-            first = 0 if self._a_prev is not None and self._f_prev is not None else 1
-            if not first:  # the step before the block: the last of the previous block, or of the warm-up
-                jerk += float(np.abs(F[0] - self._f_prev).sum())
-                applied += float(np.abs(A_h[0] - self._a_prev[self.humans]).sum())
-            self.jerk += jerk / dt
-            self.jerk_applied += applied / dt
-            self.jerk_terms += self.humans.size * (k - first)
-        self._a_prev, self._f_prev = A[k - 1].copy(), F[k - 1].copy()
+    @property
+    def bound(self) -> bool:
+        """Whether :meth:`bind` has been given the rows."""
+        return self._bound is not None
+
+    def __getattr__(self, name: str):
+        """The totals by name (``samples``, ``min_gap``, … :data:`_SLOTS`)."""
+        if name in _SLOTS:
+            value = self._acc[_SLOTS.index(name)]
+            return value if name in ("sum", "sumsq", "across", "min_speed", "min_gap", "distance_m", "energy_j",
+                                     "jerk", "jerk_applied") else int(value)
+        raise AttributeError(name)
 
     def dissipation(self) -> float | None:
         """Seconds after the robots engaged until the across-car sd stays below the threshold."""
-        self._flush()
         sd = np.asarray(self.sd)
         if not sd.size or sd[-1] >= DISSIPATED_BELOW_M_S:
             return None
@@ -223,7 +179,6 @@ class WaveStats:
 
     def summary(self, collisions: int) -> dict:
         """The ``waves`` entry (``collisions``: those that began after the warm-up)."""
-        self._flush()
         n = max(1, self.car_samples)
         mean = self.sum / n
         vkm = self.distance_m / 1000.0
@@ -233,7 +188,8 @@ class WaveStats:
             "speed_std_across_cars": _r(self.across / max(1, self.samples)),
             "mean_speed": _r(mean), "min_speed": _r(self.min_speed + 0.0) if self.samples else None,
             "stopped_share": _r(self.stopped / n),
-            "throughput_veh_per_h": _r(self.flow / max(1, self.samples)),
+            "throughput_veh_per_h": _r(self.sum / self.ring * 3600.0 / max(1, self.samples)) if self.ring > 0
+            else None,
             "hard_brakes_per_vkm": _r(self.onsets / vkm) if vkm > 0 else None,
             "hard_brake_onsets": int(self.onsets),
             "energy_per_vkm": _r(self.energy_j / 1000.0 / vkm) if vkm > 0 else None,

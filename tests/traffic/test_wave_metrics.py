@@ -75,15 +75,14 @@ def test_the_first_measured_step_takes_its_jerk_and_onsets_from_the_warm_up():
     assert w["hard_brake_onsets"] == 0 and w["human_jerk"] == pytest.approx(2.0)  # |1 - 0| / 0.5
 
 
-@pytest.mark.parametrize("n", [6, 100])  # blocks of 256 steps, and of 81 (BLOCK_CAR_STEPS // 100)
-def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics(n):
-    """Steps are summed a block at a time (at most BLOCK_STEPS, about BLOCK_CAR_STEPS car-steps);
-    across block boundaries the metrics equal those computed here from the whole run's arrays at once."""
-    from cbfgen.traffic.waves import BLOCK_CAR_STEPS, BLOCK_STEPS, HARD_BRAKE_M_S2
+@pytest.mark.parametrize("n", [6, 100])
+def test_a_long_run_gives_the_whole_arrays_metrics(n):
+    """The metrics, added a step at a time by the core (``cbf_wave_step``), equal those computed
+    here with numpy from the whole run's arrays at once."""
+    from cbfgen.traffic.waves import HARD_BRAKE_M_S2
 
     rng = np.random.default_rng(5)
-    rows = max(8, min(BLOCK_STEPS, BLOCK_CAR_STEPS // n))
-    steps, dt = 2 * rows + 37, 0.1
+    steps, dt = 300, 0.1
     humans = np.array([1, 2, 4])
     V = rng.uniform(0.0, 20.0, (steps, n))
     A = rng.uniform(-4.0, 2.0, (steps, n))
@@ -110,3 +109,6 @@ def test_a_run_longer_than_a_block_gives_the_whole_arrays_metrics(n):
     applied = np.abs(np.diff(A[:, humans], axis=0)).sum() / dt / (humans.size * (steps - 1))
     assert w["human_jerk_applied"] == pytest.approx(applied, abs=2e-6)
     assert w["vehicle_km"] == pytest.approx(V.sum() * dt / 1000.0, abs=1e-6)
+    power = 2041 * A * V + 2041 * 9.807 * 0.0027 * V + 0.5 * 1.225 * 3.2 * 0.4 * V ** 3  # Flow's model, by hand
+    assert w["energy_per_vkm"] == pytest.approx(np.maximum(power, 0).sum() * dt / 1000.0 / (V.sum() * dt / 1000.0),
+                                                rel=1e-9)
