@@ -60,6 +60,8 @@ class ExternalEngine:
     rule_lane_changes: bool
     #: ``traffic.last_change`` before this step's lane changes were applied (with the rule)
     last_change_before: np.ndarray
+    #: whether this step applied lane changes by the rule (``traffic.changed`` names them)
+    applied: bool = False
 
     def start(self, traffic: Traffic, names: Sequence[str]) -> None:
         raise NotImplementedError
@@ -69,7 +71,8 @@ class ExternalEngine:
         traffic.compose(row, None if noise is None else noise.address(k))
         # ``changed`` names this step's lane changes only (the core's apply rewrites every entry)
         traffic.changed[:] = 0
-        if decided and self.rule_lane_changes:
+        self.applied = bool(decided and self.rule_lane_changes)  # whether move has requests to carry out
+        if self.applied:
             # the proposals decided at t, applied in car order (each re-checked), from t + Δt; a
             # simulator that does not carry one out gives the human back its time of last change
             self.last_change_before = traffic.last_change.copy()

@@ -222,7 +222,7 @@ class SumoRoad(SumoSession):
         changed = traffic.changed[b]
         lanes_before = world.lane.copy()
         # the rule's lane changes, applied by the core (ExternalEngine.step), requested in car order
-        requested = np.flatnonzero(changed) if self.rule_lane_changes else ()
+        requested = np.flatnonzero(changed) if self.engine.applied else ()  # (none: no search, no copy)
         for i in requested:
             v.changeLane(world.names[i], self.sumo_lane(int(world.lane[i])), dt)
         acc = stop_not_reverse(world.v, world.acc, dt)
@@ -233,7 +233,7 @@ class SumoRoad(SumoSession):
         now = {frozenset((c.collider, c.victim)) for c in self.traci.simulation.getCollisions()}
         self.sumo_collisions += len(now - self._colliding)
         self._colliding = now
-        to_lanes = world.lane.copy()
+        to_lanes = world.lane.copy() if len(requested) else None
         self._read(world)
         if noise is not None and self._sumo_driven.size:
             # SUMO's IDM drove these humans: their noise on top (cbfgen's accelerations have it already)

@@ -373,6 +373,8 @@ class Traffic:
     def tick_decide(self, t: float, decide: bool) -> int:
         """Phase 1 of a step for the core's part, one call: :meth:`human_idm`, then (when
         ``decide``) :meth:`decide` at t; the number of lane-change proposals."""
+        if self.B * self.N < WATCHED_CARS:  # a plain call: the wrapper is a tenth of a small world's step
+            return self._lib.cbf_tick_decide(self._ref, t, decide)
         return self._watched(self._lib.cbf_tick_decide, self._ref, t, decide)
 
     def tick_step(self, k: int, noise: int | None, t_next: float, apply: bool) -> list[int]:
