@@ -429,8 +429,9 @@ def _waves_rings(text: str) -> tuple[str, ...]:
     given = [part.strip() for part in text.split(",")]
     unknown = [name for name in given if name not in RINGS]
     if unknown or not given:
-        raise ObjectiveError(f"--rings: unknown ring {unknown[0]!r} in {text!r} (give a comma list of "
-                             f"{', '.join(RINGS)})")
+        name = unknown[0] if len(unknown[0]) <= 20 else unknown[0][:20] + "…"  # one readable line, any input
+        raise ObjectiveError(f"--rings: unknown ring {name!r} (give a comma list of {', '.join(RINGS)}, "
+                             "e.g. --rings a,b)")
     return tuple(name for name in RINGS if name in given)
 
 

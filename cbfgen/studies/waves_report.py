@@ -84,8 +84,10 @@ def waves_answers(summary: dict) -> list[str]:
         if label in PUBLISHED_CUT:
             low, high = PUBLISHED_CUT[label]
             published = (f" Stern et al. 2018 report {100 * low:.0f}–{100 * high:.0f} % for this controller: "
-                         + ("replicated." if cut >= low else "**not replicated** here (same law and parameters, "
-                            "the open benchmark ring's IDM humans rather than the experiment's drivers)."))
+                         + ("replicated." if cut >= low else "**not replicated** here (the same law and parameters, "
+                            "on the open benchmark's ring of IDM humans instead of the experiment's drivers; which "
+                            "difference matters is not established: docs/traffic.md and BENCHMARKS.md §15 say what "
+                            "the runs show)."))
         out.append(f"{label}: speed sd {_cut(e)}; it {verdict} ({e['dissipated']} of {len(summary['seeds'])} "
                    f"seeds below 0.5 m/s for good); {100 * cut:.0f} % of the all-human sd removed.{published}")
     b = summary["rings"].get("b", [])

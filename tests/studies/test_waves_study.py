@@ -65,8 +65,10 @@ def test_the_study_does_not_depend_on_the_jobs(study):
 @pytest.mark.parametrize("args, words", [
     (["--seeds", "1"], "--seeds"),
     (["--cars", "30"], "--cars does not apply to `cbfgen reproduce waves`"),
-    (["--rings", "a,d"], "--rings: unknown ring 'd' in 'a,d' (give a comma list of a, b, c)"),
+    (["--rings", "a,d"], "--rings: unknown ring 'd' (give a comma list of a, b, c, e.g. --rings a,b)"),
     (["--rings", ""], "--rings: unknown ring ''"),
+    (["--rings", "nan"], "--rings: unknown ring 'nan'"),
+    (["--rings", "x" * 5000], "--rings: unknown ring '" + "x" * 20 + "…' (give"),
 ])
 def test_bad_input_is_one_line(args, words, tmp_path, capsys):
     code = main(["reproduce", "waves", "--out", str(tmp_path / "o"), *args])
