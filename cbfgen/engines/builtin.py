@@ -15,6 +15,10 @@ from cbfgen.sim.noise import NoiseBlocks
 
 __all__ = ["BuiltinEngine"]
 
+#: StepOutcome from the core's list without a Python frame (``StepOutcome._make`` is one: a
+#: tenth of the tick's own cost on a small scenario's 8 µs step).
+_outcome = tuple.__new__
+
 
 class BuiltinEngine:
     """The simulator core stepping the world (module docstring); any number of trials."""
@@ -38,8 +42,8 @@ class BuiltinEngine:
     def step(self, traffic: Traffic, k: int, t: float, decided: int, noise: NoiseBlocks | None,
              row: int) -> StepOutcome:
         # Lane changes decided at t take effect, like the accelerations, from t + Δt.
-        return StepOutcome._make(traffic.tick_step(row, None if noise is None else noise.address(k), t + traffic.dt,
-                                                   decided))
+        return _outcome(StepOutcome, traffic.tick_step(row, None if noise is None else noise.address(k),
+                                                       t + traffic.dt, decided))
 
     def info(self, b: int) -> dict:
         return {"engine": self.name}

@@ -169,7 +169,8 @@ class BatchRun:
         if out.touching:
             for b in np.flatnonzero(self.traffic.n_new):
                 self.logs[b].collided(self.worlds[b], t_next)
-        self._check(k + 1, t_next, out.holding)
+        if out.holding:  # 0: the core checked ψ and no trial newly holds (most steps)
+            self._check(k + 1, t_next, out.holding)
 
     def _human_models(self, k: int, t: float) -> None:
         """Phase 1 for the humans the core does not drive: their models' f, from generated code."""
@@ -178,12 +179,9 @@ class BatchRun:
             f[b, models.cars] = models.accelerations(k, t)
 
     def decide(self, k: int, t: float) -> None:
-        """Phase 1 for the robots (:class:`cbfgen.sim.tick.Robots`)."""
-        self._robots(k)
-
-    def _robots(self, k: int) -> None:
-        """The robots' u (B, R) of every trial, into the policy's buffer and the log: planned,
-        or the QP (grouped by topology for the C QP)."""
+        """Phase 1 for the robots (:class:`cbfgen.sim.tick.Robots`): their u (B, R) of every
+        trial, into the policy's buffer and the log: planned, or the QP (grouped by topology for
+        the C QP)."""
         u, mode, needs_qp = self.policy.plan()
         if needs_qp is not None:
             self._qp(self._all if needs_qp is self.policy.every else np.flatnonzero(needs_qp), u, mode)

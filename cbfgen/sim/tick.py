@@ -54,21 +54,21 @@ class Robots(Protocol):
 class Rows(Protocol):
     """Which rows of the core's log (:meth:`Traffic.bind_run`'s ``log``) a step writes."""
 
+    #: Step k's humans' f go into row ``k * stride``, the state after the step into the next
+    #: row (an attribute, not a method: the tick reads it every step of runs of 8 µs steps).
+    stride: int
+
     def rows(self, steps: int) -> int:
         """How many rows the log of a run of ``steps`` steps needs."""
-
-    def row(self, k: int) -> int:
-        """The row of step k's humans' f; the state after the step goes into the next row."""
 
 
 class WholeRun:
     """Every step its own rows: row k holds the state at t = k Δt (and step k's f); steps + 1 rows."""
 
+    stride = 1
+
     def rows(self, steps: int) -> int:
         return steps + 1
-
-    def row(self, k: int) -> int:
-        return k
 
 
 class LatestStep:
@@ -76,11 +76,10 @@ class LatestStep:
     of the run. For runs that keep records of their own from the core's arrays (``cbfgen traffic``,
     the flow study)."""
 
+    stride = 0
+
     def rows(self, steps: int) -> int:
         return 2
-
-    def row(self, k: int) -> int:
-        return 0
 
 
 class Tick:
@@ -116,13 +115,14 @@ class Tick:
         self.traffic, self.engine, self.robots, self.rows = traffic, engine, robots, rows
         self.noise, self.humans, self.observer = noise, humans, observer
         self.dt = traffic.dt
+        self.rule_lane_changes, self.stride = engine.rule_lane_changes, rows.stride  # fixed for the run
         self.engine_s = 0.0
 
     def step(self, k: int) -> StepOutcome:
         """Step k: every car decides on the state at t = k Δt, then the world steps to t + Δt."""
         traffic, engine, t = self.traffic, self.engine, k * self.dt
         # Phase 1: every car decides on the state at t.
-        decided = traffic.tick_decide(t, engine.rule_lane_changes)
+        decided = traffic.tick_decide(t, self.rule_lane_changes)
         if self.humans is not None:
             self.humans(k, t)
         if self.observer is not None:
@@ -131,6 +131,6 @@ class Tick:
         # Phase 2: the world steps (the lane changes decided at t apply in car order, each
         # re-checked, docs/design.md §2, then the motion).
         tic = time.perf_counter()
-        outcome = engine.step(traffic, k, t, decided, self.noise, self.rows.row(k))
+        outcome = engine.step(traffic, k, t, decided, self.noise, k * self.stride)
         self.engine_s += time.perf_counter() - tic
         return outcome

@@ -170,8 +170,9 @@ def test_every_run_steps_through_the_one_tick(monkeypatch, cache_dir):
 
 
 def test_the_log_rows_a_step_writes():
-    assert [WholeRun().row(k) for k in range(3)] == [0, 1, 2] and WholeRun().rows(10) == 11
-    assert [LatestStep().row(k) for k in range(3)] == [0, 0, 0] and LatestStep().rows(10) == 2
+    # step k writes row k * stride (its f) and the next row (the state after it)
+    assert [k * WholeRun().stride for k in range(3)] == [0, 1, 2] and WholeRun().rows(10) == 11
+    assert [k * LatestStep().stride for k in range(3)] == [0, 0, 0] and LatestStep().rows(10) == 2
 
 
 def test_one_noise_stream_serves_every_shape_with_the_draws_of_before():
