@@ -108,16 +108,18 @@ class FollowerStopper:
 
     Parameters
     ----------
-    U : float
-        The desired speed (m/s).
+    U : float or array_like
+        The desired speed (m/s): one for every robot, or one per robot ((R,): a lockstep batch
+        whose trials' rings have equilibrium speeds of their own).
     dt : float
         The time step (s).
     limits : Limits
         The robots' box.
     """
 
-    def __init__(self, U: float, dt: float, limits: Limits = Limits()):
-        self.U, self.dt, self.limits = float(U), float(dt), limits
+    def __init__(self, U, dt: float, limits: Limits = Limits()):
+        self.U = float(U) if np.ndim(U) == 0 else np.asarray(U, dtype=float)
+        self.dt, self.limits = float(dt), limits
 
     def command(self, t: float, gap, v, v_lead) -> np.ndarray:
         """The commanded speed v_cmd (m/s)."""

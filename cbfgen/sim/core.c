@@ -696,17 +696,17 @@ void cbf_tractive_power(int n, const double *v, const double *a, const double *c
         out[i] = cbf_wheel_power(v[i], a[i], c);
 }
 
-/* One measured step of the wave metrics, added into acc[CBF_W_SLOTS]: the n cars' speeds v, applied
- * accelerations a, intended ones f (only the humans' are read), positions p and leaders (-1: none)
- * after the step; the nh humans' indices; the ring (0: none; a leader behind is one ring ahead), the
- * car length, dt, the power coefficients c and the thresholds (hard brake below lim[0] m/s^2,
- * stopped below lim[1] m/s). a_prev (n) and f_prev (nh) hold the step before, when have_a and
- * have_f say so, and are overwritten with this step's. Returns the across-car sd of v (population,
- * two passes, as numpy's std). One pass over the cars: cbfgen traffic calls this every step. */
-double cbf_wave_step(int n, const double *v, const double *a, const double *f, const double *p,
-                     const int *leader, int nh, const int *humans, double ring, double ell, double dt,
-                     const double *c, const double *lim, int have_a, int have_f, double *a_prev,
-                     double *f_prev, double *acc) {
+/* One measured step of one trial's wave metrics, added into acc[CBF_W_SLOTS]: the n cars' speeds v,
+ * applied accelerations a, intended ones f (only the humans' are read), positions p and leaders
+ * (-1: none) after the step; the nh humans' indices; the ring (0: none; a leader behind is one ring
+ * ahead), the car length, dt, the power coefficients c and the thresholds (hard brake below lim[0]
+ * m/s^2, stopped below lim[1] m/s). a_prev (n) and f_prev (nh) hold the step before, when have_a
+ * and have_f say so, and are overwritten with this step's. Returns the across-car sd of v
+ * (population, two passes, as numpy's std). One pass over the cars. */
+static double cbf_wave_trial(int n, const double *v, const double *a, const double *f, const double *p,
+                             const int *leader, int nh, const int *humans, double ring, double ell, double dt,
+                             const double *c, const double *lim, int have_a, int have_f, double *a_prev,
+                             double *f_prev, double *acc) {
     double sum = 0.0, sumsq = 0.0, dev = 0.0, min_v = acc[CBF_W_MIN_V], min_gap = acc[CBF_W_MIN_GAP];
     double energy = 0.0, jerk = 0.0, applied = 0.0, mean, sd;
     long stopped = 0, onsets = 0;
@@ -758,4 +758,21 @@ double cbf_wave_step(int n, const double *v, const double *a, const double *f, c
     acc[CBF_W_DISTANCE] += sum * dt;
     acc[CBF_W_ENERGY] += energy * dt;
     return sd;
+}
+
+/* One measured step of the wave metrics of B trials in lockstep (cbfgen traffic calls this every
+ * step): cbf_wave_trial on each trial's rows, the (B, n) arrays v, a, f, p, leader, the (B, nh)
+ * humans (indices within the trial), a_prev (B, n), f_prev (B, nh), acc (B, CBF_W_SLOTS); each
+ * trial's across-car sd into sd[b]. Trials are independent: a trial's numbers do not depend on the
+ * others in its batch. */
+void cbf_wave_step(int B, int n, const double *v, const double *a, const double *f, const double *p,
+                   const int *leader, int nh, const int *humans, double ring, double ell, double dt,
+                   const double *c, const double *lim, int have_a, int have_f, double *a_prev,
+                   double *f_prev, double *acc, double *sd) {
+    int b;
+    for (b = 0; b < B; ++b) {
+        const size_t o = (size_t)b * n, h = (size_t)b * nh;
+        sd[b] = cbf_wave_trial(n, v + o, a + o, f + o, p + o, leader + o, nh, humans + h, ring, ell, dt, c, lim,
+                               have_a, have_f, a_prev + o, f_prev + h, acc + (size_t)b * CBF_W_SLOTS);
+    }
 }

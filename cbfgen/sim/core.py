@@ -96,9 +96,9 @@ def core_library(cache_dir=None) -> ctypes.CDLL:
                                                _dbl, _dbl, ctypes.c_int, _dbl], None),
                             ("cbf_tractive_power", [ctypes.c_int] + [ctypes.c_void_p] * 4, None),
                             # addresses as ints (c_void_p): called every step, no array conversion
-                            ("cbf_wave_step", [ctypes.c_int] + [ctypes.c_void_p] * 5 + [ctypes.c_int, ctypes.c_void_p]
-                             + [ctypes.c_double] * 3 + [ctypes.c_void_p] * 2 + [ctypes.c_int] * 2
-                             + [ctypes.c_void_p] * 3, ctypes.c_double)):
+                            ("cbf_wave_step", [ctypes.c_int] * 2 + [ctypes.c_void_p] * 5
+                             + [ctypes.c_int, ctypes.c_void_p] + [ctypes.c_double] * 3 + [ctypes.c_void_p] * 2
+                             + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 4, None)):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = args, res
     _lib = lib

@@ -1,9 +1,10 @@
 """``cbfgen reproduce waves`` (issue 20 item 6): stop-and-go waves on the ring, and whether the
 published controllers and the wave objectives dissipate them.
 
-Three rings, every run one ``cbfgen traffic`` run (:func:`cbfgen.traffic.run_traffic`), paired by
-seed across controllers (the draws and the acceleration noise of a seed do not depend on the
-controller or the share):
+Three rings, paired by seed across controllers (the draws and the acceleration noise of a seed do
+not depend on the controller or the share). The seeds of one ring and controller are one lockstep
+batch (:func:`cbfgen.traffic.run.run_traffic_batch`: B trials of one core, each trial's numbers
+those of its seed run alone as ``cbfgen traffic``); the batches are the tasks ``--jobs`` spreads:
 
 - **(a)** the single-lane ring of :data:`RING_A` (22 cars, 230 m, the ``flow`` set, uniform start
   at rest, ``--accel-noise 0.2``, Δt = 0.1 s, 600 s with a 300 s warm-up), one robot, with the
@@ -66,16 +67,21 @@ PAIRED = ("speed_std", "speed_std_across_cars", "hard_brakes_per_vkm", "energy_p
 SERIES_EVERY = 10
 
 
-def _run(task: tuple) -> dict:
-    """One run: (ring, label, objectives folder, spec fields, objective stem, engine, keep the
-    trajectory) -> its row (picklable both ways)."""
+def _run(task: tuple) -> list[dict]:
+    """One batch: (ring, label, objectives folder, each seed's spec fields, objective stem, engine,
+    keep the first seed's trajectory) -> a row per seed (picklable both ways)."""
     from cbfgen.authoring.loader import load_objective_file
-    from cbfgen.traffic.run import run_traffic
+    from cbfgen.traffic.run import run_traffic_batch
 
     ring, label, folder, fields, objective, engine, keep = task
     objectives = [] if objective is None else load_objective_file(f"{folder}/{objective}.py").scenarios
-    spec = TrafficSpec(**fields)
-    result = run_traffic(spec, objectives, progress=False, engine=engine)
+    results = run_traffic_batch([TrafficSpec(**f) for f in fields], objectives, progress=False, engine=engine)
+    return [_row(ring, label, objective, result, keep and b == 0) for b, result in enumerate(results)]
+
+
+def _row(ring: str, label: str, objective: str | None, result, keep: bool) -> dict:
+    """waves.csv's row of one seed's result, with its across-car sd series (and its trajectory)."""
+    spec = result.spec
     w = result.summary["waves"]
     late = result.t > spec.warmup_s + 1e-9
     sd = result.v[late].astype(float).std(axis=1)[::SERIES_EVERY]
@@ -107,9 +113,9 @@ def better_published(folder: str, jobs: int = 1, executor: str = "local", schedu
                      times: dict | None = None) -> tuple[str, dict]:
     """The published controller (FollowerStopper or PI with saturation) with the lower mean speed
     sd on ring (a) over :data:`DEVELOPMENT_SEEDS`, and both means."""
-    tasks = [("a", c, folder, _fields(RING_A, s, ONE_ROBOT, c, times), None, "builtin", False)
-             for c in ("followerstopper", "pi-saturation") for s in DEVELOPMENT_SEEDS]
-    rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler)
+    tasks = [("a", c, folder, [_fields(RING_A, s, ONE_ROBOT, c, times) for s in DEVELOPMENT_SEEDS], None,
+              "builtin", False) for c in ("followerstopper", "pi-saturation")]
+    rows = _flat(map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler))
     means = {c: float(np.mean([r["speed_std"] for r in rows if r["controller"] == c]))
              for c in ("followerstopper", "pi-saturation")}
     return min(means, key=means.get), means
@@ -150,16 +156,20 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
         for label, share, nominal, objective in CONTROLLERS_A:
             nominal = better if nominal == "better" else nominal
             label = label.replace("better", better)
-            for s in order:
-                tasks.append((ring, label, folder, _fields(RING_A, s, share, nominal, times), objective, engine,
-                              ring == "a" and s == order[0]))
+            tasks.append((ring, label, folder, [_fields(RING_A, s, share, nominal, times) for s in order],
+                          objective, engine, ring == "a"))
     for share in SHARES_B if "b" in rings else ():
         label = "all human" if share == 0 else better
-        for s in order:
-            tasks.append(("b", label, folder, _fields(RING_B, s, share, better if share else "idm", times), None,
-                          "builtin", False))
-    rows = map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress)
+        tasks.append(("b", label, folder, [_fields(RING_B, s, share, better if share else "idm", times)
+                                           for s in order], None, "builtin", False))
+    rows = _flat(map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress,
+                             weight=len))  # progress in runs: a batch is its seeds
     return rows, _summarize(rows, order, better, dev, times)
+
+
+def _flat(batches: list[list[dict]]) -> list[dict]:
+    """The rows of every batch, in the tasks' order and each batch's seed order."""
+    return [row for rows in batches for row in rows]
 
 
 def _summarize(rows: list, order: list, better: str, dev: dict, times: dict | None = None) -> dict:

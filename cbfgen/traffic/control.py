@@ -33,31 +33,37 @@ __all__ = ["ControlInfo", "IdmRobots", "RoleRobots", "robot_leaders"]
 
 @dataclass
 class ControlInfo:
-    """What a step's controls were.
+    """What a step's controls were, per trial (B trials in lockstep; B = 1 for one run).
 
     Attributes
     ----------
-    controlled : int
+    controlled : (B,) int array
         Robots whose u is a role objective's QP this step.
-    relaxed, fallback, unevaluable : int
+    relaxed, fallback, unevaluable : (B,) int arrays
         Of those, solved relaxed (docs/design.md §4), by the controller's fallback, or not evaluable (the
         state outside the code's domain, e.g. a bumper gap ≤ 0; IDM drove those, as it drives
         the robots of a shape without compiled code).
-    per_objective : list of int
-        Instances per role objective (priority order).
+    per_objective : (B, J) int array or None
+        Instances per role objective (priority order); None without objectives.
     uncompiled : dict
-        (objective, shape) -> instances of the shapes without code this step (IDM drove them).
+        (objective, shape) -> (B,) instances of the shapes without code this step (IDM drove them).
     mask : (B, R) bool array or None
         Which robots were controlled.
     """
 
-    controlled: int = 0
-    relaxed: int = 0
-    fallback: int = 0
-    unevaluable: int = 0
-    per_objective: list = field(default_factory=list)
+    controlled: np.ndarray
+    relaxed: np.ndarray
+    fallback: np.ndarray
+    unevaluable: np.ndarray
+    per_objective: np.ndarray | None = None
     uncompiled: dict = field(default_factory=dict)
     mask: np.ndarray | None = None
+
+    @classmethod
+    def none(cls, trials: int, robots: int) -> "ControlInfo":
+        """No robot controlled by an objective (IDM or the nominal controller drove them all)."""
+        zeros = np.zeros(trials, dtype=np.int64)
+        return cls(zeros, zeros, zeros, zeros, mask=np.zeros((trials, robots), dtype=bool))
 
 
 class IdmRobots:
@@ -65,22 +71,28 @@ class IdmRobots:
     speed ``v0`` ((B, R)), in ``form``, clipped to ``limits`` — computed by the core in every
     ``tick_decide``.
 
+    ``robots`` is (B, R): each trial's robots (their slots differ from trial to trial of a lockstep
+    batch), or (R,) for the same robots in every trial.
+
     With a nominal ``controller`` (:mod:`cbfgen.sim.controllers`: a callable ``(t, gap, v,
-    v_lead) -> u`` on (R,) arrays, one trial), the robots drive it from step ``engage_step`` on
-    (IDM before: the warm-up), its u clipped to the robots' box; :meth:`nominal_u` is the u of the
-    step either way.
+    v_lead) -> u`` on (B·R,) arrays, every trial's robots trial by trial), the robots drive it
+    from step ``engage_step`` on (IDM before: the warm-up), its u clipped to the robots' box;
+    :meth:`nominal_u` is the u of the step either way.
     """
 
     def __init__(self, traffic: Traffic, robots: np.ndarray, v0: np.ndarray, form: str = "standard",
                  limits: Limits = Limits(), idm: IDM | None = None, controller=None, engage_step: int = 0):
-        self.robots = np.asarray(robots, dtype=np.intc)
+        robots = np.asarray(robots, dtype=np.intc)
+        self.robots = np.ascontiguousarray(np.broadcast_to(robots, (traffic.B, robots.shape[-1])))
         self.limits = limits
         n = IDM.normal() if idm is None else idm
-        cars = np.tile(self.robots, (traffic.B, 1))
+        cars = self.robots
+        # the robots' entries of the core's flat (B·N) arrays, trial by trial
+        self.flat = (np.arange(traffic.B)[:, None] * traffic.N + cars).ravel()
         v0 = np.broadcast_to(np.asarray(v0, dtype=float), cars.shape)
         self.u_idm = traffic.idm_each_step(cars, v0, n.T, n.s0, n.a_max, n.b_max, n.delta,
                                            (limits.a_min, limits.a_max), form)
-        self._none = ControlInfo(mask=np.zeros(cars.shape, dtype=bool))
+        self._none = ControlInfo.none(*cars.shape)
         self.controller, self.engage_step = controller, int(engage_step)
         self._record = getattr(controller, "record", None)
         self._u_nominal = np.zeros_like(self.u_idm)
@@ -93,16 +105,15 @@ class IdmRobots:
         """The robots' nominal u of step k ((B, R)): IDM, or the controller once engaged."""
         if self.controller is None:
             return self.u_idm
-        robots = self.robots
-        v = traffic.v[0, robots]
+        v = traffic.v.ravel()[self.flat]
         if self._record is not None:
             self._record(v)
         if not self.engaged(k):
             return self.u_idm
-        gap, v_lead = robot_leaders(traffic, robots)
-        u = np.asarray(self.controller(k * traffic.dt, gap, v, v_lead), dtype=float).reshape(robots.size)
+        gap, v_lead = robot_leaders(traffic, self.robots)
+        u = np.asarray(self.controller(k * traffic.dt, gap.ravel(), v, v_lead.ravel()), dtype=float).reshape(v.size)
         lo, hi = self.limits.acceleration_bounds(v, traffic.dt)
-        self._u_nominal[0] = np.clip(u, lo, hi)
+        self._u_nominal.ravel()[:] = np.clip(u, lo, hi)
         return self._u_nominal
 
     def controls(self, traffic: Traffic, k: int) -> tuple[np.ndarray, ControlInfo]:
@@ -111,15 +122,20 @@ class IdmRobots:
 
 def robot_leaders(traffic: Traffic, robots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The robots' bumper gaps to their leaders (``inf`` without one) and the leaders' speeds
-    (the robot's own without one), trial 0, across the seam on a ring."""
-    lead = traffic.leader[0, robots]
+    (the robot's own without one), across the seam on a ring: (B, R) for ``robots`` (B, R) (each
+    trial's robots), (R,) of trial 0 for ``robots`` (R,)."""
+    one = np.ndim(robots) == 1
+    robots = np.atleast_2d(robots)
+    rows = np.arange(robots.shape[0])[:, None]
+    lead = traffic.leader[rows, robots]
     has = lead >= 0
-    ahead = traffic.p[0, np.where(has, lead, robots)] - traffic.p[0, robots]
+    ahead_of = np.where(has, lead, robots)
+    ahead = traffic.p[rows, ahead_of] - traffic.p[rows, robots]
     if traffic.ring > 0:
         ahead = np.mod(ahead, traffic.ring)
     gap = np.where(has, ahead - traffic.ell, np.inf)
-    v_lead = np.where(has, traffic.v[0, np.where(has, lead, robots)], traffic.v[0, robots])
-    return gap, v_lead
+    v_lead = traffic.v[rows, ahead_of]
+    return (gap[0], v_lead[0]) if one else (gap, v_lead)
 
 
 class RoleRobots(IdmRobots):
@@ -152,32 +168,52 @@ class RoleRobots(IdmRobots):
         self._u_nom = np.zeros((traffic.B, traffic.N))
         self._human = traffic.kind == HUMAN
         self._u = np.zeros_like(self.u_idm)
+        self._counted: tuple | None = None  # (match, per-trial instances per objective, uncompiled per trial)
 
     def controls(self, traffic: Traffic, k: int) -> tuple[np.ndarray, ControlInfo]:
-        robots = self.robots
+        flat = self.flat
         u_nominal = self.nominal_u(traffic, k)
         if not self.engaged(k):  # the warm-up: the robots drive IDM, no objective yet
             return self.u_idm, self._none
-        self._u_nom[:, robots] = u_nominal
+        self._u_nom.ravel()[flat] = u_nominal.ravel()
         # The humans' noise-free model accelerations, not the measured (noisy) ones, for the
         # discrete rule (as the flow study does); robots and others: their measured a.
         accel = np.where(self._human, traffic.f, traffic.a)
         step = self.control.step(traffic, u_nom=self._u_nom, accel=accel, nominal=self.nominal)
-        status = step.status[:, robots]
+        B, R = self.robots.shape
+        status = step.status.ravel()[flat].reshape(B, R)
         solved = status >= 0
-        np.copyto(self._u, np.where(solved, step.u[:, robots], u_nominal))
-        match = step.match
-        per_objective = [match.count(j) for j in range(len(self.control.objectives))]
-        # one pass over the statuses (>= NOT_CONTROLLED): solved 0, relaxed 1, fallback 2, < 0 not
-        # evaluable or not controlled
-        counts = np.bincount(status.ravel() - NOT_CONTROLLED, minlength=3 - NOT_CONTROLLED)
-        ok = counts[-NOT_CONTROLLED:]
-        info = ControlInfo(controlled=int(ok.sum()), relaxed=int(ok[1]), fallback=int(ok[2]),
-                           unevaluable=int(counts[1:-NOT_CONTROLLED].sum()), per_objective=per_objective,
-                           uncompiled=step.uncompiled_shapes, mask=solved)
+        np.copyto(self._u, np.where(solved, step.u.ravel()[flat].reshape(B, R), u_nominal))
+        per_objective, uncompiled = self._instances(step.match, B)
+        # one pass over each trial's statuses (>= NOT_CONTROLLED): solved 0, relaxed 1, fallback 2,
+        # < 0 not evaluable or not controlled
+        width = 3 - NOT_CONTROLLED
+        counts = np.bincount((status - NOT_CONTROLLED + width * np.arange(B)[:, None]).ravel(),
+                             minlength=B * width).reshape(B, width)
+        ok = counts[:, -NOT_CONTROLLED:]
+        info = ControlInfo(controlled=ok.sum(axis=1), relaxed=ok[:, 1], fallback=ok[:, 2],
+                           unevaluable=counts[:, 1:-NOT_CONTROLLED].sum(axis=1), per_objective=per_objective,
+                           uncompiled=uncompiled, mask=solved)
         return self._u, info
 
+    def _instances(self, match, B: int) -> tuple[np.ndarray, dict]:
+        """Per trial, the instances of each objective (B, J) and of each shape without code
+        ((objective, shape) -> (B,)); counted once per match (a match lasts until leaders change)."""
+        if self._counted is None or self._counted[0] is not match:
+            per_objective = np.zeros((B, len(self.control.objectives)), dtype=np.int64)
+            uncompiled: dict = {}
+            for group in match.groups:
+                count = np.bincount(group.trial, minlength=B)
+                per_objective[:, group.objective] += count
+                if self.control.layout(group.objective, group.shape) is None:
+                    key = (group.objective, group.shape)
+                    uncompiled[key] = uncompiled.get(key, 0) + count
+            self._counted = (match, per_objective, uncompiled)
+        return self._counted[1], self._counted[2]
+
     def values(self, traffic: Traffic):
-        """ψ of every instance now: (constraint names of each group, ψ (M, NC)) per group."""
+        """ψ of every instance now: (each instance's trial (M,), constraint names of its group,
+        ψ (M, NC)) per group."""
         accel = np.where(self._human, traffic.f, traffic.a)
-        return [(names, psi) for _, names, psi in self.control.values(traffic, accel=accel, nominal=self.nominal)]
+        return [(group.trial, names, psi)
+                for group, names, psi in self.control.values(traffic, accel=accel, nominal=self.nominal)]

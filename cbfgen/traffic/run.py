@@ -1,4 +1,12 @@
-"""One ``cbfgen traffic`` run: the drawn cars on a ring, docs/design.md §2's tick, on any engine.
+"""One ``cbfgen traffic`` run, or a lockstep batch of its seeds: the drawn cars on a ring,
+docs/design.md §2's tick, on any engine.
+
+A batch (:func:`run_traffic_batch`) runs B specs that differ only in their seed as B trials of one
+core: one tick a step for all of them (the core's decide and step, the robots' controllers
+vectorised over every trial's robots, one wave-metric call), each trial with its own draws,
+noise stream and records. Trials are independent: a trial's numbers are those of its seed run
+alone (:func:`run_traffic` is a batch of one), but for the wall time and the role matcher's
+re-match count, which a batch shares.
 
 The run is the one tick (:class:`cbfgen.sim.tick.Tick`) over the drawn cars' core: phase 1 is the
 core's decide (the humans' IDM in the run's form, the robots' IDM, and with the built-in engine
@@ -15,7 +23,8 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -23,6 +32,7 @@ from cbfgen.engines.external import stop_not_reverse
 from cbfgen.errors import ObjectiveError
 from cbfgen.model import CAR_LENGTH_M, HUMAN_PARAMS, IDM
 from cbfgen.model.stability import string_stability
+from cbfgen.output.memory import physical_memory, size_text, too_big
 from cbfgen.output.progress import progress_bar
 from cbfgen.sim.controllers import FollowerStopper, PISaturation
 from cbfgen.sim.core import HUMAN, IDM_FORM_CODES, IDM_NONE, ROBOT, Traffic
@@ -34,7 +44,8 @@ from cbfgen.traffic.draws import TrafficDraw, TrafficSpec, draw_traffic
 from cbfgen.traffic.log import PSI_EVERY_S, RunLog, TrafficResult
 from cbfgen.traffic.ring import Perturbation, controller_name, parse_perturbation
 
-__all__ = ["TrafficResult", "run_traffic", "run_traffic_sumo", "check_engine", "check_sumo_spec", "PSI_EVERY_S",
+__all__ = ["TrafficResult", "run_traffic", "run_traffic_batch", "run_traffic_sumo", "prepare_batch",
+           "check_engine", "check_sumo_spec", "PSI_EVERY_S",
            "prepare_run", "PreparedRun", "acceleration_noise", "car_names", "traffic_engine", "ring_model",
            "ring_string_stability", "robot_controller", "ring_summary"]
 
@@ -44,30 +55,37 @@ def car_names(n: int) -> list[str]:
     return [f"c{i}" for i in range(n)]
 
 
-def acceleration_noise(spec: TrafficSpec, humans: np.ndarray) -> NoiseBlocks | None:
+def acceleration_noise(specs: Sequence[TrafficSpec]) -> NoiseBlocks | None:
     """docs/design.md §7's N(0, σ) on the humans' accelerations (σ: ``--accel-noise``, or 0.2 with
-    ``--noise``), from its own generator seeded (seed, 1), drawn for every car whatever its kind
-    (so runs at different robot shares share the draws), the humans' columns kept; None without
-    noise."""
+    ``--noise``) of each trial of ``specs``: (B, N) a step, trial b's from its own generator seeded
+    (seed, 1), drawn for every car whatever its kind (so runs at different robot shares share the
+    draws; the core adds none to a robot); None without noise."""
+    spec = specs[0]
     sd = spec.accel_sd  # --accel-noise, or docs/design.md §7's 0.2 with --noise
     if sd <= 0.0:
         return None
-    stream = NoiseStream(np.random.default_rng([spec.seed, 1]), sd, spec.cars, spec.steps, keep=humans)
-    return NoiseBlocks([stream], spec.steps)
+    streams = [NoiseStream(np.random.default_rng([s.seed, 1]), sd, s.cars, s.steps) for s in specs]
+    return NoiseBlocks(streams, spec.steps)
 
 
-def _traffic(spec: TrafficSpec, draw) -> Traffic:
-    params = {k: draw.true[k][None, :] for k in HUMAN_PARAMS}
-    params["idm"] = np.where(draw.kind == HUMAN, IDM_FORM_CODES[spec.idm_form], IDM_NONE)[None, :]
-    return Traffic(draw.kind[None, :], draw.lane[None, :], draw.p[None, :], draw.v[None, :], spec.lanes,
-                   CAR_LENGTH_M, spec.dt, params, incentive=True, ring=spec.ring_m)
+def _traffic(spec: TrafficSpec, draws: Sequence[TrafficDraw]) -> Traffic:
+    """The core of the trials ``draws`` (one per seed of ``spec``'s ring)."""
+    kinds = np.stack([d.kind for d in draws])
+    params = {k: np.stack([d.true[k] for d in draws]) for k in HUMAN_PARAMS}
+    params["idm"] = np.where(kinds == HUMAN, IDM_FORM_CODES[spec.idm_form], IDM_NONE)
+    return Traffic(kinds, np.stack([d.lane for d in draws]), np.stack([d.p for d in draws]),
+                   np.stack([d.v for d in draws]), spec.lanes, CAR_LENGTH_M, spec.dt, params, incentive=True,
+                   ring=spec.ring_m)
 
 
-def traffic_engine(spec: TrafficSpec, engine: str = "builtin", api: str = "auto") -> Engine:
+def traffic_engine(spec: TrafficSpec, engine: str = "builtin", api: str = "auto",
+                   seeds: Sequence[int] | None = None) -> Engine:
     """The engine ``engine`` for the ring of ``spec`` (its one-line checks: ``--idm paper`` with
-    SUMO, SUMO not installed), made before anything is drawn, compiled or written."""
+    SUMO, SUMO not installed), made before anything is drawn, compiled or written; ``seeds``: a
+    batch's trials (default ``spec``'s seed alone)."""
+    seeds = (spec.seed,) if seeds is None else tuple(int(s) for s in seeds)
     setting = EngineSetting(f"traffic ({spec.cars} cars, {spec.lanes} lanes, {spec.ring_m:g} m ring)", spec.dt,
-                            spec.horizon_s, (spec.seed,), sumo_api=api, ring_m=spec.ring_m, idm_form=spec.idm_form)
+                            spec.horizon_s, seeds, sumo_api=api, ring_m=spec.ring_m, idm_form=spec.idm_form)
     return make_engine(engine, setting)
 
 
@@ -113,46 +131,50 @@ def ring_string_stability(spec: TrafficSpec, draw: TrafficDraw) -> dict:
                                                          "form": model.form}}
 
 
-def robot_controller(spec: TrafficSpec, draw: TrafficDraw, robots: int):
-    """The robots' nominal controller of ``spec`` (None: IDM): :class:`FollowerStopper` at
-    ``fs_speed`` (default: the ring's uniform equilibrium speed, :func:`ring_string_stability`),
-    :class:`PISaturation`, or the user's callable."""
+def robot_controller(spec: TrafficSpec, draws: Sequence[TrafficDraw], robots: int):
+    """The robots' nominal controller of ``spec`` (None: IDM) for the trials ``draws``, ``robots``
+    robots each (the controller is given every trial's robots, trial by trial):
+    :class:`FollowerStopper` at ``fs_speed`` (default: each trial's ring's uniform equilibrium
+    speed, :func:`ring_string_stability`), :class:`PISaturation`, or the user's callable."""
     c = spec.robot_controller
     if callable(c):
         return c
     if c == "followerstopper":
         U = spec.fs_speed
         if U is None:
-            U = ring_string_stability(spec, draw).get("equilibrium_speed")
-            if not U:
+            speeds = [ring_string_stability(spec, draw).get("equilibrium_speed") for draw in draws]
+            if not all(speeds):
                 raise ObjectiveError("--robot-controller followerstopper: the ring has no uniform equilibrium "
                                      "speed to drive at; give --fs-speed")
+            U = np.repeat(speeds, robots)
         return FollowerStopper(U, spec.dt)
     if c == "pi-saturation":
-        return PISaturation(robots, spec.dt)
+        return PISaturation(len(draws) * robots, spec.dt)
     return None
 
 
 class _Perturbation:
     """The ``humans`` hook of the tick: during ``--perturb``'s window its human's f is −DECEL (its
-    acceleration noise is still added). A perturbed robot is :class:`_Robots`' to brake."""
+    acceleration noise is still added), in the trials where the car is a human. A perturbed robot
+    is :class:`_Robots`' to brake."""
 
     def __init__(self, traffic: Traffic, perturbation: Perturbation):
         self.traffic, self.p = traffic, perturbation
+        self.trials = np.flatnonzero(traffic.kind[:, perturbation.car] == HUMAN)
 
     def __call__(self, k: int, t: float) -> None:
         if self.p.active(t):
-            self.traffic.f[0, self.p.car] = -self.p.decel
+            self.traffic.f[self.trials, self.p.car] = -self.p.decel
 
 
 @dataclass
 class PreparedRun:
-    """What a run starts from: the draws, the core's arrays of them (the engine steps them, or
-    with SUMO they mirror SUMO's state for the controller), the robots' and humans' indices, the
-    objectives at the run's Δt, the robots' controller and the humans' acceleration noise (None
-    without ``--noise``)."""
+    """What a run (B trials in lockstep, B = 1 for one run) starts from: each trial's draws, the
+    core's arrays of them (the engine steps them, or with SUMO they mirror SUMO's state for the
+    controller), each trial's robots' and humans' indices ((B, R), (B, H)), the objectives at the
+    run's Δt, the robots' controller and the humans' acceleration noise (None without noise)."""
 
-    draw: TrafficDraw
+    draws: list
     traffic: Traffic
     robots: np.ndarray
     humans: np.ndarray
@@ -160,24 +182,40 @@ class PreparedRun:
     controller: IdmRobots
     noise: NoiseBlocks | None
 
+    @property
+    def draw(self) -> TrafficDraw:
+        """The first trial's draws (a run's only one)."""
+        return self.draws[0]
+
 
 def prepare_run(spec: TrafficSpec, objectives=(), cache_dir=None, params=None) -> PreparedRun:
-    """The draws of ``spec``, the core, the controller (the shapes compiled now) and the noise;
-    ``params``: per objective, θ values by name (default: the files')."""
-    draw = draw_traffic(spec)
-    traffic = _traffic(spec, draw)
-    dt, kind = spec.dt, draw.kind
-    robots, humans = np.flatnonzero(kind == ROBOT), np.flatnonzero(kind == HUMAN)
+    """:func:`prepare_batch` of ``spec`` alone."""
+    return prepare_batch([spec], objectives, cache_dir, params)
+
+
+def prepare_batch(specs: Sequence[TrafficSpec], objectives=(), cache_dir=None, params=None) -> PreparedRun:
+    """The draws of each of ``specs`` (equal but for the seed), the core of them all, the
+    controller (the shapes compiled now) and the noise; ``params``: per objective, θ values by
+    name (default: the files')."""
+    spec = specs[0]
+    draws = [draw_traffic(s) for s in specs]
+    traffic = _traffic(spec, draws)
+    dt, kinds = spec.dt, traffic.kind
+    B = len(draws)
+    # every trial has round(share × cars) robots, in slots of its own
+    robots = np.flatnonzero(kinds == ROBOT).reshape(B, -1) % spec.cars
+    humans = np.flatnonzero(kinds == HUMAN).reshape(B, -1) % spec.cars
     objectives = [sc if abs(sc.dt - dt) <= 1e-12 * dt else sc.variant(dt=dt) for sc in objectives]
-    nominal_controller = robot_controller(spec, draw, robots.size)
+    nominal_controller = robot_controller(spec, draws, robots.shape[1])
     common = {"idm": spec.human_model, "controller": nominal_controller, "engage_step": spec.warmup_steps}
+    v0 = np.stack([d.robot_v0 for d in draws])
     if objectives and robots.size:
-        nominal = {k: v[None, :] for k, v in draw.nominal.items()}
-        controller = RoleRobots(traffic, robots, draw.robot_v0[None, :], objectives, nominal, spec.ring_m,
-                                spec.idm_form, cache_dir=cache_dir, params=params, **common)
+        nominal = {k: np.stack([d.nominal[k] for d in draws]) for k in draws[0].nominal}
+        controller = RoleRobots(traffic, robots, v0, objectives, nominal, spec.ring_m, spec.idm_form,
+                                cache_dir=cache_dir, params=params, **common)
     else:
-        controller = IdmRobots(traffic, robots, draw.robot_v0[None, :], spec.idm_form, **common)
-    return PreparedRun(draw, traffic, robots, humans, objectives, controller, acceleration_noise(spec, humans))
+        controller = IdmRobots(traffic, robots, v0, spec.idm_form, **common)
+    return PreparedRun(draws, traffic, robots, humans, objectives, controller, acceleration_noise(specs))
 
 
 class _Robots:
@@ -188,30 +226,36 @@ class _Robots:
     def __init__(self, run: PreparedRun, u: np.ndarray, record: RunLog, engine: Engine, probe=None,
                  perturbation: Perturbation | None = None):
         self.run, self.u, self.record, self.engine, self.probe = run, u, record, engine, probe
-        self.perturbation, self._slot = None, None
-        if perturbation is not None and run.draw.kind[perturbation.car] == ROBOT:
-            self.perturbation, self._slot = perturbation, int(np.flatnonzero(run.robots == perturbation.car)[0])
+        self._flat = run.controller.flat  # the robots' entries of u (B, N), trial by trial
+        self.perturbation, self._braking = None, None
+        if perturbation is not None:
+            braking = np.flatnonzero(run.traffic.kind[:, perturbation.car] == ROBOT)  # the trials where it is a robot
+            if braking.size:
+                self.perturbation, self._braking = perturbation, braking
 
     def decide(self, k: int, t: float) -> None:
         run = self.run
         U, info = run.controller.controls(run.traffic, k)
-        np.copyto(self.u, U)
+        self.u.ravel()[self._flat] = U.ravel()
         if self.perturbation is not None and self.perturbation.active(t):
-            self.u[0, self._slot] = -self.perturbation.decel
+            self.u[self._braking, self.perturbation.car] = -self.perturbation.decel
         self.record.before(k, run.traffic, run.controller, info)
         if self.probe is not None:
-            self._probe(k, U, info)
+            self._probe(k, info)
 
-    def _probe(self, k: int, U: np.ndarray, info: ControlInfo) -> None:
+    def _probe(self, k: int, info: ControlInfo) -> None:
         run = self.run
-        acc = stop_not_reverse(run.traffic.v[0, run.robots], U[0], run.traffic.dt)  # what the robots are given
+        robots = run.robots[0]
+        # what the robots are given (a perturbed robot's braking included)
+        acc = stop_not_reverse(run.traffic.v[0, robots], self.u[0, robots], run.traffic.dt)
         self.probe(k, run, acc, info, getattr(self.engine, "traci", None))
 
 
 def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None, engine: str = "builtin",
                 api: str = "auto", probe=None, params=None) -> TrafficResult:
     """Run ``spec`` with the role objectives ``objectives`` (RoleScenario, priority order; none:
-    IDM robots) on ``engine`` ("builtin", "sumo", or a registered engine).
+    the robots' nominal controller) on ``engine`` ("builtin", "sumo", or a registered engine): a
+    :func:`run_traffic_batch` of one.
 
     Parameters
     ----------
@@ -234,14 +278,48 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None,
     SimulationError
         When a car's state becomes NaN or infinite.
     """
-    spec.validate()
+    return run_traffic_batch([spec], objectives, cache_dir, progress, engine, api, probe, params)[0]
+
+
+def _check_batch(specs: Sequence[TrafficSpec]) -> None:
+    """A lockstep batch: at least one spec, each valid, all equal but for the seed, and the
+    records of them all within this machine's memory (one line each)."""
+    if not specs:
+        raise ObjectiveError("a traffic batch needs at least one spec")
+    for spec in specs:
+        spec.validate()
+    first = {k: v for k, v in asdict(specs[0]).items() if k != "seed"}
+    for spec in specs[1:]:
+        other = {k: v for k, v in asdict(spec).items() if k != "seed"}
+        if other != first:
+            differ = sorted(k for k in first if first[k] != other[k])
+            raise ObjectiveError(f"a traffic batch runs one ring over several seeds: its specs differ in "
+                                 f"{', '.join(differ)} as well; run those separately")
+    need = sum(spec.bytes_needed() for spec in specs)
+    if len(specs) > 1 and too_big(need):
+        raise ObjectiveError(f"a batch of {len(specs)} seeds would need {size_text(need)}, more than this machine's "
+                             f"{size_text(physical_memory())}; run fewer seeds at a time")
+
+
+def run_traffic_batch(specs: Sequence[TrafficSpec], objectives=(), cache_dir=None, progress=None,
+                      engine: str = "builtin", api: str = "auto", probe=None, params=None) -> list[TrafficResult]:
+    """Run the seeds of ``specs`` (equal but for the seed) as one lockstep batch: B trials of one
+    core, one tick a step for all (module docstring). Each trial's result is the one
+    :func:`run_traffic` gives its spec alone (but ``wall_s``, each trial's share of the batch's
+    wall time, and ``instances.rematches``, the batch's). The arguments are :func:`run_traffic`'s;
+    ``probe`` only for a batch of one. On SUMO each trial is its own SUMO, stepped in lockstep."""
+    specs = list(specs)
+    _check_batch(specs)
+    if probe is not None and len(specs) > 1:
+        raise ValueError("a probe looks inside a run of one trial: run_traffic, not a batch")
+    spec = specs[0]
     perturbation = parse_perturbation(spec.perturb)
-    stepper = traffic_engine(spec, engine, api)  # its checks, before anything is compiled
+    stepper = traffic_engine(spec, engine, api, [s.seed for s in specs])  # its checks, before anything is compiled
     try:
-        run = prepare_run(spec, objectives, cache_dir, params)
-        traffic, robots, humans, controller = run.traffic, run.robots, run.humans, run.controller
+        run = prepare_batch(specs, objectives, cache_dir, params)
+        traffic, controller, B = run.traffic, run.controller, len(specs)
         human_hook = None
-        if perturbation is not None and run.draw.kind[perturbation.car] == HUMAN:
+        if perturbation is not None and (traffic.kind[:, perturbation.car] == HUMAN).any():
             if stepper.name != "builtin":
                 raise ObjectiveError(f"--perturb of a human needs --engine builtin ({stepper.name}'s own model "
                                      "drives its humans); perturb a robot instead")
@@ -251,10 +329,13 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None,
         traffic.observe()
         traffic.n_new[:] = 0
         n, steps, dt, rows = spec.cars, spec.steps, spec.dt, LatestStep()
-        u = np.zeros((1, robots.size))
-        log = {name: np.zeros((rows.rows(steps), 1, n)) for name in ("p", "v", "a", "lane", "f")}
-        traffic.bind_run(robots, humans, np.zeros((1, 3 * n)), u, log)
-        record = RunLog(spec, run.objectives, traffic, robots, humans)
+        # every car a slot of u and of the noise: each trial's robots are in slots of their own,
+        # and the core gives a robot its u and a human its noise by the car's kind
+        u = np.zeros((B, n))
+        log = {name: np.zeros((rows.rows(steps), B, n)) for name in ("p", "v", "a", "lane", "f")}
+        every_car = np.arange(n)
+        traffic.bind_run(every_car, every_car, np.zeros((B, 3 * n)), u, log)
+        record = RunLog(specs, run.objectives, traffic, run.robots, run.humans)
         tick = Tick(traffic, stepper, _Robots(run, u, record, stepper, probe, perturbation), rows, run.noise,
                     humans=human_hook)
         label = "traffic" if stepper.name == "builtin" else f"traffic ({stepper.name})"
@@ -265,17 +346,27 @@ def run_traffic(spec: TrafficSpec, objectives=(), cache_dir=None, progress=None,
                 out = tick.step(k)
                 t_next = k * dt + dt
                 if out.non_finite:
-                    raise SimulationError(f"step {k + 1} (t = {t_next:.2f} s): a car's state is NaN or infinite")
+                    raise SimulationError(_non_finite(traffic, specs, k + 1, t_next))
                 record.after(t_next, traffic, out.lane_changes, out.touching)
                 bar.update(1)
-        wall = time.perf_counter() - started
+        wall = (time.perf_counter() - started) / B
         bar.close()
-        result = record.finish(traffic, run.draw.kind, wall, controller, run.objectives, stepper.info(0))
-        result.summary.update(ring_summary(spec, run.draw, perturbation))
-        result.files = stepper.files(0)
-        return result
+        results = record.finish(traffic, traffic.kind, wall, controller, run.objectives,
+                                [stepper.info(b) for b in range(B)])
+        for b, (result, draw) in enumerate(zip(results, run.draws)):
+            result.summary.update(ring_summary(specs[b], draw, perturbation))
+            result.files = stepper.files(b)
+        return results
     finally:
         stepper.close()
+
+
+def _non_finite(traffic: Traffic, specs: Sequence[TrafficSpec], step: int, t: float) -> str:
+    """The one line of a state that became NaN or infinite (the seed named in a batch)."""
+    bad = ~(np.isfinite(traffic.p) & np.isfinite(traffic.v))
+    b = int(np.flatnonzero(bad.any(axis=1))[0]) if bad.any() else 0
+    seed = f"seed {specs[b].seed}, " if len(specs) > 1 else ""
+    return f"{seed}step {step} (t = {t:.2f} s): a car's state is NaN or infinite"
 
 
 def ring_summary(spec: TrafficSpec, draw: TrafficDraw, perturbation: Perturbation | None) -> dict:

@@ -85,12 +85,12 @@ _SLOTS = ("samples", "car_samples", "sum", "sumsq", "across", "min_speed", "stop
 
 
 class WaveStats:
-    """The wave metrics of one run (module docstring).
+    """The wave metrics of B trials in lockstep (module docstring); B = 1 for one run.
 
     Parameters
     ----------
     humans : int array
-        The humans' car indices.
+        The humans' car indices: (H,) for one trial, (B, H) for B trials (within each trial).
     dt : float
         The time step (s).
     ring_m : float
@@ -100,58 +100,64 @@ class WaveStats:
     engaged_s : float
         When the robots' controllers engaged (the end of the warm-up), the origin of
         ``dissipation_s``.
-    a_before, f_before : (N,) array, optional
-        The applied accelerations of all cars and the intended ones of the humans in the step
-        before the first measured one (the onsets and jerks of the first measured step); None:
-        that step has no jerk and a hard brake in it is an onset.
+    a_before, f_before : array, optional
+        The applied accelerations of all cars ((N,) or (B, N)) and the intended ones of the humans
+        ((H,) or (B, H)) in the step before the first measured one (the onsets and jerks of the
+        first measured step); None: that step has no jerk and a hard brake in it is an onset.
     """
 
     def __init__(self, humans: np.ndarray, dt: float, ring_m: float, ell: float, engaged_s: float = 0.0,
                  a_before: np.ndarray | None = None, f_before: np.ndarray | None = None):
-        self.humans = np.ascontiguousarray(humans, dtype=np.intc)
+        self.humans = np.ascontiguousarray(np.atleast_2d(humans), dtype=np.intc)
+        self.B = B = self.humans.shape[0]
         self.dt, self.ring, self.ell, self.engaged = float(dt), float(ring_m), float(ell), float(engaged_s)
-        self._acc = np.zeros(len(_SLOTS))
-        self._acc[_SLOTS.index("min_speed")] = self._acc[_SLOTS.index("min_gap")] = np.inf
+        self._acc = np.zeros((B, len(_SLOTS)))
+        self._acc[:, _SLOTS.index("min_speed")] = self._acc[:, _SLOTS.index("min_gap")] = np.inf
         self.t: list[float] = []
-        self.sd: list[float] = []
+        self._sd: list[np.ndarray] = []  # each step's across-car sd of every trial, (B,)
         # the step before, which the core overwrites with each step's (None: not given)
-        self._a_prev = None if a_before is None else np.array(a_before, dtype=float)
-        self._f_prev = np.zeros(self.humans.size) if f_before is None else np.array(f_before, dtype=float)
+        self._a_prev = None if a_before is None else np.array(np.atleast_2d(a_before), dtype=float)
+        self._f_prev = (np.zeros(self.humans.shape) if f_before is None
+                        else np.array(np.atleast_2d(f_before), dtype=float))
         self._have_a, self._have_f = a_before is not None, f_before is not None
         self._lib = core_library()
         self._bound: tuple | None = None
 
     def add(self, t: float, v: np.ndarray, a: np.ndarray, f: np.ndarray, p: np.ndarray,
             leader: np.ndarray) -> None:
-        """One measured step: the state at ``t`` after it, ``v`` (N,), the applied ``a`` (N,) of
-        the step, the intended ``f`` (N,; only the humans' are read) of the step, the positions
-        ``p`` (N,) and the leaders (N,; −1 for none). (A run whose rows live in the same arrays
+        """One measured step: the state at ``t`` after it, ``v`` ((N,) or (B, N)), the applied
+        ``a`` of the step, the intended ``f`` of the step (only the humans' are read), the
+        positions ``p`` and the leaders (−1 for none). (A run whose rows live in the same arrays
         every step binds them once instead: :meth:`bind`, :meth:`step`.)"""
-        rows = [np.ascontiguousarray(x, dtype=float) for x in (v, a, f, p)]
-        rows.append(np.ascontiguousarray(leader, dtype=np.intc))
+        rows = [np.ascontiguousarray(np.atleast_2d(x), dtype=float) for x in (v, a, f, p)]
+        rows.append(np.ascontiguousarray(np.atleast_2d(leader), dtype=np.intc))
         self.bind(*rows)
         self.step(t)
 
     def bind(self, v: np.ndarray, a: np.ndarray, f: np.ndarray, p: np.ndarray, leader: np.ndarray) -> None:
-        """Read every :meth:`step` from these arrays (contiguous; float64, ``leader`` int32): a
-        run's rows, which its engine overwrites in place each step."""
+        """Read every :meth:`step` from these (B, N) arrays (contiguous; float64, ``leader`` int32):
+        a run's rows, which its engine overwrites in place each step."""
+        shape = (self.B, v.shape[-1])
         for x, dtype in ((v, np.float64), (a, np.float64), (f, np.float64), (p, np.float64), (leader, np.intc)):
-            if x.dtype != dtype or not x.flags.c_contiguous or x.shape != v.shape:
-                raise ValueError(f"WaveStats.bind needs contiguous ({v.size},) {np.dtype(dtype).name} rows")
+            if x.dtype != dtype or not x.flags.c_contiguous or x.shape != shape:
+                raise ValueError(f"WaveStats.bind needs contiguous {shape} {np.dtype(dtype).name} arrays")
         self._bound = (v, a, f, p, leader)  # kept alive: the core is given their addresses
         if self._a_prev is None:
-            self._a_prev, self._have_a = np.empty(v.size), False
-        self._args = (v.size, *(x.ctypes.data for x in self._bound), self.humans.size, self.humans.ctypes.data,
-                      self.ring, self.ell, self.dt, _POWER.ctypes.data, _LIMITS.ctypes.data)
-        self._state = (self._a_prev.ctypes.data, self._f_prev.ctypes.data, self._acc.ctypes.data)
+            self._a_prev, self._have_a = np.empty(shape), False
+        self._sd_out = np.empty(self.B)
+        self._args = (self.B, shape[1], *(x.ctypes.data for x in self._bound), self.humans.shape[1],
+                      self.humans.ctypes.data, self.ring, self.ell, self.dt, _POWER.ctypes.data, _LIMITS.ctypes.data)
+        self._state = (self._a_prev.ctypes.data, self._f_prev.ctypes.data, self._acc.ctypes.data,
+                       self._sd_out.ctypes.data)
 
     def step(self, t: float) -> None:
         """One measured step from the bound arrays (:meth:`add`), at ``t`` after it.
 
-        One call of the core's ``cbf_wave_step``, one pass over the cars (the addresses were
-        taken once, in :meth:`bind`): the numpy version, some twenty passes over blocks of steps,
-        cost a traffic run of 300 cars a quarter of its step (BENCHMARKS §14)."""
-        self.sd.append(self._lib.cbf_wave_step(*self._args, self._have_a, self._have_f, *self._state))
+        One call of the core's ``cbf_wave_step``, one pass over the cars of every trial (the
+        addresses were taken once, in :meth:`bind`): the numpy version, some twenty passes over
+        blocks of steps, cost a traffic run of 300 cars a quarter of its step (BENCHMARKS §14)."""
+        self._lib.cbf_wave_step(*self._args, self._have_a, self._have_f, *self._state)
+        self._sd.append(self._sd_out.copy())
         self.t.append(t)
         self._have_a = self._have_f = True
 
@@ -160,46 +166,57 @@ class WaveStats:
         """Whether :meth:`bind` has been given the rows."""
         return self._bound is not None
 
+    @property
+    def sd(self) -> np.ndarray:
+        """The across-car speed sd of every measured step, (steps, B)."""
+        return np.array(self._sd).reshape(len(self._sd), self.B)
+
+    def total(self, name: str, b: int = 0):
+        """Trial b's total ``name`` (``samples``, ``min_gap``, … :data:`_SLOTS`)."""
+        value = self._acc[b, _SLOTS.index(name)]
+        return float(value) if name in ("sum", "sumsq", "across", "min_speed", "min_gap", "distance_m",
+                                        "energy_j", "jerk", "jerk_applied") else int(value)
+
     def __getattr__(self, name: str):
-        """The totals by name (``samples``, ``min_gap``, … :data:`_SLOTS`)."""
+        """Trial 0's totals by name (``samples``, ``min_gap``, … :data:`_SLOTS`)."""
         if name in _SLOTS:
-            value = self._acc[_SLOTS.index(name)]
-            return value if name in ("sum", "sumsq", "across", "min_speed", "min_gap", "distance_m", "energy_j",
-                                     "jerk", "jerk_applied") else int(value)
+            return self.total(name)
         raise AttributeError(name)
 
-    def dissipation(self) -> float | None:
-        """Seconds after the robots engaged until the across-car sd stays below the threshold."""
-        sd = np.asarray(self.sd)
+    def dissipation(self, b: int = 0) -> float | None:
+        """Seconds after the robots engaged until trial b's across-car sd stays below the threshold."""
+        sd = self.sd[:, b] if self._sd else np.zeros(0)
         if not sd.size or sd[-1] >= DISSIPATED_BELOW_M_S:
             return None
         above = np.flatnonzero(sd >= DISSIPATED_BELOW_M_S)
         since = self.engaged if not above.size else self.t[above[-1] + 1]
         return max(0.0, since - self.engaged)
 
-    def summary(self, collisions: int) -> dict:
-        """The ``waves`` entry (``collisions``: those that began after the warm-up)."""
-        n = max(1, self.car_samples)
-        mean = self.sum / n
-        vkm = self.distance_m / 1000.0
-        dissipation = self.dissipation()
+    def summary(self, collisions: int, b: int = 0) -> dict:
+        """Trial b's ``waves`` entry (``collisions``: those that began after the warm-up)."""
+        total = self.total
+        samples, n = total("samples", b), max(1, total("car_samples", b))
+        mean = total("sum", b) / n
+        vkm = total("distance_m", b) / 1000.0
+        dissipation = self.dissipation(b)
+        jerk_terms, min_gap = total("jerk_terms", b), total("min_gap", b)
         return {
-            "speed_std": _r(np.sqrt(max(0.0, self.sumsq / n - mean * mean))),
-            "speed_std_across_cars": _r(self.across / max(1, self.samples)),
-            "mean_speed": _r(mean), "min_speed": _r(self.min_speed + 0.0) if self.samples else None,
-            "stopped_share": _r(self.stopped / n),
-            "throughput_veh_per_h": _r(self.sum / self.ring * 3600.0 / max(1, self.samples)) if self.ring > 0
+            "speed_std": _r(np.sqrt(max(0.0, total("sumsq", b) / n - mean * mean))),
+            "speed_std_across_cars": _r(total("across", b) / max(1, samples)),
+            "mean_speed": _r(mean), "min_speed": _r(total("min_speed", b) + 0.0) if samples else None,
+            "stopped_share": _r(total("stopped", b) / n),
+            "throughput_veh_per_h": _r(total("sum", b) / self.ring * 3600.0 / max(1, samples)) if self.ring > 0
             else None,
-            "hard_brakes_per_vkm": _r(self.onsets / vkm) if vkm > 0 else None,
-            "hard_brake_onsets": int(self.onsets),
-            "energy_per_vkm": _r(self.energy_j / 1000.0 / vkm) if vkm > 0 else None,
-            "human_jerk": _r(self.jerk / self.jerk_terms) if self.jerk_terms else None,
-            "human_jerk_applied": _r(self.jerk_applied / self.jerk_terms) if self.jerk_terms else None,
-            "min_gap": _r(self.min_gap) if np.isfinite(self.min_gap) else None,
+            "hard_brakes_per_vkm": _r(total("onsets", b) / vkm) if vkm > 0 else None,
+            "hard_brake_onsets": total("onsets", b),
+            "energy_per_vkm": _r(total("energy_j", b) / 1000.0 / vkm) if vkm > 0 else None,
+            "human_jerk": _r(total("jerk", b) / jerk_terms) if jerk_terms else None,
+            "human_jerk_applied": _r(total("jerk_applied", b) / jerk_terms) if jerk_terms else None,
+            "min_gap": _r(min_gap) if np.isfinite(min_gap) else None,
             "collisions": int(collisions),
             "dissipation_s": None if dissipation is None else _r(dissipation),
             "vehicle_km": _r(vkm),
-            "samples": int(self.samples),
+            "samples": samples,
             "thresholds": {"hard_brake_m_s2": HARD_BRAKE_M_S2, "stopped_below_m_s": STOPPED_BELOW_M_S,
                            "dissipated_below_m_s": DISSIPATED_BELOW_M_S},
         }

@@ -71,7 +71,7 @@ def probed(harmonize, cache):
             row["sumo_leader"] = [sumo.vehicle.getLeader(f"c{i}", 1500.0) for i in range(spec.cars)]
             row["count"] = sumo.vehicle.getIDCount()
         if k == 0:
-            row["robots"], row["ids"] = run.robots.copy(), sumo.vehicle.getIDList()
+            row["robots"], row["ids"] = run.robots[0].copy(), sumo.vehicle.getIDList()
         seen.append(row)
 
     result = run_traffic_sumo(spec, [harmonize], cache_dir=cache, progress=False,
@@ -236,3 +236,20 @@ def test_a_perturbed_human_on_sumo_is_one_line_and_a_perturbed_robot_runs(tmp_pa
     run = run_traffic(TrafficSpec(**{**spec.__dict__, "perturb": f"{robot},1,1,1"}), engine="sumo", progress=False)
     v = run.v[:, robot].astype(float)
     assert v[np.isclose(run.t, 2.0)][0] == pytest.approx(v[np.isclose(run.t, 1.0)][0] - 1.0, abs=1e-4)  # 1 m/s^2, 1 s
+
+
+def test_a_batch_of_seeds_on_sumo_is_each_seed_alone():
+    """A lockstep batch on SUMO (each trial its own SUMO, through TraCI) gives each seed's run
+    alone (libsumo), number for number: the wave ring with noise and a PI robot."""
+    from cbfgen.traffic.run import run_traffic_batch
+
+    ring = dict(cars=22, lanes=1, length_m=230.0, humans="flow", start="uniform", accel_noise=0.2, dt=0.1,
+                horizon_s=8.0, warmup_s=3.0, robot_share=1 / 22, robot_controller="pi-saturation")
+    specs = [TrafficSpec(**ring, seed=s) for s in (1, 2)]
+    batch = run_traffic_batch(specs, engine="sumo", progress=False)
+    for b, spec in enumerate(specs):
+        alone = run_traffic(spec, engine="sumo", progress=False)
+        np.testing.assert_array_equal(batch[b].v, alone.v)
+        np.testing.assert_array_equal(batch[b].p, alone.p)
+        assert batch[b].summary["waves"] == alone.summary["waves"]
+    assert not np.array_equal(batch[0].v, batch[1].v)  # two seeds, two rings

@@ -54,13 +54,14 @@ def test_the_uniform_start_spaces_the_cars_evenly_at_the_given_speed():
 
 def test_the_acceleration_noise_is_the_seeded_generators_normal_draws():
     spec = TrafficSpec(**RING, accel_noise=0.3, seed=7, horizon_s=5.0)
-    humans = np.arange(1, 22)
-    blocks = acceleration_noise(spec, humans)
-    expected = np.random.default_rng([7, 1]).normal(0.0, 0.3, (spec.steps, 22))[:, humans]
+    # a draw for every car whatever its kind (the core adds none to a robot); a batch's trials
+    # each from their own seed's generator
+    blocks = acceleration_noise([spec, TrafficSpec(**RING, accel_noise=0.3, seed=2, horizon_s=5.0)])
+    expected = [np.random.default_rng([seed, 1]).normal(0.0, 0.3, (spec.steps, 22)) for seed in (7, 2)]
     for k in (0, 1, 49):
-        np.testing.assert_array_equal(blocks.row(k)[0], expected[k])
-    assert acceleration_noise(TrafficSpec(**RING, accel_noise=0.0), humans) is None
-    assert acceleration_noise(TrafficSpec(**RING), humans) is None  # no --noise, no --accel-noise
+        np.testing.assert_array_equal(blocks.row(k), [expected[0][k], expected[1][k]])
+    assert acceleration_noise([TrafficSpec(**RING, accel_noise=0.0)]) is None
+    assert acceleration_noise([TrafficSpec(**RING)]) is None  # no --noise, no --accel-noise
 
 
 def test_a_uniform_equilibrium_stays_put_and_a_perturbed_human_brakes_as_told():
@@ -127,7 +128,7 @@ def test_followerstopper_drives_the_robot_by_its_published_law():
 
     def probe(k, run, acc, info, sumo):
         t = run.traffic
-        r = int(run.robots[0])
+        r = int(run.robots[0, 0])
         lead = int(t.leader[0, r])
         gap = (t.p[0, lead] - t.p[0, r]) % 230.0 - CAR_LENGTH_M
         rows.append((acc[0], gap, t.v[0, r], t.v[0, lead]))
@@ -218,7 +219,7 @@ def test_the_humans_mean_jerk_is_over_the_measured_steps_only():
                        robot_share=1 / 22, robot_controller="pi-saturation", seed=4)
     seen = []
     result = run_traffic(spec, progress=False, probe=lambda k, run, acc, info, sumo: seen.append(
-        run.traffic.f[0, run.humans].copy()))
+        run.traffic.f[0, run.humans[0]].copy()))
     f = np.array(seen)  # (steps, humans): step k's intended accelerations
     W = spec.warmup_steps
     expected = np.abs(np.diff(f[W - 1:], axis=0)).mean() / spec.dt
