@@ -2,9 +2,11 @@
 published controllers and the wave objectives dissipate them.
 
 Three rings, paired by seed across controllers (the draws and the acceleration noise of a seed do
-not depend on the controller or the share). The seeds of one ring and controller are one lockstep
-batch (:func:`cbfgen.traffic.run.run_traffic_batch`: B trials of one core, each trial's numbers
-those of its seed run alone as ``cbfgen traffic``); the batches are the tasks ``--jobs`` spreads:
+not depend on the controller or the share). On the built-in engine the seeds of one ring and
+controller are one lockstep batch (:func:`cbfgen.traffic.run.run_traffic_batch`: B trials of one
+core, each trial's numbers those of its seed run alone as ``cbfgen traffic``); on SUMO each seed
+runs alone (in-process through libsumo, where a batch of SUMOs would need TraCI's sockets); the
+batches are the tasks ``--jobs`` spreads:
 
 - **(a)** the single-lane ring of :data:`RING_A` (22 cars, 230 m, the ``flow`` set, uniform start
   at rest, ``--accel-noise 0.2``, Δt = 0.1 s, 600 s with a 300 s warm-up), one robot, with the
@@ -156,8 +158,12 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
         for label, share, nominal, objective in CONTROLLERS_A:
             nominal = better if nominal == "better" else nominal
             label = label.replace("better", better)
-            tasks.append((ring, label, folder, [_fields(RING_A, s, share, nominal, times) for s in order],
-                          objective, engine, ring == "a"))
+            fields = [_fields(RING_A, s, share, nominal, times) for s in order]
+            # On SUMO each seed is its own task: a batch of SUMOs talks to them through TraCI's
+            # sockets, and those round trips made ring (c) about 3x slower than each seed alone through
+            # libsumo in-process (BENCHMARKS §15); the numbers are the same either way.
+            for batch in ([fields] if engine == "builtin" else [[f] for f in fields]):
+                tasks.append((ring, label, folder, batch, objective, engine, ring == "a" and batch[0] is fields[0]))
     for share in SHARES_B if "b" in rings else ():
         label = "all human" if share == 0 else better
         tasks.append(("b", label, folder, [_fields(RING_B, s, share, better if share else "idm", times)
