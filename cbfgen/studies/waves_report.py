@@ -85,9 +85,10 @@ def waves_answers(summary: dict) -> list[str]:
             low, high = PUBLISHED_CUT[label]
             published = (f" Stern et al. 2018 report {100 * low:.0f}–{100 * high:.0f} % for this controller: "
                          + ("replicated." if cut >= low else "**not replicated** here (the same law and parameters, "
-                            "on the open benchmark's ring of IDM humans instead of the experiment's drivers; which "
-                            "difference matters is not established: docs/traffic.md and BENCHMARKS.md §15 say what "
-                            "the runs show)."))
+                            "on the open benchmark's ring of IDM humans instead of the experiment's drivers; on "
+                            "development seeds neither weaker noise, the experiment's 260 m track nor a longer "
+                            "measurement brought either law to it, so the humans' model is the likeliest cause, "
+                            "untested: BENCHMARKS.md §15)."))
         out.append(f"{label}: speed sd {_cut(e)}; it {verdict} ({e['dissipated']} of {len(summary['seeds'])} "
                    f"seeds below 0.5 m/s for good); {100 * cut:.0f} % of the all-human sd removed.{published}")
     b = summary["rings"].get("b", [])
