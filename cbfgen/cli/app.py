@@ -142,7 +142,8 @@ def _simulate_command(args: argparse.Namespace) -> int:
             folder = Path(args.out) / scenario.name if several else Path(args.out)
         writable_folder(folder)
         result = simulate(scenario, options)
-        write_run(result, folder, plots=not args.no_plots, extra=animation_files(scenario_run(result), animation))
+        extra = {} if animation is None else animation_files(scenario_run(result), animation)
+        write_run(result, folder, plots=not args.no_plots, extra=extra)
         s = result.summary
         met = f"objective met at {s['objective_met_at_s']:.2f} s" if s["objective_met"] else "objective NOT met"
         if s["met_at_s"] is not None and s["met_at_s"] != s["objective_met_at_s"]:

@@ -147,8 +147,8 @@ def traffic_command(args: argparse.Namespace) -> int:
     writable_folder(folder)
     result = run(spec, objectives)
     without = run(TrafficSpec(**{**spec.__dict__, "robot_share": 0.0})) if args.compare else None
-    write_traffic(folder, result, plots=not args.no_plots, without=without,
-                  extra=animation_files(traffic_run(result), animation))
+    extra = {} if animation is None else animation_files(traffic_run(result), animation)
+    write_traffic(folder, result, plots=not args.no_plots, without=without, extra=extra)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     print(_line("traffic", result.summary))

@@ -49,10 +49,10 @@ def animation_options(args: argparse.Namespace):
     """The :class:`~cbfgen.output.animation.AnimationOptions` of the command line, checked
     (before the run: a format with no writer is an error before anything runs), or None
     without ``--animate``."""
-    from cbfgen.output.animation import AnimationError, AnimationOptions, available_formats
-
     if not args.animate:
         return None
+    from cbfgen.output.animation import AnimationError, AnimationOptions, available_formats
+
     formats = {"auto": tuple(f for f in ("gif", "mp4") if f in available_formats()) or ("gif",),
                "both": ("gif", "mp4")}.get(args.animation_format, (args.animation_format,))
     options = AnimationOptions(formats, float(args.animation_fps), int(args.animation_width),
@@ -67,11 +67,11 @@ def animation_options(args: argparse.Namespace):
 def animation_files(run, options) -> dict:
     """The animation files of ``run`` (a ScenarioRun or TrafficRun), with a progress bar on a
     terminal."""
+    if options is None:
+        return {}
     from cbfgen.cli.common import progress_bar
     from cbfgen.output.animation import animate, frame_samples
 
-    if options is None:
-        return {}
     bar = progress_bar(len(frame_samples(run.t, options.fps, options.speed)), f"animating {run.name}", unit="frame")
     try:
         return animate(run, options, progress=bar.update)

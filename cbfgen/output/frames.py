@@ -10,17 +10,20 @@ The road is drawn to scale along it: positions, car lengths and the distance mar
 on one scale. Across the road the lanes keep their 3.7 m to that scale unless that would make a
 lane thinner than :data:`MIN_LANE_PX` pixels; then the vertical axis is stretched and the
 picture says by how much.
+
+matplotlib is imported by the pictures themselves, when one is made: the constants and helpers
+here (which :mod:`cbfgen.output.viewer` and the command line use) cost no matplotlib import.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
-from matplotlib.colors import Normalize
-from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
 
 from cbfgen.output.rundata import LANE_WIDTH_M, MODE_NAMES, ScenarioRun, TrafficRun
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["RoadPicture", "RingPicture", "road_picture", "ring_picture", "KIND_COLORS", "MODE_COLORS",
            "MIN_LANE_PX", "SPEED_CMAP", "camera_window"]
@@ -48,6 +51,9 @@ def camera_window(p: np.ndarray, ell: float) -> float:
 def _figure(width: int, height: int) -> Figure:
     """A figure of ``width`` x ``height`` pixels on its own Agg canvas: no pyplot, so no global
     state and never a window (a window shows these pixels, :mod:`cbfgen.output.window`)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(width / _DPI, height / _DPI), dpi=_DPI)
     FigureCanvasAgg(fig)
     fig.patch.set_facecolor("white")
@@ -102,6 +108,9 @@ class RoadPicture(_Blitted):
 
     def __init__(self, names, kinds, lanes: int, ell: float, constraint_names, window_m: float, t_end: float,
                  width: int = 720):
+        from matplotlib.collections import LineCollection
+        from matplotlib.patches import Rectangle
+
         width = int(width) // 2 * 2  # even sizes: what video encoders need
         self.names, self.kinds, self.lanes = list(names), list(kinds), max(int(lanes), 1)
         self.ell, self.window = float(ell), float(window_m)
@@ -275,6 +284,8 @@ class RingPicture(_Blitted):
     """
 
     def __init__(self, run: TrafficRun, width: int = 720):
+        from matplotlib.colors import Normalize
+
         width = int(width) // 2 * 2
         height = int(width * 0.5) // 2 * 2
         self.run = run
