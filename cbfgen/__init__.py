@@ -8,7 +8,6 @@ from cbfgen import moved
 from cbfgen.authoring.dsl import IDM, LaneChange, Limits, Scenario, UserModel
 from cbfgen.authoring.loader import load_objective_file
 from cbfgen.authoring.roles import RoleScenario
-from cbfgen.build import compile_objective
 from cbfgen.errors import DerivationError, ObjectiveError
 from cbfgen.version import __version__
 
@@ -22,4 +21,6 @@ def compile(objective, backend="python", cache_dir=None, precision=None):  # noq
     """Compile an objective (a :class:`Scenario` or its built ``Objective``); see
     :func:`cbfgen.build.compile_objective` (``precision``: "double" or "single", default the
     objective's own)."""
+    from cbfgen.build import compile_objective  # the build and code generation only when something is compiled
+
     return compile_objective(objective, backend=backend, cache_dir=cache_dir, precision=precision)

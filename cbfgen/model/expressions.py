@@ -7,6 +7,7 @@ SymPy and the CasADi spelling of an objective reach the derivation as the same S
 from __future__ import annotations
 
 import builtins
+import functools
 import keyword
 import math
 import re
@@ -20,7 +21,8 @@ from cbfgen.model.symbols import real_symbol
 
 __all__ = ["check_identifier", "unique_ignoring_case", "sympy_number", "canonical_numbers", "check_smooth",
            "non_smooth_hint", "unsupported_hint", "finite_number", "check_values", "SMOOTH_FUNCTIONS",
-           "OnDemandSymbols", "RESERVED_NAMES", "RESERVED_UPPER", "RESERVED_OBJECTIVE_NAMES"]
+           "OnDemandSymbols", "RESERVED_NAMES", "RESERVED_UPPER",  # noqa: F822 - from the module __getattr__ below
+           "RESERVED_OBJECTIVE_NAMES"]
 
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -29,9 +31,10 @@ _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # and a local of every Python function. It must not be a name those functions already use, nor
 # one the C compiler or Python treats specially. The list is *derived*, not kept by hand:
 #   * the identifiers of the templates that emit code (templates/c, templates/python), collected
-#     at import time from their literal text, i.e. what the templates really write: the names in
-#     the generated functions' bodies (locals such as theta_default, count, status) and the
-#     generated Python's module globals (NX, math, numpy: the printers write math.exp, numpy.exp).
+#     from their literal text when the first bare name is checked (not at import), i.e. what the
+#     templates really write: the names in the generated functions' bodies (locals such as
+#     theta_default, count, status) and the generated Python's module globals (NX, math, numpy:
+#     the printers write math.exp, numpy.exp).
 #     Lexing the templates is cheap and needs no objective, where a render of a reference
 #     objective would need the DSL that calls this module; tests/authoring/test_reserved_names.py renders
 #     one and checks that every identifier in it is either the user's or in this list;
@@ -156,17 +159,36 @@ def _template_identifiers() -> tuple[frozenset[str], frozenset[str]]:
     return frozenset(names), frozenset(suffixes)
 
 
-_TEMPLATE_NAMES, _TEMPLATE_SUFFIXES = _template_identifiers()
-#: Every name a parameter may not have (its spelling is what appears in the generated code).
-RESERVED_NAMES = frozenset(
-    _TEMPLATE_NAMES | _ABI_ARGUMENTS | _C99_KEYWORDS | set(_LIBM_MACROS) | set(_FLOAT_H)
-    | set(_STDDEF_H) | {f + s for f in _LIBM_FUNCTIONS for s in ("", "f", "l")} | _printer_names()
-    | set(keyword.kwlist) | set(dir(builtins))
-)
-#: A parameter's macro is ``<NAME>_THETA_<PARAM>`` in upper case (header.h.j2): these would be a
-#: macro the template already defines (``_THETA_DEFAULTS``), in any case.
+#: A parameter's macro is ``<NAME>_THETA_<PARAM>`` in upper case (header.h.j2).
 _PARAM_MACRO = "_THETA_"
-RESERVED_UPPER = frozenset(s[len(_PARAM_MACRO):] for s in _TEMPLATE_SUFFIXES if s.startswith(_PARAM_MACRO))
+
+
+@functools.cache
+def _reserved() -> tuple[frozenset[str], frozenset[str]]:
+    """(:data:`RESERVED_NAMES`, :data:`RESERVED_UPPER`), derived on first use, not at import:
+    lexing the templates and making SymPy's printers is work that only checking a bare name
+    (a parameter's) needs, and ``cbfgen --help`` or a folder to view need none."""
+    template_names, template_suffixes = _template_identifiers()
+    names = frozenset(
+        template_names | _ABI_ARGUMENTS | _C99_KEYWORDS | set(_LIBM_MACROS) | set(_FLOAT_H)
+        | set(_STDDEF_H) | {f + s for f in _LIBM_FUNCTIONS for s in ("", "f", "l")} | _printer_names()
+        | set(keyword.kwlist) | set(dir(builtins))
+    )
+    upper = frozenset(s[len(_PARAM_MACRO):] for s in template_suffixes if s.startswith(_PARAM_MACRO))
+    return names, upper
+
+
+def __getattr__(name: str):
+    # RESERVED_NAMES: every name a parameter may not have (its spelling is what appears in the
+    # generated code). RESERVED_UPPER: the parameter macros ``<NAME>_THETA_<PARAM>`` the
+    # templates already define (``_THETA_DEFAULTS``), in any case. Both from :func:`_reserved`.
+    if name == "RESERVED_NAMES":
+        return _reserved()[0]
+    if name == "RESERVED_UPPER":
+        return _reserved()[1]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 #: Objective names that would shadow a module or header the generated code imports or includes.
 RESERVED_OBJECTIVE_NAMES = frozenset(_C_HEADERS | {"math", "numpy", "cmath"})
 
@@ -188,7 +210,7 @@ def check_identifier(name: Any, what: str, where: SourceLocation | None, bare: b
         )
     if name in _C99_KEYWORDS or keyword.iskeyword(name):
         raise ObjectiveError(f"{what} name {name!r} is reserved (a C or Python keyword): choose another name", where)
-    if bare and (name in RESERVED_NAMES or name.upper() in RESERVED_UPPER):
+    if bare and (name in _reserved()[0] or name.upper() in _reserved()[1]):
         raise ObjectiveError(f"{what} name {name!r} is used by the generated code (C or Python): "
                              "choose another name", where)
     if bare and prefix is not None and name.upper().startswith(prefix.upper() + "_"):

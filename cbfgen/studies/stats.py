@@ -10,7 +10,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import stats
 
 __all__ = ["PairedTest", "paired_test"]
 
@@ -44,6 +43,11 @@ def paired_test(a, b) -> PairedTest:
     if n < 2:
         return PairedTest(n, float(a.mean()) if n else nan, float(b.mean()) if n else nan, nan, (nan, nan),
                           nan, nan, nan)
+    # scipy.stats here, not at import: importing it costs about half a second, and this package is
+    # imported by commands that never test anything (cbfgen simulate checks --horizon with
+    # cbfgen.studies.executor, and names lane changes with cbfgen.studies.scenarios)
+    from scipy import stats
+
     d = a - b
     sd = float(d.std(ddof=1))
     result = stats.ttest_rel(a, b)

@@ -20,7 +20,6 @@ import json
 import numpy as np
 
 from cbfgen.output.atomic import write_folder
-from cbfgen.output.plots import figure_png, plt  # Agg, one way of writing a figure
 from cbfgen.sim.core import HUMAN, ROBOT
 from cbfgen.traffic.run import TrafficResult
 
@@ -40,6 +39,8 @@ def trajectory_npz(result: TrafficResult) -> bytes:
 
 def space_time(result: TrafficResult, lane: int) -> bytes:
     """Lane ``lane``'s space-time diagram."""
+    from cbfgen.output.plots import figure_png, plt  # Agg, one way of writing a figure (matplotlib: only for figures)
+
     stride = max(1, int(np.ceil(result.p.size / MAX_POINTS)))
     t, p, v, ln = result.t[::stride], result.p[::stride], result.v[::stride], result.lane[::stride]
     T = np.broadcast_to(t[:, None], p.shape)
@@ -65,6 +66,8 @@ def _speeds_of(result: TrafficResult, kind: int) -> np.ndarray:
 
 def speed_figure(result: TrafficResult, without: TrafficResult | None = None) -> bytes:
     """The humans' (and robots') speed distributions, and the counterfactual's humans."""
+    from cbfgen.output.plots import figure_png, plt
+
     fig, ax = plt.subplots(figsize=(7, 4))
     series = [("humans, with robots" if result.summary["robots"] else "humans", _speeds_of(result, HUMAN), "tab:blue")]
     if result.summary["robots"]:
