@@ -4,7 +4,8 @@ published controllers and the wave objectives dissipate them.
 Three rings, paired by seed across controllers (the draws and the acceleration noise of a seed do
 not depend on the controller or the share). On the built-in engine the seeds of one ring and
 controller are one lockstep batch (:func:`cbfgen.traffic.run.run_traffic_batch`: B trials of one
-core, each trial's numbers those of its seed run alone as ``cbfgen traffic``); on SUMO each seed
+core, each trial's numbers those of its seed run alone as ``cbfgen traffic``; batches of
+:data:`~cbfgen.studies.executor.MAX_BATCH` seeds past that many); on SUMO each seed
 runs alone (in-process through libsumo, where a batch of SUMOs would need TraCI's sockets); the
 batches are the tasks ``--jobs`` spreads:
 
@@ -31,7 +32,7 @@ from typing import Sequence
 import numpy as np
 
 from cbfgen.output.csvtext import csv_text, significant
-from cbfgen.studies.executor import map_trials
+from cbfgen.studies.executor import MAX_BATCH, map_trials
 from cbfgen.studies.stats import paired_test
 from cbfgen.traffic.draws import TrafficSpec
 
@@ -162,15 +163,23 @@ def run_waves_study(folder: str, seeds: int, seed: int = 0, jobs: int = 1, execu
             # On SUMO each seed is its own task: a batch of SUMOs talks to them through TraCI's
             # sockets, and those round trips made ring (c) about 3x slower than each seed alone through
             # libsumo in-process (BENCHMARKS §15); the numbers are the same either way.
-            for batch in ([fields] if engine == "builtin" else [[f] for f in fields]):
+            for batch in (_chunks(fields) if engine == "builtin" else [[f] for f in fields]):
                 tasks.append((ring, label, folder, batch, objective, engine, ring == "a" and batch[0] is fields[0]))
     for share in SHARES_B if "b" in rings else ():
         label = "all human" if share == 0 else better
-        tasks.append(("b", label, folder, [_fields(RING_B, s, share, better if share else "idm", times)
-                                           for s in order], None, "builtin", False))
+        fields = [_fields(RING_B, s, share, better if share else "idm", times) for s in order]
+        tasks.extend(("b", label, folder, batch, None, "builtin", False) for batch in _chunks(fields))
     rows = _flat(map_trials(_run, tasks, jobs=jobs, executor=executor, scheduler=scheduler, progress=progress,
                              weight=len))  # progress in runs: a batch is its seeds
     return rows, _summarize(rows, order, better, dev, times)
+
+
+def _chunks(fields: list[dict]) -> list[list[dict]]:
+    """The lockstep batches of one ring and controller: every seed in one batch up to
+    :data:`~cbfgen.studies.executor.MAX_BATCH` seeds (the study's 20 are one), and more seeds in
+    batches of that size, so that any ``--seeds`` fits in memory (a trial's numbers do not depend
+    on its batch)."""
+    return [fields[k:k + MAX_BATCH] for k in range(0, len(fields), MAX_BATCH)]
 
 
 def _flat(batches: list[list[dict]]) -> list[dict]:

@@ -62,6 +62,17 @@ def test_the_study_does_not_depend_on_the_jobs(study):
     assert waves_csv(again) == waves_csv(rows)
 
 
+def test_more_seeds_than_a_batch_holds_run_in_several_batches_with_the_same_rows(study, monkeypatch):
+    """--seeds past MAX_BATCH splits each controller's seeds into batches (any --seeds fits in
+    memory); a trial's numbers do not depend on its batch."""
+    import cbfgen.studies.waves_study as waves_study
+
+    monkeypatch.setattr(waves_study, "MAX_BATCH", 1)  # every seed its own batch
+    rows, _ = study
+    again, _ = run_waves_study(OBJECTIVES, 2, seed=3, **SHORT)
+    assert waves_csv(again) == waves_csv(rows)
+
+
 @pytest.mark.parametrize("args, words", [
     (["--seeds", "1"], "--seeds"),
     (["--cars", "30"], "--cars does not apply to `cbfgen reproduce waves`"),
